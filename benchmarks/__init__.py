@@ -1,0 +1,10 @@
+"""Benchmarks: `python -m benchmarks [NAME ...]` prints figures and writes reports/bench/NAME.json.
+
+Each benchmark is a module ``benchmarks/<name>.py`` with ``run() -> dict`` returning its
+figures (and targets, for the reader). Registration is the module's presence in
+:data:`BENCHMARKS`. Figures are reported, never asserted by unit tests.
+"""
+
+BENCHMARKS = [
+    "kinematics",
+]

@@ -1,0 +1,1 @@
+"""Data: babbling policies, curation, feature tables."""

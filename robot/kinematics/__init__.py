@@ -1,0 +1,39 @@
+"""PCC kinematics, Jacobians and rack bounds (numpy for the control loop, torch for training)."""
+
+from robot.kinematics.bounds import (
+    InfeasibleCommandError,
+    RackBounds,
+    project_command,
+    project_to_bounds,
+    sample_feasible,
+)
+from robot.kinematics.pcc import (
+    Geometry,
+    compose_local_poses,
+    global_jacobian,
+    local_jacobians,
+    local_poses,
+    pcc_forward,
+    position_rows,
+    relative_local_poses,
+    rotation,
+    segment_bend_length,
+)
+
+__all__ = [
+    "Geometry",
+    "InfeasibleCommandError",
+    "RackBounds",
+    "compose_local_poses",
+    "global_jacobian",
+    "local_jacobians",
+    "local_poses",
+    "pcc_forward",
+    "position_rows",
+    "project_command",
+    "project_to_bounds",
+    "relative_local_poses",
+    "rotation",
+    "sample_feasible",
+    "segment_bend_length",
+]

@@ -1,0 +1,154 @@
+"""Rack bounds and the one projection every command goes through.
+
+Feasible set per segment i: rack_min ≤ q_iR ≤ rack_max and
+max(rack_min, f_min_i(q_iR)) ≤ q_iL ≤ min(rack_max, f_max_i(q_iR)), with f_min/f_max
+polynomials in q_iR whose coefficients live in params (refitted by the calibrate stage).
+:func:`project_command` maps any proposal — NaN, inf, huge — to a finite command inside
+that set and inside the per-step rate box around the previous command, or raises
+:class:`InfeasibleCommandError` when no such command exists (the previous command is itself
+far outside the bounds). Callers at the bench then hold.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import polynomial as P
+
+from robot.config import RobotConfig
+
+_TOL = 1e-9  # mm: numerical slack for "on the bound"
+_GRID = 257  # q_R candidates scanned when the proposal's q_L interval is empty
+
+
+class InfeasibleCommandError(RuntimeError):
+    """No command satisfies both the bounds and the rate limit from the previous command."""
+
+
+@dataclass(frozen=True)
+class RackBounds:
+    rack_min: float
+    rack_max: float
+    f_min: tuple[np.ndarray, ...]  # per segment, ascending coefficients
+    f_max: tuple[np.ndarray, ...]
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.f_min)
+
+    @classmethod
+    def from_config(cls, cfg: RobotConfig) -> RackBounds:
+        return cls(
+            float(cfg.rack_min_mm),
+            float(cfg.rack_max_mm),
+            tuple(np.asarray(c, dtype=np.float64) for c in cfg.bounds.f_min),
+            tuple(np.asarray(c, dtype=np.float64) for c in cfg.bounds.f_max),
+        )
+
+    def left_interval(self, q_right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """[lo, hi] allowed for q_L given q_R, per segment: q_right (..., N) → two (..., N)."""
+        q_right = np.asarray(q_right, dtype=np.float64)
+        lo = np.stack([P.polyval(q_right[..., i], self.f_min[i]) for i in range(self.n_segments)], -1)
+        hi = np.stack([P.polyval(q_right[..., i], self.f_max[i]) for i in range(self.n_segments)], -1)
+        return np.maximum(lo, self.rack_min), np.minimum(hi, self.rack_max)
+
+    def margins(self, q: np.ndarray) -> np.ndarray:
+        """Signed distance (mm) of each rack to its nearest bound; negative outside. (..., 2N)."""
+        q = np.asarray(q, dtype=np.float64)
+        qs = q.reshape(*q.shape[:-1], self.n_segments, 2)
+        lo, hi = self.left_interval(qs[..., 1])
+        m_left = np.minimum(qs[..., 0] - lo, hi - qs[..., 0])
+        m_right = np.minimum(qs[..., 1] - self.rack_min, self.rack_max - qs[..., 1])
+        return np.stack([m_left, m_right], -1).reshape(q.shape)
+
+    def is_feasible(self, q: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+        """True where every rack of the configuration lies inside the bounds."""
+        return np.all(self.margins(q) >= -tol, axis=-1)
+
+
+def _project_segment(
+    prop: np.ndarray, prev: np.ndarray, rate: float, bounds: RackBounds, i: int
+) -> np.ndarray:
+    """Nearest feasible, rate-limited (q_L, q_R) to ``prop`` for segment i."""
+    r_lo = max(bounds.rack_min, prev[1] - rate)
+    r_hi = min(bounds.rack_max, prev[1] + rate)
+    if r_lo > r_hi + _TOL:
+        raise InfeasibleCommandError(
+            f"segment {i + 1}: previous q_R = {prev[1]:.3f} mm is more than the rate limit "
+            f"({rate} mm) outside [{bounds.rack_min}, {bounds.rack_max}]"
+        )
+
+    def left_range(qr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.maximum(np.maximum(P.polyval(qr, bounds.f_min[i]), bounds.rack_min), prev[0] - rate)
+        hi = np.minimum(np.minimum(P.polyval(qr, bounds.f_max[i]), bounds.rack_max), prev[0] + rate)
+        return lo, hi
+
+    qr = float(np.clip(prop[1], r_lo, r_hi))
+    lo, hi = left_range(np.array(qr))
+    if lo <= hi:
+        return np.array([float(np.clip(prop[0], lo, hi)), qr])
+    # The proposal's q_R leaves no room for q_L: scan q_R and take the nearest feasible point.
+    cand = np.linspace(r_lo, r_hi, _GRID)
+    lo, hi = left_range(cand)
+    ok = lo <= hi
+    if not ok.any():
+        raise InfeasibleCommandError(
+            f"segment {i + 1}: no command within {rate} mm of the previous "
+            f"({prev[0]:.3f}, {prev[1]:.3f}) mm satisfies the coupling bounds"
+        )
+    ql = np.clip(prop[0], lo[ok], hi[ok])
+    d = (ql - prop[0]) ** 2 + (cand[ok] - prop[1]) ** 2
+    k = int(np.argmin(d))
+    return np.array([ql[k], cand[ok][k]])
+
+
+def project_command(q_proposed: np.ndarray, q_prev: np.ndarray, bounds: RackBounds, rate_limit: float) -> np.ndarray:
+    """The safe command nearest to ``q_proposed``: within bounds and within ``rate_limit`` of q_prev.
+
+    Non-finite entries of the proposal are replaced by the previous command (hold); q_prev
+    must be finite. Idempotent on feasible, rate-limited input.
+    """
+    q_prev = np.asarray(q_prev, dtype=np.float64).reshape(-1)
+    n2 = 2 * bounds.n_segments
+    if q_prev.shape[0] != n2:
+        raise ValueError(f"q_prev has {q_prev.shape[0]} entries, the robot has {n2} racks")
+    if not np.all(np.isfinite(q_prev)):
+        raise ValueError(f"q_prev must be finite, got {q_prev.tolist()}")
+    prop = np.asarray(q_proposed, dtype=np.float64).reshape(-1)
+    if prop.shape[0] != n2:
+        raise ValueError(f"command has {prop.shape[0]} entries, the robot has {n2} racks")
+    prop = np.where(np.isfinite(prop), prop, q_prev)
+    if not (rate_limit > 0 and np.isfinite(rate_limit)):
+        raise ValueError(f"rate_limit must be positive and finite, got {rate_limit}")
+    out = np.empty(n2)
+    for i in range(bounds.n_segments):
+        out[2 * i : 2 * i + 2] = _project_segment(prop[2 * i : 2 * i + 2], q_prev[2 * i : 2 * i + 2], rate_limit, bounds, i)
+    return out
+
+
+def project_to_bounds(q: np.ndarray, bounds: RackBounds) -> np.ndarray:
+    """Nearest feasible configuration with no rate limit (targets, sampling, home poses)."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1)
+    span = bounds.rack_max - bounds.rack_min
+    centre = np.full_like(q, 0.5 * (bounds.rack_min + bounds.rack_max))
+    # a rate box wide enough to contain the whole rack range
+    return project_command(np.where(np.isfinite(q), q, centre), centre, bounds, 2.0 * span)
+
+
+def sample_feasible(rng: np.random.Generator, bounds: RackBounds, n: int) -> np.ndarray:
+    """n configurations drawn uniformly from the feasible set by rejection: (n, 2N)."""
+    out = np.empty((n, 2 * bounds.n_segments))
+    for i in range(bounds.n_segments):
+        got = 0
+        while got < n:
+            m = max(64, 2 * (n - got))
+            qr = rng.uniform(bounds.rack_min, bounds.rack_max, m)
+            ql = rng.uniform(bounds.rack_min, bounds.rack_max, m)
+            lo, hi = (P.polyval(qr, bounds.f_min[i]), P.polyval(qr, bounds.f_max[i]))
+            keep = (ql >= lo) & (ql <= hi)
+            take = min(n - got, int(keep.sum()))
+            out[got : got + take, 2 * i] = ql[keep][:take]
+            out[got : got + take, 2 * i + 1] = qr[keep][:take]
+            got += take
+    return out

@@ -1,0 +1,199 @@
+"""MLflow runs for every stage: one helper, one set of tags, one store.
+
+Store: ``MLFLOW_TRACKING_URI`` when set (a team server), else an absolute
+``sqlite:///<repo root>/mlflow.db`` with artifacts in ``<repo root>/mlartifacts``. The
+root is ``DVC_ROOT`` when DVC sets it, so queued experiments that run in temporary copies
+still log to the parent repo. A fresh SQLite store is created once under a file lock:
+concurrent first use corrupts it (FACTS). Tags on every run: stage, git commit and dirty
+flag, params hash, input data hashes, DVC experiment name, and a pipeline-run id that groups
+the stage runs of one ``dvc repro``. A run restored from DVC's run cache logs nothing, so
+each stage writes its run id into its outputs (:func:`run_record`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+from robot.config import git_commit, load_params, repo_root, workdir_root
+from robot.io import write_json_atomic  # noqa: F401  (re-exported for stages)
+
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+os.environ.setdefault("DO_NOT_TRACK", "true")
+
+_HASH_CHUNK = 1 << 20
+
+
+def tracking_uri() -> str:
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{repo_root() / 'mlflow.db'}"
+
+
+def artifact_root() -> str:
+    return (repo_root() / "mlartifacts").as_uri()
+
+
+def ensure_store() -> str:
+    """Point MLflow at the store and create it once, serially, if it is a fresh SQLite file."""
+    import mlflow
+
+    uri = tracking_uri()
+    mlflow.set_tracking_uri(uri)
+    if uri.startswith("sqlite:///"):
+        db = Path(uri.removeprefix("sqlite:///"))
+        db.parent.mkdir(parents=True, exist_ok=True)
+        with open(db.with_suffix(".db.lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                from mlflow.tracking import MlflowClient
+
+                MlflowClient(uri).search_experiments(max_results=1)  # runs migrations if new
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+    return uri
+
+
+def get_or_create_experiment(name: str) -> str:
+    import mlflow
+
+    exp = mlflow.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    kwargs: dict[str, Any] = {}
+    if tracking_uri().startswith("sqlite:///") and not os.environ.get("MLFLOW_TRACKING_URI"):
+        kwargs["artifact_location"] = artifact_root() + f"/{name}"
+    try:
+        return mlflow.create_experiment(name, **kwargs)
+    except Exception:  # another worker created it first
+        exp = mlflow.get_experiment_by_name(name)
+        if exp is None:
+            raise
+        return exp.experiment_id
+
+
+def hash_path(path: str | Path) -> str:
+    """md5 of a file, or of a folder's sorted (relative path, file md5) list."""
+    path = Path(path)
+    h = hashlib.md5()
+    if path.is_dir():
+        for p in sorted(q for q in path.rglob("*") if q.is_file()):
+            h.update(str(p.relative_to(path)).encode())
+            h.update(hash_path(p).encode())
+    elif path.is_file():
+        with open(path, "rb") as f:
+            while chunk := f.read(_HASH_CHUNK):
+                h.update(chunk)
+    else:
+        return "missing"
+    return h.hexdigest()
+
+
+def params_hash(sections: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(sections, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _proc_start(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return "0"
+
+
+def pipeline_run_id() -> str:
+    """Id shared by the stage runs of one ``dvc repro``: ROBOT_PIPELINE_RUN, else the dvc process.
+
+    DVC starts each stage as a child (via a shell) of one dvc process; its pid and start time
+    identify that invocation. Outside DVC each process is its own pipeline run.
+    """
+    if os.environ.get("ROBOT_PIPELINE_RUN"):
+        return os.environ["ROBOT_PIPELINE_RUN"]
+    pid = os.getpid()
+    for _ in range(6):
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            cmd = Path(f"/proc/{ppid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, ValueError, IndexError):
+            break
+        if "dvc" in Path(cmd.split(" ")[0]).name or " dvc " in f" {cmd} " or "/dvc " in cmd:
+            return hashlib.sha1(f"{ppid}-{_proc_start(ppid)}".encode()).hexdigest()[:12]
+        if ppid <= 1:
+            break
+        pid = ppid
+    return hashlib.sha1(f"{os.getpid()}-{_proc_start(os.getpid())}".encode()).hexdigest()[:12]
+
+
+@contextlib.contextmanager
+def stage_run(
+    stage: str,
+    sections: Iterable[str] = (),
+    inputs: Iterable[str | Path] = (),
+    run_name: str | None = None,
+    params: dict[str, Any] | None = None,
+    log_params: bool = True,
+    nested_tags: dict[str, str] | None = None,
+) -> Iterator[Any]:
+    """Open the MLflow run of one stage (or one matrix item) with the project's tags.
+
+    ``sections`` name the params sections the stage reads: they are hashed into a tag and
+    logged flattened as MLflow params. ``inputs`` are the stage's input paths (hashed).
+    A failure inside the block ends the run as FAILED with the reason as a tag.
+    """
+    import mlflow
+
+    ensure_store()
+    params = load_params() if params is None else params
+    chosen = {s: params.get(s) for s in sections}
+    exp_name = (params.get("tracking") or {}).get("experiment", "spatiocoupled")
+    exp_id = get_or_create_experiment(exp_name)
+    sha, dirty = git_commit(workdir_root())
+    tags = {
+        "stage": os.environ.get("DVC_STAGE", stage),
+        "git_commit": sha,
+        "git_dirty": str(dirty).lower(),
+        "params_hash": params_hash(chosen),
+        "pipeline_run": pipeline_run_id(),
+        "dvc_exp": os.environ.get("DVC_EXP_NAME", ""),
+        "mlflow.source.git.commit": sha,
+    }
+    for p in inputs:
+        tags[f"input.{Path(p).as_posix()}"] = hash_path(workdir_root() / p)
+    tags.update(nested_tags or {})
+    with mlflow.start_run(experiment_id=exp_id, run_name=run_name or stage, tags=tags) as run:
+        if log_params and chosen:
+            flat = flatten(chosen)
+            items = list(flat.items())
+            for k in range(0, len(items), 90):
+                mlflow.log_params(dict(items[k : k + 90]))
+        try:
+            yield run
+        except BaseException as e:
+            mlflow.set_tag("failure_reason", f"{type(e).__name__}: {e}"[:4000])
+            mlflow.end_run(status="FAILED")
+            raise
+
+
+def flatten(d: Any, prefix: str = "") -> dict[str, str]:
+    """Nested params → {"a.b.c": "value"} with values truncated to MLflow's param limit."""
+    out: dict[str, str] = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(flatten(v, f"{prefix}{k}."))
+    else:
+        out[prefix.rstrip(".")] = json.dumps(d) if isinstance(d, (list, tuple)) else str(d)
+        out[prefix.rstrip(".")] = out[prefix.rstrip(".")][:6000]
+    return out
+
+
+def run_record(run: Any) -> dict[str, str]:
+    """What a stage writes into its outputs so its results stay traceable to the MLflow run."""
+    return {
+        "mlflow_run_id": run.info.run_id,
+        "mlflow_experiment_id": run.info.experiment_id,
+        "pipeline_run": run.data.tags.get("pipeline_run", ""),
+    }

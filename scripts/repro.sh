@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# Set everything up and run the main job: `dvc repro` on the digital twin (the default bench).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export MLFLOW_DISABLE_TELEMETRY=true DO_NOT_TRACK=true
+# Create the MLflow store once, serially, before stages may open it in parallel.
+.venv/bin/python -c "from robot.tracking import ensure_store; ensure_store()"
+.venv/bin/dvc repro "$@"
