@@ -55,3 +55,26 @@ def n_segments_of(columns: list[str]) -> int:
     if n == 0:
         raise ValueError("no q_L_1 column: not a feature table")
     return n
+
+
+def build_segment_inputs(q_t, dq_hist, x_loc, dq_cmd, jphy):  # noqa: ANN001, ANN201 (numpy or torch)
+    """Stack the per-segment network input in SPEC §2 order — the one builder used by the
+    features stage (offline) and the controller (online), numpy or torch alike.
+
+    q_t, dq_hist, dq_cmd: (B, 2N); x_loc: (B, N, 3); jphy: (B, N, 3, 2) → (B, N, 15).
+    """
+    b, n = x_loc.shape[0], x_loc.shape[1]
+    parts = [
+        q_t.reshape(b, n, 2),
+        dq_hist.reshape(b, n, 2),
+        x_loc,
+        dq_cmd.reshape(b, n, 2),
+        jphy.reshape(b, n, 6),
+    ]
+    if hasattr(x_loc, "detach"):  # torch
+        import torch
+
+        return torch.cat(parts, -1)
+    import numpy as np
+
+    return np.concatenate(parts, -1)

@@ -1,0 +1,3 @@
+# Tiny profile: deep-merged over params.yaml by the end-to-end test (tests/test_pipeline_e2e.py)
+# so that `dvc repro` runs every stage in minutes. Each stage's section shrinks here.
+{}
