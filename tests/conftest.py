@@ -1,0 +1,70 @@
+"""Shared fixtures: a throwaway copy of the repo with the tiny profile (for pipeline tests)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from robot.config import deep_merge
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+
+
+def _tracked_files(root: Path) -> list[str]:
+    out = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard"], cwd=root, capture_output=True, text=True, check=True
+    ).stdout
+    return [line for line in out.splitlines() if line and (root / line).is_file()]
+
+
+def make_tiny_repo(dest: Path, extra_params: dict | None = None) -> Path:
+    """Copy the working tree (tracked + untracked, not ignored) to ``dest`` as a fresh git+DVC repo
+    whose params.yaml is params.yaml deep-merged with tests/profiles/tiny.yaml (and ``extra_params``)."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for rel in _tracked_files(ROOT):
+        if rel.startswith(".dvc/") and not rel.endswith(("config", ".gitignore")):
+            continue
+        target = dest / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / rel, target)
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    tiny = yaml.safe_load((ROOT / "tests" / "profiles" / "tiny.yaml").read_text()) or {}
+    params = deep_merge(params, tiny)
+    if extra_params:
+        params = deep_merge(params, extra_params)
+    (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    (dest / "dvc.lock").unlink(missing_ok=True)
+    env = pipeline_env(dest)
+    git = ["git", "-c", "user.email=t@example.com", "-c", "user.name=test"]
+    subprocess.run([*git, "init", "-q"], cwd=dest, check=True, env=env)
+    if not (dest / ".dvc").exists():
+        subprocess.run([str(VENV_BIN / "dvc"), "init", "-q"], cwd=dest, check=True, env=env)
+    subprocess.run([str(VENV_BIN / "dvc"), "config", "core.analytics", "false"], cwd=dest, check=True, env=env)
+    subprocess.run([*git, "add", "-A"], cwd=dest, check=True, env=env)
+    subprocess.run([*git, "commit", "-qm", "tiny profile"], cwd=dest, check=True, env=env)
+    return dest
+
+
+def pipeline_env(repo: Path) -> dict[str, str]:
+    """Environment for running dvc/mlflow in a test repo: its own MLflow store, telemetry off."""
+    env = dict(os.environ)
+    env.pop("DVC_ROOT", None)
+    env.pop("MLFLOW_TRACKING_URI", None)
+    env["PATH"] = f"{VENV_BIN}{os.pathsep}{env.get('PATH', '')}"
+    env["MLFLOW_DISABLE_TELEMETRY"] = "true"
+    env["DO_NOT_TRACK"] = "true"
+    env["GIT_AUTHOR_NAME"] = env["GIT_COMMITTER_NAME"] = "test"
+    env["GIT_AUTHOR_EMAIL"] = env["GIT_COMMITTER_EMAIL"] = "t@example.com"
+    return env
+
+
+@pytest.fixture
+def tiny_repo(tmp_path: Path) -> Path:
+    return make_tiny_repo(tmp_path / "repo")
