@@ -9,8 +9,14 @@ import torch
 
 from benchmarks.common import time_call
 from robot.config import robot_config
-from robot.kinematics import Geometry, RackBounds, global_jacobian, pcc_forward, project_command, sample_feasible
-from robot.kinematics import torch_pcc
+from robot.kinematics import (
+    Geometry,
+    RackBounds,
+    fk_and_jacobian,
+    project_command,
+    sample_feasible,
+    torch_pcc,
+)
 
 TARGET_FK_JAC_US = 100.0
 
@@ -22,11 +28,7 @@ def run() -> dict:
     rng = np.random.default_rng(0)
     q = sample_feasible(rng, bounds, 1)[0]
 
-    def fk_and_jacobian() -> None:
-        poses = pcc_forward(q, geom)
-        global_jacobian(q, geom, poses)
-
-    fkj = time_call(fk_and_jacobian, repeat=5000)
+    fkj = time_call(lambda: fk_and_jacobian(q, geom), repeat=5000)
     proj = time_call(lambda: project_command(q + rng.normal(0, 3, q.shape), q, bounds, cfg.rate_limit_mm), 5000)
 
     qb = torch.tensor(sample_feasible(rng, bounds, 10_000))

@@ -10,6 +10,7 @@ from robot.kinematics.bounds import (
 from robot.kinematics.pcc import (
     Geometry,
     compose_local_poses,
+    fk_and_jacobian,
     global_jacobian,
     local_jacobians,
     local_poses,
@@ -25,6 +26,7 @@ __all__ = [
     "InfeasibleCommandError",
     "RackBounds",
     "compose_local_poses",
+    "fk_and_jacobian",
     "global_jacobian",
     "local_jacobians",
     "local_poses",

@@ -19,6 +19,7 @@ from numpy.polynomial import polynomial as P
 from robot.config import RobotConfig
 
 _TOL = 1e-9  # mm: numerical slack for "on the bound"
+_HUGE = 1e12  # mm
 _GRID = 257  # q_R candidates scanned when the proposal's q_L interval is empty
 
 
@@ -119,6 +120,7 @@ def project_command(q_proposed: np.ndarray, q_prev: np.ndarray, bounds: RackBoun
     if prop.shape[0] != n2:
         raise ValueError(f"command has {prop.shape[0]} entries, the robot has {n2} racks")
     prop = np.where(np.isfinite(prop), prop, q_prev)
+    prop = np.clip(prop, -_HUGE, _HUGE)  # keeps squared distances finite; far beyond any rack
     if not (rate_limit > 0 and np.isfinite(rate_limit)):
         raise ValueError(f"rate_limit must be positive and finite, got {rate_limit}")
     out = np.empty(n2)

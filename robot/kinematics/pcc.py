@@ -54,12 +54,21 @@ def arc_terms(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
     """a = (1−cos θ)/θ, b = sin θ/θ and their derivatives a', b', safe at θ = 0."""
     theta = np.asarray(theta, dtype=np.float64)
     small = np.abs(theta) < _SERIES_EPS
-    t = np.where(small, 1.0, theta)  # placeholder where the series is used
-    t2 = theta * theta
-    a = np.where(small, theta / 2 - theta * t2 / 24 + theta * t2 * t2 / 720, (1 - np.cos(t)) / t)
-    b = np.where(small, 1 - t2 / 6 + t2 * t2 / 120, np.sin(t) / t)
-    da = np.where(small, 0.5 - t2 / 8 + t2 * t2 / 144, (t * np.sin(t) - (1 - np.cos(t))) / (t * t))
-    db = np.where(small, -theta / 3 + theta * t2 / 30 - theta * t2 * t2 / 840, (t * np.cos(t) - np.sin(t)) / (t * t))
+    any_small = bool(small.any())
+    t = np.where(small, 1.0, theta) if any_small else theta  # placeholder where the series is used
+    cos_t, sin_t = np.cos(t), np.sin(t)
+    one_m_cos = 1.0 - cos_t
+    a = one_m_cos / t
+    b = sin_t / t
+    t_sq = t * t
+    da = (t * sin_t - one_m_cos) / t_sq
+    db = (t * cos_t - sin_t) / t_sq
+    if any_small:
+        t2 = theta * theta
+        a = np.where(small, theta / 2 - theta * t2 / 24 + theta * t2 * t2 / 720, a)
+        b = np.where(small, 1 - t2 / 6 + t2 * t2 / 120, b)
+        da = np.where(small, 0.5 - t2 / 8 + t2 * t2 / 144, da)
+        db = np.where(small, -theta / 3 + theta * t2 / 30 - theta * t2 * t2 / 840, db)
     return a, b, da, db
 
 
@@ -74,36 +83,60 @@ def segment_bend_length(q: np.ndarray, geom: Geometry) -> tuple[np.ndarray, np.n
 
 def local_poses(q: np.ndarray, geom: Geometry) -> np.ndarray:
     """X_loc^(i) for every segment: q (..., 2N) → (..., N, 3)."""
-    theta, length = segment_bend_length(q, geom)
-    a, b, _, _ = arc_terms(theta)
-    return np.stack([length * a, length * b, theta], -1)
+    return _local_poses_and_jacobians(q, geom, jacobians=False)[0]
 
 
 def local_jacobians(q: np.ndarray, geom: Geometry) -> np.ndarray:
     """J_phy^(i) = ∂X_loc^(i)/∂(q_iL, q_iR): q (..., 2N) → (..., N, 3, 2)."""
+    return _local_poses_and_jacobians(q, geom, jacobians=True)[1]
+
+
+def _local_poses_and_jacobians(q: np.ndarray, geom: Geometry, jacobians: bool) -> tuple[np.ndarray, np.ndarray | None]:
     theta, length = segment_bend_length(q, geom)
     a, b, da, db = arc_terms(theta)
+    x_loc = np.stack([length * a, length * b, theta], -1)
+    if not jacobians:
+        return x_loc, None
     inv_c = 1.0 / geom.c_mm
     # d/dq_L = 0.5 ∂/∂L + (1/c) ∂/∂θ ; d/dq_R = 0.5 ∂/∂L − (1/c) ∂/∂θ
-    dx_L, dx_R = 0.5 * a + length * da * inv_c, 0.5 * a - length * da * inv_c
-    dy_L, dy_R = 0.5 * b + length * db * inv_c, 0.5 * b - length * db * inv_c
+    lda, ldb = length * da * inv_c, length * db * inv_c
     dth = np.broadcast_to(inv_c, theta.shape)
-    rows = [np.stack([dx_L, dx_R], -1), np.stack([dy_L, dy_R], -1), np.stack([dth, -dth], -1)]
-    return np.stack(rows, -2)
+    jl = np.stack(
+        [
+            np.stack([0.5 * a + lda, 0.5 * a - lda], -1),
+            np.stack([0.5 * b + ldb, 0.5 * b - ldb], -1),
+            np.stack([dth, -dth], -1),
+        ],
+        -2,
+    )
+    return x_loc, jl
+
+
+def fk_and_jacobian(q: np.ndarray, geom: Geometry) -> tuple[np.ndarray, np.ndarray]:
+    """Node poses (N+1, 3) and global J_phy (3N, 2N) of one configuration, sharing the work."""
+    x_loc, jl = _local_poses_and_jacobians(q, geom, jacobians=True)
+    poses = compose_local_poses(x_loc)
+    return poses, global_jacobian(q, geom, poses, jl)
 
 
 def compose_local_poses(x_loc: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
-    """Chain local poses in SE(2): x_loc (..., N, 3) → node poses (..., N+1, 3), node 0 = base."""
+    """Chain local poses in SE(2): x_loc (..., N, 3) → node poses (..., N+1, 3), node 0 = base.
+
+    Headings add up (φ_k = φ_0 + Σ θ_j), so the chain is two cumulative sums: each segment's
+    displacement R(φ_{j−1}) p_loc_j in the world, then their running total.
+    """
     x_loc = np.asarray(x_loc, dtype=np.float64)
-    lead = x_loc.shape[:-2]
-    n = x_loc.shape[-2]
-    out = np.empty((*lead, n + 1, 3))
-    out[..., 0, :] = 0.0 if base is None else base
-    for i in range(n):
-        prev = out[..., i, :]
-        r = rotation(prev[..., 2])  # (..., 2, 2)
-        out[..., i + 1, :2] = prev[..., :2] + np.einsum("...ij,...j->...i", r, x_loc[..., i, :2])
-        out[..., i + 1, 2] = prev[..., 2] + x_loc[..., i, 2]
+    base = np.zeros(3) if base is None else np.asarray(base, dtype=np.float64)
+    phi = base[..., 2, None] + np.cumsum(x_loc[..., 2], -1)  # (..., N) headings of nodes 1..N
+    phi_prev = np.concatenate([np.broadcast_to(base[..., 2, None], phi[..., :1].shape), phi[..., :-1]], -1)
+    c, s = np.cos(phi_prev), np.sin(phi_prev)
+    lx, ly = x_loc[..., 0], x_loc[..., 1]
+    disp = np.stack([c * lx + s * ly, -s * lx + c * ly], -1)  # R(φ_{j−1}) p_loc_j
+    pos = base[..., None, :2] + np.cumsum(disp, -2)
+    out = np.empty((*x_loc.shape[:-2], x_loc.shape[-2] + 1, 3))
+    out[..., 0, :] = base
+    out[..., 1:, :2] = pos
+    out[..., 1:, 2] = phi
     return out
 
 
@@ -112,10 +145,9 @@ def pcc_forward(q: np.ndarray, geom: Geometry) -> np.ndarray:
     return compose_local_poses(local_poses(q, geom))
 
 
-_G = np.array([[0.0, 1.0], [-1.0, 0.0]])  # dR(φ)/dφ = G R(φ) in this convention
-
-
-def global_jacobian(q: np.ndarray, geom: Geometry, poses: np.ndarray | None = None) -> np.ndarray:
+def global_jacobian(
+    q: np.ndarray, geom: Geometry, poses: np.ndarray | None = None, local_jac: np.ndarray | None = None
+) -> np.ndarray:
     """Global J_phy = ∂(x_k, y_k, θ_k)_{k=1..N}/∂q: (2N,) → (3N, 2N), block lower-triangular.
 
     ∂p_k/∂q_j = R(φ_{j−1}) ∂p_loc_j/∂q_j + G (p_k − p_j) ∂θ_j/∂q_j for j ≤ k, ∂φ_k/∂q_j = ∂θ_j/∂q_j.
@@ -123,20 +155,20 @@ def global_jacobian(q: np.ndarray, geom: Geometry, poses: np.ndarray | None = No
     q = np.asarray(q, dtype=np.float64)
     n = geom.n_segments
     poses = pcc_forward(q, geom) if poses is None else poses
-    jl = local_jacobians(q, geom)  # (N, 3, 2)
-    r_prev = rotation(poses[:-1, 2])  # (N, 2, 2): R(φ_{j−1}) for j = 1..N
-    dp_own = np.einsum("jab,jbc->jac", r_prev, jl[:, :2, :])  # (N, 2, 2) world-frame ∂p_j/∂q_j
+    jl = local_jacobians(q, geom) if local_jac is None else local_jac  # (N, 3, 2)
+    c, s = np.cos(poses[:-1, 2]), np.sin(poses[:-1, 2])  # R(φ_{j−1}) for j = 1..N
+    # world-frame ∂p_j/∂q_j: R = [[c, s], [−s, c]] applied to the local (x, y) rows
+    own_x = c[:, None] * jl[:, 0, :] + s[:, None] * jl[:, 1, :]  # (N, 2)
+    own_y = -s[:, None] * jl[:, 0, :] + c[:, None] * jl[:, 1, :]
     dth = jl[:, 2, :]  # (N, 2)
-    J = np.zeros((3 * n, 2 * n))
-    p = poses[1:, :2]  # (N, 2) nodes 1..N
-    for j in range(n):
-        rel = p[j:] - p[j]  # (N−j, 2): p_k − p_j for k ≥ j
-        swing = rel @ _G.T  # G (p_k − p_j)
-        blk = dp_own[j][None] + swing[:, :, None] * dth[j][None, None, :]  # (N−j, 2, 2)
-        rows = np.arange(j, n)
-        J[3 * rows[:, None] + np.arange(2)[None], 2 * j : 2 * j + 2] = blk
-        J[3 * rows + 2, 2 * j : 2 * j + 2] = dth[j]
-    return J
+    p = poses[1:, :2]
+    rel = p[:, None, :] - p[None, :, :]  # (k, j, 2): p_k − p_j
+    lower = np.tril(np.ones((n, n)))[:, :, None]  # k ≥ j
+    # G (p_k − p_j) = (rel_y, −rel_x)
+    jx = (own_x[None] + rel[..., 1, None] * dth[None]) * lower  # (k, j, 2)
+    jy = (own_y[None] - rel[..., 0, None] * dth[None]) * lower
+    jt = np.broadcast_to(dth[None], (n, n, 2)) * lower
+    return np.stack([jx, jy, jt], 1).reshape(3 * n, 2 * n)
 
 
 def position_rows(n_segments: int) -> np.ndarray:
