@@ -1,0 +1,94 @@
+"""Typed params of the controller (``control:``), SPEC §7 / paper §III-C.
+
+Every knob of the one controller lives here with its unit; :func:`control_config` reads it
+from params.yaml through :mod:`robot.config`. See docs/control.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Literal
+
+from robot.config import ParamsError, load_section
+
+
+@dataclasses.dataclass(frozen=True)
+class JnetConfig:
+    """How J_net = ∂P(ΔX_net)/∂Δq_cmd is extracted from the network (through the FK layer)."""
+
+    method: Literal["fd", "autodiff"] = "fd"  # forward perturbation (paper) | torch.func.jacfwd
+    eps_mm: float = 0.5  # perturbation of one Δq_cmd entry (mm)
+    scheme: Literal["forward", "central"] = "forward"  # 1 + 2N or 4N network rows
+    base: Literal["zero", "last"] = "zero"  # Δq_cmd the linearisation is taken at: 0 or Δq_hist
+
+    def validate(self, name: str = "control.jnet") -> None:
+        if not self.eps_mm > 0:
+            raise ParamsError(f"{name}.eps_mm: must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class DlsConfig:
+    """Adaptive damped least squares with the Gaussian node weight (paper eq. 12)."""
+
+    lambda_min: float = 0.01  # damping when J is well conditioned (mm²-scaled)
+    lambda_max: float = 0.5  # extra damping added as σ_min(W½J) → 0
+    sigma0: float = 0.1  # σ_min below which damping ramps up (Nakamura-style)
+    gauss_sigma_nodes: float = 1.0  # width of the Gaussian weight over node index
+    weight_floor: float = 0.25  # W_k = floor + (1 − floor)·exp(−(k − k*)²/2σ²)
+    gain: float = 1.0  # Δq = gain · DLS(e_step)
+    e_clip_mm: float = 15.0  # per-node error fed to DLS is clipped to this norm (step target)
+
+    def validate(self, name: str = "control.dls") -> None:
+        if self.lambda_min < 0 or self.lambda_max < 0 or self.sigma0 <= 0:
+            raise ParamsError(f"{name}: lambda_min, lambda_max >= 0 and sigma0 > 0")
+        if self.gauss_sigma_nodes <= 0 or not 0 <= self.weight_floor <= 1:
+            raise ParamsError(f"{name}: gauss_sigma_nodes > 0 and weight_floor in [0, 1]")
+        if self.gain <= 0 or self.e_clip_mm <= 0:
+            raise ParamsError(f"{name}: gain and e_clip_mm must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class LatencyConfig:
+    """P_current = P_vision + J_fused q̇ Δt_delay (paper eq. 11)."""
+
+    enabled: bool = True
+    extra_ms: float = 0.0  # added to the measured frame age (e.g. servo lag)
+    max_ms: float = 250.0  # Δt_delay is capped here (a stale frame is a safety matter)
+
+    def validate(self, name: str = "control.latency") -> None:
+        if self.max_ms < 0:
+            raise ParamsError(f"{name}.max_ms: must be >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyConfig:
+    """What the controller treats as a fault, and how it reacts (hold / fall back to J_phy)."""
+
+    max_net_dx_mm: float = 50.0  # |ΔX_net| (mm or rad·100) above this is "huge": fall back to J_phy
+    max_jnet_abs: float = 100.0  # |J_net| entries above this (mm/mm): fall back to J_phy
+    cond_max: float = 1e6  # cond(J_fused) above this: fall back to J_phy (then hold)
+    stale_ms: float = 300.0  # newest frame older than this: hold (camera stream stopped)
+    max_missing_nodes: int = 1  # nodes the vision may miss (filled from PCC); more: hold
+    max_pose_jump_mm: float = 120.0  # a node moving more than this between frames: reject frame
+
+    def validate(self, name: str = "control.safety") -> None:
+        if self.stale_ms <= 0 or self.cond_max <= 1 or self.max_missing_nodes < 0:
+            raise ParamsError(f"{name}: stale_ms > 0, cond_max > 1, max_missing_nodes >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlConfig:
+    """``control:`` — the one controller (PHY, PURE_NN, HYBRID and ablations)."""
+
+    jnet: JnetConfig = dataclasses.field(default_factory=JnetConfig)
+    dls: DlsConfig = dataclasses.field(default_factory=DlsConfig)
+    latency: LatencyConfig = dataclasses.field(default_factory=LatencyConfig)
+    safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
+    fusion: Literal["auto", "paper", "output"] = "auto"  # B_β J_phy + (I−B_β) J_net | ∂FK(ΔX_hybrid)
+    jphy_at: Literal["command", "vision"] = "command"  # J_phy,P at PCC(q_t) or chained on vision poses
+    threads: int = 1  # torch threads in the loop
+
+
+def control_config(params: dict[str, Any] | None = None) -> ControlConfig:
+    """The ``control:`` section of params.yaml."""
+    return load_section(ControlConfig, "control", params)

@@ -1,0 +1,272 @@
+"""The one shape controller (paper §III-C, SPEC §7) for PHY, PURE_NN, HYBRID and any ablation.
+
+One step, given the newest vision node poses (with their capture time), the controller's
+own current and previous commands, and the target node positions P* (N, 2):
+
+1. vision: reject jumps, fill at most ``max_missing_nodes`` unseen nodes from PCC, hold when
+   the stream is stale (:mod:`robot.control.safety`);
+2. J_phy,P: the position rows of the PCC global Jacobian at q_t (or chained on the vision
+   poses, ``control.jphy_at``);
+3. with a model: J_net,P through the network + FK layer (:mod:`robot.control.jnet`) and the
+   gate β; fusion "paper": J_fused = B_β J_phy,P + (I − B_β) J_net,P with B_β = diag of the
+   translational β's; fusion "output": J_fused = ∂P(ΔX_hybrid)/∂Δq (residual ablation);
+   "auto" picks "output" only for additive (residual) models. Without a model (PHY):
+   J_fused = J_phy,P (β ≡ 1);
+4. latency compensation P = P_vision + J_fused q̇ Δt_delay with Δt_delay = frame age + extra;
+5. adaptive DLS Δq = (JᵀWJ + λI)⁻¹ JᵀW e with the Gaussian node weight W peaked at the
+   worst node and λ growing as σ_min(W½J) falls below σ0;
+6. q_cmd = project_command(q_t + gain·Δq, q_t): rate limit and rack bounds, always.
+
+Faults never produce an unclamped command: the fallback is J_phy, then hold (q_cmd = q_t).
+Shapes: q (2N,), poses (N+1, 3) node 0 = base, target (N, 2) nodes 1..N; mm, rad.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot.bench.base import Event
+from robot.config import RobotConfig
+from robot.control.config import ControlConfig
+from robot.control.jnet import NetJacobian
+from robot.control.safety import fill_poses, jacobian_ok, net_output_ok
+from robot.kinematics import (
+    Geometry,
+    InfeasibleCommandError,
+    RackBounds,
+    global_jacobian,
+    local_jacobians,
+    local_poses,
+    pcc_forward,
+    position_rows,
+    project_command,
+    relative_local_poses,
+)
+
+
+@dataclass
+class StepDiagnostics:
+    """What one control step reports besides the command."""
+
+    mode: str = "normal"  # normal | fallback_phy | hold
+    beta: np.ndarray | None = None  # (N, 3) gate (None for PHY: β ≡ 1)
+    cond: float = float("nan")  # cond(J_fused) actually used
+    lam: float = float("nan")  # DLS damping used
+    worst_node: int = -1  # 1..N, the Gaussian weight's peak
+    e_vision_mm: float = float("nan")  # mean node error of the latency-compensated estimate
+    frame_age_ms: float = float("nan")
+    compute_ms: float = 0.0
+    events: list[Event] = field(default_factory=list)
+
+
+@dataclass
+class ControlOutput:
+    q_cmd: np.ndarray  # (2N,) the command to send (already projected)
+    diag: StepDiagnostics
+
+
+class ShapeController:
+    """Vision-feedback shape controller; ``model`` None means PHY (β ≡ 1, J_phy only).
+
+    ``model`` is anything with ``forward(s: (B, N, 15)) -> ModelOutput`` (a
+    :class:`robot.model.spatiocoupled.SpatioCoupledNet`); ``name`` labels the results.
+    """
+
+    def __init__(
+        self, robot_cfg: RobotConfig, cfg: ControlConfig, model: Any | None = None, name: str = "PHY",
+        control_hz: float = 50.0,
+    ) -> None:
+        self.robot_cfg, self.cfg, self.name = robot_cfg, cfg, name
+        self.geom = Geometry.from_config(robot_cfg)
+        self.bounds = RackBounds.from_config(robot_cfg)
+        self.n = self.geom.n_segments
+        self.rate = float(robot_cfg.rate_limit_mm)
+        self.control_hz = float(control_hz)
+        self.rows = position_rows(self.n)
+        self.model = model
+        self.jnet = NetJacobian(model, cfg.jnet) if model is not None else None
+        fusion = cfg.fusion
+        if fusion == "auto":
+            gate = getattr(getattr(model, "spec", None), "gate", None)
+            fusion = "output" if gate == "additive" else "paper"
+        self.fusion = fusion
+        if model is not None and getattr(getattr(model, "spec", None), "gate", None) == "one":
+            self.jnet = None  # a phy-mode model is PCC exactly: skip the network
+        self.q = np.zeros(2 * self.n)
+        self.q_prev = np.zeros(2 * self.n)
+        self._last_poses: np.ndarray | None = None
+        self._last_t_ns: int | None = None
+        self._stale = False
+
+    # ------------------------------------------------------------------ state
+
+    def reset(self, q0: np.ndarray, q_prev: np.ndarray | None = None) -> None:
+        """Start from command q0 (what the robot holds now); Δq_hist = q0 − q_prev (default 0)."""
+        q0 = np.asarray(q0, dtype=np.float64).reshape(-1)
+        if q0.shape[0] != 2 * self.n or not np.all(np.isfinite(q0)):
+            raise ValueError(f"q0 must be {2 * self.n} finite values")
+        self.q = q0.copy()
+        self.q_prev = q0.copy() if q_prev is None else np.asarray(q_prev, dtype=np.float64).reshape(-1).copy()
+        self._last_poses, self._last_t_ns, self._stale = None, None, False
+
+    # ------------------------------------------------------------------ step
+
+    def step(
+        self, poses: np.ndarray | None, t_capture_ns: int | None, t_now_ns: int, target: np.ndarray,
+    ) -> ControlOutput:
+        """One control step. ``poses`` None (no new frame) reuses the last accepted frame."""
+        t0 = time.perf_counter()
+        d = StepDiagnostics()
+        try:
+            q_cmd = self._step(poses, t_capture_ns, t_now_ns, np.asarray(target, dtype=np.float64), d)
+        except InfeasibleCommandError as e:
+            q_cmd = self._hold(d, t_now_ns, "infeasible", str(e))
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
+            q_cmd = self._hold(d, t_now_ns, "error", f"{type(e).__name__}: {e}")
+        self.q_prev, self.q = self.q, q_cmd
+        d.compute_ms = (time.perf_counter() - t0) * 1e3
+        return ControlOutput(q_cmd.copy(), d)
+
+    def _hold(self, d: StepDiagnostics, t_ns: int, reason: str, detail: str = "") -> np.ndarray:
+        d.mode = "hold"
+        d.events.append(Event(int(t_ns), "hold", {"reason": reason, "detail": detail, "controller": self.name}))
+        return self.q.copy()
+
+    def _accept_frame(self, poses: np.ndarray | None, t_capture_ns: int | None, t_ns: int, d: StepDiagnostics) -> bool:
+        s = self.cfg.safety
+        if poses is not None and t_capture_ns is not None:
+            poses = np.asarray(poses, dtype=np.float64).reshape(self.n + 1, 3)
+            jump = False
+            if self._last_poses is not None:
+                both = np.isfinite(poses[:, :2]).all(1) & np.isfinite(self._last_poses[:, :2]).all(1)
+                if both.any():
+                    dist = np.linalg.norm(poses[both, :2] - self._last_poses[both, :2], axis=1)
+                    jump = bool(dist.max() > s.max_pose_jump_mm)
+            if jump:
+                d.events.append(Event(int(t_ns), "vision_jump", {"controller": self.name}))
+            elif self._last_t_ns is None or t_capture_ns >= self._last_t_ns:
+                self._last_poses, self._last_t_ns = poses, int(t_capture_ns)
+        if self._last_poses is None or self._last_t_ns is None:
+            return False
+        age_ms = (t_ns - self._last_t_ns) / 1e6
+        d.frame_age_ms = age_ms
+        if age_ms > s.stale_ms:
+            if not self._stale:
+                d.events.append(Event(int(t_ns), "camera_stale", {"age_ms": age_ms, "controller": self.name}))
+            self._stale = True
+            return False
+        if self._stale:
+            d.events.append(Event(int(t_ns), "camera_resumed", {"age_ms": age_ms, "controller": self.name}))
+            self._stale = False
+        return True
+
+    def jacobians(self, filled: np.ndarray, d: StepDiagnostics) -> np.ndarray:
+        """J_fused (2N, 2N) at the current command and filled vision poses (sets d.beta, d.mode)."""
+        q = self.q
+        lin_poses = pcc_forward(q, self.geom) if self.cfg.jphy_at == "command" else filled
+        j_phy = global_jacobian(q, self.geom, lin_poses)[self.rows]
+        if self.jnet is None:
+            return j_phy
+        x_loc = relative_local_poses(filled)
+        jloc = local_jacobians(q, self.geom)
+        dq_hist = q - self.q_prev
+        base = dq_hist if self.cfg.jnet.base == "last" else None
+        ev = self.jnet.evaluate(q, dq_hist, x_loc, jloc, filled[0], base)
+        d.beta = ev.beta
+        j_use = ev.j_out if self.fusion == "output" else ev.j_net
+        beta_ok = bool(np.all(np.isfinite(ev.beta)) and np.all((ev.beta >= 0) & (ev.beta <= 1)))
+        if not (beta_ok and net_output_ok(ev.dx_net, j_use, self.cfg.safety)):
+            d.mode = "fallback_phy"
+            d.events.append(Event(0, "net_invalid", {"controller": self.name}))
+            return j_phy
+        if self.fusion == "output":
+            return j_use
+        b = ev.beta[:, :2].reshape(-1, 1)  # diag(B_β) as a column: rows x_1, y_1, ..., x_N, y_N
+        return b * j_phy + (1.0 - b) * j_use
+
+    def _step(
+        self, poses: np.ndarray | None, t_capture_ns: int | None, t_ns: int, target: np.ndarray, d: StepDiagnostics
+    ) -> np.ndarray:
+        cfg, s = self.cfg, self.cfg.safety
+        if not self._accept_frame(poses, t_capture_ns, t_ns, d):
+            return self._hold(d, t_ns, "no_fresh_frame")
+        filled, missing = fill_poses(self._last_poses, local_poses(self.q, self.geom))
+        if missing > s.max_missing_nodes:
+            d.events.append(Event(int(t_ns), "vision_missing", {"missing": missing, "controller": self.name}))
+            return self._hold(d, t_ns, "vision_missing")
+        target = target.reshape(self.n, 2)
+        if not np.all(np.isfinite(target)):
+            return self._hold(d, t_ns, "bad_target")
+
+        j = self.jacobians(filled, d)
+        ok, cond = jacobian_ok(j, s)
+        if not ok:
+            d.events.append(Event(int(t_ns), "jacobian_singular", {"cond": cond, "controller": self.name}))
+            if self.jnet is not None and d.mode != "fallback_phy":
+                d.mode = "fallback_phy"
+                lin = pcc_forward(self.q, self.geom) if cfg.jphy_at == "command" else filled
+                j = global_jacobian(self.q, self.geom, lin)[self.rows]
+                ok, cond = jacobian_ok(j, s)
+            if not np.all(np.isfinite(j)):
+                return self._hold(d, t_ns, "jacobian_nonfinite")
+        d.cond = cond
+        for ev in d.events:
+            if ev.t_ns == 0:
+                ev.t_ns = int(t_ns)
+
+        # latency compensation: P = P_vision + J q̇ Δt
+        p = filled[1:, :2].reshape(-1)
+        if cfg.latency.enabled:
+            dt = min(max(d.frame_age_ms, 0.0) + cfg.latency.extra_ms, cfg.latency.max_ms) / 1e3
+            qdot = (self.q - self.q_prev) * self.control_hz
+            p = p + j @ (qdot * dt)
+        e = (target.reshape(-1) - p).reshape(self.n, 2)
+        en = np.linalg.norm(e, axis=1)
+        d.e_vision_mm = float(en.mean())
+        k = int(np.argmax(en))
+        d.worst_node = k + 1
+        scale = np.minimum(1.0, cfg.dls.e_clip_mm / np.maximum(en, 1e-12))
+        e_step = (e * scale[:, None]).reshape(-1)
+
+        dq = self.dls(j, e_step, k, d)
+        if not np.all(np.isfinite(dq)):
+            return self._hold(d, t_ns, "dq_nonfinite")
+        return project_command(self.q + cfg.dls.gain * dq, self.q, self.bounds, self.rate)
+
+    def node_weights(self, worst: int) -> np.ndarray:
+        """Gaussian weight over nodes 1..N peaked at ``worst`` (0-based), with a floor: (N,)."""
+        c = self.cfg.dls
+        k = np.arange(self.n)
+        g = np.exp(-0.5 * ((k - worst) / c.gauss_sigma_nodes) ** 2)
+        return c.weight_floor + (1.0 - c.weight_floor) * g
+
+    def dls(self, j: np.ndarray, e: np.ndarray, worst: int, d: StepDiagnostics | None = None) -> np.ndarray:
+        """Adaptive weighted DLS: Δq = (JᵀWJ + λI)⁻¹ JᵀW e."""
+        c = self.cfg.dls
+        w = np.repeat(self.node_weights(worst), 2)
+        sw = np.sqrt(w)[:, None] * j
+        smin = float(np.linalg.svd(sw, compute_uv=False)[-1])
+        lam = c.lambda_min
+        if smin < c.sigma0:
+            lam += c.lambda_max * (1.0 - smin / c.sigma0) ** 2
+        if d is not None:
+            d.lam = lam
+        jtw = j.T * w
+        return np.linalg.solve(jtw @ j + lam * np.eye(j.shape[1]), jtw @ e)
+
+
+def make_controller(
+    name: str, robot_cfg: RobotConfig, cfg: ControlConfig, model_path: str | Path | None = None,
+    model: Any | None = None, control_hz: float = 50.0,
+) -> ShapeController:
+    """A controller by name: ``model_path``/``model`` None → PHY; else the loaded model."""
+    if model is None and model_path is not None:
+        from robot.model.io import load_model
+
+        model = load_model(model_path)
+    return ShapeController(robot_cfg, cfg, model=model, name=name, control_hz=control_hz)

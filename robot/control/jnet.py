@@ -1,0 +1,184 @@
+"""J_net: the network's Jacobian ∂P(ΔX)/∂Δq_cmd through the FK layer (paper §III-C).
+
+The network predicts local pose increments ΔX^(i) (segment i's node in node i−1's frame)
+for a proposed step Δq_cmd. Chaining X_loc + ΔX through SE(2) (the FK layer) gives the
+predicted global node positions P(Δq_cmd) ∈ R^{2N}; J_net,P = ∂P/∂Δq_cmd ∈ R^{2N×2N}.
+
+Two extraction methods, chosen by ``control.jnet.method``:
+
+* ``fd`` (the paper's): one batched forward pass of 1 + 2N rows (forward scheme: the base
+  row plus one row per rack with Δq_cmd_j += ε) or 4N rows (central scheme); the FK layer
+  runs in numpy on the batch.
+* ``autodiff``: exact forward-mode derivatives with ``torch.func.jacfwd`` through the
+  network and the torch FK layer (:mod:`robot.kinematics.torch_pcc`).
+
+Both return the Jacobian of the prediction head alone (ΔX_net, used by the paper's fusion
+J_fused = B_β J_phy,P + (I − B_β) J_net,P) and of the model's fused output ΔX_hybrid (used
+by fusion "output", e.g. the residual ablation), plus β, ΔX_net and ΔX_hybrid at the base.
+:func:`compare_methods` measures their agreement and cost (benchmarks/control_step.py).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from robot.control.config import JnetConfig
+from robot.data.schema import build_segment_inputs
+from robot.kinematics import torch_pcc
+
+_DQ_CMD = slice(7, 9)  # Δq_cmd columns of the 15 per-segment inputs (SPEC §2 order)
+
+
+@dataclass
+class NetEval:
+    """What one evaluation of the network at the current state gives the controller."""
+
+    j_net: np.ndarray  # (2N, 2N) ∂P(X_loc + ΔX_net)/∂Δq_cmd
+    j_out: np.ndarray  # (2N, 2N) ∂P(X_loc + ΔX_hybrid)/∂Δq_cmd
+    beta: np.ndarray  # (N, 3) gate at the base row
+    dx_net: np.ndarray  # (N, 3) ΔX_net at the base row
+    dx_hybrid: np.ndarray  # (N, 3) ΔX_hybrid at the base row
+
+
+def chain_positions(x_loc: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """FK layer in numpy: local poses (B, N, 3), base pose (3,) → node 1..N positions (B, 2N)."""
+    b, n = x_loc.shape[0], x_loc.shape[1]
+    out = np.empty((b, n, 2))
+    px = np.full(b, base[0])
+    py = np.full(b, base[1])
+    ph = np.full(b, base[2])
+    for i in range(n):
+        c, s = np.cos(ph), np.sin(ph)
+        lx, ly = x_loc[:, i, 0], x_loc[:, i, 1]
+        px = px + c * lx + s * ly
+        py = py - s * lx + c * ly
+        ph = ph + x_loc[:, i, 2]
+        out[:, i, 0] = px
+        out[:, i, 1] = py
+    return out.reshape(b, 2 * n)
+
+
+def segment_features(
+    q_t: np.ndarray, dq_hist: np.ndarray, x_loc: np.ndarray, dq_cmd: np.ndarray, jloc: np.ndarray
+) -> np.ndarray:
+    """The (N, 15) network input of one state through the shared builder (robot.data.schema)."""
+    n = x_loc.shape[0]
+    return build_segment_inputs(
+        q_t.reshape(1, 2 * n), dq_hist.reshape(1, 2 * n), x_loc.reshape(1, n, 3),
+        dq_cmd.reshape(1, 2 * n), jloc.reshape(1, n, 3, 2),
+    )[0]
+
+
+class NetJacobian:
+    """Evaluate a model (``forward(s: (B, N, 15)) -> ModelOutput``) and its position Jacobian."""
+
+    def __init__(self, model: Any, cfg: JnetConfig) -> None:
+        self.model = model
+        self.cfg = cfg
+        try:
+            p = next(iter(model.parameters()))
+            self.dtype = p.dtype
+        except (StopIteration, AttributeError):
+            self.dtype = torch.float32
+        if hasattr(model, "eval"):
+            model.eval()
+
+    # ------------------------------------------------------------------ public
+
+    def evaluate(
+        self, q_t: np.ndarray, dq_hist: np.ndarray, x_loc: np.ndarray, jloc: np.ndarray,
+        base_pose: np.ndarray, dq_base: np.ndarray | None = None, method: str | None = None,
+    ) -> NetEval:
+        """Network outputs and Jacobians at the state; Δq_cmd linearised at ``dq_base`` (default 0)."""
+        n = x_loc.shape[0]
+        dq0 = np.zeros(2 * n) if dq_base is None else np.asarray(dq_base, dtype=np.float64)
+        s0 = segment_features(q_t, dq_hist, x_loc, dq0, jloc)
+        if (method or self.cfg.method) == "autodiff":
+            return self._autodiff(s0, x_loc, base_pose)
+        return self._fd(s0, x_loc, base_pose)
+
+    # ------------------------------------------------------------------ methods
+
+    def _fd(self, s0: np.ndarray, x_loc: np.ndarray, base: np.ndarray) -> NetEval:
+        n = s0.shape[0]
+        m = 2 * n
+        eps = self.cfg.eps_mm
+        central = self.cfg.scheme == "central"
+        rows = 1 + (2 * m if central else m)
+        s = np.repeat(s0[None], rows, 0)
+        dq = s[:, :, _DQ_CMD].reshape(rows, m)  # a copy
+        idx = np.arange(m)
+        dq[1 + idx, idx] += eps
+        if central:
+            dq[1 + m + idx, idx] -= eps
+        s[:, :, _DQ_CMD] = dq.reshape(rows, n, 2)
+        with torch.inference_mode():
+            out = self.model(torch.from_numpy(s).to(self.dtype))
+        dx_net = out.dx_net.detach().to(torch.float64).numpy()
+        dx_hyb = out.dx_hybrid.detach().to(torch.float64).numpy()
+        beta = out.beta.detach().to(torch.float64).numpy()[0]
+        both = np.concatenate([dx_net, dx_hyb], 0) + x_loc[None]
+        p = chain_positions(both, base)
+        p_net, p_hyb = p[:rows], p[rows:]
+        if central:
+            j_net = (p_net[1 : 1 + m] - p_net[1 + m :]).T / (2 * eps)
+            j_out = (p_hyb[1 : 1 + m] - p_hyb[1 + m :]).T / (2 * eps)
+        else:
+            j_net = (p_net[1:] - p_net[0]).T / eps
+            j_out = (p_hyb[1:] - p_hyb[0]).T / eps
+        return NetEval(j_net, j_out, beta, dx_net[0], dx_hyb[0])
+
+    def _autodiff(self, s0: np.ndarray, x_loc: np.ndarray, base: np.ndarray) -> NetEval:
+        from torch.func import jacfwd
+
+        n = s0.shape[0]
+        st = torch.from_numpy(s0).to(self.dtype)
+        xl = torch.from_numpy(x_loc).to(self.dtype)
+        bt = torch.from_numpy(np.asarray(base, dtype=np.float64)).to(self.dtype)
+        dq0 = st[:, _DQ_CMD].reshape(-1).clone()
+
+        def f(dq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            s = torch.cat([st[:, :7], dq.reshape(n, 2), st[:, 9:]], -1)[None]
+            out = self.model(s)
+            x = torch.cat([xl[None] + out.dx_net, xl[None] + out.dx_hybrid], 0)
+            p = torch_pcc.compose_local_poses(x, bt)[:, 1:, :2].reshape(2, 2 * n)
+            return p, (out.dx_net[0], out.dx_hybrid[0], out.beta[0])
+
+        jac, (dxn, dxh, beta) = jacfwd(f, has_aux=True)(dq0)
+        j = jac.detach().to(torch.float64).numpy()  # (2, 2N, 2N)
+        as_np = [t.detach().to(torch.float64).numpy() for t in (dxn, dxh, beta)]
+        return NetEval(j[0], j[1], as_np[2], as_np[0], as_np[1])
+
+
+def compare_methods(
+    model: Any, cfg: JnetConfig, states: list[tuple[np.ndarray, ...]], repeat: int = 1
+) -> dict[str, float]:
+    """Max |J_fd − J_autodiff| and median time of each method over ``states``.
+
+    Each state is (q_t, dq_hist, x_loc, jloc, base_pose). Returns max_abs_dev, rel_dev
+    (max deviation over max |J|), fd_median_ms, autodiff_median_ms.
+    """
+    nj = NetJacobian(model, cfg)
+    dev, scale, t_fd, t_ad = 0.0, 0.0, [], []
+    for st in states:
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            a = nj.evaluate(*st, method="fd")
+            t1 = time.perf_counter()
+            b = nj.evaluate(*st, method="autodiff")
+            t2 = time.perf_counter()
+            t_fd.append(t1 - t0)
+            t_ad.append(t2 - t1)
+        dev = max(dev, float(np.max(np.abs(a.j_net - b.j_net))), float(np.max(np.abs(a.j_out - b.j_out))))
+        scale = max(scale, float(np.max(np.abs(b.j_out))))
+    return {
+        "max_abs_dev": dev,
+        "rel_dev": dev / max(scale, 1e-12),
+        "fd_median_ms": float(np.median(t_fd) * 1e3),
+        "autodiff_median_ms": float(np.median(t_ad) * 1e3),
+    }
