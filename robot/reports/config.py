@@ -1,0 +1,93 @@
+"""The ``report:`` section of params.yaml (figure sizes, inputs, claim thresholds, animation)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from robot.config import ParamsError, load_section
+
+DEFAULT_INPUTS: dict[str, str] = {
+    "tracking": "reports/metrics/tracking.json",
+    "obstacle": "reports/metrics/obstacle.json",
+    "gating": "reports/metrics/gating.json",
+    "twin_fidelity": "reports/metrics/twin_fidelity.json",
+    "curation": "reports/metrics/curation.json",
+    "funnel": "reports/metrics/curation_funnel.json",
+    "one_step": "reports/metrics/one_step.json",
+    "train_metrics": "reports/metrics/train",
+    "train_curves": "reports/plots/train",
+    "eval_dir": "data/eval",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class AnimationConfig:
+    """Which tracking run is animated from the twin's camera, and how."""
+
+    experiment: str = "tracking"
+    controller: str = "HYBRID"
+    level: str = "extreme"
+    target: int = 0  # index among that level's targets (sorted ids)
+    seed: int | None = None  # None: the first seed found
+    stride: int = 4  # every k-th control step becomes a frame
+    max_frames: int = 120
+    fps: float = 12.0
+    scale: float = 0.5  # camera image resize factor for the GIF
+    format: str = "gif"  # "gif" (PIL) or "mp4" (OpenCV)
+
+
+@dataclasses.dataclass(frozen=True)
+class ClaimsConfig:
+    """Thresholds that turn the twin's numbers into a verdict on each claim of the paper."""
+
+    alpha: float = 0.05  # paired-test significance
+    magnitude_fraction: float = 0.5  # "up to X %" claims: reproduced at >= this fraction of X
+    gate_high: float = 0.8  # "β near 1"
+    gate_low: float = 0.5  # "β < 0.5"
+    predominant_fraction: float = 0.5  # "for the majority of the task"
+    neutral_window: list[int] = dataclasses.field(default_factory=lambda: [90, 150])  # steps near T=120
+    smooth_window: list[int] = dataclasses.field(default_factory=lambda: [240, 400])
+    obstacle_tolerance: float = 0.25  # twin may exceed the paper's tip errors by this fraction
+    final_tip_error_mm: float = 5.0  # "converges to an exceptionally low value"
+    headroom_margin_mm: float = 1.0  # oracle must beat PHY on Extreme by this much (SPEC §4)
+
+
+@dataclasses.dataclass(frozen=True)
+class ReportConfig:
+    """Everything the report stage reads from params.yaml (section ``report``)."""
+
+    dpi: int = 300
+    column_width_in: float = 3.5  # one IEEE column
+    text_width_in: float = 7.16  # a figure* spanning both columns (the paper's Fig. 4)
+    font_size_pt: float = 7.0
+    controllers: list[str] = dataclasses.field(default_factory=lambda: ["PHY", "PURE_NN", "HYBRID"])
+    levels: list[str] = dataclasses.field(default_factory=lambda: ["easy", "medium", "extreme"])
+    gating_snapshots: list[int] = dataclasses.field(default_factory=lambda: [0, 120, 240, 310, 400])
+    obstacle_snapshots: int = 5  # evenly spaced snapshots in Fig. 7(a)
+    tracking_example_target: int = 0  # which target per level Fig. 4 draws in its left column
+    required: list[str] = dataclasses.field(default_factory=lambda: ["tracking"])
+    inputs: dict[str, str] = dataclasses.field(default_factory=lambda: dict(DEFAULT_INPUTS))
+    animation: AnimationConfig = dataclasses.field(default_factory=AnimationConfig)
+    claims: ClaimsConfig = dataclasses.field(default_factory=ClaimsConfig)
+    log_mlflow: bool = True
+
+    def validate(self, name: str = "report") -> None:
+        if self.dpi < 200:
+            raise ParamsError(f"{name}.dpi: at least 200 for print, got {self.dpi}")
+        unknown = sorted(set(self.required) - set(self.input_paths()))
+        if unknown:
+            raise ParamsError(f"{name}.required: {unknown[0]!r} is not a key of {name}.inputs")
+        if self.animation.format not in ("gif", "mp4"):
+            raise ParamsError(f"{name}.animation.format: 'gif' or 'mp4', got {self.animation.format!r}")
+
+    def input_paths(self) -> dict[str, str]:
+        """Default input paths overridden by ``report.inputs``."""
+        return {**DEFAULT_INPUTS, **self.inputs}
+
+
+def report_config(params: dict[str, Any] | None = None) -> ReportConfig:
+    """Load ``report:``; an absent section gives the defaults."""
+    if params is not None and "report" not in params:
+        return ReportConfig()
+    return load_section(ReportConfig, "report", params)

@@ -1,0 +1,352 @@
+"""Claims of the paper checked against the twin: each verdict is computed from the metrics.
+
+Every claim names its place in the paper, the paper's numbers (real robot), the twin's
+numbers and a verdict: ``reproduced``, ``partly`` (direction holds but not significant or
+not by the claimed margin), ``not reproduced``, or ``not evaluated`` (an input is missing;
+the reason names it). Thresholds live in ``report.claims`` in params.yaml.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from robot.reports.config import ClaimsConfig, ReportConfig
+from robot.reports.inputs import ReportInputs, gating_betas
+from robot.reports.tables import (
+    PAPER_OBSTACLE_REAL_ROBOT,
+    PAPER_TABLE_I_REAL_ROBOT,
+    paired_lookup,
+    paired_table,
+    stat,
+)
+
+REPRODUCED, PARTLY, NOT_REPRODUCED, NOT_EVALUATED = "reproduced", "partly", "not reproduced", "not evaluated"
+BADGE = {REPRODUCED: "✅ reproduced", PARTLY: "🟡 partly", NOT_REPRODUCED: "❌ not reproduced",
+         NOT_EVALUATED: "⚪ not evaluated"}
+
+
+@dataclasses.dataclass
+class Claim:
+    """One claim of the paper and the twin's verdict on it."""
+
+    id: str
+    source: str  # where in the paper
+    statement: str
+    paper: str  # the paper's numbers (real robot)
+    twin: str = ""  # the twin's numbers
+    verdict: str = NOT_EVALUATED
+    detail: str = ""
+
+    def as_row(self) -> dict[str, str]:
+        return dataclasses.asdict(self)
+
+
+class _Missing(Exception):
+    """An input a claim needs is absent (message: what)."""
+
+
+def _mean(tr: dict[str, Any], level: str, ctrl: str, metric: str) -> float:
+    try:
+        cell = tr[level][ctrl][metric]
+    except (KeyError, TypeError) as e:
+        raise _Missing(f"`tracking.json` has no {level}/{ctrl}/{metric}") from e
+    return stat(cell)[0]
+
+
+def _combine(verdicts: list[str]) -> str:
+    if not verdicts:
+        return NOT_EVALUATED
+    if all(v == REPRODUCED for v in verdicts):
+        return REPRODUCED
+    if all(v == NOT_REPRODUCED for v in verdicts):
+        return NOT_REPRODUCED
+    return PARTLY
+
+
+def _lower(h: float, b: float, p: float, alpha: float) -> str:
+    """HYBRID value h vs baseline b (lower is better), with the paired p-value when known."""
+    if not (np.isfinite(h) and np.isfinite(b)) or h >= b:
+        return NOT_REPRODUCED
+    if np.isfinite(p) and p >= alpha:
+        return PARTLY
+    return REPRODUCED
+
+
+def _p(p: float) -> str:
+    return f"p={p:.3g}" if np.isfinite(p) else "p n/a"
+
+
+class ClaimChecker:
+    """Evaluates every claim on one set of report inputs."""
+
+    def __init__(self, inp: ReportInputs, cfg: ReportConfig) -> None:
+        self.inp = inp
+        self.cfg = cfg
+        self.c: ClaimsConfig = cfg.claims
+        tr = inp.get("tracking") or {}
+        self.tr = tr
+        self.pt = paired_table(tr.get("paired"), [lv.lower() for lv in cfg.levels], cfg.controllers)
+
+    # ---------------------------------------------------------------- helpers
+    def _need_tracking(self) -> dict[str, Any]:
+        if not self.tr:
+            raise _Missing(self.inp.missing_note("tracking"))
+        return self.tr
+
+    def _levels(self, wanted: list[str]) -> list[str]:
+        tr = self._need_tracking()
+        have = [lv for lv in wanted if lv in tr]
+        if not have:
+            raise _Missing(f"`tracking.json` has none of the levels {wanted}")
+        return have
+
+    def _hybrid_beats(self, metric: str, baseline: str, levels: list[str]) -> tuple[list[str], list[str]]:
+        verdicts, parts = [], []
+        for lv in self._levels(levels):
+            h, b = _mean(self.tr, lv, "HYBRID", metric), _mean(self.tr, lv, baseline, metric)
+            p = paired_lookup(self.pt, lv, baseline, metric)
+            verdicts.append(_lower(h, b, p, self.c.alpha))
+            parts.append(f"{lv}: HYBRID {h:.3g} vs {baseline} {b:.3g} ({_p(p)})")
+        return verdicts, parts
+
+    # ---------------------------------------------------------------- claims
+    def lowest_error(self) -> tuple[str, str, str]:
+        v1, p1 = self._hybrid_beats("e_mean_mm", "PHY", self.cfg.levels)
+        v2, p2 = self._hybrid_beats("e_mean_mm", "PURE_NN", self.cfg.levels)
+        return _combine(v1 + v2), "; ".join(p1 + p2), "HYBRID lower than each baseline at each level, paired p < α"
+
+    def _up_to(self, metric: str, baseline: str, paper_pct: float) -> tuple[str, str, str]:
+        best_lv, best, verdicts = "", -math.inf, []
+        parts = []
+        for lv in self._levels(self.cfg.levels):
+            h, b = _mean(self.tr, lv, "HYBRID", metric), _mean(self.tr, lv, baseline, metric)
+            red = 100.0 * (1 - h / b) if b > 0 else math.nan
+            p = paired_lookup(self.pt, lv, baseline, metric)
+            parts.append(f"{lv}: {red:.1f} % ({_p(p)})")
+            if np.isfinite(red) and red > best:
+                best, best_lv = red, lv
+                verdicts = [_lower(h, b, p, self.c.alpha)]
+        need = self.c.magnitude_fraction * paper_pct
+        if not verdicts or best <= 0:
+            v = NOT_REPRODUCED
+        elif verdicts[0] == REPRODUCED and best >= need:
+            v = REPRODUCED
+        else:
+            v = PARTLY
+        twin = f"up to {best:.1f} % ({best_lv}); " + "; ".join(parts)
+        return v, twin, f"reproduced when the best reduction ≥ {need:.1f} % (= {self.c.magnitude_fraction:g} × paper) and significant"
+
+    def error_reduction_vs_phy(self) -> tuple[str, str, str]:
+        return self._up_to("e_mean_mm", "PHY", 75.5)
+
+    def convergence_vs_pure_nn(self) -> tuple[str, str, str]:
+        return self._up_to("t95_steps", "PURE_NN", 20.5)
+
+    def faster_than_pure_nn(self) -> tuple[str, str, str]:
+        v, parts = self._hybrid_beats("t95_steps", "PURE_NN", ["medium", "extreme"])
+        return _combine(v), "; ".join(parts), "T95 HYBRID < PURE_NN in Medium and Extreme"
+
+    def cheaper_than_pure_nn(self) -> tuple[str, str, str]:
+        v, parts = self._hybrid_beats("cost_mm", "PURE_NN", ["medium", "extreme"])
+        return _combine(v), "; ".join(parts), "Cost HYBRID < PURE_NN in Medium and Extreme"
+
+    def phy_degrades(self) -> tuple[str, str, str]:
+        lv = self._levels(["easy", "medium", "extreme"])
+        if len(lv) < 2:
+            raise _Missing("needs at least two tracking levels")
+        e = [_mean(self.tr, x, "PHY", "e_mean_mm") for x in lv]
+        t = [_mean(self.tr, x, "PHY", "t95_steps") for x in lv]
+        ok_e = all(a < b for a, b in zip(e, e[1:]))
+        ok_t = all(a < b for a, b in zip(t, t[1:]))
+        v = REPRODUCED if ok_e and ok_t else (PARTLY if ok_e or ok_t else NOT_REPRODUCED)
+        twin = "PHY e_mean " + " → ".join(f"{x:.2f}" for x in e) + " mm; T95 " + " → ".join(f"{x:.0f}" for x in t)
+        return v, twin, "strictly increasing over " + ", ".join(lv)
+
+    def phy_smoothest(self) -> tuple[str, str, str]:
+        verdicts, parts = [], []
+        for lv in self._levels(self.cfg.levels):
+            ch = {c: _mean(self.tr, lv, c, "chatter_mm") for c in self.cfg.controllers if c in self.tr[lv]}
+            ok = all(ch["PHY"] < v for c, v in ch.items() if c != "PHY")
+            verdicts.append(REPRODUCED if ok else NOT_REPRODUCED)
+            parts.append(f"{lv}: " + ", ".join(f"{c} {v:.3f}" for c, v in ch.items()))
+        return _combine(verdicts), "; ".join(parts), "PHY chattering lowest at every level (mm)"
+
+    def phy_fastest_easy(self) -> tuple[str, str, str]:
+        self._levels(["easy"])
+        t = {c: _mean(self.tr, "easy", c, "t95_steps") for c in self.cfg.controllers if c in self.tr["easy"]}
+        ok = all(t["PHY"] <= v for c, v in t.items() if c != "PHY")
+        return (REPRODUCED if ok else NOT_REPRODUCED), "easy T95: " + ", ".join(f"{c} {v:.0f}" for c, v in t.items()), \
+            "PHY T95 lowest (or tied) in Easy"
+
+    def _betas(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        b = gating_betas(self.inp)
+        if b is None:
+            raise _Missing("no β per segment per step (gating trajectory under "
+                           f"`{self.inp.paths['eval_dir'].relative_to(self.inp.root)}` or β arrays in gating.json)")
+        return b
+
+    def base_trusts_physics(self) -> tuple[str, str, str]:
+        bx, by, _ = self._betas()
+        m = float(np.nanmean(by[0]))
+        v = REPRODUCED if m >= self.c.gate_high else (PARTLY if m >= 0.5 else NOT_REPRODUCED)
+        return v, f"segment 1 mean β_y = {m:.2f} (β_x {np.nanmean(bx[0]):.2f})", f"mean β_y of segment 1 ≥ {self.c.gate_high}"
+
+    def distal_trusts_network(self) -> tuple[str, str, str]:
+        bx, by, _ = self._betas()
+        if bx.shape[0] < 2:
+            raise _Missing("gating run has a single segment")
+        both = np.concatenate([bx[1:], by[1:]], axis=1)
+        fr = [float(np.nanmean(row < self.c.gate_low)) for row in both]
+        n_ok = sum(f > self.c.predominant_fraction for f in fr)
+        v = REPRODUCED if n_ok == len(fr) else (NOT_REPRODUCED if n_ok == 0 else PARTLY)
+        twin = f"fraction of steps with β < {self.c.gate_low:.2g}: " + ", ".join(
+            f"seg {i + 2} {f:.2f}" for i, f in enumerate(fr))
+        return v, twin, f"each distal segment has β < {self.c.gate_low} on > {self.c.predominant_fraction:.0%} of steps"
+
+    def smooth_raises_beta(self) -> tuple[str, str, str]:
+        bx, by, steps = self._betas()
+        b = np.concatenate([bx, by], axis=0)
+        nw, sw = self.c.neutral_window, self.c.smooth_window
+        neutral = (steps >= nw[0]) & (steps <= nw[1])
+        smooth = (steps >= sw[0]) & (steps <= sw[1])
+        if not neutral.any() or not smooth.any():
+            raise _Missing(f"gating run too short for windows {nw} and {sw}")
+        a, s = float(np.nanmean(b[:, neutral])), float(np.nanmean(b[:, smooth]))
+        v = REPRODUCED if s > a else NOT_REPRODUCED
+        return v, f"mean β steps {nw[0]}–{nw[1]}: {a:.2f}; steps {sw[0]}–{sw[1]}: {s:.2f}", \
+            "mean β in the smooth window above the near-neutral window"
+
+    def _obstacle(self) -> dict[str, Any]:
+        ob = self.inp.get("obstacle")
+        if not ob:
+            raise _Missing(self.inp.missing_note("obstacle"))
+        return ob.get("HYBRID", ob) if isinstance(ob.get("HYBRID"), dict) else ob
+
+    def obstacle_tip(self) -> tuple[str, str, str]:
+        ob = self._obstacle()
+        mean, peak = stat(ob.get("tip_error_mean_mm"))[0], stat(ob.get("tip_error_peak_mm"))[0]
+        if not np.isfinite(mean):
+            raise _Missing("`obstacle.json` has no tip_error_mean_mm")
+        tol = 1 + self.c.obstacle_tolerance
+        pm, pp = PAPER_OBSTACLE_REAL_ROBOT["tip_error_mean_mm"], PAPER_OBSTACLE_REAL_ROBOT["tip_error_peak_mm"]
+        ok_m = mean <= pm * tol
+        ok_p = (not np.isfinite(peak)) or peak <= pp * tol
+        v = REPRODUCED if ok_m and ok_p else (PARTLY if ok_m or ok_p else NOT_REPRODUCED)
+        return v, f"mean {mean:.2f} mm, peak {peak:.2f} mm", \
+            f"mean ≤ {pm * tol:.2f} mm and peak ≤ {pp * tol:.2f} mm (paper × {tol:g})"
+
+    def obstacle_final(self) -> tuple[str, str, str]:
+        ob = self._obstacle()
+        final, mean = stat(ob.get("tip_error_final_mm"))[0], stat(ob.get("tip_error_mean_mm"))[0]
+        if not np.isfinite(final):
+            raise _Missing("`obstacle.json` has no tip_error_final_mm")
+        ok = final <= self.c.final_tip_error_mm and (not np.isfinite(mean) or final < mean)
+        return (REPRODUCED if ok else NOT_REPRODUCED), f"final {final:.2f} mm (mean {mean:.2f} mm)", \
+            f"final ≤ {self.c.final_tip_error_mm} mm and below the mean"
+
+    def obstacle_no_collision(self) -> tuple[str, str, str]:
+        ob = self._obstacle()
+        col, clr = stat(ob.get("collisions"))[0], stat(ob.get("min_clearance_mm"))[0]
+        if not np.isfinite(col) and not np.isfinite(clr):
+            raise _Missing("`obstacle.json` has neither collisions nor min_clearance_mm")
+        ok = (not np.isfinite(col) or col == 0) and (not np.isfinite(clr) or clr > 0)
+        return (REPRODUCED if ok else NOT_REPRODUCED), f"collisions {col:.0f}, min clearance {clr:.1f} mm", \
+            "no collision and positive clearance"
+
+    def twin_headroom(self) -> tuple[str, str, str]:
+        fid = self.inp.get("twin_fidelity")
+        if not fid:
+            raise _Missing(self.inp.missing_note("twin_fidelity"))
+        h = fid.get("headroom", {})
+        parts, ok_x, ok_e = [], False, True
+        for lv in self.cfg.levels:
+            if lv not in h:
+                continue
+            ph, orc = stat(h[lv]["phy"].get("e_mean_mm"))[0], stat(h[lv]["oracle"].get("e_mean_mm"))[0]
+            parts.append(f"{lv}: PHY {ph:.2f} vs oracle {orc:.2f} mm")
+            if lv == "extreme":
+                ok_x = ph - orc >= self.c.headroom_margin_mm
+            if lv == "easy":
+                ok_e = abs(ph - orc) < self.c.headroom_margin_mm
+        if not parts:
+            raise _Missing("`twin_fidelity.json` has no headroom")
+        v = REPRODUCED if ok_x and ok_e else (PARTLY if ok_x else NOT_REPRODUCED)
+        return v, "; ".join(parts), f"oracle beats PHY by ≥ {self.c.headroom_margin_mm} mm on Extreme, matches on Easy"
+
+
+def _paper(level_ctrl_metric: list[tuple[str, str, str]]) -> str:
+    return "; ".join(f"{lv} {c} {PAPER_TABLE_I_REAL_ROBOT[lv][c][m]:g}" for lv, c, m in level_ctrl_metric)
+
+
+CLAIMS: list[tuple[str, str, str, str, str]] = [
+    # (id, paper source, statement, paper numbers, checker method)
+    ("C1", "Abstract; Table I", "HYBRID has the lowest steady-state error e_mean in every configuration, "
+     "beating both PHY and PURE_NN.", "e_mean HYBRID 0.74 / 5.84 / 6.55 mm vs PHY 2.13 / 7.53 / 26.76, "
+     "PURE_NN 1.18 / 6.32 / 7.12 (Easy/Medium/Extreme)", "lowest_error"),
+    ("C2", "Abstract", "HYBRID reduces steady-state error by up to 75.5 % against the analytical model.",
+     "75.5 % (Extreme: 26.76 → 6.55 mm)", "error_reduction_vs_phy"),
+    ("C3", "Abstract", "HYBRID accelerates convergence by up to 20.5 % compared to the data-driven baseline.",
+     "20.5 % (Medium T95 127 → 101)", "convergence_vs_pure_nn"),
+    ("C4", "Sec. IV-A; Conclusion", "HYBRID converges faster than PURE_NN in Medium and Extreme.",
+     _paper([("medium", "HYBRID", "t95_steps"), ("medium", "PURE_NN", "t95_steps"),
+             ("extreme", "HYBRID", "t95_steps"), ("extreme", "PURE_NN", "t95_steps")]), "faster_than_pure_nn"),
+    ("C5", "Sec. IV-A", "HYBRID needs less actuation than PURE_NN in Medium and Extreme.",
+     _paper([("medium", "HYBRID", "cost_mm"), ("medium", "PURE_NN", "cost_mm"),
+             ("extreme", "HYBRID", "cost_mm"), ("extreme", "PURE_NN", "cost_mm")]), "cheaper_than_pure_nn"),
+    ("C6", "Sec. IV-A", "PHY's error and convergence time grow with difficulty (model-plant mismatch).",
+     "e_mean 2.13 → 7.53 → 26.76 mm; T95 23 → 106 → 311", "phy_degrades"),
+    ("C7", "Sec. IV-A; Table I", "PHY is the smoothest controller (lowest chattering) in every configuration; "
+     "the learned controllers chatter more.", "chatter PHY 0.095 / 0.062 / 0.017 mm vs ≥ 0.154 for the others",
+     "phy_smoothest"),
+    ("C8", "Sec. IV-A", "In Easy configurations PHY converges fastest.", "T95 PHY 23 vs 47, 47", "phy_fastest_easy"),
+    ("C9", "Sec. IV-B; Fig. 6", "The base segment's β_y stays near 1 (trusts the PCC prior) throughout.",
+     "β_y ≈ 1.0 for Node 1; β_x ≈ 0.5", "base_trusts_physics"),
+    ("C10", "Sec. IV-B; Fig. 6", "Distal segments (2..N) have predominantly low confidence β < 0.5.",
+     "β < 0.5 for the majority of the task, Nodes 2–5", "distal_trusts_network"),
+    ("C11", "Sec. IV-B; Fig. 6", "β rises in smooth curved configurations (T≈240–400) compared with "
+     "near-neutral ones (T≈120).", "universally low β at T≈120, widespread increase from 240 to 400",
+     "smooth_raises_beta"),
+    ("C12", "Abstract; Sec. IV-C; Fig. 7", "Obstacle avoidance with the tip fixed: mean tip error 10.47 mm, "
+     "peak 40.02 mm.", "mean 10.47 mm, peak 40.02 mm", "obstacle_tip"),
+    ("C13", "Sec. IV-C", "The tip error converges to a low value at the end of the obstacle task.",
+     "\"exceptionally low\" (no number given)", "obstacle_final"),
+    ("C14", "Sec. IV-C", "The robot avoids the moving obstacle (no collision).", "collision-free (qualitative)",
+     "obstacle_no_collision"),
+]
+
+PREMISE = ("P1", "SPEC §4 (not a paper claim)", "The twin has headroom: an oracle Jacobian ends clearly better "
+           "than J_phy on Extreme and matches it on Easy, so a learned Jacobian can help.", "—", "twin_headroom")
+
+
+def evaluate_claims(inp: ReportInputs, cfg: ReportConfig) -> list[Claim]:
+    """All claims (and the twin premise) with their verdicts; missing inputs give ``not evaluated``."""
+    checker = ClaimChecker(inp, cfg)
+    out = []
+    for cid, source, statement, paper, method in [*CLAIMS, PREMISE]:
+        claim = Claim(cid, source, statement, paper)
+        fn: Callable[[], tuple[str, str, str]] = getattr(checker, method)
+        try:
+            claim.verdict, claim.twin, claim.detail = fn()
+        except _Missing as e:
+            claim.verdict, claim.detail = NOT_EVALUATED, f"missing input: {e}"
+        out.append(claim)
+    return out
+
+
+def claims_frame(claims: list[Claim]) -> pd.DataFrame:
+    return pd.DataFrame([c.as_row() for c in claims])
+
+
+def summary(claims: list[Claim]) -> dict[str, int]:
+    """Counts per verdict over the paper's claims (the premise excluded)."""
+    out = {v: 0 for v in (REPRODUCED, PARTLY, NOT_REPRODUCED, NOT_EVALUATED)}
+    for c in claims:
+        if not c.id.startswith("P"):
+            out[c.verdict] += 1
+    return out

@@ -1,0 +1,411 @@
+"""Tables: Table I (tracking) beside the paper's, paired tests, ablation, twin fidelity, curation.
+
+Every table is a pandas DataFrame with numeric columns (what goes to CSV and to
+``mlflow.log_table``) plus Markdown and LaTeX renderings with ``mean ± std``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from robot.io import atomic_path
+
+# The paper's own Table I: results on the authors' REAL 5-segment robot, not on our twin.
+# Source: Song et al., "Shape Control of a Planar Hyper-Redundant Robot via Hybrid
+# Kinematics-Informed and Learning-based Approach", Table I (label tab:tracking_metrics),
+# /work/shared/paper/spatiocoupled-shape-control.tex, Section IV-A. Single values (no spread given).
+PAPER_TABLE_I_SOURCE = "Song et al., Table I (tab:tracking_metrics), Sec. IV-A — real robot, single values"
+PAPER_TABLE_I_REAL_ROBOT: dict[str, dict[str, dict[str, float]]] = {
+    "easy": {
+        "PHY": {"e_mean_mm": 2.13, "t95_steps": 23, "chatter_mm": 0.095, "cost_mm": 408.9},
+        "PURE_NN": {"e_mean_mm": 1.18, "t95_steps": 47, "chatter_mm": 0.179, "cost_mm": 378.5},
+        "HYBRID": {"e_mean_mm": 0.74, "t95_steps": 47, "chatter_mm": 0.154, "cost_mm": 371.6},
+    },
+    "medium": {
+        "PHY": {"e_mean_mm": 7.53, "t95_steps": 106, "chatter_mm": 0.062, "cost_mm": 2078.0},
+        "PURE_NN": {"e_mean_mm": 6.32, "t95_steps": 127, "chatter_mm": 0.646, "cost_mm": 1749.0},
+        "HYBRID": {"e_mean_mm": 5.84, "t95_steps": 101, "chatter_mm": 0.622, "cost_mm": 1558.6},
+    },
+    "extreme": {
+        "PHY": {"e_mean_mm": 26.76, "t95_steps": 311, "chatter_mm": 0.017, "cost_mm": 3285.1},
+        "PURE_NN": {"e_mean_mm": 7.12, "t95_steps": 230, "chatter_mm": 0.564, "cost_mm": 3831.1},
+        "HYBRID": {"e_mean_mm": 6.55, "t95_steps": 222, "chatter_mm": 0.557, "cost_mm": 3603.8},
+    },
+}
+# Section IV-C, obstacle demonstration on the real robot (same source).
+PAPER_OBSTACLE_REAL_ROBOT = {"tip_error_peak_mm": 40.02, "tip_error_mean_mm": 10.47}
+
+TABLE_I_METRICS: dict[str, tuple[str, str]] = {
+    # key -> (column header, unit)
+    "e_mean_mm": ("e_mean", "mm"),
+    "t95_steps": ("T95", "steps"),
+    "chatter_mm": ("Chatter.", "mm"),
+    "cost_mm": ("Cost", "mm"),
+}
+
+
+def _num(x: Any) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return math.nan
+    return v
+
+
+def stat(cell: Any) -> tuple[float, float, float]:
+    """(mean, std, n) of a metrics cell: {"mean","std","n"} or a bare number."""
+    if isinstance(cell, dict):
+        return _num(cell.get("mean")), _num(cell.get("std")), _num(cell.get("n"))
+    return _num(cell), math.nan, math.nan
+
+
+def fmt(mean: float, std: float = math.nan, digits: int = 2) -> str:
+    """'m ± s' (or 'm'), '—' for NaN."""
+    if not np.isfinite(mean):
+        return "—"
+    d = 0 if abs(mean) >= 100 and digits <= 2 else digits
+    s = f"{mean:.{d}f}"
+    if np.isfinite(std):
+        s += f" ± {std:.{d}f}"
+    return s
+
+
+def _digits(metric: str) -> int:
+    return 3 if metric.startswith("chatter") else (0 if metric.endswith("_steps") else 2)
+
+
+def tracking_levels(tracking: dict[str, Any], order: list[str]) -> list[str]:
+    return [lv for lv in order if lv in tracking] + sorted(
+        k for k in tracking if k not in order and k != "paired" and isinstance(tracking[k], dict)
+    )
+
+
+# --------------------------------------------------------------------------- Table I
+
+
+def table1(tracking: dict[str, Any], controllers: list[str], levels: list[str]) -> pd.DataFrame:
+    """Long numeric Table I: one row per (level, controller) with twin mean/std/n and the paper's value."""
+    rows = []
+    for lv in tracking_levels(tracking, levels):
+        ctrls = [c for c in controllers if c in tracking[lv]]
+        for c in ctrls:
+            row: dict[str, Any] = {"level": lv, "controller": c}
+            for m in TABLE_I_METRICS:
+                mean, std, n = stat(tracking[lv][c].get(m))
+                row[f"{m}_mean"], row[f"{m}_std"], row[f"{m}_n"] = mean, std, n
+                row[f"paper_{m}"] = PAPER_TABLE_I_REAL_ROBOT.get(lv, {}).get(c, {}).get(m, math.nan)
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def extra_tracking_metrics(tracking: dict[str, Any], controllers: list[str], levels: list[str]) -> pd.DataFrame:
+    """Metrics beyond the paper's four (median e_mean, time to 1 mm, failures, ...)."""
+    rows = []
+    for lv in tracking_levels(tracking, levels):
+        for c in [c for c in controllers if c in tracking[lv]] + sorted(
+            k for k in tracking[lv] if k not in controllers
+        ):
+            cell = tracking[lv][c]
+            if not isinstance(cell, dict):
+                continue
+            for m, v in cell.items():
+                if m in TABLE_I_METRICS:
+                    continue
+                mean, std, n = stat(v)
+                rows.append({"level": lv, "controller": c, "metric": m, "mean": mean, "std": std, "n": n})
+    return pd.DataFrame(rows, columns=["level", "controller", "metric", "mean", "std", "n"])
+
+
+def _best(values: dict[str, float]) -> set[str]:
+    finite = {k: v for k, v in values.items() if np.isfinite(v)}
+    if not finite:
+        return set()
+    lo = min(finite.values())
+    return {k for k, v in finite.items() if v == lo}
+
+
+def table1_markdown(df: pd.DataFrame) -> str:
+    """Twin (mean ± std over targets × seeds) beside the paper's real-robot values; best in bold."""
+    head = ["Config.", "Controller"]
+    for _m, (h, u) in TABLE_I_METRICS.items():
+        head += [f"{h} ({u}) twin", f"{h} paper"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for lv, g in df.groupby("level", sort=False):
+        best = {m: _best(dict(zip(g.controller, g[f"{m}_mean"]))) for m in TABLE_I_METRICS}
+        pbest = {m: _best(dict(zip(g.controller, g[f"paper_{m}"]))) for m in TABLE_I_METRICS}
+        for _, r in g.iterrows():
+            cells = [str(lv).capitalize(), str(r.controller)]
+            for m in TABLE_I_METRICS:
+                d = _digits(m)
+                t = fmt(r[f"{m}_mean"], r[f"{m}_std"], d)
+                p = fmt(r[f"paper_{m}"], math.nan, 1 if m == "cost_mm" else d)
+                cells += [f"**{t}**" if r.controller in best[m] else t, f"**{p}**" if r.controller in pbest[m] else p]
+            lines.append("| " + " | ".join(cells) + " |")
+    n = df[[f"{m}_n" for m in TABLE_I_METRICS]].max(axis=1)
+    ns = sorted({int(v) for v in n if np.isfinite(v)})
+    lines.append("")
+    lines.append(
+        f"Twin: mean ± std over targets × seeds (n = {', '.join(map(str, ns)) or '?'} runs per cell). "
+        f"Paper: {PAPER_TABLE_I_SOURCE}. Bold: lowest in its configuration, within each source."
+    )
+    return "\n".join(lines) + "\n"
+
+
+def _tex_escape(s: str) -> str:
+    return s.replace("_", r"\_").replace("%", r"\%")
+
+
+def table1_latex(df: pd.DataFrame) -> str:
+    """IEEE-style booktabs table, twin value with the paper's in brackets below the same layout."""
+    cols = "@{}ll" + "cc" * len(TABLE_I_METRICS) + "@{}"
+    out = [
+        r"\begin{table*}[htbp]",
+        r"\centering",
+        r"\caption{Tracking performance on the digital twin (mean $\pm$ std over targets and seeds) beside "
+        r"the paper's Table~I (real robot). Bold: lowest per configuration within each source.}",
+        r"\label{tab:twin_tracking}",
+        r"\setlength{\tabcolsep}{4pt}",
+        rf"\begin{{tabular}}{{{cols}}}",
+        r"\toprule",
+        r"\textbf{Config.} & \textbf{Controller} & "
+        + " & ".join(rf"\multicolumn{{2}}{{c}}{{\textbf{{{_tex_escape(h)}}} ({u}) $\downarrow$}}"
+                     for h, u in TABLE_I_METRICS.values())
+        + r" \\",
+        r" & & " + " & ".join(["twin & paper"] * len(TABLE_I_METRICS)) + r" \\ \midrule",
+    ]
+    groups = list(df.groupby("level", sort=False))
+    for gi, (lv, g) in enumerate(groups):
+        best = {m: _best(dict(zip(g.controller, g[f"{m}_mean"]))) for m in TABLE_I_METRICS}
+        pbest = {m: _best(dict(zip(g.controller, g[f"paper_{m}"]))) for m in TABLE_I_METRICS}
+        for j, (_, r) in enumerate(g.iterrows()):
+            first = rf"\multirow{{{len(g)}}}{{*}}{{\textbf{{{str(lv).capitalize()}}}}}" if j == 0 else ""
+            cells = [first, _tex_escape(str(r.controller))]
+            for m in TABLE_I_METRICS:
+                d = _digits(m)
+                t = fmt(r[f"{m}_mean"], r[f"{m}_std"], d).replace("±", r"$\pm$")
+                p = fmt(r[f"paper_{m}"], math.nan, 1 if m == "cost_mm" else d)
+                cells.append(rf"\textbf{{{t}}}" if r.controller in best[m] else t)
+                cells.append(rf"\textbf{{{p}}}" if r.controller in pbest[m] else p)
+            out.append(" & ".join(cells) + r" \\")
+        out.append(r"\midrule" if gi < len(groups) - 1 else r"\bottomrule")
+    out += [r"\end{tabular}", r"\end{table*}"]
+    return "\n".join(out) + "\n"
+
+
+# --------------------------------------------------------------------------- paired tests
+
+_P_KEYS = ("p_value", "p", "pvalue", "p_val")
+
+
+def paired_table(paired: Any, levels: list[str], controllers: list[str]) -> pd.DataFrame:
+    """Flatten ``tracking["paired"]`` (any nesting) into rows: level, comparison, metric, stats, p.
+
+    A test record is any dict holding a p-value key; the path to it names the level (one of
+    ``levels``), the metric (a Table I / ``*_mm`` / ``*_steps`` key) and the comparison (the rest).
+    """
+    rows: list[dict[str, Any]] = []
+
+    def walk(node: Any, path: list[str]) -> None:
+        if not isinstance(node, dict):
+            return
+        pk = next((k for k in _P_KEYS if k in node and not isinstance(node[k], dict)), None)
+        if pk is not None:
+            row: dict[str, Any] = {"level": "", "comparison": "", "metric": ""}
+            rest = []
+            for part in path:
+                if part.lower() in levels:
+                    row["level"] = part.lower()
+                elif part in TABLE_I_METRICS or re.search(r"_(mm|steps|deg)$", part) or part in ("failed",):
+                    row["metric"] = part
+                else:
+                    rest.append(part)
+            for k in ("baseline", "against", "vs"):
+                if isinstance(node.get(k), str):
+                    rest.append(f"HYBRID_vs_{node[k]}")
+            row["comparison"] = "/".join(rest)
+            row["p_value"] = _num(node[pk])
+            for k, v in node.items():
+                if k != pk and isinstance(v, (int, float)) and not isinstance(v, bool):
+                    row[k] = float(v)
+                elif k in ("test", "method") and isinstance(v, str):
+                    row["test"] = v
+            rows.append(row)
+            return
+        for k, v in node.items():
+            walk(v, [*path, str(k)])
+
+    walk(paired if isinstance(paired, dict) else {}, [])
+    df = pd.DataFrame(rows)
+    if df.empty:
+        return pd.DataFrame(columns=["level", "comparison", "metric", "p_value"])
+    return df
+
+
+def paired_lookup(pt: pd.DataFrame, level: str, baseline: str, metric: str) -> float:
+    """p-value of HYBRID vs ``baseline`` on ``metric`` at ``level`` (NaN when not tested)."""
+    if pt.empty:
+        return math.nan
+    sel = pt[(pt.level == level) & (pt.metric == metric)]
+    def has(comp: str) -> bool:
+        tokens = re.split(r"/|\s+|_VS_|-VS-|\bVS\b|,", str(comp).upper())
+        return baseline.upper() in {t.strip("_-") for t in tokens}
+
+    sel = sel[sel.comparison.map(has)]
+    return float(sel.p_value.iloc[0]) if len(sel) else math.nan
+
+
+def paired_markdown(pt: pd.DataFrame) -> str:
+    if pt.empty:
+        return "No paired tests found in `tracking.json` (`paired`).\n"
+    show = [c for c in ("level", "comparison", "metric", "test", "n", "mean_diff", "statistic", "p_value") if c in pt]
+    lines = ["| " + " | ".join(show) + " |", "|" + "---|" * len(show)]
+    for _, r in pt.iterrows():
+        cells = []
+        for c in show:
+            v = r.get(c)
+            if isinstance(v, float):
+                cells.append("—" if not np.isfinite(v) else (f"{v:.3g}" if c == "p_value" else f"{v:.3f}"))
+            else:
+                cells.append(str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def paired_latex(pt: pd.DataFrame) -> str:
+    if pt.empty:
+        return "% no paired tests\n"
+    show = [c for c in ("level", "comparison", "metric", "n", "mean_diff", "p_value") if c in pt]
+    out = [r"\begin{table}[htbp]", r"\centering", r"\caption{Paired tests of HYBRID against each baseline (twin).}",
+           r"\label{tab:twin_paired}", rf"\begin{{tabular}}{{@{{}}{'l' * 3}{'r' * (len(show) - 3)}@{{}}}}", r"\toprule",
+           " & ".join(_tex_escape(c) for c in show) + r" \\ \midrule"]
+    for _, r in pt.iterrows():
+        cells = []
+        for c in show:
+            v = r.get(c)
+            if isinstance(v, float):
+                cells.append("--" if not np.isfinite(v) else (f"{v:.3g}" if c == "p_value" else f"{v:.3f}"))
+            else:
+                cells.append(_tex_escape(str(v)))
+        out.append(" & ".join(cells) + r" \\")
+    out += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(out) + "\n"
+
+
+# --------------------------------------------------------------------------- ablation & others
+
+
+def ablation_table(one_step: dict[str, Any] | None, tracking: dict[str, Any] | None, levels: list[str]) -> pd.DataFrame:
+    """One-step error (mm) per mode × level, and closed-loop e_mean where the mode was evaluated."""
+    rows = []
+    modes = list((one_step or {}).keys())
+    for lv_map in (tracking or {}).values():
+        if isinstance(lv_map, dict):
+            modes += [m for m in lv_map if m not in modes and isinstance(lv_map[m], dict)]
+    for mode in modes:
+        if mode == "paired":
+            continue
+        row: dict[str, Any] = {"mode": mode}
+        for lv in levels:
+            v = (one_step or {}).get(mode, {})
+            row[f"one_step_{lv}_mm"] = stat(v.get(lv))[0] if isinstance(v, dict) else math.nan
+            cell = ((tracking or {}).get(lv) or {}).get(mode)
+            mean, std, _ = stat(cell.get("e_mean_mm")) if isinstance(cell, dict) else (math.nan, math.nan, 0)
+            row[f"closed_loop_{lv}_e_mean_mm"], row[f"closed_loop_{lv}_e_mean_std"] = mean, std
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def ablation_markdown(df: pd.DataFrame, levels: list[str]) -> str:
+    if df.empty:
+        return "No ablation data.\n"
+    head = ["Mode"] + [f"one-step {lv} (mm)" for lv in levels] + [f"closed-loop e_mean {lv} (mm)" for lv in levels]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for _, r in df.iterrows():
+        cells = [str(r["mode"])]
+        cells += [fmt(r[f"one_step_{lv}_mm"], math.nan, 3) for lv in levels]
+        cells += [fmt(r[f"closed_loop_{lv}_e_mean_mm"], r[f"closed_loop_{lv}_e_mean_std"]) for lv in levels]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("\n— : not run (that mode was not trained or not evaluated closed-loop).")
+    return "\n".join(lines) + "\n"
+
+
+def generic_latex(df: pd.DataFrame, caption: str, label: str) -> str:
+    if df.empty:
+        return f"% {label}: no data\n"
+    out = [r"\begin{table}[htbp]", r"\centering", rf"\caption{{{caption}}}", rf"\label{{{label}}}",
+           rf"\begin{{tabular}}{{@{{}}l{'r' * (len(df.columns) - 1)}@{{}}}}", r"\toprule",
+           " & ".join(_tex_escape(str(c)) for c in df.columns) + r" \\ \midrule"]
+    for _, r in df.iterrows():
+        out.append(" & ".join(
+            ("--" if not np.isfinite(v) else f"{v:.3g}") if isinstance(v, float) else _tex_escape(str(v))
+            for v in r) + r" \\")
+    out += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(out) + "\n"
+
+
+def generic_markdown(df: pd.DataFrame) -> str:
+    if df.empty:
+        return "No data.\n"
+    lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
+    for _, r in df.iterrows():
+        lines.append("| " + " | ".join(
+            ("—" if not np.isfinite(v) else f"{v:.3g}") if isinstance(v, float) else str(v) for v in r) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def twin_fidelity_table(fid: dict[str, Any], levels: list[str]) -> pd.DataFrame:
+    """Static PCC-vs-plant error and the closed-loop headroom (PHY vs oracle) per level."""
+    rows = []
+    head = fid.get("headroom", {}) if isinstance(fid, dict) else {}
+    for lv in levels:
+        f = fid.get(lv, {}) if isinstance(fid, dict) else {}
+        h = head.get(lv, {})
+        rows.append({
+            "level": lv,
+            "node_error_mean_mm": _num(f.get("node_error_mean_mm")),
+            "node_error_p95_mm": _num(f.get("node_error_p95_mm")),
+            "jacobian_cosine_mean": _num(f.get("jacobian_cosine_mean")),
+            "phy_e_mean_mm": _num((h.get("phy") or {}).get("e_mean_mm")),
+            "oracle_e_mean_mm": _num((h.get("oracle") or {}).get("e_mean_mm")),
+            "phy_failed": _num((h.get("phy") or {}).get("failed")),
+            "oracle_failed": _num((h.get("oracle") or {}).get("failed")),
+            "negative_eig_fraction": _num(h.get("negative_eig_fraction")),
+        })
+    return pd.DataFrame(rows)
+
+
+def curation_table(cur: dict[str, Any]) -> pd.DataFrame:
+    """Scalar curation metrics as (metric, value) rows; the per-split transitions flattened."""
+    rows = []
+    for k, v in (cur or {}).items():
+        if isinstance(v, dict):
+            for kk, vv in v.items():
+                if isinstance(vv, (int, float)) and not isinstance(vv, bool):
+                    rows.append({"metric": f"{k}.{kk}", "value": float(vv)})
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            rows.append({"metric": k, "value": float(v)})
+    return pd.DataFrame(rows, columns=["metric", "value"])
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def write_table(df: pd.DataFrame, md: str, tex: str | None, stem: Path) -> list[Path]:
+    """``stem``.csv/.md/.tex, atomically; returns the paths written."""
+    written = []
+    with atomic_path(stem.with_suffix(".csv")) as tmp:
+        df.to_csv(tmp, index=False)
+    written.append(stem.with_suffix(".csv"))
+    for suffix, text in ((".md", md), (".tex", tex)):
+        if text is None:
+            continue
+        with atomic_path(stem.with_suffix(suffix)) as tmp:
+            tmp.write_text(text)
+        written.append(stem.with_suffix(suffix))
+    return written
