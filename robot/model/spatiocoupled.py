@@ -1,0 +1,274 @@
+"""SpatioCoupledNet (paper §III-A): local experts → Bi-GRU across segments → gated dual head.
+
+One file, nanoGPT style. Shapes: B batch, N segments (from the data, never fixed), F = 15
+per-segment inputs (SPEC §2 order, :mod:`robot.data.schema`), E = expert width (128),
+G = GRU width per direction (128), Z = E + 2G + 6 (390).
+
+    s (B, N, 15) raw ──normalise (buffers)──► s_n
+    s_n ─► experts: N independent MLPs, run as one batched matmul ─► h (B, N, E)
+    h   ─► Bi-GRU over the segment axis (base → tip and tip → base) ─► H (B, N, 2G)
+    z = [h, H, vec J_phy (normalised)] (B, N, Z)
+    z ─► prediction head ─► ΔX_net (B, N, 3)  (scaled back to mm, mm, rad)
+    z ─► gate head ─► β = sigmoid(·) (B, N, 3), bias initialised so β ≈ gate_prior
+    ΔX_nom = J_phy^(i) Δq_cmd^(i) from the raw inputs
+    ΔX_hybrid = β ⊙ ΔX_nom + (1 − β) ⊙ ΔX_net
+
+Every ΔX is the *local* pose increment of segment i (node i in node i−1's frame) from t to
+t+1. The model takes raw features: the normalisation statistics live in buffers (set from
+the features stage's stats.json by :func:`robot.model.data.normalisation_from_stats`), so the
+controller passes values as it measures them.
+
+Gate modes (:mod:`robot.model.config`): hybrid (learned β), pure_nn (β ≡ 0), phy (β ≡ 1,
+PCC exactly, the network is not run), residual (ΔX_nom + ΔX_net; ``beta`` reported as 1),
+scalar_gate (one β per segment), no_gru (z = [h, vec J]), uni_gru (base→tip GRU of width
+2G, so Z is unchanged), no_fk_loss (hybrid's network; the loss drops L_global).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from robot.data.schema import INPUT_WIDTH
+from robot.model.config import ModelConfig, mode_spec
+
+# Column slices of the 15 per-segment inputs (SPEC §2 order).
+Q_T = slice(0, 2)
+DQ_HIST = slice(2, 4)
+X_LOC = slice(4, 7)
+DQ_CMD = slice(7, 9)
+J_PHY = slice(9, 15)
+
+
+class ModelOutput(NamedTuple):
+    """Per-segment local pose increments t → t+1 and the gate, each (B, N, 3): mm, mm, rad."""
+
+    dx_hybrid: torch.Tensor  # the model's prediction (what the loss and the controller use)
+    dx_net: torch.Tensor  # the prediction head alone (zeros in phy mode)
+    dx_nom: torch.Tensor  # J_phy^(i) Δq_cmd^(i)
+    beta: torch.Tensor  # gate in [0, 1] (0 for pure_nn, 1 for phy and residual)
+
+
+def nominal_increment(s: torch.Tensor) -> torch.Tensor:
+    """ΔX_nom = J_phy^(i) Δq_cmd^(i) from raw features: s (..., N, 15) → (..., N, 3)."""
+    jac = s[..., J_PHY].unflatten(-1, (3, 2))  # (..., N, 3, 2), row-major vec
+    return (jac * s[..., None, DQ_CMD]).sum(-1)  # (..., N, 3)
+
+
+class SegmentLinear(nn.Module):
+    """N independent Linear(d_in, d_out) layers applied at once: (N, B, d_in) → (N, B, d_out)."""
+
+    def __init__(self, n: int, d_in: int, d_out: int) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(d_in)  # nn.Linear's default init, per segment
+        self.weight = nn.Parameter(torch.empty(n, d_in, d_out).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n, 1, d_out).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)  # (N, B, d_out)
+
+
+class SegmentLayerNorm(nn.Module):
+    """LayerNorm over features with a separate affine per segment: (N, B, D) → (N, B, D)."""
+
+    def __init__(self, n: int, d: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(n, 1, d))
+        self.bias = nn.Parameter(torch.zeros(n, 1, d))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.addcmul(self.bias, F.layer_norm(x, x.shape[-1:]), self.weight)
+
+
+class ExpertBlock(nn.Module):
+    """Residual block of every expert: h + W2 GELU(LN(W1 h)), (N, B, E) → (N, B, E)."""
+
+    def __init__(self, n: int, d: int) -> None:
+        super().__init__()
+        self.fc1 = SegmentLinear(n, d, d)
+        self.ln = SegmentLayerNorm(n, d)
+        self.fc2 = SegmentLinear(n, d, d)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return h + self.fc2(F.gelu(self.ln(self.fc1(h))))
+
+
+class Experts(nn.Module):
+    """The local expert stage: one MLP per segment, batched. (N, B, 15) → (N, B, E)."""
+
+    def __init__(self, n: int, cfg: ModelConfig) -> None:
+        super().__init__()
+        e = cfg.expert_hidden
+        self.fc_in = SegmentLinear(n, INPUT_WIDTH, e)
+        self.ln_in = SegmentLayerNorm(n, e)
+        self.blocks = nn.ModuleList(ExpertBlock(n, e) for _ in range(cfg.expert_blocks))
+        self.ln_out = SegmentLayerNorm(n, e)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = F.gelu(self.ln_in(self.fc_in(x)))  # (N, B, E)
+        for block in self.blocks:
+            h = block(h)
+        return self.ln_out(h)
+
+
+class SegmentGRU(nn.Module):
+    """GRU over the segment axis, both directions batched in one matmul per step.
+
+    Same equations and gate order (r, z, n) as ``nn.GRU`` (tested against it), but the two
+    directions share each step's batched matmul and the input projection of all steps is one
+    matmul: ≈ 2× faster than ``nn.GRU`` for the controller's small batches on CPU.
+    h (B, N, E) → H (B, N, D·G) with D = 2 directions (base→tip first) or 1 (base→tip).
+    """
+
+    def __init__(self, d_in: int, d_hidden: int, bidirectional: bool = True) -> None:
+        super().__init__()
+        d, g = (2 if bidirectional else 1), d_hidden
+        self.n_dir, self.hidden = d, g
+        bound = 1.0 / math.sqrt(g)  # nn.GRU's default init
+        self.w_ih = nn.Parameter(torch.empty(d_in, d * 3 * g).uniform_(-bound, bound))
+        self.b_ih = nn.Parameter(torch.empty(d * 3 * g).uniform_(-bound, bound))
+        self.w_hh = nn.Parameter(torch.empty(d, g, 3 * g).uniform_(-bound, bound))
+        self.b_hh = nn.Parameter(torch.empty(d, 1, 3 * g).uniform_(-bound, bound))
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        b, n, _ = h.shape
+        d, g = self.n_dir, self.hidden
+        gi = torch.addmm(self.b_ih, h.reshape(b * n, -1), self.w_ih).view(b, n, d, 3 * g)
+        gi = gi.permute(2, 0, 1, 3)  # (D, B, N, 3G)
+        if d == 2:  # the second direction runs tip → base
+            gi = torch.stack([gi[0], gi[1].flip(1)])
+        state = h.new_zeros(d, b, g)  # (D, B, G)
+        outs = []
+        for t in range(n):
+            gh = torch.baddbmm(self.b_hh, state, self.w_hh)  # (D, B, 3G)
+            x = gi[:, :, t]  # (D, B, 3G)
+            rz = torch.sigmoid(x[..., : 2 * g] + gh[..., : 2 * g])  # reset and update gates
+            cand = torch.tanh(torch.addcmul(x[..., 2 * g :], rz[..., :g], gh[..., 2 * g :]))
+            state = torch.lerp(cand, state, rz[..., g:])  # (1 − z) ⊙ n + z ⊙ h
+            outs.append(state)
+        out = torch.stack(outs, 2)  # (D, B, N, G)
+        if d == 2:
+            return torch.cat([out[0], out[1].flip(1)], -1)  # (B, N, 2G)
+        return out[0]
+
+    def load_from_nn_gru(self, gru: nn.GRU) -> None:
+        """Copy the weights of a one-layer ``nn.GRU`` (same direction count) into this module."""
+        sfx = ["", "_reverse"][: self.n_dir]
+        with torch.no_grad():
+            self.w_ih.copy_(torch.cat([getattr(gru, f"weight_ih_l0{x}") for x in sfx]).t())
+            self.b_ih.copy_(torch.cat([getattr(gru, f"bias_ih_l0{x}") for x in sfx]))
+            self.w_hh.copy_(torch.stack([getattr(gru, f"weight_hh_l0{x}").t() for x in sfx]))
+            self.b_hh.copy_(torch.stack([getattr(gru, f"bias_hh_l0{x}")[None] for x in sfx]))
+
+
+class DualHead(nn.Module):
+    """The prediction head and the gate head: two independent 2-layer MLPs shared by all
+    segments, evaluated together (one matmul for both first layers, one batched matmul for
+    both second layers). z (B, N, Z) → (ΔX_net raw head output (B, N, 3), gate logits (B, N, 3)).
+    """
+
+    def __init__(self, d_in: int, d_hidden: int) -> None:
+        super().__init__()
+        self.hidden = d_hidden
+        self.fc1 = nn.Linear(d_in, 2 * d_hidden)  # [pred | gate] first layers
+        self.ln_weight = nn.Parameter(torch.ones(2, d_hidden))
+        self.ln_bias = nn.Parameter(torch.zeros(2, d_hidden))
+        bound = 1.0 / math.sqrt(d_hidden)
+        self.fc2_weight = nn.Parameter(torch.empty(2, d_hidden, 3).uniform_(-bound, bound))
+        self.fc2_bias = nn.Parameter(torch.empty(2, 1, 3).uniform_(-bound, bound))
+
+    def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b, n, _ = z.shape
+        a = self.fc1(z).view(b * n, 2, self.hidden)  # (BN, 2, hh)
+        a = F.gelu(torch.addcmul(self.ln_bias, F.layer_norm(a, a.shape[-1:]), self.ln_weight))
+        out = torch.baddbmm(self.fc2_bias, a.transpose(0, 1), self.fc2_weight)  # (2, BN, 3)
+        return out[0].view(b, n, 3), out[1].view(b, n, 3)
+
+
+class SpatioCoupledNet(nn.Module):
+    """The paper's network for N segments in one gate mode; ``forward(s) -> ModelOutput``."""
+
+    def __init__(self, cfg: ModelConfig, n_segments: int, mode: str = "hybrid") -> None:
+        super().__init__()
+        if n_segments < 1:
+            raise ValueError(f"n_segments must be >= 1, got {n_segments}")
+        self.cfg, self.n_segments, self.mode = cfg, n_segments, mode
+        self.spec = mode_spec(mode)
+        n, e, g = n_segments, cfg.expert_hidden, cfg.gru_hidden
+
+        # Normalisation of raw inputs and scale of ΔX_net (set from stats.json; identity here).
+        self.register_buffer("in_mean", torch.zeros(n, INPUT_WIDTH))
+        self.register_buffer("in_std", torch.ones(n, INPUT_WIDTH))
+        self.register_buffer("out_scale", torch.ones(n, 3))
+
+        self.experts = Experts(n, cfg)
+        if self.spec.gru == "bi":
+            self.gru: SegmentGRU | None = SegmentGRU(e, g, bidirectional=True)
+        elif self.spec.gru == "uni":
+            self.gru = SegmentGRU(e, 2 * g, bidirectional=False)  # same width of H as the Bi-GRU
+        else:
+            self.gru = None
+        z = e + (2 * g if self.gru is not None else 0) + 6  # 390 for the defaults
+        self.z_dim = z
+        self.heads = DualHead(z, cfg.head_hidden)  # prediction head [0] and gate head [1]
+        with torch.no_grad():
+            # Start at the prior: the gate outputs sigmoid(bias) = gate_prior for any input,
+            # and the prediction head outputs ≈ 0 (hybrid ≈ PCC; pure_nn starts near "no motion").
+            self.heads.fc2_weight[1].zero_()
+            self.heads.fc2_bias[1].fill_(math.log(cfg.gate_prior / (1.0 - cfg.gate_prior)))
+            self.heads.fc2_weight[0].mul_(0.01)
+            self.heads.fc2_bias[0].zero_()
+
+    # ------------------------------------------------------------------ normalisation
+
+    def set_normalisation(self, in_mean: torch.Tensor, in_std: torch.Tensor, out_scale: torch.Tensor) -> None:
+        """Set the buffers: in_mean, in_std (N, 15) of the raw inputs, out_scale (N, 3) of ΔX.
+
+        Standard deviations below 1e-5 (constant columns, e.g. J_phy's θ row ±1/c_i) count as 1,
+        so a constant column stays ≈ 0 after normalisation instead of amplifying rounding.
+        """
+        n = self.n_segments
+        for name, val, shape in (("in_mean", in_mean, (n, INPUT_WIDTH)), ("in_std", in_std, (n, INPUT_WIDTH)),
+                                 ("out_scale", out_scale, (n, 3))):
+            val = torch.as_tensor(val, dtype=self.in_mean.dtype).reshape(shape)
+            if name != "in_mean":
+                val = torch.where(val.abs() < 1e-5, torch.ones_like(val), val.abs())
+            getattr(self, name).copy_(val)
+
+    # ------------------------------------------------------------------ forward
+
+    def forward(self, s: torch.Tensor) -> ModelOutput:
+        """s (B, N, 15) raw features → :class:`ModelOutput` of (B, N, 3) tensors."""
+        s = s.to(self.in_mean.dtype)
+        dx_nom = nominal_increment(s)  # (B, N, 3), raw units
+        if self.spec.gate == "one":  # phy: PCC exactly; the network is not run
+            zeros = torch.zeros_like(dx_nom)
+            return ModelOutput(dx_nom, zeros, dx_nom, torch.ones_like(dx_nom))
+
+        x = (s - self.in_mean) / self.in_std  # (B, N, 15)
+        h = self.experts(x.transpose(0, 1)).transpose(0, 1)  # (N, B, 15) → (N, B, E) → (B, N, E)
+        parts = [h]
+        if self.gru is not None:
+            parts.append(self.gru(h))  # (B, N, 2G): the segment axis is the sequence
+        parts.append(x[..., J_PHY])  # (B, N, 6)
+        z = torch.cat(parts, -1)  # (B, N, Z)
+
+        pred, gate_logit = self.heads(z)  # (B, N, 3) each
+        dx_net = pred * self.out_scale  # (B, N, 3), raw units
+        gate = self.spec.gate
+        if gate == "zero":  # pure_nn
+            return ModelOutput(dx_net, dx_net, dx_nom, torch.zeros_like(dx_net))
+        if gate == "additive":  # residual: the approach the paper argues against
+            return ModelOutput(dx_nom + dx_net, dx_net, dx_nom, torch.ones_like(dx_net))
+        if gate == "scalar":  # one β per segment: the first gate output, shared by x, y, θ
+            gate_logit = gate_logit[..., :1].expand_as(dx_net)
+        beta = torch.sigmoid(gate_logit)  # (B, N, 3)
+        dx_hybrid = dx_net + beta * (dx_nom - dx_net)  # = β ⊙ ΔX_nom + (1 − β) ⊙ ΔX_net
+        return ModelOutput(dx_hybrid, dx_net, dx_nom, beta)
+
+    def n_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
