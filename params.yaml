@@ -53,3 +53,74 @@ camera:
 # MLflow experiment that every stage logs to (URI: MLFLOW_TRACKING_URI, else <repo>/mlflow.db).
 tracking:
   experiment: spatiocoupled
+
+# Digital twin (SPEC §4; robot/sim, docs/twin.md). Each effect is its own block with a switch;
+# every switch off is E1, the ideal plant that equals PCC.
+sim:
+  plant:
+    stiffening:          # E2: stored distal rack stiffens proximal segments
+      enabled: true
+      gain: 0.04
+    forced_bending:      # E3: proximal bend beyond the channel clearance bends the distal rack
+      enabled: true
+      theta0_rad: 0.35
+      gain_pos: 1.0
+      gain_neg: 0.6
+      power: 2.0
+      rack_share: 0.5
+      cascade: true
+    friction:            # E4: table friction -> moments both ways along the backbone, stick-slip
+      enabled: true
+      compliance_rad_per_mm: 2.0e-5
+      relax_s: 0.08
+      stick_speed_mm_s: 0.5
+    neutral_slip:        # E5: parasitic translation / non-uniform curvature near theta = 0
+      enabled: true
+      width_rad: 0.12
+      translation_mm: 0.6
+      curvature_rad: 0.02
+      correlation_s: 0.3
+    actuators:           # E6: servo lag, rate limit, backlash, quantisation
+      enabled: true
+      tau_s: 0.03
+      rate_mm_s: 90.0
+      backlash_mm: 0.3
+      quantum_mm: 0.05
+    limits:              # E7: hidden jam / snap limits near the controller's bounds
+      enabled: true
+      jam_offset_mm: 2.0
+      jam_offset_sd_mm: 1.0
+      snap_excess_mm: 4.0
+      slip_mm: 3.0
+    degradation:         # E8: per-session drift of stiffness, friction, limits
+      enabled: true
+      stiffness_drift_per_session: -0.02
+      friction_drift_per_session: 0.03
+      limit_drift_mm_per_session: -0.3
+      session_sd: 0.02
+  camera:                # E9: the rendered overhead image
+    distortion: true
+    tilt: true
+    table_level: 110
+    robot_level: 60
+    robot_width_mm: 14.0
+    blob_level: 235
+    blob_diameter_mm: 22.0
+    quiet_zone_cells: 1.0
+    obstacle_level: 40
+    obstacle_tag_size_mm: 50.0
+    noise: true
+    noise_sigma: 2.0
+    noise_bank: 8
+    blur: true
+    blur_sigma_px: 0.6
+    brightness: true
+    brightness_amplitude: 0.08
+    brightness_period_s: 40.0
+    brightness_offset_sd: 3.0
+    occlusion: true
+  bench:                 # SimBench: dropped frames, latency jitter, frame retention
+    drop_probability: 0.01
+    latency_jitter_ms: 3.0
+    keep_frames_s: 2.0
+    first_capture_ms: 0.0
