@@ -65,7 +65,10 @@ def get_or_create_experiment(name: str) -> str:
     if exp is not None:
         return exp.experiment_id
     kwargs: dict[str, Any] = {}
-    if tracking_uri().startswith("sqlite:///") and not os.environ.get("MLFLOW_TRACKING_URI"):
+    # Not "unless MLFLOW_TRACKING_URI is set": mlflow.set_tracking_uri (ensure_store) sets that
+    # variable itself. A SQLite store serves no artifacts, and its default, ./mlruns relative to
+    # the cwd, would put them inside a queued experiment's temporary copy, deleted afterwards.
+    if tracking_uri().startswith("sqlite:///"):
         kwargs["artifact_location"] = artifact_root() + f"/{name}"
     try:
         return mlflow.create_experiment(name, **kwargs)
