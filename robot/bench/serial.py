@@ -1,0 +1,443 @@
+"""The real bench: rack servos over pyserial and an overhead OpenCV camera, behind :class:`Bench`.
+
+:class:`SerialBench` is what ``robot record`` / ``robot bench-eval`` drive at the lab, and —
+with ``--bench sim`` — against the firmware emulator on a pty, through the same pyserial
+code path (:func:`open_bench`). Safety, in this order, on every command:
+
+1. the shared clamp :func:`robot.kinematics.project_command` (bounds + rate limit from the
+   previous command actually sent); boundary probes (``beyond_bounds=True``, recording only)
+   are instead boxed to the absolute rack range and the rate limit;
+2. no servo calibration, no motion (:class:`~robot.motors.calibration.CalibrationError`);
+3. camera lost (no frame for ``camera.lost_after_s``) → hold (the last command is repeated,
+   which also keeps the firmware watchdog fed), a ``fault`` event; lost for
+   ``camera.abort_after_s`` → :class:`BenchFault`;
+4. e-stop (the controller's button or :meth:`SerialBench.estop`) → :class:`EStop` after an
+   ``estop`` event; the link failing for good → :class:`BenchFault`. The firmware watchdog
+   holds the servos whenever commands stop;
+5. :meth:`SerialBench.close` returns slowly (``return_speed_mm_s``) to the home pose, also
+   after an e-stop (the latch is cleared first) or Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot.bench.base import Bench, Event, Frame
+from robot.cameras.base import Camera
+from robot.cameras.opencv import CameraSourceConfig, OpenCVCamera
+from robot.config import RobotConfig, camera_config, load_section, repo_root, robot_config
+from robot.kinematics import InfeasibleCommandError, RackBounds, project_command, project_to_bounds
+from robot.motors import protocol as P
+from robot.motors.calibration import CalibrationError, ServoCalibration
+from robot.motors.clock import Clock, MonotonicClock, ScaledClock
+from robot.motors.servo_controller import ServoController
+from robot.motors.transport import LinkError, NackError, SerialConfig, SerialLink
+from robot.sim.firmware import FirmwareConfig
+
+
+class BenchFault(RuntimeError):
+    """The bench cannot go on (link lost, camera lost too long, infeasible command)."""
+
+
+class EStop(BenchFault):
+    """The e-stop is latched."""
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchSimConfig:
+    """``bench.sim``: the emulated rig behind ``--bench sim``."""
+
+    time_scale: float = 1.0  # simulated seconds per wall second
+    seed: int = 0
+    session_index: int = 0  # the twin's degradation index (E8)
+    calibration_file: str = "calibration/servos_sim.json"
+    firmware: FirmwareConfig = dataclasses.field(default_factory=FirmwareConfig)
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchConfig:
+    """``bench`` in params.yaml: the serial link, the servos, the camera, safety."""
+
+    port: str = "auto"
+    baud: int = 1_000_000
+    timeout_s: float = 0.02
+    retries: int = 3
+    reconnect_timeout_s: float = 5.0
+    watchdog_ms: int = 200
+    control_hz: float = 50.0
+    home_mm: list[float] = dataclasses.field(default_factory=lambda: [70.0])  # one value or 2N
+    return_speed_mm_s: float = 10.0
+    calibration_file: str = "calibration/servos.json"
+    counts_per_mm: list[float] = dataclasses.field(default_factory=lambda: [40.96])  # one value or 2N
+    reference_mm: float = 10.0  # rack extension at the calibration reference pose
+    camera: CameraSourceConfig = dataclasses.field(default_factory=CameraSourceConfig)
+    sim: BenchSimConfig = dataclasses.field(default_factory=BenchSimConfig)
+
+    def validate(self, name: str = "bench") -> None:
+        from robot.config import ParamsError
+
+        if self.control_hz <= 0 or self.return_speed_mm_s <= 0:
+            raise ParamsError(f"{name}: control_hz and return_speed_mm_s must be positive")
+        if self.watchdog_ms < P.MIN_WATCHDOG_MS:
+            raise ParamsError(f"{name}.watchdog_ms: at least {P.MIN_WATCHDOG_MS}")
+        if self.timeout_s <= 0 or self.retries < 0:
+            raise ParamsError(f"{name}: timeout_s > 0 and retries >= 0 required")
+
+    def serial(self, port: str | None = None) -> SerialConfig:
+        return SerialConfig(port or self.port, self.baud, self.timeout_s, self.retries, self.reconnect_timeout_s)
+
+    def per_rack(self, values: list[float], n_racks: int, what: str) -> np.ndarray:
+        v = np.asarray(values, dtype=np.float64)
+        if v.size == 1:
+            return np.full(n_racks, float(v[0]))
+        if v.size != n_racks:
+            raise ValueError(f"bench.{what}: one value or {n_racks} (2N), got {v.size}")
+        return v
+
+    def calibration_path(self, sim: bool) -> Path:
+        p = Path(self.sim.calibration_file if sim else self.calibration_file)
+        return p if p.is_absolute() else repo_root() / p
+
+
+def bench_config(params: dict[str, Any] | None = None) -> BenchConfig:
+    return load_section(BenchConfig, "bench", params)
+
+
+class SerialBench(Bench):
+    """The robot over a serial link plus a camera; see the module doc for the safety rules."""
+
+    def __init__(
+        self,
+        robot: RobotConfig,
+        cfg: BenchConfig,
+        controller: ServoController,
+        calibration: ServoCalibration,
+        camera: Camera | None,
+        clock: Clock | None = None,
+        rig: Any = None,
+        source: str = "bench",
+    ) -> None:
+        self.robot, self.cfg, self.ctrl, self.cal, self.camera = robot, cfg, controller, calibration, camera
+        self.n_segments = robot.n_segments
+        self.n_racks = 2 * robot.n_segments
+        if calibration.n_racks != self.n_racks:
+            raise CalibrationError(f"calibration is for {calibration.n_racks} racks, the robot has {self.n_racks}")
+        self.clock = clock or MonotonicClock()
+        self.rig, self.source = rig, source
+        self.bounds = RackBounds.from_config(robot)
+        self.rate = float(robot.rate_limit_mm)
+        self.period_ns = int(round(1e9 / cfg.control_hz))
+        self.home = project_to_bounds(cfg.per_rack(cfg.home_mm, self.n_racks, "home_mm"), self.bounds)
+        self._events: list[Event] = []
+        self._status = P.Status.OK
+        self._camera_lost_since: int | None = None
+        self.estopped = False
+        self.closed = False
+        self.overruns = 0
+        self.holds = 0
+        controller.link.on_event = lambda kind, d: self._event(kind, **d)
+        self.firmware = controller.check_racks()
+        controller.set_watchdog(cfg.watchdog_ms)
+        travel = np.array([robot.rack_min_mm - 5.0, robot.rack_max_mm + 5.0])
+        lo, hi = calibration.to_counts(np.full(self.n_racks, travel[0])), calibration.to_counts(
+            np.full(self.n_racks, travel[1]))
+        controller.set_limits(np.minimum(lo, hi), np.maximum(lo, hi))
+        st = controller.read_state()
+        if st.status & P.Status.ESTOP:
+            self.estopped = True
+        self._q_meas = calibration.to_mm(st.positions)
+        self._q_sent = self._q_meas.copy()
+        self._t_next = self.clock.now_ns() + self.period_ns
+        if camera is not None:
+            camera.start()
+        self._event("start", firmware=f"{self.firmware.name} v{self.firmware.version}", port=controller.link.port)
+
+    # ---------------------------------------------------------------- Bench API
+
+    def now_ns(self) -> int:
+        return self.clock.now_ns()
+
+    def _event(self, kind: str, **details: Any) -> None:
+        self._events.append(Event(self.clock.now_ns(), kind, dict(details)))
+
+    def _safe(self, q_cmd: np.ndarray, beyond_bounds: bool, rate: float | None = None) -> np.ndarray:
+        rate = self.rate if rate is None else rate
+        if beyond_bounds:
+            q = np.asarray(q_cmd, dtype=np.float64).reshape(-1)
+            q = np.where(np.isfinite(q), q, self._q_sent)
+            q = np.clip(q, self._q_sent - rate, self._q_sent + rate)
+            return np.clip(q, self.robot.rack_min_mm, self.robot.rack_max_mm)
+        return project_command(q_cmd, self._q_sent, self.bounds, rate)
+
+    def _camera_ok(self) -> bool:
+        cam = self.camera
+        if cam is None:
+            return True
+        for e in cam.pop_events():
+            self._events.append(e)
+        lost = cam.is_lost(self.cfg.camera.lost_after_s)
+        now = self.clock.now_ns()
+        if lost and self._camera_lost_since is None:
+            self._camera_lost_since = now
+            self._event("fault", what="camera", reason=f"no frame for {self.cfg.camera.lost_after_s} s: holding")
+        elif not lost and self._camera_lost_since is not None:
+            self._event("gap", what="camera", t_lost_ns=self._camera_lost_since, t_restored_ns=now,
+                        duration_s=(now - self._camera_lost_since) / 1e9)
+            self._camera_lost_since = None
+        if lost and (now - self._camera_lost_since) / 1e9 > self.cfg.camera.abort_after_s:  # type: ignore[operator]
+            raise BenchFault(f"camera lost for more than {self.cfg.camera.abort_after_s} s")
+        return not lost
+
+    def send_command(self, q_cmd: np.ndarray, beyond_bounds: bool = False) -> None:
+        """Clamp, then command every rack; holds instead while the camera is lost."""
+        if self.closed:
+            raise BenchFault("bench is closed")
+        if self.estopped:
+            raise EStop("e-stop latched: the bench holds until it is closed (slow return home)")
+        if not self._camera_ok():
+            self.holds += 1
+            self._transmit(self._q_sent)
+            return
+        try:
+            q = self._safe(q_cmd, beyond_bounds)
+        except InfeasibleCommandError as e:
+            self._event("fault", what="clamp", reason=str(e))
+            self._transmit(self._q_sent)
+            raise BenchFault(f"no safe command: {e}") from e
+        self._transmit(q)
+
+    def _transmit(self, q: np.ndarray) -> None:
+        try:
+            st = self.ctrl.set_targets(self.cal.to_counts(q))
+        except NackError as e:
+            if e.err == P.Err.ESTOPPED:
+                self.estopped = True
+                self._event("estop", source="controller")
+                raise EStop("the controller's e-stop is latched") from e
+            self._event("fault", what="serial_link", reason=str(e))
+            raise BenchFault(str(e)) from e
+        except LinkError as e:
+            self._event("fault", what="serial_link", reason=str(e))
+            raise BenchFault(f"servo link failed: {e}") from e
+        self._q_sent = np.asarray(q, dtype=np.float64).copy()
+        self._q_meas = self.cal.to_mm(st.positions)
+        self._on_status(st.status)
+
+    def _on_status(self, status: P.Status) -> None:
+        rising = status & ~self._status
+        self._status = status
+        if rising & P.Status.WATCHDOG_HOLD:
+            self._event("note", what="watchdog", reason="the controller held: no command within the watchdog")
+        if rising & P.Status.FAULT:
+            self._event("jam", source="servo_status")
+        if rising & P.Status.LIMITED:
+            self._event("note", what="limits", reason="target clamped by the controller's limits")
+
+    def wait_next_step(self) -> int:
+        now = self.clock.now_ns()
+        if now > self._t_next + self.period_ns:  # fell behind: do not burst to catch up
+            self.overruns += int((now - self._t_next) // self.period_ns)
+            self._t_next = now
+        self.clock.sleep_until(self._t_next)
+        self._t_next += self.period_ns
+        return self.clock.now_ns()
+
+    def latest_frame(self) -> Frame | None:
+        return None if self.camera is None else self.camera.latest()
+
+    def frames_since(self, frame_index: int) -> list[Frame]:
+        return [] if self.camera is None else self.camera.frames_since(frame_index)
+
+    def measured_positions(self) -> np.ndarray | None:
+        return self._q_meas.copy()
+
+    @property
+    def last_command(self) -> np.ndarray:
+        return self._q_sent.copy()
+
+    def pop_events(self) -> list[Event]:
+        ev, self._events = self._events, []
+        return sorted(ev, key=lambda e: e.t_ns)
+
+    def truth(self) -> np.ndarray:
+        """The twin's true node poses (``--bench sim`` only: metrics, never control)."""
+        if self.rig is None:
+            raise AttributeError("a real bench has no truth")
+        poses = self.rig.emulator.node_poses()
+        return np.asarray(poses, dtype=np.float64)
+
+    def session_metadata(self) -> dict[str, Any]:
+        meta: dict[str, Any] = {
+            "source": self.source,
+            "bench": {
+                "port": self.ctrl.link.port,
+                "firmware": f"{self.firmware.name} v{self.firmware.version}",
+                "calibration": self.cal.to_json(),
+                "watchdog_ms": self.cfg.watchdog_ms,
+                "link": self.ctrl.link.stats.as_dict(),
+            },
+        }
+        if self.rig is not None:
+            meta["sim"] = self.rig.sim_metadata()
+        return meta
+
+    def hold(self) -> None:
+        """Keep the last command (feeds the watchdog); no-op once closed or e-stopped."""
+        if self.closed or self.estopped:
+            return
+        try:
+            self._transmit(self._q_sent)
+        except BenchFault:
+            pass
+
+    def estop(self, reason: str = "host") -> None:
+        """Latch the controller's e-stop (it freezes the servos at once)."""
+        self.estopped = True
+        self._event("estop", source=reason)
+        try:
+            self.ctrl.estop()
+        except LinkError as e:
+            self._event("fault", what="serial_link", reason=f"e-stop not acknowledged: {e}")
+
+    def move_to(self, q_target: np.ndarray, speed_mm_s: float | None = None, timeout_s: float = 120.0) -> bool:
+        """Slow, clamped move to ``q_target`` (camera loss does not stop it); True when reached."""
+        speed = self.cfg.return_speed_mm_s if speed_mm_s is None else speed_mm_s
+        step = min(self.rate, speed / self.cfg.control_hz)
+        goal = project_to_bounds(np.asarray(q_target, dtype=np.float64), self.bounds)
+        t_end = self.clock.now_ns() + int(timeout_s * 1e9)
+        while self.clock.now_ns() < t_end:
+            q = project_command(goal, self._q_sent, self.bounds, step)
+            self._transmit(q)
+            self.wait_next_step()
+            if np.max(np.abs(self._q_sent - goal)) < 1e-6:
+                return True
+        return False
+
+    def return_home(self) -> bool:
+        """Clear an e-stop latch if set, then the slow return to the home pose."""
+        if self.estopped:
+            self.ctrl.clear_estop()
+            self.estopped = False
+            st = self.ctrl.read_state()
+            self._q_meas = self.cal.to_mm(st.positions)
+            self._q_sent = self._q_meas.copy()
+            self._event("note", what="estop", reason="latch cleared for the slow return home")
+        self._event("note", what="return_home", home_mm=self.home.tolist())
+        ok = self.move_to(self.home)
+        self._event("note", what="home" if ok else "home_timeout")
+        return ok
+
+    def close(self, return_home: bool = True) -> None:
+        """Slow return home (unless told not to), then release the link, the camera and the rig."""
+        if self.closed:
+            return
+        try:
+            if return_home:
+                try:
+                    self.return_home()
+                except (BenchFault, LinkError, InfeasibleCommandError) as e:
+                    self._event("fault", what="return_home", reason=str(e))
+            self._event("stop", link=self.ctrl.link.stats.as_dict())
+        finally:
+            self.closed = True
+            if self.camera is not None:
+                self.camera.stop()
+            self.ctrl.link.close()
+            if self.rig is not None:
+                self.rig.stop()
+
+
+# --------------------------------------------------------------------------- the emulated rig
+
+
+class SimRig:
+    """Plant + firmware emulator on a pty + simulated camera: what ``--bench sim`` plugs into."""
+
+    def __init__(self, params: dict[str, Any], cfg: BenchConfig, with_camera: bool = True,
+                 time_scale: float | None = None) -> None:
+        from robot.sim.config import sim_config
+        from robot.sim.firmware import FirmwareEmulator, PlantServos
+        from robot.sim.plant import Plant
+
+        self.robot = robot_config(params)
+        self.sim = sim_config(params)
+        s = cfg.sim
+        self.clock = ScaledClock(s.time_scale if time_scale is None else time_scale)
+        self.plant = Plant(self.robot, self.sim.plant, s.seed, s.session_index)
+        n_racks = 2 * self.robot.n_segments
+        fw = dataclasses.replace(s.firmware, watchdog_ms=cfg.watchdog_ms)
+        self.emulator = FirmwareEmulator(n_racks, PlantServos(self.plant, n_racks), fw, self.clock, seed=s.seed)
+        self.emulator.start()
+        self.camera: Camera | None = None
+        if with_camera:
+            from robot.cameras.sim import SimCamera
+            from robot.sim.camera import CameraRenderer
+
+            cam = camera_config(params)
+            renderer = CameraRenderer(cam, self.sim.camera, self.robot.n_segments, s.seed)
+            self.camera = SimCamera(self.emulator, renderer, cam.fps, cam.latency_ms, self.clock,
+                                    self.sim.bench.drop_probability, self.sim.bench.latency_jitter_ms, s.seed)
+        self.seed = s.seed
+
+    @property
+    def port(self) -> str:
+        return self.emulator.port
+
+    def sim_metadata(self) -> dict[str, Any]:
+        return {**self.plant.params_dict(), "emulator": True, "time_scale": self.clock.time_scale}
+
+    def stop(self) -> None:
+        self.emulator.stop()
+
+
+def open_bench(
+    kind: str,
+    params: dict[str, Any],
+    port: str | None = None,
+    calibration: str | Path | None = None,
+    with_camera: bool = True,
+    camera_source: str | None = None,
+    time_scale: float | None = None,
+) -> SerialBench:
+    """Connect a :class:`SerialBench`: ``kind`` "serial" (the lab) or "sim" (emulator on a pty).
+
+    Raises :class:`CalibrationError` before anything moves if the servo calibration is missing.
+    """
+    cfg = bench_config(params)
+    robot = robot_config(params)
+    n_racks = 2 * robot.n_segments
+    sim = kind == "sim"
+    cal_path = Path(calibration) if calibration else cfg.calibration_path(sim)
+    cal = ServoCalibration.load(cal_path, n_racks)
+    rig = SimRig(params, cfg, with_camera, time_scale) if sim else None
+    try:
+        clock: Clock = rig.clock if rig else MonotonicClock()
+        the_port = rig.port if rig else (port or cfg.port)
+        if the_port == "auto":
+            from robot.bench.commands import find_ports
+
+            found = find_ports(cfg, n_racks)
+            if not found:
+                raise LinkError("no servo controller answered on any serial port (robot find-port)")
+            the_port = found[0]
+        link = SerialLink(cfg.serial(the_port), clock=clock)
+        link.open()
+        ctrl = ServoController(link, n_racks)
+        camera: Camera | None = None
+        if with_camera:
+            if rig is not None:
+                camera = rig.camera
+            else:
+                cam = camera_config(params)
+                c = cfg.camera
+                camera = OpenCVCamera(camera_source or c.source, cam.fps, clock, cam.width, cam.height,
+                                      c.grayscale, c.reconnect_backoff_s, c.buffer_s, loop=c.loop_file)
+        return SerialBench(robot, cfg, ctrl, cal, camera, clock, rig, "sim" if sim else "bench")
+    except BaseException:
+        if rig is not None:
+            rig.stop()
+        raise
