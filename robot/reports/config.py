@@ -31,9 +31,10 @@ class AnimationConfig:
     target: int = 0  # index among that level's targets (sorted ids)
     seed: int | None = None  # None: the first seed found
     stride: int = 4  # every k-th control step becomes a frame
-    max_frames: int = 120
+    max_frames: int = 90
     fps: float = 12.0
-    scale: float = 0.5  # camera image resize factor for the GIF
+    clean: bool = True  # render without sensor noise and lighting flicker (the GIF stays small)
+    width_px: int = 480  # width of the animation after cropping the camera frame to the robot
     format: str = "gif"  # "gif" (PIL) or "mp4" (OpenCV)
 
 

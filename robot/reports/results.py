@@ -78,6 +78,11 @@ def _lower(h: float, b: float, p: float, alpha: float) -> str:
     return REPRODUCED
 
 
+def _g(x: float) -> str:
+    """A number for prose: integers above 100, else three significant digits."""
+    return f"{x:.0f}" if np.isfinite(x) and abs(x) >= 100 else f"{x:.3g}"
+
+
 def _p(p: float) -> str:
     return f"p={p:.3g}" if np.isfinite(p) else "p n/a"
 
@@ -112,7 +117,7 @@ class ClaimChecker:
             h, b = _mean(self.tr, lv, "HYBRID", metric), _mean(self.tr, lv, baseline, metric)
             p = paired_lookup(self.pt, lv, baseline, metric)
             verdicts.append(_lower(h, b, p, self.c.alpha))
-            parts.append(f"{lv}: HYBRID {h:.3g} vs {baseline} {b:.3g} ({_p(p)})")
+            parts.append(f"{lv}: HYBRID {_g(h)} vs {baseline} {_g(b)} ({_p(p)})")
         return verdicts, parts
 
     # ---------------------------------------------------------------- claims
