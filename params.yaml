@@ -124,3 +124,42 @@ sim:
     latency_jitter_ms: 3.0
     keep_frames_s: 2.0
     first_capture_ms: 0.0
+
+# Raw session recording (robot/session, docs/session-format.md): one writer for twin and bench.
+session:
+  video_codec: MJPG        # MJPG (crash-safe AVI, default: measured in docs/vision.md) | FFV1 | mp4v
+  jpeg_quality: 95
+  flush_interval_s: 1.0    # streams flushed + fsynced at least this often (wall and recorded time)
+  fsync: true
+
+# Marker detection and camera-to-table mapping (robot/vision, docs/vision.md).
+vision:
+  corner_refine: contour   # contour | subpix | none | apriltag (measured: contour is most accurate)
+  subpix_window_px: 3
+  adaptive_win_min: 13     # one adaptive-threshold scale: ~3x faster than OpenCV's default three
+  adaptive_win_max: 13
+  adaptive_win_step: 10
+  min_perimeter_rate: 0.04
+  max_perimeter_rate: 0.5
+  node_tag_height_mm: 0.0  # marker heights above the table plane
+  obstacle_tag_height_mm: 0.0
+  board_tag_height_mm: 0.0
+  blob_gray_threshold: 200
+  blob_hsv_lo: [18, 80, 80]
+  blob_hsv_hi: [40, 255, 255]
+  blob_min_area_px: 12
+  blob_max_area_px: 4000
+  calib_frames_per_session: 12
+  calib_max_sessions: 8
+  refine_intrinsics: false
+
+# Calibrate stage (stages/calibrate.py): camera-to-table mapping + rack bounds refitted from jams.
+calibrate:
+  raw_dir: data/raw
+  out_dir: data/calibration
+  bounds_degree: 2             # polynomial degree of the refitted f_min/f_max (ascending coefficients)
+  bounds_min_points: 6         # fewer jam points on a bound: keep its shape, fit an offset only (or keep)
+  bounds_min_span_mm: 40.0     # q_R span needed to fit the full degree
+  bounds_event_kinds: [jam, snap]
+  bounds_recent_sessions: 0    # 0: all sessions; k: only the last k (a degrading robot)
+  bounds_outlier_mad: 4.0      # drop points further than this many MADs from the first fit

@@ -1,0 +1,362 @@
+"""Validating reader of ``robot-session/1`` folders, closed or not (never modifies them)."""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+
+from robot.session.avi import AviError, read_jpeg_frame, scan_avi
+from robot.session.format import (
+    BOOL_COLUMNS,
+    EVENTS,
+    INT_COLUMNS,
+    PARQUET,
+    SCHEMA,
+    SESSION_JSON,
+    STREAMS,
+    VIDEO_NAMES,
+    SessionError,
+    columns_for,
+)
+
+_REQUIRED_META = ("schema", "id", "created", "source", "robot", "camera", "control_hz", "policy", "software",
+                  "complete")
+
+
+@dataclass
+class Session:
+    """One recorded session: metadata, tables (pandas) and lazy access to the video."""
+
+    folder: Path
+    meta: dict[str, Any]
+    frames: pd.DataFrame
+    commands: pd.DataFrame
+    feedback: pd.DataFrame | None
+    events: pd.DataFrame
+    truth: pd.DataFrame | None
+    complete: bool
+    warnings: list[str] = field(default_factory=list)
+    video_path: Path | None = None
+    _offsets: np.ndarray | None = None  # MJPEG AVI frame offsets/sizes (own reader)
+    _sizes: np.ndarray | None = None
+
+    @property
+    def n_segments(self) -> int:
+        return int(self.meta["robot"]["n_segments"])
+
+    @property
+    def id(self) -> str:
+        return str(self.meta["id"])
+
+    def iter_video(self, color: bool = False, start: int = 0, stop: int | None = None,
+                   step: int = 1) -> Iterator[tuple[int, np.ndarray]]:
+        """(frame_index, image) for the non-dropped rows in order; gray unless ``color``.
+
+        ``start/stop/step`` slice the non-dropped rows (e.g. a sample for calibration).
+        """
+        kept = self.frames.loc[~self.frames["dropped"].to_numpy(), "frame_index"].to_numpy()
+        sel = np.arange(len(kept))[start:stop:step]
+        if self._offsets is not None:
+            assert self.video_path is not None
+            with open(self.video_path, "rb") as f:
+                for j in sel:
+                    img = read_jpeg_frame(f, int(self._offsets[j]), int(self._sizes[j]), color)
+                    if img is None:
+                        raise SessionError(f"{self.video_path}: frame {j} (frame_index {kept[j]}) is not a "
+                                           f"decodable JPEG")
+                    yield int(kept[j]), img
+            return
+        cap = cv2.VideoCapture(str(self.video_path))
+        try:
+            want = set(sel.tolist())
+            last = int(sel[-1]) if len(sel) else -1
+            for j in range(last + 1):
+                if j in want:
+                    ok, img = cap.read()
+                else:
+                    ok = cap.grab()
+                    img = None
+                if not ok:
+                    raise SessionError(f"{self.video_path}: video ends at frame {j}, frame table has {len(kept)}")
+                if img is not None:
+                    if not color and img.ndim == 3:
+                        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+                    yield int(kept[j]), img
+        finally:
+            cap.release()
+
+
+def _fail(msg: str) -> SessionError:
+    return SessionError(msg)
+
+
+def _load_meta(folder: Path) -> dict[str, Any]:
+    path = folder / SESSION_JSON
+    if not folder.is_dir():
+        raise _fail(f"{folder}: session folder not found")
+    if not path.exists():
+        raise _fail(f"{path}: missing file (every session has session.json)")
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise _fail(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from e
+    if not isinstance(meta, dict):
+        raise _fail(f"{path}: top level must be an object")
+    if meta.get("schema") != SCHEMA:
+        raise _fail(f"{path}: field 'schema' is {meta.get('schema')!r}, this reader knows {SCHEMA!r}")
+    for k in _REQUIRED_META:
+        if k not in meta:
+            raise _fail(f"{path}: missing field {k!r}")
+    try:
+        n = int(meta["robot"]["n_segments"])
+        assert n >= 1
+    except Exception as e:
+        raise _fail(f"{path}: field 'robot.n_segments' missing or invalid") from e
+    for k in ("fps", "width", "height"):
+        if k not in meta["camera"]:
+            raise _fail(f"{path}: missing field 'camera.{k}'")
+    return meta
+
+
+def _read_stream(path: Path, columns: list[str], warnings: list[str]) -> pd.DataFrame:
+    """Rows of an append-only CSV stream up to its last complete, well-formed line."""
+    raw = path.read_bytes()
+    end = raw.rfind(b"\n")
+    if end < 0:
+        raise _fail(f"{path}: no complete header line")
+    cut = len(raw) - (end + 1)
+    body = raw[: end + 1]
+    header = body[: body.find(b"\n")].decode(errors="replace").split(",")
+    if header != columns:
+        raise _fail(f"{path}: header {header} does not match the expected columns {columns}")
+    lines = body.split(b"\n")[1:-1]
+    good = len(lines)
+    ncol = len(columns)
+    for k, ln in enumerate(lines):  # a crash can only leave a bad *last* line; find the first bad one
+        if ln.count(b",") != ncol - 1:
+            good = k
+            break
+    lost = len(lines) - good
+    df = pd.read_csv(io.BytesIO(b"\n".join([body[: body.find(b"\n")]] + lines[:good]) + b"\n"),
+                     dtype={c: np.float64 for c in columns if c not in INT_COLUMNS | BOOL_COLUMNS},
+                     float_precision="round_trip")
+    if cut or lost:
+        warnings.append(f"{path.name}: dropped {lost} malformed and {cut} bytes of partial trailing data")
+    return df
+
+
+def _read_parquet(path: Path) -> pd.DataFrame:
+    try:
+        return pq.read_table(path).to_pandas()
+    except Exception as e:
+        raise _fail(f"{path}: unreadable Parquet ({type(e).__name__}: {e})") from e
+
+
+def _validate_table(df: pd.DataFrame, columns: list[str], path: Path, strict_time: bool) -> pd.DataFrame:
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise _fail(f"{path}: missing column {missing[0]!r} (expected {columns})")
+    df = df[columns].copy()
+    for c in columns:
+        s = df[c]
+        if c in INT_COLUMNS:
+            if s.isna().any():
+                r = int(np.flatnonzero(s.isna().to_numpy())[0])
+                raise _fail(f"{path}: row {r} field {c!r} is NaN/null")
+            if not pd.api.types.is_integer_dtype(s):
+                v = s.to_numpy(dtype=np.float64)
+                bad = np.flatnonzero(v != np.round(v))
+                if bad.size:
+                    raise _fail(f"{path}: row {int(bad[0])} field {c!r} = {v[bad[0]]!r} is not an integer")
+            df[c] = s.astype(np.int64)
+        elif c in BOOL_COLUMNS:
+            if s.isna().any():
+                r = int(np.flatnonzero(s.isna().to_numpy())[0])
+                raise _fail(f"{path}: row {r} field {c!r} is null")
+            df[c] = s.astype(bool)
+        else:
+            df[c] = s.astype(np.float64)
+    t = df["t_ns"].to_numpy()
+    d = np.diff(t)
+    bad = np.flatnonzero(d <= 0 if strict_time else d < 0)
+    if bad.size:
+        r = int(bad[0]) + 1
+        raise _fail(f"{path}: row {r} field 't_ns' = {t[r]} is out of order (previous row {t[r - 1]})")
+    if "frame_index" in df:
+        fi = df["frame_index"].to_numpy()
+        bad = np.flatnonzero(np.diff(fi) <= 0)
+        if bad.size:
+            r = int(bad[0]) + 1
+            raise _fail(f"{path}: row {r} field 'frame_index' = {fi[r]} does not increase (previous {fi[r - 1]})")
+    if "step" in df:
+        st = df["step"].to_numpy()
+        bad = np.flatnonzero(np.diff(st) < 0)
+        if bad.size:
+            r = int(bad[0]) + 1
+            raise _fail(f"{path}: row {r} field 'step' = {st[r]} goes backwards")
+    return df
+
+
+def _read_events(path: Path, complete: bool, warnings: list[str]) -> pd.DataFrame:
+    rows: list[dict[str, Any]] = []
+    if path.exists():
+        raw = path.read_bytes()
+        lines = raw.split(b"\n")
+        tail = lines.pop()  # bytes after the last newline (empty when the file ends cleanly)
+        if tail.strip():
+            if complete:
+                raise _fail(f"{path}: line {len(lines) + 1} is not terminated (file truncated?)")
+            warnings.append(f"{path.name}: dropped a partial trailing line")
+        for k, ln in enumerate(lines):
+            if not ln.strip():
+                continue
+            try:
+                obj = json.loads(ln)
+            except json.JSONDecodeError as e:
+                if not complete and k == len(lines) - 1:
+                    warnings.append(f"{path.name}: dropped a malformed last line")
+                    break
+                raise _fail(f"{path}: line {k + 1} is not valid JSON ({e.msg})") from e
+            if not isinstance(obj, dict) or "t_ns" not in obj or "kind" not in obj:
+                raise _fail(f"{path}: line {k + 1} needs fields 't_ns' and 'kind'")
+            t = obj["t_ns"]
+            if isinstance(t, bool) or not isinstance(t, int):
+                raise _fail(f"{path}: line {k + 1} field 't_ns' = {t!r} is not an integer (NaN?)")
+            rows.append({"t_ns": t, "kind": str(obj["kind"]), "details": obj.get("details") or {}})
+    elif complete:
+        raise _fail(f"{path}: missing file")
+    df = pd.DataFrame(rows, columns=["t_ns", "kind", "details"])
+    df["t_ns"] = df["t_ns"].astype(np.int64)
+    t = df["t_ns"].to_numpy()
+    bad = np.flatnonzero(np.diff(t) < 0)
+    if bad.size:
+        r = int(bad[0]) + 1
+        raise _fail(f"{path}: line {r + 1} field 't_ns' = {t[r]} is out of order (previous {t[r - 1]})")
+    return df
+
+
+def _find_video(folder: Path, meta: dict[str, Any]) -> Path | None:
+    name = (meta.get("video") or {}).get("file")
+    if name and (folder / name).exists():
+        return folder / name
+    for n in VIDEO_NAMES:
+        if (folder / n).exists():
+            return folder / n
+    return None
+
+
+def _count_cv_frames(path: Path) -> int:
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise _fail(f"{path}: unreadable video (OpenCV cannot open it)")
+    n = 0
+    while cap.grab():
+        n += 1
+    cap.release()
+    return n
+
+
+def read_session(folder: str | Path) -> Session:
+    """Read and validate one session folder; raise :class:`SessionError` naming file, row and field.
+
+    A closed session (``complete: true``) must be exactly consistent. An unclosed one (a crash,
+    or a recording in progress) is read from its streams up to the last good row; the frame
+    table is cut to the frames the video actually holds, and ``warnings`` says what was lost.
+    """
+    folder = Path(folder)
+    meta = _load_meta(folder)
+    n = int(meta["robot"]["n_segments"])
+    complete = bool(meta["complete"])
+    warnings: list[str] = []
+    tables: dict[str, pd.DataFrame | None] = {}
+    for table in ("frames", "commands", "feedback", "truth"):
+        cols = columns_for(table, n)
+        pth = folder / PARQUET[table]
+        stream = folder / STREAMS[table]
+        if complete:
+            if pth.exists():
+                df = _read_parquet(pth)
+            elif table in ("feedback", "truth"):
+                tables[table] = None
+                continue
+            else:
+                raise _fail(f"{pth}: missing file")
+        else:
+            if stream.exists():
+                df = _read_stream(stream, cols, warnings)
+                pth = stream
+            elif table in ("feedback", "truth"):
+                tables[table] = None
+                continue
+            else:
+                raise _fail(f"{stream}: missing file (unclosed session without its {table} stream)")
+        tables[table] = _validate_table(df, cols, pth, strict_time=(table == "frames"))
+    if meta.get("source") == "sim" and complete and tables["truth"] is None:
+        warnings.append("sim session without truth.parquet")
+    events = _read_events(folder / EVENTS, complete, warnings)
+    frames = tables["frames"]
+    assert frames is not None
+    n_rows = int((~frames["dropped"]).sum())
+
+    video = _find_video(folder, meta)
+    offsets = sizes = None
+    if video is None:
+        if n_rows > 0 or complete:
+            raise _fail(f"{folder}: missing video file (one of {', '.join(VIDEO_NAMES)})")
+        n_video = 0
+    elif video.suffix == ".avi":
+        try:
+            scan = scan_avi(video)
+        except AviError as e:
+            raise _fail(f"{video}: unreadable video ({e})") from e
+        if scan.handler.upper() == "MJPG":
+            offsets, sizes = scan.offsets, scan.sizes
+            n_video = len(offsets)
+            if complete and (scan.truncated or not scan.finalised):
+                raise _fail(f"{video}: truncated video (readable frames: {n_video}, finalised: {scan.finalised})")
+            if n_video:  # catch garbage in place of JPEGs early (first and last frame)
+                with open(video, "rb") as f:
+                    for j in {0, n_video - 1}:
+                        if read_jpeg_frame(f, int(offsets[j]), int(sizes[j])) is None:
+                            if complete or j == 0:
+                                raise _fail(f"{video}: frame {j} is not a decodable JPEG (corrupt video)")
+                            n_video -= 1
+                            warnings.append(f"{video.name}: last frame undecodable, dropped")
+        else:
+            n_video = _count_cv_frames(video)
+    else:
+        n_video = _count_cv_frames(video)
+
+    if n_video != n_rows:
+        if complete:
+            longer = "longer" if n_rows > n_video else "shorter"
+            raise _fail(f"{folder / PARQUET['frames']}: frame table is {longer} than the video: {n_rows} "
+                        f"non-dropped rows vs {n_video} frames in {video.name if video else 'video'}")
+        if n_video < n_rows:
+            pos = np.flatnonzero(~frames["dropped"].to_numpy())
+            cut_at = int(pos[n_video]) if n_video < len(pos) else len(frames)
+            warnings.append(f"frames: cut the frame table to the {n_video} frames the video holds "
+                            f"({len(frames) - cut_at} rows lost)")
+            frames = frames.iloc[:cut_at].reset_index(drop=True)
+        else:
+            warnings.append(f"{video.name if video else 'video'}: {n_video - n_rows} frames beyond the frame table "
+                            f"ignored")
+            if offsets is not None:
+                offsets, sizes = offsets[:n_rows], sizes[:n_rows]
+    if not complete:
+        tcut = int(frames["t_ns"].iloc[-1]) if len(frames) else None
+        last = max((int(df["t_ns"].iloc[-1]) for df in tables.values() if df is not None and len(df)), default=None)
+        warnings.insert(0, f"unclosed session: read {len(frames)} frame rows and "
+                           f"{len(tables['commands'])} command rows up to the last good row "
+                           f"(last t_ns {last}, last frame t_ns {tcut}); lost ≤ 1 s")
+    return Session(folder, meta, frames, tables["commands"], tables["feedback"], events,
+                   tables["truth"], complete, warnings, video, offsets, sizes)
