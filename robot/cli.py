@@ -14,6 +14,12 @@ import sys
 
 # subcommand name -> module that defines register(subparsers) for it
 COMMANDS: dict[str, str] = {
+    # the bench (robot/bench/commands.py; each takes --bench sim)
+    "find-port": "robot.bench.commands",
+    "calibrate-servos": "robot.bench.commands",
+    "check": "robot.bench.commands",
+    "record": "robot.bench.commands",
+    "bench-eval": "robot.bench.commands",
 }
 
 

@@ -159,6 +159,24 @@ class FrameParser:
     def reset(self) -> None:
         self._buf.clear()
 
+    @property
+    def pending(self) -> int:
+        """Bytes held back waiting for the rest of a frame."""
+        return len(self._buf)
+
+    def resync(self) -> list[Packet | BadFrame]:
+        """The line went idle: an incomplete frame at the head is noise (a corrupt length field).
+
+        Drop it byte by byte, decoding whatever whole frames hide behind it; afterwards the
+        buffer is empty. Both ends call this after an inter-frame idle time.
+        """
+        out: list[Packet | BadFrame] = []
+        while self._buf:
+            self.garbage_bytes += 1
+            del self._buf[:1]
+            out += self.feed(b"")
+        return out
+
     def feed(self, data: bytes) -> list[Packet | BadFrame]:
         self._buf += data
         out: list[Packet | BadFrame] = []

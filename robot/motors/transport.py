@@ -217,9 +217,10 @@ class SerialLink:
         while True:
             n = self._ser.in_waiting
             data = self._ser.read(n if n > 0 else 1)
-            if data:
+            timed_out = not data and time.monotonic() >= deadline
+            if data or (timed_out and self._parser.pending):
                 g0 = self._parser.garbage_bytes
-                items = self._parser.feed(data)
+                items = self._parser.feed(data) if data else self._parser.resync()
                 self.stats.garbage_bytes += self._parser.garbage_bytes - g0
                 for item in items:
                     if isinstance(item, P.BadFrame):

@@ -174,6 +174,8 @@ TickHook = Callable[[int, "FirmwareEmulator"], None]
 class FirmwareEmulator:
     """The controller firmware on a pty; use as a context manager, connect pyserial to :attr:`port`."""
 
+    IDLE_RESYNC_S = 0.002  # line idle this long with a partial frame buffered: drop it (resync)
+
     def __init__(
         self,
         n_racks: int,
@@ -205,6 +207,7 @@ class FirmwareEmulator:
         self._thread: threading.Thread | None = None
         self._running = False
         self._hooks: list[TickHook] = []
+        self._last_rx = 0.0
         self.events: list[Any] = []  # backend (plant) events, for the sim bench and tests
         # firmware state
         self.watchdog_ms = self.cfg.watchdog_ms
@@ -366,6 +369,10 @@ class FirmwareEmulator:
             except (OSError, ValueError):
                 continue
             if not r:
+                if self._parser.pending and time.monotonic() - self._last_rx > self.IDLE_RESYNC_S:
+                    with self._lock:
+                        for item in self._parser.resync():
+                            self._dispatch(item)
                 continue
             try:
                 data = os.read(master, 4096)
@@ -375,6 +382,7 @@ class FirmwareEmulator:
                 time.sleep(0.001)
                 continue
             if data:
+                self._last_rx = time.monotonic()
                 self._on_bytes(data)
 
     def _physics(self, t_ns: int) -> None:
@@ -402,14 +410,16 @@ class FirmwareEmulator:
             b[int(self._rng.integers(len(b)))] ^= 1 << int(self._rng.integers(8))
             data = bytes(b)
         with self._lock:
-            items = self._parser.feed(data)
-            for item in items:
-                if isinstance(item, P.BadFrame):
-                    self.stats.bad_crc_rx += 1
-                    self._reply(P.nack(item.seq, item.cmd, P.Err.BAD_CRC), cache=None)
-                    continue
-                self.stats.frames_rx += 1
-                self._handle(item)
+            for item in self._parser.feed(data):
+                self._dispatch(item)
+
+    def _dispatch(self, item: P.Packet | P.BadFrame) -> None:
+        if isinstance(item, P.BadFrame):
+            self.stats.bad_crc_rx += 1
+            self._reply(P.nack(item.seq, item.cmd, P.Err.BAD_CRC), cache=None)
+            return
+        self.stats.frames_rx += 1
+        self._handle(item)
 
     def _handle(self, pkt: P.Packet) -> None:
         last_seq, last_cmd, last_payload, last_reply = self._last
