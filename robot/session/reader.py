@@ -147,8 +147,7 @@ def _read_stream(path: Path, columns: list[str], warnings: list[str]) -> pd.Data
             break
     lost = len(lines) - good
     df = pd.read_csv(io.BytesIO(b"\n".join([body[: body.find(b"\n")]] + lines[:good]) + b"\n"),
-                     dtype={c: np.float64 for c in columns if c not in INT_COLUMNS | BOOL_COLUMNS},
-                     float_precision="round_trip")
+                     dtype={c: np.float64 for c in columns if c not in INT_COLUMNS | BOOL_COLUMNS})
     if cut or lost:
         warnings.append(f"{path.name}: dropped {lost} malformed and {cut} bytes of partial trailing data")
     return df

@@ -289,7 +289,7 @@ def _read_stream_exact(path: Path, columns: list[str]) -> pd.DataFrame:
             dtypes[c] = np.int64
     if "dropped" in dtypes:
         dtypes["dropped"] = np.int8
-    df = pd.read_csv(path, dtype=dtypes, float_precision="round_trip")
+    df = pd.read_csv(path, dtype=dtypes)
     if "dropped" in df:
         df["dropped"] = df["dropped"].astype(bool)
     return df[columns]
