@@ -49,10 +49,16 @@ class DlsConfig:
 
 @dataclasses.dataclass(frozen=True)
 class LatencyConfig:
-    """P_current = P_vision + J_fused q̇ Δt_delay (paper eq. 11)."""
+    """P_current = P_vision + J_fused q̇ Δt_delay (paper eq. 11).
+
+    ``taylor`` is the paper's first-order form with q̇ = (q_t − q_{t−1})·f_control and
+    Δt = frame age + extra_ms. ``history`` integrates the same term exactly over the
+    commands sent since the frame: q̇Δt = q_t − q_cmd(t_capture − extra_ms), which does not
+    turn a reversal of q̇ into a wrong-signed prediction (docs/control.md)."""
 
     enabled: bool = True
-    extra_ms: float = 0.0  # added to the measured frame age (e.g. servo lag)
+    mode: Literal["history", "taylor"] = "history"  # q̇Δt as the commands sent since capture | q̇ = Δq_hist·f
+    extra_ms: float = 30.0  # servo lag: the robot at capture held the command sent this long before
     max_ms: float = 250.0  # Δt_delay is capped here (a stale frame is a safety matter)
 
     def validate(self, name: str = "control.latency") -> None:
@@ -77,6 +83,25 @@ class SafetyConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """APF + envelope obstacle planner (paper §IV-C): target shapes with the tip held fixed."""
+
+    d0_mm: float = 60.0  # repulsion acts where envelope clearance < d0
+    w_repulse: float = 2000.0  # weight of the repulsive potential Σ (1/d − 1/d0)² (mm²·…)
+    w_restore: float = 1.0  # weight of ½‖q − q_nominal‖² (restoring toward the straight pose)
+    iters: int = 5  # projected-gradient iterations per control step (warm started)
+    step_mm: float = 1.0  # max |Δq| per planner iteration (mm)
+    lr: float = 0.2  # gradient step (per unit of potential gradient), clipped to step_mm
+    tip_gain: float = 1.0  # fraction of the tip drift corrected per iteration
+    samples_per_segment: int = 4  # envelope points per segment for the clearance
+    min_clearance_mm: float = 1.0  # distances are floored here inside the potential
+
+    def validate(self, name: str = "control.planner") -> None:
+        if self.d0_mm <= 0 or self.iters < 1 or self.step_mm <= 0 or self.samples_per_segment < 1:
+            raise ParamsError(f"{name}: d0_mm, step_mm > 0 and iters, samples_per_segment >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
 class ControlConfig:
     """``control:`` — the one controller (PHY, PURE_NN, HYBRID and ablations)."""
 
@@ -84,6 +109,7 @@ class ControlConfig:
     dls: DlsConfig = dataclasses.field(default_factory=DlsConfig)
     latency: LatencyConfig = dataclasses.field(default_factory=LatencyConfig)
     safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
+    planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
     fusion: Literal["auto", "paper", "output"] = "auto"  # B_β J_phy + (I−B_β) J_net | ∂FK(ΔX_hybrid)
     jphy_at: Literal["command", "vision"] = "command"  # J_phy,P at PCC(q_t) or chained on vision poses
     threads: int = 1  # torch threads in the loop

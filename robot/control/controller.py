@@ -23,6 +23,7 @@ Shapes: q (2N,), poses (N+1, 3) node 0 = base, target (N, 2) nodes 1..N; mm, rad
 
 from __future__ import annotations
 
+import collections
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -102,6 +103,9 @@ class ShapeController:
         self._last_poses: np.ndarray | None = None
         self._last_t_ns: int | None = None
         self._stale = False
+        self._candidate: np.ndarray | None = None
+        self._history: collections.deque[tuple[int, np.ndarray]] = collections.deque(maxlen=64)
+        self._q_start = self.q.copy()
 
     # ------------------------------------------------------------------ state
 
@@ -113,6 +117,9 @@ class ShapeController:
         self.q = q0.copy()
         self.q_prev = q0.copy() if q_prev is None else np.asarray(q_prev, dtype=np.float64).reshape(-1).copy()
         self._last_poses, self._last_t_ns, self._stale = None, None, False
+        self._candidate = None
+        self._history.clear()
+        self._q_start = self.q.copy()
 
     # ------------------------------------------------------------------ step
 
@@ -129,6 +136,7 @@ class ShapeController:
         except (np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
             q_cmd = self._hold(d, t_now_ns, "error", f"{type(e).__name__}: {e}")
         self.q_prev, self.q = self.q, q_cmd
+        self._history.append((int(t_now_ns), q_cmd.copy()))
         d.compute_ms = (time.perf_counter() - t0) * 1e3
         return ControlOutput(q_cmd.copy(), d)
 
@@ -137,20 +145,27 @@ class ShapeController:
         d.events.append(Event(int(t_ns), "hold", {"reason": reason, "detail": detail, "controller": self.name}))
         return self.q.copy()
 
+    def _jumps(self, a: np.ndarray, b: np.ndarray | None) -> bool:
+        """True when some node seen in both pose sets moved more than max_pose_jump_mm."""
+        if b is None:
+            return False
+        both = np.isfinite(a[:, :2]).all(1) & np.isfinite(b[:, :2]).all(1)
+        if not both.any():
+            return False
+        return bool(np.linalg.norm(a[both, :2] - b[both, :2], axis=1).max() > self.cfg.safety.max_pose_jump_mm)
+
     def _accept_frame(self, poses: np.ndarray | None, t_capture_ns: int | None, t_ns: int, d: StepDiagnostics) -> bool:
         s = self.cfg.safety
         if poses is not None and t_capture_ns is not None:
             poses = np.asarray(poses, dtype=np.float64).reshape(self.n + 1, 3)
-            jump = False
-            if self._last_poses is not None:
-                both = np.isfinite(poses[:, :2]).all(1) & np.isfinite(self._last_poses[:, :2]).all(1)
-                if both.any():
-                    dist = np.linalg.norm(poses[both, :2] - self._last_poses[both, :2], axis=1)
-                    jump = bool(dist.max() > s.max_pose_jump_mm)
+            jump = self._jumps(poses, self._last_poses)
+            if jump and self._candidate is not None and not self._jumps(poses, self._candidate):
+                jump = False  # two consecutive frames agree: the robot really is there
             if jump:
+                self._candidate = poses
                 d.events.append(Event(int(t_ns), "vision_jump", {"controller": self.name}))
             elif self._last_t_ns is None or t_capture_ns >= self._last_t_ns:
-                self._last_poses, self._last_t_ns = poses, int(t_capture_ns)
+                self._last_poses, self._last_t_ns, self._candidate = poses, int(t_capture_ns), None
         if self._last_poses is None or self._last_t_ns is None:
             return False
         age_ms = (t_ns - self._last_t_ns) / 1e6
@@ -222,9 +237,7 @@ class ShapeController:
         # latency compensation: P = P_vision + J q̇ Δt
         p = filled[1:, :2].reshape(-1)
         if cfg.latency.enabled:
-            dt = min(max(d.frame_age_ms, 0.0) + cfg.latency.extra_ms, cfg.latency.max_ms) / 1e3
-            qdot = (self.q - self.q_prev) * self.control_hz
-            p = p + j @ (qdot * dt)
+            p = p + j @ self.motion_since_frame(t_ns)
         e = (target.reshape(-1) - p).reshape(self.n, 2)
         en = np.linalg.norm(e, axis=1)
         d.e_vision_mm = float(en.mean())
@@ -237,6 +250,20 @@ class ShapeController:
         if not np.all(np.isfinite(dq)):
             return self._hold(d, t_ns, "dq_nonfinite")
         return project_command(self.q + cfg.dls.gain * dq, self.q, self.bounds, self.rate)
+
+    def motion_since_frame(self, t_ns: int) -> np.ndarray:
+        """q̇ Δt_delay: the command motion the current frame cannot show yet (2N,)."""
+        lat = self.cfg.latency
+        age_ms = min(max(t_ns - (self._last_t_ns or t_ns), 0) / 1e6 + lat.extra_ms, lat.max_ms)
+        if lat.mode == "taylor":
+            return (self.q - self.q_prev) * self.control_hz * (age_ms / 1e3)
+        t_ref = t_ns - age_ms * 1e6
+        q_ref = self._q_start
+        for t_sent, q_sent in reversed(self._history):
+            if t_sent <= t_ref:
+                q_ref = q_sent
+                break
+        return self.q - q_ref
 
     def node_weights(self, worst: int) -> np.ndarray:
         """Gaussian weight over nodes 1..N peaked at ``worst`` (0-based), with a floor: (N,)."""

@@ -1,0 +1,118 @@
+"""Typed params of the evaluation (``evaluate:``): controllers × tasks on a bench (SPEC §6).
+
+Counts and lengths are chosen so that the whole default evaluation fits in ~10 minutes on a
+2-core machine (docs/experiments.md gives the measured time).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Literal
+
+from robot.config import ParamsError, load_section
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingConfig:
+    start_q_mm: float = 70.0
+    levels: list[str] = dataclasses.field(default_factory=lambda: ["easy", "medium", "extreme"])
+    seeds: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2])
+    targets_per_seed: int = 4  # per level and seed: levels × seeds × this targets in all
+    steps: int = 400
+    steady_window: int = 50  # e_mean = mean e over the final window
+    t95_frac: float = 0.05
+    converge_mm: float = 1.0  # "time to 1 mm"
+    fail_mm: float = 5.0  # final e above this: never converged
+
+    def validate(self, name: str = "evaluate.tracking") -> None:
+        if self.steps < 1 or self.targets_per_seed < 1 or not self.seeds or not self.levels:
+            raise ParamsError(f"{name}: steps, targets_per_seed >= 1; seeds and levels non-empty")
+        if not 0 < self.steady_window <= self.steps:
+            raise ParamsError(f"{name}.steady_window: must lie in (0, steps]")
+
+
+@dataclasses.dataclass(frozen=True)
+class Waypoint:
+    """One shape of the gating trajectory: every rack at ``mean_mm`` ± c_i θ_i / 2 with
+    θ_i = bend_deg·w_i (w linear in the segment index with slope ``taper``, Σw = 1) plus an
+    alternating ±``alt_deg`` (the small alternating curvatures of a near-neutral posture)."""
+
+    step: int
+    mean_mm: float
+    bend_deg: float  # total bend of the robot, negative = toward −x (leftward)
+    taper: float = 0.0  # > 0: more bend distally, < 0: more proximally
+    alt_deg: float = 0.0
+
+
+def _default_waypoints() -> list[Waypoint]:
+    return [
+        Waypoint(0, 10.0, 0.0),
+        Waypoint(120, 90.0, -70.0, 0.0, 6.0),
+        Waypoint(240, 100.0, -215.0, 0.3),
+        Waypoint(310, 110.0, -150.0, 0.0),
+        Waypoint(400, 120.0, -60.0, -0.5),
+    ]
+
+
+@dataclasses.dataclass(frozen=True)
+class GatingConfig:
+    start_q_mm: float = 10.0
+    steps: int = 400
+    seed: int = 0
+    waypoints: list[Waypoint] = dataclasses.field(default_factory=_default_waypoints)
+    snapshots: list[int] = dataclasses.field(default_factory=lambda: [0, 120, 240, 310, 400])
+    hold_steps: int = 0  # the targets move from waypoint to waypoint (0) or step at them
+
+
+@dataclasses.dataclass(frozen=True)
+class ObstacleConfig:
+    start_q_mm: float = 100.0
+    steps: int = 400
+    seed: int = 0
+    radius_mm: float = 40.0
+    y_mm: float = 300.0  # obstacle centre height along the straight robot
+    x_start_mm: float = -350.0  # where it enters (left) and recedes to
+    x_peak_mm: float = -40.0  # deepest intrusion (the straight envelope is at |x| ≤ c_i/2)
+    t_in: list[int] = dataclasses.field(default_factory=lambda: [20, 150])  # moving in
+    t_out: list[int] = dataclasses.field(default_factory=lambda: [230, 330])  # receding
+    samples_per_segment: int = 8  # envelope points per segment for the metric's clearance
+
+
+@dataclasses.dataclass(frozen=True)
+class StatsConfig:
+    bootstrap: int = 2000
+    seed: int = 0
+    level: float = 0.95
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluateConfig:
+    """``evaluate:`` — which controllers, on which bench, observed how."""
+
+    controllers: dict[str, str | None] = dataclasses.field(
+        default_factory=lambda: {"PHY": None, "PURE_NN": "pure_nn", "HYBRID": "hybrid"}
+    )  # name → trained model mode (models/<mode>/model.pt); None = PHY (no network)
+    tasks: list[str] = dataclasses.field(default_factory=lambda: ["tracking", "gating", "obstacle"])
+    bench: Literal["sim"] = "sim"  # the twin; the lab's bench runs through `robot bench-eval`
+    observation: Literal["vision", "truth"] = "vision"  # camera frames through the vision path, or the
+    # twin's truth at capture time (a fast diagnostic: same latency, no detection)
+    truth_noise_mm: float = 0.0  # noise added to positions in "truth" observation
+    control_hz: float = 50.0
+    settle_steps: int = 25  # after ramping to the start pose, hold it this many steps
+    workers: int = 2  # processes over tracking targets
+    tracking: TrackingConfig = dataclasses.field(default_factory=TrackingConfig)
+    gating: GatingConfig = dataclasses.field(default_factory=GatingConfig)
+    obstacle: ObstacleConfig = dataclasses.field(default_factory=ObstacleConfig)
+    stats: StatsConfig = dataclasses.field(default_factory=StatsConfig)
+
+    def validate(self, name: str = "evaluate") -> None:
+        for t in self.tasks:
+            if t not in ("tracking", "gating", "obstacle"):
+                raise ParamsError(f"{name}.tasks: unknown task {t!r}")
+        if self.workers < 1 or self.control_hz <= 0:
+            raise ParamsError(f"{name}: workers >= 1 and control_hz > 0")
+
+
+def evaluate_config(params: dict[str, Any] | None = None) -> EvaluateConfig:
+    """The ``evaluate:`` section of params.yaml."""
+    return load_section(EvaluateConfig, "evaluate", params)

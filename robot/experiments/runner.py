@@ -1,0 +1,281 @@
+"""The episode loop shared by every experiment, on any :class:`robot.bench.base.Bench`.
+
+The controller sees only what a lab's controller sees: the newest camera frame (through
+the vision path: :class:`VisionObserver`, the same detection code as curation) with its
+capture timestamp, so the camera's latency is in the loop. The twin's truth
+(``bench.truth()`` where the bench has one) is recorded beside it for the metrics, never
+fed back — except in the ``truth`` observation mode, a documented fast diagnostic that
+serves the truth *at the frame's capture time* (same latency, no detection).
+
+One episode: ramp the bench to the start command through the shared projection, settle,
+reset the controller, then ``steps`` control steps of observe → step → send → wait.
+Arrays hold T+1 rows (row 0 = the state before the first command).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from robot.bench.base import Bench, Event, Frame
+from robot.control.controller import ShapeController
+from robot.kinematics import project_command
+
+
+@dataclasses.dataclass
+class Episode:
+    """Per-step record of one episode (T control steps; arrays have T+1 rows)."""
+
+    meta: dict[str, Any]
+    t_ns: np.ndarray  # (T+1,)
+    q_cmd: np.ndarray  # (T+1, 2N): row 0 = the start command
+    truth: np.ndarray  # (T+1, N+1, 3) the bench's true node poses (NaN if it has none)
+    vision: np.ndarray  # (T+1, N+1, 3) newest observed poses at that step (NaN where unknown)
+    target: np.ndarray  # (T+1, N, 2) target node positions 1..N
+    beta: np.ndarray  # (T+1, N, 3) gate (NaN for PHY / holds)
+    mode: list[str]  # per step: normal | fallback_phy | hold
+    compute_ms: np.ndarray  # (T+1,)
+    events: list[Event]
+    extra: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # task-specific series
+
+    @property
+    def steps(self) -> int:
+        return self.t_ns.shape[0] - 1
+
+    def to_frame(self) -> Any:
+        """Long-format pandas DataFrame: one row per step with meta columns (for Parquet)."""
+        import pandas as pd
+
+        t1, n1 = self.truth.shape[0], self.truth.shape[1]
+        n = n1 - 1
+        cols: dict[str, Any] = {"step": np.arange(t1), "t_ns": self.t_ns}
+        for k, v in self.meta.items():
+            if isinstance(v, (str, int, float, bool, np.integer, np.floating)):
+                cols[k] = [v] * t1
+        for j in range(self.q_cmd.shape[1]):
+            cols[f"q_cmd_{j // 2 + 1}{'LR'[j % 2]}"] = self.q_cmd[:, j]
+        for k in range(n1):
+            for a, ax in enumerate(("x", "y", "th")):
+                cols[f"true_{ax}_{k}"] = self.truth[:, k, a]
+                cols[f"vis_{ax}_{k}"] = self.vision[:, k, a]
+        for k in range(n):
+            cols[f"tgt_x_{k + 1}"] = self.target[:, k, 0]
+            cols[f"tgt_y_{k + 1}"] = self.target[:, k, 1]
+            for a, ax in enumerate(("x", "y", "th")):
+                cols[f"beta_{ax}_{k + 1}"] = self.beta[:, k, a]
+        cols["mode"] = self.mode
+        cols["compute_ms"] = self.compute_ms
+        for k, v in self.extra.items():
+            cols[k] = v
+        return pd.DataFrame(cols)
+
+
+# --------------------------------------------------------------------------- observers
+
+
+class VisionObserver:
+    """Node poses (and the obstacle) from a camera frame through robot.vision (curation's path).
+
+    One detection pass per frame serves both the node tags and the obstacle tag.
+    """
+
+    def __init__(self, mapping: Any, camera_cfg: Any, n_segments: int, vision_cfg: Any | None = None,
+                 obstacle: bool = False) -> None:
+        self.mapping, self.camera_cfg, self.n = mapping, camera_cfg, n_segments
+        self.vision_cfg, self.want_obstacle = vision_cfg, obstacle
+        self._tags: dict[str, Any] | None = None
+
+    def poses(self, frame: Frame, bench: Bench) -> np.ndarray:
+        from robot.vision.poses import detect_frame, estimate_node_poses
+
+        self._tags = detect_frame(frame.image, self.camera_cfg, self.vision_cfg, obstacle=self.want_obstacle)
+        node_tags = self._tags.get(self.camera_cfg.tag_family) if self.camera_cfg.marker == "apriltag" else None
+        poses, _quality = estimate_node_poses(frame.image, self.mapping, self.camera_cfg, self.n, self.vision_cfg,
+                                              tags=node_tags)
+        return np.asarray(poses, dtype=np.float64).reshape(self.n + 1, 3)
+
+    def obstacle(self, frame: Frame, bench: Bench) -> tuple[float, float] | None:
+        from robot.vision.poses import estimate_obstacle
+
+        tags = (self._tags or {}).get(self.camera_cfg.obstacle_family)
+        est = estimate_obstacle(frame.image, self.mapping, self.camera_cfg, self.vision_cfg, tags=tags)
+        return _xy_of(est)
+
+
+def _xy_of(est: Any) -> tuple[float, float] | None:
+    """(x, y) of whatever estimate_obstacle returns: None, (x, y[, ...]) or an object with x/y."""
+    if est is None:
+        return None
+    if hasattr(est, "x") and hasattr(est, "y"):
+        x, y = float(est.x), float(est.y)
+    else:
+        arr = np.asarray(est, dtype=np.float64).reshape(-1)
+        if arr.size < 2:
+            return None
+        x, y = float(arr[0]), float(arr[1])
+    return (x, y) if np.isfinite(x) and np.isfinite(y) else None
+
+
+class TruthObserver:
+    """The bench's truth at the frame's capture time (+ optional noise): a fast diagnostic."""
+
+    def __init__(self, n_segments: int, noise_mm: float = 0.0, seed: int = 0) -> None:
+        self.n, self.noise = n_segments, noise_mm
+        self.rng = np.random.default_rng(seed)
+        self.history: list[tuple[int, np.ndarray]] = []
+        self.obstacle_xy: tuple[float, float] | None = None
+
+    def record(self, t_ns: int, truth: np.ndarray) -> None:
+        self.history.append((int(t_ns), np.asarray(truth, dtype=np.float64)))
+        if len(self.history) > 256:
+            del self.history[:128]
+
+    def poses(self, frame: Frame, bench: Bench) -> np.ndarray:
+        exact = getattr(bench, "frame_truth", None)
+        p = exact(frame.frame_index) if exact is not None else None
+        if p is not None:
+            p = np.asarray(p, dtype=np.float64).copy()
+            if self.noise > 0:
+                p[:, :2] += self.rng.normal(0.0, self.noise, p[:, :2].shape)
+            return p
+        if not self.history:
+            return np.full((self.n + 1, 3), np.nan)
+        times = np.array([t for t, _ in self.history])
+        k = int(np.searchsorted(times, frame.t_capture_ns, side="right")) - 1
+        p = self.history[max(k, 0)][1].copy()
+        if self.noise > 0:
+            p[:, :2] += self.rng.normal(0.0, self.noise, p[:, :2].shape)
+        return p
+
+    def obstacle(self, frame: Frame, bench: Bench) -> tuple[float, float] | None:
+        return self.obstacle_xy
+
+
+def bench_truth(bench: Bench, n_segments: int) -> np.ndarray:
+    """bench.truth() where the bench has one (the twin), else NaN (N+1, 3)."""
+    fn = getattr(bench, "truth", None)
+    if fn is None:
+        return np.full((n_segments + 1, 3), np.nan)
+    return np.asarray(fn(), dtype=np.float64).reshape(n_segments + 1, 3)
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+TargetFn = Callable[[int, "EpisodeState"], np.ndarray]
+
+
+@dataclasses.dataclass
+class EpisodeState:
+    """What a target function may look at (the obstacle task re-plans from the vision estimate)."""
+
+    step: int
+    q_cmd: np.ndarray
+    vision: np.ndarray  # newest observed poses (N+1, 3)
+    obstacle_xy: tuple[float, float] | None  # newest observed obstacle centre, if any
+    frame: Frame | None
+
+
+def bring_to(bench: Bench, q_from: np.ndarray, q0: np.ndarray, controller: ShapeController, settle_steps: int) -> None:
+    """Ramp the bench from command ``q_from`` to ``q0`` within the rate limit, then hold ``settle_steps``."""
+    q = np.asarray(q_from, dtype=np.float64).copy()
+    for _ in range(10_000):
+        if np.max(np.abs(q - q0)) < 1e-9:
+            break
+        q = project_command(q0, q, controller.bounds, controller.rate)
+        bench.send_command(q)
+        bench.wait_next_step()
+    for _ in range(settle_steps):
+        bench.send_command(q)
+        bench.wait_next_step()
+
+
+def run_episode(
+    bench: Bench,
+    controller: ShapeController,
+    target_fn: TargetFn,
+    steps: int,
+    q0: np.ndarray,
+    observer: Any,
+    settle_steps: int = 0,
+    q_from: np.ndarray | None = None,
+    meta: dict[str, Any] | None = None,
+    on_step: Callable[[int, Bench], dict[str, float]] | None = None,
+) -> Episode:
+    """Drive one episode; ``on_step(k, bench)`` runs before step k's command (moves obstacles, ...)
+    and returns extra per-step values recorded in ``Episode.extra``."""
+    n = controller.n
+    q0 = np.asarray(q0, dtype=np.float64)
+    if hasattr(bench, "reset"):  # the twin puts the robot at rest at q0 (an experiment start)
+        bench.reset(q0)
+        bring_to(bench, q0, q0, controller, settle_steps)
+    else:  # a real bench ramps there through the shared projection
+        if q_from is None:
+            meas = bench.measured_positions()
+            q_from = q0 if meas is None else np.asarray(meas, dtype=np.float64)
+        bring_to(bench, q_from, q0, controller, settle_steps)
+    bench.pop_events()
+    controller.reset(q0)
+    truth_obs = observer if isinstance(observer, TruthObserver) else None
+
+    rows = steps + 1
+    t_ns = np.zeros(rows, dtype=np.int64)
+    q_cmd = np.empty((rows, 2 * n))
+    truth = np.full((rows, n + 1, 3), np.nan)
+    vision = np.full((rows, n + 1, 3), np.nan)
+    target = np.full((rows, n, 2), np.nan)
+    beta = np.full((rows, n, 3), np.nan)
+    compute = np.zeros(rows)
+    mode = ["start"] * rows
+    events: list[Event] = []
+    extra: dict[str, list[float]] = {}
+
+    q_cmd[0] = q0
+    t_ns[0] = bench.now_ns()
+    truth[0] = bench_truth(bench, n)
+    if truth_obs is not None:
+        truth_obs.record(t_ns[0], truth[0])
+    last_idx = -1
+    last_vision = np.full((n + 1, 3), np.nan)
+    last_obstacle: tuple[float, float] | None = None
+    for k in range(steps):
+        if on_step is not None:
+            for key, v in on_step(k, bench).items():
+                extra.setdefault(key, [np.nan] * rows)[k] = v
+        frame = bench.latest_frame()
+        poses, t_cap = None, None
+        if frame is not None and frame.frame_index > last_idx:
+            last_idx = frame.frame_index
+            poses, t_cap = observer.poses(frame, bench), frame.t_capture_ns
+            last_vision = poses
+            ob = observer.obstacle(frame, bench) if on_step is not None else None
+            last_obstacle = ob if ob is not None else last_obstacle
+        vision[k] = last_vision
+        st = EpisodeState(k, controller.q.copy(), last_vision, last_obstacle, frame)
+        target[k] = target_fn(k, st)
+        out = controller.step(poses, t_cap, bench.now_ns(), target[k])
+        bench.send_command(out.q_cmd)
+        t_ns[k + 1] = bench.wait_next_step()
+        q_cmd[k + 1] = out.q_cmd
+        truth[k + 1] = bench_truth(bench, n)
+        if truth_obs is not None:
+            truth_obs.record(t_ns[k + 1], truth[k + 1])
+        if out.diag.beta is not None:
+            beta[k + 1] = out.diag.beta
+        mode[k + 1] = out.diag.mode
+        compute[k + 1] = out.diag.compute_ms
+        events.extend(out.diag.events)
+        events.extend(bench.pop_events())
+    vision[steps] = last_vision
+    st = EpisodeState(steps, controller.q.copy(), last_vision, last_obstacle, None)
+    target[steps] = target_fn(steps, st)
+    if on_step is not None:
+        for key, v in on_step(steps, bench).items():
+            extra.setdefault(key, [np.nan] * rows)[steps] = v
+    return Episode(
+        dict(meta or {}, controller=controller.name), t_ns, q_cmd, truth, vision, target, beta, mode, compute,
+        events, {k: np.asarray(v, dtype=np.float64) for k, v in extra.items()},
+    )

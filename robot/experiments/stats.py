@@ -1,0 +1,39 @@
+"""Paired comparisons of controllers on the same targets: Wilcoxon signed-rank + bootstrap CI."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def paired_test(a: np.ndarray, b: np.ndarray, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> dict[str, float]:
+    """Compare paired samples a (e.g. HYBRID) against b (a baseline) on the same targets.
+
+    Returns n, mean and median of the difference a − b, a percentile bootstrap CI of the
+    mean difference, the fraction of pairs where a < b, and the two-sided Wilcoxon
+    signed-rank p-value (NaN when fewer than 2 non-zero differences). Pairs with a NaN on
+    either side are dropped.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    ok = np.isfinite(a) & np.isfinite(b)
+    d = a[ok] - b[ok]
+    n = int(d.size)
+    out = {"n": n, "mean_diff": float("nan"), "median_diff": float("nan"), "ci_low": float("nan"),
+           "ci_high": float("nan"), "a_better_frac": float("nan"), "wilcoxon_p": float("nan")}
+    if n == 0:
+        return out
+    out["mean_diff"] = float(d.mean())
+    out["median_diff"] = float(np.median(d))
+    out["a_better_frac"] = float(np.mean(d < 0))
+    rng = np.random.default_rng(seed)
+    boots = d[rng.integers(0, n, size=(n_boot, n))].mean(axis=1)
+    alpha = (1.0 - level) / 2
+    out["ci_low"], out["ci_high"] = (float(v) for v in np.quantile(boots, [alpha, 1 - alpha]))
+    if np.count_nonzero(d) >= 2:
+        from scipy.stats import wilcoxon
+
+        try:
+            out["wilcoxon_p"] = float(wilcoxon(d[d != 0]).pvalue)
+        except ValueError:
+            pass
+    return out
