@@ -53,6 +53,7 @@ else:
         w = {"learned": 0.5, "beta0": 0.0, "phy": 1.0}[mode]
         loss = sum((x - w) ** 2 for x in xs) / len(xs)
         mlflow.log_metric("loss", loss)
+        mlflow.set_tag("toy.cwd", str(Path.cwd()))  # a queued run's temp copy, for the queue test
         Path("models").mkdir(exist_ok=True)
         Path("models/model.json").write_text(json.dumps({"mode": mode, "w": w, "seed": toy["seed"]}))
         Path("metrics").mkdir(exist_ok=True)
