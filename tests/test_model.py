@@ -131,8 +131,8 @@ def test_segment_gru_matches_torch_gru(bidirectional: bool) -> None:
     ref = torch.nn.GRU(6, 5, batch_first=True, bidirectional=bidirectional)
     ours = SegmentGRU(6, 5, bidirectional)
     ours.load_from_nn_gru(ref)
-    h = torch.randn(3, 7, 6)
-    torch.testing.assert_close(ours(h), ref(h)[0], atol=1e-6, rtol=1e-5)
+    h = torch.randn(3, 7, 6)  # (B, N, E); SegmentGRU runs segment-major (N, B, E)
+    torch.testing.assert_close(ours(h.transpose(0, 1)).transpose(0, 1), ref(h)[0], atol=1e-6, rtol=1e-5)
 
 
 def test_raw_inputs_are_normalised_inside() -> None:

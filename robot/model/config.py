@@ -104,6 +104,7 @@ class FitConfig:
     grad_clip: float = 1.0  # max global grad norm (0: off)
     max_train_s: float = 270.0  # wall-clock guard (stops early, logged; 0: off)
     threads: int = 1  # torch CPU threads
+    amp: bool = True  # bf16 autocast of the training forward where supported (CUDA; CPU with AVX512-BF16/AMX)
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda
 
     def validate(self, name: str = "train.fit") -> None:

@@ -61,7 +61,7 @@ def tensors_from_frame(df: pd.DataFrame, dtype: torch.dtype = torch.float32) -> 
         dx_gt=block(schema.local_target_columns(n), (m, n, 3)),
         base=nodes_t[:, 0].clone(),
         nodes1=block(schema.global_columns(n, True), (m, n + 1, 3)),
-        weight=torch.as_tensor(weight, dtype=dtype),
+        weight=torch.tensor(weight, dtype=dtype),
         difficulty=diff,
     )
 

@@ -116,12 +116,13 @@ class Experts(nn.Module):
 
 
 class SegmentGRU(nn.Module):
-    """GRU over the segment axis, both directions batched in one matmul per step.
+    """GRU over the segment axis; both directions share one batched matmul per step.
 
-    Same equations and gate order (r, z, n) as ``nn.GRU`` (tested against it), but the two
-    directions share each step's batched matmul and the input projection of all steps is one
-    matmul: ≈ 2× faster than ``nn.GRU`` for the controller's small batches on CPU.
-    h (B, N, E) → H (B, N, D·G) with D = 2 directions (base→tip first) or 1 (base→tip).
+    Same equations and gate order (r, z, n) as ``nn.GRU`` (tested against it). Works in the
+    segment-major layout of the experts and avoids slicing big tensors (whose backward would
+    zero-fill full-size gradients): ≈ 2× faster than ``nn.GRU`` for small batches on CPU and
+    several times faster in training. h (N, B, E) → H (N, B, D·G), D = 2 directions
+    (features [base→tip | tip→base]) or 1 (base→tip).
     """
 
     def __init__(self, d_in: int, d_hidden: int, bidirectional: bool = True) -> None:
@@ -129,38 +130,38 @@ class SegmentGRU(nn.Module):
         d, g = (2 if bidirectional else 1), d_hidden
         self.n_dir, self.hidden = d, g
         bound = 1.0 / math.sqrt(g)  # nn.GRU's default init
-        self.w_ih = nn.Parameter(torch.empty(d_in, d * 3 * g).uniform_(-bound, bound))
-        self.b_ih = nn.Parameter(torch.empty(d * 3 * g).uniform_(-bound, bound))
+        self.w_ih = nn.Parameter(torch.empty(d, d_in, 3 * g).uniform_(-bound, bound))
+        self.b_ih = nn.Parameter(torch.empty(d, 1, 3 * g).uniform_(-bound, bound))
         self.w_hh = nn.Parameter(torch.empty(d, g, 3 * g).uniform_(-bound, bound))
         self.b_hh = nn.Parameter(torch.empty(d, 1, 3 * g).uniform_(-bound, bound))
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        b, n, _ = h.shape
+        n, b, _ = h.shape
         d, g = self.n_dir, self.hidden
-        gi = torch.addmm(self.b_ih, h.reshape(b * n, -1), self.w_ih).view(b, n, d, 3 * g)
-        gi = gi.permute(2, 0, 1, 3)  # (D, B, N, 3G)
-        if d == 2:  # the second direction runs tip → base
-            gi = torch.stack([gi[0], gi[1].flip(1)])
+        steps = h.unbind(0)  # N × (B, E)
         state = h.new_zeros(d, b, g)  # (D, B, G)
         outs = []
         for t in range(n):
-            gh = torch.baddbmm(self.b_hh, state, self.w_hh)  # (D, B, 3G)
-            x = gi[:, :, t]  # (D, B, 3G)
-            rz = torch.sigmoid(x[..., : 2 * g] + gh[..., : 2 * g])  # reset and update gates
-            cand = torch.tanh(torch.addcmul(x[..., 2 * g :], rz[..., :g], gh[..., 2 * g :]))
-            state = torch.lerp(cand, state, rz[..., g:])  # (1 − z) ⊙ n + z ⊙ h
-            outs.append(state)
-        out = torch.stack(outs, 2)  # (D, B, N, G)
-        if d == 2:
-            return torch.cat([out[0], out[1].flip(1)], -1)  # (B, N, 2G)
-        return out[0]
+            # direction 0 reads segment t (base → tip), direction 1 segment N−1−t (tip → base)
+            x = torch.stack([steps[t], steps[n - 1 - t]]) if d == 2 else steps[t][None]  # (D, B, E)
+            i_rz, i_n = torch.baddbmm(self.b_ih, x, self.w_ih).split([2 * g, g], -1)
+            h_rz, h_n = torch.baddbmm(self.b_hh, state, self.w_hh).split([2 * g, g], -1)
+            r, z = torch.sigmoid(i_rz + h_rz).chunk(2, -1)  # reset and update gates (D, B, G)
+            cand = torch.tanh(torch.addcmul(i_n, r, h_n))
+            state = torch.lerp(cand, state.to(cand.dtype), z)  # (1 − z) ⊙ n + z ⊙ h (dtype: autocast)
+            outs.append(state.unbind(0))
+        fwd = torch.stack([o[0] for o in outs])  # (N, B, G)
+        if d == 1:
+            return fwd
+        bwd = torch.stack([o[1] for o in reversed(outs)])  # (N, B, G), segment order
+        return torch.cat([fwd, bwd], -1)  # (N, B, 2G)
 
     def load_from_nn_gru(self, gru: nn.GRU) -> None:
         """Copy the weights of a one-layer ``nn.GRU`` (same direction count) into this module."""
         sfx = ["", "_reverse"][: self.n_dir]
         with torch.no_grad():
-            self.w_ih.copy_(torch.cat([getattr(gru, f"weight_ih_l0{x}") for x in sfx]).t())
-            self.b_ih.copy_(torch.cat([getattr(gru, f"bias_ih_l0{x}") for x in sfx]))
+            self.w_ih.copy_(torch.stack([getattr(gru, f"weight_ih_l0{x}").t() for x in sfx]))
+            self.b_ih.copy_(torch.stack([getattr(gru, f"bias_ih_l0{x}")[None] for x in sfx]))
             self.w_hh.copy_(torch.stack([getattr(gru, f"weight_hh_l0{x}").t() for x in sfx]))
             self.b_hh.copy_(torch.stack([getattr(gru, f"bias_hh_l0{x}")[None] for x in sfx]))
 
@@ -168,7 +169,7 @@ class SegmentGRU(nn.Module):
 class DualHead(nn.Module):
     """The prediction head and the gate head: two independent 2-layer MLPs shared by all
     segments, evaluated together (one matmul for both first layers, one batched matmul for
-    both second layers). z (B, N, Z) → (ΔX_net raw head output (B, N, 3), gate logits (B, N, 3)).
+    both second layers). z (N, B, Z) → (raw ΔX_net head output, gate logits), each (B, N, 3).
     """
 
     def __init__(self, d_in: int, d_hidden: int) -> None:
@@ -182,11 +183,11 @@ class DualHead(nn.Module):
         self.fc2_bias = nn.Parameter(torch.empty(2, 1, 3).uniform_(-bound, bound))
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        b, n, _ = z.shape
-        a = self.fc1(z).view(b * n, 2, self.hidden)  # (BN, 2, hh)
+        n, b, _ = z.shape
+        a = self.fc1(z).view(n * b, 2, self.hidden)  # (NB, 2, hh)
         a = F.gelu(torch.addcmul(self.ln_bias, F.layer_norm(a, a.shape[-1:]), self.ln_weight))
-        out = torch.baddbmm(self.fc2_bias, a.transpose(0, 1), self.fc2_weight)  # (2, BN, 3)
-        return out[0].view(b, n, 3), out[1].view(b, n, 3)
+        pred, gate = torch.baddbmm(self.fc2_bias, a.transpose(0, 1), self.fc2_weight).unbind(0)  # (NB, 3)
+        return pred.view(n, b, 3).transpose(0, 1), gate.view(n, b, 3).transpose(0, 1)
 
 
 class SpatioCoupledNet(nn.Module):
@@ -249,13 +250,15 @@ class SpatioCoupledNet(nn.Module):
             zeros = torch.zeros_like(dx_nom)
             return ModelOutput(dx_nom, zeros, dx_nom, torch.ones_like(dx_nom))
 
-        x = (s - self.in_mean) / self.in_std  # (B, N, 15)
-        h = self.experts(x.transpose(0, 1)).transpose(0, 1)  # (N, B, 15) → (N, B, E) → (B, N, E)
+        # Inside, everything runs segment-major (N, B, ·): the experts' batched matmuls and the
+        # GRU's steps then read contiguous per-segment blocks.
+        x = ((s - self.in_mean) / self.in_std).transpose(0, 1)  # (N, B, 15)
+        h = self.experts(x)  # (N, B, E)
         parts = [h]
         if self.gru is not None:
-            parts.append(self.gru(h))  # (B, N, 2G): the segment axis is the sequence
-        parts.append(x[..., J_PHY])  # (B, N, 6)
-        z = torch.cat(parts, -1)  # (B, N, Z)
+            parts.append(self.gru(h))  # (N, B, 2G): the segment axis is the sequence
+        parts.append(x[..., J_PHY])  # (N, B, 6)
+        z = torch.cat(parts, -1)  # (N, B, Z)
 
         pred, gate_logit = self.heads(z)  # (B, N, 3) each
         dx_net = pred * self.out_scale  # (B, N, 3), raw units

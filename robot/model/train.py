@@ -1,0 +1,312 @@
+"""Training loop: seeded, deterministic on CPU, early stopping on validation, checkpoint/resume.
+
+:func:`fit` trains one model on in-memory :class:`~robot.model.data.FeatureTensors`; the DVC
+stage (stages/train.py) wraps it with files and MLflow. Determinism: the initial weights come
+from ``torch.manual_seed(seed)`` (:func:`build_model`), epoch e shuffles with a generator
+seeded by (seed, e), the learning rate is a pure function of the epoch, and a checkpoint holds
+everything else (weights, optimiser, best state, history), so a resumed run ends bit-identical
+to an uninterrupted one on CPU. The wall-clock guard ``max_train_s`` is the one exception (it
+stops at whatever epoch the machine reached; the stop reason says so).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from robot.io import atomic_path
+from robot.model.config import FitConfig, LossConfig, ModelConfig, TrainConfig, mode_spec
+from robot.model.data import FeatureTensors
+from robot.model.loss import predict_global, total_loss
+from robot.model.spatiocoupled import X_LOC, SpatioCoupledNet
+
+EpochCallback = Callable[[dict[str, Any]], None]
+
+
+def resolve_device(fit_cfg: FitConfig) -> torch.device:
+    """``auto``: CUDA when present, else CPU."""
+    if fit_cfg.device == "cuda" or (fit_cfg.device == "auto" and torch.cuda.is_available()):
+        return torch.device("cuda")
+    return torch.device("cpu")
+
+
+def amp_enabled(fit_cfg: FitConfig, device: torch.device) -> bool:
+    """bf16 autocast for the training forward: CUDA, or a CPU with native bf16 (else it is slower)."""
+    if not fit_cfg.amp:
+        return False
+    if device.type == "cuda":
+        return True
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def build_model(
+    cfg: ModelConfig,
+    n_segments: int,
+    mode: str,
+    normalisation: tuple[Any, Any, Any] | None,
+    seed: int = 0,
+) -> SpatioCoupledNet:
+    """A freshly initialised model (seeded) with its normalisation buffers set."""
+    torch.manual_seed(seed)
+    model = SpatioCoupledNet(cfg, n_segments, mode)
+    if normalisation is not None:
+        model.set_normalisation(*normalisation)
+    return model
+
+
+def learning_rate(fit_cfg: FitConfig, epoch: int) -> float:
+    """Cosine decay from lr to lr/20 over max_epochs (a function of the epoch: resume-safe)."""
+    frac = min(1.0, epoch / max(1, fit_cfg.max_epochs))
+    return fit_cfg.lr * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * frac)))
+
+
+@torch.no_grad()
+def evaluate(
+    model: SpatioCoupledNet, data: FeatureTensors, loss_cfg: LossConfig, batch_size: int = 8192
+) -> dict[str, Any]:
+    """Weighted loss terms, mean node-position error at t+1 (mm) and gate statistics on ``data``."""
+    was_training = model.training
+    model.eval()
+    fk = model.spec.fk_loss
+    sums = {"total": 0.0, "local": 0.0, "global": 0.0, "node_err_mm": 0.0}
+    wsum = 0.0
+    beta_sum = torch.zeros(data.n_segments, 3, dtype=torch.float64)
+    beta_sq = torch.zeros_like(beta_sum)
+    for a in range(0, len(data), batch_size):
+        sl = slice(a, a + batch_size)
+        s, w = data.s[sl], data.weight[sl]
+        out = model(s)
+        terms = total_loss(out.dx_hybrid, s[..., X_LOC], data.dx_gt[sl], data.base[sl], data.nodes1[sl],
+                           loss_cfg, w, fk_loss=fk)
+        nodes = predict_global(s[..., X_LOC], out.dx_hybrid, data.base[sl])
+        err = (nodes[:, 1:, :2] - data.nodes1[sl][:, 1:, :2]).norm(dim=-1).mean(-1)  # (b,) mm
+        ws = float(w.sum())
+        for k, v in (("total", terms.total), ("local", terms.local), ("global", terms.global_)):
+            sums[k] += float(v) * ws
+        sums["node_err_mm"] += float((err * w).sum())
+        wsum += ws
+        b = out.beta.double().cpu()
+        beta_sum += b.sum(0)
+        beta_sq += (b * b).sum(0)
+    model.train(was_training)
+    n = max(1, len(data))
+    beta_mean = beta_sum / n
+    beta_std = (beta_sq / n - beta_mean**2).clamp_min(0).sqrt()
+    res: dict[str, Any] = {k: v / max(wsum, 1e-12) for k, v in sums.items()}
+    res["beta_mean"] = beta_mean.mean(0).tolist()  # (3,) x, y, θ
+    res["beta_std"] = beta_std.mean(0).tolist()
+    res["beta_per_segment"] = beta_mean.tolist()  # (N, 3)
+    return res
+
+
+@dataclasses.dataclass
+class FitResult:
+    """What :func:`fit` returns: the best model (already loaded into ``model``) and its history."""
+
+    model: SpatioCoupledNet
+    history: list[dict[str, Any]]  # one row per epoch (train and val terms, β, lr, timings)
+    best_epoch: int
+    best_val: dict[str, Any]
+    stop_reason: str  # converged_patience | max_epochs | max_train_s | no_training (phy)
+    train_time_s: float
+    samples_per_s: float
+    resumed_from_epoch: int  # 0 when started fresh
+    checkpoint: dict[str, Any]  # the final training state (also written to checkpoint_path)
+
+
+def _rng_states() -> dict[str, Any]:
+    return {"torch": torch.get_rng_state()}
+
+
+def fit(
+    model: SpatioCoupledNet,
+    train: FeatureTensors,
+    val: FeatureTensors,
+    cfg: TrainConfig,
+    checkpoint_path: str | Path | None = None,
+    fingerprint: str = "",
+    on_epoch: EpochCallback | None = None,
+    progress: bool = True,
+) -> FitResult:
+    """Train ``model`` (its mode says what is learned and whether L_global is used).
+
+    Resumes from ``checkpoint_path`` when it exists with the same ``fingerprint`` (hash of
+    params and data); writes it after every epoch. ``on_epoch`` receives each history row
+    (MLflow logging). The best-on-validation weights are loaded into ``model`` at the end.
+    """
+    fit_cfg, loss_cfg = cfg.fit, cfg.loss
+    spec = mode_spec(model.mode)
+    device = resolve_device(fit_cfg)
+    torch.set_num_threads(fit_cfg.threads)
+    if device.type == "cpu":
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    model.to(device)
+    train_d, val_d = train.to(device), val.to(device)
+
+    if not spec.trainable:  # phy: PCC exactly, nothing to learn
+        ev = evaluate(model, val_d, loss_cfg)
+        row = {"epoch": 0, **_flat("val", ev)}
+        if on_epoch:
+            on_epoch(row)
+        model.cpu().eval()
+        return FitResult(model, [row], 0, ev, "no_training", 0.0, 0.0, 0, {"done": True, "history": [row]})
+
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=fit_cfg.lr, weight_decay=fit_cfg.weight_decay)
+    history: list[dict[str, Any]] = []
+    best_val: dict[str, Any] = {}
+    best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    best_score, best_epoch, bad, start_epoch, elapsed = math.inf, 0, 0, 0, 0.0
+    stop_reason = "max_epochs"
+    ckpt_path = Path(checkpoint_path) if checkpoint_path else None
+
+    if ckpt_path is not None and ckpt_path.exists():
+        ck = torch.load(ckpt_path, map_location=device, weights_only=True)
+        if ck.get("fingerprint") == fingerprint:
+            model.load_state_dict(ck["model"])
+            opt.load_state_dict(ck["optimizer"])
+            best_state = {k: v.to(device) for k, v in ck["best_state"].items()}
+            best_score, best_epoch, bad = float(ck["best_score"]), int(ck["best_epoch"]), int(ck["bad_epochs"])
+            best_val, history = dict(ck["best_val"]), list(ck["history"])
+            start_epoch, elapsed = int(ck["epoch"]), float(ck["elapsed_s"])
+            stop_reason = str(ck.get("stop_reason", "max_epochs"))
+            torch.set_rng_state(ck["rng"]["torch"])
+            if ck.get("done"):
+                start_epoch = fit_cfg.max_epochs  # finished run: only re-export
+    resumed_from = start_epoch
+    use_amp = amp_enabled(fit_cfg, device)
+
+    m = len(train_d)
+    bs = min(fit_cfg.batch_size, m)
+    n_batches = max(1, m // bs)  # drop the ragged last batch (stable step sizes, fixed shapes)
+    epochs = range(start_epoch, fit_cfg.max_epochs)
+    bar = _progress(epochs, progress, f"train@{model.mode}")
+    trained_samples = 0
+    t_start = time.perf_counter()
+    done = start_epoch >= fit_cfg.max_epochs
+    for epoch in bar:
+        t0 = time.perf_counter()
+        lr = learning_rate(fit_cfg, epoch)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        gen = torch.Generator().manual_seed(fit_cfg.seed * 1_000_003 + epoch)
+        perm = torch.randperm(m, generator=gen).to(device)
+        model.train()
+        acc = torch.zeros(3, dtype=torch.float64, device=device)
+        for k in range(n_batches):
+            idx = perm[k * bs : (k + 1) * bs]
+            s = train_d.s[idx]
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
+                out = model(s)
+            terms = total_loss(out.dx_hybrid.float(), s[..., X_LOC], train_d.dx_gt[idx], train_d.base[idx],
+                               train_d.nodes1[idx], loss_cfg, train_d.weight[idx], fk_loss=spec.fk_loss)
+            opt.zero_grad(set_to_none=True)
+            terms.total.backward()
+            if fit_cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, fit_cfg.grad_clip)
+            opt.step()
+            acc += torch.stack([terms.total.detach(), terms.local.detach(), terms.global_.detach()]).double()
+        train_s = time.perf_counter() - t0
+        trained_samples += n_batches * bs
+        acc = (acc / n_batches).tolist()
+        ev = evaluate(model, val_d, loss_cfg)
+        score = ev["total"]
+        improved = score < best_score * (1.0 - fit_cfg.min_delta) if math.isfinite(best_score) else True
+        if improved:
+            best_score, best_epoch, best_val, bad = score, epoch + 1, ev, 0
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        else:
+            bad += 1
+        elapsed += time.perf_counter() - t0
+        row = {"epoch": epoch + 1, "lr": lr, "train_total": acc[0], "train_local": acc[1], "train_global": acc[2],
+               **_flat("val", ev), "epoch_s": time.perf_counter() - t0,
+               "samples_per_s": n_batches * bs / max(train_s, 1e-9)}
+        history.append(row)
+        if hasattr(bar, "set_postfix"):
+            bar.set_postfix(train=f"{acc[0]:.4g}", val=f"{score:.4g}", node_mm=f"{ev['node_err_mm']:.3f}")
+        if not math.isfinite(acc[0]):
+            stop_reason = "diverged"
+        elif bad >= fit_cfg.patience:
+            stop_reason = "converged_patience"
+        elif fit_cfg.max_train_s > 0 and elapsed >= fit_cfg.max_train_s:
+            stop_reason = "max_train_s"
+        else:
+            stop_reason = "max_epochs"
+        done = stop_reason != "max_epochs" or epoch + 1 >= fit_cfg.max_epochs
+        if ckpt_path is not None:
+            _save_checkpoint(ckpt_path, model, opt, best_state, best_score, best_epoch, bad, best_val, history,
+                             epoch + 1, elapsed, stop_reason, done, fingerprint)
+        if on_epoch:
+            on_epoch(row)
+        if done:
+            break
+    if hasattr(bar, "close"):
+        bar.close()
+    wall = time.perf_counter() - t_start
+    model.load_state_dict(best_state)
+    model.cpu().eval()
+    ck = _checkpoint_dict(model, opt, best_state, best_score, best_epoch, bad, best_val, history,
+                          len(history), elapsed, stop_reason, True, fingerprint)
+    sps = trained_samples / wall if trained_samples else 0.0
+    return FitResult(model, history, best_epoch, best_val, stop_reason, elapsed, sps, resumed_from, ck)
+
+
+def _flat(prefix: str, ev: dict[str, Any]) -> dict[str, Any]:
+    """Evaluation dict → flat history columns (β per axis; per-segment β as beta_<axis>_<i>)."""
+    row: dict[str, Any] = {f"{prefix}_{k}": ev[k] for k in ("total", "local", "global", "node_err_mm")}
+    for j, ax in enumerate(("x", "y", "th")):
+        row[f"{prefix}_beta_{ax}"] = ev["beta_mean"][j]
+        row[f"{prefix}_beta_std_{ax}"] = ev["beta_std"][j]
+        for i, seg in enumerate(ev["beta_per_segment"], start=1):
+            row[f"{prefix}_beta_{ax}_{i}"] = seg[j]
+    return row
+
+
+def _checkpoint_dict(model: SpatioCoupledNet, opt: torch.optim.Optimizer, best_state: dict[str, torch.Tensor],
+                     best_score: float, best_epoch: int, bad: int, best_val: dict[str, Any],
+                     history: list[dict[str, Any]], epoch: int, elapsed: float, stop_reason: str, done: bool,
+                     fingerprint: str) -> dict[str, Any]:
+    cpu = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    return {
+        "fingerprint": fingerprint, "epoch": epoch, "elapsed_s": elapsed, "done": done,
+        "stop_reason": stop_reason, "model": cpu, "optimizer": opt.state_dict(),
+        "best_state": {k: v.detach().cpu() for k, v in best_state.items()}, "best_score": best_score,
+        "best_epoch": best_epoch, "bad_epochs": bad, "best_val": best_val, "history": history,
+        "rng": _rng_states(),
+    }
+
+
+def _save_checkpoint(path: Path, *args: Any) -> None:
+    with atomic_path(path) as tmp:
+        torch.save(_checkpoint_dict(*args), tmp)
+
+
+def _progress(it: range, enabled: bool, desc: str) -> Any:
+    if not enabled:
+        return it
+    from tqdm.auto import tqdm
+
+    return tqdm(it, desc=desc, unit="epoch", dynamic_ncols=True)
+
+
+def history_table(history: list[dict[str, Any]]) -> Any:
+    """History rows → a pandas DataFrame (the DVC plot CSV)."""
+    import pandas as pd
+
+    return pd.DataFrame(history)
+
+
+def seed_everything(seed: int) -> None:
+    """Seed torch and numpy (the loop itself uses explicit generators)."""
+    torch.manual_seed(seed)
+    np.random.seed(seed % (2**32))
