@@ -46,30 +46,49 @@ class Episode:
         return self.t_ns.shape[0] - 1
 
     def to_frame(self) -> Any:
-        """Long-format pandas DataFrame: one row per step with meta columns (for Parquet)."""
+        """Long-format pandas DataFrame, one row per step, in the report's canonical column names
+        (robot.reports.inputs.CANONICAL): experiment, controller, level, target, seed, step,
+        e_mm / tip_error_mm (truth), e_vision_mm / tip_error_vision_mm, x_k y_k th_k (truth),
+        vis_x_k ... (vision), tx_k ty_k, beta_x_i beta_y_i beta_th_i, q_iL q_iR, mode, compute_ms."""
         import pandas as pd
+
+        from robot.experiments.metrics import node_error
 
         t1, n1 = self.truth.shape[0], self.truth.shape[1]
         n = n1 - 1
-        cols: dict[str, Any] = {"step": np.arange(t1), "t_ns": self.t_ns}
-        for k, v in self.meta.items():
+        meta = {"experiment": self.meta.get("task", ""), "level": "", "target": 0, "seed": 0, **self.meta}
+        meta.pop("task", None)
+        cols: dict[str, Any] = {}
+        for k, v in meta.items():
             if isinstance(v, (str, int, float, bool, np.integer, np.floating)):
                 cols[k] = [v] * t1
-        for j in range(self.q_cmd.shape[1]):
-            cols[f"q_cmd_{j // 2 + 1}{'LR'[j % 2]}"] = self.q_cmd[:, j]
+        cols["step"] = np.arange(t1)
+        cols["t_ns"] = self.t_ns
+        cols["e_mm"] = node_error(self.truth[:, 1:, :2], self.target)
+        cols["e_vision_mm"] = node_error(self.vision[:, 1:, :2], self.target)
+        cols["tip_error_mm"] = np.linalg.norm(self.truth[:, -1, :2] - self.target[:, -1], axis=1)
+        cols["tip_error_vision_mm"] = np.linalg.norm(self.vision[:, -1, :2] - self.target[:, -1], axis=1)
         for k in range(n1):
             for a, ax in enumerate(("x", "y", "th")):
-                cols[f"true_{ax}_{k}"] = self.truth[:, k, a]
+                cols[f"{ax}_{k}"] = self.truth[:, k, a]
+        for k in range(n1):
+            for a, ax in enumerate(("x", "y", "th")):
                 cols[f"vis_{ax}_{k}"] = self.vision[:, k, a]
         for k in range(n):
-            cols[f"tgt_x_{k + 1}"] = self.target[:, k, 0]
-            cols[f"tgt_y_{k + 1}"] = self.target[:, k, 1]
+            cols[f"tx_{k + 1}"] = self.target[:, k, 0]
+            cols[f"ty_{k + 1}"] = self.target[:, k, 1]
+        for k in range(n):
             for a, ax in enumerate(("x", "y", "th")):
                 cols[f"beta_{ax}_{k + 1}"] = self.beta[:, k, a]
+        for j in range(self.q_cmd.shape[1]):
+            cols[f"q_{j // 2 + 1}{'LR'[j % 2]}"] = self.q_cmd[:, j]
         cols["mode"] = self.mode
         cols["compute_ms"] = self.compute_ms
+        ren = {"obs_x_mm": "obs_x", "obs_y_mm": "obs_y", "obs_r_mm": "obs_r"}
         for k, v in self.extra.items():
-            cols[k] = v
+            if k in ("tip_error_mm", "tip_error_vision_mm"):
+                continue  # same as the columns above (the obstacle task's tip target is the target tip)
+            cols[ren.get(k, k)] = v
         return pd.DataFrame(cols)
 
 

@@ -10,7 +10,7 @@ def paired_test(a: np.ndarray, b: np.ndarray, n_boot: int = 2000, seed: int = 0,
 
     Returns n, mean and median of the difference a − b, a percentile bootstrap CI of the
     mean difference, the fraction of pairs where a < b, and the two-sided Wilcoxon
-    signed-rank p-value (NaN when fewer than 2 non-zero differences). Pairs with a NaN on
+    signed-rank ``p_value`` (NaN when fewer than 2 non-zero differences). Pairs with a NaN on
     either side are dropped.
     """
     a = np.asarray(a, dtype=np.float64)
@@ -19,7 +19,7 @@ def paired_test(a: np.ndarray, b: np.ndarray, n_boot: int = 2000, seed: int = 0,
     d = a[ok] - b[ok]
     n = int(d.size)
     out = {"n": n, "mean_diff": float("nan"), "median_diff": float("nan"), "ci_low": float("nan"),
-           "ci_high": float("nan"), "a_better_frac": float("nan"), "wilcoxon_p": float("nan")}
+           "ci_high": float("nan"), "a_better_frac": float("nan"), "p_value": float("nan"), "test": "wilcoxon"}
     if n == 0:
         return out
     out["mean_diff"] = float(d.mean())
@@ -33,7 +33,7 @@ def paired_test(a: np.ndarray, b: np.ndarray, n_boot: int = 2000, seed: int = 0,
         from scipy.stats import wilcoxon
 
         try:
-            out["wilcoxon_p"] = float(wilcoxon(d[d != 0]).pvalue)
+            out["p_value"] = float(wilcoxon(d[d != 0]).pvalue)
         except ValueError:
             pass
     return out
