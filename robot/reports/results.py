@@ -355,3 +355,96 @@ def summary(claims: list[Claim]) -> dict[str, int]:
         if not c.id.startswith("P"):
             out[c.verdict] += 1
     return out
+
+
+# --------------------------------------------------------------------------- RESULTS.md
+
+
+@dataclasses.dataclass
+class Artifact:
+    """A figure or table the report made (``path`` relative to reports/), or why it could not."""
+
+    key: str
+    title: str
+    path: str | None = None
+    reason: str = ""
+    caption: str = ""
+
+
+def _cell_text(s: str) -> str:
+    return str(s).replace("|", "\\|").replace("\n", " ")
+
+
+def render_results_md(
+    claims: list[Claim],
+    figures: list[Artifact],
+    tables: dict[str, tuple[str, str]],  # key -> (title, markdown)
+    missing: dict[str, str],
+    provenance: dict[str, str],
+    extra_notes: list[str] | None = None,
+) -> str:
+    """The generated results page: verdict per claim with numbers, then every figure and table."""
+    s = summary(claims)
+    lines = [
+        "# Results on the digital twin",
+        "",
+        "> **These are results of the built-in digital twin, not of the paper's robot.** The paper's numbers "
+        "(its Table I, Sec. IV) were measured on the authors' real 5-segment robot; they are quoted beside ours "
+        "only for comparison. Every number and verdict on this page is computed by `stages/report.py` from the "
+        "pipeline's outputs — nothing here is written by hand. Regenerate with `dvc repro report`.",
+        "",
+        "| | |",
+        "|---|---|",
+    ]
+    for k, v in provenance.items():
+        lines.append(f"| {k} | {_cell_text(v)} |")
+    lines += [
+        "",
+        "## Claims of the paper",
+        "",
+        f"Of {sum(s.values())} claims: **{s[REPRODUCED]} reproduced**, {s[PARTLY]} partly, "
+        f"{s[NOT_REPRODUCED]} not reproduced, {s[NOT_EVALUATED]} not evaluated.",
+        "",
+        "| # | Claim (source) | Paper (real robot) | Twin | Verdict | Criterion |",
+        "|---|---|---|---|---|---|",
+    ]
+    for c in claims:
+        if c.id.startswith("P"):
+            continue
+        lines.append(f"| {c.id} | {_cell_text(c.statement)} ({_cell_text(c.source)}) | {_cell_text(c.paper)} | "
+                     f"{_cell_text(c.twin) or '—'} | {BADGE[c.verdict]} | {_cell_text(c.detail)} |")
+    prem = [c for c in claims if c.id.startswith("P")]
+    if prem:
+        lines += ["", "### Premise of the twin (not a claim of the paper)", "",
+                  "| # | Statement | Twin | Verdict | Criterion |", "|---|---|---|---|---|"]
+        for c in prem:
+            lines.append(f"| {c.id} | {_cell_text(c.statement)} ({_cell_text(c.source)}) | {_cell_text(c.twin) or '—'}"
+                         f" | {BADGE[c.verdict]} | {_cell_text(c.detail)} |")
+    lines += ["", "Verdicts: *reproduced* — the claim holds on the twin by the criterion shown (thresholds in "
+              "`params.yaml` → `report.claims`); *partly* — the direction holds but not everywhere, not "
+              "significantly, or not by the claimed margin; *not evaluated* — an input is missing (named).", ""]
+    if missing:
+        lines += ["## Inputs not found", "", "These optional inputs were absent, so what depends on them is "
+                  "marked *not evaluated* or left out:", ""]
+        lines += [f"- `{k}`: `{v}`" for k, v in missing.items()]
+        lines.append("")
+    for n in extra_notes or []:
+        lines += [f"> {n}", ""]
+    lines += ["## Figures", ""]
+    for f in figures:
+        lines.append(f"### {f.title}")
+        lines.append("")
+        if f.path:
+            if f.path.endswith((".png", ".gif")):
+                lines.append(f"![{f.title}]({f.path})")
+            else:
+                lines.append(f"[{f.title}]({f.path})")
+            if f.caption:
+                lines += ["", f.caption]
+        else:
+            lines.append(f"*Not generated:* {f.reason}")
+        lines.append("")
+    lines += ["## Tables", ""]
+    for _key, (title, md) in tables.items():
+        lines += [f"### {title}", "", md.rstrip(), ""]
+    return "\n".join(lines).rstrip() + "\n"

@@ -40,8 +40,8 @@ def tracking_metrics(reproduce: bool) -> dict[str, Any]:
         out[lv] = {}
         e, t, ch, co = list(base[lv]), list(t95[lv]), list(chat[lv]), list(cost[lv])
         if not reproduce:  # HYBRID worst everywhere, PHY not smoothest, PHY not degrading
-            e[2], t[2], co[2] = max(e) * 1.3, max(t) * 1.2, max(co) * 1.1
             e[0], ch[0] = 3.0, 1.0
+            e[2], t[2], co[2] = max(e) * 1.3, max(t) * 1.2, max(co) * 1.1
         for j, c in enumerate(CONTROLLERS):
             out[lv][c] = {"e_mean_mm": _cell(e[j]), "t95_steps": _cell(t[j], 0.1), "chatter_mm": _cell(ch[j]),
                           "cost_mm": _cell(co[j], 0.05), "e_median_mm": _cell(e[j] * 0.9), "t_1mm_steps":
@@ -124,11 +124,12 @@ def write_trajectories(root: Path, n_segments: int = 5, steps: int = 420, seed: 
     beta = np.empty((2, n, T))
     smooth = 1 / (1 + np.exp(-(s - 200) / 25))
     for i in range(n):
-        hi = 0.95 if i == 0 else (0.25 if reproduce else 0.8)
-        beta[0, i] = np.clip((0.5 if i == 0 else hi) + (0.25 * smooth if reproduce else -0.3 * smooth)
-                             + rng.normal(0, 0.03, T), 0, 1)
-        beta[1, i] = np.clip((hi if i == 0 else hi) + (0.2 * smooth * (i > 0) if reproduce else -0.5 * smooth)
-                             + rng.normal(0, 0.03, T), 0, 1)
+        if reproduce:  # base: β_y ≈ 1, β_x ≈ 0.5; distal low; all rise once the shape is smooth
+            bx0, by0, rise = (0.5, 0.95, 0.25) if i == 0 else (0.25, 0.25, 0.25)
+        else:  # base distrusts the prior, distal trusts it, and β falls in smooth shapes
+            bx0, by0, rise = (0.3, 0.3, 0.0) if i == 0 else (0.9, 0.9, -0.3)
+        beta[0, i] = np.clip(bx0 + rise * smooth + rng.normal(0, 0.03, T), 0, 1)
+        beta[1, i] = np.clip(by0 + (rise * smooth if i > 0 else 0.0) + rng.normal(0, 0.03, T), 0, 1)
     g = _run_rows(q + rng.normal(0, 0.2, q.shape), tgt_nodes, geom,
                   {"experiment": "gating", "controller": "HYBRID", "level": "", "target": 0, "seed": 0}, rng, beta)
     (ev / "gating").mkdir(parents=True, exist_ok=True)

@@ -76,6 +76,11 @@ def fmt(mean: float, std: float = math.nan, digits: int = 2) -> str:
     return s
 
 
+def fmt_paper(v: float) -> str:
+    """A paper value as printed in the paper (no rounding), '—' when absent."""
+    return f"{v:g}" if np.isfinite(v) else "—"
+
+
 def _digits(metric: str) -> int:
     return 3 if metric.startswith("chatter") else (0 if metric.endswith("_steps") else 2)
 
@@ -144,7 +149,7 @@ def table1_markdown(df: pd.DataFrame) -> str:
             for m in TABLE_I_METRICS:
                 d = _digits(m)
                 t = fmt(r[f"{m}_mean"], r[f"{m}_std"], d)
-                p = fmt(r[f"paper_{m}"], math.nan, 1 if m == "cost_mm" else d)
+                p = fmt_paper(r[f"paper_{m}"])
                 cells += [f"**{t}**" if r.controller in best[m] else t, f"**{p}**" if r.controller in pbest[m] else p]
             lines.append("| " + " | ".join(cells) + " |")
     n = df[[f"{m}_n" for m in TABLE_I_METRICS]].max(axis=1)
@@ -189,7 +194,7 @@ def table1_latex(df: pd.DataFrame) -> str:
             for m in TABLE_I_METRICS:
                 d = _digits(m)
                 t = fmt(r[f"{m}_mean"], r[f"{m}_std"], d).replace("±", r"$\pm$")
-                p = fmt(r[f"paper_{m}"], math.nan, 1 if m == "cost_mm" else d)
+                p = fmt_paper(r[f"paper_{m}"])
                 cells.append(rf"\textbf{{{t}}}" if r.controller in best[m] else t)
                 cells.append(rf"\textbf{{{p}}}" if r.controller in pbest[m] else p)
             out.append(" & ".join(cells) + r" \\")

@@ -1,0 +1,250 @@
+"""DVC stage `report`: every paper table and figure, our own, RESULTS.md, one MLflow run.
+
+Reads the pipeline's metrics, training curves and per-step trajectories (paths in
+``report.inputs``), writes ``reports/tables/``, ``reports/figures/``, ``reports/plots/report/``
+(curves for ``dvc plots``), ``reports/RESULTS.md`` and ``reports/metrics/report.json`` (the
+MLflow run id and the verdict counts), and logs every table (also as an MLflow table) and
+figure to one MLflow run. A missing required input stops with an error naming the file; a
+missing optional one is reported in RESULTS.md.
+
+    python stages/report.py [--root DIR] [--no-mlflow]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from robot.config import git_commit, load_params, workdir_root
+from robot.io import atomic_path, write_json_atomic
+from robot.reports import figures as F
+from robot.reports import tables as T
+from robot.reports.animation import animate
+from robot.reports.config import ReportConfig, report_config
+from robot.reports.inputs import MissingInputError, ReportInputs, load_inputs
+from robot.reports.results import Artifact, claims_frame, evaluate_claims, render_results_md, summary
+
+SECTIONS = ["report", "tracking"]  # params sections this stage reads (hashed into the run's tags)
+
+
+def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[str, pd.DataFrame],
+                                                                          dict[str, tuple[str, str]], list[Path]]:
+    """Write every table; returns (numeric frames for MLflow, {key: (title, markdown)}, paths)."""
+    frames: dict[str, pd.DataFrame] = {}
+    mds: dict[str, tuple[str, str]] = {}
+    paths: list[Path] = []
+    levels = cfg.levels
+    tr = inp.get("tracking")
+    if tr:
+        t1 = T.table1(tr, cfg.controllers, levels)
+        md = T.table1_markdown(t1)
+        paths += T.write_table(t1, md, T.table1_latex(t1), out / "table1")
+        frames["table1"], mds["table1"] = t1, ("Table I — tracking (twin vs the paper's real robot)", md)
+        pt = T.paired_table(tr.get("paired"), [lv.lower() for lv in levels], cfg.controllers)
+        md = T.paired_markdown(pt)
+        paths += T.write_table(pt, md, T.paired_latex(pt), out / "table1_paired")
+        frames["table1_paired"], mds["table1_paired"] = pt, ("Table I — paired tests (HYBRID vs each baseline)", md)
+        ex = T.extra_tracking_metrics(tr, cfg.controllers, levels)
+        if not ex.empty:
+            ex_show = ex.assign(value=[T.fmt(m, s, 2) for m, s in zip(ex["mean"], ex["std"])])[
+                ["level", "controller", "metric", "value", "n"]]
+            md = T.generic_markdown(ex_show)
+            paths += T.write_table(ex, md, T.generic_latex(ex, "Tracking metrics beyond the paper (twin).",
+                                                           "tab:twin_tracking_extra"), out / "tracking_extra")
+            frames["tracking_extra"], mds["tracking_extra"] = ex, ("Tracking — beyond the paper (median, time to "
+                                                                  "1 mm, failures)", md)
+    ab = T.ablation_table(inp.get("one_step"), tr, levels)
+    if not ab.empty:
+        md = T.ablation_markdown(ab, levels)
+        paths += T.write_table(ab, md, T.generic_latex(ab, "Ablation: one-step and closed-loop error (twin).",
+                                                       "tab:twin_ablation"), out / "ablation")
+        frames["ablation"], mds["ablation"] = ab, ("Ablation — one-step (test split) and closed-loop e_mean", md)
+    if inp.get("twin_fidelity"):
+        tf = T.twin_fidelity_table(inp.get("twin_fidelity"), levels)
+        md = T.generic_markdown(tf)
+        paths += T.write_table(tf, md, T.generic_latex(tf, "Twin fidelity and headroom.", "tab:twin_fidelity"),
+                               out / "twin_fidelity")
+        frames["twin_fidelity"], mds["twin_fidelity"] = tf, ("Twin fidelity — PCC vs plant, and headroom", md)
+    if inp.get("curation"):
+        ct = T.curation_table(inp.get("curation"))
+        md = T.generic_markdown(ct)
+        paths += T.write_table(ct, md, None, out / "curation")
+        frames["curation"], mds["curation"] = ct, ("Curation — accuracy against the twin's truth, splits", md)
+    if inp.get("funnel"):
+        fc = F.funnel_counts(inp.get("funnel"))
+        if not fc.empty:
+            md = T.generic_markdown(fc)
+            paths += T.write_table(fc, md, None, out / "curation_funnel")
+            frames["curation_funnel"], mds["curation_funnel"] = fc, ("Curation funnel — frames per reason", md)
+    if inp.train_metrics:
+        rows = [{"mode": m, **{k: v for k, v in d.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}}
+                for m, d in inp.train_metrics.items()]
+        tm = pd.DataFrame(rows)
+        md = T.generic_markdown(tm)
+        paths += T.write_table(tm, md, None, out / "training")
+        frames["training"], mds["training"] = tm, ("Training — final metrics per mode", md)
+    return frames, mds, paths
+
+
+FIGURES: list[tuple[str, str, str]] = [
+    # (key/file stem, title, caption)
+    ("fig4_tracking", "Fig. 4 — tracking per configuration",
+     "Rows: Easy, Medium, Extreme. Left: start, target and each controller's final shape for one target. "
+     "Middle: e(t), median and inter-quartile band over all targets × seeds. Right: ‖Δ³q‖ per step, mean over runs."),
+    ("fig6_gating", "Fig. 6 — confidence gating",
+     "(a) Snapshots of the gating trajectory. (b) β_x and β_y per segment over steps (blue: PCC prior, red: network); "
+     "dotted lines mark the snapshot steps."),
+    ("fig7_obstacle", "Fig. 7 — null-space obstacle avoidance",
+     "(a) Snapshots with the obstacle. (b) Node paths, light to dark with time; obstacle centre in red. "
+     "(c) Tip error over steps."),
+    ("twin_fidelity", "Twin fidelity and headroom",
+     "(a) Static PCC-vs-plant node error per level, with the mean Jacobian column cosine. (b) The same DLS loop with "
+     "J_phy and with the plant's oracle Jacobian: the gap is the room a learned Jacobian has."),
+    ("curation_funnel", "Curation funnel", "(a) Frames kept and dropped per reason over all sessions. (b) Per session."),
+    ("training_curves", "Training curves of every mode", "Per-epoch losses; solid: train, dashed: validation."),
+    ("ablation", "Ablation — one-step error", "One-step prediction error on the test split per mode and level."),
+]
+
+
+def make_figures(inp: ReportInputs, cfg: ReportConfig, out: Path, ablation: pd.DataFrame | None,
+                 params: dict[str, Any]) -> list[Artifact]:
+    """Write every figure; a figure whose data is missing becomes an Artifact with the reason."""
+    arts: list[Artifact] = []
+    fns = {
+        "fig4_tracking": F.fig4_tracking, "fig6_gating": F.fig6_gating, "fig7_obstacle": F.fig7_obstacle,
+        "twin_fidelity": F.fig_twin_fidelity, "curation_funnel": F.fig_curation_funnel,
+        "training_curves": F.fig_training_curves,
+        "ablation": lambda i, c: F.fig_ablation(i, c, ablation if ablation is not None else pd.DataFrame()),
+    }
+    with F.paper_style(cfg):
+        for key, title, caption in FIGURES:
+            try:
+                fig = fns[key](inp, cfg)
+            except F.FigureUnavailable as e:
+                arts.append(Artifact(key, title, None, str(e)))
+                continue
+            path = F.save(fig, out / f"{key}.png", cfg.dpi)
+            arts.append(Artifact(key, title, f"figures/{path.name}", caption=caption))
+    try:
+        res = animate(inp, cfg.animation, out, params)
+        cap = f"{res.frames} frames of {res.run}, from the {res.source}; target shape in red."
+        if res.note:
+            cap += f" ({res.note})"
+        arts.append(Artifact("animation", "Animation — one Extreme tracking run", f"figures/{res.path.name}",
+                             caption=cap))
+    except LookupError as e:
+        arts.append(Artifact("animation", "Animation — one Extreme tracking run", None, str(e)))
+    return arts
+
+
+def _clean(d: Path) -> None:
+    if d.exists():
+        shutil.rmtree(d)
+    d.mkdir(parents=True, exist_ok=True)
+
+
+def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = None) -> dict[str, Any]:
+    """Run the whole report below ``root``; returns what went into reports/metrics/report.json."""
+    root = Path(root)
+    cfg = report_config(params)
+    log_mlflow = cfg.log_mlflow if log_mlflow is None else log_mlflow
+    inp = load_inputs(root, cfg)
+    rep = root / "reports"
+    tab_dir, fig_dir, plot_dir = rep / "tables", rep / "figures", rep / "plots" / "report"
+    for d in (tab_dir, fig_dir, plot_dir):
+        _clean(d)
+
+    def body(run: Any) -> dict[str, Any]:
+        frames, mds, tab_paths = make_tables(inp, cfg, tab_dir)
+        arts = make_figures(inp, cfg, fig_dir, frames.get("ablation"), params)
+        curves = F.tracking_curves(inp, cfg)
+        for lv, df in curves.items():
+            with atomic_path(plot_dir / f"tracking_e_t_{lv}.csv") as tmp:
+                df.to_csv(tmp, index=False)
+        claims = evaluate_claims(inp, cfg)
+        cf = claims_frame(claims)
+        frames["claims"] = cf
+        tab_paths += T.write_table(cf, T.generic_markdown(cf[["id", "verdict", "twin", "detail"]]), None,
+                                   tab_dir / "claims")
+        sha, dirty = git_commit(root)
+        run_id = run.info.run_id if run is not None else "not logged (report.log_mlflow: false)"
+        prov = {
+            "generated (UTC)": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S"),
+            "git commit": f"{sha}{' (dirty)' if dirty else ''}",
+            "MLflow report run": run_id,
+            "MLflow experiment": (params.get("tracking") or {}).get("experiment", "spatiocoupled"),
+            "paper numbers": T.PAPER_TABLE_I_SOURCE,
+        }
+        notes = [a.caption for a in arts if a.key == "animation" and "unavailable" in a.caption]
+        md = render_results_md(claims, arts, mds, {k: str(Path(v).relative_to(root)) if str(v).startswith(str(root))
+                                                   else v for k, v in inp.missing.items()}, prov, notes)
+        with atomic_path(rep / "RESULTS.md") as tmp:
+            tmp.write_text(md)
+        counts = summary(claims)
+        record: dict[str, Any] = {
+            "claims": {c.id: c.verdict for c in claims},
+            "claims_reproduced": counts["reproduced"],
+            "claims_partly": counts["partly"],
+            "claims_not_reproduced": counts["not reproduced"],
+            "claims_not_evaluated": counts["not evaluated"],
+            "figures": {a.key: a.path for a in arts},
+            "missing_inputs": sorted(inp.missing),
+        }
+        if run is not None:
+            import mlflow
+
+            from robot.tracking import run_record
+
+            record.update(run_record(run))
+            for name, df in frames.items():
+                mlflow.log_table(data=df.astype(object).where(df.notna(), None), artifact_file=f"tables/{name}.json")
+            for p in tab_paths:
+                mlflow.log_artifact(str(p), artifact_path="tables")
+            for a in arts:
+                if a.path:
+                    mlflow.log_artifact(str(rep / a.path), artifact_path="figures")
+            for p in sorted(plot_dir.glob("*.csv")):
+                mlflow.log_artifact(str(p), artifact_path="plots")
+            mlflow.log_artifact(str(rep / "RESULTS.md"))
+            mlflow.log_metrics({k: float(v) for k, v in record.items() if k.startswith("claims_")})
+            mlflow.set_tags({f"claim.{c.id}": c.verdict for c in claims})
+        else:
+            record["mlflow_run_id"] = None
+        write_json_atomic(rep / "metrics" / "report.json", record)
+        return record
+
+    if not log_mlflow:
+        return body(None)
+    from robot.tracking import stage_run
+
+    inputs = [p.relative_to(root) for p in inp.paths.values() if p.exists() and p.is_relative_to(root)]
+    with stage_run("report", sections=SECTIONS, inputs=inputs, params=params) as run:
+        return body(run)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--root", type=Path, default=None, help="repository root (default: the working root)")
+    ap.add_argument("--no-mlflow", action="store_true", help="do not log an MLflow run")
+    args = ap.parse_args(argv)
+    root = args.root or workdir_root()
+    params = load_params(root / "params.yaml")
+    try:
+        rec = build_report(root, params, log_mlflow=False if args.no_mlflow else None)
+    except MissingInputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"report: {rec['claims_reproduced']} claims reproduced, {rec['claims_partly']} partly, "
+          f"{rec['claims_not_reproduced']} not, {rec['claims_not_evaluated']} not evaluated; "
+          f"MLflow run {rec.get('mlflow_run_id')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,242 @@
+"""Report: tables, claims (reproduced and not), figures, RESULTS.md, and the stage end to end."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+
+from robot.reports import figures as F
+from robot.reports import tables as T
+from robot.reports.config import ReportConfig, report_config
+from robot.reports.inputs import MissingInputError, load_inputs
+from robot.reports.results import (
+    NOT_EVALUATED,
+    NOT_REPRODUCED,
+    PARTLY,
+    REPRODUCED,
+    evaluate_claims,
+    summary,
+)
+from robot.reports.synthetic import tracking_metrics, write_synthetic
+
+CFG = ReportConfig()
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_synthetic(tmp_path_factory.mktemp("good"), reproduce=True)
+
+
+@pytest.fixture(scope="module")
+def bad(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_synthetic(tmp_path_factory.mktemp("bad"), reproduce=False, n_segments=4)
+
+
+def _claims(root: Path) -> dict[str, str]:
+    return {c.id: c.verdict for c in evaluate_claims(load_inputs(root, CFG), CFG)}
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def test_table1_has_twin_and_paper_values() -> None:
+    df = T.table1(tracking_metrics(True), CFG.controllers, CFG.levels)
+    assert len(df) == 9
+    r = df[(df.level == "extreme") & (df.controller == "PHY")].iloc[0]
+    assert r.paper_e_mean_mm == 26.76 and r.paper_t95_steps == 311
+    assert r.e_mean_mm_mean == pytest.approx(26.0) and r.e_mean_mm_n == 12
+    md = T.table1_markdown(df)
+    assert "26.00 ± 3.90" in md and "| 26.76 |" in md and "3285.1" in md
+    assert "real robot" in md  # the paper's numbers are labelled as such
+    tex = T.table1_latex(df)
+    assert r"\multirow{3}{*}{\textbf{Extreme}}" in tex and r"$\pm$" in tex and "PURE\\_NN" in tex
+
+
+def test_table1_bold_marks_the_best_per_level() -> None:
+    md = T.table1_markdown(T.table1(tracking_metrics(True), CFG.controllers, CFG.levels))
+    extreme_hybrid = next(line for line in md.splitlines() if line.startswith("| Extreme | HYBRID"))
+    assert "**6.00 ± 0.90**" in extreme_hybrid  # lowest twin e_mean in Extreme
+
+
+def test_paired_table_flattens_any_nesting() -> None:
+    pt = T.paired_table(tracking_metrics(True)["paired"], CFG.levels, CFG.controllers)
+    assert set(pt.level) == set(CFG.levels) and "e_mean_mm" in set(pt.metric)
+    assert T.paired_lookup(pt, "extreme", "PHY", "e_mean_mm") == pytest.approx(0.001)
+    assert T.paired_lookup(pt, "extreme", "PURE_NN", "t95_steps") == pytest.approx(0.001)
+    # another layout: paired[level][baseline][metric] = {"p": ...}
+    alt = {"medium": {"PURE_NN": {"cost_mm": {"p": 0.2, "n": 8}}, "PHY": {"cost_mm": {"p": 0.01}}}}
+    pt2 = T.paired_table(alt, CFG.levels, CFG.controllers)
+    assert T.paired_lookup(pt2, "medium", "PHY", "cost_mm") == pytest.approx(0.01)
+    assert T.paired_lookup(pt2, "medium", "PURE_NN", "cost_mm") == pytest.approx(0.2)
+    assert np.isnan(T.paired_lookup(pt2, "easy", "PHY", "cost_mm"))
+
+
+def test_ablation_table_marks_modes_not_run() -> None:
+    one = {"HYBRID": {"easy": 0.3, "medium": 0.9, "extreme": 2.0}, "NO_GRU": {"easy": 0.5}}
+    df = T.ablation_table(one, tracking_metrics(True), CFG.levels)
+    no_gru = df[df["mode"] == "NO_GRU"].iloc[0]
+    assert no_gru.one_step_easy_mm == 0.5 and np.isnan(no_gru.one_step_medium_mm)
+    assert np.isnan(no_gru.closed_loop_extreme_e_mean_mm)
+    assert "—" in T.ablation_markdown(df, CFG.levels)
+
+
+# --------------------------------------------------------------------------- claims
+
+
+def test_claims_reproduced(good: Path) -> None:
+    v = _claims(good)
+    assert all(v[c] == REPRODUCED for c in v), v
+
+
+def test_claims_not_reproduced(bad: Path) -> None:
+    v = _claims(bad)
+    for cid in ("C1", "C2", "C3", "C4", "C5", "C7", "C9", "C10", "C11", "C12", "C13", "C14"):
+        assert v[cid] == NOT_REPRODUCED, (cid, v[cid])
+
+
+def test_claim_partly_when_not_significant(good: Path, tmp_path: Path) -> None:
+    root = write_synthetic(tmp_path, reproduce=True, trajectories=False)
+    tr = json.loads((root / "reports/metrics/tracking.json").read_text())
+    for lv in tr["paired"].values():
+        for comp in lv.values():
+            for rec in comp.values():
+                rec["p_value"] = 0.3
+    (root / "reports/metrics/tracking.json").write_text(json.dumps(tr))
+    v = _claims(root)
+    assert v["C1"] == PARTLY and v["C4"] == PARTLY
+
+
+def test_claims_not_evaluated_when_optional_inputs_missing(tmp_path: Path) -> None:
+    root = write_synthetic(tmp_path, optional=False)
+    inp = load_inputs(root, CFG)
+    assert {"obstacle", "gating", "one_step", "eval_dir", "train_curves"} <= set(inp.missing)
+    claims = evaluate_claims(inp, CFG)
+    v = {c.id: c for c in claims}
+    assert v["C1"].verdict == REPRODUCED  # tracking.json alone is enough for Table I claims
+    assert v["C12"].verdict == NOT_EVALUATED and "obstacle.json" in v["C12"].detail
+    assert v["C9"].verdict == NOT_EVALUATED and "missing input" in v["C9"].detail
+    assert summary(claims)[NOT_EVALUATED] >= 6
+
+
+def test_missing_required_input_names_the_file(tmp_path: Path) -> None:
+    with pytest.raises(MissingInputError, match="tracking.json"):
+        load_inputs(tmp_path, CFG)
+
+
+def test_report_config_defaults_and_validation() -> None:
+    assert report_config({}).dpi >= 200
+    cfg = report_config({"report": {"dpi": 250, "inputs": {"funnel": "x/y.json"}}})
+    assert cfg.input_paths()["funnel"] == "x/y.json" and cfg.input_paths()["tracking"].endswith("tracking.json")
+    from robot.config import ParamsError
+
+    with pytest.raises(ParamsError, match="report.dpi"):
+        report_config({"report": {"dpi": 72}})
+
+
+# --------------------------------------------------------------------------- figures
+
+
+@pytest.mark.parametrize("name", ["fig4_tracking", "fig6_gating", "fig7_obstacle", "fig_twin_fidelity",
+                                  "fig_curation_funnel", "fig_training_curves"])
+def test_figures_are_non_empty_at_print_resolution(bad: Path, tmp_path: Path, name: str) -> None:
+    inp = load_inputs(bad, CFG)  # N = 4 segments: nothing may assume 5
+    with F.paper_style(CFG):
+        fig = getattr(F, name)(inp, CFG)
+        assert all(ax.has_data() or not ax.axison for ax in fig.axes)
+        path = F.save(fig, tmp_path / f"{name}.png", CFG.dpi)
+    img = Image.open(path)
+    assert img.width >= 0.9 * CFG.column_width_in * CFG.dpi
+    assert np.asarray(img.convert("L")).std() > 5  # not blank
+
+
+def test_figure_unavailable_without_data(tmp_path: Path) -> None:
+    inp = load_inputs(write_synthetic(tmp_path, optional=False), CFG)
+    for fn in (F.fig4_tracking, F.fig6_gating, F.fig7_obstacle, F.fig_curation_funnel):
+        with pytest.raises(F.FigureUnavailable):
+            fn(inp, CFG)
+
+
+def test_funnel_counts_accepts_several_layouts() -> None:
+    a = F.funnel_counts({"s1": {"kept": 90, "dropped": {"jam": 4, "tag_missing": 6}, "total": 100}})
+    b = F.funnel_counts([{"session": "s1", "kept": 90, "jam": 4, "tag_missing": 6}])
+    for df in (a, b):
+        assert df.iloc[0].kept == 90 and df.iloc[0].jam == 4 and "total" not in df
+
+
+def test_tracking_curves_per_level(good: Path) -> None:
+    curves = F.tracking_curves(load_inputs(good, CFG), CFG)
+    assert set(curves) == set(CFG.levels)
+    assert list(curves["extreme"].columns) == ["step", *CFG.controllers]
+
+
+# --------------------------------------------------------------------------- stage
+
+
+def test_stage_end_to_end_without_mlflow(good: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from stages.report import build_report
+
+    root = tmp_path / "r"
+    shutil.copytree(good, root)
+    params = {"report": {"animation": {"max_frames": 6}}}
+    rec = build_report(root, params, log_mlflow=False)
+    rep = root / "reports"
+    for p in ("tables/table1.csv", "tables/table1.md", "tables/table1.tex", "tables/table1_paired.csv",
+              "tables/ablation.csv", "figures/fig4_tracking.png", "figures/fig6_gating.png",
+              "figures/fig7_obstacle.png", "figures/twin_fidelity.png", "figures/curation_funnel.png",
+              "figures/training_curves.png", "figures/ablation.png", "RESULTS.md", "metrics/report.json",
+              "plots/report/tracking_e_t_extreme.csv"):
+        assert (rep / p).is_file() and (rep / p).stat().st_size > 0, p
+    anim = [p for p in (rep / "figures").iterdir() if p.suffix in (".gif", ".mp4")]
+    assert anim and Image.open(anim[0]).n_frames >= 6
+    md = (rep / "RESULTS.md").read_text()
+    assert "not of the paper's robot" in md and "figures/fig4_tracking.png" in md
+    assert "| C1 |" in md and "✅ reproduced" in md
+    assert rec["claims_reproduced"] == 14
+    assert pd.read_csv(rep / "tables/table1.csv").shape[0] == 9
+
+
+def test_stage_tolerates_missing_optional_inputs(tmp_path: Path) -> None:
+    from stages.report import build_report
+
+    root = write_synthetic(tmp_path, optional=False)
+    rec = build_report(root, {}, log_mlflow=False)
+    md = (root / "reports/RESULTS.md").read_text()
+    assert "## Inputs not found" in md and "obstacle.json" in md and "*Not generated:*" in md
+    assert rec["claims_not_evaluated"] >= 6 and (root / "reports/tables/table1.md").exists()
+
+
+def test_stage_logs_one_mlflow_run(good: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import shutil
+
+    import mlflow
+
+    from stages.report import build_report
+
+    root = tmp_path / "r"
+    shutil.copytree(good, root)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    monkeypatch.setenv("ROBOT_PIPELINE_RUN", "test")
+    monkeypatch.chdir(root)
+    params = {"tracking": {"experiment": "report-test"}, "report": {"animation": {"max_frames": 4}}}
+    rec = build_report(root, params)
+    run = mlflow.get_run(rec["mlflow_run_id"])
+    assert run.info.status == "FINISHED" and run.data.tags["stage"] == "report"
+    assert run.data.metrics["claims_reproduced"] == 14
+    client = mlflow.MlflowClient()
+    top = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"figures", "tables", "RESULTS.md"} <= top
+    figs = {Path(a.path).name for a in client.list_artifacts(run.info.run_id, "figures")}
+    assert {"fig4_tracking.png", "fig6_gating.png", "fig7_obstacle.png"} <= figs
+    tables = {Path(a.path).name for a in client.list_artifacts(run.info.run_id, "tables")}
+    assert {"table1.json", "table1.csv", "table1.tex", "claims.json"} <= tables
+    mlflow.set_experiment(experiment_id=run.info.experiment_id)
+    t1 = mlflow.load_table("tables/table1.json", run_ids=[run.info.run_id])
+    assert len(t1) == 9 and "paper_e_mean_mm" in t1.columns
+    assert json.loads((root / "reports/metrics/report.json").read_text())["mlflow_run_id"] == run.info.run_id
