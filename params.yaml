@@ -63,11 +63,12 @@ sim:
       gain: 0.04
     forced_bending:      # E3: proximal bend beyond the channel clearance bends the distal rack
       enabled: true
-      theta0_rad: 0.35
-      gain_pos: 1.0
-      gain_neg: 0.6
+      theta0_rad: 0.30      # channel clearance: no forced bending below this proximal bend
+      gain_pos: 8.0         # for a proximal bend toward +x
+      gain_neg: 5.0         # toward -x (the channels are not symmetric)
       power: 2.0
-      rack_share: 0.5
+      rack_share: 1.0       # all of it scales with the obstructed rack's stored length
+      obstructed: outer
       cascade: true
     friction:            # E4: table friction -> moments both ways along the backbone, stick-slip
       enabled: true
@@ -125,6 +126,65 @@ sim:
     keep_frames_s: 2.0
     first_capture_ms: 0.0
 
+# The real bench (robot/bench/serial.py, docs/bench.md, docs/protocol.md): servos over a serial
+# link, the overhead camera, safety. `--bench sim` runs the same code against the emulator.
+bench:
+  port: auto                    # e.g. /dev/serial/by-id/usb-...; auto: probe (robot find-port)
+  baud: 1000000
+  timeout_s: 0.02               # per attempt, request -> reply
+  retries: 3                    # extra attempts per request (same sequence number)
+  reconnect_timeout_s: 5.0      # a dropped port must come back within this (else fault)
+  watchdog_ms: 200              # firmware holds position when commands stop this long
+  control_hz: 50.0
+  home_mm: [70.0]               # home pose: one value for every rack, or 2N values
+  return_speed_mm_s: 10.0       # slow return home on exit, Ctrl-C, e-stop
+  calibration_file: calibration/servos.json
+  counts_per_mm: [40.96]        # drive train: encoder counts per mm of rack (one or 2N values)
+  reference_mm: 70.0            # rack extension in the calibration reference pose (straight jig)
+  camera:
+    source: "0"                 # device index, video file or URL
+    grayscale: true
+    lost_after_s: 0.5           # no frame this long -> camera lost -> hold
+    abort_after_s: 5.0          # lost this long -> fault, run stops
+    reconnect_backoff_s: 0.2
+    buffer_s: 3.0
+    loop_file: false
+  sim:                          # --bench sim: plant + firmware emulator on a pty + rendered camera
+    time_scale: 1.0             # simulated s per wall s
+    seed: 0
+    session_index: 0
+    calibration_file: calibration/servos_sim.json
+    firmware:
+      counts_per_mm: 40.96
+      offset_spread_counts: 2000
+      travel_min_mm: 5.0
+      travel_max_mm: 165.0
+      power_up_mm: 70.0           # the emulated robot powers up in the reference pose
+      physics_hz: 100.0
+      name: robot-emu
+
+# Difficulty levels of configurations (robot/kinematics/difficulty.py, docs/twin.md): shared by
+# the twin's fidelity report, the tracking targets and curation.
+difficulty:
+  easy_max_bend_rad: 0.30
+  easy_min_margin_mm: 15.0
+  extreme_min_bend_rad: 0.65
+  extreme_max_margin_mm: 5.0
+  max_batches: 200
+
+# Twin fidelity report (stages/twin_fidelity.py): PCC vs plant per difficulty, and headroom.
+fidelity:
+  seed: 7
+  n_configs: 200
+  fd_step_mm: 0.01
+  headroom:
+    n_targets: 30
+    steps: 400
+    start_q_mm: 70.0
+    damping: 0.01
+    steady_window: 50
+    fail_threshold_mm: 2.0
+
 # Raw session recording (robot/session, docs/session-format.md): one writer for twin and bench.
 session:
   video_codec: MJPG        # MJPG (crash-safe AVI, default: measured in docs/vision.md) | FFV1 | mp4v
@@ -134,7 +194,7 @@ session:
 
 # Marker detection and camera-to-table mapping (robot/vision, docs/vision.md).
 vision:
-  corner_refine: contour   # contour | subpix | none | apriltag (measured: contour is most accurate)
+  corner_refine: edges     # edges (sub-pixel border lines, measured best) | contour | subpix | none | apriltag
   subpix_window_px: 3
   adaptive_win_min: 13     # one adaptive-threshold scale: ~3x faster than OpenCV's default three
   adaptive_win_max: 13
@@ -192,7 +252,8 @@ control:
     max_jnet_abs: 100.0    # |J_net| entries above this: J_phy
     cond_max: 1.0e+6       # cond(J_fused) above this: J_phy (event jacobian_singular)
     stale_ms: 300.0        # newest frame older than this: hold (event camera_stale)
-    max_missing_nodes: 1   # unseen nodes filled from PCC up to this count, else hold
+    max_missing_nodes: 1   # unseen nodes are filled from PCC; more than this: event vision_missing
+    min_seen_nodes: 1      # fewer of nodes 1..N seen: hold
     max_pose_jump_mm: 120.0  # frames jumping further are rejected unless two in a row agree
   planner:                 # APF + envelope obstacle planner, tip fixed (robot/control/planner.py)
     d0_mm: 60.0            # repulsion range (envelope clearance)
@@ -219,7 +280,7 @@ evaluate:
     start_q_mm: 70.0
     levels: [easy, medium, extreme]
     seeds: [0, 1, 2]
-    targets_per_seed: 4    # per level and seed: 12 targets per level
+    targets_per_level: 10  # spread over the seeds (4, 3, 3)
     steps: 400
     steady_window: 50
     t95_frac: 0.05
@@ -252,3 +313,42 @@ evaluate:
     bootstrap: 2000
     seed: 0
     level: 0.95
+
+# SpatioCoupledNet sizes (robot/model, docs/model.md; paper §III-A). N comes from the data.
+model:
+  expert_hidden: 128       # h^(i)
+  expert_blocks: 2         # residual blocks per expert
+  gru_hidden: 128          # per direction: H^(i) = 256, z^(i) = 128 + 256 + 6 = 390
+  head_hidden: 128         # prediction head and gate head
+  gate_prior: 0.95         # β at initialisation (toward the PCC prior)
+
+# Training (stages/train.py, one DVC matrix item per mode; paper §III-B).
+train:
+  # Paper modes. Ablations (docs/model.md): residual, scalar_gate, no_gru, uni_gru, no_fk_loss.
+  modes: [phy, hybrid, pure_nn]
+  loss:
+    delta: 1.0             # Huber δ (raw units: mm, rad)
+    w_x: 1.0
+    w_y: 1.0
+    w_theta: 1000.0        # w_θ ≫ w_x, w_y
+    w_global_xy: 1.0       # L_global on node positions
+    w_global_theta: 0.0    # and on node headings
+    lambda_local: 1.0      # L_total = L_global + λ L_local
+  fit:
+    seed: 0
+    batch_size: 4096
+    lr: 0.002
+    weight_decay: 0.0001
+    max_epochs: 60
+    patience: 8
+    min_delta: 0.001       # relative val improvement that resets patience
+    grad_clip: 1.0
+    max_train_s: 270.0     # wall-clock guard per mode (≤ 5 min target)
+    threads: 1
+    amp: true              # bf16 autocast of the training forward where the hardware has it
+    device: auto           # auto (CUDA when present) | cpu | cuda
+
+# One-step evaluation on the test split (stages/one_step.py): node error at t+1 per level.
+one_step:
+  difficulties: [easy, medium, extreme]
+  batch_size: 8192

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from robot.config import ParamsError, from_dict, load_params, load_section
 
@@ -41,6 +41,7 @@ class ForcedBendingConfig:
     gain_neg: float
     power: float
     rack_share: float
+    obstructed: Literal["inner", "outer"]  # which distal rack the proximal bend obstructs
     cascade: bool  # use the realised (coupled) proximal bend, so the effect compounds
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from robot.bench.base import Event
 from robot.config import RobotConfig
 from robot.kinematics.bounds import RackBounds
-from robot.kinematics.pcc import Geometry, arc_terms, compose_local_poses, segment_bend_length
+from robot.kinematics.pcc import Geometry, arc_terms, segment_bend_length
 from robot.sim.config import PlantConfig
 
 _RACK_NAMES = ("L", "R")
@@ -60,6 +60,10 @@ class Plant:
         c = self.geom.c_mm
         self._c_ratio = c[:-1] / c[1:]  # c_{i-1}/c_i for segments 2..N
         self._span = float(robot.rack_max_mm - robot.rack_min_mm)
+        deg = max(len(c) for c in (*self.bounds.f_min, *self.bounds.f_max))
+        pad = lambda cs: np.array([np.pad(np.asarray(c, float), (0, deg - len(c))) for c in cs])  # noqa: E731
+        self._fmin, self._fmax = pad(self.bounds.f_min), pad(self.bounds.f_max)  # (N, D) ascending
+        self._pow = np.arange(deg)
         self.draw = self._draw_session(np.random.default_rng([self.seed, self.session_index, 1]))
         self._rng = np.random.default_rng([self.seed, self.session_index, 2])
         self._events: list[Event] = []
@@ -153,8 +157,7 @@ class Plant:
                 prox = theta[..., i - 1]
                 excess = np.maximum(np.abs(prox) - fb.theta0_rad, 0.0) ** fb.power
                 gain = np.where(prox > 0, fb.gain_pos, fb.gain_neg)
-                # a bend toward +x puts the right rack (+x side) on the inside: it is the obstructed one
-                s_obs = np.where(prox > 0, stored[..., i, 1], stored[..., i, 0])
+                s_obs = self._obstructed(prox, stored[..., i, :])
                 share = (1.0 - fb.rack_share) + fb.rack_share * 2.0 * s_obs
                 theta[..., i] += gain * self._c_ratio[i - 1] * np.sign(prox) * excess * share * soft[..., i]
         return theta, length
@@ -164,22 +167,43 @@ class Plant:
         prox = theta0[..., :-1]
         excess = np.maximum(np.abs(prox) - fb.theta0_rad, 0.0) ** fb.power
         gain = np.where(prox > 0, fb.gain_pos, fb.gain_neg)
-        s_obs = np.where(prox > 0, stored[..., 1:, 1], stored[..., 1:, 0])
+        s_obs = self._obstructed(prox, stored[..., 1:, :])
         share = (1.0 - fb.rack_share) + fb.rack_share * 2.0 * s_obs
         soft = 1.0 / (stiff[..., 1:] * self.draw.stiffness_factor)
         out = theta0.copy()
         out[..., 1:] += gain * self._c_ratio * np.sign(prox) * excess * share * soft
         return out
 
+    def _obstructed(self, prox: np.ndarray, stored: np.ndarray) -> np.ndarray:
+        """Stored fraction of the distal rack whose path the proximal bend obstructs.
+
+        A bend toward +x (θ > 0) puts the right rack (+x side) on the inside and the left rack on
+        the outside of the channel; ``obstructed`` picks which one is forced to bend.
+        """
+        inner = self.cfg.forced_bending.obstructed == "inner"
+        right = (prox > 0) == inner
+        return np.where(right, stored[..., 1], stored[..., 0])
+
     @staticmethod
     def _compose(
         theta_heading: np.ndarray, theta_path: np.ndarray, length: np.ndarray, shift_x: np.ndarray | None
     ) -> np.ndarray:
-        """Node poses from per-segment heading change, the bend the path follows, length, x shift."""
+        """Node poses from per-segment heading change, the bend the path follows, length, x shift.
+
+        Planar SE(2) chaining in closed form (headings add; each local step is rotated by the
+        previous node's heading), vectorised over segments and any leading batch dimensions.
+        """
         a, b, _, _ = arc_terms(theta_path)
-        x = length * a if shift_x is None else length * a + shift_x
-        loc = np.stack([x, length * b, theta_heading], -1)
-        return compose_local_poses(loc)
+        lx = length * a if shift_x is None else length * a + shift_x
+        ly = length * b
+        phi = np.cumsum(theta_heading, -1)
+        prev = np.concatenate([np.zeros_like(phi[..., :1]), phi[..., :-1]], -1)
+        c, s = np.cos(prev), np.sin(prev)
+        out = np.zeros((*phi.shape[:-1], phi.shape[-1] + 1, 3))
+        out[..., 1:, 0] = np.cumsum(c * lx + s * ly, -1)
+        out[..., 1:, 1] = np.cumsum(-s * lx + c * ly, -1)
+        out[..., 1:, 2] = phi
+        return out
 
     def static_poses(self, q: np.ndarray) -> np.ndarray:
         """Memoryless plant map: rack extensions (..., 2N) → node poses (..., N+1, 3) (E1–E3 only)."""
@@ -243,8 +267,8 @@ class Plant:
         """E7: a segment pushed past its hidden limit stalls (jam); pushed further it snaps."""
         lim = self.cfg.limits
         n = self.n
-        m_new = self.bounds.margins(rack + self._offset).reshape(n, 2)
-        m_old = self.bounds.margins(rack_prev + self._offset).reshape(n, 2)
+        m_new = self._margins(rack + self._offset)
+        m_old = self._margins(rack_prev + self._offset)
         thr = -self.draw.jam_offset_mm.reshape(n, 2)
         beyond = (m_new < thr).any(-1) & (m_new.min(-1) < m_old.min(-1) - 1e-12)
         still = self._jammed & (m_new < thr + 1e-9).any(-1)
@@ -276,6 +300,16 @@ class Plant:
                 self._events.append(Event(self.t_ns, "jam", details))
         self._jammed &= stall
         return servo, rack
+
+    def _margins(self, q: np.ndarray) -> np.ndarray:
+        """Same as RackBounds.margins for one configuration, as (N, 2), without per-segment calls."""
+        qs = q.reshape(self.n, 2)
+        powers = qs[:, 1:2] ** self._pow  # (N, D)
+        lo = np.maximum((self._fmin * powers).sum(-1), self.bounds.rack_min)
+        hi = np.minimum((self._fmax * powers).sum(-1), self.bounds.rack_max)
+        m_left = np.minimum(qs[:, 0] - lo, hi - qs[:, 0])
+        m_right = np.minimum(qs[:, 1] - self.bounds.rack_min, self.bounds.rack_max - qs[:, 1])
+        return np.stack([m_left, m_right], -1)
 
     def _friction(self, nodes: np.ndarray, theta: np.ndarray, length: np.ndarray, dt: float) -> None:
         """E4: Coulomb friction on moving nodes → moments about every proximal node; stick–slip."""
