@@ -260,7 +260,7 @@ control:
     w_repulse: 2000.0
     w_restore: 1.0         # pull toward the straight start pose
     iters: 5               # projected-gradient iterations per control step
-    step_mm: 1.0           # max |Δq| per iteration
+    step_mm: 0.3           # max |Δq| per iteration (iters × step_mm ≤ the rate limit: reachable targets)
     lr: 0.2
     tip_gain: 1.0
     samples_per_segment: 4

@@ -83,17 +83,38 @@ def build_observer(params: dict[str, Any], bench: Any, cfg: EvaluateConfig, seed
     n = bench.n_segments
     if cfg.observation == "truth":
         return TruthObserver(n, cfg.truth_noise_mm, seed)
-    from robot.vision.calibration import TableMapping, nominal_mapping
+    from robot.vision.calibration import TableMapping
     from robot.vision.markers import vision_config
 
     cam = camera_config(params)
+    vcfg = vision_config(params)
     path = workdir_root() / CALIBRATION
     if path.exists():
         mapping = TableMapping.load(path)
-    else:  # outside the pipeline (tests, a first look): the twin's nominal camera
-        print(f"evaluate: {path} missing, using the nominal camera mapping", file=sys.stderr)
-        mapping = nominal_mapping(cam, bench.renderer.K)
-    return VisionObserver(mapping, cam, n, vision_config(params))
+    else:  # outside the pipeline (tests, a first look): calibrate on a few of this bench's frames
+        print(f"evaluate: {path} missing, calibrating on the bench's board tags", file=sys.stderr)
+        mapping = calibrate_on_bench(bench, cam, vcfg)
+    return VisionObserver(mapping, cam, n, vcfg)
+
+
+def calibrate_on_bench(bench: Any, cam: Any, vcfg: Any, frames: int = 6) -> Any:
+    """Camera-to-table mapping from the board tags of ``frames`` fresh frames (the calibrate
+    stage's method, for runs without data/calibration/camera.json)."""
+    from robot.vision.calibration import calibrate_from_images
+
+    images, last = [], -1
+    q = np.asarray(bench.measured_positions(), dtype=np.float64)
+    for _ in range(40 * frames):
+        bench.send_command(q)
+        bench.wait_next_step()
+        f = bench.latest_frame()
+        if f is not None and f.frame_index > last + 2:
+            images.append(f.image)
+            last = f.frame_index
+        if len(images) >= frames:
+            break
+    r = bench.renderer
+    return calibrate_from_images(images, cam, vcfg, r.K, r.dist)
 
 
 # --------------------------------------------------------------------------- tracking jobs
@@ -107,7 +128,7 @@ def _tracking_job(job: tuple[str, str, int, list[int], dict[str, Any]]) -> tuple
 
     cfg = evaluate_config(params)
     bench = build_bench(params, seed, cfg)
-    targets = tracking_targets(level, seed, cfg.tracking.targets_per_seed, robot_config(params),
+    targets = tracking_targets(level, seed, cfg.tracking.per_seed()[seed], robot_config(params),
                                shape_fn=bench.plant.static_poses, difficulty_cfg=difficulty_config(params))
     targets = [targets[i] for i in indices]
     ctrl = build_controller(mode, params, cfg)
@@ -118,11 +139,11 @@ def _tracking_job(job: tuple[str, str, int, list[int], dict[str, Any]]) -> tuple
 def tracking_jobs(mode: str, params: dict[str, Any], cfg: EvaluateConfig) -> list[tuple]:
     """Split levels × seeds × targets into ~2 jobs per worker (each job builds one bench)."""
     tc = cfg.tracking
-    per = max(1, int(np.ceil(len(tc.levels) * len(tc.seeds) * tc.targets_per_seed / (2 * cfg.workers))))
+    per = max(1, int(np.ceil(len(tc.levels) * tc.targets_per_level / (2 * cfg.workers))))
     jobs = []
     for level in tc.levels:
-        for seed in tc.seeds:
-            idx = list(range(tc.targets_per_seed))
+        for seed, count in tc.per_seed().items():
+            idx = list(range(count))
             for k in range(0, len(idx), per):
                 jobs.append((mode, level, int(seed), idx[k : k + per], params))
     return jobs

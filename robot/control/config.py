@@ -74,12 +74,13 @@ class SafetyConfig:
     max_jnet_abs: float = 100.0  # |J_net| entries above this (mm/mm): fall back to J_phy
     cond_max: float = 1e6  # cond(J_fused) above this: fall back to J_phy (then hold)
     stale_ms: float = 300.0  # newest frame older than this: hold (camera stream stopped)
-    max_missing_nodes: int = 1  # nodes the vision may miss (filled from PCC); more: hold
+    max_missing_nodes: int = 1  # unseen nodes filled from PCC quietly; more: event vision_missing
+    min_seen_nodes: int = 1  # fewer of nodes 1..N seen: hold (nothing to close the loop on)
     max_pose_jump_mm: float = 120.0  # a node moving more than this between frames: reject frame
 
     def validate(self, name: str = "control.safety") -> None:
-        if self.stale_ms <= 0 or self.cond_max <= 1 or self.max_missing_nodes < 0:
-            raise ParamsError(f"{name}: stale_ms > 0, cond_max > 1, max_missing_nodes >= 0")
+        if self.stale_ms <= 0 or self.cond_max <= 1 or self.max_missing_nodes < 0 or self.min_seen_nodes < 0:
+            raise ParamsError(f"{name}: stale_ms > 0, cond_max > 1, max_missing_nodes, min_seen_nodes >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +91,7 @@ class PlannerConfig:
     w_repulse: float = 2000.0  # weight of the repulsive potential Σ (1/d − 1/d0)² (mm²·…)
     w_restore: float = 1.0  # weight of ½‖q − q_nominal‖² (restoring toward the straight pose)
     iters: int = 5  # projected-gradient iterations per control step (warm started)
-    step_mm: float = 1.0  # max |Δq| per planner iteration (mm)
+    step_mm: float = 0.3  # max |Δq| per planner iteration (mm); iters × step_mm ≤ rate limit
     lr: float = 0.2  # gradient step (per unit of potential gradient), clipped to step_mm
     tip_gain: float = 1.0  # fraction of the tip drift corrected per iteration
     samples_per_segment: int = 4  # envelope points per segment for the clearance

@@ -104,6 +104,7 @@ class ShapeController:
         self._last_t_ns: int | None = None
         self._stale = False
         self._candidate: np.ndarray | None = None
+        self._degraded = False
         self._history: collections.deque[tuple[int, np.ndarray]] = collections.deque(maxlen=64)
         self._q_start = self.q.copy()
 
@@ -118,6 +119,7 @@ class ShapeController:
         self.q_prev = q0.copy() if q_prev is None else np.asarray(q_prev, dtype=np.float64).reshape(-1).copy()
         self._last_poses, self._last_t_ns, self._stale = None, None, False
         self._candidate = None
+        self._degraded = False
         self._history.clear()
         self._q_start = self.q.copy()
 
@@ -211,9 +213,13 @@ class ShapeController:
         if not self._accept_frame(poses, t_capture_ns, t_ns, d):
             return self._hold(d, t_ns, "no_fresh_frame")
         filled, missing = fill_poses(self._last_poses, local_poses(self.q, self.geom))
-        if missing > s.max_missing_nodes:
-            d.events.append(Event(int(t_ns), "vision_missing", {"missing": missing, "controller": self.name}))
+        if self.n - missing < s.min_seen_nodes:
             return self._hold(d, t_ns, "vision_missing")
+        degraded = missing > s.max_missing_nodes
+        if degraded != self._degraded:
+            kind = "vision_missing" if degraded else "vision_recovered"
+            d.events.append(Event(int(t_ns), kind, {"missing": missing, "controller": self.name}))
+            self._degraded = degraded
         target = target.reshape(self.n, 2)
         if not np.all(np.isfinite(target)):
             return self._hold(d, t_ns, "bad_target")

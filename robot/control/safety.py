@@ -8,8 +8,10 @@ these helpers decide *before* that whether the step's inputs can be trusted:
   non-finite J_phy or Δq → hold (event ``hold``);
 * the newest frame older than ``stale_ms`` (camera stream stopped) → hold (event
   ``camera_stale`` once, ``camera_resumed`` when frames come back);
-* more than ``max_missing_nodes`` nodes unseen → hold (event ``vision_missing``); fewer
-  are filled from the last seen proximal node chained with the PCC local pose;
+* unseen nodes are filled from the filled proximal node chained with the PCC local pose;
+  more than ``max_missing_nodes`` unseen → event ``vision_missing`` (once, until recovered);
+  fewer than ``min_seen_nodes`` of nodes 1..N seen → hold (nothing to close the loop on).
+  (Short robots, e.g. q = 10 at the gating start, overlap their tags: only a few are seen.)
 * a frame whose nodes jump more than ``max_pose_jump_mm`` from the last accepted one is
   rejected (event ``vision_jump``) and the last good frame is kept.
 """

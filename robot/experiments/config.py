@@ -17,16 +17,21 @@ class TrackingConfig:
     start_q_mm: float = 70.0
     levels: list[str] = dataclasses.field(default_factory=lambda: ["easy", "medium", "extreme"])
     seeds: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2])
-    targets_per_seed: int = 4  # per level and seed: levels × seeds × this targets in all
+    targets_per_level: int = 10  # per level, spread over the seeds (4, 3, 3 for 10 over 3 seeds)
     steps: int = 400
     steady_window: int = 50  # e_mean = mean e over the final window
     t95_frac: float = 0.05
     converge_mm: float = 1.0  # "time to 1 mm"
     fail_mm: float = 5.0  # final e above this: never converged
 
+    def per_seed(self) -> dict[int, int]:
+        """Targets per seed for one level: targets_per_level spread as evenly as possible."""
+        k, r = divmod(self.targets_per_level, len(self.seeds))
+        return {int(s): k + (1 if i < r else 0) for i, s in enumerate(self.seeds)}
+
     def validate(self, name: str = "evaluate.tracking") -> None:
-        if self.steps < 1 or self.targets_per_seed < 1 or not self.seeds or not self.levels:
-            raise ParamsError(f"{name}: steps, targets_per_seed >= 1; seeds and levels non-empty")
+        if self.steps < 1 or self.targets_per_level < 1 or not self.seeds or not self.levels:
+            raise ParamsError(f"{name}: steps, targets_per_level >= 1; seeds and levels non-empty")
         if not 0 < self.steady_window <= self.steps:
             raise ParamsError(f"{name}.steady_window: must lie in (0, steps]")
 
