@@ -10,7 +10,6 @@ See docs/bench.md.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -144,24 +143,28 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def check_frame(image: np.ndarray, params: dict[str, Any]) -> list[tuple[bool, str]]:
     """Does the camera see every node marker and the board? [(ok, message)]."""
-    from robot.config import camera_config
-    from robot.vision.markers import detect_blobs, detect_tags
+    from robot.config import camera_config, load_section
+    from robot.vision.markers import VisionConfig, detect_blobs, detect_tags
 
     cam = camera_config(params)
+    try:
+        vcfg = load_section(VisionConfig, "vision", params)
+    except ParamsError:
+        vcfg = VisionConfig()
     out: list[tuple[bool, str]] = []
     if image.shape[1] != cam.width or image.shape[0] != cam.height:
         out.append((False, f"frame is {image.shape[1]}x{image.shape[0]}, params say {cam.width}x{cam.height}"))
-    board = detect_tags(image, cam.board_family)
+    board = detect_tags(image, cam.board_family, vcfg)
     missing = sorted(set(cam.board) - set(board))
     out.append((not missing, f"board tags ({cam.board_family}) seen {sorted(set(cam.board) & set(board))}"
                 + (f", missing {missing}" if missing else "")))
     if cam.marker == "apriltag":
-        nodes = detect_tags(image, cam.tag_family)
+        nodes = detect_tags(image, cam.tag_family, vcfg)
         missing = [i for i in cam.node_tag_ids if i not in nodes]
         out.append((not missing, f"node tags ({cam.tag_family}) seen {len(cam.node_tag_ids) - len(missing)}/"
                     f"{len(cam.node_tag_ids)}" + (f", missing ids {missing}" if missing else "")))
     else:
-        blobs = detect_blobs(image)
+        blobs = detect_blobs(image, vcfg)
         n = len(cam.node_tag_ids)
         out.append((len(blobs) >= n, f"colour blobs seen {len(blobs)}, nodes {n}"))
     return out
@@ -244,6 +247,22 @@ def _protocol_version() -> int:
 # --------------------------------------------------------------------------- record
 
 
+class OrderedEvents:
+    """Writes events to a session in time order: an event that reaches the host after a later one
+    (a camera thread's, say) is stamped with the last written time, its own time kept in ``t_event_ns``."""
+
+    def __init__(self, writer: Any) -> None:
+        self.writer, self.last = writer, -(2**62)
+
+    def write(self, e: Any) -> None:
+        from robot.bench.base import Event
+
+        if e.t_ns < self.last:
+            e = Event(self.last, e.kind, {**e.details, "t_event_ns": int(e.t_ns)})
+        self.last = int(e.t_ns)
+        self.writer.write_event(e)
+
+
 def record_session(bench: Any, writer: Any, q_sched: np.ndarray, beyond: np.ndarray | None = None,
                    write_truth: bool = False) -> dict[str, Any]:
     """Play a command schedule on the bench into an open SessionWriter; returns counts.
@@ -257,6 +276,8 @@ def record_session(bench: Any, writer: Any, q_sched: np.ndarray, beyond: np.ndar
     last_idx = -1
     n = q_sched.shape[0]
     k = -1
+    events = writer if isinstance(writer, OrderedEvents) else OrderedEvents(writer)
+    writer = events.writer
     try:
         for k in range(n):
             bench.send_command(q_sched[k], beyond_bounds=bool(beyond[k]) if beyond is not None else False)
@@ -271,12 +292,12 @@ def record_session(bench: Any, writer: Any, q_sched: np.ndarray, beyond: np.ndar
                 writer.write_frame(f)
                 last_idx = f.frame_index
             for e in bench.pop_events():
-                writer.write_event(e)
+                events.write(e)
             bench.wait_next_step()
     finally:
         for e in bench.pop_events():
-            writer.write_event(e)
-        writer.write_event(Event(bench.now_ns(), "note", {"what": "steps_done", "steps": k + 1, "of": n}))
+            events.write(e)
+        events.write(Event(bench.now_ns(), "note", {"what": "steps_done", "steps": k + 1, "of": n}))
     return {"steps": k + 1}
 
 
@@ -292,7 +313,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     params = _params(args)
     robot = robot_config(params)
     cfg = bench_config(params)
-    bab = load_section(BabblingConfig, "collect.babbling", params)
+    bab = _section_or_default(lambda p: load_section(BabblingConfig, "collect.babbling", p), BabblingConfig, params)
     if args.policy == "walk":
         import dataclasses
 
@@ -326,17 +347,22 @@ def cmd_record(args: argparse.Namespace) -> int:
     folder = out_root / meta["id"]
     rc = EXIT_OK
     writer = SessionWriter(folder, meta, scfg)
+    ev = OrderedEvents(writer)
     print(f"recording {steps} steps ({args.duration:g} s, policy {args.policy}) into {folder}", flush=True)
     try:
+        for e in bench.pop_events():
+            ev.write(e)
         ok = bench.move_to(sched.q[0])
-        writer.write_event(Event(bench.now_ns(), "start", {"policy": policy["name"], "at_start_pose": ok}))
-        record_session(bench, writer, sched.q, sched.beyond_bounds, write_truth=source == "sim")
+        for e in bench.pop_events():
+            ev.write(e)
+        ev.write(Event(bench.now_ns(), "note", {"what": "policy", "policy": policy["name"], "at_start_pose": ok}))
+        record_session(bench, ev, sched.q, sched.beyond_bounds, write_truth=source == "sim")
     except KeyboardInterrupt:
         bench.hold()
-        writer.write_event(Event(bench.now_ns(), "estop", {"reason": "Ctrl-C: hold, slow return home"}))
+        ev.write(Event(bench.now_ns(), "estop", {"reason": "Ctrl-C: hold, slow return home"}))
         print("interrupted: holding, returning home slowly", file=sys.stderr)
     except BenchFault as e:
-        writer.write_event(Event(bench.now_ns(), "fault", {"reason": str(e)}))
+        ev.write(Event(bench.now_ns(), "fault", {"reason": str(e)}))
         print(f"fault: {e}", file=sys.stderr)
         rc = EXIT_FAULT
     finally:
@@ -345,8 +371,8 @@ def cmd_record(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             print("second Ctrl-C: stopping at once (the firmware watchdog holds the servos)", file=sys.stderr)
         for e in bench.pop_events():
-            writer.write_event(e)
-        writer.write_event(Event(bench.now_ns(), "stop", {"exit": rc}))
+            ev.write(e)
+        ev.write(Event(bench.now_ns(), "note", {"what": "exit", "exit": rc}))
         if rc == EXIT_OK:
             writer.close()
         else:
@@ -364,10 +390,191 @@ def _asdict(obj: Any) -> Any:
 # --------------------------------------------------------------------------- bench-eval
 
 
-def cmd_bench_eval(args: argparse.Namespace) -> int:
-    from robot.bench.evaluate import bench_evaluate
+def live_mapping(bench: Any, params: dict[str, Any], n_frames: int = 8, timeout_s: float = 10.0) -> Any:
+    """Camera-to-table mapping from the board tags in a few live frames (the robot holds meanwhile)."""
+    from robot.config import camera_config, load_section
+    from robot.session.meta import camera_matrix
+    from robot.vision.calibration import calibrate_from_images
+    from robot.vision.markers import VisionConfig
 
-    return bench_evaluate(args, _params(args))
+    cam = camera_config(params)
+    try:
+        vcfg = load_section(VisionConfig, "vision", params)
+    except ParamsError:
+        vcfg = VisionConfig()
+    images, last = [], -1
+    t_end = time.monotonic() + timeout_s
+    while len(images) < n_frames and time.monotonic() < t_end:
+        bench.hold()
+        bench.wait_next_step()
+        f = bench.latest_frame()
+        if f is not None and f.frame_index > last:
+            images.append(f.image)
+            last = f.frame_index
+    if not images:
+        raise RuntimeError(f"camera: no frame within {timeout_s} s")
+    return calibrate_from_images(images, cam, vcfg, camera_matrix(cam), np.asarray(cam.dist, dtype=np.float64))
+
+
+def _log_curves(run_id: str, prefix: str, episodes: list[Any]) -> None:
+    """Per-step error curves e(t) (truth where the bench has it, else vision) as MLflow metric histories."""
+    from mlflow.entities import Metric
+    from mlflow.tracking import MlflowClient
+
+    from robot.experiments.metrics import node_error
+
+    client = MlflowClient()
+    ts = int(time.time() * 1000)
+    for ep in episodes:
+        e_true = node_error(ep.truth[:, 1:, :2], ep.target)
+        e = e_true if np.isfinite(e_true).any() else node_error(ep.vision[:, 1:, :2], ep.target)
+        key = f"{prefix}/" + "/".join(str(ep.meta.get(k)) for k in ("level", "seed", "target") if k in ep.meta)
+        ms = [Metric(f"e_mm/{key}", float(v), ts, k) for k, v in enumerate(e) if np.isfinite(v)]
+        for i in range(0, len(ms), 900):
+            client.log_batch(run_id, metrics=ms[i : i + 900])
+
+
+def _flat_metrics(prefix: str, d: Any, out: dict[str, float]) -> None:
+    if isinstance(d, dict):
+        for k, v in d.items():
+            _flat_metrics(f"{prefix}.{k}" if prefix else str(k), v, out)
+    elif isinstance(d, (int, float)) and np.isfinite(d):
+        out[prefix.replace(" ", "_")] = float(d)
+
+
+def _section_or_default(loader: Any, cls: type, params: dict[str, Any]) -> Any:
+    """A params section, or the dataclass defaults where params has no such section."""
+    try:
+        return loader(params)
+    except ParamsError as e:
+        if "missing section" not in str(e):
+            raise
+        return cls()
+
+
+def cmd_bench_eval(args: argparse.Namespace) -> int:
+    """The evaluation tasks on the bench: robot.experiments' runners, logged like the evaluate stage."""
+    import dataclasses
+
+    from robot.bench.serial import BenchFault, open_bench
+    from robot.config import camera_config
+    from robot.control.config import control_config
+    from robot.control.controller import make_controller
+    from robot.experiments.config import evaluate_config
+    from robot.experiments.runner import VisionObserver
+    from robot.experiments.targets import tracking_targets
+    from robot.experiments.tracking import summarise_tracking
+    from robot.io import write_json_atomic
+    from robot.motors.calibration import CalibrationError
+    from robot.tracking import run_record, stage_run
+
+    params = _params(args)
+    robot = robot_config(params)
+    from robot.control.config import ControlConfig
+    from robot.experiments.config import EvaluateConfig
+
+    ecfg = _section_or_default(evaluate_config, EvaluateConfig, params)
+    ccfg = _section_or_default(control_config, ControlConfig, params)
+    tc = ecfg.tracking
+    if args.steps:
+        tc = dataclasses.replace(tc, steps=args.steps, steady_window=min(tc.steady_window, args.steps))
+    if args.targets:
+        tc = dataclasses.replace(tc, targets_per_level=args.targets)
+    levels = [lv for lv in args.levels.split(",") if lv]
+    tc = dataclasses.replace(tc, levels=levels)
+    if args.seeds:
+        tc = dataclasses.replace(tc, seeds=[int(x) for x in args.seeds.split(",") if x])
+    ecfg = dataclasses.replace(ecfg, tracking=tc)
+    tasks = [t for t in args.tasks.split(",") if t]
+    names = [c for c in args.controllers.split(",") if c]
+    models_dir = Path(args.models) if args.models else repo_root() / "models"
+    model_paths: dict[str, Path | None] = {}
+    for c in names:
+        if c not in ecfg.controllers:
+            print(f"unknown controller {c!r}; params evaluate.controllers has {sorted(ecfg.controllers)}",
+                  file=sys.stderr)
+            return EXIT_FAIL
+        mode = ecfg.controllers[c]
+        model_paths[c] = None if mode is None else models_dir / mode / "model.pt"
+        if model_paths[c] is not None and not model_paths[c].exists() and mode == "phy":  # type: ignore[union-attr]
+            model_paths[c] = None  # PHY needs no network: J_phy is exact PCC
+        if model_paths[c] is not None and not model_paths[c].exists():  # type: ignore[union-attr]
+            print(f"{c}: no trained model at {model_paths[c]} (run `dvc repro` first)", file=sys.stderr)
+            return EXIT_FAIL
+    try:
+        bench = open_bench(args.bench, params, args.port, args.calibration, camera_source=args.camera,
+                           time_scale=args.time_scale)
+    except CalibrationError as e:
+        print(f"refusing to move: {e}", file=sys.stderr)
+        return EXIT_FAIL
+    source = bench.source
+    out_dir = Path(args.out) if args.out else repo_root() / "reports" / "bench_eval" / source
+    rc = EXIT_OK
+    results: dict[str, Any] = {"source": source, "tasks": tasks, "controllers": names}
+    try:
+        with stage_run("bench-eval", sections=["bench", "evaluate", "control", "robot", "camera"], params=params,
+                       run_name=f"bench-eval-{source}") as run:
+            import mlflow
+
+            mlflow.set_tags({"bench": source, "bench.port": bench.ctrl.link.port,
+                             "bench.firmware": f"{bench.firmware.name} v{bench.firmware.version}"})
+            observer = VisionObserver(live_mapping(bench, params), camera_config(params), robot.n_segments)
+            rows: list[dict[str, Any]] = []
+            for c in names:
+                ctrl = make_controller(c, robot, ccfg, model_paths[c], control_hz=ecfg.control_hz)
+                if "tracking" in tasks:
+                    from robot.experiments.tracking import run_tracking
+
+                    targets = [t for lv in levels for s, k in tc.per_seed().items() if k > 0
+                               for t in tracking_targets(lv, s, k, robot)]
+                    res = run_tracking(bench, ctrl, targets, ecfg, observer)
+                    rows += res.metrics
+                    _log_curves(run.info.run_id, f"tracking/{c}", res.episodes)
+                    print(f"{c} tracking: " + ", ".join(
+                        f"{r['level']}#{r['target']} e_mean {r.get('e_mean_mm', r.get('vision_e_mean_mm', np.nan)):.2f} mm"
+                        for r in res.metrics), flush=True)
+                if "gating" in tasks:
+                    from robot.experiments.gating import gating_targets, run_gating
+                    from robot.experiments.targets import gating_commands, pcc_shape
+
+                    gc = ecfg.gating
+                    q_traj = gating_commands(gc.waypoints, gc.steps, robot)
+                    g = run_gating(bench, ctrl, q_traj, gating_targets(q_traj, pcc_shape(robot)), ecfg, observer)
+                    _log_curves(run.info.run_id, f"gating/{c}", [g.episode])
+                    results.setdefault("gating", {})[c] = g.summary
+                if "obstacle" in tasks:
+                    from robot.experiments.obstacle import run_obstacle
+
+                    o = run_obstacle(bench, ctrl, ccfg.planner, ecfg, observer)
+                    _log_curves(run.info.run_id, f"obstacle/{c}", [o.episode])
+                    results.setdefault("obstacle", {})[c] = o.metrics
+            if rows:
+                results["tracking"] = summarise_tracking(rows, levels, n_boot=ecfg.stats.bootstrap)
+                mlflow.log_table({k: [r.get(k) for r in rows] for k in sorted({k for r in rows for k in r})},
+                                 "tracking_rows.json")
+            flat: dict[str, float] = {}
+            _flat_metrics("", {k: v for k, v in results.items() if k in ("tracking", "gating", "obstacle")}, flat)
+            if flat:
+                mlflow.log_metrics(dict(list(flat.items())[:900]))
+            results["link"] = bench.ctrl.link.stats.as_dict()
+            results.update(run_record(run))
+            write_json_atomic(out_dir / "bench_eval.json", results)
+            mlflow.log_artifact(str(out_dir / "bench_eval.json"))
+    except KeyboardInterrupt:
+        bench.hold()
+        print("interrupted: holding, returning home slowly (the MLflow run is marked FAILED)", file=sys.stderr)
+        rc = EXIT_FAULT
+    except (BenchFault, RuntimeError, ValueError) as e:
+        print(f"fault: {e} (the MLflow run is marked FAILED with the reason)", file=sys.stderr)
+        rc = EXIT_FAULT
+    finally:
+        try:
+            bench.close()
+        except KeyboardInterrupt:
+            print("second Ctrl-C: stopping at once (the firmware watchdog holds the servos)", file=sys.stderr)
+    if rc == EXIT_OK:
+        print(f"wrote {out_dir / 'bench_eval.json'}")
+    return rc
 
 
 # --------------------------------------------------------------------------- registration
@@ -406,9 +613,10 @@ def register(sub: Any, name: str) -> None:
         p.add_argument("--camera", help="camera source (default params bench.camera.source)")
         p.add_argument("--tasks", default="tracking", help="comma list of tracking,gating,obstacle")
         p.add_argument("--controllers", default="PHY", help="comma list (PHY, PURE_NN, HYBRID)")
-        p.add_argument("--targets", type=int, help="tracking targets per level (default: params)")
+        p.add_argument("--targets", type=int, help="tracking targets per level, spread over the seeds (default: params)")
         p.add_argument("--steps", type=int, help="steps per episode (default: params)")
         p.add_argument("--levels", default="easy,medium,extreme")
+        p.add_argument("--seeds", help="comma list of target seeds (default: params evaluate.tracking.seeds)")
         p.add_argument("--models", help="folder with the trained models (default: the evaluate stage's)")
         p.add_argument("--out", help="results folder (default reports/bench_eval)")
         p.set_defaults(func=cmd_bench_eval)
@@ -425,4 +633,4 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - convenienc
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
 
-__all__ = ["find_ports", "record_session", "register", "check_frame", "json"]
+__all__ = ["check_frame", "find_ports", "live_mapping", "record_session", "register"]

@@ -73,7 +73,7 @@ class BenchConfig:
     return_speed_mm_s: float = 10.0
     calibration_file: str = "calibration/servos.json"
     counts_per_mm: list[float] = dataclasses.field(default_factory=lambda: [40.96])  # one value or 2N
-    reference_mm: float = 10.0  # rack extension at the calibration reference pose
+    reference_mm: float = 70.0  # rack extension at the calibration reference pose
     camera: CameraSourceConfig = dataclasses.field(default_factory=CameraSourceConfig)
     sim: BenchSimConfig = dataclasses.field(default_factory=BenchSimConfig)
 
@@ -264,11 +264,20 @@ class SerialBench(Bench):
         return sorted(ev, key=lambda e: e.t_ns)
 
     def truth(self) -> np.ndarray:
-        """The twin's true node poses (``--bench sim`` only: metrics, never control)."""
-        if self.rig is None:
-            raise AttributeError("a real bench has no truth")
-        poses = self.rig.emulator.node_poses()
+        """The twin's true node poses with ``--bench sim`` (metrics only, never control); NaN at the lab."""
+        poses = self.rig.emulator.node_poses() if self.rig is not None else None
+        if poses is None:
+            return np.full((self.n_segments + 1, 3), np.nan)
         return np.asarray(poses, dtype=np.float64)
+
+    def set_obstacle(self, x_mm: float, y_mm: float, r_mm: float) -> None:
+        """Where the (simulated) obstacle is: drawn by the sim camera; at the lab the obstacle is moved by hand."""
+        if self.camera is not None and hasattr(self.camera, "obstacle"):
+            self.camera.obstacle = (float(x_mm), float(y_mm), float(r_mm))
+
+    def clear_obstacle(self) -> None:
+        if self.camera is not None and hasattr(self.camera, "obstacle"):
+            self.camera.obstacle = None
 
     def session_metadata(self) -> dict[str, Any]:
         meta: dict[str, Any] = {

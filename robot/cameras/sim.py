@@ -49,6 +49,7 @@ class SimCamera(Camera):
         self._pending: deque[tuple[int, int, int, np.ndarray, tuple | None]] = deque()
         self._plock = threading.Lock()
         self._started = False
+        self.max_backlog_ns = int(0.25e9)  # render no frame that waited longer than this behind a newer one
 
     def start(self) -> SimCamera:
         if not self._started:
@@ -83,9 +84,10 @@ class SimCamera(Camera):
             with self._plock:
                 if not self._pending or self._pending[0][0] > now:
                     return
-                _, idx, t_cap, poses, obstacle = self._pending.popleft()
-                if only_latest and self._pending and self._pending[0][0] <= now:
-                    continue
+                t_av, idx, t_cap, poses, obstacle = self._pending.popleft()
+                newer = bool(self._pending) and self._pending[0][0] <= now
+                if newer and (only_latest or now - t_av > self.max_backlog_ns):
+                    continue  # the host fell behind: like a real camera, the frame is dropped
             if idx <= self._last_index:
                 continue
             image = self.renderer.render(poses, obstacle, t_cap)

@@ -143,7 +143,7 @@ class FirmwareConfig:
     offset_spread_counts: int = 2000  # true homing offsets drawn in ±spread (the host must calibrate)
     travel_min_mm: float = 5.0  # physical rack travel (beyond the controller's bounds)
     travel_max_mm: float = 165.0
-    power_up_mm: float = 10.0  # pose at power-up: the calibration reference pose
+    power_up_mm: float = 70.0  # pose at power-up: the calibration reference pose
     watchdog_ms: int = 200  # default watchdog period until the host sets one
     physics_hz: float = 50.0  # backend steps per second of device time
     name: str = "robot-emu"

@@ -1,0 +1,82 @@
+"""`robot calibrate-servos / check / record / bench-eval --bench sim` end to end (emulator + pyserial)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from robot.cli import main
+
+
+@pytest.fixture(scope="module")
+def params(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """The project's params with a quick return home (tests only)."""
+    import yaml
+
+    from robot.config import load_params
+
+    p = load_params()
+    p["bench"]["return_speed_mm_s"] = 75.0
+    path = tmp_path_factory.mktemp("params") / "params.yaml"
+    path.write_text(yaml.safe_dump(p, sort_keys=False))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def cal(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("cal") / "servos_sim.json"
+    assert main(["calibrate-servos", "--bench", "sim", "--calibration", str(path)]) == 0
+    d = json.loads(path.read_text())
+    assert d["schema"] == "robot-servo-calibration/1" and len(d["offset_counts"]) == len(d["counts_per_mm"])
+    return path
+
+
+def test_find_port_sim(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["find-port", "--bench", "sim"]) == 0
+    assert "robot-emu" in capsys.readouterr().out
+
+
+def test_check_sim(cal: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check", "--bench", "sim", "--calibration", str(cal)]) == 0
+    out = capsys.readouterr().out
+    assert "all checks passed" in out and "node tags" in out and "board tags" in out
+
+
+def test_check_without_calibration_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check", "--bench", "sim", "--calibration", str(tmp_path / "none.json")]) == 1
+    assert "calibrate-servos" in capsys.readouterr().out
+
+
+def test_record_sim(cal: Path, params: str, tmp_path: Path) -> None:
+    from robot.session import read_session
+
+    rc = main(["record", "--bench", "sim", "--calibration", str(cal), "--duration", "1.5", "--policy", "walk",
+               "--time-scale", "1", "--out", str(tmp_path), "--params", params])
+    assert rc == 0
+    (folder,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    s = read_session(folder)
+    assert s.meta["complete"] and s.meta["source"] == "sim" and s.meta["bench"]["firmware"].startswith("robot-emu")
+    cmds = s.commands if hasattr(s, "commands") else pd.read_parquet(folder / "commands.parquet")
+    assert len(cmds) == 75
+    frames = pd.read_parquet(folder / "frames.parquet")
+    assert (~frames["dropped"]).sum() >= 10
+    kinds = [json.loads(x)["kind"] for x in (folder / "events.jsonl").read_text().splitlines()]
+    assert kinds[0] == "start" and "stop" in kinds
+
+
+def test_bench_eval_sim(cal: Path, params: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    out = tmp_path / "eval"
+    rc = main(["bench-eval", "--bench", "sim", "--calibration", str(cal), "--tasks", "tracking",
+               "--controllers", "PHY", "--levels", "easy", "--seeds", "0", "--targets", "1", "--steps", "20",
+               "--time-scale", "1", "--out", str(out), "--params", params])
+    assert rc == 0
+    res = json.loads((out / "bench_eval.json").read_text())
+    assert res["source"] == "sim" and "PHY" in res["tracking"]["easy"] and res["mlflow_run_id"]
+    import mlflow
+
+    run = mlflow.get_run(res["mlflow_run_id"])
+    assert run.info.status == "FINISHED" and run.data.tags["stage"] == "bench-eval"
