@@ -154,7 +154,9 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
     root = Path(root)
     cfg = report_config(params)
     log_mlflow = cfg.log_mlflow if log_mlflow is None else log_mlflow
-    inp = load_inputs(root, cfg)
+    modes = (params.get("evaluate") or {}).get("controllers") or {}
+    labels = {str(m or "phy").lower(): str(label) for label, m in modes.items()}  # folder (mode) -> label
+    inp = load_inputs(root, cfg, labels)
     rep = root / "reports"
     tab_dir, fig_dir, plot_dir = rep / "tables", rep / "figures", rep / "plots" / "report"
     for d in (tab_dir, fig_dir, plot_dir):

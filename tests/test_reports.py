@@ -240,3 +240,49 @@ def test_stage_logs_one_mlflow_run(good: Path, tmp_path: Path, monkeypatch: pyte
     t1 = mlflow.load_table("tables/table1.json", run_ids=[run.info.run_id])
     assert len(t1) == 9 and "paper_e_mean_mm" in t1.columns
     assert json.loads((root / "reports/metrics/report.json").read_text())["mlflow_run_id"] == run.info.run_id
+
+
+# --------------------------------------------------------------------------- contracts with the producers
+
+
+def test_table1_and_claims_from_the_evaluation_summary(tmp_path: Path) -> None:
+    """tracking.json as robot.experiments.tracking.summarise_tracking writes it (vision, meta, counts)."""
+    from robot.experiments.tracking import summarise_tracking
+
+    rng = np.random.default_rng(0)
+    base = {"PHY": 10.0, "PURE_NN": 4.0, "HYBRID": 2.0}
+    rows = []
+    for lv, f in (("easy", 0.2), ("medium", 0.5), ("extreme", 1.0)):
+        for c, e in base.items():
+            for k in range(8):
+                m = {"e_mean_mm": e * f + rng.normal(0, 0.05), "t95_steps": 100 * f + (30 if c == "PURE_NN" else 0)
+                     + k, "chatter_mm": 0.01 if c == "PHY" else 0.5 + 0.01 * k, "cost_mm": 1000 * f
+                     + (200 if c == "PURE_NN" else 0) + k, "e_final_mm": e * f, "t_1mm_steps": 50.0,
+                     "failed": float(c == "PHY")}
+                rows.append({"level": lv, "controller": c, "key": f"{lv}-{k}", **m,
+                             **{f"vision_{a}": v for a, v in m.items()}})
+    tr = summarise_tracking(rows, ["easy", "medium", "extreme"], n_boot=50)
+    tr["meta"] = {"observation": "vision", "wall_s": {"HYBRID/tracking": 1.0}}
+    m = tmp_path / "reports" / "metrics"
+    m.mkdir(parents=True)
+    (m / "tracking.json").write_text(json.dumps(tr))
+    t1 = T.table1(tr, CFG.controllers, CFG.levels)
+    assert list(t1.level.unique()) == CFG.levels  # "paired"/"meta" are not levels
+    ex = T.extra_tracking_metrics(tr, CFG.controllers, CFG.levels)
+    assert {"vision.e_mean_mm", "never_converged", "t_1mm_steps"} <= set(ex.metric)
+    ab = T.ablation_table(None, tr, CFG.levels)
+    assert set(ab["mode"]) == set(CFG.controllers)
+    v = _claims(tmp_path)
+    assert v["C1"] == REPRODUCED and v["C4"] == REPRODUCED and v["C7"] == REPRODUCED
+
+
+def test_trajectory_labels_from_the_evaluation_layout(tmp_path: Path) -> None:
+    from robot.reports.inputs import load_trajectories
+
+    for mode in ("pure_nn", "no_gru"):
+        p = tmp_path / mode / "tracking" / "episodes.parquet"
+        p.parent.mkdir(parents=True)
+        pd.DataFrame({"experiment": "tracking", "level": "easy", "target": 0, "seed": 0, "step": [0, 1],
+                      "e_mm": [1.0, 0.5], "x_0": 0.0, "y_0": 0.0}).to_parquet(p)
+    df = load_trajectories(tmp_path, {"pure_nn": "PURE_NN"})
+    assert set(df.controller) == {"PURE_NN", "NO_GRU"} and set(df.experiment) == {"tracking"}

@@ -95,6 +95,18 @@ def _draw_shape(ax: Any, xy: np.ndarray, color: Any, lw: float = 1.2, alpha: flo
     ax.plot(xy[:, 0], xy[:, 1], ls, color=color, lw=lw, alpha=alpha, marker=marker, ms=ms, label=label)
 
 
+def _log(ax: Any) -> None:
+    """Log y axis without minor tick labels (they crowd a column-width panel)."""
+    from matplotlib.ticker import NullFormatter
+
+    ax.set_yscale("log")
+    ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+_LOSS_LABELS = {"total": "total loss", "loss": "loss", "global": "global loss (FK)", "local": "local loss",
+                "node_err_mm": "node error (mm)"}
+
+
 def _equal(ax: Any) -> None:
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (mm)")
@@ -166,7 +178,7 @@ def fig4_tracking(inp: ReportInputs, cfg: ReportConfig) -> Figure:
             ax_e.fill_between(steps, lo, hi, color=st["color"], alpha=0.18, lw=0)
             if np.isfinite(cmean).any():
                 ax_c.plot(steps, cmean, color=st["color"], ls=st["ls"], lw=0.7, label=st["label"])
-        ax_e.set_yscale("log")
+        _log(ax_e)
         ax_e.set_xlabel("control step")
         ax_e.set_ylabel("e(t) (mm)")
         ax_e.set_title("mean node error (median, IQR)")
@@ -200,10 +212,15 @@ def fig6_gating(inp: ReportInputs, cfg: ReportConfig) -> Figure:
         cmap = plt.get_cmap("viridis")
         nodes = node_xy(df)
         step_arr = df.step.to_numpy()
+        tgt = target_xy(df)
         for j, s in enumerate(snaps):
             i = int(np.argmin(np.abs(step_arr - s)))
-            col = cmap(j / max(len(snaps) - 1, 1))
+            col = cmap(0.9 * j / max(len(snaps) - 1, 1))
             _draw_shape(ax_s, nodes[i], col, lw=1.3, ms=2.5, label=f"T={s}")
+            if tgt is not None:
+                _draw_shape(ax_s, np.vstack([nodes[i, :1], tgt[i]]), col, lw=0.7, ms=0, ls="--", marker="")
+        if tgt is not None:
+            ax_s.plot([], [], "--", color="0.3", lw=0.7, label="target")
         ax_s.plot([0], [0], "ks", ms=4)
         ax_s.legend(loc="best", ncols=min(len(snaps), 3), fontsize=cfg.font_size_pt - 1.5, handlelength=1.2)
         _equal(ax_s)
@@ -340,7 +357,7 @@ def fig_twin_fidelity(inp: ReportInputs, cfg: ReportConfig) -> Figure:
         ax_b.bar(xh - 0.18, phy, 0.36, color=style("PHY")["color"], label=r"DLS with $J_{phy}$")
         ax_b.bar(xh + 0.18, orc, 0.36, color="0.55", label=r"DLS with oracle $J$")
         ax_b.set_xticks(xh, [lv.capitalize() for lv in hl])
-        ax_b.set_yscale("log")
+        _log(ax_b)
         ax_b.set_ylabel(r"closed-loop $e_{mean}$ (mm)")
         ax_b.set_title("headroom")
         ax_b.legend(loc="upper left")
@@ -452,28 +469,39 @@ def fig_training_curves(inp: ReportInputs, cfg: ReportConfig, max_panels: int = 
     bases: list[str] = []
     for df in curves.values():
         for b in _curve_groups(df)[1]:
-            if b not in bases and not re.search(r"(^lr$|learning_rate|time|seconds|samples)", b):
+            if b not in bases and not re.search(r"(^lr$|learning_rate|_s$|time|samples|beta)", b):
                 bases.append(b)
-    bases.sort(key=lambda b: (b != "loss", b))
+    prio = ["total", "loss", "global", "local", "node_err_mm"]
+    bases.sort(key=lambda b: (prio.index(b) if b in prio else len(prio), b))
     bases = bases[:max_panels]
+    if not bases:
+        raise FigureUnavailable("training curves hold no loss columns")
     ncol = min(2, len(bases))
     nrow = math.ceil(len(bases) / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(cfg.column_width_in, 1.55 * nrow + 0.45), squeeze=False,
                              layout="constrained")
     for ax, base in zip(axes.flat, bases):
+        plotted: list[np.ndarray] = []
         for mode, df in curves.items():
             x, groups = _curve_groups(df)
-            st = style(mode)
+            st = style(mode.upper())
             for split, col in groups.get(base, {}).items():
                 y = df[col].to_numpy(float)
-                ax.plot(df[x], y, color=st["color"], ls="--" if split in ("val", "test") else "-", lw=0.9)
-        if all((d.select_dtypes("number") > 0).all().all() for d in curves.values()):
-            ax.set_yscale("log")
+                ok = np.isfinite(y)
+                if ok.sum() == 1:
+                    ax.plot(df[x][ok], y[ok], marker="o", ms=2.5, color=st["color"], ls="")
+                else:
+                    ax.plot(df[x][ok], y[ok], color=st["color"], ls="--" if split in ("val", "test") else "-",
+                            lw=0.9)
+                plotted.append(y[ok])
+        vals = np.concatenate(plotted) if plotted else np.array([])
+        if vals.size and (vals > 0).all():
+            _log(ax)
         ax.set_xlabel(_curve_groups(next(iter(curves.values())))[0])
-        ax.set_ylabel(f"{base} (train/val)")
+        ax.set_ylabel(_LOSS_LABELS.get(base, base.replace("_", " ")))
     for ax in list(axes.flat)[len(bases):]:
         ax.set_axis_off()
-    handles = [plt.Line2D([], [], color=style(m)["color"], label=m) for m in curves]
+    handles = [plt.Line2D([], [], color=style(m.upper())["color"], label=m.upper()) for m in curves]
     handles += [plt.Line2D([], [], color="k", ls="-", label="train"), plt.Line2D([], [], color="k", ls="--",
                                                                                 label="validation")]
     fig.legend(handles=handles, loc="outside upper center", ncols=min(len(handles), 4),
@@ -497,7 +525,7 @@ def fig_ablation(inp: ReportInputs, cfg: ReportConfig, table: pd.DataFrame) -> F
         vals = [r[f"one_step_{lv}_mm"] for lv in levels]
         ax.bar(x - 0.4 + wdt * (j + 0.5), vals, wdt, color=style(r["mode"])["color"], label=r["mode"])
     ax.set_xticks(x, [lv.capitalize() for lv in levels])
-    ax.set_yscale("log")
+    _log(ax)
     ax.set_ylabel("one-step prediction error (mm)")
     ax.set_title("ablation: one-step error on the test split")
     ax.legend(loc="upper left", ncols=min(len(modes), 3), fontsize=cfg.font_size_pt - 1.5)

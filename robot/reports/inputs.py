@@ -61,8 +61,8 @@ def _read_json(path: Path) -> Any:
         raise ValueError(f"{path}: not valid JSON: {e}") from e
 
 
-def load_inputs(root: Path, cfg: ReportConfig) -> ReportInputs:
-    """Read every input named in ``cfg.inputs`` below ``root``."""
+def load_inputs(root: Path, cfg: ReportConfig, labels: dict[str, str] | None = None) -> ReportInputs:
+    """Read every input named in ``cfg.inputs`` below ``root`` (``labels``: mode → controller label)."""
     root = Path(root)
     paths = {k: root / v for k, v in cfg.input_paths().items()}
     missing: dict[str, str] = {}
@@ -94,7 +94,7 @@ def load_inputs(root: Path, cfg: ReportConfig) -> ReportInputs:
                 train_curves[p.stem] = df
     if not train_curves:
         missing["train_curves"] = str(paths["train_curves"])
-    traj = load_trajectories(paths["eval_dir"]) if paths["eval_dir"].exists() else empty_trajectories()
+    traj = load_trajectories(paths["eval_dir"], labels) if paths["eval_dir"].exists() else empty_trajectories()
     if traj.empty:
         missing["eval_dir"] = str(paths["eval_dir"])
     return ReportInputs(root, metrics, train_metrics, train_curves, traj, missing, paths)
@@ -140,9 +140,12 @@ def canonical_columns(df: pd.DataFrame) -> pd.DataFrame:
     return df.rename(columns=mapping)
 
 
-def _meta_from_path(path: Path, root: Path) -> dict[str, Any]:
-    """experiment/controller/level guessed from the path (e.g. data/eval/tracking/HYBRID_extreme.parquet)."""
+def _meta_from_path(path: Path, root: Path, labels: dict[str, str] | None = None) -> dict[str, Any]:
+    """experiment/controller/level from the path: the evaluation's layout
+    ``<mode>/<task>/episodes.parquet`` (mode → label through ``labels``), else guessed from names."""
     parts = [p.lower() for p in path.relative_to(root).with_suffix("").parts]
+    if len(parts) >= 3 and parts[1] in _EXPERIMENTS:
+        return {"controller": (labels or {}).get(parts[0], parts[0].upper()), "experiment": parts[1]}
     text = "/".join(parts)
     meta: dict[str, Any] = {}
     for exp in _EXPERIMENTS:
@@ -159,8 +162,11 @@ def _meta_from_path(path: Path, root: Path) -> dict[str, Any]:
     return meta
 
 
-def load_trajectories(eval_dir: Path) -> pd.DataFrame:
-    """All Parquet files under ``eval_dir`` as one canonical table (see :data:`CANONICAL`)."""
+def load_trajectories(eval_dir: Path, labels: dict[str, str] | None = None) -> pd.DataFrame:
+    """All Parquet files under ``eval_dir`` as one canonical table (see :data:`CANONICAL`).
+
+    ``labels`` maps a model mode (folder name) to its controller label (``evaluate.controllers``
+    inverted, e.g. {"phy": "PHY"}); columns in the files win over what the path says."""
     eval_dir = Path(eval_dir)
     files = [eval_dir] if eval_dir.is_file() else sorted(eval_dir.rglob("*.parquet"))
     frames = []
@@ -168,7 +174,7 @@ def load_trajectories(eval_dir: Path) -> pd.DataFrame:
         df = canonical_columns(pd.read_parquet(p))
         if "step" not in df.columns:
             continue
-        for k, v in _meta_from_path(p, eval_dir if eval_dir.is_dir() else p.parent).items():
+        for k, v in _meta_from_path(p, eval_dir if eval_dir.is_dir() else p.parent, labels).items():
             if k not in df.columns:
                 df[k] = v
         frames.append(df)

@@ -91,6 +91,7 @@ def write_trajectories(root: Path, n_segments: int = 5, steps: int = 420, seed: 
     bias = {"PHY": {"easy": 0.1, "medium": 0.3, "extreme": 0.6}, "PURE_NN": {"easy": 0.05, "medium": 0.1,
             "extreme": 0.15}, "HYBRID": {"easy": 0.03, "medium": 0.08, "extreme": 0.1}}
     t = np.arange(steps)[:, None]
+    per_mode: dict[str, list[pd.DataFrame]] = {}
     for lv in LEVELS:
         frames = {c: [] for c in CONTROLLERS}
         for tid in range(n_targets):
@@ -103,12 +104,14 @@ def write_trajectories(root: Path, n_segments: int = 5, steps: int = 420, seed: 
                 q_end = q_t + b * rng.normal(0, 5, 2 * n)
                 path = q_end + (q0 - q_end) * np.exp(-rate[c] * t) + rng.normal(0, 0.05 + 0.1 * (c != "PHY"),
                                                                                   (steps, 2 * n))
-                frames[c].append(_run_rows(path, tgt_nodes, geom, {"experiment": "tracking", "controller": c,
-                                                                   "level": lv, "target": tid, "seed": 0}, rng))
+                frames[c].append(_run_rows(path, tgt_nodes, geom, {"experiment": "tracking", "level": lv,
+                                                                   "target": tid, "seed": 0}, rng))
         for c, fr in frames.items():
-            p = ev / "tracking" / f"{c}_{lv}.parquet"
-            p.parent.mkdir(parents=True, exist_ok=True)
-            pd.concat(fr).to_parquet(p, index=False)
+            per_mode.setdefault(c, []).extend(fr)
+    for c, fr in per_mode.items():  # the evaluation's layout: data/eval/<mode>/<task>/episodes.parquet
+        p = ev / c.lower() / "tracking" / "episodes.parquet"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        pd.concat(fr).to_parquet(p, index=False)
     # gating: q = 10 start, lean left (~120), retroflex (~240), unfurl (~400)
     T = 401
     s = np.arange(T)
@@ -131,9 +134,9 @@ def write_trajectories(root: Path, n_segments: int = 5, steps: int = 420, seed: 
         beta[0, i] = np.clip(bx0 + rise * smooth + rng.normal(0, 0.03, T), 0, 1)
         beta[1, i] = np.clip(by0 + (rise * smooth if i > 0 else 0.0) + rng.normal(0, 0.03, T), 0, 1)
     g = _run_rows(q + rng.normal(0, 0.2, q.shape), tgt_nodes, geom,
-                  {"experiment": "gating", "controller": "HYBRID", "level": "", "target": 0, "seed": 0}, rng, beta)
-    (ev / "gating").mkdir(parents=True, exist_ok=True)
-    g.to_parquet(ev / "gating" / "HYBRID.parquet", index=False)
+                  {"experiment": "gating", "level": "", "target": 0, "seed": 0}, rng, beta)
+    (ev / "hybrid" / "gating").mkdir(parents=True, exist_ok=True)
+    g.to_parquet(ev / "hybrid" / "gating" / "episodes.parquet", index=False)
     # obstacle: q = 100 straight, obstacle from the left and back
     T = 300
     s = np.arange(T)
@@ -145,12 +148,12 @@ def write_trajectories(root: Path, n_segments: int = 5, steps: int = 420, seed: 
         q[:, 2 * i + 1] -= sign * 25 * push
     tgt_nodes = pcc_forward(q, geom)
     ob = _run_rows(q + rng.normal(0, 0.3, q.shape), tgt_nodes, geom,
-                   {"experiment": "obstacle", "controller": "HYBRID", "level": "", "target": 0, "seed": 0}, rng)
+                   {"experiment": "obstacle", "level": "", "target": 0, "seed": 0}, rng)
     tip0 = pcc_forward(np.full(2 * n, 100.0), geom)[-1, :2]
     ob["tip_error_mm"] = np.abs(30 * push * np.sin(s / 9)) + rng.uniform(0, 2, T) * (1 - s / T)
     ob["obs_x"], ob["obs_y"], ob["obs_r"] = -250 + 180 * push, tip0[1] * 0.5, 40.0
-    (ev / "obstacle").mkdir(parents=True, exist_ok=True)
-    ob.to_parquet(ev / "obstacle" / "HYBRID.parquet", index=False)
+    (ev / "hybrid" / "obstacle").mkdir(parents=True, exist_ok=True)
+    ob.to_parquet(ev / "hybrid" / "obstacle" / "episodes.parquet", index=False)
 
 
 def write_synthetic(root: Path, reproduce: bool = True, n_segments: int = 5, trajectories: bool = True,
@@ -194,13 +197,21 @@ def write_synthetic(root: Path, reproduce: bool = True, n_segments: int = 5, tra
     dump(m / "one_step.json", {md: {lv: v * (1 + 0.5 * j) for lv, v in (("easy", 0.3), ("medium", 0.9),
                                                                         ("extreme", 2.0))}
                                for j, md in enumerate(modes)})
-    ep = np.arange(1, 31)
-    for j, md in enumerate(["PURE_NN", "HYBRID", "NO_GRU"]):
-        dump(m / "train" / f"{md}.json", {"val_loss": float(0.1 + 0.02 * j), "epochs": 30})
+    ep = np.arange(0, 31)
+    for j, md in enumerate(["phy", "pure_nn", "hybrid", "no_gru"]):
+        dump(m / "train" / f"{md}.json", {"val_node_err_mm": float(0.5 + 0.1 * j), "epochs": 30, "best_epoch": 28})
         p = root / "reports" / "plots" / "train" / f"{md}.csv"
         p.parent.mkdir(parents=True, exist_ok=True)
-        pd.DataFrame({"epoch": ep, "train_loss": 1.0 / ep + 0.05 * (j + 1), "val_loss": 1.1 / ep + 0.07 * (j + 1),
-                      "train_global": 0.5 / ep, "val_global": 0.6 / ep}).to_csv(p, index=False)
+        if md == "phy":  # nothing to train: one evaluation row
+            pd.DataFrame({"epoch": [0], "val_total": [2.0], "val_node_err_mm": [1.5]}).to_csv(p, index=False)
+            continue
+        e1 = np.maximum(ep, 1)
+        df = pd.DataFrame({"epoch": ep, "lr": 0.002, "train_total": 1.0 / e1 + 0.05 * j,
+                           "train_local": 0.4 / e1, "train_global": 0.6 / e1, "val_total": 1.1 / e1 + 0.07 * j,
+                           "val_local": 0.45 / e1, "val_global": 0.65 / e1, "val_node_err_mm": 3.0 / e1 + 0.2 * j,
+                           "val_beta_x": 0.6, "val_beta_x_1": 0.7, "epoch_s": 3.0, "samples_per_s": 3400.0})
+        df.loc[0, ["train_total", "train_local", "train_global"]] = np.nan
+        df.to_csv(p, index=False)
     if trajectories:
         write_trajectories(root, n_segments=n_segments, reproduce=reproduce)
     return root

@@ -85,9 +85,15 @@ def _digits(metric: str) -> int:
     return 3 if metric.startswith("chatter") else (0 if metric.endswith("_steps") else 2)
 
 
+def is_level(node: Any) -> bool:
+    """A tracking.json level entry: controller -> {metric: cell} with e_mean_mm."""
+    return isinstance(node, dict) and any(isinstance(v, dict) and "e_mean_mm" in v for v in node.values())
+
+
 def tracking_levels(tracking: dict[str, Any], order: list[str]) -> list[str]:
-    return [lv for lv in order if lv in tracking] + sorted(
-        k for k in tracking if k not in order and k != "paired" and isinstance(tracking[k], dict)
+    """Levels present in tracking.json, ``order`` first (skips "paired", "meta", ...)."""
+    return [lv for lv in order if is_level(tracking.get(lv))] + sorted(
+        k for k in tracking if k not in order and is_level(tracking[k])
     )
 
 
@@ -109,6 +115,20 @@ def table1(tracking: dict[str, Any], controllers: list[str], levels: list[str]) 
     return pd.DataFrame(rows)
 
 
+def _flat_cells(cell: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """(metric, cell) pairs of one controller's entry; nested groups (``vision``) get a prefix and
+    count records ({"count", "n"}) become a cell with mean = count."""
+    out: list[tuple[str, Any]] = []
+    for m, v in cell.items():
+        if isinstance(v, dict) and "mean" not in v and "count" in v:
+            out.append((prefix + m, {"mean": v["count"], "n": v.get("n")}))
+        elif isinstance(v, dict) and "mean" not in v:
+            out.extend(_flat_cells(v, f"{prefix}{m}."))
+        else:
+            out.append((prefix + m, v))
+    return out
+
+
 def extra_tracking_metrics(tracking: dict[str, Any], controllers: list[str], levels: list[str]) -> pd.DataFrame:
     """Metrics beyond the paper's four (median e_mean, time to 1 mm, failures, ...)."""
     rows = []
@@ -119,11 +139,12 @@ def extra_tracking_metrics(tracking: dict[str, Any], controllers: list[str], lev
             cell = tracking[lv][c]
             if not isinstance(cell, dict):
                 continue
-            for m, v in cell.items():
+            for m, v in _flat_cells(cell):
                 if m in TABLE_I_METRICS:
                     continue
                 mean, std, n = stat(v)
-                rows.append({"level": lv, "controller": c, "metric": m, "mean": mean, "std": std, "n": n})
+                if np.isfinite(mean):
+                    rows.append({"level": lv, "controller": c, "metric": m, "mean": mean, "std": std, "n": n})
     return pd.DataFrame(rows, columns=["level", "controller", "metric", "mean", "std", "n"])
 
 
@@ -310,7 +331,7 @@ def ablation_table(one_step: dict[str, Any] | None, tracking: dict[str, Any] | N
     rows = []
     modes = list((one_step or {}).keys())
     for lv_map in (tracking or {}).values():
-        if isinstance(lv_map, dict):
+        if is_level(lv_map):
             modes += [m for m in lv_map if m not in modes and isinstance(lv_map[m], dict)]
     for mode in modes:
         if mode == "paired":
