@@ -23,7 +23,9 @@ import numpy as np
 class VisionConfig:
     """``vision:`` section of params.yaml."""
 
-    corner_refine: Literal["subpix", "none", "contour", "apriltag"] = "contour"  # measured best: docs/vision.md
+    # "edges": sub-pixel edge lines of the black border (robot.vision.markers.refine_quads), measured
+    # best in docs/vision.md; the others are cv2.aruco's own corner refinements
+    corner_refine: Literal["edges", "subpix", "none", "contour", "apriltag"] = "edges"
     subpix_window_px: int = 3  # half-window of cornerSubPix ("subpix" only)
     adaptive_win_min: int = 13  # adaptive-threshold windows (px): one scale is ~3x faster than OpenCV's 3
     adaptive_win_max: int = 13
@@ -59,6 +61,7 @@ def dictionary_id(family: str) -> int:
 
 
 _REFINE = {
+    "edges": cv2.aruco.CORNER_REFINE_NONE,
     "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
     "none": cv2.aruco.CORNER_REFINE_NONE,
     "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
@@ -121,11 +124,13 @@ def _gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
 
 
-def _to_dict(corners: tuple, ids: np.ndarray | None) -> dict[int, TagDetection]:
+def _to_dict(corners: tuple, ids: np.ndarray | None, image: np.ndarray | None = None) -> dict[int, TagDetection]:
     out: dict[int, TagDetection] = {}
-    if ids is None:
+    if ids is None or len(ids) == 0:
         return out
-    for c, i in zip(corners, ids.reshape(-1)):
+    if image is not None:  # "edges" refinement, all tags of the frame in one batch
+        corners = tuple(refine_quads(image, np.asarray(corners, np.float64).reshape(-1, 4, 2)))
+    for c, i in zip(corners, np.asarray(ids).reshape(-1)):
         c = np.asarray(c, dtype=np.float64).reshape(4, 2)
         det = TagDetection(int(i), c, diagonal_centre(c))
         prev = out.get(int(i))
@@ -138,8 +143,9 @@ def detect_tags(image: np.ndarray, family: str, cfg: VisionConfig | None = None)
     """Tags of one family in a gray or BGR image: {id: TagDetection}."""
     cfg = cfg or VisionConfig()
     det = _detector((family,), cfg)
-    corners, ids, _ = det.detectMarkers(_gray(image))
-    return _to_dict(corners, ids)
+    gray = _gray(image)
+    corners, ids, _ = det.detectMarkers(gray)
+    return _to_dict(corners, ids, gray if cfg.corner_refine == "edges" else None)
 
 
 def detect_tags_multi(
@@ -151,7 +157,8 @@ def detect_tags_multi(
     if len(fams) == 1:
         return {fams[0]: detect_tags(image, fams[0], cfg)}
     det = _detector(fams, cfg)
-    corners, ids, _, dict_idx = det.detectMarkersMultiDict(_gray(image))
+    gray = _gray(image)
+    corners, ids, _, dict_idx = det.detectMarkersMultiDict(gray)
     out: dict[str, dict[int, TagDetection]] = {f: {} for f in fams}
     if ids is None or len(ids) == 0:
         return out
@@ -159,7 +166,7 @@ def detect_tags_multi(
     ids = np.asarray(ids).reshape(-1)
     for k, fam in enumerate(fams):
         sel = np.flatnonzero(dict_idx == k)
-        out[fam] = _to_dict(tuple(corners[j] for j in sel), ids[sel])
+        out[fam] = _to_dict(tuple(corners[j] for j in sel), ids[sel], gray if cfg.corner_refine == "edges" else None)
     return out
 
 
@@ -203,3 +210,123 @@ def blur_metric(image: np.ndarray, centre: np.ndarray, half: int) -> float:
     if roi.size < 9:
         return float("nan")
     return float(cv2.Laplacian(roi, cv2.CV_32F).var())
+
+
+def refine_quads(
+    image: np.ndarray,
+    corners: np.ndarray,
+    K: np.ndarray | None = None,
+    dist: np.ndarray | None = None,
+    samples: int = 12,
+    passes: tuple[float, ...] = (2.5, 1.5),
+    step_px: float = 0.25,
+) -> np.ndarray:
+    """Refine tag corners from sub-pixel edge points of the outer black border: (T, 4, 2) → (T, 4, 2).
+
+    For each side, ``samples`` intensity profiles across the edge (central 70 % of the side,
+    ± reach px along the normal, bilinear) locate the black→white crossing at the mid level
+    nearest the current edge; a line is fitted (total least squares, one round of outlier
+    rejection) and adjacent lines are intersected. ``passes`` gives the reach of successive
+    passes (each starts from the previous corners). With K and dist the edge points are
+    undistorted before the fit, so sides are straight lines of the pinhole model (corners are
+    returned re-distorted, in pixels). Tags whose fit fails, or whose corners move more than
+    max(2 px, 15 % of the side), keep their input corners. cv2.aruco's contour corners snap to
+    integers on axis-aligned edges (up to 0.5 px off); these do not (docs/vision.md).
+    """
+    g = _gray(image).astype(np.float32)
+    c0 = np.asarray(corners, np.float64).reshape(-1, 4, 2)
+    if c0.shape[0] == 0:
+        return c0.copy()
+    c = c0
+    for k, reach in enumerate(passes):
+        c = _refine_pass(g, c, K, dist, samples, reach, step_px, integral=k > 0)
+    side = np.linalg.norm(c0 - np.roll(c0, 1, axis=1), axis=-1).mean(-1, keepdims=True)
+    moved = np.linalg.norm(c - c0, axis=-1) > np.maximum(2.0, 0.15 * side)
+    return np.where(moved.any(-1)[:, None, None], c0, c)
+
+
+def _refine_pass(g: np.ndarray, c: np.ndarray, K: np.ndarray | None, dist: np.ndarray | None, samples: int,
+                 reach_px: float, step_px: float, integral: bool) -> np.ndarray:
+    """One refinement pass. The edge offset along each profile is the mid-level crossing nearest
+    the profile centre (first pass), or — once the edge is known to ±0.3 px — the integral of the
+    normalised profile, t = R − ∫ n(x) dx, which is unbiased for area-sampled steps at any
+    sub-pixel phase (the crossing of an interpolated profile is biased by up to ~0.1 px on
+    near-axis-aligned edges)."""
+    T = c.shape[0]
+    a = c
+    b = np.roll(c, -1, axis=1)  # side k runs from corner k to corner k+1
+    s = np.linspace(0.15, 0.85, samples)
+    pts = a[:, :, None, :] + s[None, None, :, None] * (b - a)[:, :, None, :]  # (T, 4, S, 2)
+    d = b - a
+    u = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
+    normal = np.stack([u[..., 1], -u[..., 0]], -1)
+    mid = 0.5 * (a + b)
+    flip = np.sum((mid - c.mean(axis=1, keepdims=True)) * normal, axis=-1, keepdims=True) < 0
+    normal = np.where(flip, -normal, normal)  # outward
+    offs = np.arange(-reach_px, reach_px + 1e-9, step_px)
+    L = offs.size
+    prof_xy = pts[..., None, :] + offs[None, None, None, :, None] * normal[:, :, None, None, :]  # (T,4,S,L,2)
+    mx = prof_xy[..., 0].reshape(-1, L).astype(np.float32)
+    my = prof_xy[..., 1].reshape(-1, L).astype(np.float32)
+    prof = cv2.remap(g, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    half = L // 2
+    inner = prof[:, : half + 1].min(1)
+    outer = prof[:, half:].max(1)
+    z = prof - 0.5 * (inner + outer)[:, None]
+    cross = (z[:, :-1] < 0) & (z[:, 1:] >= 0)
+    ok = cross.any(1) & (outer - inner > 20)
+    # the crossing nearest the current edge (profile centre)
+    dist_to_centre = np.where(cross, np.abs(np.arange(L - 1) + 0.5 - (L - 1) / 2), np.inf)
+    i = np.argmin(dist_to_centre, axis=1)
+    r = np.arange(len(i))
+    z0, z1 = z[r, i], z[r, np.minimum(i + 1, L - 1)]
+    frac = np.where(ok, -z0 / np.where(z1 - z0 == 0, 1, z1 - z0), 0.0)
+    t = offs[i] + frac * step_px
+    if integral:
+        lo = prof[:, :3].mean(1)
+        hi = prof[:, -3:].mean(1)
+        span = hi - lo
+        nrm = np.clip((prof - lo[:, None]) / np.where(span > 0, span, 1)[:, None], 0.0, 1.0)
+        area = step_px * (nrm[:, 1:] + nrm[:, :-1]).sum(1) / 2
+        t_int = offs[-1] - area
+        ok = ok & (span > 20) & (np.abs(t_int - t) < 0.75)
+        t = t_int
+    edge = pts.reshape(-1, 2) + t[:, None] * np.repeat(normal[:, :, None, :], samples, axis=2).reshape(-1, 2)
+    undist = K is not None and dist is not None
+    if undist:
+        edge = cv2.undistortPoints(edge.reshape(-1, 1, 2), np.asarray(K, np.float64),
+                                   np.asarray(dist, np.float64)).reshape(-1, 2)
+        scale = float(np.asarray(K)[0, 0])  # px per normalised unit, for the outlier threshold
+    else:
+        scale = 1.0
+    edge = edge.reshape(T, 4, samples, 2)
+    w = ok.reshape(T, 4, samples).astype(np.float64)
+    for _ in range(2):
+        n, rho = _fit_lines(edge, w)
+        res = np.abs(np.sum(edge * n[:, :, None, :], -1) - rho[..., None]) * scale
+        w = w * (res < 0.5)
+    n, rho = _fit_lines(edge, w)
+    cnt = w.sum(-1)
+    n_prev, rho_prev = np.roll(n, 1, axis=1), np.roll(rho, 1, axis=1)
+    A = np.stack([n_prev, n], axis=-2)  # corner k = side k−1 ∩ side k
+    rhs = np.stack([rho_prev, rho], axis=-1)
+    good = (np.abs(np.linalg.det(A)) > 1e-6) & (cnt >= 4) & (np.roll(cnt, 1, axis=1) >= 4)
+    A = np.where(good[..., None, None], A, np.eye(2))
+    sol = np.linalg.solve(A, rhs[..., None])[..., 0]
+    if undist:
+        obj = np.concatenate([sol.reshape(-1, 2), np.ones((T * 4, 1))], 1)
+        sol = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), np.asarray(K, np.float64),
+                                np.asarray(dist, np.float64))[0].reshape(T, 4, 2)
+    good = good.all(-1, keepdims=True)  # refine a tag's corners together or not at all
+    return np.where(good[..., None], sol, c)
+
+
+def _fit_lines(pts: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted total-least-squares lines n·p = rho of point sets (..., S, 2)."""
+    nw = np.maximum(w.sum(-1, keepdims=True), 1e-9)
+    mean = (pts * w[..., None]).sum(-2) / nw
+    dev = pts - mean[..., None, :]
+    cov = np.einsum("...si,...sj->...ij", dev * w[..., None], dev)
+    _, vecs = np.linalg.eigh(cov)
+    n = vecs[..., :, 0]
+    return n, np.sum(n * mean, -1)
