@@ -90,6 +90,10 @@ case "$cmd" in
       chown "$owner" "$DIR"
       # the server user must be able to reach DIR (mktemp makes it 0700 and root-owned parents may be too)
       chmod 0755 "$DIR"
+      if ! runuser -u "$owner" -- test -w "$DIR"; then
+        echo "postgres.sh: user $owner cannot enter $DIR (a parent folder is private): pick one under /tmp" >&2
+        exit 1
+      fi
     fi
     if [ ! -f "$DIR/data/PG_VERSION" ]; then
       rm -rf "$DIR/data"
