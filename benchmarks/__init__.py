@@ -7,4 +7,5 @@ figures (and targets, for the reader). Registration is the module's presence in
 
 BENCHMARKS = [
     "kinematics",
+    "serial_roundtrip",
 ]
