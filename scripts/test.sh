@@ -3,6 +3,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+# Team-scale tests (tests/test_team_*.py) need the `team` extra: psycopg2, dvc-s3, moto's S3 server.
+.venv/bin/python -c "import psycopg2, dvc_s3, moto.server, boto3" 2>/dev/null \
+  || .venv/bin/python -m pip install -q -e ".[team]"
 export MLFLOW_DISABLE_TELEMETRY=true DO_NOT_TRACK=true
 .venv/bin/ruff check .
 .venv/bin/python -m pytest -q "$@"
