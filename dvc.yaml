@@ -2,6 +2,45 @@
 # Stages are thin scripts in stages/; every knob is in params.yaml (one section per stage).
 # Order: twin_fidelity | collect → calibrate → curate → features → train@<mode> → one_step
 #        → evaluate@<controller×task> → evaluate_summary → report
+# Curves for `dvc plots show` / `dvc plots diff` (stage-level plots take a single y; several series
+# need these top-level entries). Written by train@<mode> and by the report stage.
+plots:
+  - reports/plots/report/tracking_e_t_easy.csv:
+      x: step
+      y: [PHY, PURE_NN, HYBRID]
+      title: "Tracking, Easy: median e(t) over targets x seeds"
+      x_label: control step
+      y_label: e(t) (mm)
+  - reports/plots/report/tracking_e_t_medium.csv:
+      x: step
+      y: [PHY, PURE_NN, HYBRID]
+      title: "Tracking, Medium: median e(t) over targets x seeds"
+      x_label: control step
+      y_label: e(t) (mm)
+  - reports/plots/report/tracking_e_t_extreme.csv:
+      x: step
+      y: [PHY, PURE_NN, HYBRID]
+      title: "Tracking, Extreme: median e(t) over targets x seeds"
+      x_label: control step
+      y_label: e(t) (mm)
+  - training_total_loss:
+      title: "Training: total loss per epoch (train and validation)"
+      x: epoch
+      y:
+        reports/plots/train/hybrid.csv: [train_total, val_total]
+        reports/plots/train/pure_nn.csv: [train_total, val_total]
+      x_label: epoch
+      y_label: total loss
+  - training_node_error:
+      title: "Training: validation node error per epoch"
+      x: epoch
+      y:
+        reports/plots/train/phy.csv: val_node_err_mm
+        reports/plots/train/hybrid.csv: val_node_err_mm
+        reports/plots/train/pure_nn.csv: val_node_err_mm
+      x_label: epoch
+      y_label: node error (mm)
+
 stages:
 
   # Closed-loop evaluation on the bench (the twin by default): one item per controller × task.
@@ -41,4 +80,34 @@ stages:
       - reports/metrics/obstacle.json:
           cache: false
       - reports/metrics/gating.json:
+          cache: false
+
+  # Every paper table and figure + our own, RESULTS.md, one MLflow run (robot/reports, docs/reports.md).
+  # Results are cache: false so they can be committed and browsed (README links reports/RESULTS.md).
+  report:
+    cmd: python stages/report.py
+    deps:
+      - stages/report.py
+      - robot/reports
+      - reports/metrics/tracking.json
+      - reports/metrics/obstacle.json
+      - reports/metrics/gating.json
+      - data/eval
+    params:
+      - report
+      - tracking
+      - evaluate.controllers
+      - camera
+      - sim.camera
+    outs:
+      - reports/tables:
+          cache: false
+      - reports/figures:
+          cache: false
+      - reports/RESULTS.md:
+          cache: false
+      - reports/plots/report:
+          cache: false
+    metrics:
+      - reports/metrics/report.json:
           cache: false

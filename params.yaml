@@ -441,3 +441,52 @@ evaluate:
     bootstrap: 2000
     seed: 0
     level: 0.95
+
+# Report (stages/report.py, robot/reports, docs/reports.md): every paper table and figure,
+# RESULTS.md with a verdict per claim of the paper, one MLflow run. Input paths are under `inputs`.
+report:
+  dpi: 300                   # PNG resolution (>= 200)
+  column_width_in: 3.5       # one IEEE column: Fig. 6, 7 and our own figures
+  text_width_in: 7.16        # figure* width: Fig. 4 (as in the paper)
+  font_size_pt: 7.0
+  controllers: [PHY, PURE_NN, HYBRID]
+  levels: [easy, medium, extreme]
+  gating_snapshots: [0, 120, 240, 310, 400]   # Fig. 6(a)
+  obstacle_snapshots: 5      # evenly spaced snapshots in Fig. 7(a)
+  tracking_example_target: 0 # which target per level Fig. 4 draws in its left column
+  required: [tracking]       # missing -> error naming the file; the rest is optional (RESULTS.md says what is missing)
+  inputs:
+    tracking: reports/metrics/tracking.json
+    obstacle: reports/metrics/obstacle.json
+    gating: reports/metrics/gating.json
+    twin_fidelity: reports/metrics/twin_fidelity.json
+    curation: reports/metrics/curation.json
+    funnel: reports/metrics/curation_funnel.json
+    one_step: reports/metrics/one_step.json
+    train_metrics: reports/metrics/train     # <mode>.json
+    train_curves: reports/plots/train        # <mode>.csv, per epoch
+    eval_dir: data/eval                      # <mode>/<task>/episodes.parquet
+  animation:                 # one Extreme tracking run seen by the twin's camera, target overlaid
+    experiment: tracking
+    controller: HYBRID
+    level: extreme
+    target: 0                # index among that level's targets
+    seed: null               # null: the first seed
+    stride: 4                # every 4th control step becomes a frame
+    max_frames: 90
+    fps: 12.0
+    clean: true              # sensor noise and flicker off (keeps the GIF small)
+    width_px: 480
+    format: gif              # gif | mp4
+  claims:                    # thresholds that turn numbers into verdicts (RESULTS.md shows each criterion)
+    alpha: 0.05              # paired Wilcoxon test
+    magnitude_fraction: 0.5  # "up to X %": reproduced at >= 0.5 X
+    gate_high: 0.8           # "β near 1"
+    gate_low: 0.5
+    predominant_fraction: 0.5
+    neutral_window: [90, 150]    # steps around T = 120 (near-neutral shape)
+    smooth_window: [240, 400]    # smooth curved shapes
+    obstacle_tolerance: 0.25     # twin tip errors may exceed the paper's by 25 %
+    final_tip_error_mm: 5.0
+    headroom_margin_mm: 1.0
+  log_mlflow: true
