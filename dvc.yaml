@@ -111,3 +111,49 @@ stages:
     metrics:
       - reports/metrics/report.json:
           cache: false
+  # SpatioCoupledNet per gate mode (docs/model.md). Ablations: add them to train.modes.
+  train:
+    matrix:
+      mode: ${train.modes}
+    cmd: python stages/train.py --mode ${item.mode} --no-progress
+    deps:
+      - stages/train.py
+      - robot/model
+      - robot/kinematics/torch_pcc.py
+      - robot/kinematics/pcc.py
+      - robot/data/schema.py
+      - data/features
+    params:
+      - model
+      - train.loss
+      - train.fit
+    outs:
+      - models/${item.mode}/model.pt
+      - models/${item.mode}/config.json
+      - models/${item.mode}/checkpoint.pt
+    metrics:
+      - reports/metrics/train/${item.mode}.json:
+          cache: false
+    plots:
+      - reports/plots/train/${item.mode}.csv:
+          cache: false
+          x: epoch
+          y: val_total
+  # One-step prediction error of every trained mode on the test split, per difficulty level.
+  one_step:
+    cmd: python stages/one_step.py
+    deps:
+      - stages/one_step.py
+      - robot/model
+      - robot/kinematics/torch_pcc.py
+      - data/features/test.parquet
+      - models
+    params:
+      - one_step
+      - train.modes
+    metrics:
+      - reports/metrics/one_step.json:
+          cache: false
+    outs:
+      - reports/metrics/one_step_detail.json:
+          cache: false

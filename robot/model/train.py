@@ -154,8 +154,9 @@ def fit(
     train_d, val_d = train.to(device), val.to(device)
 
     if not spec.trainable:  # phy: PCC exactly, nothing to learn
-        ev = evaluate(model, val_d, loss_cfg)
-        row = {"epoch": 0, **_flat("val", ev)}
+        ev, ev_train = evaluate(model, val_d, loss_cfg), evaluate(model, train_d, loss_cfg)
+        row = {"epoch": 0, "lr": 0.0, "train_total": ev_train["total"], "train_local": ev_train["local"],
+               "train_global": ev_train["global"], **_flat("val", ev), "epoch_s": 0.0, "samples_per_s": 0.0}
         if on_epoch:
             on_epoch(row)
         model.cpu().eval()
