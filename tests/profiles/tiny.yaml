@@ -3,3 +3,13 @@
 report:
   dpi: 200
   animation: {stride: 25, max_frames: 8, width_px: 240}
+model:
+  expert_hidden: 16
+  expert_blocks: 1
+  gru_hidden: 8
+  head_hidden: 16
+train:
+  fit:
+    batch_size: 256
+    max_epochs: 2
+    max_train_s: 30.0
