@@ -64,8 +64,8 @@ sim:
     forced_bending:      # E3: proximal bend beyond the channel clearance bends the distal rack
       enabled: true
       theta0_rad: 0.30      # channel clearance: no forced bending below this proximal bend
-      gain_pos: 8.0         # for a proximal bend toward +x
-      gain_neg: 5.0         # toward -x (the channels are not symmetric)
+      gain_pos: 6.0         # for a proximal bend toward +x
+      gain_neg: 3.5         # toward -x (the channels are not symmetric)
       power: 2.0
       rack_share: 1.0       # all of it scales with the obstructed rack's stored length
       obstructed: outer

@@ -1,0 +1,133 @@
+"""SimBench: simulated clock, camera slots, latency, drops, events, determinism."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import numpy as np
+import pytest
+
+from robot.bench.base import Bench
+from robot.bench.sim import SimBench
+from robot.config import camera_config, robot_config
+from robot.kinematics import RackBounds
+from robot.sim.config import sim_config
+
+
+@pytest.fixture(scope="module")
+def cfgs():
+    return robot_config(), camera_config(), sim_config()
+
+
+def make(cfgs, seed=0, drop=None, **kw) -> SimBench:
+    robot, camera, sim = cfgs
+    if drop is not None:
+        sim = dataclasses.replace(sim, bench=dataclasses.replace(sim.bench, drop_probability=drop))
+    return SimBench(robot, camera, sim, seed=seed, **kw)
+
+
+def test_clock_frames_latency(cfgs):
+    robot, camera, sim = cfgs
+    b = make(cfgs, drop=0.0)
+    assert isinstance(b, Bench) and b.n_segments == robot.n_segments
+    assert b.now_ns() == 0
+    assert b.wait_next_step() == 20_000_000  # 50 Hz
+    seen, avail_at = [], {}
+    last = -1
+    for _ in range(100):  # 2 s
+        t = b.wait_next_step()
+        for f in b.frames_since(last):
+            seen.append(f)
+            avail_at[f.frame_index] = t
+            last = f.frame_index
+    idx = [f.frame_index for f in seen]
+    assert idx == list(range(len(idx)))  # no drops requested: no gaps
+    assert len(idx) == pytest.approx(2.02 * camera.fps - camera.latency_ms * 1e-3 * camera.fps, abs=2)
+    for f in seen:
+        assert f.t_capture_ns == round(f.frame_index * 1e9 / camera.fps)
+        lat = (avail_at[f.frame_index] - f.t_capture_ns) * 1e-6
+        assert camera.latency_ms - 4 * sim.bench.latency_jitter_ms <= lat
+        assert lat <= camera.latency_ms + 4 * sim.bench.latency_jitter_ms + 20.0  # + one control period
+        assert f.image.shape == (camera.height, camera.width)
+    assert b.latest_frame().frame_index == idx[-1]
+
+
+def test_dropped_frames_leave_gaps(cfgs):
+    b = make(cfgs, drop=0.3)
+    last, idx = -1, []
+    for _ in range(150):
+        b.wait_next_step()
+        for f in b.frames_since(last):
+            idx.append(f.frame_index)
+            last = f.frame_index
+    assert idx == sorted(idx) and len(set(idx)) == len(idx)
+    gaps = set(range(idx[-1] + 1)) - set(idx)
+    assert 0.15 < len(gaps) / (idx[-1] + 1) < 0.45
+
+
+def test_commands_move_the_twin_and_events_are_logged(cfgs):
+    robot, _, _ = cfgs
+    b = make(cfgs)
+    n = robot.n_segments
+    q0 = np.full(2 * n, 60.0)
+    b.reset(q0)
+    start = b.truth().copy()
+    cmd = q0.copy()
+    cmd[0] += 20.0
+    for _ in range(50):
+        b.send_command(cmd)
+        b.wait_next_step()
+    assert np.abs(b.measured_positions()[0] - cmd[0]) < 0.5
+    assert np.linalg.norm(b.truth()[-1, :2] - start[-1, :2]) > 10.0
+    # past the hidden limit: the plant jams and the bench logs it on its clock
+    bounds = RackBounds.from_config(robot)
+    _, hi = bounds.left_interval(cmd[1::2])
+    for _ in range(200):
+        cmd[0] = min(hi[0] + 10.0, cmd[0] + 0.5)
+        b.send_command(cmd)
+        b.wait_next_step()
+    ev = b.pop_events()
+    assert any(e.kind == "jam" for e in ev)
+    assert all(0 < e.t_ns <= b.now_ns() for e in ev)
+    assert b.pop_events() == []
+    with pytest.raises(ValueError):
+        b.send_command(np.full(2 * n - 1, 50.0))
+
+
+def test_deterministic_obstacle_metadata(cfgs):
+    robot, camera, _ = cfgs
+    runs = []
+    for seed in (3, 3, 4):
+        b = make(cfgs, seed=seed)
+        b.set_obstacle(-150.0, 300.0, 50.0)
+        rng = np.random.default_rng(0)
+        q = np.full(2 * robot.n_segments, 80.0)
+        for _ in range(40):
+            q = q + rng.uniform(-1, 1, q.shape)
+            b.send_command(q)
+            b.wait_next_step()
+        f = b.latest_frame()
+        runs.append((b.truth(), f.image, f.frame_index))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    assert not np.array_equal(runs[0][1], runs[2][1])
+    meta = b.session_metadata()
+    assert meta["source"] == "sim" and meta["sim"]["seed"] == 4
+    json.dumps(meta)
+    b.clear_obstacle()
+    assert b.obstacle is None
+
+
+def test_faster_than_real_time_and_optional_pacing(cfgs):
+    b = make(cfgs)
+    t0 = time.perf_counter()
+    for _ in range(100):  # 2 s simulated, frames not read (rendered lazily)
+        b.wait_next_step()
+    assert time.perf_counter() - t0 < 1.0
+    rt = make(cfgs, realtime=True)
+    t0 = time.perf_counter()
+    for _ in range(10):
+        rt.wait_next_step()
+    assert time.perf_counter() - t0 >= 0.17
