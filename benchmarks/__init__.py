@@ -8,4 +8,7 @@ figures (and targets, for the reader). Registration is the module's presence in
 BENCHMARKS = [
     "kinematics",
     "serial_roundtrip",
+    "training",
+    "twin_plant",
+    "twin_camera",
 ]
