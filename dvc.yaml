@@ -43,6 +43,28 @@ plots:
 
 stages:
 
+  # The twin against PCC per difficulty level, and the headroom it leaves a learned Jacobian
+  # (SPEC §4, docs/twin.md). Independent of the rest of the pipeline.
+  twin_fidelity:
+    cmd: python stages/twin_fidelity.py
+    deps:
+      - stages/twin_fidelity.py
+      - robot/sim/plant.py
+      - robot/sim/config.py
+      - robot/sim/fidelity.py
+      - robot/kinematics
+    params:
+      - robot
+      - sim.plant
+      - difficulty
+      - fidelity
+    outs:
+      - reports/figures/twin_fidelity.png:
+          cache: false
+    metrics:
+      - reports/metrics/twin_fidelity.json:
+          cache: false
+
   # Closed-loop evaluation on the bench (the twin by default): one item per controller × task.
   evaluate:
     matrix:

@@ -13,3 +13,8 @@ train:
     batch_size: 256
     max_epochs: 2
     max_train_s: 30.0
+fidelity:
+  n_configs: 16
+  headroom:
+    n_targets: 3
+    steps: 120

@@ -1,0 +1,55 @@
+"""Plant steps per second, one thread, default params (all effects on) and the ideal plant."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from robot.config import robot_config
+from robot.sim.config import plant_config
+from robot.sim.plant import Plant
+
+TARGET_STEPS_PER_S = 2000.0
+STEPS = 4000
+DT = 0.02
+
+
+def _rate(plant: Plant, cmds: np.ndarray) -> float:
+    for q in cmds[:100]:  # warm-up
+        plant.step(q, DT)
+    t0 = time.perf_counter()
+    for q in cmds:
+        plant.step(q, DT)
+    return len(cmds) / (time.perf_counter() - t0)
+
+
+def run() -> dict:
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+    robot, cfg = robot_config(), plant_config()
+    n = robot.n_segments
+    t = np.arange(STEPS) * DT
+    phase = np.linspace(0, np.pi, 2 * n)
+    cmds = 80.0 + 25.0 * np.sin(2 * np.pi * 0.2 * t[:, None] + phase[None])  # every rack moving
+    full = Plant(robot, cfg, seed=0)
+    full.reset(cmds[0])
+    ideal = Plant(robot, cfg.ideal(), seed=0)
+    ideal.reset(cmds[0])
+    rates = [_rate(full, cmds) for _ in range(3)]
+    t0 = time.perf_counter()
+    full.static_poses(cmds[:1000])
+    batch = 1000 / (time.perf_counter() - t0)
+    return {
+        "n_segments": n,
+        "steps_per_s": float(np.median(rates)),
+        "steps_per_s_best": float(max(rates)),
+        "steps_per_s_target": TARGET_STEPS_PER_S,
+        "ideal_steps_per_s": _rate(ideal, cmds),
+        "static_poses_batched_per_s": batch,
+        "realtime_factor_at_50hz": float(np.median(rates)) / 50.0,
+    }
