@@ -179,3 +179,21 @@ stages:
     outs:
       - reports/metrics/one_step_detail.json:
           cache: false
+
+  # Camera-to-table mapping from the board tags and rack bounds refitted from the sessions'
+  # jam/snap events (docs/vision.md). Reads the sessions of `collect` (or bench sessions).
+  calibrate:
+    cmd: python stages/calibrate.py
+    deps:
+      - stages/calibrate.py
+      - robot/session
+      - robot/vision
+      - data/raw
+    params:
+      - calibrate
+      - camera
+      - vision
+      - robot
+    outs:
+      - data/calibration/camera.json
+      - data/calibration/bounds.json

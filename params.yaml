@@ -223,6 +223,7 @@ calibrate:
   bounds_event_kinds: [jam, snap]
   bounds_recent_sessions: 0    # 0: all sessions; k: only the last k (a degrading robot)
   bounds_outlier_mad: 4.0      # drop points further than this many MADs from the first fit
+  bounds_drop_after_snap: true # a snap slips rack vs servo for the rest of the session: ignore later points
 
 # Closed-loop shape controller (robot/control, docs/control.md; paper §III-C, SPEC §7).
 control:
