@@ -263,10 +263,12 @@ class ShapeController:
         age_ms = min(max(t_ns - (self._last_t_ns or t_ns), 0) / 1e6 + lat.extra_ms, lat.max_ms)
         if lat.mode == "taylor":
             return (self.q - self.q_prev) * self.control_hz * (age_ms / 1e3)
-        t_ref = t_ns - age_ms * 1e6
+        # a command sent at t reaches the plant over the next control period: the frame shows
+        # the commands sent at least one period (plus the servo lag) before its capture
+        t_ref = t_ns - age_ms * 1e6 - 1e9 / self.control_hz
         q_ref = self._q_start
         for t_sent, q_sent in reversed(self._history):
-            if t_sent <= t_ref:
+            if t_sent <= t_ref + 1.0:
                 q_ref = q_sent
                 break
         return self.q - q_ref

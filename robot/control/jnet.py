@@ -123,14 +123,15 @@ class NetJacobian:
         dx_hyb = out.dx_hybrid.detach().to(torch.float64).numpy()
         beta = out.beta.detach().to(torch.float64).numpy()[0]
         both = np.concatenate([dx_net, dx_hyb], 0) + x_loc[None]
-        p = chain_positions(both, base)
-        p_net, p_hyb = p[:rows], p[rows:]
-        if central:
-            j_net = (p_net[1 : 1 + m] - p_net[1 + m :]).T / (2 * eps)
-            j_out = (p_hyb[1 : 1 + m] - p_hyb[1 + m :]).T / (2 * eps)
-        else:
-            j_net = (p_net[1:] - p_net[0]).T / eps
-            j_out = (p_hyb[1:] - p_hyb[0]).T / eps
+        with np.errstate(invalid="ignore", over="ignore"):  # a broken network is caught by the caller
+            p = chain_positions(both, base)
+            p_net, p_hyb = p[:rows], p[rows:]
+            if central:
+                j_net = (p_net[1 : 1 + m] - p_net[1 + m :]).T / (2 * eps)
+                j_out = (p_hyb[1 : 1 + m] - p_hyb[1 + m :]).T / (2 * eps)
+            else:
+                j_net = (p_net[1:] - p_net[0]).T / eps
+                j_out = (p_hyb[1:] - p_hyb[0]).T / eps
         return NetEval(j_net, j_out, beta, dx_net[0], dx_hyb[0])
 
     def _autodiff(self, s0: np.ndarray, x_loc: np.ndarray, base: np.ndarray) -> NetEval:
