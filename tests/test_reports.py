@@ -286,3 +286,18 @@ def test_trajectory_labels_from_the_evaluation_layout(tmp_path: Path) -> None:
                       "e_mm": [1.0, 0.5], "x_0": 0.0, "y_0": 0.0}).to_parquet(p)
     df = load_trajectories(tmp_path, {"pure_nn": "PURE_NN"})
     assert set(df.controller) == {"PURE_NN", "NO_GRU"} and set(df.experiment) == {"tracking"}
+
+
+def test_no_tracking_results_yet_is_not_evaluated(tmp_path: Path) -> None:
+    """evaluate_summary with only gating/obstacle items: empty levels, PHY-only obstacle."""
+    from stages.report import build_report
+
+    m = tmp_path / "reports" / "metrics"
+    m.mkdir(parents=True)
+    (m / "tracking.json").write_text(json.dumps({"easy": {}, "medium": {}, "extreme": {}, "paired": {},
+                                                 "meta": {"observation": "vision"}}))
+    (m / "obstacle.json").write_text(json.dumps({"controllers": {"PHY": {"tip_error_mean_mm": 30.0}}}))
+    rec = build_report(tmp_path, {}, log_mlflow=False)
+    assert rec["claims_not_evaluated"] == 14
+    md = (tmp_path / "reports/RESULTS.md").read_text()
+    assert "no HYBRID run" in md and "No tracking results" in md

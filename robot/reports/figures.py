@@ -305,15 +305,12 @@ def fig7_obstacle(inp: ReportInputs, cfg: ReportConfig) -> Figure:
     ax_b.set_title("node paths")
     _panel_label(ax_b, "b")
     e = df["tip_error_mm"].to_numpy(float)
-    ax_c.plot(steps, e, color=style("HYBRID")["color"], lw=0.9, label="tip error")
+    ctrl = str(df["controller"].iloc[0]) if "controller" in df.columns else ""
+    ax_c.plot(steps, e, color=style(ctrl or "HYBRID")["color"], lw=0.9, label="tip error")
     ax_c.axhline(np.nanmean(e), color="0.4", ls="--", lw=0.7, label=f"mean {np.nanmean(e):.2f} mm")
     ip = int(np.nanargmax(e))
     ax_c.plot(steps[ip], e[ip], "v", color="k", ms=3.5, label=f"peak {e[ip]:.2f} mm")
-    ob = inp.get("obstacle") or {}
-    if isinstance(ob, dict) and np.isfinite(stat(ob.get("tip_error_mean_mm"))[0]):
-        ax_c.set_title(f"tip error (obstacle.json: mean {stat(ob.get('tip_error_mean_mm'))[0]:.2f} mm)")
-    else:
-        ax_c.set_title("tip error")
+    ax_c.set_title(f"tip error, {ctrl}".rstrip(", "))
     ax_c.set_xlabel("control step")
     ax_c.set_ylabel("tip error (mm)")
     ax_c.legend(loc="upper right", fontsize=cfg.font_size_pt - 1.5, ncols=3)

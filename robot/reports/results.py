@@ -21,6 +21,7 @@ from robot.reports.inputs import ReportInputs, gating_betas
 from robot.reports.tables import (
     PAPER_OBSTACLE_REAL_ROBOT,
     PAPER_TABLE_I_REAL_ROBOT,
+    is_level,
     paired_lookup,
     paired_table,
     stat,
@@ -106,7 +107,7 @@ class ClaimChecker:
 
     def _levels(self, wanted: list[str]) -> list[str]:
         tr = self._need_tracking()
-        have = [lv for lv in wanted if lv in tr]
+        have = [lv for lv in wanted if is_level(tr.get(lv))]
         if not have:
             raise _Missing(f"`tracking.json` has none of the levels {wanted}")
         return have
@@ -177,6 +178,8 @@ class ClaimChecker:
         verdicts, parts = [], []
         for lv in self._levels(self.cfg.levels):
             ch = {c: _mean(self.tr, lv, c, "chatter_mm") for c in self.cfg.controllers if c in self.tr[lv]}
+            if "PHY" not in ch or len(ch) < 2:
+                raise _Missing(f"`tracking.json` {lv} needs PHY and another controller")
             ok = all(ch["PHY"] < v for c, v in ch.items() if c != "PHY")
             verdicts.append(REPRODUCED if ok else NOT_REPRODUCED)
             parts.append(f"{lv}: " + ", ".join(f"{c} {v:.3f}" for c, v in ch.items()))
@@ -185,6 +188,8 @@ class ClaimChecker:
     def phy_fastest_easy(self) -> tuple[str, str, str]:
         self._levels(["easy"])
         t = {c: _mean(self.tr, "easy", c, "t95_steps") for c in self.cfg.controllers if c in self.tr["easy"]}
+        if "PHY" not in t or len(t) < 2:
+            raise _Missing("`tracking.json` easy needs PHY and another controller")
         ok = all(t["PHY"] <= v for c, v in t.items() if c != "PHY")
         return (REPRODUCED if ok else NOT_REPRODUCED), "easy T95: " + ", ".join(f"{c} {v:.0f}" for c, v in t.items()), \
             "PHY T95 lowest (or tied) in Easy"
@@ -231,7 +236,12 @@ class ClaimChecker:
         ob = self.inp.get("obstacle")
         if not ob:
             raise _Missing(self.inp.missing_note("obstacle"))
-        return ob.get("HYBRID", ob) if isinstance(ob.get("HYBRID"), dict) else ob
+        ctrls = ob.get("controllers")
+        if isinstance(ctrls, dict):  # evaluate_summary: HYBRID's keys at the top, every controller below
+            if not isinstance(ctrls.get("HYBRID"), dict):
+                raise _Missing("`obstacle.json` has no HYBRID run (the paper's claims are about HYBRID)")
+            return ctrls["HYBRID"]
+        return ob["HYBRID"] if isinstance(ob.get("HYBRID"), dict) else ob
 
     def obstacle_tip(self) -> tuple[str, str, str]:
         ob = self._obstacle()

@@ -158,6 +158,8 @@ def _best(values: dict[str, float]) -> set[str]:
 
 def table1_markdown(df: pd.DataFrame) -> str:
     """Twin (mean ± std over targets × seeds) beside the paper's real-robot values; best in bold."""
+    if df.empty:
+        return "No tracking results in `tracking.json` (no level has a controller with e_mean_mm).\n"
     head = ["Config.", "Controller"]
     for _m, (h, u) in TABLE_I_METRICS.items():
         head += [f"{h} ({u}) twin", f"{h} paper"]
@@ -188,7 +190,9 @@ def _tex_escape(s: str) -> str:
 
 
 def table1_latex(df: pd.DataFrame) -> str:
-    """IEEE-style booktabs table, twin value with the paper's in brackets below the same layout."""
+    """IEEE-style booktabs table: twin mean ± std and the paper's value side by side per metric."""
+    if df.empty:
+        return "% no tracking results\n"
     cols = "@{}ll" + "cc" * len(TABLE_I_METRICS) + "@{}"
     out = [
         r"\begin{table*}[htbp]",
