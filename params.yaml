@@ -188,7 +188,7 @@ fidelity:
 # Raw session recording (robot/session, docs/session-format.md): one writer for twin and bench.
 session:
   video_codec: MJPG        # MJPG (crash-safe AVI, default: measured in docs/vision.md) | FFV1 | mp4v
-  jpeg_quality: 95
+  jpeg_quality: 80         # measured: same pose accuracy as q95 at 1/3 the size (docs/vision.md)
   flush_interval_s: 1.0    # streams flushed + fsynced at least this often (wall and recorded time)
   fsync: true
 

@@ -11,4 +11,5 @@ BENCHMARKS = [
     "training",
     "twin_plant",
     "twin_camera",
+    "vision",
 ]

@@ -25,7 +25,7 @@ class SessionConfig:
     """``session:`` section of params.yaml: how sessions are recorded."""
 
     video_codec: Literal["MJPG", "FFV1", "mp4v"] = "MJPG"  # MJPG: our crash-safe AVI writer
-    jpeg_quality: int = 95  # MJPG only
+    jpeg_quality: int = 80  # MJPG only (measured: q75–q95 give the same pose accuracy on the twin)
     flush_interval_s: float = 1.0  # streams are flushed + fsynced at least this often (wall and recorded time)
     fsync: bool = True
 

@@ -233,13 +233,24 @@ def refine_quads(
     max(2 px, 15 % of the side), keep their input corners. cv2.aruco's contour corners snap to
     integers on axis-aligned edges (up to 0.5 px off); these do not (docs/vision.md).
     """
-    g = _gray(image).astype(np.float32)
     c0 = np.asarray(corners, np.float64).reshape(-1, 4, 2)
     if c0.shape[0] == 0:
         return c0.copy()
-    c = c0
+    gray = _gray(image)
+    pad = int(np.ceil(max(passes))) + 4  # only the tags' neighbourhood is converted to float
+    h, w = gray.shape
+    x0, y0 = np.maximum(np.floor(c0.reshape(-1, 2).min(0)).astype(int) - pad, 0)
+    x1, y1 = np.minimum(np.ceil(c0.reshape(-1, 2).max(0)).astype(int) + pad, [w, h])
+    g = gray[y0:y1, x0:x1].astype(np.float32)
+    off = np.array([x0, y0], np.float64)
+    if K is not None:  # the ROI's pixel coordinates for the lens model
+        K = np.asarray(K, np.float64).copy()
+        K[0, 2] -= x0
+        K[1, 2] -= y0
+    c = c0 - off
     for k, reach in enumerate(passes):
         c = _refine_pass(g, c, K, dist, samples, reach, step_px, integral=k > 0)
+    c = c + off
     side = np.linalg.norm(c0 - np.roll(c0, 1, axis=1), axis=-1).mean(-1, keepdims=True)
     moved = np.linalg.norm(c - c0, axis=-1) > np.maximum(2.0, 0.15 * side)
     return np.where(moved.any(-1)[:, None, None], c0, c)
@@ -301,10 +312,9 @@ def _refine_pass(g: np.ndarray, c: np.ndarray, K: np.ndarray | None, dist: np.nd
         scale = 1.0
     edge = edge.reshape(T, 4, samples, 2)
     w = ok.reshape(T, 4, samples).astype(np.float64)
-    for _ in range(2):
-        n, rho = _fit_lines(edge, w)
-        res = np.abs(np.sum(edge * n[:, :, None, :], -1) - rho[..., None]) * scale
-        w = w * (res < 0.5)
+    n, rho = _fit_lines(edge, w)
+    res = np.abs(np.sum(edge * n[:, :, None, :], -1) - rho[..., None]) * scale
+    w = w * (res < 0.5)  # one round of outlier rejection
     n, rho = _fit_lines(edge, w)
     cnt = w.sum(-1)
     n_prev, rho_prev = np.roll(n, 1, axis=1), np.roll(rho, 1, axis=1)
