@@ -12,6 +12,7 @@ exactly (E1). Conventions (units, θ sign, node order) are those of
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
@@ -19,10 +20,18 @@ import numpy as np
 from robot.bench.base import Event
 from robot.config import RobotConfig
 from robot.kinematics.bounds import RackBounds
-from robot.kinematics.pcc import Geometry, arc_terms, segment_bend_length
+from robot.kinematics.pcc import _SERIES_EPS, Geometry, segment_bend_length
 from robot.sim.config import PlantConfig
 
-_RACK_NAMES = ("L", "R")
+
+def _arc_ab(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(1 − cos θ)/θ and sin θ/θ, series near 0 (the value half of pcc.arc_terms, cheaper)."""
+    small = np.abs(theta) < _SERIES_EPS
+    t = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    a = np.where(small, theta * (0.5 - t2 / 24 + t2 * t2 / 720), (1 - np.cos(t)) / t)
+    b = np.where(small, 1 - t2 / 6 + t2 * t2 / 120, np.sin(t) / t)
+    return a, b
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +73,9 @@ class Plant:
         pad = lambda cs: np.array([np.pad(np.asarray(c, float), (0, deg - len(c))) for c in cs])  # noqa: E731
         self._fmin, self._fmax = pad(self.bounds.f_min), pad(self.bounds.f_max)  # (N, D) ascending
         self._pow = np.arange(deg)
+        self._distal = np.triu(np.ones((self.n, self.n)))  # [i, k] = 1 where node k is distal of segment i
+        self._stiff = np.ones(self.n)  # E2 stiffness of the last single-configuration map
+        self._m_last: np.ndarray | None = None
         self.draw = self._draw_session(np.random.default_rng([self.seed, self.session_index, 1]))
         self._rng = np.random.default_rng([self.seed, self.session_index, 2])
         self._events: list[Event] = []
@@ -92,6 +104,7 @@ class Plant:
         self._rack = q0.copy()  # rack position after the gear backlash
         self._offset = np.zeros(2 * self.n)  # lasting rack-vs-servo slip after snaps (E7)
         self._jammed = np.zeros(self.n, dtype=bool)
+        self._m_last = None
         self._deflect = np.zeros(self.n)  # E4 friction deflection per segment (rad)
         self._slip = np.zeros((2, self.n))  # E5 AR(1) states: translation, curvature
         self._q_cmd = q0.copy()
@@ -148,11 +161,15 @@ class Plant:
             distal = np.cumsum(seg_stored[..., ::-1], -1)[..., ::-1] - seg_stored  # Σ_{j>i}
             stiff = 1.0 + st.gain * self.draw.stiffness_factor * distal
             theta = theta / stiff
+            if theta.ndim == 1:
+                self._stiff = stiff
         if fb.enabled and self.n > 1:
             if not fb.cascade:  # coupling from the uncoupled proximal bends only
                 return self._forced_from(theta, stored, stiff), length
-            theta = theta.copy()
             soft = 1.0 / (stiff * self.draw.stiffness_factor)
+            if theta.ndim == 1:  # the control-rate path: plain floats are ~10x cheaper than 0-d arrays
+                return self._cascade_scalar(theta, stored, soft), length
+            theta = theta.copy()
             for i in range(1, self.n):  # base to tip: the realised proximal bend drives the next
                 prox = theta[..., i - 1]
                 excess = np.maximum(np.abs(prox) - fb.theta0_rad, 0.0) ** fb.power
@@ -161,6 +178,27 @@ class Plant:
                 share = (1.0 - fb.rack_share) + fb.rack_share * 2.0 * s_obs
                 theta[..., i] += gain * self._c_ratio[i - 1] * np.sign(prox) * excess * share * soft[..., i]
         return theta, length
+
+    def _cascade_scalar(self, theta: np.ndarray, stored: np.ndarray, soft: np.ndarray) -> np.ndarray:
+        """Same as the batched cascade of :meth:`_static_bend`, for one configuration."""
+        fb = self.cfg.forced_bending
+        th = theta.tolist()
+        st = stored.tolist()
+        sf = np.broadcast_to(soft, theta.shape).tolist()
+        ratio = self._c_ratio.tolist()
+        inner = fb.obstructed == "inner"
+        keep, share_k = 1.0 - fb.rack_share, 2.0 * fb.rack_share
+        for i in range(1, self.n):
+            prox = th[i - 1]
+            excess = abs(prox) - fb.theta0_rad
+            if excess <= 0.0:
+                continue
+            pos = prox > 0
+            s_obs = st[i][1] if pos == inner else st[i][0]
+            gain = fb.gain_pos if pos else fb.gain_neg
+            sign = 1.0 if pos else -1.0
+            th[i] += gain * ratio[i - 1] * sign * excess**fb.power * (keep + share_k * s_obs) * sf[i]
+        return np.asarray(th)
 
     def _forced_from(self, theta0: np.ndarray, stored: np.ndarray, stiff: np.ndarray) -> np.ndarray:
         fb = self.cfg.forced_bending
@@ -193,7 +231,7 @@ class Plant:
         Planar SE(2) chaining in closed form (headings add; each local step is rotated by the
         previous node's heading), vectorised over segments and any leading batch dimensions.
         """
-        a, b, _, _ = arc_terms(theta_path)
+        a, b = _arc_ab(theta_path)
         lx = length * a if shift_x is None else length * a + shift_x
         ly = length * b
         phi = np.cumsum(theta_heading, -1)
@@ -226,7 +264,7 @@ class Plant:
         theta, length = self._static_bend(q_eff)
         static_nodes = self._compose(theta, theta, length, None)
         if self.cfg.friction.enabled:
-            self._friction(static_nodes, theta, length, dt)
+            self._friction(static_nodes, dt)
         self._static_nodes = static_nodes
         self._theta_static, self._length = theta, length
         heading = theta + self._deflect
@@ -249,7 +287,7 @@ class Plant:
         if not a.enabled:
             return q_cmd.copy(), q_cmd.copy()
         target = np.round(q_cmd / a.quantum_mm) * a.quantum_mm if a.quantum_mm > 0 else q_cmd
-        alpha = 1.0 - np.exp(-dt / a.tau_s) if a.tau_s > 0 else 1.0
+        alpha = 1.0 - math.exp(-dt / a.tau_s) if a.tau_s > 0 else 1.0
         move = np.clip(alpha * (target - self._servo), -a.rate_mm_s * dt, a.rate_mm_s * dt)
         servo = self._servo + move
         half = 0.5 * a.backlash_mm
@@ -268,13 +306,14 @@ class Plant:
         lim = self.cfg.limits
         n = self.n
         m_new = self._margins(rack + self._offset)
-        m_old = self._margins(rack_prev + self._offset)
+        m_old = self._m_last if self._m_last is not None else self._margins(rack_prev + self._offset)
         thr = -self.draw.jam_offset_mm.reshape(n, 2)
         beyond = (m_new < thr).any(-1) & (m_new.min(-1) < m_old.min(-1) - 1e-12)
         still = self._jammed & (m_new < thr + 1e-9).any(-1)
         stall = beyond | (still & (m_new.min(-1) <= m_old.min(-1) + 1e-12))
         if not stall.any():
             self._jammed[:] = False
+            self._m_last = m_new
             return servo, rack
         servo, rack = servo.copy(), rack.copy()
         s2 = np.repeat(stall, 2)
@@ -299,6 +338,7 @@ class Plant:
                 self._jammed[i] = True
                 self._events.append(Event(self.t_ns, "jam", details))
         self._jammed &= stall
+        self._m_last = None  # stalled or slipped: recompute from the final positions next step
         return servo, rack
 
     def _margins(self, q: np.ndarray) -> np.ndarray:
@@ -311,28 +351,19 @@ class Plant:
         m_right = np.minimum(qs[:, 1] - self.bounds.rack_min, self.bounds.rack_max - qs[:, 1])
         return np.stack([m_left, m_right], -1)
 
-    def _friction(self, nodes: np.ndarray, theta: np.ndarray, length: np.ndarray, dt: float) -> None:
+    def _friction(self, nodes: np.ndarray, dt: float) -> None:
         """E4: Coulomb friction on moving nodes → moments about every proximal node; stick–slip."""
         fr = self.cfg.friction
-        p = nodes[:, :2]
-        v = (p - self._static_nodes[:, :2]) / dt  # (N+1, 2)
-        speed = np.linalg.norm(v, axis=-1)
+        p = nodes[1:, :2]  # nodes 1..N (the base does not move)
+        v = (p - self._static_nodes[1:, :2]) * (1.0 / dt)
+        speed = np.sqrt((v * v).sum(-1))
         moving = speed > fr.stick_speed_mm_s
-        force = np.where(moving[:, None], -v / np.maximum(speed, 1e-12)[:, None], 0.0)[1:]  # nodes 1..N
-        pk = p[1:]
-        cross = pk[:, 0] * force[:, 1] - pk[:, 1] * force[:, 0]
-        f_dist = np.cumsum(force[::-1], 0)[::-1]  # Σ_{k≥i} F_k
-        c_dist = np.cumsum(cross[::-1])[::-1]
-        pb = p[:-1]  # node i−1 of segment i
-        moment = c_dist - (pb[:, 0] * f_dist[:, 1] - pb[:, 1] * f_dist[:, 0])
-        st = self.cfg.stiffening
-        stiff = 1.0
-        if st.enabled:
-            stored = np.clip((self.robot.rack_max_mm - self.q_rack.reshape(self.n, 2)) / self._span, 0, 1)
-            seg = stored.mean(-1)
-            stiff = 1.0 + st.gain * self.draw.stiffness_factor * (np.cumsum(seg[::-1])[::-1] - seg)
+        force = v * np.where(moving, -1.0 / np.maximum(speed, 1e-12), 0.0)[:, None]  # unit Coulomb
+        rel = p[None, :, :] - nodes[:-1, None, :2]  # (i, k, 2): p_k − p_{i−1}
+        cross = rel[..., 0] * force[None, :, 1] - rel[..., 1] * force[None, :, 0]
+        moment = (cross * self._distal).sum(-1)  # Σ_{k≥i}
         # counter-clockwise moment (positive z) bends toward −x, i.e. negative θ in our convention
-        target = -fr.compliance_rad_per_mm * self.draw.friction_factor * moment / stiff
-        active = np.cumsum(moving[1:][::-1])[::-1] > 0  # some node distal of segment i's base moves
-        alpha = 1.0 - np.exp(-dt / fr.relax_s) if fr.relax_s > 0 else 1.0
+        target = (-fr.compliance_rad_per_mm * self.draw.friction_factor) * moment / self._stiff
+        active = (self._distal @ moving) > 0  # some node distal of segment i's base moves
+        alpha = 1.0 - math.exp(-dt / fr.relax_s) if fr.relax_s > 0 else 1.0
         self._deflect = np.where(active, self._deflect + alpha * (target - self._deflect), self._deflect)
