@@ -1,0 +1,219 @@
+"""Experiments on the Bench interface: a PCC stand-in bench (camera latency, no rendering), the
+waypoint trajectory, the planner, the JSON summaries, and one short run on the twin."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from robot.bench.base import Bench, Event, Frame
+from robot.config import deep_merge, load_params, robot_config
+from robot.control.config import ControlConfig, LatencyConfig, PlannerConfig
+from robot.control.controller import ShapeController
+from robot.control.planner import ObstaclePlanner
+from robot.experiments.config import EvaluateConfig, ObstacleConfig, TrackingConfig
+from robot.experiments.gating import gating_targets, run_gating
+from robot.experiments.obstacle import obstacle_x, run_obstacle
+from robot.experiments.runner import TruthObserver
+from robot.experiments.targets import TrackingTarget, gating_commands, pcc_shape
+from robot.experiments.tracking import run_tracking, summarise_tracking
+from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
+
+torch.set_num_threads(1)
+RC = robot_config()
+GEOM = Geometry.from_config(RC)
+BOUNDS = RackBounds.from_config(RC)
+N = GEOM.n_segments
+
+
+class PccBench(Bench):
+    """Stand-in bench: the robot is PCC of the last command (no lag); a 30 Hz camera whose frames
+    (truth at capture, no image) become available ``latency_ms`` later."""
+
+    def __init__(self, latency_ms: float = 70.0, fps: float = 30.0, hz: float = 50.0) -> None:
+        self.n_segments = N
+        self.q = np.full(2 * N, 85.0)
+        self.t = 0
+        self.dt = int(1e9 / hz)
+        self.frame_ns = 1e9 / fps
+        self.lat = int(latency_ms * 1e6)
+        self.frames: list[tuple[int, int, np.ndarray]] = []  # (index, t_capture, truth)
+        self.next = 0
+        self.obstacle: tuple[float, float, float] | None = None
+        self._capture()
+
+    def _capture(self) -> None:
+        while self.next * self.frame_ns <= self.t:
+            self.frames.append((self.next, int(self.next * self.frame_ns), pcc_forward(self.q, GEOM)))
+            self.next += 1
+
+    def reset(self, q0: np.ndarray) -> None:
+        self.q = np.asarray(q0, dtype=np.float64).copy()
+
+    def now_ns(self) -> int:
+        return self.t
+
+    def send_command(self, q_cmd: np.ndarray) -> None:
+        assert np.all(BOUNDS.margins(q_cmd) >= -1e-6)
+        self.q = np.asarray(q_cmd, dtype=np.float64).copy()
+
+    def wait_next_step(self) -> int:
+        self.t += self.dt
+        self._capture()
+        return self.t
+
+    def _available(self) -> list[tuple[int, int, np.ndarray]]:
+        return [f for f in self.frames if f[1] + self.lat <= self.t]
+
+    def latest_frame(self) -> Frame | None:
+        av = self._available()
+        return Frame(np.zeros((1, 1), np.uint8), av[-1][1], av[-1][0]) if av else None
+
+    def frame_truth(self, index: int) -> np.ndarray | None:
+        return next((f[2].copy() for f in self.frames if f[0] == index), None)
+
+    def truth(self) -> np.ndarray:
+        return pcc_forward(self.q, GEOM)
+
+    def pop_events(self) -> list[Event]:
+        return []
+
+    def set_obstacle(self, x: float, y: float, r: float) -> None:
+        self.obstacle = (x, y, r)
+
+    def clear_obstacle(self) -> None:
+        self.obstacle = None
+
+
+# The stand-in has no servo lag: compensate the camera latency only.
+CFG = dataclasses.replace(ControlConfig(), latency=LatencyConfig(extra_ms=0.0))
+
+
+def test_run_tracking_on_bench_converges_with_latency() -> None:
+    rng = np.random.default_rng(0)
+    qs = sample_feasible(rng, BOUNDS, 2)
+    targets = [TrackingTarget("easy", 0, i, q, pcc_forward(q, GEOM)[1:, :2]) for i, q in enumerate(qs)]
+    cfg = EvaluateConfig(tracking=TrackingConfig(steps=300), settle_steps=5)
+    res = run_tracking(PccBench(), ShapeController(RC, CFG), targets, cfg, TruthObserver(N))
+    assert len(res.episodes) == 2 and len(res.metrics) == 2
+    for m, ep in zip(res.metrics, res.episodes, strict=True):
+        assert m["e_mean_mm"] < 1.0, m
+        assert m["vision_e_mean_mm"] < 1.5, m  # vision lags the truth by the camera latency
+        assert ep.q_cmd.shape == (301, 2 * N) and ep.truth.shape == (301, N + 1, 3)
+        np.testing.assert_array_equal(ep.q_cmd[0], 70.0)  # every target starts at q = 70
+        assert np.all(np.abs(np.diff(ep.q_cmd, axis=0)) <= RC.rate_limit_mm + 1e-9)
+    df = res.episodes[0].to_frame()
+    for col in ("experiment", "controller", "level", "target", "seed", "step", "e_mm", "tip_error_mm", f"x_{N}",
+                f"tx_{N}", "beta_x_1", "q_1L", f"q_{N}R", "vis_x_0"):
+        assert col in df.columns, col
+    assert df["experiment"].iloc[0] == "tracking" and len(df) == 301
+
+
+def test_summarise_tracking_layout() -> None:
+    rows = []
+    rng = np.random.default_rng(1)
+    for lv in ("easy", "extreme"):
+        for t in range(6):
+            for c, off in (("PHY", 2.0), ("PURE_NN", 1.0), ("HYBRID", 0.0)):
+                rows.append({"level": lv, "controller": c, "key": f"{lv}-{t}", "e_mean_mm": off + rng.random(),
+                             "t95_steps": 50.0 + off, "chatter_mm": 0.1, "cost_mm": 100 + off,
+                             "t_1mm_steps": 20.0, "failed": 0.0, "e_final_mm": off,
+                             "vision_e_mean_mm": off + 0.5})
+    out = summarise_tracking(rows, ["easy", "extreme"], n_boot=200)
+    assert out["easy"]["HYBRID"]["e_mean_mm"]["n"] == 6
+    assert set(out["easy"]["PHY"]["e_mean_mm"]) == {"mean", "std", "n", "median"}
+    assert out["extreme"]["PHY"]["vision"]["e_mean_mm"]["mean"] > 2.0
+    pt = out["paired"]["easy"]["HYBRID_vs_PHY"]["e_mean_mm"]
+    assert pt["n"] == 6 and pt["mean_diff"] < 0 and "p_value" in pt
+
+
+def test_gating_waypoints_retroflex_and_run() -> None:
+    cfg = EvaluateConfig(settle_steps=5)
+    gc = cfg.gating
+    q_traj = gating_commands(gc.waypoints, gc.steps, RC)
+    assert q_traj.shape == (gc.steps + 1, 2 * N)
+    assert np.all(BOUNDS.is_feasible(q_traj))
+    np.testing.assert_allclose(q_traj[0], gc.start_q_mm)
+    tips = pcc_forward(q_traj, GEOM)[:, -1, :2]
+    assert tips[120, 0] < -50  # extended leftward
+    assert tips[240, 1] < 0  # curled back past the base's y
+    targets = gating_targets(q_traj[:61], pcc_shape(RC))
+    res = run_gating(PccBench(), ShapeController(RC, CFG), q_traj[:61], targets, cfg, TruthObserver(N))
+    assert res.summary["beta"] is None  # PHY has no gate
+    assert res.episode.steps == 60
+
+
+def test_gating_records_beta_per_segment() -> None:
+    from robot.model.config import ModelConfig
+    from robot.model.spatiocoupled import SpatioCoupledNet
+
+    torch.manual_seed(0)
+    net = SpatioCoupledNet(ModelConfig(expert_hidden=8, expert_blocks=1, gru_hidden=4, head_hidden=8), N, "hybrid")
+    cfg = EvaluateConfig(settle_steps=2)
+    q_traj = gating_commands(cfg.gating.waypoints, 30, RC)
+    res = run_gating(PccBench(), ShapeController(RC, CFG, net, "HYBRID"), q_traj, gating_targets(q_traj, pcc_shape(RC)),
+                     cfg, TruthObserver(N))
+    beta = res.summary["beta"]
+    assert set(beta) == {f"segment_{i}" for i in range(1, N + 1)}
+    assert 0.0 <= beta["segment_1"]["beta_x"]["mean"] <= 1.0
+
+
+def test_planner_keeps_tip_and_clears_obstacle() -> None:
+    q0 = np.full(2 * N, 100.0)
+    pl = ObstaclePlanner(RC, PlannerConfig(), q0, 40.0)
+    obstacle = (-40.0, 300.0)
+    before = pl.clearance(q0[None], obstacle)
+    for _ in range(200):
+        target = pl.plan(obstacle)
+    assert pl.clearance(pl.q[None], obstacle) > before + 30.0
+    np.testing.assert_allclose(target[-1], pl.tip_target)
+    assert np.linalg.norm(pcc_forward(pl.q, GEOM)[-1, :2] - pl.tip_target) < 1.0
+    assert np.all(BOUNDS.is_feasible(pl.q))
+    for _ in range(300):
+        pl.plan(None)  # obstacle gone: back to straight
+    np.testing.assert_allclose(pl.q, q0, atol=0.5)
+
+
+def test_obstacle_path_and_run() -> None:
+    oc = ObstacleConfig(steps=240, t_in=[10, 140], t_out=[160, 230])
+    assert obstacle_x(0, oc) == oc.x_start_mm and obstacle_x(150, oc) == oc.x_peak_mm
+    assert obstacle_x(239, oc) == oc.x_start_mm
+    cfg = EvaluateConfig(obstacle=oc, settle_steps=5)
+    bench = PccBench()
+    res = run_obstacle(bench, ShapeController(RC, CFG), PlannerConfig(), cfg, TruthObserver(N))
+    m = res.metrics
+    for k in ("tip_error_peak_mm", "tip_error_mean_mm", "tip_error_final_mm", "min_clearance_mm", "collisions"):
+        assert k in m
+    assert m["collisions"] == 0 and m["min_clearance_mm"] > 0
+    assert m["tip_error_final_mm"] < 2.0
+    assert bench.obstacle is None
+    df = res.episode.to_frame()
+    assert {"obs_x", "obs_y", "obs_r", "clearance_mm"} <= set(df.columns)
+
+
+def test_stage_items_and_summary_on_the_twin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The stage's functions end to end on SimBench (truth observation, a few short episodes)."""
+    pytest.importorskip("robot.bench.sim")
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
+    import evaluate as E  # noqa: N812
+
+    params = deep_merge(load_params(), {"evaluate": {
+        "observation": "truth", "workers": 1, "settle_steps": 2,
+        "tracking": {"levels": ["easy"], "seeds": [0], "targets_per_level": 1, "steps": 40, "steady_window": 10},
+        "gating": {"steps": 40, "snapshots": [0, 20, 40]},
+        "obstacle": {"steps": 40, "t_in": [5, 15], "t_out": [25, 35]}}})
+    monkeypatch.setattr(E, "workdir_root", lambda: tmp_path)
+    for task in ("tracking", "gating", "obstacle"):
+        r = E.run_item("phy", task, params, tmp_path / "data/eval/phy" / task, mlflow_on=False)
+        assert (tmp_path / "data/eval/phy" / task / "episodes.parquet").exists()
+        assert r["controller"] == "PHY"
+    out = E.summarise(tmp_path / "data/eval", params, mlflow_on=False)
+    assert out["tracking"]["easy"]["PHY"]["e_mean_mm"]["n"] == 1
+    assert "tip_error_peak_mm" in out["obstacle"]["controllers"]["PHY"]
+    for f in ("tracking", "obstacle", "gating"):
+        assert (tmp_path / "reports/metrics" / f"{f}.json").exists()
