@@ -23,7 +23,8 @@ from robot.session.avi import MjpegAviWriter, scan_avi
 from robot.vision import calibrate_from_images, detect_tags, estimate_node_poses, vision_config
 
 N_FRAMES = 120
-CODECS = [("MJPG_q95", "MJPG", 95), ("MJPG_q85", "MJPG", 85), ("MJPG_q75", "MJPG", 75), ("FFV1", "FFV1", None),
+CODECS = [("MJPG_q95", "MJPG", 95), ("MJPG_q85", "MJPG", 85), ("MJPG_q80", "MJPG", 80), ("MJPG_q75", "MJPG", 75),
+          ("FFV1", "FFV1", None),
           ("mp4v", "mp4v", None), ("raw", None, None)]
 
 

@@ -18,3 +18,6 @@ fidelity:
   headroom:
     n_targets: 3
     steps: 120
+vision:
+  calib_frames_per_session: 4
+  calib_max_sessions: 2
