@@ -26,6 +26,12 @@ def params(tmp_path_factory: pytest.TempPathFactory) -> str:
 
 
 @pytest.fixture(scope="module")
+def mlflow_uri(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """One throwaway MLflow store for this module (creating a SQLite store costs seconds)."""
+    return f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"
+
+
+@pytest.fixture(scope="module")
 def cal(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("cal") / "servos_sim.json"
     assert main(["calibrate-servos", "--bench", "sim", "--calibration", str(path)]) == 0
@@ -51,12 +57,19 @@ def test_check_without_calibration_says_so(tmp_path: Path, capsys: pytest.Captur
 
 
 def test_record_sim(cal: Path, params: str, tmp_path: Path) -> None:
+    import yaml
+
     from robot.session import read_session
 
+    p = yaml.safe_load(Path(params).read_text())
+    p["camera"].update(width=640, height=360)  # rendering is the cost here; detection is not checked
+    params = str(tmp_path / "params.yaml")
+    Path(params).write_text(yaml.safe_dump(p, sort_keys=False))
+
     rc = main(["record", "--bench", "sim", "--calibration", str(cal), "--duration", "1.5", "--policy", "walk",
-               "--time-scale", "1", "--out", str(tmp_path), "--params", params])
+               "--time-scale", "1", "--out", str(tmp_path / "sessions"), "--params", params])
     assert rc == 0
-    (folder,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    (folder,) = [d for d in (tmp_path / "sessions").iterdir() if d.is_dir()]
     s = read_session(folder)
     assert s.meta["complete"] and s.meta["source"] == "sim" and s.meta["bench"]["firmware"].startswith("robot-emu")
     cmds = s.commands if hasattr(s, "commands") else pd.read_parquet(folder / "commands.parquet")
@@ -67,8 +80,9 @@ def test_record_sim(cal: Path, params: str, tmp_path: Path) -> None:
     assert kinds[0] == "start" and "stop" in kinds
 
 
-def test_bench_eval_sim(cal: Path, params: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+def test_bench_eval_sim(cal: Path, params: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                        mlflow_uri: str) -> None:
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
     out = tmp_path / "eval"
     rc = main(["bench-eval", "--bench", "sim", "--calibration", str(cal), "--tasks", "tracking",
                "--controllers", "PHY", "--levels", "easy", "--seeds", "0", "--targets", "1", "--steps", "20",
@@ -80,3 +94,30 @@ def test_bench_eval_sim(cal: Path, params: str, tmp_path: Path, monkeypatch: pyt
 
     run = mlflow.get_run(res["mlflow_run_id"])
     assert run.info.status == "FINISHED" and run.data.tags["stage"] == "bench-eval"
+
+
+def test_bench_eval_fault_is_a_failed_run_with_reason(cal: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                      mlflow_uri: str) -> None:
+    """The camera never delivers a frame: bench-eval stops, and its MLflow run is FAILED with the reason."""
+    import mlflow
+    import yaml
+
+    from robot.config import load_params
+
+    p = load_params()
+    p["sim"]["bench"]["drop_probability"] = 0.999999
+    p["bench"]["camera"]["abort_after_s"] = 0.5
+    p["bench"]["return_speed_mm_s"] = 75.0
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(p, sort_keys=False))
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
+    rc = main(["bench-eval", "--bench", "sim", "--calibration", str(cal), "--tasks", "tracking", "--controllers",
+               "PHY", "--levels", "easy", "--seeds", "0", "--targets", "1", "--steps", "5",
+               "--out", str(tmp_path / "eval"), "--params", str(params)])
+    assert rc == 2
+    mlflow.set_tracking_uri(mlflow_uri)
+    (run,) = mlflow.search_runs(search_all_experiments=True, filter_string="attributes.status = 'FAILED'",
+                                output_format="list")
+    assert run.info.status == "FAILED" and "camera" in run.data.tags["failure_reason"]
+    arts = [a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)]
+    assert "bench_events.json" in arts

@@ -115,7 +115,7 @@ def test_watchdog_holds_on_silence() -> None:
         assert a.status & P.Status.WATCHDOG_HOLD and emu.stats.watchdog_trips == 1
         assert np.array_equal(a.positions, b.positions), "holding: no motion while silent"
         held_mm = (a.positions - emu.true_offsets) / emu.true_scale
-        assert np.all(held_mm < 40.0), "held well short of the far target"
+        assert np.all(held_mm < emu.cfg.power_up_mm + 30.0), "held well short of the far target (150 mm)"
         c = ctrl.set_targets(far)  # a command clears the hold
         assert not c.status & P.Status.WATCHDOG_HOLD
         ctrl.link.close()

@@ -10,6 +10,7 @@ See docs/bench.md.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -390,7 +391,7 @@ def _asdict(obj: Any) -> Any:
 # --------------------------------------------------------------------------- bench-eval
 
 
-def live_mapping(bench: Any, params: dict[str, Any], n_frames: int = 8, timeout_s: float = 10.0) -> Any:
+def live_mapping(bench: Any, params: dict[str, Any], n_frames: int = 8, timeout_s: float = 5.0) -> Any:
     """Camera-to-table mapping from the board tags in a few live frames (the robot holds meanwhile)."""
     from robot.config import camera_config, load_section
     from robot.session.meta import camera_matrix
@@ -452,17 +453,66 @@ def _section_or_default(loader: Any, cls: type, params: dict[str, Any]) -> Any:
         return cls()
 
 
+def _event_dict(e: Any) -> dict[str, Any]:
+    """An Event as plain JSON (numpy values become numbers or strings)."""
+    return json.loads(json.dumps({"t_ns": int(e.t_ns), "kind": e.kind, "details": e.details},
+                                 default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+
+
+def _eval_tasks(bench: Any, params: dict[str, Any], ecfg: Any, ccfg: Any, names: list[str],
+                model_paths: dict[str, Path | None], tasks: list[str], levels: list[str], run: Any,
+                results: dict[str, Any], bench_events: list[Any], observer: Any = None) -> list[dict[str, Any]]:
+    """Every task for every controller on the bench; returns the tracking rows (fills ``results``).
+
+    The episodes' events (controller holds, bench faults) are appended to ``bench_events``."""
+    from robot.control.controller import make_controller
+    from robot.experiments.targets import tracking_targets
+
+    robot = robot_config(params)
+    tc = ecfg.tracking
+    rows: list[dict[str, Any]] = []
+    for c in names:
+        ctrl = make_controller(c, robot, ccfg, model_paths[c], control_hz=ecfg.control_hz)
+        if "tracking" in tasks:
+            from robot.experiments.tracking import run_tracking
+
+            targets = [t for lv in levels for s, k in tc.per_seed().items() if k > 0
+                       for t in tracking_targets(lv, s, k, robot)]
+            res = run_tracking(bench, ctrl, targets, ecfg, observer)
+            rows += res.metrics
+            bench_events += [e for ep in res.episodes for e in ep.events]
+            _log_curves(run.info.run_id, f"tracking/{c}", res.episodes)
+            print(f"{c} tracking: " + ", ".join(
+                f"{r['level']}#{r['target']} e_mean {r.get('e_mean_mm', r.get('vision_e_mean_mm', np.nan)):.2f} mm"
+                for r in res.metrics), flush=True)
+        if "gating" in tasks:
+            from robot.experiments.gating import gating_targets, run_gating
+            from robot.experiments.targets import gating_commands, pcc_shape
+
+            gc = ecfg.gating
+            q_traj = gating_commands(gc.waypoints, gc.steps, robot)
+            g = run_gating(bench, ctrl, q_traj, gating_targets(q_traj, pcc_shape(robot)), ecfg, observer)
+            _log_curves(run.info.run_id, f"gating/{c}", [g.episode])
+            results.setdefault("gating", {})[c] = g.summary
+        if "obstacle" in tasks:
+            from robot.experiments.obstacle import run_obstacle
+
+            o = run_obstacle(bench, ctrl, ccfg.planner, ecfg, observer)
+            _log_curves(run.info.run_id, f"obstacle/{c}", [o.episode])
+            results.setdefault("obstacle", {})[c] = o.metrics
+    return rows
+
+
 def cmd_bench_eval(args: argparse.Namespace) -> int:
     """The evaluation tasks on the bench: robot.experiments' runners, logged like the evaluate stage."""
     import dataclasses
 
+    from robot.bench.base import Event
     from robot.bench.serial import BenchFault, open_bench
     from robot.config import camera_config
     from robot.control.config import control_config
-    from robot.control.controller import make_controller
     from robot.experiments.config import evaluate_config
     from robot.experiments.runner import VisionObserver
-    from robot.experiments.targets import tracking_targets
     from robot.experiments.tracking import summarise_tracking
     from robot.io import write_json_atomic
     from robot.motors.calibration import CalibrationError
@@ -518,36 +568,19 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
 
             mlflow.set_tags({"bench": source, "bench.port": bench.ctrl.link.port,
                              "bench.firmware": f"{bench.firmware.name} v{bench.firmware.version}"})
-            observer = VisionObserver(live_mapping(bench, params), camera_config(params), robot.n_segments)
-            rows: list[dict[str, Any]] = []
-            for c in names:
-                ctrl = make_controller(c, robot, ccfg, model_paths[c], control_hz=ecfg.control_hz)
-                if "tracking" in tasks:
-                    from robot.experiments.tracking import run_tracking
-
-                    targets = [t for lv in levels for s, k in tc.per_seed().items() if k > 0
-                               for t in tracking_targets(lv, s, k, robot)]
-                    res = run_tracking(bench, ctrl, targets, ecfg, observer)
-                    rows += res.metrics
-                    _log_curves(run.info.run_id, f"tracking/{c}", res.episodes)
-                    print(f"{c} tracking: " + ", ".join(
-                        f"{r['level']}#{r['target']} e_mean {r.get('e_mean_mm', r.get('vision_e_mean_mm', np.nan)):.2f} mm"
-                        for r in res.metrics), flush=True)
-                if "gating" in tasks:
-                    from robot.experiments.gating import gating_targets, run_gating
-                    from robot.experiments.targets import gating_commands, pcc_shape
-
-                    gc = ecfg.gating
-                    q_traj = gating_commands(gc.waypoints, gc.steps, robot)
-                    g = run_gating(bench, ctrl, q_traj, gating_targets(q_traj, pcc_shape(robot)), ecfg, observer)
-                    _log_curves(run.info.run_id, f"gating/{c}", [g.episode])
-                    results.setdefault("gating", {})[c] = g.summary
-                if "obstacle" in tasks:
-                    from robot.experiments.obstacle import run_obstacle
-
-                    o = run_obstacle(bench, ctrl, ccfg.planner, ecfg, observer)
-                    _log_curves(run.info.run_id, f"obstacle/{c}", [o.episode])
-                    results.setdefault("obstacle", {})[c] = o.metrics
+            bench_events: list[Any] = []
+            try:
+                observer = VisionObserver(live_mapping(bench, params, timeout_s=bench.cfg.camera.abort_after_s),
+                                          camera_config(params), robot.n_segments)
+                rows = _eval_tasks(bench, params, ecfg, ccfg, names, model_paths, tasks, levels, run, results,
+                                   bench_events, observer)
+            except BaseException as e:
+                bench_events += bench.pop_events()
+                bench_events.append(Event(bench.now_ns(), "fault", {"reason": f"{type(e).__name__}: {e}"}))
+                mlflow.log_dict([_event_dict(x) for x in bench_events], "bench_events.json")
+                raise
+            bench_events += bench.pop_events()
+            mlflow.log_dict([_event_dict(x) for x in bench_events], "bench_events.json")
             if rows:
                 results["tracking"] = summarise_tracking(rows, levels, n_boot=ecfg.stats.bootstrap)
                 mlflow.log_table({k: [r.get(k) for r in rows] for k in sorted({k for r in rows for k in r})},

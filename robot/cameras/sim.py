@@ -49,7 +49,7 @@ class SimCamera(Camera):
         self._pending: deque[tuple[int, int, int, np.ndarray, tuple | None]] = deque()
         self._plock = threading.Lock()
         self._started = False
-        self.max_backlog_ns = int(0.25e9)  # render no frame that waited longer than this behind a newer one
+        self.max_renders = 2  # frames rendered per query at most (the newest); older ready ones are dropped
 
     def start(self) -> SimCamera:
         if not self._started:
@@ -78,16 +78,19 @@ class SimCamera(Camera):
                 self._pending.append((t_cap + max(0, int(lat)), idx, t_cap, np.array(poses), self.obstacle))
 
     def _materialise(self, only_latest: bool = False) -> None:
-        """Render the frames whose availability time has come (only the newest with ``only_latest``)."""
+        """Render the frames whose availability time has come.
+
+        At most :attr:`max_renders` per call (one with ``only_latest``), the newest ones: when the
+        host cannot keep up with rendering, older frames are dropped — as a real camera drops
+        frames nobody reads — instead of the backlog slowing the control loop down.
+        """
         now = self.clock.now_ns()
-        while True:
-            with self._plock:
-                if not self._pending or self._pending[0][0] > now:
-                    return
-                t_av, idx, t_cap, poses, obstacle = self._pending.popleft()
-                newer = bool(self._pending) and self._pending[0][0] <= now
-                if newer and (only_latest or now - t_av > self.max_backlog_ns):
-                    continue  # the host fell behind: like a real camera, the frame is dropped
+        keep = 1 if only_latest else self.max_renders
+        with self._plock:
+            ready = []
+            while self._pending and self._pending[0][0] <= now:
+                ready.append(self._pending.popleft())
+        for _, idx, t_cap, poses, obstacle in ready[-keep:]:
             if idx <= self._last_index:
                 continue
             image = self.renderer.render(poses, obstacle, t_cap)
