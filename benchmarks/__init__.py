@@ -12,4 +12,5 @@ BENCHMARKS = [
     "twin_plant",
     "twin_camera",
     "vision",
+    "control_step",
 ]

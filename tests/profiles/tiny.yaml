@@ -21,3 +21,25 @@ fidelity:
 vision:
   calib_frames_per_session: 4
   calib_max_sessions: 2
+evaluate:                # closed loop: one short target per level, short gating/obstacle runs
+  workers: 1
+  settle_steps: 5
+  tracking:
+    seeds: [0]
+    targets_per_level: 1
+    steps: 60
+    steady_window: 10
+  gating:
+    steps: 60
+    snapshots: [0, 20, 40, 50, 60]
+    waypoints:
+      - {step: 0, mean_mm: 10.0, bend_deg: 0.0}
+      - {step: 20, mean_mm: 30.0, bend_deg: -30.0, alt_deg: 6.0}
+      - {step: 40, mean_mm: 50.0, bend_deg: -90.0, taper: 0.3}
+      - {step: 60, mean_mm: 60.0, bend_deg: -40.0, taper: -0.5}
+  obstacle:
+    steps: 80
+    t_in: [5, 35]
+    t_out: [45, 75]
+  stats:
+    bootstrap: 200
