@@ -251,3 +251,20 @@ def test_blob_markers_on_the_twin():
     e, h = np.concatenate(errs), np.concatenate(herrs)
     assert np.median(e) < 1.0 and e.max() < 3.0, (np.median(e), e.max())
     assert np.median(h) < 2.0, np.median(h)  # chords amplify position noise (θ_k = 2φ_k − θ_{k−1})
+
+
+def test_refine_intrinsics_repairs_a_wrong_lens_model(twin_frames):
+    """k1 off by 0.02 and f by 2 %: the board alone cannot tell; the node tags' known size can."""
+    r, poses, imgs = twin_frames
+    K = camera_matrix(CC)
+    K[0, 0] *= 1.02
+    K[1, 1] *= 1.02
+    dist = np.array(CC.dist)
+    dist[0] += 0.02
+    grid = np.array([[x, y] for x in np.linspace(-700, 700, 8) for y in np.linspace(-50, 750, 6)])
+    plain = calibrate_from_images(imgs[:20], CC, VC, K, dist)
+    refined = calibrate_from_images(imgs[:20], CC, dataclasses.replace(VC, refine_intrinsics=True), K, dist)
+    err_plain = np.linalg.norm(plain.table_to_image(grid) - r.project(grid), axis=1).max()
+    err_refined = np.linalg.norm(refined.table_to_image(grid) - r.project(grid), axis=1).max()
+    assert err_plain > 1.0 and err_refined < 0.5, (err_plain, err_refined)
+    assert refined.info["dk1"] == pytest.approx(-0.02, abs=0.005)

@@ -224,7 +224,10 @@ def _refine_intrinsics(m: TableMapping, board_px: dict[int, np.ndarray], board_m
         diag = np.linalg.norm(t[:, 0] - t[:, 2], axis=1) - tag_size * np.sqrt(2)
         diag2 = np.linalg.norm(t[:, 1] - t[:, 3], axis=1) - tag_size * np.sqrt(2)
         px_per_mm = mm.K[0, 0] / abs(mm.camera_centre_mm[2])
-        return np.concatenate([r1, px_per_mm * np.concatenate([sides.reshape(-1), diag, diag2])])
+        # f and the camera distance are nearly degenerate for a near-frontal plane: a weak prior
+        # (σ = 5 % of f) keeps f near its nominal value
+        prior = np.array([p[6] / 0.05])
+        return np.concatenate([r1, px_per_mm * np.concatenate([sides.reshape(-1), diag, diag2]), prior])
 
     p0 = np.concatenate([m.rvec, m.tvec, [0.0, 0.0]])
     sol = least_squares(resid, p0, x_scale=np.r_[[1e-3] * 3, [1.0] * 3, 1e-3, 1e-3], loss="soft_l1", f_scale=0.5)
