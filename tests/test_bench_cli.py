@@ -121,3 +121,44 @@ def test_bench_eval_fault_is_a_failed_run_with_reason(cal: Path, tmp_path: Path,
     assert run.info.status == "FAILED" and "camera" in run.data.tags["failure_reason"]
     arts = [a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)]
     assert "bench_events.json" in arts
+
+
+def test_record_ctrl_c_holds_then_returns_home(cal: Path, params: str, tmp_path: Path) -> None:
+    """SIGINT during `robot record --bench sim`: hold, slow return home, clean session with the reason."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import yaml
+
+    p = yaml.safe_load(Path(params).read_text())
+    p["camera"].update(width=640, height=360)
+    pfile = tmp_path / "params.yaml"
+    pfile.write_text(yaml.safe_dump(p, sort_keys=False))
+    out = tmp_path / "sessions"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "robot.cli", "record", "--bench", "sim", "--calibration", str(cal), "--duration", "60",
+         "--policy", "walk", "--out", str(out), "--params", str(pfile)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        t_end = time.monotonic() + 60
+        while time.monotonic() < t_end:  # wait until commands are being recorded
+            streams = list(out.glob("*/commands*"))
+            if streams and any(s.stat().st_size > 2000 for s in streams):
+                break
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        stdout, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stdout
+    (folder,) = [d for d in out.iterdir() if d.is_dir()]
+    events = [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines()]
+    kinds = [(e["kind"], e["details"].get("what")) for e in events]
+    i_stop = kinds.index(("estop", None))
+    assert "Ctrl-C" in events[i_stop]["details"]["reason"]
+    assert ("note", "return_home") in kinds[i_stop:] and ("note", "home") in kinds[i_stop:]
+    assert json.loads((folder / "session.json").read_text())["complete"] is True
