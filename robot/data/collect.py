@@ -1,0 +1,220 @@
+"""Record babbling sessions on a bench (the twin by default) with the session writer.
+
+One session = one :class:`robot.data.babbling.Schedule` played at the bench's control rate;
+every command, servo reading, camera frame (real video through
+:class:`robot.session.SessionWriter`), event and — on the twin — the true node poses are
+recorded in ``robot-session/1`` format. :func:`collect` runs the sessions of the ``collect``
+params section in parallel worker processes (one session per process, as many as cores)
+with a progress bar.
+
+Session k uses seed ``seed + k`` for its schedule and the twin's ``session_index = k`` for E8
+drift; sessions listed in ``degraded_sessions`` run with the twin's degradation on, the others
+with it off (a healthy robot), so the data holds both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot.data.babbling import BabblingConfig, check_schedule, generate_schedule
+from robot.kinematics import RackBounds
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """The ``collect`` section of params.yaml."""
+
+    n_sessions: int = 10
+    steps_per_session: int = 8000  # control steps (at the bench's control rate)
+    control_hz: float = 50.0
+    seed: int = 1000
+    degraded_sessions: list[int] = field(default_factory=list)  # session indices run with E8 drift
+    q0_mm: float = 70.0  # home pose of every rack (projected into the bounds)
+    workers: int = 0  # parallel sessions (0: all cores)
+    id_prefix: str = "sim"
+    # "host_receipt": frames are stamped with the bench clock when the recorder receives them (what a
+    # host-side capture does: capture + latency + polling); "bench": the bench's own Frame.t_capture_ns.
+    frame_stamp: str = "host_receipt"
+    babbling: BabblingConfig = field(default_factory=BabblingConfig)
+
+    def validate(self, name: str = "collect") -> None:
+        from robot.config import ParamsError
+
+        if self.n_sessions < 1 or self.steps_per_session < 10:
+            raise ParamsError(f"{name}: needs n_sessions >= 1 and steps_per_session >= 10")
+        bad = [k for k in self.degraded_sessions if not 0 <= k < self.n_sessions]
+        if bad:
+            raise ParamsError(f"{name}.degraded_sessions: {bad} outside 0..{self.n_sessions - 1}")
+
+
+def session_id(cfg: CollectConfig, k: int) -> str:
+    return f"{cfg.id_prefix}-{k:03d}"
+
+
+def make_sim_bench(params: dict[str, Any], session_index: int, seed: int, degraded: bool, control_hz: float) -> Any:
+    """The twin's SimBench for one session: E8 drift on for degraded sessions, off otherwise."""
+    import copy
+
+    from robot.bench.sim import SimBench
+    from robot.config import camera_config, robot_config
+    from robot.sim.config import sim_config
+
+    p = copy.deepcopy(params)
+    if not degraded:
+        deg = p.get("sim", {}).get("plant", {}).get("degradation")
+        if isinstance(deg, dict):
+            deg["enabled"] = False
+    return SimBench(robot_config(p), camera_config(p), sim_config(p), seed=seed, session_index=session_index,
+                    control_hz=control_hz)
+
+
+def record_session(
+    bench: Any,
+    folder: str | Path,
+    q_schedule: np.ndarray,
+    meta: dict[str, Any],
+    session_cfg: Any = None,
+    record_truth: bool = True,
+    stop_after: int | None = None,
+    frame_stamp: str = "host_receipt",
+) -> dict[str, Any]:
+    """Play ``q_schedule`` (T, 2N) on ``bench`` and record everything into ``folder``.
+
+    ``stop_after`` aborts after that many steps without closing the session (tests of a
+    recording killed mid-way). ``frame_stamp`` "host_receipt" records each frame at the bench
+    time the recorder received it (strictly increasing), "bench" keeps ``Frame.t_capture_ns``.
+    Returns the writer's counts and the wall time.
+    """
+    from robot.bench.base import Event
+    from robot.session import SessionWriter
+
+    t0 = time.perf_counter()
+    last_frame, last_t = -1, -1
+    truth = getattr(bench, "truth", None) if record_truth else None
+    writer = SessionWriter(folder, meta, session_cfg)
+    try:
+        writer.write_event(Event(bench.now_ns(), "start", {"steps": int(len(q_schedule))}))
+        for step, q in enumerate(q_schedule):
+            if stop_after is not None and step >= stop_after:
+                writer.abort()
+                return {"counts": dict(writer.counts), "wall_s": time.perf_counter() - t0, "aborted": True}
+            t = int(bench.now_ns())
+            bench.send_command(q)
+            writer.write_command(t, step, q)
+            fb = bench.measured_positions()
+            if fb is not None:
+                writer.write_feedback(t, fb)
+            if truth is not None:
+                tr = truth()
+                poses = tr.get("poses") if isinstance(tr, dict) else tr
+                if poses is not None:
+                    writer.write_truth(t, step, poses)
+            bench.wait_next_step()
+            last_frame, last_t = _write_frames(writer, bench, last_frame, last_t, frame_stamp)
+            for ev in bench.pop_events():
+                writer.write_event(ev)
+        _write_frames(writer, bench, last_frame, last_t, frame_stamp)
+        writer.write_event(Event(bench.now_ns(), "stop", {}))
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    return {"counts": dict(writer.counts), "wall_s": time.perf_counter() - t0, "aborted": False}
+
+
+def _write_frames(writer: Any, bench: Any, last_frame: int, last_t: int, stamp: str) -> tuple[int, int]:
+    """Write the frames that arrived since ``last_frame``; returns the new (last index, last t_ns)."""
+    from robot.bench.base import Frame
+
+    now = int(bench.now_ns())
+    for fr in bench.frames_since(last_frame):
+        if stamp == "host_receipt":
+            t = max(now, last_t + 1_000)  # two frames in one poll: keep t strictly increasing
+            fr = Frame(fr.image, t, fr.frame_index)
+        writer.write_frame(fr)
+        last_frame = max(last_frame, int(fr.frame_index))
+        last_t = max(last_t, int(fr.t_capture_ns))
+    return last_frame, last_t
+
+
+def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
+    """Worker: generate the schedule of session k, record it under out_dir/<id>."""
+    import cv2
+
+    from robot.config import camera_config, load_section, robot_config
+    from robot.session import SessionConfig, session_meta
+
+    cv2.setNumThreads(1)
+    params, k, out_dir = args
+    cfg = load_section(CollectConfig, "collect", params)
+    robot = robot_config(params)
+    camera = camera_config(params)
+    bounds = RackBounds.from_config(robot)
+    rng = np.random.default_rng([cfg.seed, k])
+    sched = generate_schedule(cfg.babbling, bounds, robot.rate_limit_mm, cfg.steps_per_session,
+                              np.full(2 * robot.n_segments, cfg.q0_mm), rng)
+    check_schedule(sched, bounds, robot.rate_limit_mm)
+    degraded = k in cfg.degraded_sessions
+    bench = make_sim_bench(params, k, cfg.seed + k, degraded, cfg.control_hz)
+    sid = session_id(cfg, k)
+    policy = {
+        "name": "babbling",
+        "module": "robot.data.babbling",
+        "seed": [cfg.seed, k],
+        "config": dataclasses.asdict(cfg.babbling),
+        "degraded": degraded,
+        "beyond_bounds_note": "boundary probes command past the controller's f_min/f_max (never past the "
+        "rack range); those steps are listed in schedule.beyond_bounds_steps",
+        "schedule": sched.summary(),
+    }
+    sim_meta = bench.session_metadata().get("sim") if hasattr(bench, "session_metadata") else None
+    sim_meta = sim_meta or {"seed": cfg.seed + k, "session_index": k}
+    meta = session_meta(robot, camera, "sim", cfg.control_hz, policy, sim=sim_meta, session_id=sid)
+    meta["frame_stamp"] = cfg.frame_stamp
+    scfg = load_section(SessionConfig, "session", params) if "session" in params else None
+    out = Path(out_dir) / sid
+    if out.exists():
+        import shutil
+
+        shutil.rmtree(out)
+    rec = record_session(bench, out, sched.q, meta, scfg, frame_stamp=cfg.frame_stamp)
+    bench.close()
+    return {"session": sid, "index": k, "degraded": degraded, "steps": int(sched.q.shape[0]),
+            "beyond_bounds_steps": int(sched.beyond_bounds.sum()), "probes": len(sched.probes), **rec}
+
+
+def collect(params: dict[str, Any], out_dir: str | Path, progress: bool = True) -> list[dict[str, Any]]:
+    """Record every session of the ``collect`` section into ``out_dir`` (in parallel)."""
+    from tqdm import tqdm
+
+    from robot.config import load_section
+
+    cfg = load_section(CollectConfig, "collect", params)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jobs = [(params, k, str(out_dir)) for k in range(cfg.n_sessions)]
+    workers = min(len(jobs), cfg.workers if cfg.workers > 0 else (os.cpu_count() or 1))
+    results: list[dict[str, Any]] = []
+    bar = tqdm(total=len(jobs), unit="session", desc="collect", disable=not progress)
+    try:
+        if workers <= 1:
+            for j in jobs:
+                results.append(_session_job(j))
+                bar.update(1)
+        else:
+            import multiprocessing as mp
+
+            with mp.get_context("spawn").Pool(workers, maxtasksperchild=1) as pool:
+                for r in pool.imap_unordered(_session_job, jobs):
+                    results.append(r)
+                    bar.update(1)
+    finally:
+        bar.close()
+    return sorted(results, key=lambda r: r["index"])

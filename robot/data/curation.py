@@ -1,0 +1,426 @@
+"""Boundary-aware curation of one raw session: video → node poses → gates → labels.
+
+:func:`curate_session` reads a ``robot-session/1`` folder (closed or not, never modifying it)
+and writes into ``out_dir``:
+
+* ``poses.parquet`` — SPEC §3: one row per frame-table row, ``frame_index``, ``t_ns`` (as
+  recorded), ``t_capture_ns`` (latency-corrected), ``x_k, y_k, th_k`` for k = 0..N (mm/rad,
+  robot frame, NaN where unknown, headings unwrapped along the backbone), ``kept``, ``reason``.
+* ``samples.parquet`` — per frame row: perception quality (markers found, reprojection error,
+  sharpness) and labels (margin to the bounds, difficulty) at the capture time.
+* ``steps.parquet`` — per control step: commands, ``margins`` (min over racks), ``difficulty``,
+  ``excluded`` + ``exclude_reason`` (jam, snap, beyond_bounds), what the features stage uses.
+* ``curation.json`` — latency estimate (``latency_ms``), counts per reason, jams/snaps
+  detected (and the bench's own jam/snap events for comparison), warnings, the run record.
+
+Reasons for a frame not kept, first match wins: ``dropped`` (the slot never arrived),
+``gap`` (part of a run of ≥ ``gates.gap_frames`` dropped slots), ``missing_markers``,
+``reprojection``, ``blur``, ``jump`` (an implausible spike against the command-predicted
+motion), ``jam``, ``snap`` (the robot was jammed/slipping: pose fine, dynamics not nominal),
+``beyond_bounds`` (commanded outside the refitted bounds). Curation never reads
+``truth.parquet``; the validation against the twin lives in :mod:`robot.data.curation_validate`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from robot.data.curation_perception import PerceptionResult, perceive_session
+from robot.data.curation_signals import (
+    JamConfig,
+    LatencyConfig,
+    chain_unwrap_headings,
+    detect_jams,
+    estimate_latency,
+    interp_rows,
+    observed_racks,
+    runs,
+    spike_mask,
+)
+from robot.data.features import interpolate_poses, node_pose_columns
+from robot.io import write_json_atomic, write_parquet_atomic
+from robot.kinematics import Geometry, RackBounds, pcc_forward
+
+log = logging.getLogger(__name__)
+
+REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "jump", "jam", "snap",
+           "beyond_bounds")
+PERCEPTION_REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "jump")
+STEP_REASONS = ("jam", "snap", "beyond_bounds", "no_pose")
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """Perception quality gates (every dropped/flagged frame gets one reason)."""
+
+    gap_frames: int = 3  # a run of at least this many dropped slots is a "gap"
+    max_reprojection_px: float = 1.5  # tag corner reprojection error (homography/PnP residual)
+    blur_ratio: float = 0.45  # sharpness below this fraction of the session median: "blur"
+    jump_mm: float = 6.0  # spike of the observed-minus-predicted node position beyond its running median
+    jump_window_frames: int = 9  # running-median window of the spike gate (odd)
+    min_nodes: int = -1  # nodes that must be found per frame (-1: all N+1)
+
+
+@dataclass(frozen=True)
+class CurateConfig:
+    """The ``curate`` section of params.yaml."""
+
+    workers: int = 0  # processes for decoding + detection (0: all cores)
+    chunk_frames: int = 500  # frames per work unit
+    roi_margin_px: int = 80  # node tags searched within this margin of the previous frame's (0: full frame)
+    boundary_margin_mm: float = 5.0  # a state this close to a bound is a "boundary" state (labels)
+    beyond_tol_mm: float = 0.05  # commands further outside the refitted bounds are "beyond_bounds"
+    use_bench_events: bool = True  # also exclude steps around the bench's own jam/snap events
+    event_pad_steps: int = 10
+    gates: GateConfig = field(default_factory=GateConfig)
+    latency: LatencyConfig = field(default_factory=LatencyConfig)
+    jams: JamConfig = field(default_factory=JamConfig)
+
+
+@dataclass
+class Calibration:
+    """What curation takes from the calibrate stage: camera mapping and refitted bounds."""
+
+    camera: dict[str, Any] | None = None  # data/calibration/camera.json (None: nominal camera of the session)
+    bounds: RackBounds | None = None  # refitted bounds (None: the bounds recorded in the session)
+    source: dict[str, str] = field(default_factory=dict)
+
+    @classmethod
+    def load(cls, folder: str | Path | None) -> Calibration:
+        """Read ``camera.json`` and ``bounds.json`` from a calibration folder (missing: None)."""
+        import json
+
+        if folder is None:
+            return cls()
+        folder = Path(folder)
+        cam = bounds = None
+        src: dict[str, str] = {}
+        if (folder / "camera.json").exists():
+            cam = json.loads((folder / "camera.json").read_text())
+            src["camera"] = str(folder / "camera.json")
+        if (folder / "bounds.json").exists():
+            bounds = bounds_from_json(json.loads((folder / "bounds.json").read_text()))
+            src["bounds"] = str(folder / "bounds.json")
+        return cls(cam, bounds, src)
+
+
+def bounds_from_json(d: dict[str, Any]) -> RackBounds:
+    """RackBounds from a bounds JSON: {rack_min_mm, rack_max_mm, f_min, f_max} (optionally under "bounds")."""
+    b = d.get("bounds", d)
+    f_min = b["f_min"]
+    f_max = b["f_max"]
+    return RackBounds(
+        float(d.get("rack_min_mm", b.get("rack_min_mm", 10.0))),
+        float(d.get("rack_max_mm", b.get("rack_max_mm", 160.0))),
+        tuple(np.asarray(c, dtype=np.float64) for c in f_min),
+        tuple(np.asarray(c, dtype=np.float64) for c in f_max),
+    )
+
+
+def _session_bounds(meta: dict[str, Any]) -> RackBounds:
+    r = meta["robot"]
+    return RackBounds(
+        float(r["rack_min_mm"]),
+        float(r["rack_max_mm"]),
+        tuple(np.asarray(c, dtype=np.float64) for c in r["bounds"]["f_min"]),
+        tuple(np.asarray(c, dtype=np.float64) for c in r["bounds"]["f_max"]),
+    )
+
+
+def _geometry(meta: dict[str, Any]) -> Geometry:
+    r = meta["robot"]
+    return Geometry(np.asarray(r["c_mm"], dtype=np.float64), float(r["length_offset_mm"]))
+
+
+def n_workers(cfg_workers: int) -> int:
+    return max(1, cfg_workers if cfg_workers > 0 else (os.cpu_count() or 1))
+
+
+# --------------------------------------------------------------------------- difficulty
+
+
+def difficulty_labels(q: np.ndarray, geom: Geometry, bounds: RackBounds, params: dict[str, Any] | None) -> np.ndarray:
+    """Difficulty bin per configuration via robot.kinematics.difficulty.classify (batched).
+
+    Falls back to a margin/bend rule when the classifier is unavailable (documented in
+    docs/curation.md): extreme if the smallest rack margin < 3 mm or max |θ_i| > 1.2 rad,
+    medium if < 12 mm or > 0.6 rad, else easy.
+    """
+    try:
+        from robot.kinematics import difficulty as _diff  # the twin engineer's classifier
+    except ImportError:
+        _diff = None
+    if _diff is not None:
+        cfg = None
+        if hasattr(_diff, "difficulty_config"):
+            cfg = _diff.difficulty_config(params) if params is not None else None
+        try:
+            out = _diff.classify(q, geom, bounds, cfg)
+            out = np.asarray(out)
+            if out.shape == q.shape[:-1]:
+                return out.astype(object)
+        except Exception as e:  # noqa: BLE001 - report and fall back rather than lose the session
+            log.warning("difficulty.classify failed (%s); using the margin/bend fallback", e)
+    m = bounds.margins(q).min(-1)
+    qs = q.reshape(*q.shape[:-1], geom.n_segments, 2)
+    th = np.abs(qs[..., 0] - qs[..., 1]) / geom.c_mm
+    bend = th.max(-1)
+    return np.where((m < 3.0) | (bend > 1.2), "extreme", np.where((m < 12.0) | (bend > 0.6), "medium", "easy")).astype(
+        object
+    )
+
+
+# --------------------------------------------------------------------------- main entry
+
+
+def curate_session(
+    session_dir: str | Path,
+    out_dir: str | Path,
+    cfg: CurateConfig,
+    calibration: Calibration | None = None,
+    params: dict[str, Any] | None = None,
+    perception: PerceptionResult | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Curate one session folder into ``out_dir`` (see the module doc); returns the summary.
+
+    ``perception`` lets a caller that already decoded the video (the stage, which parallelises
+    across sessions) pass it in; otherwise the video is decoded here on ``cfg.workers`` cores.
+    Reader errors (:class:`robot.session.SessionError`) propagate, naming the file.
+    """
+    from robot.session import read_session
+
+    session_dir, out_dir = Path(session_dir), Path(out_dir)
+    calibration = calibration or Calibration()
+    sess = read_session(session_dir)
+    warnings = list(sess.warnings)
+    for w in warnings:
+        log.warning("%s: %s", session_dir.name, w)
+    meta = sess.meta
+    geom = _geometry(meta)
+    bounds = calibration.bounds or _session_bounds(meta)
+    if calibration.bounds is None:
+        warnings.append("no refitted bounds: margins use the bounds recorded in session.json")
+    if perception is None:
+        perception = perceive_session(session_dir, calibration.camera, params, n_workers(cfg.workers),
+                                      cfg.chunk_frames, progress=progress)
+    frames = sess.frames.reset_index(drop=True)
+    result = _curate_arrays(sess, frames, perception, geom, bounds, cfg, params, warnings)
+    poses_df, samples_df, steps_df, summary = result
+    summary.update({"session": sess.id, "folder": str(session_dir), "complete": bool(sess.complete),
+                    "calibration": calibration.source})
+    write_parquet_atomic(out_dir / "poses.parquet", poses_df)
+    write_parquet_atomic(out_dir / "samples.parquet", samples_df)
+    write_parquet_atomic(out_dir / "steps.parquet", steps_df)
+    write_json_atomic(out_dir / "curation.json", summary)
+    return summary
+
+
+def _curate_arrays(
+    sess: Any,
+    frames: pd.DataFrame,
+    perc: PerceptionResult,
+    geom: Geometry,
+    bounds: RackBounds,
+    cfg: CurateConfig,
+    params: dict[str, Any] | None,
+    warnings: list[str],
+) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, dict[str, Any]]:
+    n = geom.n_segments
+    g = cfg.gates
+    f = len(frames)
+    dropped = frames["dropped"].to_numpy(bool)
+    t_ns = frames["t_ns"].to_numpy(np.int64)
+    # perception arrays are per non-dropped row, in order: scatter to frame rows
+    poses = np.full((f, n + 1, 3), np.nan)
+    found = np.zeros((f, n + 1), bool)
+    reproj = np.full(f, np.nan)
+    sharp = np.full(f, np.nan)
+    readable = np.zeros(f, bool)
+    rows = np.flatnonzero(~dropped)
+    m = min(len(rows), len(perc.poses))
+    if m < len(rows):
+        warnings.append(f"perception returned {len(perc.poses)} frames for {len(rows)} frame rows")
+    rows = rows[:m]
+    poses[rows] = perc.poses[:m]
+    found[rows] = perc.found[:m]
+    reproj[rows] = perc.reproj_px[:m]
+    sharp[rows] = perc.sharpness[:m]
+    readable[rows] = perc.readable[:m]
+    poses = chain_unwrap_headings(poses)
+
+    reason = np.full(f, "", dtype=object)
+
+    def flag(mask: np.ndarray, why: str) -> None:
+        sel = mask & (reason == "")
+        reason[sel] = why
+
+    gap = np.zeros(f, bool)
+    for a, b in runs(dropped):
+        if b - a >= g.gap_frames:
+            gap[a:b] = True
+    flag(dropped & ~gap, "dropped")
+    flag(gap, "gap")
+    flag(~dropped & ~readable, "unreadable")
+    need = n + 1 if g.min_nodes < 0 else g.min_nodes
+    flag(found.sum(1) < need, "missing_markers")
+    flag(reproj > g.max_reprojection_px, "reprojection")
+    med_sharp = float(np.nanmedian(sharp)) if np.isfinite(sharp).any() else np.nan
+    if np.isfinite(med_sharp):
+        flag(sharp < g.blur_ratio * med_sharp, "blur")
+    usable = reason == ""
+
+    # ---- latency: align the observed motion with the command (or feedback) stream
+    cmd = sess.commands
+    cmd_cols = [c for c in cmd.columns if c.startswith("q_cmd_")]
+    t_cmd = cmd["t_ns"].to_numpy(np.int64)
+    q_cmd = cmd[cmd_cols].to_numpy(np.float64)
+    control_dt = 1.0 / float(sess.meta["control_hz"])
+    ref = cfg.latency.reference
+    fb = sess.feedback
+    use_fb = fb is not None and len(fb) > 10 and ref in ("auto", "feedback")
+    if ref == "feedback" and not use_fb:
+        warnings.append("latency.reference is feedback but the session has none: using commands")
+    if use_fb:
+        t_ref = fb["t_ns"].to_numpy(np.int64)
+        q_ref = fb[[c for c in fb.columns if c.startswith("q_meas_")]].to_numpy(np.float64)
+    else:
+        t_ref, q_ref = t_cmd, q_cmd
+    lat: dict[str, Any] = {"latency_ns": None}
+    if len(t_cmd) >= 4 and usable.sum() >= 10:
+        lat = estimate_latency(t_ns, poses, usable, t_ref, q_ref, geom, cfg.latency, control_dt, not use_fb)
+    latency_ns = lat.get("latency_ns")
+    if latency_ns is None:
+        warnings.append("latency could not be estimated (too little usable motion): assuming 0")
+        latency_ns = 0
+        total_lag_ns = 0
+    else:
+        # command → observation lag (camera + servo) for the command-vs-motion checks
+        total_lag_ns = int(round(lat.get("total_lag_ms", lat["latency_ms"]) * 1e6))
+        if use_fb:  # the servo lag is not in the feedback: estimate it against the commands once
+            lat_cmd = estimate_latency(t_ns, poses, usable, t_cmd, q_cmd, geom, cfg.latency, control_dt, False)
+            if lat_cmd.get("latency_ns") is not None:
+                total_lag_ns = int(lat_cmd["latency_ns"])
+    t_cap = t_ns - int(latency_ns)
+
+    # ---- implausible jumps: spike of observed minus command-predicted node positions
+    if len(t_cmd) >= 2:
+        q_at_frames = interp_rows(t_cmd, q_cmd, t_ns - total_lag_ns)
+        pred = pcc_forward(q_at_frames, geom)
+        resid = poses[:, 1:, :2] - pred[:, 1:, :2]
+        flag(spike_mask(resid, usable, g.jump_window_frames, g.jump_mm), "jump")
+    usable = reason == ""
+
+    # ---- per control step: observed racks, jams/snaps, bounds margins, difficulty
+    big_t = len(t_cmd)
+    ok_idx = np.flatnonzero(usable)
+    p_steps, ok_steps = interpolate_poses(t_ns[ok_idx] - total_lag_ns, poses[ok_idx], t_cmd,
+                                          int(round(3.5 / float(sess.meta["camera"]["fps"]) * 1e9)))
+    q_obs = np.where(ok_steps[:, None], observed_racks(np.nan_to_num(p_steps), geom), np.nan)
+    jam, snap, jam_recs = detect_jams(q_cmd, np.nan_to_num(q_obs), ok_steps, cfg.jams)
+    ev = sess.events
+    bench_events: dict[str, int] = {}
+    if ev is not None and len(ev):
+        for kind in ("jam", "snap"):
+            te = ev.loc[ev["kind"] == kind, "t_ns"].to_numpy(np.int64)
+            bench_events[kind] = int(te.size)
+            if cfg.use_bench_events and te.size and big_t:
+                idx = np.clip(np.searchsorted(t_cmd, te), 0, big_t - 1)
+                mark = np.zeros(big_t, bool)
+                mark[idx] = True
+                from robot.data.curation_signals import dilate
+
+                target = jam if kind == "jam" else snap
+                target |= dilate(mark, cfg.event_pad_steps)
+    margins = bounds.margins(q_cmd) if big_t else np.zeros((0, 2 * n))
+    margin_min = margins.min(-1) if big_t else np.zeros(0)
+    beyond = margin_min < -cfg.beyond_tol_mm
+    difficulty = difficulty_labels(q_cmd, geom, bounds, params) if big_t else np.zeros(0, object)
+    step_reason = np.full(big_t, "", dtype=object)
+    for mask, why in ((beyond, "beyond_bounds"), (snap, "snap"), (jam, "jam")):
+        step_reason[mask & (step_reason == "")] = why
+    steps_df = pd.DataFrame({"step": cmd["step"].to_numpy(np.int64), "t_ns": t_cmd})
+    for j, c in enumerate(cmd_cols):
+        steps_df[c] = q_cmd[:, j]
+    steps_df["margin_min_mm"] = margin_min
+    steps_df["boundary"] = margin_min < cfg.boundary_margin_mm
+    steps_df["difficulty"] = pd.Series(difficulty, dtype=object)
+    steps_df["has_pose"] = ok_steps
+    steps_df["excluded"] = step_reason != ""
+    steps_df["exclude_reason"] = pd.Series(step_reason, dtype=object)
+
+    # ---- frames inside excluded steps carry the step's reason (after perception reasons)
+    if big_t:
+        k = np.clip(np.searchsorted(t_cmd, t_ns - total_lag_ns, side="right") - 1, 0, big_t - 1)
+        fr_step_reason = step_reason[k]
+        for why in ("jam", "snap", "beyond_bounds"):
+            flag(fr_step_reason == why, why)
+        fr_margin = margin_min[k]
+        fr_diff = difficulty[k]
+    else:
+        fr_margin = np.full(f, np.nan)
+        fr_diff = np.full(f, "", dtype=object)
+    kept = reason == ""
+
+    poses_df = pd.DataFrame({"frame_index": frames["frame_index"].to_numpy(np.int64), "t_ns": t_ns,
+                             "t_capture_ns": t_cap.astype(np.int64)})
+    flat = poses.reshape(f, 3 * (n + 1))
+    for j, c in enumerate(node_pose_columns(n)):
+        poses_df[c] = flat[:, j]
+    poses_df["kept"] = kept
+    poses_df["reason"] = pd.Series(reason, dtype=object).astype(str)
+    samples_df = pd.DataFrame({
+        "frame_index": poses_df["frame_index"],
+        "markers_found": found.sum(1).astype(np.int64),
+        "reprojection_px": reproj,
+        "sharpness": sharp,
+        "margin_min_mm": fr_margin,
+        "boundary": fr_margin < cfg.boundary_margin_mm,
+        "difficulty": pd.Series(fr_diff, dtype=object).astype(str),
+    })
+    counts = {r: int((reason == r).sum()) for r in REASONS}
+    summary: dict[str, Any] = {
+        "latency_ms": None if lat.get("latency_ns") is None else float(lat["latency_ms"]),
+        "latency": {k2: v for k2, v in lat.items() if k2 != "curve"},
+        "latency_reference": "feedback" if use_fb else "commands",
+        "command_to_observation_lag_ms": total_lag_ns / 1e6,
+        "frames": int(f),
+        "frames_kept": int(kept.sum()),
+        "counts": counts,
+        "perception_dropped": int(sum(counts[r] for r in PERCEPTION_REASONS)),
+        "steps": int(big_t),
+        "steps_excluded": {r: int((step_reason == r).sum()) for r in ("jam", "snap", "beyond_bounds")},
+        "steps_with_pose": int(ok_steps.sum()),
+        "jams_detected": sum(1 for r in jam_recs if r["kind"] == "jam"),
+        "snaps_detected": sum(1 for r in jam_recs if r["kind"] == "snap"),
+        "bench_events": bench_events,
+        "jam_records": jam_recs[:500],
+        "difficulty_counts": {str(k2): int(v) for k2, v in pd.Series(difficulty).value_counts().items()},
+        "warnings": warnings,
+    }
+    return poses_df, samples_df, steps_df, summary
+
+
+def curation_config(params: dict[str, Any] | None = None) -> CurateConfig:
+    from robot.config import load_section
+
+    return load_section(CurateConfig, "curate", params)
+
+
+__all__ = [
+    "Calibration",
+    "CurateConfig",
+    "GateConfig",
+    "REASONS",
+    "bounds_from_json",
+    "curate_session",
+    "curation_config",
+    "difficulty_labels",
+]

@@ -1,0 +1,262 @@
+"""Signal-level pieces of curation, pure numpy (no video, no files): heading unwrapping,
+inverse PCC, latency estimation against the command stream, jam/snap detection, spike gates.
+
+Kept apart from :mod:`robot.data.curation` so they can be tested on synthetic signals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import median_filter
+from scipy.signal import lfilter
+
+from robot.kinematics import Geometry, pcc_forward, relative_local_poses
+
+
+@dataclass(frozen=True)
+class LatencyConfig:
+    """Camera latency estimation: the lag that best aligns observed with PCC-predicted motion."""
+
+    search_ms: list[float] = field(default_factory=lambda: [0.0, 250.0])  # [lo, hi] lag range searched
+    coarse_step_ms: float = 4.0
+    fine_step_ms: float = 0.25
+    reference: str = "auto"  # "auto" (feedback if recorded, else commands), "feedback", "commands"
+    servo_tau_ms: list[float] = field(default_factory=lambda: [0.0])  # first-order servo lags tried
+    max_frames: int = 6000  # frames used (evenly strided) for the estimate
+    min_motion_mm: float = 0.5  # frame pairs whose predicted motion is smaller do not vote
+
+
+def chain_unwrap_headings(poses: np.ndarray) -> np.ndarray:
+    """Make node headings continuous along the backbone: θ_k = θ_{k−1} + wrap(θ_k − θ_{k−1}).
+
+    A segment bends by less than π, so this picks the right branch per frame (no temporal
+    state). poses (..., K, 3) → a copy with θ rewritten; NaN stays NaN (and does not chain).
+    """
+    out = np.array(poses, dtype=np.float64, copy=True)
+    th = out[..., 2]
+    th[..., 0] = (th[..., 0] + np.pi) % (2 * np.pi) - np.pi
+    for k in range(1, th.shape[-1]):
+        prev = th[..., k - 1]
+        d = (th[..., k] - prev + np.pi) % (2 * np.pi) - np.pi
+        th[..., k] = np.where(np.isfinite(prev), prev + d, th[..., k])
+    return out
+
+
+def inverse_pcc(x_loc: np.ndarray, geom: Geometry) -> np.ndarray:
+    """Rack positions that PCC maps to the observed local poses: (..., N, 3) → (..., 2N) mm.
+
+    θ_i = (q_L − q_R)/c_i and arc length L_i = chord · (θ/2)/sin(θ/2) = l0 + (q_L + q_R)/2.
+    """
+    th = x_loc[..., 2]
+    chord = np.hypot(x_loc[..., 0], x_loc[..., 1])
+    h = 0.5 * th
+    small = np.abs(h) < 1e-4
+    ratio = np.where(small, 1.0 + h * h / 6.0, h / np.where(small, 1.0, np.sin(h)))
+    arc = chord * ratio
+    mean = arc - geom.length_offset_mm
+    diff = geom.c_mm * th
+    q = np.stack([mean + 0.5 * diff, mean - 0.5 * diff], -1)
+    return q.reshape(*q.shape[:-2], -1)
+
+
+def interp_rows(t_src: np.ndarray, values: np.ndarray, t_query: np.ndarray) -> np.ndarray:
+    """Column-wise linear interpolation of (T, D) values at t_query (clamped at the ends)."""
+    t_src = np.asarray(t_src, dtype=np.float64)
+    tq = np.asarray(t_query, dtype=np.float64)
+    idx = np.clip(np.searchsorted(t_src, tq, side="right") - 1, 0, len(t_src) - 2)
+    ta, tb = t_src[idx], t_src[idx + 1]
+    w = np.clip((tq - ta) / np.maximum(tb - ta, 1.0), 0.0, 1.0)
+    return values[idx] + w[:, None] * (values[idx + 1] - values[idx])
+
+
+def servo_filter(q: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
+    """First-order lag of a (T, D) command stream sampled every dt_s (tau 0: unchanged)."""
+    if tau_s <= 0:
+        return q
+    a = np.exp(-dt_s / tau_s)
+    return lfilter([1 - a], [1, -a], q - q[0], axis=0) + q[0]
+
+
+def _alignment_score(
+    t_frames: np.ndarray,
+    pos_obs: np.ndarray,
+    pair_ok: np.ndarray,
+    t_ref: np.ndarray,
+    q_ref: np.ndarray,
+    geom: Geometry,
+    lag_ns: float,
+    min_motion: float,
+) -> float:
+    """Normalised correlation of observed vs predicted frame-to-frame node displacements."""
+    q = interp_rows(t_ref, q_ref, t_frames - lag_ns)
+    pred = pcc_forward(q, geom)[:, 1:, :2]  # (F, N, 2)
+    d_pred = np.diff(pred, axis=0)[pair_ok]
+    d_obs = np.diff(pos_obs, axis=0)[pair_ok]
+    moving = np.linalg.norm(d_pred, axis=-1).max(-1) >= min_motion
+    if moving.sum() < 10:
+        return float("nan")
+    a, b = d_obs[moving], d_pred[moving]
+    return float(np.sum(a * b) / np.sqrt(np.sum(a * a) * np.sum(b * b)))
+
+
+def estimate_latency(
+    t_frames: np.ndarray,
+    poses: np.ndarray,
+    usable: np.ndarray,
+    t_ref: np.ndarray,
+    q_ref: np.ndarray,
+    geom: Geometry,
+    cfg: LatencyConfig,
+    control_dt_s: float,
+    servo_model: bool,
+) -> dict:
+    """Lag (ns) between the reference stream and the camera's timestamps, by grid search.
+
+    ``t_frames`` are the recorded frame times, ``poses`` (F, N+1, 3) the observed node poses,
+    ``usable`` the frames that passed the perception gates. With ``servo_model`` (the reference
+    is the command stream) each lag is also tried against commands passed through first-order
+    servo lags ``servo_tau_ms``; the lag reported is then the camera's alone.
+    Returns {"latency_ns", "latency_ms", "score", "servo_tau_ms", "frames_used", "curve"}.
+    """
+    n_all = len(t_frames)
+    stride = max(1, n_all // max(cfg.max_frames, 2))
+    sel = np.arange(0, n_all, stride)
+    t_f = t_frames[sel].astype(np.float64)
+    pos = poses[sel, 1:, :2]
+    ok = usable[sel] & np.all(np.isfinite(pos), axis=(1, 2))
+    # a pair counts when both frames are usable and consecutive in the strided sample
+    pair_ok = ok[1:] & ok[:-1]
+    pos = np.where(np.isfinite(pos), pos, 0.0)
+    lo, hi = cfg.search_ms
+    taus = cfg.servo_tau_ms if servo_model else [0.0]
+    best = (-np.inf, 0.0, 0.0)
+    curve: list[list[float]] = []
+    for tau in taus:
+        qf = servo_filter(q_ref, control_dt_s, tau / 1e3)
+        coarse = np.arange(lo, hi + 1e-9, cfg.coarse_step_ms)
+        sc = np.array([_alignment_score(t_f, pos, pair_ok, t_ref, qf, geom, lag * 1e6, cfg.min_motion_mm)
+                       for lag in coarse])
+        curve += [[float(tau), float(c), float(s)] for c, s in zip(coarse, sc)]
+        if not np.isfinite(sc).any():
+            continue
+        j = int(np.nanargmax(sc))
+        fine = np.arange(coarse[max(j - 1, 0)], coarse[min(j + 1, len(coarse) - 1)] + 1e-9, cfg.fine_step_ms)
+        sf = np.array([_alignment_score(t_f, pos, pair_ok, t_ref, qf, geom, lag * 1e6, cfg.min_motion_mm)
+                       for lag in fine])
+        k = int(np.nanargmax(sf))
+        if sf[k] > best[0]:
+            best = (float(sf[k]), float(fine[k]), float(tau))
+    if not np.isfinite(best[0]):
+        return {"latency_ns": None, "latency_ms": None, "score": None, "servo_tau_ms": None,
+                "frames_used": int(pair_ok.sum()), "curve": curve}
+    score, lag_ms, tau = best
+    # With the command stream a first-order servo lag adds ≈ tau of delay: report the camera's.
+    return {
+        "latency_ns": int(round(lag_ms * 1e6)),
+        "latency_ms": lag_ms,
+        "total_lag_ms": lag_ms + tau,
+        "score": score,
+        "servo_tau_ms": tau,
+        "frames_used": int(pair_ok.sum()),
+        "curve": curve,
+    }
+
+
+def spike_mask(residual: np.ndarray, usable: np.ndarray, window: int, threshold_mm: float) -> np.ndarray:
+    """Frames whose residual (F, N, 2) departs from its running median by more than the threshold.
+
+    The residual is observed minus PCC-predicted node position; plant mismatch makes it drift
+    slowly, a perception outlier makes it spike for a frame or two.
+    """
+    r = np.where(usable[:, None, None], residual, np.nan)
+    f = r.shape[0]
+    flat = r.reshape(f, -1)
+    idx = np.flatnonzero(usable & np.all(np.isfinite(flat), axis=1))
+    out = np.zeros(f, bool)
+    if idx.size < 3:
+        return out
+    med = median_filter(flat[idx], size=(max(3, window | 1), 1), mode="nearest")
+    dev = np.linalg.norm((flat[idx] - med).reshape(idx.size, -1, 2), axis=-1).max(-1)
+    out[idx] = dev > threshold_mm
+    return out
+
+
+@dataclass(frozen=True)
+class JamConfig:
+    """Jam/snap detection from commanded vs observed rack motion (inverse PCC of the vision)."""
+
+    window_steps: int = 25  # rack motion compared over this many control steps
+    min_command_mm: float = 2.0  # a rack must be commanded to move at least this far to judge it
+    ratio: float = 0.35  # observed/commanded motion below this is a jam
+    snap_mm: float = 2.0  # an unexplained one-step rack slip above this is a snap
+    pad_steps: int = 10  # steps excluded around each detected jam/snap
+    min_steps: int = 3  # a jam must last this many steps
+
+
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) index runs where mask is True."""
+    m = np.concatenate([[False], mask.astype(bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
+def dilate(mask: np.ndarray, pad: int) -> np.ndarray:
+    if pad <= 0 or not mask.any():
+        return mask.copy()
+    c = np.concatenate([[0], np.cumsum(mask.astype(np.int64))])
+    n = mask.size
+    i = np.arange(n)
+    return (c[np.minimum(i + pad + 1, n)] - c[np.maximum(i - pad, 0)]) > 0
+
+
+def detect_jams(
+    q_cmd: np.ndarray, q_obs: np.ndarray, obs_ok: np.ndarray, cfg: JamConfig
+) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """Per control step: (jam (T,), snap (T,), records) from commanded vs observed racks.
+
+    ``q_cmd`` (T, 2N) commands; ``q_obs`` (T, 2N) rack positions rebuilt from the vision at the
+    step times (latency- and lag-aligned), ``obs_ok`` (T,) where that is known. A jam: over the
+    last ``window_steps`` a rack was commanded ≥ ``min_command_mm`` one way and moved less than
+    ``ratio`` of it. A snap: an observed one-step change opposite to the command and larger
+    than ``snap_mm``. Records give the step range, rack and q at the onset (for the bounds refit).
+    """
+    t, d = q_cmd.shape
+    w = cfg.window_steps
+    jam_r = np.zeros((t, d), bool)
+    snap_r = np.zeros((t, d), bool)
+    if t > w:
+        dc = q_cmd[w:] - q_cmd[:-w]
+        do = q_obs[w:] - q_obs[:-w]
+        ok = obs_ok[w:] & obs_ok[:-w]
+        along = do * np.sign(dc)
+        jam_r[w:] = ok[:, None] & (np.abs(dc) >= cfg.min_command_mm) & (along < cfg.ratio * np.abs(dc))
+    if t > 1:
+        dc1 = np.diff(q_cmd, axis=0)
+        do1 = np.diff(q_obs, axis=0)
+        ok1 = obs_ok[1:] & obs_ok[:-1]
+        slip = (do1 - dc1)
+        snap_r[1:] = ok1[:, None] & (np.abs(slip) > cfg.snap_mm)
+    recs: list[dict] = []
+    jam = np.zeros(t, bool)
+    snap = np.zeros(t, bool)
+    for r in range(d):
+        for a, b in runs(jam_r[:, r]):
+            if b - a < cfg.min_steps:
+                jam_r[a:b, r] = False
+                continue
+            onset = max(a - w // 2, 0)
+            recs.append({"kind": "jam", "rack": r, "start": int(a), "stop": int(b), "onset": int(onset),
+                         "q_onset": q_cmd[onset].tolist()})
+        for a, b in runs(snap_r[:, r]):
+            recs.append({"kind": "snap", "rack": r, "start": int(a), "stop": int(b), "onset": int(a),
+                         "q_onset": q_cmd[a].tolist()})
+        jam |= jam_r[:, r]
+        snap |= snap_r[:, r]
+    return dilate(jam, cfg.pad_steps), dilate(snap, cfg.pad_steps), recs
+
+
+def observed_racks(poses_at_steps: np.ndarray, geom: Geometry) -> np.ndarray:
+    """Inverse PCC of observed node poses (T, N+1, 3) → rack positions (T, 2N)."""
+    return inverse_pcc(relative_local_poses(poses_at_steps), geom)
