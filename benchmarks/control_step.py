@@ -47,6 +47,7 @@ def _model(mode: str, n: int, params: dict[str, Any]) -> tuple[Any, str]:
 
 def run() -> dict:
     torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # as in stages/evaluate.py
     params = load_params()
     rc, cc = robot_config(params), control_config(params)
     geom, bounds = Geometry.from_config(rc), RackBounds.from_config(rc)

@@ -57,6 +57,7 @@ def build_controller(mode: str, params: dict[str, Any], cfg: EvaluateConfig) -> 
 
     cc = control_config(params)
     torch.set_num_threads(cc.threads)
+    torch.set_flush_denormal(True)  # a converged loop feeds tiny values: denormals are slow on CPU
     rc = robot_config(params)
     label = label_of(mode, cfg)
     if mode == "phy":
