@@ -309,6 +309,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from robot.data.babbling import BabblingConfig, generate_schedule
     from robot.kinematics import RackBounds
     from robot.motors.calibration import CalibrationError
+    from robot.motors.transport import LinkError
     from robot.session import SessionConfig, SessionWriter, session_meta
 
     params = _params(args)
@@ -337,6 +338,9 @@ def cmd_record(args: argparse.Namespace) -> int:
                            time_scale=args.time_scale)
     except CalibrationError as e:
         print(f"refusing to move: {e}", file=sys.stderr)
+        return EXIT_FAIL
+    except (LinkError, OSError) as e:
+        print(f"servo controller: {e}", file=sys.stderr)
         return EXIT_FAIL
     meta_extra = bench.session_metadata()
     source = meta_extra["source"]
@@ -516,6 +520,7 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     from robot.experiments.tracking import summarise_tracking
     from robot.io import write_json_atomic
     from robot.motors.calibration import CalibrationError
+    from robot.motors.transport import LinkError
     from robot.tracking import run_record, stage_run
 
     params = _params(args)
@@ -556,6 +561,9 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
                            time_scale=args.time_scale)
     except CalibrationError as e:
         print(f"refusing to move: {e}", file=sys.stderr)
+        return EXIT_FAIL
+    except (LinkError, OSError) as e:
+        print(f"servo controller: {e}", file=sys.stderr)
         return EXIT_FAIL
     source = bench.source
     out_dir = Path(args.out) if args.out else repo_root() / "reports" / "bench_eval" / source
