@@ -268,3 +268,20 @@ def test_refine_intrinsics_repairs_a_wrong_lens_model(twin_frames):
     err_refined = np.linalg.norm(refined.table_to_image(grid) - r.project(grid), axis=1).max()
     assert err_plain > 1.0 and err_refined < 0.5, (err_plain, err_refined)
     assert refined.info["dk1"] == pytest.approx(-0.02, abs=0.005)
+
+
+def test_yellow_blobs_in_colour_images():
+    img = np.full((200, 300, 3), (90, 90, 90), np.uint8)
+    centres = [(50.3, 60.7), (150.0, 100.25), (240.6, 150.5)]
+    big = cv2.resize(img, None, fx=8, fy=8, interpolation=cv2.INTER_NEAREST)
+    for x, y in centres:
+        cv2.circle(big, (int(round((x + 0.4375) * 8)), int(round((y + 0.4375) * 8))), 48, (0, 220, 230), -1)
+    img = cv2.resize(big, (300, 200), interpolation=cv2.INTER_AREA)
+    cv2.circle(img, (20, 180), 6, (250, 250, 250), -1)  # bright but not yellow: ignored in colour mode
+    from robot.vision import detect_blobs
+
+    blobs = detect_blobs(img, VC)
+    assert len(blobs) == 3
+    got = sorted((b.centre[0], b.centre[1]) for b in blobs)
+    true = [((round((x + 0.4375) * 8) - 3.5) / 8, (round((y + 0.4375) * 8) - 3.5) / 8) for x, y in centres]
+    np.testing.assert_allclose(got, true, atol=0.05)
