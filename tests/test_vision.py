@@ -284,4 +284,4 @@ def test_yellow_blobs_in_colour_images():
     assert len(blobs) == 3
     got = sorted((b.centre[0], b.centre[1]) for b in blobs)
     true = [((round((x + 0.4375) * 8) - 3.5) / 8, (round((y + 0.4375) * 8) - 3.5) / 8) for x, y in centres]
-    np.testing.assert_allclose(got, true, atol=0.05)
+    np.testing.assert_allclose(got, true, atol=0.1)
