@@ -6,10 +6,11 @@ robot's +x and image y along −y; ``camera.tilt_deg`` tips the axis (first valu
 second toward +x, degrees) and ``camera.dist`` distorts it
 (OpenCV k1 k2 p1 p2 k3 model). :meth:`CameraRenderer.project` is that exact model.
 
-Rendering: an undistorted canvas (table, board tags, backbone, node markers, obstacle) is
-drawn with homographies of the table plane — tags are ``cv2.aruco`` images warped into
-small regions — then one ``cv2.remap`` applies the lens distortion, followed by blur,
-lighting drift and sensor noise (a seeded noise bank, so frames are deterministic and cheap).
+Rendering draws straight into the distorted image: outlines (backbone, blobs, obstacle) are
+projected point by point through the full model, and each tag — a ``cv2.aruco`` image — is
+warped by the homography onto its four projected corners (over one tag the lens is projective
+to ~0.05 px), at 4x and area-averaged for anti-aliased edges. Then blur, lighting drift and
+sensor noise (a seeded noise bank, so frames are deterministic and cheap).
 Node tags are oriented with the node frame: the tag image's "up" (its first corner edge, TL→TR,
 is the top) points along the node tangent (+y local), its right along local +x. Dropped frames
 and latency are :class:`robot.bench.sim.SimBench`'s job.
@@ -18,7 +19,6 @@ and latency are :class:`robot.bench.sim.SimBench`'s job.
 from __future__ import annotations
 
 import math
-from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -30,7 +30,8 @@ _CIRCLE_VERTS = 48
 _ARC_SAMPLES = 8
 _SHIFT = 4  # fixed-point bits for sub-pixel drawing
 _UNDISTORT_ITERS = 30
-_SUPERSAMPLE = 4  # tag warps are drawn at this factor and area-averaged
+_VIEW_MARGIN = 1.5  # draw only what lies within 1.5x the image corner's normalised radius
+_SUPERSAMPLE = 2  # tag warps are drawn at this factor and area-averaged
 
 
 def aruco_dictionary(family: str) -> cv2.aruco.Dictionary:
@@ -90,8 +91,6 @@ def undistort_normalized(xyd: np.ndarray, dist: np.ndarray) -> np.ndarray:
 class CameraRenderer:
     """Renders the overhead view of the robot, the reference board and the obstacle."""
 
-    _map_cache: ClassVar[dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]]] = {}
-
     def __init__(self, camera: CameraConfig, cfg: SimCameraConfig, n_segments: int, seed: int) -> None:
         if len(camera.node_tag_ids) != n_segments + 1:
             raise ValueError(
@@ -100,23 +99,27 @@ class CameraRenderer:
         self.camera, self.cfg, self.n_segments, self.seed = camera, cfg, int(n_segments), int(seed)
         self.width, self.height = int(camera.width), int(camera.height)
         self.K = camera_matrix(camera)
-        self._ones_cache: dict[int, np.ndarray] = {}
+        self._dirty = [0, 0, 0, 0]
         self.dist = np.asarray(camera.dist if cfg.distortion else [0.0] * 5, dtype=np.float64)
         self.R, self.t = camera_pose(camera, cfg.tilt)
-        self._build_maps()
-        h_ideal = self.K @ np.column_stack([self.R[:, 0], self.R[:, 1], self.t])
-        shift = np.array([[1.0, 0.0, self._origin[0]], [0.0, 1.0, self._origin[1]], [0.0, 0.0, 1.0]])
-        self._H = shift @ h_ideal  # table plane (x, y, 1) → canvas pixel
+        # beyond this normalised radius the polynomial lens model is not trusted (it can fold back)
+        corner = np.array([[0.0, 0.0], [self.width - 1.0, self.height - 1.0]])
+        xn = (corner - self.K[:2, 2]) / np.diag(self.K)[:2]
+        self._r_max = float(_VIEW_MARGIN * np.linalg.norm(xn, axis=1).max())
         self._scale = float(self.K[0, 0] / camera.height_mm)  # px per mm near the image centre
         self._node_tags = self._tag_images(camera.tag_family, camera.node_tag_ids, camera.tag_size_mm)
         self._board_tags = self._tag_images(camera.board_family, list(camera.board), camera.board_tag_size_mm)
         self._obstacle_tag = self._tag_images(
             camera.obstacle_family, [camera.obstacle_tag_id], cfg.obstacle_tag_size_mm
         )[0]
-        self._base = np.full(self._canvas_shape, cfg.table_level, np.uint8)
+        self._base = np.full((self.height, self.width), cfg.table_level, np.uint8)
         for (img, half), (tid, xy) in zip(self._board_tags, camera.board.items()):
             self._draw_tag(self._base, img, half, np.array([xy[0], xy[1], 0.0]))
             del tid
+        self._blur_pad = int(math.ceil(4 * cfg.blur_sigma_px)) + 2
+        self._base_blurred = (
+            cv2.GaussianBlur(self._base, (0, 0), cfg.blur_sigma_px) if cfg.blur and cfg.blur_sigma_px > 0 else self._base
+        )
         rng = np.random.default_rng([self.seed, 9])
         bank = max(1, int(cfg.noise_bank))
         noise = rng.normal(0.0, cfg.noise_sigma, (bank, self.height, self.width))
@@ -135,29 +138,13 @@ class CameraRenderer:
         xy = distort_normalized(xy, self.dist)
         return xy @ self.K[:2, :2].T + self.K[:2, 2]
 
-    def _build_maps(self) -> None:
-        key = (self.width, self.height, tuple(self.K.ravel()), tuple(self.dist))
-        if key not in self._map_cache:
-            u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
-            xd = np.stack([(u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1]], -1)
-            xi = undistort_normalized(xd, self.dist)
-            ui = xi[..., 0] * self.K[0, 0] + self.K[0, 2]
-            vi = xi[..., 1] * self.K[1, 1] + self.K[1, 2]
-            pad = 4
-            ox = pad - math.floor(min(ui.min(), 0.0))
-            oy = pad - math.floor(min(vi.min(), 0.0))
-            cw = int(math.ceil(max(ui.max(), self.width - 1) + ox + pad))
-            ch = int(math.ceil(max(vi.max(), self.height - 1) + oy + pad))
-            m1, m2 = cv2.convertMaps(
-                (ui + ox).astype(np.float32), (vi + oy).astype(np.float32), cv2.CV_16SC2
-            )
-            self._map_cache[key] = (m1, m2, np.array([ox, oy], dtype=np.float64), (ch, cw))
-        self._map1, self._map2, self._origin, self._canvas_shape = self._map_cache[key]
-
-    def _to_canvas(self, pts_mm: np.ndarray) -> np.ndarray:
-        """Table points (..., 2) → undistorted canvas pixels (..., 2)."""
-        h = pts_mm @ self._H[:, :2].T + self._H[:, 2]
-        return h[..., :2] / h[..., 2:3]
+    def _to_image(self, pts_mm: np.ndarray) -> np.ndarray | None:
+        """Table points (M, 2) → image pixels, or None if any lies where the lens model is not valid."""
+        cam = pts_mm @ self.R[:, :2].T + self.t
+        xy = cam[:, :2] / cam[:, 2:3]
+        if np.any(cam[:, 2] <= 0) or np.max(np.einsum("ij,ij->i", xy, xy)) > self._r_max**2:
+            return None
+        return distort_normalized(xy, self.dist) @ self.K[:2, :2].T + self.K[:2, 2]
 
     # ------------------------------------------------------------------ tags
 
@@ -175,7 +162,7 @@ class CameraRenderer:
             img = cv2.aruco.generateImageMarker(d, int(tid), cells * cell_px, borderBits=1)
             img = cv2.copyMakeBorder(img, q, q, q, q, cv2.BORDER_CONSTANT, value=255)
             half = 0.5 * size_mm * img.shape[0] / (cells * cell_px)
-            out.append((img, half))
+            out.append((cv2.merge([img, np.full_like(img, 255)]), half))  # (value, coverage)
         return out
 
     def _draw_tag(self, canvas: np.ndarray, img: np.ndarray, half: float, pose: np.ndarray) -> None:
@@ -183,7 +170,9 @@ class CameraRenderer:
         c, s = math.cos(pose[2]), math.sin(pose[2])
         local = np.array([[-half, half], [half, half], [half, -half], [-half, -half]])  # TL TR BR BL
         world = pose[:2] + local @ np.array([[c, -s], [s, c]])  # R(θ) v, rows
-        dst = self._to_canvas(world)
+        dst = self._to_image(world)
+        if dst is None:
+            return
         x0, y0 = np.floor(dst.min(0)).astype(int) - 1
         x1, y1 = np.ceil(dst.max(0)).astype(int) + 2
         ch, cw = canvas.shape
@@ -197,22 +186,26 @@ class CameraRenderer:
         hi = ((dst - [x0c, y0c] + 0.5) * _SUPERSAMPLE - 0.5).astype(np.float32)
         m = cv2.getPerspectiveTransform(src, hi)
         size = (w * _SUPERSAMPLE, h * _SUPERSAMPLE)
-        tag = cv2.warpPerspective(img, m, size, flags=cv2.INTER_LINEAR, borderValue=0)
-        cover = cv2.warpPerspective(self._ones(n), m, size, flags=cv2.INTER_LINEAR, borderValue=0)
-        tag = cv2.resize(tag, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
-        cover = cv2.resize(cover, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32) * (1.0 / 255)
-        roi = canvas[y0c:y1c, x0c:x1c]
-        roi[...] = np.clip(roi * (1.0 - cover) + tag + 0.5, 0, 255).astype(np.uint8)
+        warped = cv2.warpPerspective(img, m, size, flags=cv2.INTER_LINEAR, borderValue=(0, 0))
+        small = cv2.resize(warped, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
+        roi = canvas[y0c:y1c, x0c:x1c]  # value channel is premultiplied by coverage
+        roi[...] = np.clip(roi * (1.0 - small[..., 1] * (1.0 / 255)) + small[..., 0] + 0.5, 0, 255).astype(np.uint8)
+        self._mark(x0c, y0c, x1c, y1c)
 
-    def _ones(self, n: int) -> np.ndarray:
-        if n not in self._ones_cache:
-            self._ones_cache[n] = np.full((n, n), 255, np.uint8)
-        return self._ones_cache[n]
+    def _mark(self, x0: int, y0: int, x1: int, y1: int) -> None:
+        """Grow the region drawn since the static base (only it needs blurring)."""
+        d = self._dirty
+        self._dirty = [min(d[0], x0), min(d[1], y0), max(d[2], x1), max(d[3], y1)]
 
     # ------------------------------------------------------------------ drawing
 
     def _fill(self, canvas: np.ndarray, pts_mm: np.ndarray, level: int) -> None:
-        pix = np.round(self._to_canvas(pts_mm) * (1 << _SHIFT)).astype(np.int32)
+        img = self._to_image(pts_mm)
+        if img is None:
+            return
+        pix = np.round(img * (1 << _SHIFT)).astype(np.int32)
+        lo, hi = np.floor(img.min(0)).astype(int) - 2, np.ceil(img.max(0)).astype(int) + 3
+        self._mark(lo[0], lo[1], hi[0], hi[1])
         cv2.fillPoly(canvas, [pix], int(level), lineType=cv2.LINE_AA, shift=_SHIFT)
 
     def _circle(self, centre: np.ndarray, r_mm: float) -> np.ndarray:
@@ -240,12 +233,18 @@ class CameraRenderer:
         cfg, cam = self.cfg, self.camera
         nodes = np.asarray(node_poses, dtype=np.float64).reshape(self.n_segments + 1, 3)
         canvas = self._base.copy()
+        self._dirty = [self.width, self.height, 0, 0]
         if obstacle is not None and not cfg.occlusion:
             self._draw_obstacle(canvas, obstacle)
         line = self._backbone(nodes)
-        pix = np.round(self._to_canvas(line) * (1 << _SHIFT)).astype(np.int32)
-        width_px = max(1, int(round(cfg.robot_width_mm * self._scale)))
-        cv2.polylines(canvas, [pix], False, int(cfg.robot_level), width_px, cv2.LINE_AA, _SHIFT)
+        line_px = self._to_image(line)
+        if line_px is not None:
+            pix = np.round(line_px * (1 << _SHIFT)).astype(np.int32)
+            width_px = max(1, int(round(cfg.robot_width_mm * self._scale)))
+            cv2.polylines(canvas, [pix], False, int(cfg.robot_level), width_px, cv2.LINE_AA, _SHIFT)
+            lo = np.floor(line_px.min(0)).astype(int) - width_px - 2
+            hi = np.ceil(line_px.max(0)).astype(int) + width_px + 3
+            self._mark(lo[0], lo[1], hi[0], hi[1])
         if cam.marker == "blob":
             for p in nodes:
                 self._fill(canvas, self._circle(p, 0.5 * cfg.blob_diameter_mm), cfg.blob_level)
@@ -254,10 +253,10 @@ class CameraRenderer:
                 self._draw_tag(canvas, img, half, p)
         if obstacle is not None and cfg.occlusion:
             self._draw_obstacle(canvas, obstacle)
-        frame = cv2.remap(canvas, self._map1, self._map2, cv2.INTER_LINEAR)
+        frame = canvas
         rng = np.random.default_rng([self.seed, abs(int(t_ns))])
         if cfg.blur and cfg.blur_sigma_px > 0:
-            frame = cv2.GaussianBlur(frame, (0, 0), cfg.blur_sigma_px)
+            frame = self._blur_dirty(canvas)
         if cfg.brightness:
             t = t_ns * 1e-9
             gain = 1.0 + cfg.brightness_amplitude * math.sin(2 * math.pi * t / cfg.brightness_period_s + self._bright_phase)
@@ -266,6 +265,19 @@ class CameraRenderer:
         if cfg.noise and cfg.noise_sigma > 0:
             k = int(rng.integers(self._noise_pos.shape[0]))
             frame = cv2.subtract(cv2.add(frame, self._noise_pos[k]), self._noise_neg[k])
+        return frame
+
+    def _blur_dirty(self, canvas: np.ndarray) -> np.ndarray:
+        """The whole frame blurred, computed only where something was drawn over the blurred base."""
+        frame = self._base_blurred.copy()
+        x0, y0, x1, y1 = self._dirty
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, self.width), min(y1, self.height)
+        if x1 <= x0 or y1 <= y0:
+            return frame
+        r = self._blur_pad
+        px0, py0, px1, py1 = max(x0 - r, 0), max(y0 - r, 0), min(x1 + r, self.width), min(y1 + r, self.height)
+        out = cv2.GaussianBlur(canvas[py0:py1, px0:px1], (0, 0), self.cfg.blur_sigma_px)
+        frame[y0:y1, x0:x1] = out[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
         return frame
 
     def _draw_obstacle(self, canvas: np.ndarray, obstacle: tuple[float, float, float]) -> None:
