@@ -253,9 +253,13 @@ def _find_video(folder: Path, meta: dict[str, Any]) -> Path | None:
     return None
 
 
-def _count_cv_frames(path: Path) -> int:
+def _count_cv_frames(path: Path, complete: bool = True, warnings: list[str] | None = None) -> int:
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
+        if not complete and warnings is not None:  # OpenCV-written containers are finalised only at close
+            warnings.append(f"{path.name}: unclosed {path.suffix} video is unreadable (only MJPG .avi survives a "
+                            f"crash); no frames")
+            return 0
         raise _fail(f"{path}: unreadable video (OpenCV cannot open it)")
     n = 0
     while cap.grab():
@@ -331,9 +335,9 @@ def read_session(folder: str | Path) -> Session:
                             n_video -= 1
                             warnings.append(f"{video.name}: last frame undecodable, dropped")
         else:
-            n_video = _count_cv_frames(video)
+            n_video = _count_cv_frames(video, complete, warnings)
     else:
-        n_video = _count_cv_frames(video)
+        n_video = _count_cv_frames(video, complete, warnings)
 
     if n_video != n_rows:
         if complete:
