@@ -114,6 +114,10 @@ stages:
       - reports/metrics/tracking.json
       - reports/metrics/obstacle.json
       - reports/metrics/gating.json
+      - reports/metrics/twin_fidelity.json
+      - reports/metrics/train
+      - reports/plots/train
+      - reports/metrics/one_step.json
       - data/eval
     params:
       - report
@@ -124,7 +128,23 @@ stages:
     outs:
       - reports/tables:
           cache: false
-      - reports/figures:
+      # one by one: reports/figures is shared with twin_fidelity (its twin_fidelity.png); a figure
+      # whose inputs are missing is a placeholder that says why (RESULTS.md says it too)
+      - reports/figures/fig4_tracking.png:
+          cache: false
+      - reports/figures/fig6_gating.png:
+          cache: false
+      - reports/figures/fig7_obstacle.png:
+          cache: false
+      - reports/figures/twin_headroom.png:
+          cache: false
+      - reports/figures/curation_funnel.png:
+          cache: false
+      - reports/figures/training_curves.png:
+          cache: false
+      - reports/figures/ablation.png:
+          cache: false
+      - reports/figures/animation.gif:   # report.animation.format: gif
           cache: false
       - reports/RESULTS.md:
           cache: false

@@ -19,7 +19,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
+from PIL import Image
 
 from robot.config import git_commit, load_params, workdir_root
 from robot.io import atomic_path, write_json_atomic
@@ -103,7 +105,7 @@ FIGURES: list[tuple[str, str, str]] = [
     ("fig7_obstacle", "Fig. 7 — null-space obstacle avoidance",
      "(a) Snapshots with the obstacle. (b) Node paths, light to dark with time; obstacle centre in red. "
      "(c) Tip error over steps."),
-    ("twin_fidelity", "Twin fidelity and headroom",
+    ("twin_headroom", "Twin fidelity and headroom",
      "(a) Static PCC-vs-plant node error per level, with the mean Jacobian column cosine. (b) The same DLS loop with "
      "J_phy and with the plant's oracle Jacobian: the gap is the room a learned Jacobian has."),
     ("curation_funnel", "Curation funnel", "(a) Frames kept and dropped per reason over all sessions. (b) Per session."),
@@ -118,7 +120,7 @@ def make_figures(inp: ReportInputs, cfg: ReportConfig, out: Path, ablation: pd.D
     arts: list[Artifact] = []
     fns = {
         "fig4_tracking": F.fig4_tracking, "fig6_gating": F.fig6_gating, "fig7_obstacle": F.fig7_obstacle,
-        "twin_fidelity": F.fig_twin_fidelity, "curation_funnel": F.fig_curation_funnel,
+        "twin_headroom": F.fig_twin_fidelity, "curation_funnel": F.fig_curation_funnel,
         "training_curves": F.fig_training_curves,
         "ablation": lambda i, c: F.fig_ablation(i, c, ablation if ablation is not None else pd.DataFrame()),
     }
@@ -126,21 +128,51 @@ def make_figures(inp: ReportInputs, cfg: ReportConfig, out: Path, ablation: pd.D
         for key, title, caption in FIGURES:
             try:
                 fig = fns[key](inp, cfg)
-            except F.FigureUnavailable as e:
+            except F.FigureUnavailable as e:  # a placeholder keeps the declared output; RESULTS.md says why
+                F.save(F.placeholder(cfg, title, str(e)), out / f"{key}.png", cfg.dpi)
                 arts.append(Artifact(key, title, None, str(e)))
                 continue
             path = F.save(fig, out / f"{key}.png", cfg.dpi)
             arts.append(Artifact(key, title, f"figures/{path.name}", caption=caption))
-    try:
-        res = animate(inp, cfg.animation, out, params)
-        cap = f"{res.frames} frames of {res.run}, from the {res.source}; target shape in red."
-        if res.note:
-            cap += f" ({res.note})"
-        arts.append(Artifact("animation", "Animation — one Extreme tracking run", f"figures/{res.path.name}",
-                             caption=cap))
-    except LookupError as e:
-        arts.append(Artifact("animation", "Animation — one Extreme tracking run", None, str(e)))
+        title = "Animation — one Extreme tracking run"
+        try:
+            res = animate(inp, cfg.animation, out, params)
+            cap = f"{res.frames} frames of {res.run}, from the {res.source}; target shape in red."
+            if res.note:
+                cap += f" ({res.note})"
+            arts.append(Artifact("animation", title, f"figures/{res.path.name}", caption=cap))
+        except LookupError as e:
+            from robot.reports.animation import write_animation
+
+            frame = F.placeholder(cfg, title, str(e))
+            frame.canvas.draw()
+            img = Image.fromarray(np.asarray(frame.canvas.buffer_rgba())[..., :3].copy())
+            plt_close(frame)
+            write_animation([img], out / f"animation.{cfg.animation.format}", cfg.animation.fps)
+            arts.append(Artifact("animation", title, None, str(e)))
+    for name, title, caption in EXTERNAL_FIGURES:  # made by other stages, shown on the results page
+        if (out / name).is_file():
+            arts.append(Artifact(Path(name).stem, title, f"figures/{name}", caption=caption))
     return arts
+
+
+# Figures other stages put in reports/figures (never written or removed by this stage).
+EXTERNAL_FIGURES: list[tuple[str, str, str]] = [
+    ("twin_fidelity.png", "Twin fidelity (twin_fidelity stage)",
+     "Made by `stages/twin_fidelity.py`: static PCC-vs-plant error and the closed-loop e(t) with J_phy and the "
+     "oracle Jacobian per level."),
+]
+
+
+def plt_close(fig: Any) -> None:
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def own_figures(cfg: ReportConfig) -> list[str]:
+    """The file names this stage writes in reports/figures (its declared DVC outs)."""
+    return [f"{k}.png" for k, _, _ in FIGURES] + [f"animation.{cfg.animation.format}"]
 
 
 def _clean(d: Path) -> None:
@@ -159,8 +191,11 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
     inp = load_inputs(root, cfg, labels)
     rep = root / "reports"
     tab_dir, fig_dir, plot_dir = rep / "tables", rep / "figures", rep / "plots" / "report"
-    for d in (tab_dir, fig_dir, plot_dir):
+    for d in (tab_dir, plot_dir):  # wholly this stage's
         _clean(d)
+    fig_dir.mkdir(parents=True, exist_ok=True)  # shared with other stages: remove only our own files
+    for name in own_figures(cfg):
+        (fig_dir / name).unlink(missing_ok=True)
 
     def body(run: Any) -> dict[str, Any]:
         frames, mds, tab_paths = make_tables(inp, cfg, tab_dir)

@@ -189,7 +189,7 @@ def test_stage_end_to_end_without_mlflow(good: Path, tmp_path: Path) -> None:
     rep = root / "reports"
     for p in ("tables/table1.csv", "tables/table1.md", "tables/table1.tex", "tables/table1_paired.csv",
               "tables/ablation.csv", "figures/fig4_tracking.png", "figures/fig6_gating.png",
-              "figures/fig7_obstacle.png", "figures/twin_fidelity.png", "figures/curation_funnel.png",
+              "figures/fig7_obstacle.png", "figures/twin_headroom.png", "figures/curation_funnel.png",
               "figures/training_curves.png", "figures/ablation.png", "RESULTS.md", "metrics/report.json",
               "plots/report/tracking_e_t_extreme.csv"):
         assert (rep / p).is_file() and (rep / p).stat().st_size > 0, p
@@ -203,10 +203,16 @@ def test_stage_end_to_end_without_mlflow(good: Path, tmp_path: Path) -> None:
 
 
 def test_stage_tolerates_missing_optional_inputs(tmp_path: Path) -> None:
-    from stages.report import build_report
+    from stages.report import build_report, own_figures
 
     root = write_synthetic(tmp_path, optional=False)
+    foreign = root / "reports/figures/twin_fidelity.png"  # another stage's output in the shared folder
+    foreign.parent.mkdir(parents=True, exist_ok=True)
+    foreign.write_bytes(b"not ours")
     rec = build_report(root, {}, log_mlflow=False)
+    assert foreign.read_bytes() == b"not ours"
+    for name in own_figures(CFG):  # declared DVC outs exist even when their data does not (placeholders)
+        assert (root / "reports/figures" / name).stat().st_size > 0, name
     md = (root / "reports/RESULTS.md").read_text()
     assert "## Inputs not found" in md and "obstacle.json" in md and "*Not generated:*" in md
     assert rec["claims_not_evaluated"] >= 6 and (root / "reports/tables/table1.md").exists()

@@ -180,7 +180,7 @@ def write_animation(frames: list[Image.Image], path: Path, fps: float) -> Path:
 
 
 def animate(inp: ReportInputs, cfg: AnimationConfig, out_dir: Path, params: dict[str, Any] | None) -> AnimationResult:
-    """Animate the configured run into ``out_dir``/animation_<level>.<format>."""
+    """Animate the configured run into ``out_dir``/animation.<format> (a fixed name: a declared DVC out)."""
     key, df = pick_run(inp, cfg)
     df = df.reset_index(drop=True)
     idx = _frame_indices(len(df), cfg)
@@ -194,6 +194,6 @@ def animate(inp: ReportInputs, cfg: AnimationConfig, out_dir: Path, params: dict
     except (ImportError, ValueError, KeyError, AttributeError, TypeError) as e:
         frames = topview_frames(df, idx)
         source, note = "matplotlib top view", f"twin camera renderer unavailable ({type(e).__name__}: {e})"
-    name = f"animation_{cfg.experiment}_{(key[2] or 'run')}.{cfg.format}"
+    name = f"animation.{cfg.format}"
     path = write_animation(frames, Path(out_dir) / name, cfg.fps)
     return AnimationResult(path, len(frames), source, label, note)

@@ -83,6 +83,16 @@ def save(fig: Figure, path: Path, dpi: int) -> Path:
     return path
 
 
+def placeholder(cfg: ReportConfig, title: str, reason: str) -> Figure:
+    """A small figure that says why the real one could not be made (declared outputs always exist)."""
+    import textwrap
+
+    fig = plt.figure(figsize=(cfg.column_width_in, 0.9))
+    fig.text(0.5, 0.62, f"{title}: not generated", ha="center", va="center", fontweight="bold")
+    fig.text(0.5, 0.3, "\n".join(textwrap.wrap(reason, 70)), ha="center", va="center", fontsize=cfg.font_size_pt - 1)
+    return fig
+
+
 def _panel_label(ax: Any, text: str) -> None:
     """Prefix the axes title with the panel letter, left-aligned (never overlaps the title)."""
     title = ax.get_title()
@@ -531,20 +541,21 @@ def fig_ablation(inp: ReportInputs, cfg: ReportConfig, table: pd.DataFrame) -> F
 
 
 def tracking_curves(inp: ReportInputs, cfg: ReportConfig) -> dict[str, pd.DataFrame]:
-    """Median e(t) per controller and level (what the DVC plots of the report show)."""
+    """Median e(t) per controller for every level of ``cfg.levels`` (the report's DVC plots).
+
+    Every file has a column per controller of ``cfg.controllers`` (empty where a controller was not
+    evaluated) and exists for every level (header only without data): a DVC plot whose file or
+    field is missing renders nothing at all.
+    """
     tr = inp.trajectories
+    tr = tr[tr.experiment == "tracking"] if not tr.empty else tr
     out: dict[str, pd.DataFrame] = {}
-    if tr.empty:
-        return out
-    tr = tr[tr.experiment == "tracking"]
     for lv in cfg.levels:
         cols: dict[str, pd.Series] = {}
         for c in cfg.controllers:
-            sel = tr[(tr.level == lv) & (tr.controller == c)]
-            if len(sel):
-                cols[c] = sel.groupby("step")["e_mm"].median()
-        if cols:
-            df = pd.DataFrame(cols)
-            df.index.name = "step"
-            out[lv] = df.reset_index()
+            sel = tr[(tr.level == lv) & (tr.controller == c)] if not tr.empty else tr
+            cols[c] = sel.groupby("step")["e_mm"].median() if len(sel) else pd.Series(dtype=float)
+        df = pd.DataFrame(cols)
+        df.index.name = "step"
+        out[lv] = df.reset_index()[["step", *cfg.controllers]]
     return out
