@@ -138,6 +138,10 @@ def with_driver(uri: str, driver: str = "psycopg2") -> str:
     return uri
 
 
+class PostgresUnavailable(RuntimeError):
+    """No PostgreSQL server binaries and no way to install them here (scripts/postgres.sh exit 3)."""
+
+
 def postgres_script() -> Path:
     return REPO / "scripts" / "postgres.sh"
 
@@ -152,6 +156,8 @@ def local_postgres(folder: str | Path, timeout: float = 900) -> Iterator[str]:
         text=True,
         timeout=timeout,
     )
+    if out.returncode == 3:
+        raise PostgresUnavailable(out.stderr.strip()[-2000:])
     if out.returncode != 0:
         raise RuntimeError(f"postgres.sh start failed ({out.returncode}): {out.stderr[-2000:]}")
     uri = out.stdout.strip().splitlines()[-1]

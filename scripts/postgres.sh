@@ -5,7 +5,8 @@
 #   bash scripts/postgres.sh uri DIR              # the URI of a running cluster
 #   bash scripts/postgres.sh stop DIR             # stop it (the folder stays; rm -rf it yourself)
 #
-# Installs Debian's `postgresql` with apt-get when no server binaries are found (needs root).
+# Installs Debian's `postgresql` with apt-get when no server binaries are found (needs root);
+# exits 3 when it cannot (not root, no apt, no network), so tests can skip with that reason.
 # DIR defaults to a fresh /tmp/robot-pg.XXXXXX; PORT to a free one. Idempotent: `start` on a
 # folder whose cluster is already running prints its URI again. The cluster trusts loopback
 # connections (no password), listens on 127.0.0.1 only and keeps its socket inside DIR: it is
@@ -35,13 +36,15 @@ find_bindir() {
 
 install_postgres() {
   if [ "$(id -u)" != 0 ]; then
-    echo "postgres.sh: PostgreSQL server binaries not found and not root: apt-get install postgresql" >&2
-    exit 2
+    echo "postgres.sh: cannot install: PostgreSQL server binaries not found and not root (apt-get install postgresql)" >&2
+    exit 3
   fi
   echo "postgres.sh: installing Debian's postgresql" >&2
   export DEBIAN_FRONTEND=noninteractive
-  timeout 600 apt-get update -qq >&2
-  timeout 900 apt-get install -y -qq --no-install-recommends postgresql >&2
+  # exit 3: the package could not be had (no network to Debian's mirrors, no apt): callers may skip
+  timeout 600 apt-get update -qq >&2 || { echo "postgres.sh: cannot install: apt-get update failed" >&2; exit 3; }
+  timeout 900 apt-get install -y -qq --no-install-recommends postgresql >&2 \
+    || { echo "postgres.sh: cannot install: apt-get install postgresql failed" >&2; exit 3; }
 }
 
 BIN=$(find_bindir || true)

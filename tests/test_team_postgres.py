@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from robot.team import local_mlflow_server, local_postgres, with_driver
+from robot.team import PostgresUnavailable, local_mlflow_server, local_postgres, with_driver
 from tests.conftest import pipeline_env
 from tests.test_team_support import DVC, load_json, make_toy_repo, run
 
@@ -45,10 +45,8 @@ def server() -> Iterator[tuple[str, str, Path]]:
         stack.callback(shutil.rmtree, folder, True)
         try:
             pg = stack.enter_context(local_postgres(folder / "pg"))
-        except RuntimeError as e:
-            if "not root" in str(e):
-                pytest.skip(f"no PostgreSQL server here and no root to install it: {e}")
-            raise
+        except PostgresUnavailable as e:
+            pytest.skip(f"PostgreSQL cannot be had on this machine: {e}")
         artifacts = folder / "artifacts"
         artifacts.mkdir()
         url = stack.enter_context(
