@@ -343,3 +343,12 @@ def test_unclosed_stream_with_partial_line(tmp_path):
     assert len(s.commands) == 5 and not s.complete
     assert any("partial" in m for m in s.warnings)
     w.abort()
+
+
+def test_session_without_frames(tmp_path):
+    with SessionWriter(tmp_path / "nf", _meta()) as w:
+        w.write_command(1, 0, np.zeros(6))
+    s = read_session(tmp_path / "nf")
+    assert s.complete and len(s.frames) == 0 and list(s.iter_video()) == []
+    cap = cv2.VideoCapture(str(tmp_path / "nf" / "video.avi"))
+    assert not cap.read()[0]

@@ -162,8 +162,8 @@ def scan_avi(path: str | Path) -> AviScan:
                     pos += 8 + csize + (csize & 1)
                     continue
                 if kind == b"movi":
-                    end = pos + 8 + csize if csize > 4 else size  # size 0: unclosed recording
-                    finalised = csize > 4 and riff_size > 0
+                    finalised = riff_size > 0  # RIFF and movi sizes are patched at close (0 while recording)
+                    end = pos + 8 + csize if finalised else size
                     p = pos + 12
                     while p + 8 <= min(end, size):
                         f.seek(p)

@@ -313,8 +313,8 @@ def read_session(folder: str | Path) -> Session:
     video = _find_video(folder, meta)
     offsets = sizes = None
     if video is None:
-        if n_rows > 0 or complete:
-            raise _fail(f"{folder}: missing video file (one of {', '.join(VIDEO_NAMES)})")
+        if n_rows > 0:
+            raise _fail(f"{folder}: missing video file (one of {', '.join(VIDEO_NAMES)}) for {n_rows} frame rows")
         n_video = 0
     elif video.suffix == ".avi":
         try:

@@ -241,6 +241,8 @@ class SessionWriter:
         self.flush()
         for f in self._streams.values():
             f.close()
+        if self._video is None and self.cfg.video_codec == "MJPG":  # no frame arrived: an empty, valid video
+            self._video = MjpegAviWriter(self.folder / _VIDEO_FILE["MJPG"], self._w, self._h, self._fps)
         if self._video is not None:
             self._video.close()
         for table in ("frames", "commands", "feedback", "truth"):
