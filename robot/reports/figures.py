@@ -359,16 +359,25 @@ def fig_twin_fidelity(inp: ReportInputs, cfg: ReportConfig) -> Figure:
     hl = [lv for lv in levels if lv in head]
     if hl:
         xh = np.arange(len(hl))
-        phy = [stat(head[lv]["phy"].get("e_mean_mm"))[0] for lv in hl]
-        orc = [stat(head[lv]["oracle"].get("e_mean_mm"))[0] for lv in hl]
-        ax_b.bar(xh - 0.18, phy, 0.36, color=style("PHY")["color"], label=r"DLS with $J_{phy}$")
-        ax_b.bar(xh + 0.18, orc, 0.36, color="0.55", label=r"DLS with oracle $J$")
+        floor = 1e-3  # mm: below this the loops are both exact; bars stop at the floor
+        phy = np.array([stat(head[lv]["phy"].get("e_mean_mm"))[0] for lv in hl])
+        orc = np.array([stat(head[lv]["oracle"].get("e_mean_mm"))[0] for lv in hl])
+        for off, vals, col, lab, who in ((-0.18, phy, style("PHY")["color"], r"DLS with $J_{phy}$", "phy"),
+                                         (0.18, orc, "0.55", r"DLS with oracle $J$", "oracle")):
+            ax_b.bar(xh + off, np.maximum(vals, floor), 0.36, color=col, label=lab)
+            for xi, lv in zip(xh, hl):
+                f = stat((head[lv].get(who) or {}).get("failed"))[0]
+                if np.isfinite(f) and f > 0:
+                    top = max(vals[list(hl).index(lv)], floor)
+                    ax_b.text(xi + off, top * 1.3, f"{f:.0f}✗", ha="center", va="bottom",
+                              fontsize=cfg.font_size_pt - 2.5)
         ax_b.set_xticks(xh, [lv.capitalize() for lv in hl])
         _log(ax_b)
-        ax_b.set_ylabel(r"closed-loop $e_{mean}$ (mm)")
-        ax_b.set_title("headroom")
-        ax_b.legend(loc="upper left")
-        ax_b.margins(y=0.3)
+        ax_b.set_ylim(bottom=floor)
+        ax_b.set_ylabel(r"closed-loop $e_{mean}$ (mm, floor 0.001)")
+        ax_b.set_title("headroom (✗: targets failed)")
+        ax_b.legend(loc="upper left", fontsize=cfg.font_size_pt - 1.5)
+        ax_b.set_ylim(top=max(np.nanmax(np.maximum(phy, orc)), floor) * 60)
     else:
         ax_b.text(0.5, 0.5, "no headroom data", ha="center", va="center", transform=ax_b.transAxes)
         ax_b.set_axis_off()
