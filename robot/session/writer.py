@@ -87,6 +87,9 @@ class SessionWriter:
     Leaving the ``with`` block by an exception flushes and closes the streams but does not
     convert them and leaves ``complete: false`` (the session did not stop cleanly);
     :func:`robot.session.read_session` reads it up to its last good row.
+    Recorded-time flushes go to the OS (a killed process loses nothing flushed); wall-time
+    flushes are also fsynced (``session.fsync``), so a power cut loses at most the last second
+    of wall time — the same thing at the bench, where recorded time is wall time.
     Frames: the first frame written starts the frame table; a later gap in ``frame_index``
     becomes ``dropped`` rows whose ``t_ns`` are interpolated between the neighbours; a frame
     whose index is not above the last one is ignored and counted (``duplicate_frames``).
@@ -155,19 +158,27 @@ class SessionWriter:
         if self._last_flush_t is None:
             self._last_flush_t = t_ns
         interval = self.cfg.flush_interval_s
-        if now - self._last_flush_wall >= interval or t_ns - self._last_flush_t >= interval * 1e9:
-            self.flush()
+        if now - self._last_flush_wall >= interval:
+            self.flush()  # to the disk: survives a power cut
+            self._last_flush_t = t_ns
+        elif t_ns - self._last_flush_t >= interval * 1e9:
+            self.flush(fsync=False)  # to the OS: survives a killed process (a twin runs faster than real time)
             self._last_flush_t = t_ns
 
-    def flush(self) -> None:
-        """Make everything written so far durable (video first, then the tables that index it)."""
+    def flush(self, fsync: bool | None = None) -> None:
+        """Hand everything written so far to the OS (video first, then the tables that index it).
+
+        With ``fsync`` (default: ``session.fsync``) also force it to the disk.
+        """
+        sync = self.cfg.fsync if fsync is None else (fsync and self.cfg.fsync)
         if self._video is not None:
-            self._video.flush(self.cfg.fsync)
+            self._video.flush(sync)
         for f in self._streams.values():
             f.flush()
-            if self.cfg.fsync:
+            if sync:
                 os.fsync(f.fileno())
-        self._last_flush_wall = time.monotonic()
+        if sync or fsync is None:
+            self._last_flush_wall = time.monotonic()
 
     # ----------------------------------------------------------------- rows
     def write_command(self, t_ns: int, step: int, q: np.ndarray) -> None:
