@@ -217,3 +217,31 @@ def test_stage_items_and_summary_on_the_twin(tmp_path: Path, monkeypatch: pytest
     assert "tip_error_peak_mm" in out["obstacle"]["controllers"]["PHY"]
     for f in ("tracking", "obstacle", "gating"):
         assert (tmp_path / "reports/metrics" / f"{f}.json").exists()
+
+
+def test_stage_hybrid_item_loads_model_and_logs_beta(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A HYBRID item: models/hybrid/model.pt (untrained stand-in, saved with the model's io) is
+    loaded by the stage and β is recorded per segment per step."""
+    pytest.importorskip("robot.bench.sim")
+    from robot.model.config import ModelConfig
+    from robot.model.io import save_model
+    from robot.model.spatiocoupled import SpatioCoupledNet
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
+    import evaluate as E  # noqa: N812
+
+    torch.manual_seed(0)
+    save_model(SpatioCoupledNet(ModelConfig(expert_hidden=8, expert_blocks=1, gru_hidden=4, head_hidden=8), N,
+                                "hybrid"), tmp_path / "models" / "hybrid")
+    params = deep_merge(load_params(), {"evaluate": {
+        "observation": "truth", "settle_steps": 2, "gating": {"steps": 30, "snapshots": [0, 15, 30]}}})
+    monkeypatch.setattr(E, "workdir_root", lambda: tmp_path)
+    r = E.run_item("hybrid", "gating", params, tmp_path / "data/eval/hybrid/gating", mlflow_on=False)
+    assert r["controller"] == "HYBRID"
+    assert set(r["summary"]["beta"]) == {f"segment_{i}" for i in range(1, N + 1)}
+    import pandas as pd
+
+    df = pd.read_parquet(tmp_path / "data/eval/hybrid/gating/episodes.parquet")
+    assert np.isfinite(df[f"beta_x_{N}"].iloc[5:]).all()  # after the first frames arrive (latency)
+    with pytest.raises(FileNotFoundError, match="pure_nn"):
+        E.build_controller("pure_nn", params, E.evaluate_config(params))
