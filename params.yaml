@@ -491,3 +491,78 @@ report:
     final_tip_error_mm: 5.0
     headroom_margin_mm: 1.0
   log_mlflow: true
+
+# Motor babbling on the twin (robot/data/collect.py, robot/data/babbling.py; docs/curation.md).
+# Session k: schedule seed [seed, k], twin seed seed + k, twin session_index k (E8 drift grows with k).
+collect:
+  n_sessions: 10
+  steps_per_session: 7500        # control steps per session (150 s at 50 Hz, ≈ 4500 frames)
+  control_hz: 50.0
+  seed: 1000
+  degraded_sessions: [6, 7, 8, 9]  # run with sim.plant.degradation on; the others with it off
+  q0_mm: 70.0
+  workers: 0                     # parallel sessions (0: all cores)
+  id_prefix: sim
+  frame_stamp: host_receipt      # frames stamped when the recorder receives them (capture + latency)
+  babbling:
+    episode_steps: [300, 900]    # length of a random-walk episode
+    walk:
+      speed_mm: [0.1, 1.5]       # per-step speed, drawn per leg (varied step sizes)
+      dwell_steps: [0, 40]       # pause after each leg
+      local_fraction: 0.5        # legs to a nearby goal; the rest to a uniform feasible goal
+      local_radius_mm: 25.0
+      max_leg_steps: 400
+      min_segment_mean_mm: 40.0  # goals keep (qL+qR)/2 >= this per segment: 40 mm node tags would overlap
+    probe:                       # boundary probing: the ONLY commands past the controller's f_min/f_max
+      fraction: 0.5              # share of episodes that probe (one segment's left rack, others hold)
+      overshoot_mm: [1.0, 9.0]   # commanded past the bound (clipped to the rack range, rate-limited)
+      speed_mm: 0.3              # per-step push speed near the bound
+      hold_steps: [5, 25]
+      q_right_margin_mm: 10.0
+      approach_inside_mm: 6.0
+
+# Boundary-aware curation (robot/data/curation*.py; docs/curation.md). Never reads truth.parquet.
+curate:
+  workers: 0                     # decode + detect processes (0: all cores)
+  chunk_frames: 500
+  roi_margin_px: 80              # node tags searched near the previous frame's first (full frame fallback)
+  boundary_margin_mm: 5.0        # "boundary" label: smallest rack margin below this
+  beyond_tol_mm: 0.05
+  use_bench_events: true         # also exclude steps around the bench's jam/snap events
+  event_pad_steps: 10
+  gates:
+    gap_frames: 3                # >= this many consecutive dropped slots: "gap"
+    max_reprojection_px: 1.5
+    blur_ratio: 0.45             # sharpness below this x session median: "blur"
+    jump_mm: 6.0                 # spike of (observed - command-predicted) node position: "jump"
+    jump_window_frames: 9
+    min_nodes: -1                # -1: all N+1 nodes must be found
+  latency:
+    search_ms: [0.0, 250.0]
+    coarse_step_ms: 4.0
+    fine_step_ms: 0.25
+    reference: auto              # auto: servo feedback if recorded, else commands
+    servo_tau_ms: [0.0]          # first-order servo lags tried when the reference is the commands
+    max_frames: 6000
+    min_motion_mm: 0.5
+  jams:
+    window_steps: 25
+    min_command_mm: 2.0
+    ratio: 0.35                  # observed / commanded rack motion below this: jam
+    snap_mm: 2.0                 # unexplained one-step rack slip above this: snap
+    pad_steps: 10
+    min_steps: 3
+
+# Feature tables (robot/data/features.py; docs/features.md).
+features:
+  max_interp_gap_s: 0.08         # kept frames bracketing a control step at most this far apart
+  val_fraction: 0.1
+  test_fraction: 0.1
+  split_seed: 0
+  val_sessions: [sim-005]        # pinned (ids that do not exist are ignored)
+  test_sessions: [sim-009]       # a degraded session: the test split sees the aged robot
+  std_floor: 1.0e-6
+  balance:
+    boundary_margin_mm: 5.0
+    power: 1.0                   # weight ∝ count(difficulty × boundary)^-power, mean 1
+    max_weight: 20.0

@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "check": "robot.bench.commands",
     "record": "robot.bench.commands",
     "bench-eval": "robot.bench.commands",
+    "curate": "robot.data.cli",  # curate one session folder (robot/data/cli.py)
 }
 
 

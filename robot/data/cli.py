@@ -1,0 +1,60 @@
+"""`robot curate SESSION_DIR --out DIR`: curate one session folder outside DVC.
+
+Writes DIR/poses.parquet and DIR/curation.json (SPEC §3) plus DIR/samples.parquet and
+DIR/steps.parquet. Without ``--calibration`` the camera mapping is fitted from the session's
+own board tags (robot.vision.calibrate_camera) and the margins use the bounds recorded in
+session.json. Reader errors name the file at fault and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def register(subparsers: Any, name: str) -> None:
+    p = subparsers.add_parser(name, help="curate one session folder (poses.parquet + curation.json)",
+                              description=__doc__)
+    p.add_argument("session_dir", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--calibration", type=Path, help="folder with camera.json / bounds.json (calibrate stage)")
+    p.add_argument("--workers", type=int, help="processes for decoding + detection (default: params / all cores)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from robot.config import camera_config, load_params
+    from robot.data.curation import Calibration, curate_session, curation_config
+    from robot.data.curation_perception import _camera_cfg, _vision_cfg
+    from robot.session import SessionError, read_session
+
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
+    params = load_params()
+    cfg = curation_config(params)
+    if args.workers is not None:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, workers=args.workers)
+    try:
+        calibration = Calibration.load(args.calibration) if args.calibration else Calibration()
+        if calibration.camera is None:
+            from robot.vision import calibrate_camera
+
+            sess = read_session(args.session_dir)
+            cam = _camera_cfg(sess.meta, params) if sess is not None else camera_config(params)
+            mapping = calibrate_camera([args.session_dir], cam, _vision_cfg(params))
+            calibration.camera = mapping.to_dict()
+            calibration.source["camera"] = f"fitted from {args.session_dir} (board tags)"
+        summary = curate_session(args.session_dir, args.out, cfg, calibration, params,
+                                 progress=not args.no_progress)
+    except SessionError as e:
+        print(f"robot curate: {e}", file=sys.stderr)
+        return 2
+    brief = {k: summary[k] for k in ("session", "frames", "frames_kept", "latency_ms", "counts", "warnings")}
+    print(json.dumps(brief, indent=2, default=str))
+    return 0
