@@ -161,6 +161,8 @@ EXTERNAL_FIGURES: list[tuple[str, str, str]] = [
     ("twin_fidelity.png", "Twin fidelity (twin_fidelity stage)",
      "Made by `stages/twin_fidelity.py`: static PCC-vs-plant error and the closed-loop e(t) with J_phy and the "
      "oracle Jacobian per level."),
+    ("curation_funnel_sessions.png", "Curation funnel per session (curate stage)",
+     "Made by `stages/curate.py`: frames kept and dropped per reason, per session."),
 ]
 
 

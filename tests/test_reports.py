@@ -164,8 +164,11 @@ def test_figure_unavailable_without_data(tmp_path: Path) -> None:
 def test_funnel_counts_accepts_several_layouts() -> None:
     a = F.funnel_counts({"s1": {"kept": 90, "dropped": {"jam": 4, "tag_missing": 6}, "total": 100}})
     b = F.funnel_counts([{"session": "s1", "kept": 90, "jam": 4, "tag_missing": 6}])
-    for df in (a, b):
+    c = F.funnel_counts({"sessions": {"s1": {"total": 100, "kept": 90, "dropped": {"jam": 4, "tag_missing": 6},
+                                             "latency_ms": 70.0, "warnings": []}}, "totals": {"frames": 100}})
+    for df in (a, b, c):
         assert df.iloc[0].kept == 90 and df.iloc[0].jam == 4 and "total" not in df
+    assert "latency_ms" not in c and list(c.session) == ["s1"]
 
 
 def test_tracking_curves_per_level(good: Path) -> None:

@@ -388,9 +388,8 @@ def fig_twin_fidelity(inp: ReportInputs, cfg: ReportConfig) -> Figure:
 def funnel_counts(funnel: Any) -> pd.DataFrame:
     """Per-session kept/dropped-per-reason counts from the curation funnel JSON (flexible layout).
 
-    Accepts {"sessions": {id: {...}}}, {id: {...}} or a list of {"session": id, ...}; in a session
-    record, "kept" is kept, "total"/"frames" are ignored, other numbers (also nested under
-    "dropped"/"reasons") are drop reasons.
+    Accepts {"sessions": {id: {...}}} (the curate stage), {id: {...}} or a list of {"session": id, ...};
+    a session record is {"kept": n, "dropped": {reason: n}, ...} (other fields ignored) or flat counts.
     """
     if isinstance(funnel, dict) and isinstance(funnel.get("sessions"), (dict, list)):
         funnel = funnel["sessions"]
@@ -403,16 +402,18 @@ def funnel_counts(funnel: Any) -> pd.DataFrame:
     skip = {"total", "frames", "n_frames", "total_frames", "session", "id", "kept_fraction"}
     for sid, rec in items:
         row: dict[str, Any] = {"session": sid}
-
-        def take(d: dict[str, Any], row: dict[str, Any] = row) -> None:
-            for k, v in d.items():
-                if isinstance(v, dict) and k in ("dropped", "reasons", "dropped_by_reason", "counts"):
-                    take(v)
-                elif isinstance(v, (int, float)) and not isinstance(v, bool) and k not in skip:
-                    key = "kept" if k in ("kept", "n_kept") else re.sub(r"^n_", "", k)
-                    row[key] = row.get(key, 0) + float(v)
-
-        take(rec)
+        nested = next((rec[k] for k in ("dropped", "reasons", "dropped_by_reason") if isinstance(rec.get(k), dict)),
+                      None)
+        if nested is not None:  # {"kept": n, "dropped": {reason: n}, other fields ignored}
+            row["kept"] = float(rec.get("kept", rec.get("n_kept", 0)))
+            row.update({str(k): float(v) for k, v in nested.items() if isinstance(v, (int, float))})
+        else:  # flat: every count but the bookkeeping fields is a reason
+            for k, v in rec.items():
+                if not isinstance(v, (int, float)) or isinstance(v, bool) or k in skip:
+                    continue
+                if re.search(r"(_ms|_s|fraction|latency|rate|per_s)$", k):
+                    continue
+                row["kept" if k in ("kept", "n_kept") else re.sub(r"^n_", "", k)] = float(v)
         rows.append(row)
     df = pd.DataFrame(rows).fillna(0.0)
     return df

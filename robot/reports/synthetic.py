@@ -192,7 +192,8 @@ def write_synthetic(root: Path, reproduce: bool = True, n_segments: int = 5, tra
     dump(m / "curation_funnel.json", {"sessions": {
         f"sim-{k:03d}": {"total": 10000, "kept": 9000 - 300 * k, "dropped": {
             "dropped_frame": 200, "tag_missing": 300 + 100 * k, "occluded": 250 + 200 * k, "jam": 150,
-            "snap": 20, "outlier": 80}} for k in range(3)}})
+            "snap": 20, "outlier": 80}, "latency_ms": 71.0, "warnings": []} for k in range(3)},
+        "totals": {"frames": 30000}, "wall_s": 12.0})
     modes = ["PHY", "PURE_NN", "HYBRID", "NO_GRU", "RESIDUAL"]
     dump(m / "one_step.json", {md: {lv: v * (1 + 0.5 * j) for lv, v in (("easy", 0.3), ("medium", 0.9),
                                                                         ("extreme", 2.0))}
