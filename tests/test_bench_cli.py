@@ -88,12 +88,19 @@ def test_bench_eval_sim(cal: Path, params: str, tmp_path: Path, monkeypatch: pyt
                "--controllers", "PHY", "--levels", "easy", "--seeds", "0", "--targets", "1", "--steps", "20",
                "--time-scale", "1", "--out", str(out), "--params", params])
     assert rc == 0
-    res = json.loads((out / "bench_eval.json").read_text())
-    assert res["source"] == "sim" and "PHY" in res["tracking"]["easy"] and res["mlflow_run_id"]
+    index = json.loads((out / "bench_eval.json").read_text())
+    (item,) = index["items"]
+    assert index["source"] == "sim" and item["controller"] == "PHY" and item["task"] == "tracking"
+    res = json.loads((out / "PHY" / "tracking" / "metrics.json").read_text())
+    assert res["rows"] and "e_mean_mm" in res["summary"]["easy"]
+    frames = pd.read_parquet(out / "PHY" / "tracking" / "episodes.parquet")
+    assert {"e_mm", "e_vision_mm", "step", "level"} <= set(frames.columns)
     import mlflow
 
-    run = mlflow.get_run(res["mlflow_run_id"])
+    run = mlflow.get_run(item["mlflow_run_id"])
     assert run.info.status == "FINISHED" and run.data.tags["stage"] == "bench-eval"
+    assert run.data.tags["controller"] == "PHY" and run.data.tags["bench"] == "sim"
+    assert "e_t_easy_mm" in run.data.metrics and "e_t_vision_easy_mm" in run.data.metrics
 
 
 def test_bench_eval_fault_is_a_failed_run_with_reason(cal: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

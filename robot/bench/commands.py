@@ -421,29 +421,50 @@ def live_mapping(bench: Any, params: dict[str, Any], n_frames: int = 8, timeout_
     return calibrate_from_images(images, cam, vcfg, camera_matrix(cam), np.asarray(cam.dist, dtype=np.float64))
 
 
-def _log_curves(run_id: str, prefix: str, episodes: list[Any]) -> None:
-    """Per-step error curves e(t) (truth where the bench has it, else vision) as MLflow metric histories."""
+EVAL_SECTIONS = ["robot", "camera", "bench", "vision", "control", "evaluate"]
+
+
+def episode_curves(task: str, frames: Any) -> dict[str, np.ndarray]:
+    """Per-step curves, named as the evaluate stage names them: mean e(t) per level (truth and
+    vision) for tracking; e(t), tip error, clearance and β per segment for gating / obstacle."""
+    out: dict[str, np.ndarray] = {}
+    if task == "tracking":
+        for lv, g in frames.groupby("level"):
+            m = g.groupby("step")[["e_mm", "e_vision_mm"]].mean()
+            out[f"e_t_{lv}_mm"] = m["e_mm"].to_numpy()
+            out[f"e_t_vision_{lv}_mm"] = m["e_vision_mm"].to_numpy()
+    else:
+        for c in ("e_mm", "e_vision_mm", "tip_error_mm", "tip_error_vision_mm", "clearance_mm"):
+            if c in frames:
+                out["e_t_mm" if c == "e_mm" else c] = frames[c].to_numpy()
+        for c in frames.columns:
+            if c.startswith(("beta_x_", "beta_y_")) and np.isfinite(frames[c]).any():
+                out[c] = frames[c].to_numpy()
+    return out
+
+
+def _log_item(run: Any, task: str, frames: Any, summary: Any, wall_s: float) -> None:
+    """Curves and flattened summary numbers into the item's run, in the evaluate stage's layout."""
     from mlflow.entities import Metric
     from mlflow.tracking import MlflowClient
 
-    from robot.experiments.metrics import node_error
-
+    now = int(time.time() * 1000)
+    ms = [Metric(k, float(v), now, int(i)) for k, arr in episode_curves(task, frames).items()
+          for i, v in enumerate(arr) if np.isfinite(v)]
+    flat: dict[str, float] = {}
+    _flat_metrics("", summary, flat)
+    flat["wall_s"] = wall_s
+    ms += [Metric(k.replace("/", "_")[:250], v, now, 0) for k, v in flat.items()]
     client = MlflowClient()
-    ts = int(time.time() * 1000)
-    for ep in episodes:
-        e_true = node_error(ep.truth[:, 1:, :2], ep.target)
-        e = e_true if np.isfinite(e_true).any() else node_error(ep.vision[:, 1:, :2], ep.target)
-        key = f"{prefix}/" + "/".join(str(ep.meta.get(k)) for k in ("level", "seed", "target") if k in ep.meta)
-        ms = [Metric(f"e_mm/{key}", float(v), ts, k) for k, v in enumerate(e) if np.isfinite(v)]
-        for i in range(0, len(ms), 900):
-            client.log_batch(run_id, metrics=ms[i : i + 900])
+    for k in range(0, len(ms), 900):
+        client.log_batch(run.info.run_id, metrics=ms[k : k + 900])
 
 
 def _flat_metrics(prefix: str, d: Any, out: dict[str, float]) -> None:
     if isinstance(d, dict):
         for k, v in d.items():
             _flat_metrics(f"{prefix}.{k}" if prefix else str(k), v, out)
-    elif isinstance(d, (int, float)) and np.isfinite(d):
+    elif isinstance(d, (int, float)) and not isinstance(d, bool) and np.isfinite(d):
         out[prefix.replace(" ", "_")] = float(d)
 
 
@@ -463,71 +484,86 @@ def _event_dict(e: Any) -> dict[str, Any]:
                                  default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
 
 
-def _eval_tasks(bench: Any, params: dict[str, Any], ecfg: Any, ccfg: Any, names: list[str],
-                model_paths: dict[str, Path | None], tasks: list[str], levels: list[str], run: Any,
-                results: dict[str, Any], bench_events: list[Any], observer: Any = None) -> list[dict[str, Any]]:
-    """Every task for every controller on the bench; returns the tracking rows (fills ``results``).
+def run_bench_task(bench: Any, params: dict[str, Any], ecfg: Any, ccfg: Any, label: str,
+                   model_path: Path | None, task: str, observer: Any) -> tuple[Any, dict[str, Any], list[Any]]:
+    """One controller × task on the bench with robot.experiments' runner: (frames, result, events).
 
-    The episodes' events (controller holds, bench faults) are appended to ``bench_events``."""
+    Targets as in the evaluate stage: tracking targets are shapes of the plant's memoryless map
+    with ``--bench sim`` and PCC shapes at the lab (the only model there is).
+    """
+    import pandas as pd
+
     from robot.control.controller import make_controller
-    from robot.experiments.targets import tracking_targets
+    from robot.experiments.targets import pcc_shape, tracking_targets
 
     robot = robot_config(params)
-    tc = ecfg.tracking
-    rows: list[dict[str, Any]] = []
-    for c in names:
-        ctrl = make_controller(c, robot, ccfg, model_paths[c], control_hz=ecfg.control_hz)
-        if "tracking" in tasks:
-            from robot.experiments.tracking import run_tracking
+    shape_fn = bench.rig.plant.static_poses if bench.rig is not None else pcc_shape(robot)
+    ctrl = make_controller(label, robot, ccfg, model_path, control_hz=ecfg.control_hz)
+    result: dict[str, Any] = {"controller": label, "task": task, "bench": bench.source}
+    if task == "tracking":
+        from robot.experiments.tracking import run_tracking, summarise_tracking
 
-            targets = [t for lv in levels for s, k in tc.per_seed().items() if k > 0
-                       for t in tracking_targets(lv, s, k, robot)]
-            res = run_tracking(bench, ctrl, targets, ecfg, observer)
-            rows += res.metrics
-            bench_events += [e for ep in res.episodes for e in ep.events]
-            _log_curves(run.info.run_id, f"tracking/{c}", res.episodes)
-            print(f"{c} tracking: " + ", ".join(
-                f"{r['level']}#{r['target']} e_mean {r.get('e_mean_mm', r.get('vision_e_mean_mm', np.nan)):.2f} mm"
-                for r in res.metrics), flush=True)
-        if "gating" in tasks:
-            from robot.experiments.gating import gating_targets, run_gating
-            from robot.experiments.targets import gating_commands, pcc_shape
+        try:
+            from robot.kinematics.difficulty import difficulty_config
 
-            gc = ecfg.gating
-            q_traj = gating_commands(gc.waypoints, gc.steps, robot)
-            g = run_gating(bench, ctrl, q_traj, gating_targets(q_traj, pcc_shape(robot)), ecfg, observer)
-            _log_curves(run.info.run_id, f"gating/{c}", [g.episode])
-            results.setdefault("gating", {})[c] = g.summary
-        if "obstacle" in tasks:
-            from robot.experiments.obstacle import run_obstacle
+            dcfg = difficulty_config(params)
+        except (ImportError, ParamsError):
+            dcfg = None
+        tc = ecfg.tracking
+        targets = [t for lv in tc.levels for s, k in tc.per_seed().items() if k > 0
+                   for t in tracking_targets(lv, s, k, robot, shape_fn=shape_fn, difficulty_cfg=dcfg)]
+        res = run_tracking(bench, ctrl, targets, ecfg, observer)
+        summ = summarise_tracking(res.metrics, tc.levels, n_boot=ecfg.stats.bootstrap, seed=ecfg.stats.seed)
+        result.update(rows=res.metrics, summary={lv: summ[lv].get(label) for lv in tc.levels})
+        episodes = res.episodes
+        for r in res.metrics:
+            e = r.get("e_mean_mm", np.nan)
+            e = r.get("vision_e_mean_mm", np.nan) if not np.isfinite(e) else e
+            print(f"  {label} tracking {r['level']} seed {r['seed']} #{r['target']}: e_mean {e:.2f} mm", flush=True)
+    elif task == "gating":
+        from robot.experiments.gating import gating_targets, run_gating
+        from robot.experiments.targets import gating_commands
 
-            o = run_obstacle(bench, ctrl, ccfg.planner, ecfg, observer)
-            _log_curves(run.info.run_id, f"obstacle/{c}", [o.episode])
-            results.setdefault("obstacle", {})[c] = o.metrics
-    return rows
+        gc = ecfg.gating
+        q_traj = gating_commands(gc.waypoints, gc.steps, robot)
+        g = run_gating(bench, ctrl, q_traj, gating_targets(q_traj, shape_fn), ecfg, observer)
+        result.update(summary=g.summary)
+        episodes = [g.episode]
+    elif task == "obstacle":
+        from robot.experiments.obstacle import run_obstacle
+
+        o = run_obstacle(bench, ctrl, ccfg.planner, ecfg, observer)
+        result.update(summary=o.metrics)
+        episodes = [o.episode]
+    else:
+        raise ValueError(f"unknown task {task!r}")
+    frames = pd.concat([ep.to_frame() for ep in episodes], ignore_index=True)
+    return frames, result, [e for ep in episodes for e in ep.events]
 
 
 def cmd_bench_eval(args: argparse.Namespace) -> int:
-    """The evaluation tasks on the bench: robot.experiments' runners, logged like the evaluate stage."""
+    """The evaluation tasks on the bench, item by item (controller × task), like the evaluate stage.
+
+    Each item is one MLflow run (``stage=bench-eval``, run name ``bench-eval-<CONTROLLER>-<task>``,
+    tags controller/task/bench) with the evaluate stage's curves and summary metrics, and writes
+    ``<out>/<CONTROLLER>/<task>/{episodes.parquet,metrics.json}`` (the evaluate stage's layout).
+    A fault fails the running item's run with the reason and stops the evaluation.
+    """
     import dataclasses
 
     from robot.bench.base import Event
     from robot.bench.serial import BenchFault, open_bench
     from robot.config import camera_config
-    from robot.control.config import control_config
-    from robot.experiments.config import evaluate_config
+    from robot.control.config import ControlConfig, control_config
+    from robot.experiments.config import EvaluateConfig, evaluate_config
     from robot.experiments.runner import VisionObserver
-    from robot.experiments.tracking import summarise_tracking
-    from robot.io import write_json_atomic
+    from robot.io import write_json_atomic, write_parquet_atomic
     from robot.motors.calibration import CalibrationError
     from robot.motors.transport import LinkError
     from robot.tracking import run_record, stage_run
 
     params = _params(args)
     robot = robot_config(params)
-    from robot.control.config import ControlConfig
-    from robot.experiments.config import EvaluateConfig
-
     ecfg = _section_or_default(evaluate_config, EvaluateConfig, params)
     ccfg = _section_or_default(control_config, ControlConfig, params)
     tc = ecfg.tracking
@@ -535,8 +571,8 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
         tc = dataclasses.replace(tc, steps=args.steps, steady_window=min(tc.steady_window, args.steps))
     if args.targets:
         tc = dataclasses.replace(tc, targets_per_level=args.targets)
-    levels = [lv for lv in args.levels.split(",") if lv]
-    tc = dataclasses.replace(tc, levels=levels)
+    if args.levels:
+        tc = dataclasses.replace(tc, levels=[lv for lv in args.levels.split(",") if lv])
     if args.seeds:
         tc = dataclasses.replace(tc, seeds=[int(x) for x in args.seeds.split(",") if x])
     ecfg = dataclasses.replace(ecfg, tracking=tc)
@@ -550,12 +586,11 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return EXIT_FAIL
         mode = ecfg.controllers[c]
-        model_paths[c] = None if mode is None else models_dir / mode / "model.pt"
-        if model_paths[c] is not None and not model_paths[c].exists() and mode == "phy":  # type: ignore[union-attr]
-            model_paths[c] = None  # PHY needs no network: J_phy is exact PCC
-        if model_paths[c] is not None and not model_paths[c].exists():  # type: ignore[union-attr]
-            print(f"{c}: no trained model at {model_paths[c]} (run `dvc repro` first)", file=sys.stderr)
+        path = None if mode in (None, "phy") else models_dir / str(mode) / "model.pt"  # PHY: no network
+        if path is not None and not path.exists():
+            print(f"{c}: no trained model at {path} (run `dvc repro` first, or pass --models)", file=sys.stderr)
             return EXIT_FAIL
+        model_paths[c] = path
     try:
         bench = open_bench(args.bench, params, args.port, args.calibration, camera_source=args.camera,
                            time_scale=args.time_scale)
@@ -568,39 +603,44 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     source = bench.source
     out_dir = Path(args.out) if args.out else repo_root() / "reports" / "bench_eval" / source
     rc = EXIT_OK
-    results: dict[str, Any] = {"source": source, "tasks": tasks, "controllers": names}
+    observer = None
+    index: dict[str, Any] = {"source": source, "items": []}
     try:
-        with stage_run("bench-eval", sections=["bench", "evaluate", "control", "robot", "camera"], params=params,
-                       run_name=f"bench-eval-{source}") as run:
-            import mlflow
+        for label in names:
+            for task in tasks:
+                print(f"bench-eval {label} {task} on the {source} bench", flush=True)
+                tags = {"controller": label, "task": task, "bench": source, "bench.port": bench.ctrl.link.port,
+                        "bench.firmware": f"{bench.firmware.name} v{bench.firmware.version}"}
+                inputs = [p for p in [model_paths[label]] if p is not None]
+                with stage_run("bench-eval", EVAL_SECTIONS, inputs, run_name=f"bench-eval-{label}-{task}",
+                               params=params, nested_tags=tags) as run:
+                    import mlflow
 
-            mlflow.set_tags({"bench": source, "bench.port": bench.ctrl.link.port,
-                             "bench.firmware": f"{bench.firmware.name} v{bench.firmware.version}"})
-            bench_events: list[Any] = []
-            try:
-                observer = VisionObserver(live_mapping(bench, params, timeout_s=bench.cfg.camera.abort_after_s),
-                                          camera_config(params), robot.n_segments)
-                rows = _eval_tasks(bench, params, ecfg, ccfg, names, model_paths, tasks, levels, run, results,
-                                   bench_events, observer)
-            except BaseException as e:
-                bench_events += bench.pop_events()
-                bench_events.append(Event(bench.now_ns(), "fault", {"reason": f"{type(e).__name__}: {e}"}))
-                mlflow.log_dict([_event_dict(x) for x in bench_events], "bench_events.json")
-                raise
-            bench_events += bench.pop_events()
-            mlflow.log_dict([_event_dict(x) for x in bench_events], "bench_events.json")
-            if rows:
-                results["tracking"] = summarise_tracking(rows, levels, n_boot=ecfg.stats.bootstrap)
-                mlflow.log_table({k: [r.get(k) for r in rows] for k in sorted({k for r in rows for k in r})},
-                                 "tracking_rows.json")
-            flat: dict[str, float] = {}
-            _flat_metrics("", {k: v for k, v in results.items() if k in ("tracking", "gating", "obstacle")}, flat)
-            if flat:
-                mlflow.log_metrics(dict(list(flat.items())[:900]))
-            results["link"] = bench.ctrl.link.stats.as_dict()
-            results.update(run_record(run))
-            write_json_atomic(out_dir / "bench_eval.json", results)
-            mlflow.log_artifact(str(out_dir / "bench_eval.json"))
+                    events: list[Any] = []
+                    t0 = time.perf_counter()
+                    try:
+                        if observer is None:
+                            mapping = live_mapping(bench, params, timeout_s=bench.cfg.camera.abort_after_s)
+                            observer = VisionObserver(mapping, camera_config(params), robot.n_segments)
+                        frames, result, events = run_bench_task(bench, params, ecfg, ccfg, label,
+                                                                model_paths[label], task, observer)
+                    except BaseException as e:
+                        events += bench.pop_events()
+                        events.append(Event(bench.now_ns(), "fault", {"reason": f"{type(e).__name__}: {e}"}))
+                        mlflow.log_dict([_event_dict(x) for x in events], "bench_events.json")
+                        raise
+                    events += bench.pop_events()
+                    mlflow.log_dict([_event_dict(x) for x in events], "bench_events.json")
+                    result["wall_s"] = time.perf_counter() - t0
+                    result["link"] = bench.ctrl.link.stats.as_dict()
+                    _log_item(run, task, frames, result.get("summary"), result["wall_s"])
+                    result["mlflow"] = run_record(run)
+                    item = out_dir / label / task
+                    write_parquet_atomic(item / "episodes.parquet", frames)
+                    write_json_atomic(item / "metrics.json", result)
+                    index["items"].append({"controller": label, "task": task, "summary": result.get("summary"),
+                                           **result["mlflow"]})
+        write_json_atomic(out_dir / "bench_eval.json", index)
     except KeyboardInterrupt:
         bench.hold()
         print("interrupted: holding, returning home slowly (the MLflow run is marked FAILED)", file=sys.stderr)
@@ -656,7 +696,7 @@ def register(sub: Any, name: str) -> None:
         p.add_argument("--controllers", default="PHY", help="comma list (PHY, PURE_NN, HYBRID)")
         p.add_argument("--targets", type=int, help="tracking targets per level, spread over the seeds (default: params)")
         p.add_argument("--steps", type=int, help="steps per episode (default: params)")
-        p.add_argument("--levels", default="easy,medium,extreme")
+        p.add_argument("--levels", help="comma list (default: params evaluate.tracking.levels)")
         p.add_argument("--seeds", help="comma list of target seeds (default: params evaluate.tracking.seeds)")
         p.add_argument("--models", help="folder with the trained models (default: the evaluate stage's)")
         p.add_argument("--out", help="results folder (default reports/bench_eval)")
