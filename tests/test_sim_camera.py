@@ -15,8 +15,8 @@ from robot.sim.config import sim_config
 
 # The renderer places tags to ~0.03 px (black-square centroids); what scatters is cv2.aruco's corner
 # estimate on small tags: the default 40 mm tags at 1.7 m are ~3.5 px per cell and their centres
-# scatter up to ~0.6 px (p95 ≈ 0.2 px) with contour refinement (docs/twin.md). The strict "every
-# tag within 0.5 px" check therefore uses 55 mm tags; the default size is checked at p95.
+# scatter up to ~0.4 px (p95 ≈ 0.2 px) with contour refinement (docs/twin.md). The strict "every
+# tag within 0.5 px" check uses 55 mm tags for margin; the default size is checked too.
 TEST_TAG_MM = 55.0
 
 

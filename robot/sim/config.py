@@ -32,7 +32,9 @@ class ForcedBendingConfig:
 
     Δθ_i = g± (c_{i−1}/c_i) sign(θ_{i−1}) max(0, |θ_{i−1}| − θ₀)^power · r_i, g+ for θ_{i−1} > 0,
     g− otherwise (direction-dependent); r_i = (1 − rack_share) + rack_share · 2 s_i where s_i is
-    the stored fraction of the obstructed rack of segment i (the one on the inside of the bend).
+    the stored fraction of the obstructed rack of segment i (``obstructed``: the one on the outside
+    or inside of the proximal bend). With ``outer``, extending that rack relaxes the forced bend, so
+    past the clearance its authority flips sign against PCC's: this is what misleads J_phy.
     """
 
     enabled: bool
