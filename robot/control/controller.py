@@ -182,7 +182,7 @@ class ShapeController:
             self._stale = False
         return True
 
-    def jacobians(self, filled: np.ndarray, d: StepDiagnostics) -> np.ndarray:
+    def jacobians(self, filled: np.ndarray, d: StepDiagnostics, t_ns: int = 0) -> np.ndarray:
         """J_fused (2N, 2N) at the current command and filled vision poses (sets d.beta, d.mode)."""
         q = self.q
         lin_poses = pcc_forward(q, self.geom) if self.cfg.jphy_at == "command" else filled
@@ -199,7 +199,7 @@ class ShapeController:
         beta_ok = bool(np.all(np.isfinite(ev.beta)) and np.all((ev.beta >= 0) & (ev.beta <= 1)))
         if not (beta_ok and net_output_ok(ev.dx_net, j_use, self.cfg.safety)):
             d.mode = "fallback_phy"
-            d.events.append(Event(0, "net_invalid", {"controller": self.name}))
+            d.events.append(Event(int(t_ns), "net_invalid", {"controller": self.name}))
             return j_phy
         if self.fusion == "output":
             return j_use
@@ -224,7 +224,7 @@ class ShapeController:
         if not np.all(np.isfinite(target)):
             return self._hold(d, t_ns, "bad_target")
 
-        j = self.jacobians(filled, d)
+        j = self.jacobians(filled, d, t_ns)
         ok, cond = jacobian_ok(j, s)
         if not ok:
             d.events.append(Event(int(t_ns), "jacobian_singular", {"cond": cond, "controller": self.name}))
@@ -236,9 +236,6 @@ class ShapeController:
             if not np.all(np.isfinite(j)):
                 return self._hold(d, t_ns, "jacobian_nonfinite")
         d.cond = cond
-        for ev in d.events:
-            if ev.t_ns == 0:
-                ev.t_ns = int(t_ns)
 
         # latency compensation: P = P_vision + J q̇ Δt
         p = filled[1:, :2].reshape(-1)
