@@ -17,6 +17,7 @@ from robot.session.jams import (
     drop_after_snap,
     fit_bounds,
     jam_points_from_events,
+    twin_jam_boundary,
 )
 
 PARAMS = load_params()
@@ -119,8 +120,10 @@ def test_refit_from_the_twins_jam_events_matches_its_hidden_boundary():
     assert {"jam", "snap"} <= set(events["kind"])
     pts = pd.concat([jam_points_from_events(g, s) for s, g in events.groupby("session")], ignore_index=True)
     fit = fit_bounds(pts, PRIOR, RC.rack_min_mm, RC.rack_max_mm)
-    true_max = [[c[0] + offset[2 * i], *c[1:]] for i, c in enumerate(RC.bounds.f_max)]  # E7: jam at margin −offset
-    truth = {"f_min": RC.bounds.f_min, "f_max": true_max}
+    meta = {"robot": {"bounds": PRIOR}, "sim": {"session_draw": {"jam_offset_mm": list(offset)}}}
+    truth = twin_jam_boundary(meta)
+    assert truth["f_max"][0][0] == pytest.approx(RC.bounds.f_max[0][0] + offset[0])
+    assert truth["f_min"][1][0] == pytest.approx(RC.bounds.f_min[1][0] - offset[2])
     ranges = fit.probed_ranges()
     assert len(ranges) == RC.n_segments
     assert bounds_rms(fit, truth, ranges) < 0.5  # issue 4 target: ≤ 2 mm

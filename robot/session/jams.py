@@ -213,3 +213,25 @@ def bounds_rms(
     if not sq:
         return float("nan")
     return float(np.sqrt(np.mean(np.concatenate(sq))))
+
+
+def twin_jam_boundary(meta: dict[str, Any]) -> dict[str, list[list[float]]]:
+    """The twin's hidden jam boundary of one sim session (for validation only, never for fitting).
+
+    The plant (robot/sim/plant.py, E7) jams segment i's left rack where its margin to the bounds
+    in force falls below −jam_offset[2i] (``sim.session_draw.jam_offset_mm``), i.e. at
+    q_L = f_max_i(q_R) + offset and q_L = f_min_i(q_R) − offset.
+    """
+    draw = (meta.get("sim") or {}).get("session_draw") or {}
+    if "jam_offset_mm" not in draw:
+        raise ValueError("session.json has no sim.session_draw.jam_offset_mm (not a twin session?)")
+    off = np.asarray(draw["jam_offset_mm"], float)
+    fmin, fmax = _coeffs(meta["robot"]["bounds"])
+
+    def shifted(c: np.ndarray, d: float) -> list[float]:
+        c = _pad(c, 1)
+        c[0] += d
+        return c.tolist()
+
+    return {"f_min": [shifted(c, -o) for c, o in zip(fmin, off[0::2])],
+            "f_max": [shifted(c, o) for c, o in zip(fmax, off[0::2])]}
