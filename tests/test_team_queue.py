@@ -32,6 +32,7 @@ from pathlib import Path
 import mlflow  # the slow import before the barrier, so the store's first use overlaps
 from robot.tracking import run_record, stage_run
 go = Path(sys.argv[1])
+Path(f"{go}.ready{sys.argv[2]}").touch()
 while not go.exists():
     time.sleep(0.01)
 with stage_run("concurrent", sections=["toy"]) as run:
@@ -55,8 +56,8 @@ def test_fresh_sqlite_store_survives_concurrent_first_use(tmp_path):
         for i in range(4)
     ]
     try:
-        time.sleep(4)  # let them all import mlflow
-        go.touch()
+        wait_until(lambda: len(list(tmp_path.glob("go.ready*"))) == 4, 180, 0.1, "workers imported mlflow")
+        go.touch()  # all four open the fresh store at once
         outs = [p.communicate(timeout=180) for p in procs]
     finally:
         for p in procs:
