@@ -64,3 +64,22 @@ def test_sources() -> None:
     assert parse_source("0") == 0 and parse_source("rtsp://cam/1") == "rtsp://cam/1"
     with pytest.raises(RuntimeError, match="cannot open"):
         OpenCVCamera("/nonexistent/video.avi", 30.0).start()
+
+
+def test_stream_read_failure_reconnects_with_gap(tmp_path: Path) -> None:
+    """A stream source (device / URL) that stops delivering is reopened; frames resume, a gap is recorded.
+
+    A short file stands in for the stream: its end is the read failure a pulled USB camera gives."""
+    clock = ScaledClock(4.0)
+    cam = OpenCVCamera(str(_video(tmp_path / "s.avi", n=5)), 30.0, clock, pace=True, reconnect_backoff_s=0.02)
+    cam.is_file = False  # behave like a live stream
+    with cam:
+        for _ in range(200):
+            if cam.stats.reconnects >= 1 and cam.stats.frames >= 8:
+                break
+            cam.wait_frame(cam.latest().frame_index if cam.latest() else -1, timeout_s=0.2)
+    assert cam.stats.reconnects >= 1 and cam.stats.frames >= 8
+    kinds = [e.kind for e in cam.pop_events()]
+    assert "fault" in kinds and "gap" in kinds
+    idx = [f.frame_index for f in cam.frames_since(-1)]
+    assert idx == sorted(idx) and len(set(idx)) == len(idx)
