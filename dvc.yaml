@@ -217,3 +217,81 @@ stages:
     outs:
       - data/calibration/camera.json
       - data/calibration/bounds.json
+
+  # Motor babbling on the twin → raw sessions (robot-session/1) in data/raw/<id>/ (docs/curation.md).
+  # Bench sessions recorded with `robot record` go to data/raw too and are tracked with DVC.
+  collect:
+    cmd: python stages/collect.py --no-progress
+    deps:
+      - stages/collect.py
+      - robot/data/collect.py
+      - robot/data/babbling.py
+      - robot/bench/sim.py
+      - robot/sim
+      - robot/session
+    params:
+      - collect
+      - robot
+      - camera
+      - sim
+      - session
+    outs:
+      - data/raw
+
+  # Boundary-aware curation: video → node poses, gates, latency, jams/snaps, labels, funnel.
+  # Never reads truth.parquet (curate_validate does, after features).
+  curate:
+    cmd: python stages/curate.py --no-progress
+    deps:
+      - stages/curate.py
+      - robot/data/curation.py
+      - robot/data/curation_signals.py
+      - robot/data/curation_perception.py
+      - robot/vision
+      - robot/session
+      - robot/kinematics
+      - data/raw
+      - data/calibration/camera.json
+      - data/calibration/bounds.json
+    params:
+      - curate
+      - robot
+      - camera
+      - vision
+      - difficulty
+    outs:
+      - data/curated
+      - reports/figures/curation_funnel_sessions.png:
+          cache: false
+    metrics:
+      - reports/metrics/curation_funnel.json:
+          cache: false
+
+  # Feature tables (schema robot/data/schema.py, docs/features.md), split by session.
+  features:
+    cmd: python stages/features.py
+    deps:
+      - stages/features.py
+      - robot/data/features.py
+      - robot/data/schema.py
+      - robot/kinematics
+      - data/curated
+    params:
+      - features
+      - robot
+    outs:
+      - data/features
+
+  # Curation accuracy against the twin's truth (the only step that reads truth.parquet).
+  curate_validate:
+    cmd: python stages/curate.py --validate
+    deps:
+      - stages/curate.py
+      - robot/data/curation_validate.py
+      - data/raw
+      - data/curated
+      - data/calibration/bounds.json
+      - data/features/summary.json
+    metrics:
+      - reports/metrics/curation.json:
+          cache: false

@@ -63,7 +63,7 @@ class GateConfig:
     gap_frames: int = 3  # a run of at least this many dropped slots is a "gap"
     max_reprojection_px: float = 1.5  # tag corner reprojection error (homography/PnP residual)
     blur_ratio: float = 0.45  # sharpness below this fraction of the session median: "blur"
-    jump_mm: float = 6.0  # spike of the observed-minus-predicted node position beyond its running median
+    jump_mm: float = 10.0  # spike of the observed-minus-predicted node position beyond its running median
     jump_window_frames: int = 9  # running-median window of the spike gate (odd)
     min_nodes: int = -1  # nodes that must be found per frame (-1: all N+1)
 
@@ -324,7 +324,8 @@ def _curate_arrays(
     p_steps, ok_steps = interpolate_poses(t_ns[ok_idx] - total_lag_ns, poses[ok_idx], t_cmd,
                                           int(round(3.5 / float(sess.meta["camera"]["fps"]) * 1e9)))
     q_obs = np.where(ok_steps[:, None], observed_racks(np.nan_to_num(p_steps), geom), np.nan)
-    jam, snap, jam_recs = detect_jams(q_cmd, np.nan_to_num(q_obs), ok_steps, cfg.jams)
+    margins = bounds.margins(q_cmd) if big_t else np.zeros((0, 2 * n))
+    jam, snap, jam_recs = detect_jams(q_cmd, np.nan_to_num(q_obs), ok_steps, margins, cfg.jams)
     ev = sess.events
     bench_events: dict[str, int] = {}
     if ev is not None and len(ev):
@@ -339,7 +340,6 @@ def _curate_arrays(
 
                 target = jam if kind == "jam" else snap
                 target |= dilate(mark, cfg.event_pad_steps)
-    margins = bounds.margins(q_cmd) if big_t else np.zeros((0, 2 * n))
     margin_min = margins.min(-1) if big_t else np.zeros(0)
     beyond = margin_min < -cfg.beyond_tol_mm
     difficulty = difficulty_labels(q_cmd, geom, bounds, params) if big_t else np.zeros(0, object)

@@ -185,12 +185,19 @@ def spike_mask(residual: np.ndarray, usable: np.ndarray, window: int, threshold_
 
 @dataclass(frozen=True)
 class JamConfig:
-    """Jam/snap detection from commanded vs observed rack motion (inverse PCC of the vision)."""
+    """Jam/snap detection from commanded vs observed segment length (inverse PCC of the vision).
 
-    window_steps: int = 25  # rack motion compared over this many control steps
-    min_command_mm: float = 2.0  # a rack must be commanded to move at least this far to judge it
-    ratio: float = 0.35  # observed/commanded motion below this is a jam
-    snap_mm: float = 2.0  # an unexplained one-step rack slip above this is a snap
+    A segment's arc length is l0 + (q_L + q_R)/2 whatever bends it (forced bending, friction and
+    the other non-PCC couplings change θ, not the rack lengths), so a rack that stops or slips
+    shows in the observed arc length. Only segments with a rack near its bound are judged:
+    jams and snaps happen at the limits.
+    """
+
+    window_steps: int = 25  # motion compared over this many control steps
+    min_command_mm: float = 1.5  # commanded change of (q_L + q_R)/2 needed to judge a window
+    ratio: float = 0.35  # observed/commanded length change below this is a jam
+    snap_mm: float = 1.0  # an unexplained one-step length change above this is a snap
+    near_bound_mm: float = 8.0  # only segments with a rack margin below this are judged
     pad_steps: int = 10  # steps excluded around each detected jam/snap
     min_steps: int = 3  # a jam must last this many steps
 
@@ -212,48 +219,54 @@ def dilate(mask: np.ndarray, pad: int) -> np.ndarray:
 
 
 def detect_jams(
-    q_cmd: np.ndarray, q_obs: np.ndarray, obs_ok: np.ndarray, cfg: JamConfig
+    q_cmd: np.ndarray, q_obs: np.ndarray, obs_ok: np.ndarray, margins: np.ndarray, cfg: JamConfig
 ) -> tuple[np.ndarray, np.ndarray, list[dict]]:
-    """Per control step: (jam (T,), snap (T,), records) from commanded vs observed racks.
+    """Per control step: (jam (T,), snap (T,), records) from commanded vs observed segment length.
 
-    ``q_cmd`` (T, 2N) commands; ``q_obs`` (T, 2N) rack positions rebuilt from the vision at the
-    step times (latency- and lag-aligned), ``obs_ok`` (T,) where that is known. A jam: over the
-    last ``window_steps`` a rack was commanded ≥ ``min_command_mm`` one way and moved less than
-    ``ratio`` of it. A snap: an observed one-step change opposite to the command and larger
-    than ``snap_mm``. Records give the step range, rack and q at the onset (for the bounds refit).
+    ``q_cmd`` (T, 2N) commands; ``q_obs`` (T, 2N) racks rebuilt from the vision at the step times
+    (aligned by the command-to-observation lag), ``obs_ok`` (T,) where known; ``margins`` (T, 2N)
+    rack margins to the bounds. Jam: over the last ``window_steps`` a segment near a bound was
+    commanded to change length by ≥ ``min_command_mm`` and moved less than ``ratio`` of it.
+    Snap: a one-step observed length change ``snap_mm`` beyond the commanded one, near a bound.
+    Records: kind, segment (1-based), rack (0-based index of the rack nearest its bound), step
+    range and the command at the onset (for a bounds refit).
     """
     t, d = q_cmd.shape
+    n = d // 2
     w = cfg.window_steps
-    jam_r = np.zeros((t, d), bool)
-    snap_r = np.zeros((t, d), bool)
+    s_cmd = 0.5 * (q_cmd[:, 0::2] + q_cmd[:, 1::2])  # (T, N)
+    s_obs = 0.5 * (q_obs[:, 0::2] + q_obs[:, 1::2])
+    m2 = margins.reshape(t, n, 2)
+    near = m2.min(-1) < cfg.near_bound_mm  # (T, N)
+    worst_rack = 2 * np.arange(n)[None, :] + np.argmin(m2, -1)  # (T, N)
+    jam_s = np.zeros((t, n), bool)
+    snap_s = np.zeros((t, n), bool)
     if t > w:
-        dc = q_cmd[w:] - q_cmd[:-w]
-        do = q_obs[w:] - q_obs[:-w]
+        dc = s_cmd[w:] - s_cmd[:-w]
+        do = s_obs[w:] - s_obs[:-w]
         ok = obs_ok[w:] & obs_ok[:-w]
         along = do * np.sign(dc)
-        jam_r[w:] = ok[:, None] & (np.abs(dc) >= cfg.min_command_mm) & (along < cfg.ratio * np.abs(dc))
+        jam_s[w:] = ok[:, None] & near[w:] & (np.abs(dc) >= cfg.min_command_mm) & (along < cfg.ratio * np.abs(dc))
     if t > 1:
-        dc1 = np.diff(q_cmd, axis=0)
-        do1 = np.diff(q_obs, axis=0)
+        slip = np.diff(s_obs, axis=0) - np.diff(s_cmd, axis=0)
         ok1 = obs_ok[1:] & obs_ok[:-1]
-        slip = (do1 - dc1)
-        snap_r[1:] = ok1[:, None] & (np.abs(slip) > cfg.snap_mm)
+        snap_s[1:] = ok1[:, None] & near[1:] & (np.abs(slip) > cfg.snap_mm)
     recs: list[dict] = []
     jam = np.zeros(t, bool)
     snap = np.zeros(t, bool)
-    for r in range(d):
-        for a, b in runs(jam_r[:, r]):
+    for i in range(n):
+        for a, b in runs(jam_s[:, i]):
             if b - a < cfg.min_steps:
-                jam_r[a:b, r] = False
+                jam_s[a:b, i] = False
                 continue
             onset = max(a - w // 2, 0)
-            recs.append({"kind": "jam", "rack": r, "start": int(a), "stop": int(b), "onset": int(onset),
-                         "q_onset": q_cmd[onset].tolist()})
-        for a, b in runs(snap_r[:, r]):
-            recs.append({"kind": "snap", "rack": r, "start": int(a), "stop": int(b), "onset": int(a),
-                         "q_onset": q_cmd[a].tolist()})
-        jam |= jam_r[:, r]
-        snap |= snap_r[:, r]
+            recs.append({"kind": "jam", "segment": i + 1, "rack": int(worst_rack[a, i]), "start": int(a),
+                         "stop": int(b), "onset": int(onset), "q_onset": q_cmd[onset].tolist()})
+        for a, b in runs(snap_s[:, i]):
+            recs.append({"kind": "snap", "segment": i + 1, "rack": int(worst_rack[a, i]), "start": int(a),
+                         "stop": int(b), "onset": int(a), "q_onset": q_cmd[a].tolist()})
+        jam |= jam_s[:, i]
+        snap |= snap_s[:, i]
     return dilate(jam, cfg.pad_steps), dilate(snap, cfg.pad_steps), recs
 
 

@@ -43,3 +43,14 @@ evaluate:                # closed loop: one short target per level, short gating
     t_out: [45, 75]
   stats:
     bootstrap: 200
+collect:                 # 3 short sessions (one degraded): ≈ 700 frames in all
+  n_sessions: 3
+  steps_per_session: 400
+  degraded_sessions: [2]
+  babbling:
+    episode_steps: [100, 200]
+curate:
+  chunk_frames: 200
+  latency:
+    coarse_step_ms: 8.0
+    fine_step_ms: 1.0
