@@ -534,7 +534,7 @@ curate:
     gap_frames: 3                # >= this many consecutive dropped slots: "gap"
     max_reprojection_px: 1.5
     blur_ratio: 0.45             # sharpness below this x session median: "blur"
-    jump_mm: 6.0                 # spike of (observed - command-predicted) node position: "jump"
+    jump_mm: 10.0                # spike of (observed - command-predicted) node position: "jump"
     jump_window_frames: 9
     min_nodes: -1                # -1: all N+1 nodes must be found
   latency:
@@ -545,11 +545,12 @@ curate:
     servo_tau_ms: [0.0]          # first-order servo lags tried when the reference is the commands
     max_frames: 6000
     min_motion_mm: 0.5
-  jams:
+  jams:                          # from the observed arc length (l0 + (qL+qR)/2) vs the commanded one
     window_steps: 25
-    min_command_mm: 2.0
-    ratio: 0.35                  # observed / commanded rack motion below this: jam
-    snap_mm: 2.0                 # unexplained one-step rack slip above this: snap
+    min_command_mm: 1.5
+    ratio: 0.35                  # observed / commanded length change below this: jam
+    snap_mm: 1.0                 # unexplained one-step length change above this: snap
+    near_bound_mm: 8.0           # only segments with a rack this close to (or past) a bound are judged
     pad_steps: 10
     min_steps: 3
 
