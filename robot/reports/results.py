@@ -74,7 +74,7 @@ def _lower(h: float, b: float, p: float, alpha: float) -> str:
     """HYBRID value h vs baseline b (lower is better), with the paired p-value when known."""
     if not (np.isfinite(h) and np.isfinite(b)) or h >= b:
         return NOT_REPRODUCED
-    if np.isfinite(p) and p >= alpha:
+    if not np.isfinite(p) or p >= alpha:  # no paired test (too few pairs) or not significant
         return PARTLY
     return REPRODUCED
 
