@@ -354,46 +354,6 @@ one_step:
   difficulties: [easy, medium, extreme]
   batch_size: 8192
 
-# Closed-loop shape controller (robot/control, docs/control.md; paper §III-C, SPEC §7).
-control:
-  fusion: auto             # auto | paper (B_β J_phy + (I−B_β) J_net) | output (∂P(ΔX_hybrid)/∂Δq)
-  jphy_at: command         # J_phy,P at PCC(q_t) | chained on the vision poses
-  threads: 1               # torch threads in the loop
-  jnet:
-    method: fd             # fd (forward perturbation, paper) | autodiff (torch.func.jacfwd)
-    eps_mm: 0.5            # Δq_cmd perturbation (mm)
-    scheme: forward        # forward (1 + 2N rows) | central (1 + 4N rows)
-    base: zero             # Δq_cmd linearised at zero | at the last step (Δq_hist)
-  dls:
-    lambda_min: 0.01       # damping with a well-conditioned J
-    lambda_max: 0.5        # added as σ_min(W½J) falls below sigma0
-    sigma0: 0.1
-    gauss_sigma_nodes: 1.0 # width (in nodes) of the Gaussian weight peaked at the worst node
-    weight_floor: 0.25     # W_k = floor + (1 − floor) exp(−(k − k*)²/2σ²)
-    gain: 1.0              # Δq = gain · DLS(e)
-    e_clip_mm: 15.0        # per-node error fed to DLS clipped to this norm
-  latency:
-    enabled: true
-    mode: history          # history (commands sent since the frame) | taylor (q̇ Δt, q̇ from Δq_hist)
-    extra_ms: 30.0         # servo lag added to the frame age
-    max_ms: 250.0
-  safety:
-    max_net_dx_mm: 50.0    # |ΔX_net| above this: the step uses J_phy (event net_invalid)
-    max_jnet_abs: 100.0    # |J_net| entries above this: J_phy
-    cond_max: 1.0e+6       # cond(J_fused) above this: J_phy (event jacobian_singular)
-    stale_ms: 300.0        # newest frame older than this: hold (event camera_stale)
-    max_missing_nodes: 1   # unseen nodes filled from PCC up to this count, else hold
-    max_pose_jump_mm: 120.0  # frames jumping further are rejected unless two in a row agree
-  planner:                 # APF + envelope obstacle planner, tip fixed (robot/control/planner.py)
-    d0_mm: 60.0            # repulsion range (envelope clearance)
-    w_repulse: 2000.0
-    w_restore: 1.0         # pull toward the straight start pose
-    iters: 5               # projected-gradient iterations per control step
-    step_mm: 1.0           # max |Δq| per iteration
-    lr: 0.2
-    tip_gain: 1.0
-    samples_per_segment: 4
-    min_clearance_mm: 1.0
 
 # Evaluation (stages/evaluate.py, docs/experiments.md; paper §IV, SPEC §6): controllers × tasks.
 evaluate:
