@@ -354,55 +354,6 @@ one_step:
   difficulties: [easy, medium, extreme]
   batch_size: 8192
 
-
-# Evaluation (stages/evaluate.py, docs/experiments.md; paper §IV, SPEC §6): controllers × tasks.
-evaluate:
-  controllers: {PHY: phy, PURE_NN: pure_nn, HYBRID: hybrid}   # label -> model mode (models/<mode>/model.pt)
-  tasks: [tracking, gating, obstacle]
-  bench: sim
-  observation: vision      # vision (camera frames → robot.vision) | truth (twin truth at capture: diagnostic)
-  truth_noise_mm: 0.0
-  control_hz: 50.0
-  settle_steps: 25
-  workers: 2               # processes over tracking targets
-  tracking:
-    start_q_mm: 70.0
-    levels: [easy, medium, extreme]
-    seeds: [0, 1, 2]
-    targets_per_seed: 4    # per level and seed: 12 targets per level
-    steps: 400
-    steady_window: 50
-    t95_frac: 0.05
-    converge_mm: 1.0
-    fail_mm: 5.0
-  gating:
-    start_q_mm: 10.0
-    steps: 400
-    seed: 0
-    hold_steps: 0
-    snapshots: [0, 120, 240, 310, 400]
-    waypoints:             # θ_i = bend·w_i (w linear in i with slope taper) ± alt (alternating)
-      - {step: 0, mean_mm: 10.0, bend_deg: 0.0}
-      - {step: 120, mean_mm: 90.0, bend_deg: -70.0, alt_deg: 6.0}     # extend leftward
-      - {step: 240, mean_mm: 100.0, bend_deg: -215.0, taper: 0.3}     # retroflex past the base's y
-      - {step: 310, mean_mm: 110.0, bend_deg: -150.0}
-      - {step: 400, mean_mm: 120.0, bend_deg: -60.0, taper: -0.5}     # unfurl, decreasing curvature
-  obstacle:
-    start_q_mm: 100.0
-    steps: 400
-    seed: 0
-    radius_mm: 40.0
-    y_mm: 300.0
-    x_start_mm: -350.0
-    x_peak_mm: -40.0
-    t_in: [20, 150]
-    t_out: [230, 330]
-    samples_per_segment: 8
-  stats:
-    bootstrap: 2000
-    seed: 0
-    level: 0.95
-
 # Report (stages/report.py, robot/reports, docs/reports.md): every paper table and figure,
 # RESULTS.md with a verdict per claim of the paper, one MLflow run. Input paths are under `inputs`.
 report:
