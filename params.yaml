@@ -241,7 +241,10 @@ control:
     sigma0: 0.1
     gauss_sigma_nodes: 1.0 # width (in nodes) of the Gaussian weight peaked at the worst node
     weight_floor: 0.25     # W_k = floor + (1 − floor) exp(−(k − k*)²/2σ²)
-    gain: 1.0              # Δq = gain · DLS(e)
+    gain: 1.0              # Δq = gain · DLS(e) (far from the target)
+    gain_near: 1.0         # gain at zero error, linear up to `gain` at e_gain_mm (1.0: no schedule)
+    e_gain_mm: 5.0
+    smoothing: 0.5         # Δq = (1 − s)·gain·Δq_DLS + s·Δq_{t−1}: the 30 fps / 50 Hz cadence otherwise shows as chatter
     e_clip_mm: 15.0        # per-node error fed to DLS clipped to this norm
   latency:
     enabled: true

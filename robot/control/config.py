@@ -35,7 +35,10 @@ class DlsConfig:
     sigma0: float = 0.1  # σ_min below which damping ramps up (Nakamura-style)
     gauss_sigma_nodes: float = 1.0  # width of the Gaussian weight over node index
     weight_floor: float = 0.25  # W_k = floor + (1 − floor)·exp(−(k − k*)²/2σ²)
-    gain: float = 1.0  # Δq = gain · DLS(e_step)
+    gain: float = 1.0  # Δq = gain · DLS(e_step) far from the target
+    gain_near: float = 1.0  # gain when the mean node error is 0 (linear up to gain at e_gain_mm)
+    e_gain_mm: float = 5.0  # mean node error from which the full gain applies
+    smoothing: float = 0.5  # Δq = (1 − s)·Δq_DLS + s·Δq_{t−1} (first-order command smoothing, 0: off)
     e_clip_mm: float = 15.0  # per-node error fed to DLS is clipped to this norm (step target)
 
     def validate(self, name: str = "control.dls") -> None:

@@ -252,7 +252,10 @@ class ShapeController:
         dq = self.dls(j, e_step, k, d)
         if not np.all(np.isfinite(dq)):
             return self._hold(d, t_ns, "dq_nonfinite")
-        return project_command(self.q + cfg.dls.gain * dq, self.q, self.bounds, self.rate)
+        c = cfg.dls
+        gain = c.gain_near + (c.gain - c.gain_near) * min(1.0, d.e_vision_mm / c.e_gain_mm)
+        step = (1.0 - c.smoothing) * gain * dq + c.smoothing * (self.q - self.q_prev)
+        return project_command(self.q + step, self.q, self.bounds, self.rate)
 
     def motion_since_frame(self, t_ns: int) -> np.ndarray:
         """q̇ Δt_delay: the command motion the current frame cannot show yet (2N,)."""
