@@ -77,6 +77,7 @@ stages:
       - robot/experiments
       - models/${item.controller}/model.pt
       - data/calibration/camera.json
+      - data/calibration/bounds.json
     params:
       - robot
       - camera

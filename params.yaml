@@ -277,6 +277,7 @@ evaluate:
   bench: sim
   observation: vision      # vision (camera frames → robot.vision) | truth (twin truth at capture: diagnostic)
   truth_noise_mm: 0.0
+  bounds: refitted         # refitted (data/calibration/bounds.json when present) | params (robot.bounds)
   control_hz: 50.0
   settle_steps: 25
   workers: 2               # processes over tracking targets

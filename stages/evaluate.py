@@ -38,6 +38,24 @@ from robot.io import write_json_atomic, write_parquet_atomic
 
 SECTIONS = ["robot", "camera", "sim", "difficulty", "vision", "control", "evaluate"]
 CALIBRATION = Path("data/calibration/camera.json")
+BOUNDS = Path("data/calibration/bounds.json")
+
+
+def controller_robot_config(params: dict[str, Any], cfg: EvaluateConfig) -> Any:
+    """robot: with the refitted bounds of the calibrate stage when present (``evaluate.bounds``)."""
+    import dataclasses
+
+    from robot.config import BoundsConfig
+
+    rc = robot_config(params)
+    path = workdir_root() / BOUNDS
+    if cfg.bounds == "refitted" and path.exists():
+        d = json.loads(path.read_text())
+        b = d.get("bounds", d)
+        if len(b["f_min"]) == rc.n_segments and len(b["f_max"]) == rc.n_segments:
+            rc = dataclasses.replace(rc, bounds=BoundsConfig([list(map(float, c)) for c in b["f_min"]],
+                                                             [list(map(float, c)) for c in b["f_max"]]))
+    return rc
 
 
 def label_of(mode: str, cfg: EvaluateConfig) -> str:
@@ -58,7 +76,7 @@ def build_controller(mode: str, params: dict[str, Any], cfg: EvaluateConfig) -> 
     cc = control_config(params)
     torch.set_num_threads(cc.threads)
     torch.set_flush_denormal(True)  # a converged loop feeds tiny values: denormals are slow on CPU
-    rc = robot_config(params)
+    rc = controller_robot_config(params, cfg)
     label = label_of(mode, cfg)
     if mode == "phy":
         return ShapeController(rc, cc, None, label, cfg.control_hz)
@@ -244,7 +262,7 @@ def log_item(label: str, task: str, params: dict[str, Any], result: dict[str, An
 
     from robot.tracking import run_record, stage_run
 
-    inputs = [p for p in (CALIBRATION, Path("models") / mode / "model.pt") if (workdir_root() / p).exists()]
+    inputs = [p for p in (CALIBRATION, BOUNDS, Path("models") / mode / "model.pt") if (workdir_root() / p).exists()]
     with stage_run("evaluate", SECTIONS, inputs, run_name=f"evaluate-{label}-{task}", params=params,
                    nested_tags={"controller": label, "task": task}) as run:
         now = int(time.time() * 1000)

@@ -102,6 +102,8 @@ class EvaluateConfig:
     observation: Literal["vision", "truth"] = "vision"  # camera frames through the vision path, or the
     # twin's truth at capture time (a fast diagnostic: same latency, no detection)
     truth_noise_mm: float = 0.0  # noise added to positions in "truth" observation
+    bounds: Literal["refitted", "params"] = "refitted"  # the controller enforces data/calibration/bounds.json
+    # (the calibrate stage's refit from jam events) when present, else robot.bounds
     control_hz: float = 50.0
     settle_steps: int = 25  # after ramping to the start pose, hold it this many steps
     workers: int = 2  # processes over tracking targets
