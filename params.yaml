@@ -181,7 +181,7 @@ fidelity:
     n_targets: 30
     steps: 400
     start_q_mm: 70.0
-    damping: 0.01
+    damping: 0.1           # small: the loop's fixed point is e = 0 whatever λ; 0.01 stalls the oracle at singular states
     steady_window: 50
     fail_threshold_mm: 2.0
 

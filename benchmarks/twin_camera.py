@@ -17,13 +17,14 @@ TARGET_FPS = 200.0
 FRAMES = 200
 
 
-def _fps(r: CameraRenderer, poses: np.ndarray, obstacle) -> float:
+def _fps(r: CameraRenderer, poses: np.ndarray, obstacle, clock=time.perf_counter) -> float:
+    """Frames per second by ``clock`` (wall, or process CPU time: less inflated by a loaded machine)."""
     for k in range(10):
         r.render(poses[k], obstacle, k)
-    t0 = time.perf_counter()
+    t0 = clock()
     for k in range(FRAMES):
         r.render(poses[k % len(poses)], obstacle, k * 33_333_333)
-    return FRAMES / (time.perf_counter() - t0)
+    return FRAMES / (clock() - t0)
 
 
 def run() -> dict:
@@ -42,6 +43,7 @@ def run() -> dict:
     try:
         cv2.setNumThreads(1)
         out["fps_one_thread"] = _fps(r, poses, (-250.0, 300.0, 60.0))
+        out["fps_per_cpu_s_one_thread"] = _fps(r, poses, (-250.0, 300.0, 60.0), time.process_time)
         blob = CameraRenderer(dataclasses.replace(camera, marker="blob"), sim.camera, n, seed=0)
         out["fps_one_thread_blob"] = _fps(blob, poses, None)
     finally:

@@ -15,13 +15,14 @@ STEPS = 4000
 DT = 0.02
 
 
-def _rate(plant: Plant, cmds: np.ndarray) -> float:
+def _rate(plant: Plant, cmds: np.ndarray, clock=time.perf_counter) -> float:
+    """Steps per second by ``clock`` (wall, or process CPU time, which a loaded machine inflates less)."""
     for q in cmds[:100]:  # warm-up
         plant.step(q, DT)
-    t0 = time.perf_counter()
+    t0 = clock()
     for q in cmds:
         plant.step(q, DT)
-    return len(cmds) / (time.perf_counter() - t0)
+    return len(cmds) / (clock() - t0)
 
 
 def run() -> dict:
@@ -41,6 +42,7 @@ def run() -> dict:
     ideal = Plant(robot, cfg.ideal(), seed=0)
     ideal.reset(cmds[0])
     rates = [_rate(full, cmds) for _ in range(3)]
+    cpu_rates = [_rate(full, cmds, time.process_time) for _ in range(3)]
     t0 = time.perf_counter()
     full.static_poses(cmds[:1000])
     batch = 1000 / (time.perf_counter() - t0)
@@ -48,6 +50,7 @@ def run() -> dict:
         "n_segments": n,
         "steps_per_s": float(np.median(rates)),
         "steps_per_s_best": float(max(rates)),
+        "steps_per_cpu_s": float(np.median(cpu_rates)),
         "steps_per_s_target": TARGET_STEPS_PER_S,
         "ideal_steps_per_s": _rate(ideal, cmds),
         "static_poses_batched_per_s": batch,

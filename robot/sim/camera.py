@@ -232,7 +232,7 @@ class CameraRenderer:
         """One grayscale frame (height, width) uint8 of the scene at capture time ``t_ns``."""
         cfg, cam = self.cfg, self.camera
         nodes = np.asarray(node_poses, dtype=np.float64).reshape(self.n_segments + 1, 3)
-        canvas = self._base.copy()
+        canvas = self._base_blurred.copy()
         self._dirty = [self.width, self.height, 0, 0]
         if obstacle is not None and not cfg.occlusion:
             self._draw_obstacle(canvas, obstacle)
@@ -256,29 +256,31 @@ class CameraRenderer:
         frame = canvas
         rng = np.random.default_rng([self.seed, abs(int(t_ns))])
         if cfg.blur and cfg.blur_sigma_px > 0:
-            frame = self._blur_dirty(canvas)
+            self._blur_dirty(frame)
+        gain, offset = 1.0, 0.0
         if cfg.brightness:
             t = t_ns * 1e-9
             gain = 1.0 + cfg.brightness_amplitude * math.sin(2 * math.pi * t / cfg.brightness_period_s + self._bright_phase)
             offset = float(rng.normal(0.0, cfg.brightness_offset_sd))
-            frame = cv2.convertScaleAbs(frame, alpha=gain, beta=offset)
         if cfg.noise and cfg.noise_sigma > 0:
             k = int(rng.integers(self._noise_pos.shape[0]))
-            frame = cv2.subtract(cv2.add(frame, self._noise_pos[k]), self._noise_neg[k])
+            frame = cv2.addWeighted(frame, gain, self._noise_pos[k], 1.0, offset)  # saturating, one pass
+            cv2.subtract(frame, self._noise_neg[k], dst=frame)
+        elif cfg.brightness:
+            frame = cv2.convertScaleAbs(frame, alpha=gain, beta=offset)
         return frame
 
-    def _blur_dirty(self, canvas: np.ndarray) -> np.ndarray:
-        """The whole frame blurred, computed only where something was drawn over the blurred base."""
-        frame = self._base_blurred.copy()
+    def _blur_dirty(self, frame: np.ndarray) -> None:
+        """Blur, in place, the region drawn over the pre-blurred static base (the rest is already blurred;
+        where the region overlaps a board tag that tag is blurred twice, σ·√2 — negligible)."""
         x0, y0, x1, y1 = self._dirty
         x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, self.width), min(y1, self.height)
         if x1 <= x0 or y1 <= y0:
-            return frame
+            return
         r = self._blur_pad
         px0, py0, px1, py1 = max(x0 - r, 0), max(y0 - r, 0), min(x1 + r, self.width), min(y1 + r, self.height)
-        out = cv2.GaussianBlur(canvas[py0:py1, px0:px1], (0, 0), self.cfg.blur_sigma_px)
+        out = cv2.GaussianBlur(frame[py0:py1, px0:px1], (0, 0), self.cfg.blur_sigma_px)
         frame[y0:y1, x0:x1] = out[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
-        return frame
 
     def _draw_obstacle(self, canvas: np.ndarray, obstacle: tuple[float, float, float]) -> None:
         x, y, r = (float(v) for v in obstacle)
