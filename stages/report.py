@@ -54,9 +54,7 @@ def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[s
         frames["table1_paired"], mds["table1_paired"] = pt, ("Table I — paired tests (HYBRID vs each baseline)", md)
         ex = T.extra_tracking_metrics(tr, cfg.controllers, levels)
         if not ex.empty:
-            ex_show = ex.assign(value=[T.fmt(m, s, 2) for m, s in zip(ex["mean"], ex["std"])])[
-                ["level", "controller", "metric", "value", "n"]]
-            md = T.generic_markdown(ex_show)
+            md = T.extra_markdown(ex)
             paths += T.write_table(ex, md, T.generic_latex(ex, "Tracking metrics beyond the paper (twin).",
                                                            "tab:twin_tracking_extra"), out / "tracking_extra")
             frames["tracking_extra"], mds["tracking_extra"] = ex, ("Tracking — beyond the paper (median, time to "

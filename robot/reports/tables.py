@@ -141,6 +141,9 @@ def extra_tracking_metrics(tracking: dict[str, Any], controllers: list[str], lev
                 continue
             for m, v in _flat_cells(cell):
                 if m in TABLE_I_METRICS:
+                    if isinstance(v, dict) and np.isfinite(_num(v.get("median"))):
+                        rows.append({"level": lv, "controller": c, "metric": f"{m} median",
+                                     "mean": _num(v["median"]), "std": math.nan, "n": _num(v.get("n"))})
                     continue
                 mean, std, n = stat(v)
                 if np.isfinite(mean):
@@ -290,41 +293,71 @@ def paired_lookup(pt: pd.DataFrame, level: str, baseline: str, metric: str) -> f
     return float(sel.p_value.iloc[0]) if len(sel) else math.nan
 
 
+def _paired_rows(pt: pd.DataFrame) -> list[dict[str, str]]:
+    out = []
+    for _, r in pt.iterrows():
+        n = r.get("n")
+        md = r.get("mean_diff", math.nan)
+        diff = "—" if not np.isfinite(md) else f"{md:+.3g}"
+        if np.isfinite(r.get("ci_low", math.nan)) and np.isfinite(r.get("ci_high", math.nan)):
+            diff += f" [{r['ci_low']:+.3g}, {r['ci_high']:+.3g}]"
+        p = r.get("p_value", math.nan)
+        out.append({
+            "level": str(r.get("level", "")), "comparison": str(r.get("comparison", "")),
+            "metric": str(r.get("metric", "")), "n": "—" if not np.isfinite(_num(n)) else f"{int(n)}",
+            "Δ mean (95 % CI)": diff,
+            "HYBRID better": "—" if not np.isfinite(r.get("a_better_frac", math.nan)) else
+            f"{100 * r['a_better_frac']:.0f} %",
+            "p": "—" if not np.isfinite(p) else f"{p:.3g}",
+        })
+    return out
+
+
 def paired_markdown(pt: pd.DataFrame) -> str:
+    """Paired tests: Δ = HYBRID − baseline per target (negative is better for every metric)."""
     if pt.empty:
         return "No paired tests found in `tracking.json` (`paired`).\n"
-    show = [c for c in ("level", "comparison", "metric", "test", "n", "mean_diff", "statistic", "p_value") if c in pt]
-    lines = ["| " + " | ".join(show) + " |", "|" + "---|" * len(show)]
-    for _, r in pt.iterrows():
-        cells = []
-        for c in show:
-            v = r.get(c)
-            if isinstance(v, float):
-                cells.append("—" if not np.isfinite(v) else (f"{v:.3g}" if c == "p_value" else f"{v:.3f}"))
-            else:
-                cells.append(str(v))
-        lines.append("| " + " | ".join(cells) + " |")
+    rows = _paired_rows(pt)
+    head = list(rows[0])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r[h] for h in head) + " |" for r in rows]
+    test = str(pt["test"].iloc[0]) if "test" in pt else "paired"
+    lines.append(f"\nΔ = HYBRID − baseline on the same targets (negative: HYBRID lower); CI: bootstrap; "
+                 f"p: two-sided {test} signed-rank test.")
     return "\n".join(lines) + "\n"
 
 
 def paired_latex(pt: pd.DataFrame) -> str:
     if pt.empty:
         return "% no paired tests\n"
-    show = [c for c in ("level", "comparison", "metric", "n", "mean_diff", "p_value") if c in pt]
-    out = [r"\begin{table}[htbp]", r"\centering", r"\caption{Paired tests of HYBRID against each baseline (twin).}",
-           r"\label{tab:twin_paired}", rf"\begin{{tabular}}{{@{{}}{'l' * 3}{'r' * (len(show) - 3)}@{{}}}}", r"\toprule",
-           " & ".join(_tex_escape(c) for c in show) + r" \\ \midrule"]
-    for _, r in pt.iterrows():
-        cells = []
-        for c in show:
-            v = r.get(c)
-            if isinstance(v, float):
-                cells.append("--" if not np.isfinite(v) else (f"{v:.3g}" if c == "p_value" else f"{v:.3f}"))
-            else:
-                cells.append(_tex_escape(str(v)))
-        out.append(" & ".join(cells) + r" \\")
+    rows = _paired_rows(pt)
+    head = list(rows[0])
+    out = [r"\begin{table}[htbp]", r"\centering",
+           r"\caption{Paired tests of HYBRID against each baseline on the twin ($\Delta$ = HYBRID $-$ baseline).}",
+           r"\label{tab:twin_paired}", rf"\begin{{tabular}}{{@{{}}lll{'r' * (len(head) - 3)}@{{}}}}", r"\toprule",
+           " & ".join(_tex_escape(h).replace("Δ", r"$\Delta$") for h in head) + r" \\ \midrule"]
+    out += [" & ".join(_tex_escape(r[h]).replace("—", "--") for h in head) + r" \\" for r in rows]
     out += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
     return "\n".join(out) + "\n"
+
+
+def extra_markdown(ex: pd.DataFrame) -> str:
+    """Beyond-the-paper metrics pivoted: one row per (level, controller), one column per metric."""
+    if ex.empty:
+        return "No further tracking metrics.\n"
+    ex = ex[~ex.metric.str.startswith("vision.")]
+    ex = ex.assign(value=[fmt(m, s, 0 if str(k).endswith("_steps") or str(k) in ("never_converged", "reached_1mm")
+                              else 2) for m, s, k in zip(ex["mean"], ex["std"], ex["metric"])])
+    metrics = list(dict.fromkeys(ex.metric))
+    head = ["Config.", "Controller", *metrics]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for (lv, c), g in ex.groupby(["level", "controller"], sort=False):
+        vals = dict(zip(g.metric, g.value))
+        lines.append("| " + " | ".join([str(lv).capitalize(), str(c), *[vals.get(m, "—") for m in metrics]]) + " |")
+    lines.append("\nmean ± std over targets × seeds; `never_converged`/`reached_1mm`: counts; `… median`: median "
+                 "over targets. Metrics from the controller's own vision estimate are in `tracking_extra.csv` "
+                 "(`vision.*`).")
+    return "\n".join(lines) + "\n"
 
 
 # --------------------------------------------------------------------------- ablation & others
