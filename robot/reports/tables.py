@@ -346,7 +346,7 @@ def extra_markdown(ex: pd.DataFrame) -> str:
     if ex.empty:
         return "No further tracking metrics.\n"
     ex = ex[~ex.metric.str.startswith("vision.")]
-    ex = ex.assign(value=[fmt(m, s, 0 if str(k).endswith("_steps") or str(k) in ("never_converged", "reached_1mm")
+    ex = ex.assign(value=[fmt(m, s, 0 if "_steps" in str(k) or str(k) in ("never_converged", "reached_1mm")
                               else 2) for m, s, k in zip(ex["mean"], ex["std"], ex["metric"])])
     metrics = list(dict.fromkeys(ex.metric))
     head = ["Config.", "Controller", *metrics]
