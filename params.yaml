@@ -300,7 +300,7 @@ evaluate:
     waypoints:             # θ_i = bend·w_i (w linear in i with slope taper) ± alt (alternating)
       - {step: 0, mean_mm: 10.0, bend_deg: 0.0}
       - {step: 120, mean_mm: 90.0, bend_deg: -70.0, alt_deg: 6.0}     # extend leftward
-      - {step: 240, mean_mm: 100.0, bend_deg: -215.0, taper: 0.3}     # retroflex past the base's y
+      - {step: 240, mean_mm: 100.0, bend_deg: -250.0}                 # retroflex past the base's y (twin tip y ≈ −128)
       - {step: 310, mean_mm: 110.0, bend_deg: -150.0}
       - {step: 400, mean_mm: 120.0, bend_deg: -60.0, taper: -0.5}     # unfurl, decreasing curvature
   obstacle:

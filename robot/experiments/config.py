@@ -53,7 +53,7 @@ def _default_waypoints() -> list[Waypoint]:
     return [
         Waypoint(0, 10.0, 0.0),
         Waypoint(120, 90.0, -70.0, 0.0, 6.0),
-        Waypoint(240, 100.0, -215.0, 0.3),
+        Waypoint(240, 100.0, -250.0),
         Waypoint(310, 110.0, -150.0, 0.0),
         Waypoint(400, 120.0, -60.0, -0.5),
     ]
