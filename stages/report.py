@@ -218,6 +218,10 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
             "MLflow experiment": (params.get("tracking") or {}).get("experiment", "spatiocoupled"),
             "paper numbers": T.PAPER_TABLE_I_SOURCE,
         }
+        meta = (inp.get("tracking") or {}).get("meta") or {}
+        if meta:
+            prov["evaluation"] = (f"bench `{meta.get('bench', '?')}`, controllers fed by `{meta.get('observation', '?')}` "
+                                  "observations; errors are measured on the twin's true node poses")
         notes = [a.caption for a in arts if a.key == "animation" and "unavailable" in a.caption]
         md = render_results_md(claims, arts, mds, {k: str(Path(v).relative_to(root)) if str(v).startswith(str(root))
                                                    else v for k, v in inp.missing.items()}, prov, notes)
