@@ -72,7 +72,7 @@ sim:
       cascade: true
     friction:            # E4: table friction -> moments both ways along the backbone, stick-slip
       enabled: true
-      compliance_rad_per_mm: 2.0e-5
+      compliance_rad_per_mm: 6.0e-6
       relax_s: 0.08
       stick_speed_mm_s: 0.5
     neutral_slip:        # E5: parasitic translation / non-uniform curvature near theta = 0
