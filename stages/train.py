@@ -125,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     t_stage = time.perf_counter()
+    torch.use_deterministic_algorithms(True, warn_only=True)  # bit-reproducible CPU runs
     root = workdir_root()
     params = load_params()
     mcfg, tcfg = model_config(params), train_config(params)

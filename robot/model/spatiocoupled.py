@@ -136,25 +136,35 @@ class SegmentGRU(nn.Module):
         self.b_hh = nn.Parameter(torch.empty(d, 1, 3 * g).uniform_(-bound, bound))
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        n, b, _ = h.shape
+        n, b, e = h.shape
         d, g = self.n_dir, self.hidden
-        steps = h.unbind(0)  # N × (B, E)
-        state = h.new_zeros(d, b, g)  # (D, B, G)
+        # Input projections of every step, both directions, in one batched matmul; direction 1
+        # reads the segments tip → base.
+        seq = torch.stack([h, h.flip(0)]) if d == 2 else h[None]  # (D, N, B, E)
+        gi = torch.baddbmm(self.b_ih, seq.reshape(d, n * b, e), self.w_ih).view(d, n, b, 3 * g)
+        state = None  # h_0 = 0
         outs = []
-        for t in range(n):
-            # direction 0 reads segment t (base → tip), direction 1 segment N−1−t (tip → base)
-            x = torch.stack([steps[t], steps[n - 1 - t]]) if d == 2 else steps[t][None]  # (D, B, E)
-            i_rz, i_n = torch.baddbmm(self.b_ih, x, self.w_ih).split([2 * g, g], -1)
-            h_rz, h_n = torch.baddbmm(self.b_hh, state, self.w_hh).split([2 * g, g], -1)
+        for x in gi.unbind(1):  # N × (D, B, 3G)
+            i_rz, i_n = x.split([2 * g, g], -1)
+            if state is None:  # W_hh h_0 = 0: only the bias
+                h_rz, h_n = self.b_hh.split([2 * g, g], -1)
+            else:
+                h_rz, h_n = torch.baddbmm(self.b_hh, state, self.w_hh).split([2 * g, g], -1)
             r, z = torch.sigmoid(i_rz + h_rz).chunk(2, -1)  # reset and update gates (D, B, G)
             cand = torch.tanh(torch.addcmul(i_n, r, h_n))
-            state = torch.lerp(cand, state.to(cand.dtype), z)  # (1 − z) ⊙ n + z ⊙ h (dtype: autocast)
-            outs.append(state.unbind(0))
-        fwd = torch.stack([o[0] for o in outs])  # (N, B, G)
+            # h' = (1 − z) ⊙ n + z ⊙ h
+            if state is None:
+                state = cand - z * cand
+            else:
+                if state.dtype != cand.dtype:  # under autocast the first step may differ
+                    state = state.to(cand.dtype)
+                state = torch.lerp(cand, state, z)
+            outs.append(state)
+        out = torch.stack(outs, 1)  # (D, N, B, G), step order
         if d == 1:
-            return fwd
-        bwd = torch.stack([o[1] for o in reversed(outs)])  # (N, B, G), segment order
-        return torch.cat([fwd, bwd], -1)  # (N, B, 2G)
+            return out[0]
+        fwd, bwd = out.unbind(0)
+        return torch.cat([fwd, bwd.flip(0)], -1)  # (N, B, 2G), segment order
 
     def load_from_nn_gru(self, gru: nn.GRU) -> None:
         """Copy the weights of a one-layer ``nn.GRU`` (same direction count) into this module."""
@@ -244,7 +254,8 @@ class SpatioCoupledNet(nn.Module):
 
     def forward(self, s: torch.Tensor) -> ModelOutput:
         """s (B, N, 15) raw features → :class:`ModelOutput` of (B, N, 3) tensors."""
-        s = s.to(self.in_mean.dtype)
+        if s.dtype != self.in_mean.dtype:
+            s = s.to(self.in_mean.dtype)
         dx_nom = nominal_increment(s)  # (B, N, 3), raw units
         if self.spec.gate == "one":  # phy: PCC exactly; the network is not run
             zeros = torch.zeros_like(dx_nom)

@@ -148,8 +148,6 @@ def fit(
     spec = mode_spec(model.mode)
     device = resolve_device(fit_cfg)
     torch.set_num_threads(fit_cfg.threads)
-    if device.type == "cpu":
-        torch.use_deterministic_algorithms(True, warn_only=True)
     model.to(device)
     train_d, val_d = train.to(device), val.to(device)
 
