@@ -419,8 +419,8 @@ def funnel_counts(funnel: Any) -> pd.DataFrame:
     return df
 
 
-def fig_curation_funnel(inp: ReportInputs, cfg: ReportConfig) -> Figure:
-    """Frames kept and dropped per reason, stacked per session."""
+def fig_curation_funnel(inp: ReportInputs, cfg: ReportConfig, max_sessions: int = 12) -> Figure:
+    """Frames kept and dropped per reason over all sessions, and stacked per session (the worst ones)."""
     funnel = inp.get("funnel")
     if not funnel:
         raise FigureUnavailable(inp.missing_note("funnel"))
@@ -430,8 +430,12 @@ def fig_curation_funnel(inp: ReportInputs, cfg: ReportConfig) -> Figure:
     reasons = [c for c in df.columns if c not in ("session", "kept")]
     reasons.sort(key=lambda c: -df[c].sum())
     total = df[["kept", *reasons]].to_numpy().sum()
-    fig, (ax_a, ax_b) = plt.subplots(1, 2, figsize=(cfg.column_width_in, 0.9 + 0.16 * max(len(df), len(reasons))),
-                                     layout="constrained", gridspec_kw={"width_ratios": [1.1, 1]})
+    n_all = len(df)
+    per_session = df.assign(_kept=df["kept"] / df[["kept", *reasons]].sum(axis=1).clip(lower=1))
+    per_session = per_session.sort_values("_kept").head(max_sessions)  # the sessions that lost most
+    h_a, h_b = 0.45 + 0.15 * (len(reasons) + 1), 0.45 + 0.15 * len(per_session)
+    fig, (ax_a, ax_b) = plt.subplots(2, 1, figsize=(cfg.column_width_in, h_a + h_b + 0.2), layout="constrained",
+                                     gridspec_kw={"height_ratios": [h_a, h_b]})
     sums = [df["kept"].sum()] + [df[r].sum() for r in reasons]
     labels = ["kept"] + reasons
     y = np.arange(len(labels))[::-1]
@@ -445,16 +449,18 @@ def fig_curation_funnel(inp: ReportInputs, cfg: ReportConfig) -> Figure:
     ax_a.margins(x=0.35)
     ax_a.set_title("curation funnel")
     _panel_label(ax_a, "a")
-    left = np.zeros(len(df))
-    yy = np.arange(len(df))[::-1]
+    left = np.zeros(len(per_session))
+    yy = np.arange(len(per_session))[::-1]
     for lab, col in zip(labels, colors):
-        frac = df[lab].to_numpy() / df[["kept", *reasons]].sum(axis=1).to_numpy()
+        frac = per_session[lab].to_numpy() / per_session[["kept", *reasons]].sum(axis=1).clip(lower=1).to_numpy()
         ax_b.barh(yy, frac * 100, left=left, color=col, label=lab, height=0.8)
         left += frac * 100
-    ax_b.set_yticks(yy, df.session.tolist(), fontsize=cfg.font_size_pt - 2)
+    ax_b.set_yticks(yy, per_session.session.tolist(), fontsize=cfg.font_size_pt - 2)
     ax_b.set_xlabel("share of frames (%)")
-    ax_b.set_xlim(0, 100)
-    ax_b.set_title("per session")
+    lo = float(np.floor(per_session["_kept"].min() * 100 / 5) * 5) - 5  # zoom on the drops (axis says so)
+    ax_b.set_xlim(max(0.0, lo), 100)
+    ax_b.set_title("per session (colours as in a)" if len(per_session) == n_all
+                   else f"the {len(per_session)} of {n_all} sessions that dropped most (colours as in a)")
     _panel_label(ax_b, "b")
     return fig
 
