@@ -310,3 +310,11 @@ def test_no_tracking_results_yet_is_not_evaluated(tmp_path: Path) -> None:
     assert rec["claims_not_evaluated"] == 14
     md = (tmp_path / "reports/RESULTS.md").read_text()
     assert "no HYBRID run" in md and "No tracking results" in md
+
+
+def test_cli_exits_with_the_missing_file_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from stages.report import main
+
+    (tmp_path / "params.yaml").write_text("report: {}\n")
+    assert main(["--root", str(tmp_path), "--no-mlflow"]) == 2
+    assert "reports/metrics/tracking.json" in capsys.readouterr().err
