@@ -11,7 +11,6 @@ import argparse
 import shutil
 import sys
 import time
-from pathlib import Path
 
 from robot.config import load_params, workdir_root
 from robot.data.collect import collect

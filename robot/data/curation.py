@@ -15,7 +15,8 @@ and writes into ``out_dir``:
 
 Reasons for a frame not kept, first match wins: ``dropped`` (the slot never arrived),
 ``gap`` (part of a run of ≥ ``gates.gap_frames`` dropped slots), ``missing_markers``,
-``reprojection``, ``blur``, ``jump`` (an implausible spike against the command-predicted
+``reprojection``, ``blur``, ``implausible`` (a segment bent beyond ``gates.max_local_bend_rad``),
+``jump`` (an implausible spike against the command-predicted
 motion), ``jam``, ``snap`` (the robot was jammed/slipping: pose fine, dynamics not nominal),
 ``beyond_bounds`` (commanded outside the refitted bounds). Curation never reads
 ``truth.parquet``; the validation against the twin lives in :mod:`robot.data.curation_validate`.
@@ -50,9 +51,10 @@ from robot.kinematics import Geometry, RackBounds, pcc_forward
 
 log = logging.getLogger(__name__)
 
-REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "jump", "jam", "snap",
-           "beyond_bounds")
-PERCEPTION_REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "jump")
+REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "implausible", "jump",
+           "jam", "snap", "beyond_bounds")
+PERCEPTION_REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "implausible",
+                      "jump")
 STEP_REASONS = ("jam", "snap", "beyond_bounds", "no_pose")
 
 
@@ -66,6 +68,7 @@ class GateConfig:
     jump_mm: float = 10.0  # spike of the observed-minus-predicted node position beyond its running median
     jump_window_frames: int = 9  # running-median window of the spike gate (odd)
     min_nodes: int = -1  # nodes that must be found per frame (-1: all N+1)
+    max_local_bend_rad: float = 3.0  # an observed segment bend beyond this is not a physical pose
 
 
 @dataclass(frozen=True)
@@ -275,6 +278,11 @@ def _curate_arrays(
     med_sharp = float(np.nanmedian(sharp)) if np.isfinite(sharp).any() else np.nan
     if np.isfinite(med_sharp):
         flag(sharp < g.blur_ratio * med_sharp, "blur")
+    from robot.kinematics import relative_local_poses
+
+    with np.errstate(invalid="ignore"):
+        bend = np.abs(relative_local_poses(poses)[..., 2])
+    flag(np.nan_to_num(bend, nan=0.0).max(-1) > g.max_local_bend_rad, "implausible")
     usable = reason == ""
 
     # ---- latency: align the observed motion with the command (or feedback) stream

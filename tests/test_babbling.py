@@ -1,0 +1,62 @@
+"""Babbling schedules: rack range, rate limit, every command outside the bounds flagged, seeds."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from robot.config import robot_config
+from robot.data.babbling import PROBE, BabblingConfig, ProbeConfig, check_schedule, generate_schedule
+from robot.kinematics import RackBounds
+
+
+def _bounds(n: int) -> tuple[RackBounds, float]:
+    cfg = robot_config()
+    if n != cfg.n_segments:
+        b = RackBounds.from_config(cfg)
+        return RackBounds(b.rack_min, b.rack_max, b.f_min[:n], b.f_max[:n]), cfg.rate_limit_mm
+    return RackBounds.from_config(cfg), cfg.rate_limit_mm
+
+
+@pytest.mark.parametrize("n", [5, 3])
+def test_schedule_is_safe_and_flags_probes(n: int) -> None:
+    bounds, rate = _bounds(n)
+    cfg = dataclasses.replace(BabblingConfig(), probe=ProbeConfig(fraction=0.6))
+    s = generate_schedule(cfg, bounds, rate, 3000, np.full(2 * n, 70.0), np.random.default_rng(1))
+    assert s.q.shape == (3000, 2 * n)
+    check_schedule(s, bounds, rate)  # rack range, rate limit, unflagged outside-bounds steps
+    assert s.beyond_bounds.any(), "probes must go past the controller's bounds"
+    assert np.all(s.phase[s.beyond_bounds] == PROBE)
+    outside = ~bounds.is_feasible(s.q)
+    assert np.all(s.beyond_bounds[outside])
+    # within the absolute rack range even when past the coupling bounds
+    assert s.q.min() >= bounds.rack_min - 1e-9 and s.q.max() <= bounds.rack_max + 1e-9
+    assert any(p.get("segment") for p in s.probes)
+
+
+def test_schedule_varied_steps_and_dwell() -> None:
+    bounds, rate = _bounds(5)
+    s = generate_schedule(BabblingConfig(), bounds, rate, 4000, np.full(10, 70.0), np.random.default_rng(2))
+    step = np.abs(np.diff(s.q, axis=0)).max(1)
+    assert (step < 1e-9).mean() > 0.02  # dwell
+    moving = step[step > 1e-9]
+    assert np.percentile(moving, 90) > 2 * np.percentile(moving, 10)  # varied step sizes
+
+
+def test_schedule_deterministic() -> None:
+    bounds, rate = _bounds(5)
+    a = generate_schedule(BabblingConfig(), bounds, rate, 500, np.full(10, 70.0), np.random.default_rng(7))
+    b = generate_schedule(BabblingConfig(), bounds, rate, 500, np.full(10, 70.0), np.random.default_rng(7))
+    np.testing.assert_array_equal(a.q, b.q)
+
+
+def test_check_schedule_rejects_unflagged() -> None:
+    bounds, rate = _bounds(5)
+    s = generate_schedule(BabblingConfig(probe=ProbeConfig(fraction=1.0)), bounds, rate, 1500,
+                          np.full(10, 70.0), np.random.default_rng(3))
+    assert s.beyond_bounds.any()
+    s.beyond_bounds[:] = False
+    with pytest.raises(AssertionError, match="unflagged"):
+        check_schedule(s, bounds, rate)
