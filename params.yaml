@@ -452,6 +452,7 @@ curate:
     jump_mm: 10.0                # spike of (observed - command-predicted) node position: "jump"
     jump_window_frames: 9
     min_nodes: -1                # -1: all N+1 nodes must be found
+    max_local_bend_rad: 3.0      # an observed segment bend beyond this: "implausible"
   latency:
     search_ms: [0.0, 250.0]
     coarse_step_ms: 4.0
