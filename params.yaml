@@ -314,6 +314,7 @@ evaluate:
     t_in: [20, 150]
     t_out: [230, 330]
     samples_per_segment: 8
+    tip_weight: 3.0        # DLS weight of the tip × this during the task (the tip is held)
   stats:
     bootstrap: 2000
     seed: 0

@@ -100,6 +100,7 @@ class ShapeController:
             self.jnet = None  # a phy-mode model is PCC exactly: skip the network
         self.q = np.zeros(2 * self.n)
         self.q_prev = np.zeros(2 * self.n)
+        self.node_gain = np.ones(self.n)  # extra per-node weight multiplying W (e.g. a held tip)
         self._last_poses: np.ndarray | None = None
         self._last_t_ns: int | None = None
         self._stale = False
@@ -278,7 +279,7 @@ class ShapeController:
         c = self.cfg.dls
         k = np.arange(self.n)
         g = np.exp(-0.5 * ((k - worst) / c.gauss_sigma_nodes) ** 2)
-        return c.weight_floor + (1.0 - c.weight_floor) * g
+        return (c.weight_floor + (1.0 - c.weight_floor) * g) * self.node_gain
 
     def dls(self, j: np.ndarray, e: np.ndarray, worst: int, d: StepDiagnostics | None = None) -> np.ndarray:
         """Adaptive weighted DLS: Δq = (JᵀWJ + λI)⁻¹ JᵀW e."""

@@ -81,6 +81,7 @@ class ObstacleConfig:
     t_in: list[int] = dataclasses.field(default_factory=lambda: [20, 150])  # moving in
     t_out: list[int] = dataclasses.field(default_factory=lambda: [230, 330])  # receding
     samples_per_segment: int = 8  # envelope points per segment for the metric's clearance
+    tip_weight: float = 3.0  # the tip's DLS weight is multiplied by this during the task (the held tip)
 
 
 @dataclasses.dataclass(frozen=True)

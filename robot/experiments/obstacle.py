@@ -68,8 +68,13 @@ def run_obstacle(
     def target_fn(k: int, st: EpisodeState) -> np.ndarray:
         return planner.plan(st.obstacle_xy)
 
-    ep = run_episode(bench, controller, target_fn, oc.steps, q0, observer, settle_steps=cfg.settle_steps,
-                     meta={"task": "obstacle", "seed": oc.seed}, on_step=on_step)
+    saved = controller.node_gain.copy()
+    controller.node_gain[-1] *= oc.tip_weight
+    try:
+        ep = run_episode(bench, controller, target_fn, oc.steps, q0, observer, settle_steps=cfg.settle_steps,
+                         meta={"task": "obstacle", "seed": oc.seed}, on_step=on_step)
+    finally:
+        controller.node_gain = saved
     if hasattr(bench, "clear_obstacle"):
         bench.clear_obstacle()
     tip_target = planner.tip_target
