@@ -295,7 +295,7 @@ def _progress(it: range, enabled: bool, desc: str) -> Any:
         return it
     from tqdm.auto import tqdm
 
-    return tqdm(it, desc=desc, unit="epoch", dynamic_ncols=True)
+    return tqdm(it, desc=desc, unit="epoch", dynamic_ncols=True, mininterval=2.0)
 
 
 def history_table(history: list[dict[str, Any]]) -> Any:
