@@ -13,4 +13,6 @@ BENCHMARKS = [
     "twin_camera",
     "vision",
     "control_step",
+    "curation",
+    "features",
 ]

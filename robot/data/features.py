@@ -146,32 +146,26 @@ def session_transitions(
         return _empty_table(n)
     q_t, q_prev, q_next = q[k], q[k - 1], q[k + 1]
     x_t, x_t1 = P_at[k + 1], P_at[k + 2]  # (B, N+1, 3) global
-    xl_t, xl_t1 = relative_local_poses(x_t), relative_local_poses(x_t1)
+    xl_all = relative_local_poses(P_at)  # local poses at every step time, computed once
+    xl_t, xl_t1 = xl_all[k + 1], xl_all[k + 2]
     jphy = local_jacobians(q_t, geom)  # (B, N, 3, 2)
     inputs = build_segment_inputs(q_t, q_t - q_prev, xl_t, q_next - q_t, jphy)  # (B, N, 15)
     b = k.size
-    cols: dict[str, Any] = {
-        "session": np.full(b, session, dtype=object),
+    meta = pd.DataFrame({
+        "session": pd.Series(np.full(b, session, dtype=object)),
         "step": steps["step"].to_numpy(np.int64)[k],
         "t_ns": t_step[k],
-        "split": np.full(b, "", dtype=object),
-        "difficulty": steps["difficulty"].to_numpy(object)[k],
+        "split": pd.Series(np.full(b, "", dtype=object)),
+        "difficulty": pd.Series(steps["difficulty"].to_numpy(object)[k]),
         "margin_min_mm": steps["margin_min_mm"].to_numpy(np.float64)[k],
         "boundary": np.zeros(b, bool),
         "weight": np.ones(b),
-    }
-    flat_in = inputs.reshape(b, n * INPUT_WIDTH)
-    for j, c in enumerate(input_columns(n)):
-        cols[c] = flat_in[:, j]
-    d_loc = (xl_t1 - xl_t).reshape(b, 3 * n)
-    for j, c in enumerate(local_target_columns(n)):
-        cols[c] = d_loc[:, j]
-    g0, g1 = x_t.reshape(b, 3 * (n + 1)), x_t1.reshape(b, 3 * (n + 1))
-    for j, c in enumerate(global_columns(n, False)):
-        cols[c] = g0[:, j]
-    for j, c in enumerate(global_columns(n, True)):
-        cols[c] = g1[:, j]
-    return pd.DataFrame(cols, columns=feature_columns(n))
+    })
+    # one float block (inputs, local targets, globals at t and t+1) → a single pandas block
+    block = np.concatenate([inputs.reshape(b, n * INPUT_WIDTH), (xl_t1 - xl_t).reshape(b, 3 * n),
+                            x_t.reshape(b, 3 * (n + 1)), x_t1.reshape(b, 3 * (n + 1))], axis=1)
+    num = pd.DataFrame(block, columns=feature_columns(n)[len(META_COLUMNS):], copy=False)
+    return pd.concat([meta, num], axis=1)
 
 
 def feature_columns(n_segments: int) -> list[str]:
@@ -219,9 +213,9 @@ def balance_weights(difficulty: np.ndarray, boundary: np.ndarray, cfg: BalanceCo
     """Per-row weights ∝ count(stratum)^−power over strata difficulty × boundary, mean 1."""
     if difficulty.size == 0:
         return np.ones(0)
-    key = pd.Series(difficulty.astype(str)) + "|" + pd.Series(boundary.astype(bool)).astype(str)
-    codes, uniq = pd.factorize(key)
-    counts = np.bincount(codes, minlength=len(uniq)).astype(np.float64)
+    dcode, uniq = pd.factorize(difficulty)
+    codes = 2 * dcode + boundary.astype(np.int64)
+    counts = np.bincount(codes, minlength=2 * len(uniq)).astype(np.float64)
     w = counts[codes] ** (-cfg.power)
     w = w / w.mean()
     w = np.minimum(w, cfg.max_weight)
