@@ -116,6 +116,8 @@ stages:
       - reports/metrics/obstacle.json
       - reports/metrics/gating.json
       - reports/metrics/twin_fidelity.json
+      - reports/metrics/curation.json
+      - reports/metrics/curation_funnel.json
       - reports/metrics/train
       - reports/plots/train
       - reports/metrics/one_step.json
