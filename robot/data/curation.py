@@ -376,6 +376,14 @@ def _curate_arrays(
         fr_margin = np.full(f, np.nan)
         fr_diff = np.full(f, "", dtype=object)
     kept = reason == ""
+    # ---- second latency pass without the jammed/slipping stretches (their motion is not the
+    # reference's): the estimate the poses are aligned with
+    if lat.get("latency_ns") is not None and (reason != "").sum() > (~usable).sum() and kept.sum() >= 10:
+        lat2 = estimate_latency(t_ns, poses, kept, t_ref, q_ref, geom, cfg.latency, control_dt, not use_fb)
+        if lat2.get("latency_ns") is not None:
+            lat = dict(lat2, first_pass_ms=lat["latency_ms"])
+            latency_ns = int(lat["latency_ns"])
+            t_cap = t_ns - latency_ns
 
     poses_df = pd.DataFrame({"frame_index": frames["frame_index"].to_numpy(np.int64), "t_ns": t_ns,
                              "t_capture_ns": t_cap.astype(np.int64)})
