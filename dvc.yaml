@@ -222,7 +222,8 @@ stages:
       - data/calibration/bounds.json
 
   # Motor babbling on the twin → raw sessions (robot-session/1) in data/raw/<id>/ (docs/curation.md).
-  # Bench sessions recorded with `robot record` go to data/raw too and are tracked with DVC.
+  # data/raw is this stage's output (rebuilt on each run): bench sessions live in their own
+  # DVC-tracked folder and are curated with `robot curate` or by pointing the stages at it.
   collect:
     cmd: python stages/collect.py --no-progress
     deps:
