@@ -209,6 +209,12 @@ vision:
   blob_hsv_hi: [40, 255, 255]
   blob_min_area_px: 12
   blob_max_area_px: 4000
+  blob_min_fill: 0.55        # area / bounding box (a disc: 0.785): rejects rings and tag quiet zones
+  blob_max_aspect: 1.8
+  blob_min_area_ratio: 0.4   # smaller than this x the N+1 largest blobs' median: not a node
+  blob_merge_ratio: 1.6      # larger: several nodes merged, the chain stops there
+  blob_max_chord_mm: 190.0   # chaining: longest segment chord (length offset + rack max + margin)
+  blob_max_bend_rad: 1.6     # chaining: largest bend of one segment
   calib_frames_per_session: 12
   calib_max_sessions: 8
   refine_intrinsics: false

@@ -115,3 +115,27 @@ def test_postgres_script_is_idempotent(server):
     )
     assert again.returncode == 0, again.stderr
     assert again.stdout.strip() == pg
+
+
+def test_real_collect_stage_logs_to_server(server, tmp_path):
+    """The real pipeline's first stage (tiny profile) against the server: one stage, not the
+    whole pipeline, which tests/test_pipeline_e2e.py already runs once."""
+    from mlflow.tracking import MlflowClient
+
+    from tests.conftest import make_tiny_repo
+
+    url, _, _ = server
+    repo = make_tiny_repo(tmp_path / "repo")
+    env = pipeline_env(repo)
+    env["MLFLOW_TRACKING_URI"] = url
+    t0 = time.monotonic()
+    run([DVC, "repro", "collect"], repo, env, timeout=400)
+    print(f"real collect (tiny) against the server: {time.monotonic() - t0:.1f} s")
+    assert not (repo / "mlflow.db").exists(), "logged to the local SQLite store instead of the server"
+    rec = load_json(repo / "data" / "raw" / "collect.json")
+    r = MlflowClient(url).get_run(rec["mlflow_run_id"])
+    assert r.info.status == "FINISHED"
+    assert r.data.tags["stage"] == "collect"
+    assert r.data.tags["git_commit"] == run(["git", "rev-parse", "HEAD"], repo, env).stdout.strip()
+    assert r.data.metrics["frames"] == rec["frames"] > 0
+    assert "collect.seed" in r.data.params
