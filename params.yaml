@@ -212,9 +212,9 @@ vision:
   blob_min_fill: 0.55        # area / bounding box (a disc: 0.785): rejects rings and tag quiet zones
   blob_max_aspect: 1.8
   blob_min_area_ratio: 0.4   # smaller than this x the N+1 largest blobs' median: not a node
-  blob_merge_ratio: 1.6      # larger: several nodes merged, the chain stops there
+  blob_merge_ratio: 1.35     # larger: several nodes merged, the chain stops there
   blob_max_chord_mm: 190.0   # chaining: longest segment chord (length offset + rack max + margin)
-  blob_max_bend_rad: 1.6     # chaining: largest bend of one segment
+  blob_max_bend_rad: 4.5     # chaining: largest bend of one segment (the twin's forced bending reaches ~3.8)
   calib_frames_per_session: 12
   calib_max_sessions: 8
   refine_intrinsics: false

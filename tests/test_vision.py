@@ -285,3 +285,18 @@ def test_yellow_blobs_in_colour_images():
     got = sorted((b.centre[0], b.centre[1]) for b in blobs)
     true = [((round((x + 0.4375) * 8) - 3.5) / 8, (round((y + 0.4375) * 8) - 3.5) / 8) for x, y in centres]
     np.testing.assert_allclose(got, true, atol=0.1)
+
+
+def test_chain_blobs_on_a_curled_robot_and_with_clutter():
+    # a twin plant shape whose tip curls back near node 2: greedy nearest-neighbour picks the tip
+    nodes = np.array([[0.0, 0.0], [-5.796, 82.262], [9.76, 186.663], [49.932, 224.625], [103.82, 204.187],
+                      [44.496, 196.222]])
+    clutter = np.array([[400.0, 300.0], [-300.0, 500.0]])
+    pts = np.concatenate([nodes[[4, 1, 5, 0, 3, 2]], clutter])
+    np.testing.assert_allclose(chain_blobs(pts, 6, 190.0, max_turn_rad=4.5), nodes)  # the last bend is 3.8 rad
+    merged = np.zeros(len(pts), bool)
+    merged[4] = True  # node 3's blob holds two nodes: the chain ends where it comes within reach
+    out = chain_blobs(pts, 6, 190.0, merged=merged, max_turn_rad=4.5)
+    found = np.isfinite(out[:, 0])
+    assert found[0] and not found[3:].any()  # never a wrong label
+    np.testing.assert_allclose(out[found], nodes[: found.sum()])

@@ -40,6 +40,12 @@ class VisionConfig:
     blob_hsv_hi: list[int] = field(default_factory=lambda: [40, 255, 255])
     blob_min_area_px: int = 12
     blob_max_area_px: int = 4000
+    blob_min_fill: float = 0.55  # area / bounding-box area (a disc: π/4): rejects rings, tag quiet zones
+    blob_max_aspect: float = 1.8  # bounding-box aspect ratio
+    blob_max_chord_mm: float = 190.0  # chaining: farthest next node (≈ length offset + rack max + margin)
+    blob_merge_ratio: float = 1.35  # a blob this many times the median area holds merged nodes: chain stops
+    blob_min_area_ratio: float = 0.4  # blobs below this × the median of the N+1 largest are not nodes
+    blob_max_bend_rad: float = 4.5  # chaining: largest bend of one segment (the twin's E3 reaches ~3.8)
     calib_frames_per_session: int = 12  # frames sampled per session by calibrate_camera
     calib_max_sessions: int = 8
     refine_intrinsics: bool = False  # calibrate_camera: also refine focal length and k1 (see docs/vision.md)
@@ -193,6 +199,8 @@ def detect_blobs(image: np.ndarray, cfg: VisionConfig | None = None) -> list[Blo
         if not cfg.blob_min_area_px <= area <= cfg.blob_max_area_px:
             continue
         x, y, w, h = (stats[k, j] for j in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+        if area < cfg.blob_min_fill * w * h or max(w, h) > cfg.blob_max_aspect * min(w, h):
+            continue
         roi = (labels[y : y + h, x : x + w] == k) * weight[y : y + h, x : x + w].astype(np.float64)
         s = roi.sum()
         yy, xx = np.mgrid[0:h, 0:w]

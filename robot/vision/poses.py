@@ -90,27 +90,52 @@ def poses_from_tags(
     return poses, q
 
 
-def chain_blobs(points_mm: np.ndarray, n_nodes: int, max_step_mm: float) -> np.ndarray:
+def chain_blobs(points_mm: np.ndarray, n_nodes: int, max_step_mm: float,
+                merged: np.ndarray | None = None, max_turn_rad: float = 4.5) -> np.ndarray:
     """Order blob positions into a chain from the base (origin): (M, 2) → (n_nodes, 2), NaN if missing.
 
-    Node 0 is the blob nearest the origin; each next node is the nearest unused blob within
-    ``max_step_mm`` of the previous one.
+    Node 0 is the blob nearest the origin (within ``max_step_mm``). The rest is a depth-first
+    search over chains whose steps are at most ``max_step_mm`` long and whose implied segment
+    bends (θ_k − θ_{k−1} = 2 (φ_k − θ_{k−1}), φ_k the chord heading) stay within
+    ``max_turn_rad``; the longest chain wins, then the smallest Σ bend² + Σ (step/max)². Greedy
+    nearest-neighbour chaining fails when a curled tip comes back near a proximal node. A chain
+    ends at the first node from which a blob flagged in ``merged`` (several nodes in one blob)
+    is within reach: every later node is left unknown (labels beyond would be guesses).
     """
     out = np.full((n_nodes, 2), np.nan)
     pts = np.asarray(points_mm, float).reshape(-1, 2)
     if len(pts) == 0:
         return out
-    used = np.zeros(len(pts), bool)
-    prev = np.zeros(2)
-    for k in range(n_nodes):
-        d = np.linalg.norm(pts - prev, axis=1)
-        d[used] = np.inf
-        j = int(np.argmin(d))
-        if not np.isfinite(d[j]) or d[j] > max_step_mm:
-            break
-        out[k] = pts[j]
-        used[j] = True
-        prev = pts[j]
+    merged = np.zeros(len(pts), bool) if merged is None else np.asarray(merged, bool)
+    d0 = np.linalg.norm(pts, axis=1)
+    j0 = int(np.argmin(d0))
+    if d0[j0] > max_step_mm or merged[j0]:
+        return out
+    best: tuple[int, float, list[int]] = (1, 0.0, [j0])
+    budget = [20000]  # node expansions: bounded even on cluttered frames
+
+    def dfs(path: list[int], theta: float, cost: float) -> None:
+        nonlocal best
+        if len(path) > best[0] or (len(path) == best[0] and cost < best[1]):
+            best = (len(path), cost, list(path))
+        if len(path) == n_nodes or budget[0] <= 0:
+            return
+        budget[0] -= 1
+        p = pts[path[-1]]
+        d = pts - p
+        dist = np.linalg.norm(d, axis=1)
+        phi = np.arctan2(d[:, 0], d[:, 1])
+        turn = 2 * np.angle(np.exp(1j * (phi - theta)))
+        ok = (dist <= max_step_mm) & (dist > 0) & (np.abs(turn) <= max_turn_rad)
+        ok[path] = False
+        if (ok & merged).any():  # a merged blob (several nodes) is within reach: labels beyond are guesses
+            return
+        for j in np.flatnonzero(ok)[np.argsort(dist[ok])]:
+            dfs([*path, int(j)], theta + turn[j], cost + turn[j] ** 2 + (dist[j] / max_step_mm) ** 2)
+
+    dfs([j0], 0.0, 0.0)
+    chain = best[2]
+    out[: len(chain)] = pts[chain]
     return out
 
 
@@ -153,9 +178,14 @@ def estimate_node_poses(
     if not blobs:
         return poses, q
     px = np.array([b.centre for b in blobs])
+    area = np.array([b.area_px for b in blobs])
     mm = mapping.image_to_table(px, vision_cfg.node_tag_height_mm)
-    max_step = 1.5 * (max(camera_cfg.tag_size_mm, 0.0) + 400.0)
-    xy = chain_blobs(mm, n_nodes, max_step)
+    top = np.sort(area)[::-1][:n_nodes]  # the node blobs are the big ones; tag cells are smaller
+    keep = area >= vision_cfg.blob_min_area_ratio * np.median(top)
+    mm, area = mm[keep], area[keep]
+    xy = chain_blobs(mm, n_nodes, vision_cfg.blob_max_chord_mm,
+                     merged=area > vision_cfg.blob_merge_ratio * np.median(area[: n_nodes]),
+                     max_turn_rad=vision_cfg.blob_max_bend_rad)
     found = np.isfinite(xy[:, 0])
     poses[:, :2] = xy
     poses[:, 2] = headings_from_chords(xy)
