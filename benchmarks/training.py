@@ -59,6 +59,10 @@ def run() -> dict:
     s = data.s[: 1 + 2 * n]
     with torch.inference_mode():
         fwd = time_call(lambda: model(s), repeat=2000, warmup=100)
+        c0 = time.process_time()
+        for _ in range(1000):
+            model(s)
+        fwd_cpu_ms = (time.process_time() - c0)  # 1000 calls: seconds == ms per call
     with torch.no_grad():
         fwd_grad_mode = time_call(lambda: model(s), repeat=500, warmup=20)
 
@@ -70,6 +74,7 @@ def run() -> dict:
         "forward_batch": 1 + 2 * n,
         "forward_median_ms": fwd["median_ms"],
         "forward_p99_ms": fwd["p99_ms"],
+        "forward_cpu_ms_per_call": fwd_cpu_ms,
         "forward_no_grad_median_ms": fwd_grad_mode["median_ms"],
         "forward_target_ms": TARGET_FORWARD_MS,
         "train_batch": batch,
