@@ -251,7 +251,7 @@ control:
     gain_near: 1.0         # gain at zero error, linear up to `gain` at e_gain_mm (1.0: no schedule)
     e_gain_mm: 5.0
     smoothing: 0.5         # Δq = (1 − s)·gain·Δq_DLS + s·Δq_{t−1}: the 30 fps / 50 Hz cadence otherwise shows as chatter
-    e_clip_mm: 15.0        # per-node error fed to DLS clipped to this norm
+    e_clip_mm: 3.0         # per-node error fed to DLS clipped to this norm: a task-space speed limit
   latency:
     enabled: true
     mode: history          # history (commands sent since the frame) | taylor (q̇ Δt, q̇ from Δq_hist)

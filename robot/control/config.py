@@ -39,7 +39,7 @@ class DlsConfig:
     gain_near: float = 1.0  # gain when the mean node error is 0 (linear up to gain at e_gain_mm)
     e_gain_mm: float = 5.0  # mean node error from which the full gain applies
     smoothing: float = 0.5  # Δq = (1 − s)·Δq_DLS + s·Δq_{t−1} (first-order command smoothing, 0: off)
-    e_clip_mm: float = 15.0  # per-node error fed to DLS is clipped to this norm (step target)
+    e_clip_mm: float = 3.0  # per-node error fed to DLS is clipped to this norm (a task-space speed limit)
 
     def validate(self, name: str = "control.dls") -> None:
         if self.lambda_min < 0 or self.lambda_max < 0 or self.sigma0 <= 0:

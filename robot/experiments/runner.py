@@ -248,6 +248,7 @@ def run_episode(
     target = np.full((rows, n, 2), np.nan)
     beta = np.full((rows, n, 3), np.nan)
     compute = np.zeros(rows)
+    age = np.full(rows, np.nan)
     mode = ["start"] * rows
     events: list[Event] = []
     extra: dict[str, list[float]] = {}
@@ -286,6 +287,7 @@ def run_episode(
             beta[k + 1] = out.diag.beta
         mode[k + 1] = out.diag.mode
         compute[k + 1] = out.diag.compute_ms
+        age[k + 1] = out.diag.frame_age_ms
         events.extend(out.diag.events)
         events.extend(bench.pop_events())
     vision[steps] = last_vision
@@ -294,7 +296,9 @@ def run_episode(
     if on_step is not None:
         for key, v in on_step(steps, bench).items():
             extra.setdefault(key, [np.nan] * rows)[steps] = v
+    series = {k: np.asarray(v, dtype=np.float64) for k, v in extra.items()}
+    series["frame_age_ms"] = age
     return Episode(
         dict(meta or {}, controller=controller.name), t_ns, q_cmd, truth, vision, target, beta, mode, compute,
-        events, {k: np.asarray(v, dtype=np.float64) for k, v in extra.items()},
+        events, series,
     )
