@@ -186,8 +186,10 @@ def main(argv: list[str] | None = None) -> int:
             mlflow.log_dict(meta, "config.json")
             example = val_t.s[:2].numpy().astype(np.float32)
             log_model_to_mlflow(res.model, example)
-    if resume_path.exists():
+    if resume_path.parent.exists():
         shutil.rmtree(resume_path.parent, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            resume_path.parent.parent.rmdir()  # models/.resume, when no other mode is mid-training
     v = metrics["val"]
     print(f"train@{mode}: {metrics['epochs']} epochs ({res.stop_reason}), best {res.best_epoch}, "
           f"val node error {v['node_err_mm']:.3f} mm, {res.samples_per_s:.0f} samples/s, "
