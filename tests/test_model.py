@@ -154,3 +154,16 @@ def test_float64_inputs_are_accepted() -> None:
     out = model(random_inputs(2, 2, dtype=torch.float64))
     assert out.dx_hybrid.dtype == torch.float32
     assert math.isfinite(float(out.dx_hybrid.detach().sum()))
+
+
+def test_uni_gru_runs_base_to_tip() -> None:
+    """uni_gru: a change at segment 3 reaches segments 3.. only (causal from the base)."""
+    torch.manual_seed(0)
+    model = SpatioCoupledNet(SMALL, 5, "uni_gru")
+    with torch.no_grad():
+        model.heads.fc2_weight.normal_()
+    s = random_inputs(4, 5)
+    s2 = s.clone()
+    s2[:, 2, :4] += 1.0
+    changed = (model(s).dx_net - model(s2).dx_net).abs().amax((0, 2)) > 1e-7
+    assert changed.tolist() == [False, False, True, True, True]
