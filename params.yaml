@@ -417,11 +417,11 @@ report:
 # Motor babbling on the twin (robot/data/collect.py, robot/data/babbling.py; docs/curation.md).
 # Session k: schedule seed [seed, k], twin seed seed + k, twin session_index k (E8 drift grows with k).
 collect:
-  n_sessions: 10
+  n_sessions: 12
   steps_per_session: 7500        # control steps per session (150 s at 50 Hz, ≈ 4500 frames)
   control_hz: 50.0
   seed: 1000
-  degraded_sessions: [6, 7, 8, 9]  # run with sim.plant.degradation on; the others with it off
+  degraded_sessions: [6, 7, 8, 9, 10, 11]  # run with sim.plant.degradation on; the others with it off
   q0_mm: 70.0
   workers: 0                     # parallel sessions (0: all cores)
   id_prefix: sim
@@ -468,6 +468,7 @@ curate:
     servo_tau_ms: [0.0]          # first-order servo lags tried when the reference is the commands
     max_frames: 6000
     min_motion_mm: 0.5
+    trim_fraction: 0.1           # frame pairs with the largest residual left out at each lag
   jams:                          # from the observed arc length (l0 + (qL+qR)/2) vs the commanded one
     window_steps: 25
     min_command_mm: 1.5
@@ -484,7 +485,7 @@ features:
   test_fraction: 0.1
   split_seed: 0
   val_sessions: [sim-005]        # pinned (ids that do not exist are ignored)
-  test_sessions: [sim-009]       # a degraded session: the test split sees the aged robot
+  test_sessions: [sim-011]       # the most degraded session: the test split sees the aged robot
   std_floor: 1.0e-6
   balance:
     boundary_margin_mm: 5.0

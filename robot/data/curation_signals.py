@@ -26,6 +26,7 @@ class LatencyConfig:
     servo_tau_ms: list[float] = field(default_factory=lambda: [0.0])  # first-order servo lags tried
     max_frames: int = 6000  # frames used (evenly strided) for the estimate
     min_motion_mm: float = 0.5  # frame pairs whose predicted motion is smaller do not vote
+    trim_fraction: float = 0.1  # at each lag, the pairs with the largest residual do not vote (outliers)
 
 
 def chain_unwrap_headings(poses: np.ndarray) -> np.ndarray:
@@ -88,8 +89,13 @@ def _alignment_score(
     geom: Geometry,
     lag_ns: float,
     min_motion: float,
+    trim: float = 0.0,
 ) -> float:
-    """Normalised correlation of observed vs predicted frame-to-frame node displacements."""
+    """Normalised correlation of observed vs predicted frame-to-frame node displacements.
+
+    The ``trim`` fraction of frame pairs with the largest |observed − predicted| displacement is
+    left out, so slips, unmodelled jumps and the odd bad pose do not pull the peak.
+    """
     q = interp_rows(t_ref, q_ref, t_frames - lag_ns)
     pred = pcc_forward(q, geom)[:, 1:, :2]  # (F, N, 2)
     d_pred = np.diff(pred, axis=0)[pair_ok]
@@ -97,7 +103,12 @@ def _alignment_score(
     moving = np.linalg.norm(d_pred, axis=-1).max(-1) >= min_motion
     if moving.sum() < 10:
         return float("nan")
-    a, b = d_obs[moving], d_pred[moving]
+    a = d_obs[moving].reshape(int(moving.sum()), -1)
+    b = d_pred[moving].reshape(a.shape)
+    if trim > 0:
+        r = np.linalg.norm(a - b, axis=1)
+        keep = r <= np.quantile(r, 1.0 - trim)
+        a, b = a[keep], b[keep]
     return float(np.sum(a * b) / np.sqrt(np.sum(a * a) * np.sum(b * b)))
 
 
@@ -136,14 +147,16 @@ def estimate_latency(
     for tau in taus:
         qf = servo_filter(q_ref, control_dt_s, tau / 1e3)
         coarse = np.arange(lo, hi + 1e-9, cfg.coarse_step_ms)
-        sc = np.array([_alignment_score(t_f, pos, pair_ok, t_ref, qf, geom, lag * 1e6, cfg.min_motion_mm)
+        sc = np.array([_alignment_score(t_f, pos, pair_ok, t_ref, qf, geom, lag * 1e6, cfg.min_motion_mm,
+                                   cfg.trim_fraction)
                        for lag in coarse])
         curve += [[float(tau), float(c), float(s)] for c, s in zip(coarse, sc)]
         if not np.isfinite(sc).any():
             continue
         j = int(np.nanargmax(sc))
         fine = np.arange(coarse[max(j - 1, 0)], coarse[min(j + 1, len(coarse) - 1)] + 1e-9, cfg.fine_step_ms)
-        sf = np.array([_alignment_score(t_f, pos, pair_ok, t_ref, qf, geom, lag * 1e6, cfg.min_motion_mm)
+        sf = np.array([_alignment_score(t_f, pos, pair_ok, t_ref, qf, geom, lag * 1e6, cfg.min_motion_mm,
+                                   cfg.trim_fraction)
                        for lag in fine])
         k = int(np.nanargmax(sf))
         if sf[k] > best[0]:
