@@ -62,6 +62,10 @@ def validate_session(raw_dir: str | Path, curated_dir: str | Path) -> dict[str, 
     err_xy = np.linalg.norm(est[kept, :, :2] - tp[j[kept], :, :2], axis=-1)  # (F, N+1)
     err_th = np.abs(np.angle(np.exp(1j * (est[kept, :, 2] - tp[j[kept], :, 2]))))
     not_dropped = ~poses["reason"].isin(["dropped", "gap"]).to_numpy()
+    from robot.kinematics import relative_local_poses
+
+    # frames where the twin's own state is physical (no runaway bend): a twin fault otherwise
+    physical = np.abs(relative_local_poses(tp[j])[..., 2]).max(-1) <= np.pi
     perception_ok = ~poses["reason"].isin(list(PERCEPTION_REASONS)).to_numpy()
     true_lat_ms = float(np.median((poses["t_ns"].to_numpy(np.int64) - t_pose)[not_dropped]) / 1e6)
     est_lat = summary.get("latency_ms")
@@ -75,6 +79,9 @@ def validate_session(raw_dir: str | Path, curated_dir: str | Path) -> dict[str, 
         "err_th": err_th[:, 1:].reshape(-1),
         "frames_arrived": int(not_dropped.sum()),
         "frames_perception_kept": int((perception_ok & not_dropped).sum()),
+        "frames_arrived_physical": int((not_dropped & physical).sum()),
+        "frames_perception_kept_physical": int((perception_ok & not_dropped & physical).sum()),
+        "frames_twin_unphysical": int((~physical).sum()),
         "latency_true_ms": true_lat_ms,
         "latency_est_ms": est_lat,
         "latency_error_frames": None if est_lat is None else abs(float(est_lat) - true_lat_ms) * fps / 1e3,
@@ -127,6 +134,8 @@ def aggregate(vals: list[dict[str, Any]], refit: Any, transitions: dict[str, int
     clean = [x for x in v if not x["degraded"]] or v
     arrived = sum(x["frames_arrived"] for x in clean)
     kept = sum(x["frames_perception_kept"] for x in clean)
+    arrived_p = sum(x["frames_arrived_physical"] for x in clean)
+    kept_p = sum(x["frames_perception_kept_physical"] for x in clean)
     lat = [x["latency_error_frames"] for x in v if x["latency_error_frames"] is not None]
     b = bounds_rms(v, refit)
     return {
@@ -134,6 +143,10 @@ def aggregate(vals: list[dict[str, Any]], refit: Any, transitions: dict[str, int
         "node_error_p99_mm": float(np.percentile(exy, 99)) if exy.size else None,
         "heading_error_median_deg": float(np.degrees(np.median(eth))) if eth.size else None,
         "frames_kept_fraction_clean": kept / arrived if arrived else None,
+        # the same over the frames where the twin's true state is physical (max |θ_i| ≤ π): the
+        # twin's E3 cascade can run away, and curation rightly drops those frames
+        "frames_kept_fraction_clean_physical": kept_p / arrived_p if arrived_p else None,
+        "frames_twin_unphysical": int(sum(x["frames_twin_unphysical"] for x in v)),
         "latency_error_frames": float(np.max(lat)) if lat else None,
         "latency_error_frames_mean": float(np.mean(lat)) if lat else None,
         "bounds_rms_mm": b["bounds_rms_mm"],
@@ -147,6 +160,7 @@ def aggregate(vals: list[dict[str, Any]], refit: Any, transitions: dict[str, int
                 "latency_true_ms": x["latency_true_ms"],
                 "latency_est_ms": x["latency_est_ms"],
                 "frames_perception_kept_fraction": x["frames_perception_kept"] / max(x["frames_arrived"], 1),
+                "frames_twin_unphysical": x["frames_twin_unphysical"],
             }
             for x in v
         },
