@@ -241,6 +241,7 @@ control:
     eps_mm: 0.5            # Δq_cmd perturbation (mm)
     scheme: forward        # forward (1 + 2N rows) | central (1 + 4N rows)
     base: zero             # Δq_cmd linearised at zero | at the last step (Δq_hist)
+    jit: true              # fd: a checked torch.jit trace of the model for the fixed FD batch (else eager)
   dls:
     lambda_min: 0.01       # damping with a well-conditioned J
     lambda_max: 0.5        # added as σ_min(W½J) falls below sigma0

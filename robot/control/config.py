@@ -20,6 +20,7 @@ class JnetConfig:
     eps_mm: float = 0.5  # perturbation of one Δq_cmd entry (mm)
     scheme: Literal["forward", "central"] = "forward"  # 1 + 2N or 4N network rows
     base: Literal["zero", "last"] = "zero"  # Δq_cmd the linearisation is taken at: 0 or Δq_hist
+    jit: bool = True  # fd: run a torch.jit trace of the model for the fixed FD batch (checked, else eager)
 
     def validate(self, name: str = "control.jnet") -> None:
         if not self.eps_mm > 0:

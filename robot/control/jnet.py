@@ -21,6 +21,7 @@ by fusion "output", e.g. the residual ablation), plus β, ΔX_net and ΔX_hybrid
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -87,6 +88,28 @@ class NetJacobian:
             self.dtype = torch.float32
         if hasattr(model, "eval"):
             model.eval()
+        self._traced: Any | None = None
+        self._traced_rows = -1
+        self.jit_error: str | None = None
+
+    def _forward(self, s: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """(dx_hybrid, dx_net, dx_nom, beta) for a batch; a checked jit trace when enabled."""
+        rows = s.shape[0]
+        if self.cfg.jit and self.jit_error is None and isinstance(self.model, torch.nn.Module):
+            if self._traced_rows != rows:
+                try:
+                    with torch.no_grad(), warnings.catch_warnings():
+                        warnings.simplefilter("ignore")  # jit.trace is deprecated in torch 2.13 (still works)
+                        tr = torch.jit.trace(self.model, s, check_trace=False)
+                        a, b = tuple(self.model(s)), tuple(tr(s))
+                    if not all(torch.allclose(x, y, rtol=1e-5, atol=1e-6, equal_nan=True) for x, y in zip(a, b, strict=True)):
+                        raise RuntimeError("traced outputs differ from eager")
+                    self._traced, self._traced_rows = tr, rows
+                except Exception as e:  # noqa: BLE001 (any tracing failure: stay eager)
+                    self.jit_error = f"{type(e).__name__}: {e}"[:300]
+            if self._traced is not None and self._traced_rows == rows:
+                return tuple(self._traced(s))
+        return tuple(self.model(s))
 
     # ------------------------------------------------------------------ public
 
@@ -118,10 +141,10 @@ class NetJacobian:
             dq[1 + m + idx, idx] -= eps
         s[:, :, _DQ_CMD] = dq.reshape(rows, n, 2)
         with torch.inference_mode():
-            out = self.model(torch.from_numpy(s).to(self.dtype))
-        dx_net = out.dx_net.detach().to(torch.float64).numpy()
-        dx_hyb = out.dx_hybrid.detach().to(torch.float64).numpy()
-        beta = out.beta.detach().to(torch.float64).numpy()[0]
+            out_hyb, out_net, _nom, out_beta = self._forward(torch.from_numpy(s).to(self.dtype))
+        dx_net = out_net.detach().to(torch.float64).numpy()
+        dx_hyb = out_hyb.detach().to(torch.float64).numpy()
+        beta = out_beta.detach().to(torch.float64).numpy()[0]
         both = np.concatenate([dx_net, dx_hyb], 0) + x_loc[None]
         with np.errstate(invalid="ignore", over="ignore"):  # a broken network is caught by the caller
             p = chain_positions(both, base)
