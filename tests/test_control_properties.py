@@ -1,9 +1,9 @@
 """Property tests: whatever the network, the vision or the target, every command stays inside
 the rack bounds and within the rate limit of the previous command (SPEC §7).
 
-Counted cases: every checked command. PHY: 4000 examples × 3 steps; networks with random
-weights (scaled up to produce wild outputs) and injected NaN/inf/huge values: 2000 examples
-× 3 steps — 18 000 commands in all.
+Cases: 10 000 hypothesis examples — PHY 7000; networks with random weights (scaled up to
+produce wild outputs) and injected NaN/inf/huge values 3000 — each checking 2 consecutive
+commands (20 000 commands in all).
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def _run(ctrl: ShapeController, seed: int, vkind: str, tkind: str, start: str) -
     ctrl.reset(q0, q0 - rng.uniform(-RATE, RATE, q0.shape))
     target = _target(tkind, rng)
     prev = q0
-    for k in range(3):
+    for k in range(2):
         t_now = k * STEP_NS
         t_cap = t_now - (10**9 if vkind == "stale" else int(rng.integers(0, 100_000_000)))
         out = ctrl.step(_vision(vkind, ctrl.q, rng), t_cap, t_now, target)
@@ -121,13 +121,13 @@ def _run(ctrl: ShapeController, seed: int, vkind: str, tkind: str, start: str) -
         prev = out.q_cmd
 
 
-@settings(max_examples=4000, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=7000, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=seeds, vkind=vision_kinds, tkind=target_kinds, start=st.sampled_from(["interior", "boundary"]))
 def test_phy_commands_stay_in_bounds_and_rate(seed: int, vkind: str, tkind: str, start: str) -> None:
     _run(ShapeController(RC, ControlConfig()), seed, vkind, tkind, start)
 
 
-@settings(max_examples=2000, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=3000, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=seeds, net=st.integers(0, len(NETS) - 1), vkind=vision_kinds, tkind=target_kinds,
        value=st.sampled_from([float("nan"), float("inf"), -float("inf"), 1e30, None]),
        frac=st.sampled_from([0.0, 0.05, 0.5, 1.0]), start=st.sampled_from(["interior", "boundary"]))
