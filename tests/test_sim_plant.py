@@ -286,3 +286,12 @@ def test_deterministic_for_a_seed_and_serialisable(robot, pcfg):
     np.testing.assert_array_equal(pa, pb)
     assert np.abs(pa - pc).max() > 1e-6
     json.dumps(a.params_dict())
+
+
+def test_e3_cascade_stays_bounded_over_the_feasible_set(robot, pcfg):
+    """The forced-bending cascade saturates: no feasible command curls the tip by absurd angles."""
+    plant = Plant(robot, pcfg, seed=0)
+    q = sample_feasible(np.random.default_rng(7), RackBounds.from_config(robot), 3000)
+    plant_heading = np.abs(plant.static_poses(q)[..., -1, 2]).max()
+    pcc_heading = np.abs(pcc_forward(q, Geometry.from_config(robot))[..., -1, 2]).max()
+    assert plant_heading < 3.0 * pcc_heading  # uncapped, this reached ~1e6 rad

@@ -35,10 +35,15 @@ class ForcedBendingConfig:
     the stored fraction of the obstructed rack of segment i (``obstructed``: the one on the outside
     or inside of the proximal bend). With ``outer``, extending that rack relaxes the forced bend, so
     past the clearance its authority flips sign against PCC's: this is what misleads J_phy.
+    The excess term saturates smoothly, e^power → excess_cap·tanh(e^power / excess_cap): a channel
+    can only bend a rack so far. The share r_i stays linear, so the authority reversal survives,
+    but without the cap the cascade from base to tip diverges (a 1 rad proximal bend forced
+    several rad on the next segment and 10⁶ rad at the tip of feasible configurations).
     """
 
     enabled: bool
     theta0_rad: float
+    excess_cap: float
     gain_pos: float
     gain_neg: float
     power: float

@@ -176,6 +176,7 @@ class Plant:
                 gain = np.where(prox > 0, fb.gain_pos, fb.gain_neg)
                 s_obs = self._obstructed(prox, stored[..., i, :])
                 share = (1.0 - fb.rack_share) + fb.rack_share * 2.0 * s_obs
+                excess = fb.excess_cap * np.tanh(excess / fb.excess_cap)
                 theta[..., i] += gain * self._c_ratio[i - 1] * np.sign(prox) * excess * share * soft[..., i]
         return theta, length
 
@@ -188,6 +189,7 @@ class Plant:
         ratio = self._c_ratio.tolist()
         inner = fb.obstructed == "inner"
         keep, share_k = 1.0 - fb.rack_share, 2.0 * fb.rack_share
+        cap = fb.excess_cap
         for i in range(1, self.n):
             prox = th[i - 1]
             excess = abs(prox) - fb.theta0_rad
@@ -197,7 +199,8 @@ class Plant:
             s_obs = st[i][1] if pos == inner else st[i][0]
             gain = fb.gain_pos if pos else fb.gain_neg
             sign = 1.0 if pos else -1.0
-            th[i] += gain * ratio[i - 1] * sign * excess**fb.power * (keep + share_k * s_obs) * sf[i]
+            pushed = cap * math.tanh(excess**fb.power / cap)
+            th[i] += gain * ratio[i - 1] * sign * pushed * (keep + share_k * s_obs) * sf[i]
         return np.asarray(th)
 
     def _forced_from(self, theta0: np.ndarray, stored: np.ndarray, stiff: np.ndarray) -> np.ndarray:
@@ -209,6 +212,7 @@ class Plant:
         share = (1.0 - fb.rack_share) + fb.rack_share * 2.0 * s_obs
         soft = 1.0 / (stiff[..., 1:] * self.draw.stiffness_factor)
         out = theta0.copy()
+        excess = fb.excess_cap * np.tanh(excess / fb.excess_cap)
         out[..., 1:] += gain * self._c_ratio * np.sign(prox) * excess * share * soft
         return out
 
