@@ -64,6 +64,7 @@ sim:
     forced_bending:      # E3: proximal bend beyond the channel clearance bends the distal rack
       enabled: true
       theta0_rad: 0.30      # channel clearance: no forced bending below this proximal bend
+      excess_cap: 0.3      # saturation of max(0,|θ|−θ₀)^power (rad^power): bounded cascade
       gain_pos: 6.0         # for a proximal bend toward +x
       gain_neg: 3.5         # toward -x (the channels are not symmetric)
       power: 2.0
