@@ -27,6 +27,7 @@ from robot.data.curation import PERCEPTION_REASONS, _session_bounds
 from robot.data.features import node_pose_columns
 
 _SPLIT_KEYS = ("train", "val", "test")
+TAG_CLEARANCE = 1.25  # node tags closer than 1.25 tag sizes (centre to centre) touch or overlap
 
 
 def true_frame_pose_times(meta: dict[str, Any], frame_index: np.ndarray) -> np.ndarray:
@@ -66,6 +67,12 @@ def validate_session(raw_dir: str | Path, curated_dir: str | Path) -> dict[str, 
 
     # frames where the twin's own state is physical (no runaway bend): a twin fault otherwise
     physical = np.abs(relative_local_poses(tp[j])[..., 2]).max(-1) <= np.pi
+    # frames whose node tags cannot all be seen because two of them physically touch or overlap
+    # (true centres closer than TAG_CLEARANCE × tag size): no camera pipeline could keep those
+    xy = tp[j][..., :2]
+    dist = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
+    dist[:, np.arange(n + 1), np.arange(n + 1)] = np.inf
+    separated = dist.min((1, 2)) >= TAG_CLEARANCE * float(sess.meta["camera"]["tag_size_mm"])
     perception_ok = ~poses["reason"].isin(list(PERCEPTION_REASONS)).to_numpy()
     true_lat_ms = float(np.median((poses["t_ns"].to_numpy(np.int64) - t_pose)[not_dropped]) / 1e6)
     est_lat = summary.get("latency_ms")
@@ -82,6 +89,9 @@ def validate_session(raw_dir: str | Path, curated_dir: str | Path) -> dict[str, 
         "frames_arrived_physical": int((not_dropped & physical).sum()),
         "frames_perception_kept_physical": int((perception_ok & not_dropped & physical).sum()),
         "frames_twin_unphysical": int((~physical).sum()),
+        "frames_arrived_separated": int((not_dropped & physical & separated).sum()),
+        "frames_perception_kept_separated": int((perception_ok & not_dropped & physical & separated).sum()),
+        "frames_tags_touching": int((not_dropped & ~separated).sum()),
         "latency_true_ms": true_lat_ms,
         "latency_est_ms": est_lat,
         "latency_error_frames": None if est_lat is None else abs(float(est_lat) - true_lat_ms) * fps / 1e3,
@@ -136,6 +146,8 @@ def aggregate(vals: list[dict[str, Any]], refit: Any, transitions: dict[str, int
     kept = sum(x["frames_perception_kept"] for x in clean)
     arrived_p = sum(x["frames_arrived_physical"] for x in clean)
     kept_p = sum(x["frames_perception_kept_physical"] for x in clean)
+    arrived_s = sum(x["frames_arrived_separated"] for x in clean)
+    kept_s = sum(x["frames_perception_kept_separated"] for x in clean)
     lat = [x["latency_error_frames"] for x in v if x["latency_error_frames"] is not None]
     b = bounds_rms(v, refit)
     return {
@@ -147,6 +159,9 @@ def aggregate(vals: list[dict[str, Any]], refit: Any, transitions: dict[str, int
         # twin's E3 cascade can run away, and curation rightly drops those frames
         "frames_kept_fraction_clean_physical": kept_p / arrived_p if arrived_p else None,
         "frames_twin_unphysical": int(sum(x["frames_twin_unphysical"] for x in v)),
+        # ... and over the frames where no two node tags touch (true centres ≥ 1.25 tag sizes apart)
+        "frames_kept_fraction_clean_separated": kept_s / arrived_s if arrived_s else None,
+        "frames_tags_touching": int(sum(x["frames_tags_touching"] for x in v)),
         "latency_error_frames": float(np.max(lat)) if lat else None,
         "latency_error_frames_mean": float(np.mean(lat)) if lat else None,
         "bounds_rms_mm": b["bounds_rms_mm"],
