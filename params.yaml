@@ -411,6 +411,7 @@ report:
     predominant_fraction: 0.5
     neutral_window: [90, 150]    # steps around T = 120 (near-neutral shape)
     smooth_window: [240, 400]    # smooth curved shapes
+    beta_rise_min: 0.05          # "widespread increase": smooth-window mean β at least this much higher
     obstacle_tolerance: 0.25     # twin tip errors may exceed the paper's by 25 %
     final_tip_error_mm: 5.0
     headroom_margin_mm: 1.0

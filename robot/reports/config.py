@@ -49,6 +49,7 @@ class ClaimsConfig:
     predominant_fraction: float = 0.5  # "for the majority of the task"
     neutral_window: list[int] = dataclasses.field(default_factory=lambda: [90, 150])  # steps near T=120
     smooth_window: list[int] = dataclasses.field(default_factory=lambda: [240, 400])
+    beta_rise_min: float = 0.05  # "a widespread increase in β": at least this much on average
     obstacle_tolerance: float = 0.25  # twin may exceed the paper's tip errors by this fraction
     final_tip_error_mm: float = 5.0  # "converges to an exceptionally low value"
     headroom_margin_mm: float = 1.0  # oracle must beat PHY on Extreme by this much (SPEC §4)

@@ -228,9 +228,10 @@ class ClaimChecker:
         if not neutral.any() or not smooth.any():
             raise _Missing(f"gating run too short for windows {nw} and {sw}")
         a, s = float(np.nanmean(b[:, neutral])), float(np.nanmean(b[:, smooth]))
-        v = REPRODUCED if s > a else NOT_REPRODUCED
+        rise = self.c.beta_rise_min
+        v = REPRODUCED if s - a >= rise else (PARTLY if s > a else NOT_REPRODUCED)
         return v, f"mean β steps {nw[0]}–{nw[1]}: {a:.2f}; steps {sw[0]}–{sw[1]}: {s:.2f}", \
-            "mean β in the smooth window above the near-neutral window"
+            f"mean β in the smooth window ≥ {rise:g} above the near-neutral window (partly: above by less)"
 
     def _obstacle(self) -> dict[str, Any]:
         ob = self.inp.get("obstacle")
