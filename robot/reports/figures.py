@@ -534,7 +534,7 @@ def fig_training_curves(inp: ReportInputs, cfg: ReportConfig, max_panels: int = 
 
 def fig_ablation(inp: ReportInputs, cfg: ReportConfig, table: pd.DataFrame) -> Figure:
     """One-step error per mode and level (grouped bars, log scale)."""
-    if table.empty:
+    if table.empty or "one_step" in inp.missing:
         raise FigureUnavailable(inp.missing_note("one_step"))
     levels = [lv for lv in cfg.levels if f"one_step_{lv}_mm" in table and table[f"one_step_{lv}_mm"].notna().any()]
     if not levels:
