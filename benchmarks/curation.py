@@ -22,7 +22,7 @@ from robot.kinematics import RackBounds
 from robot.session import session_meta
 
 TARGET_FRAMES_PER_S = 150.0
-STEPS = 1500  # 30 s of robot time, ≈ 900 frames
+STEPS = 7500  # one default session: 150 s of robot time, ≈ 4500 frames
 
 
 def _cpu() -> float:
