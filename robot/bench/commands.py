@@ -43,40 +43,8 @@ def _say(ok: bool, what: str) -> None:
 # --------------------------------------------------------------------------- find-port
 
 
-def find_ports(cfg: Any, n_racks: int, candidates: list[str] | None = None) -> list[str]:
-    """Serial ports whose device answers PING and GET_INFO with ``n_racks`` racks."""
-    import dataclasses
-
-    from serial.tools import list_ports
-
-    from robot.motors.servo_controller import ServoController
-    from robot.motors.transport import LinkError, SerialLink
-
-    if candidates is None:
-        candidates = [p.device for p in list_ports.comports()]
-    found = []
-    for dev in candidates:
-        scfg = dataclasses.replace(cfg.serial(dev), retries=1, reconnect_timeout_s=0.0, timeout_s=0.1)
-        link = SerialLink(scfg)
-        try:
-            link.open()
-            ctrl = ServoController(link, n_racks)
-            ctrl.ping()
-            info = ctrl.info()
-            print(f"  {dev}: {info.name} v{info.version}, {info.n_racks} racks", flush=True)
-            if info.n_racks == n_racks:
-                found.append(dev)
-        except (LinkError, OSError, ValueError) as e:
-            print(f"  {dev}: no controller ({type(e).__name__}: {e})", flush=True)
-        except Exception as e:  # noqa: BLE001  (pyserial raises many kinds on odd ports)
-            print(f"  {dev}: not usable ({type(e).__name__}: {e})", flush=True)
-        finally:
-            link.close()
-    return found
-
-
 def cmd_find_port(args: argparse.Namespace) -> int:
-    from robot.bench.serial import SimRig, bench_config
+    from robot.bench.serial import SimRig, bench_config, find_ports
 
     params = _params(args)
     cfg = bench_config(params)
@@ -101,7 +69,7 @@ def cmd_find_port(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from robot.bench.serial import SimRig, bench_config
+    from robot.bench.serial import SimRig, bench_config, find_ports
     from robot.motors.calibration import calibrate_at_reference
     from robot.motors.servo_controller import ServoController
     from robot.motors.transport import SerialLink
@@ -714,4 +682,4 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - convenienc
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
 
-__all__ = ["check_frame", "find_ports", "live_mapping", "record_session", "register"]
+__all__ = ["check_frame", "live_mapping", "record_session", "register"]

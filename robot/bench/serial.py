@@ -427,8 +427,6 @@ def open_bench(
         clock: Clock = rig.clock if rig else MonotonicClock()
         the_port = rig.port if rig else (port or cfg.port)
         if the_port == "auto":
-            from robot.bench.commands import find_ports
-
             found = find_ports(cfg, n_racks)
             if not found:
                 raise LinkError("no servo controller answered on any serial port (robot find-port)")
@@ -450,3 +448,35 @@ def open_bench(
         if rig is not None:
             rig.stop()
         raise
+
+
+def find_ports(cfg: Any, n_racks: int, candidates: list[str] | None = None) -> list[str]:
+    """Serial ports whose device answers PING and GET_INFO with ``n_racks`` racks."""
+    import dataclasses
+
+    from serial.tools import list_ports
+
+    from robot.motors.servo_controller import ServoController
+    from robot.motors.transport import LinkError, SerialLink
+
+    if candidates is None:
+        candidates = [p.device for p in list_ports.comports()]
+    found = []
+    for dev in candidates:
+        scfg = dataclasses.replace(cfg.serial(dev), retries=1, reconnect_timeout_s=0.0, timeout_s=0.1)
+        link = SerialLink(scfg)
+        try:
+            link.open()
+            ctrl = ServoController(link, n_racks)
+            ctrl.ping()
+            info = ctrl.info()
+            print(f"  {dev}: {info.name} v{info.version}, {info.n_racks} racks", flush=True)
+            if info.n_racks == n_racks:
+                found.append(dev)
+        except (LinkError, OSError, ValueError) as e:
+            print(f"  {dev}: no controller ({type(e).__name__}: {e})", flush=True)
+        except Exception as e:  # noqa: BLE001  (pyserial raises many kinds on odd ports)
+            print(f"  {dev}: not usable ({type(e).__name__}: {e})", flush=True)
+        finally:
+            link.close()
+    return found
