@@ -105,10 +105,20 @@ def _draw_shape(ax: Any, xy: np.ndarray, color: Any, lw: float = 1.2, alpha: flo
     ax.plot(xy[:, 0], xy[:, 1], ls, color=color, lw=lw, alpha=alpha, marker=marker, ms=ms, label=label)
 
 
-def _log(ax: Any) -> None:
-    """Log y axis without minor tick labels (they crowd a column-width panel)."""
+def _log(ax: Any, values: Any = None) -> None:
+    """Log y axis when the data (``values``, else the axes' data limits) span a decade or more (minor
+    tick labels off: they crowd a column-width panel); a narrower span stays linear, where a log
+    axis would show no labelled tick at all."""
     from matplotlib.ticker import NullFormatter
 
+    if values is not None:
+        v = np.asarray(values, dtype=float)
+        v = v[np.isfinite(v)]
+        lo, hi = (float(v.min()), float(v.max())) if v.size else (np.nan, np.nan)
+    else:
+        lo, hi = ax.dataLim.intervaly
+    if not (np.isfinite(lo) and np.isfinite(hi)) or lo <= 0 or hi / lo < 10:
+        return
     ax.set_yscale("log")
     ax.yaxis.set_minor_formatter(NullFormatter())
 
@@ -166,6 +176,7 @@ def fig4_tracking(inp: ReportInputs, cfg: ReportConfig) -> Figure:
                         label=f"{c} final")
         ax_shape.set_title(f"{lv.capitalize()}: target {tid}")
         _equal(ax_shape)
+        e_vals: list[np.ndarray] = []
         for c in ctrls:
             rr = runs(sel, controller=c)
             if not rr:
@@ -184,11 +195,12 @@ def fig4_tracking(inp: ReportInputs, cfg: ReportConfig) -> Figure:
                 warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns (first steps of chatter)
                 med, lo, hi = (np.nanpercentile(E, p, axis=0) for p in (50, 25, 75))
                 cmean = np.nanmean(CH, axis=0)
+            e_vals.append(med)
             ax_e.plot(steps, med, color=st["color"], ls=st["ls"], label=f"{st['label']} (n={len(rr)})")
             ax_e.fill_between(steps, lo, hi, color=st["color"], alpha=0.18, lw=0)
             if np.isfinite(cmean).any():
                 ax_c.plot(steps, cmean, color=st["color"], ls=st["ls"], lw=0.7, label=st["label"])
-        _log(ax_e)
+        _log(ax_e, np.concatenate(e_vals) if e_vals else [])
         ax_e.set_xlabel("control step")
         ax_e.set_ylabel("e(t) (mm)")
         ax_e.set_title("mean node error (median, IQR)")
@@ -372,7 +384,7 @@ def fig_twin_fidelity(inp: ReportInputs, cfg: ReportConfig) -> Figure:
                     ax_b.text(xi + off, top * 1.3, f"{f:.0f}✗", ha="center", va="bottom",
                               fontsize=cfg.font_size_pt - 2.5)
         ax_b.set_xticks(xh, [lv.capitalize() for lv in hl])
-        _log(ax_b)
+        _log(ax_b, [floor, *np.maximum(phy, floor), *np.maximum(orc, floor)])
         ax_b.set_ylim(bottom=floor)
         ax_b.set_ylabel(r"closed-loop $e_{mean}$ (mm, floor 0.001)")
         ax_b.set_title("headroom (✗: targets failed)")
@@ -519,7 +531,7 @@ def fig_training_curves(inp: ReportInputs, cfg: ReportConfig, max_panels: int = 
                 plotted.append(y[ok])
         vals = np.concatenate(plotted) if plotted else np.array([])
         if vals.size and (vals > 0).all():
-            _log(ax)
+            _log(ax, vals)
         ax.set_xlabel(_curve_groups(next(iter(curves.values())))[0])
         ax.set_ylabel(_LOSS_LABELS.get(base, base.replace("_", " ")))
     for ax in list(axes.flat)[len(bases):]:
@@ -548,7 +560,7 @@ def fig_ablation(inp: ReportInputs, cfg: ReportConfig, table: pd.DataFrame) -> F
         vals = [r[f"one_step_{lv}_mm"] for lv in levels]
         ax.bar(x - 0.4 + wdt * (j + 0.5), vals, wdt, color=style(r["mode"])["color"], label=r["mode"])
     ax.set_xticks(x, [lv.capitalize() for lv in levels])
-    _log(ax)
+    _log(ax, tab[[f"one_step_{lv}_mm" for lv in levels]].to_numpy())
     ax.set_ylabel("one-step prediction error (mm)")
     ax.set_title("ablation: one-step error on the test split")
     ax.legend(loc="upper left", ncols=min(len(modes), 3), fontsize=cfg.font_size_pt - 1.5)
