@@ -51,7 +51,7 @@ def test_every_stage_logged_one_mlflow_run_in_one_pipeline_run(repro):
 
     repo, _ = repro
     with Repo(str(repo)) as r:
-        names = {s.addressing for s in r.index.stages}
+        names = {s.name for s in r.index.stages}  # "train@hybrid", as DVC_STAGE names it
     client = MlflowClient(f"sqlite:///{repo.resolve()}/mlflow.db")
     runs = [run for exp in client.search_experiments() for run in client.search_runs([exp.experiment_id])]
     by_stage = {run.data.tags.get("stage") for run in runs}
