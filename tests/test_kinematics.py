@@ -133,7 +133,10 @@ def test_fk_and_jacobian_equals_separate_calls(robot):
     from robot.kinematics import fk_and_jacobian
 
     geom, bounds = robot
-    q = sample_feasible(np.random.default_rng(4), bounds, 1)[0]
-    poses, J = fk_and_jacobian(q, geom)
-    assert np.array_equal(poses, pcc_forward(q, geom))
-    assert np.allclose(J, global_jacobian(q, geom), atol=0, rtol=0)
+    qs = sample_feasible(np.random.default_rng(4), bounds, 50)
+    qs[0] = 70.0  # θ = 0 exactly on every segment (series branch)
+    qs[1, ::2] += 1e-4  # just inside the series threshold
+    for q in qs:
+        poses, J = fk_and_jacobian(q, geom)
+        assert np.abs(poses - pcc_forward(q, geom)).max() < 1e-10
+        assert np.abs(J - global_jacobian(q, geom)).max() < 1e-12

@@ -19,6 +19,7 @@ base; local poses (N, 3); J_phy^(i) (3, 2); global J_phy (3N, 2N) over nodes 1..
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -113,10 +114,50 @@ def _local_poses_and_jacobians(q: np.ndarray, geom: Geometry, jacobians: bool) -
 
 
 def fk_and_jacobian(q: np.ndarray, geom: Geometry) -> tuple[np.ndarray, np.ndarray]:
-    """Node poses (N+1, 3) and global J_phy (3N, 2N) of one configuration, sharing the work."""
-    x_loc, jl = _local_poses_and_jacobians(q, geom, jacobians=True)
-    poses = compose_local_poses(x_loc)
-    return poses, global_jacobian(q, geom, poses, jl)
+    """Node poses (N+1, 3) and global J_phy (3N, 2N) of one configuration: the control-loop path.
+
+    Same formulas as :func:`pcc_forward` + :func:`global_jacobian` (tested equal), evaluated on
+    plain floats: for one configuration numpy's per-call overhead costs more than the arithmetic.
+    """
+    qv = np.asarray(q, dtype=np.float64).reshape(-1).tolist()
+    n = geom.n_segments
+    c_list = geom.c_mm.tolist()
+    l0 = geom.length_offset_mm
+    poses = [[0.0, 0.0, 0.0]]
+    own: list[tuple[float, float, float, float, float]] = []  # world ∂p_j/∂(qL, qR), ∂θ_j/∂q_L
+    for i in range(n):
+        ql, qr, ci = qv[2 * i], qv[2 * i + 1], c_list[i]
+        th = (ql - qr) / ci
+        length = l0 + 0.5 * (ql + qr)
+        if abs(th) < _SERIES_EPS:
+            t2 = th * th
+            a = th / 2 - th * t2 / 24 + th * t2 * t2 / 720
+            b = 1 - t2 / 6 + t2 * t2 / 120
+            da = 0.5 - t2 / 8 + t2 * t2 / 144
+            db = -th / 3 + th * t2 / 30 - th * t2 * t2 / 840
+        else:
+            ct, st = math.cos(th), math.sin(th)
+            a, b = (1 - ct) / th, st / th
+            da, db = (th * st - (1 - ct)) / (th * th), (th * ct - st) / (th * th)
+        lx, ly = length * a, length * b
+        inv_c = 1.0 / ci
+        jxl, jxr = 0.5 * a + length * da * inv_c, 0.5 * a - length * da * inv_c
+        jyl, jyr = 0.5 * b + length * db * inv_c, 0.5 * b - length * db * inv_c
+        px, py, phi = poses[-1]
+        cp, sp = math.cos(phi), math.sin(phi)
+        poses.append([px + cp * lx + sp * ly, py - sp * lx + cp * ly, phi + th])
+        own.append((cp * jxl + sp * jyl, cp * jxr + sp * jyr, -sp * jxl + cp * jyl, -sp * jxr + cp * jyr, inv_c))
+    J = np.zeros((3 * n, 2 * n))
+    for j in range(n):
+        oxl, oxr, oyl, oyr, dth = own[j]
+        pjx, pjy = poses[j + 1][0], poses[j + 1][1]
+        for k in range(j, n):
+            rx, ry = poses[k + 1][0] - pjx, poses[k + 1][1] - pjy  # G (p_k − p_j) = (ry, −rx)
+            r = 3 * k
+            J[r, 2 * j], J[r, 2 * j + 1] = oxl + ry * dth, oxr - ry * dth
+            J[r + 1, 2 * j], J[r + 1, 2 * j + 1] = oyl - rx * dth, oyr + rx * dth
+            J[r + 2, 2 * j], J[r + 2, 2 * j + 1] = dth, -dth
+    return np.array(poses), J
 
 
 def compose_local_poses(x_loc: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
