@@ -270,14 +270,29 @@ def record_session(bench: Any, writer: Any, q_sched: np.ndarray, beyond: np.ndar
     return {"steps": k + 1}
 
 
+def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
+    """Open the bench for a command that moves the robot, or say why not (None): no servo
+    calibration means no motion, and a controller that does not answer is reported by port."""
+    from robot.bench.serial import open_bench
+    from robot.motors.calibration import CalibrationError
+    from robot.motors.transport import LinkError
+
+    try:
+        return open_bench(args.bench, params, args.port, args.calibration, camera_source=args.camera,
+                          time_scale=args.time_scale)
+    except CalibrationError as e:
+        print(f"refusing to move: {e}", file=sys.stderr)
+    except (LinkError, OSError) as e:
+        print(f"servo controller: {e}", file=sys.stderr)
+    return None
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from robot.bench.base import Event
-    from robot.bench.serial import BenchFault, bench_config, open_bench
+    from robot.bench.serial import BenchFault, bench_config
     from robot.config import camera_config, load_section
     from robot.data.babbling import BabblingConfig, generate_schedule
     from robot.kinematics import RackBounds
-    from robot.motors.calibration import CalibrationError
-    from robot.motors.transport import LinkError
     from robot.session import SessionConfig, SessionWriter, session_meta
 
     params = _params(args)
@@ -301,14 +316,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     home = cfg.per_rack(cfg.home_mm, 2 * robot.n_segments, "home_mm")
     sched = generate_schedule(bab, bounds, robot.rate_limit_mm, steps, home, rng)
-    try:
-        bench = open_bench(args.bench, params, args.port, args.calibration, camera_source=args.camera,
-                           time_scale=args.time_scale)
-    except CalibrationError as e:
-        print(f"refusing to move: {e}", file=sys.stderr)
-        return EXIT_FAIL
-    except (LinkError, OSError) as e:
-        print(f"servo controller: {e}", file=sys.stderr)
+    bench = _open_moving_bench(args, params)
+    if bench is None:
         return EXIT_FAIL
     meta_extra = bench.session_metadata()
     source = meta_extra["source"]
@@ -520,14 +529,12 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     import dataclasses
 
     from robot.bench.base import Event
-    from robot.bench.serial import BenchFault, open_bench
+    from robot.bench.serial import BenchFault
     from robot.config import camera_config
     from robot.control.config import ControlConfig, control_config
     from robot.experiments.config import EvaluateConfig, evaluate_config
     from robot.experiments.runner import VisionObserver
     from robot.io import write_json_atomic, write_parquet_atomic
-    from robot.motors.calibration import CalibrationError
-    from robot.motors.transport import LinkError
     from robot.tracking import run_record, stage_run
 
     params = _params(args)
@@ -559,14 +566,8 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
             print(f"{c}: no trained model at {path} (run `dvc repro` first, or pass --models)", file=sys.stderr)
             return EXIT_FAIL
         model_paths[c] = path
-    try:
-        bench = open_bench(args.bench, params, args.port, args.calibration, camera_source=args.camera,
-                           time_scale=args.time_scale)
-    except CalibrationError as e:
-        print(f"refusing to move: {e}", file=sys.stderr)
-        return EXIT_FAIL
-    except (LinkError, OSError) as e:
-        print(f"servo controller: {e}", file=sys.stderr)
+    bench = _open_moving_bench(args, params)
+    if bench is None:
         return EXIT_FAIL
     source = bench.source
     out_dir = Path(args.out) if args.out else repo_root() / "reports" / "bench_eval" / source
