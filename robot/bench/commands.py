@@ -270,6 +270,14 @@ def record_session(bench: Any, writer: Any, q_sched: np.ndarray, beyond: np.ndar
     return {"steps": k + 1}
 
 
+def _close_bench(bench: Any) -> None:
+    """Close the bench (slow return home); a second Ctrl-C stops at once and the watchdog holds."""
+    try:
+        bench.close()
+    except KeyboardInterrupt:
+        print("second Ctrl-C: stopping at once (the firmware watchdog holds the servos)", file=sys.stderr)
+
+
 def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
     """Open the bench for a command that moves the robot, or say why not (None): no servo
     calibration means no motion, and a controller that does not answer is reported by port."""
@@ -348,10 +356,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         print(f"fault: {e}", file=sys.stderr)
         rc = EXIT_FAULT
     finally:
-        try:
-            bench.close()
-        except KeyboardInterrupt:
-            print("second Ctrl-C: stopping at once (the firmware watchdog holds the servos)", file=sys.stderr)
+        _close_bench(bench)
         for e in bench.pop_events():
             ev.write(e)
         ev.write(Event(bench.now_ns(), "note", {"what": "exit", "exit": rc}))
@@ -618,10 +623,7 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
         print(f"fault: {e} (the MLflow run is marked FAILED with the reason)", file=sys.stderr)
         rc = EXIT_FAULT
     finally:
-        try:
-            bench.close()
-        except KeyboardInterrupt:
-            print("second Ctrl-C: stopping at once (the firmware watchdog holds the servos)", file=sys.stderr)
+        _close_bench(bench)
     if rc == EXIT_OK:
         print(f"wrote {out_dir / 'bench_eval.json'}")
     return rc
