@@ -65,17 +65,34 @@ stages:
       - reports/metrics/twin_fidelity.json:
           cache: false
 
-  # Closed-loop evaluation on the bench (the twin by default): one item per controller × task.
+  # The controllers of evaluate.controllers, frozen: data/controllers/<label>/spec.json plus a copy of
+  # its trained model where it has one. Each evaluate item depends on its own folder, so a changed
+  # model re-runs exactly the items that use it (DVC cannot look up a label's model in a matrix).
+  controllers:
+    cmd: python stages/evaluate.py --freeze
+    deps:
+      - stages/evaluate.py
+      - robot/experiments/registry.py
+      - robot/experiments/evaluation.py
+      - models
+    params:
+      - evaluate.controllers
+    outs:
+      - data/controllers
+
+  # Closed-loop evaluation on evaluate.bench (sim: the twin; emulator; serial: the robot):
+  # one item per controller label × task, both from params.
   evaluate:
     matrix:
-      controller: [phy, pure_nn, hybrid]
-      task: [tracking, gating, obstacle]
+      controller: ${evaluate.controllers}
+      task: ${evaluate.tasks}
     cmd: python stages/evaluate.py --controller ${item.controller} --task ${item.task}
     deps:
       - stages/evaluate.py
       - robot/control
       - robot/experiments
-      - models/${item.controller}/model.pt
+      - robot/bench
+      - data/controllers/${item.controller}
       - data/calibration/camera.json
       - data/calibration/bounds.json
     params:
@@ -86,6 +103,7 @@ stages:
       - vision
       - control
       - evaluate
+      - bench
     outs:
       - data/eval/${item.controller}/${item.task}
 

@@ -280,9 +280,15 @@ control:
 
 # Evaluation (stages/evaluate.py, docs/experiments.md; paper §IV, SPEC §6): controllers × tasks.
 evaluate:
-  controllers: {PHY: phy, PURE_NN: pure_nn, HYBRID: hybrid}   # label -> model mode (models/<mode>/model.pt)
+  # label -> spec, every field explicit (robot/experiments/registry.py): model = trained mode under
+  # models/<mode>/model.pt or null; jacobian = phy | net; kind/fusion override control.jnet.kind / control.fusion;
+  # paper = one of the paper's three; reference = not deployable (marked in reports)
+  controllers:
+    PHY:     {model: null,    jacobian: phy, kind: one_step, fusion: paper, paper: true, reference: false}
+    PURE_NN: {model: pure_nn, jacobian: net, kind: one_step, fusion: paper, paper: true, reference: false}
+    HYBRID:  {model: hybrid,  jacobian: net, kind: one_step, fusion: paper, paper: true, reference: false}
   tasks: [tracking, gating, obstacle]
-  bench: sim
+  bench: sim               # sim (the twin in-process) | emulator (twin + firmware emulator on a pty) | serial (the robot)
   observation: vision      # vision (camera frames → robot.vision) | truth (twin truth at capture: diagnostic)
   truth_noise_mm: 0.0
   bounds: refitted         # refitted (data/calibration/bounds.json when present) | params (robot.bounds)
@@ -390,7 +396,7 @@ report:
     one_step: reports/metrics/one_step.json
     train_metrics: reports/metrics/train     # <mode>.json
     train_curves: reports/plots/train        # <mode>.csv, per epoch
-    eval_dir: data/eval                      # <mode>/<task>/episodes.parquet
+    eval_dir: data/eval                      # <label>/<task>/episodes.parquet
   animation:                 # one Extreme tracking run seen by the twin's camera, target overlaid
     experiment: tracking
     controller: HYBRID

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot.bench.commands import record_session
+from robot.bench.recording import record_session
 from robot.bench.serial import BenchFault, EStop, SerialBench, bench_config, open_bench
 from robot.cameras.base import Camera
 from robot.config import camera_config, load_params, robot_config

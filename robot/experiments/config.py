@@ -95,11 +95,10 @@ class StatsConfig:
 class EvaluateConfig:
     """``evaluate:`` — which controllers, on which bench, observed how."""
 
-    controllers: dict[str, str | None] = dataclasses.field(
-        default_factory=lambda: {"PHY": None, "PURE_NN": "pure_nn", "HYBRID": "hybrid"}
-    )  # name → trained model mode (models/<mode>/model.pt); None = PHY (no network)
+    controllers: dict[str, Any]  # label → spec (robot.experiments.registry; no default: params says it)
     tasks: list[str] = dataclasses.field(default_factory=lambda: ["tracking", "gating", "obstacle"])
-    bench: Literal["sim"] = "sim"  # the twin; the lab's bench runs through `robot bench-eval`
+    bench: Literal["sim", "emulator", "serial"] = "sim"  # the twin in-process | the twin behind the
+    # firmware emulator on a pty (pyserial) | the robot on the serial port (docs/bench.md)
     observation: Literal["vision", "truth"] = "vision"  # camera frames through the vision path, or the
     # twin's truth at capture time (a fast diagnostic: same latency, no detection)
     truth_noise_mm: float = 0.0  # noise added to positions in "truth" observation
@@ -114,9 +113,13 @@ class EvaluateConfig:
     stats: StatsConfig = dataclasses.field(default_factory=StatsConfig)
 
     def validate(self, name: str = "evaluate") -> None:
+        from robot.experiments.evaluation import TASKS
+        from robot.experiments.registry import parse_specs
+
+        parse_specs(self.controllers, f"{name}.controllers")
         for t in self.tasks:
-            if t not in ("tracking", "gating", "obstacle"):
-                raise ParamsError(f"{name}.tasks: unknown task {t!r}")
+            if t not in TASKS:
+                raise ParamsError(f"{name}.tasks: unknown task {t!r} (known: {', '.join(TASKS)})")
         if self.workers < 1 or self.control_hz <= 0:
             raise ParamsError(f"{name}: workers >= 1 and control_hz > 0")
 

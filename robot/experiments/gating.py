@@ -18,7 +18,7 @@ from robot.bench.base import Bench
 from robot.control.controller import ShapeController
 from robot.experiments.config import EvaluateConfig
 from robot.experiments.metrics import node_error
-from robot.experiments.runner import Episode, run_episode
+from robot.experiments.runner import Episode, Progress, run_episode
 from robot.experiments.targets import ShapeFn
 
 
@@ -60,14 +60,15 @@ def beta_summary(beta: np.ndarray, snapshots: list[int]) -> dict[str, Any]:
 
 def run_gating(
     bench: Bench, controller: ShapeController, q_traj: np.ndarray, targets: np.ndarray, cfg: EvaluateConfig,
-    observer: Any,
+    observer: Any, progress: Progress | None = None,
 ) -> GatingResult:
     """Track the moving target shape ``targets`` (T+1, N, 2); ``q_traj`` is logged for reference."""
     gc = cfg.gating
     q0 = np.full(2 * controller.n, gc.start_q_mm)
     steps = targets.shape[0] - 1
     ep = run_episode(bench, controller, lambda k, st: targets[min(k, steps)], steps, q0, observer,
-                     settle_steps=cfg.settle_steps, meta={"task": "gating", "seed": gc.seed})
+                     settle_steps=cfg.settle_steps, meta={"task": "gating", "seed": gc.seed},
+                     progress=progress)
     e_true = node_error(ep.truth[:, 1:, :2], ep.target)
     e_vis = node_error(ep.vision[:, 1:, :2], ep.target)
     ep.extra["e_truth_mm"] = e_true

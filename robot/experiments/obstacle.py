@@ -22,7 +22,7 @@ from robot.control.controller import ShapeController
 from robot.control.planner import ObstaclePlanner
 from robot.experiments.config import EvaluateConfig, ObstacleConfig
 from robot.experiments.metrics import clearance, obstacle_metrics
-from robot.experiments.runner import Episode, EpisodeState, run_episode
+from robot.experiments.runner import Episode, EpisodeState, Progress, run_episode
 
 
 @dataclasses.dataclass
@@ -47,6 +47,7 @@ def obstacle_x(k: int, oc: ObstacleConfig) -> float:
 
 def run_obstacle(
     bench: Bench, controller: ShapeController, planner_cfg: PlannerConfig, cfg: EvaluateConfig, observer: Any,
+    progress: Progress | None = None,
 ) -> ObstacleResult:
     """One avoidance episode; returns the episode (with obstacle, clearance and tip-error series) and metrics."""
     oc = cfg.obstacle
@@ -72,7 +73,7 @@ def run_obstacle(
     controller.node_gain[-1] *= oc.tip_weight
     try:
         ep = run_episode(bench, controller, target_fn, oc.steps, q0, observer, settle_steps=cfg.settle_steps,
-                         meta={"task": "obstacle", "seed": oc.seed}, on_step=on_step)
+                         meta={"task": "obstacle", "seed": oc.seed}, on_step=on_step, progress=progress)
     finally:
         controller.node_gain = saved
     if hasattr(bench, "clear_obstacle"):

@@ -185,6 +185,7 @@ def bench_truth(bench: Bench, n_segments: int) -> np.ndarray:
 
 
 TargetFn = Callable[[int, "EpisodeState"], np.ndarray]
+Progress = Callable[[dict[str, Any], int, int], None]  # (episode meta, steps done, steps)
 
 
 @dataclasses.dataclass
@@ -223,9 +224,11 @@ def run_episode(
     q_from: np.ndarray | None = None,
     meta: dict[str, Any] | None = None,
     on_step: Callable[[int, Bench], dict[str, float]] | None = None,
+    progress: Progress | None = None,
 ) -> Episode:
     """Drive one episode; ``on_step(k, bench)`` runs before step k's command (moves obstacles, ...)
-    and returns extra per-step values recorded in ``Episode.extra``."""
+    and returns extra per-step values recorded in ``Episode.extra``; ``progress(meta, k, steps)``
+    after each control step (a CLI's progress bar)."""
     n = controller.n
     q0 = np.asarray(q0, dtype=np.float64)
     if hasattr(bench, "reset"):  # the twin puts the robot at rest at q0 (an experiment start)
@@ -290,6 +293,8 @@ def run_episode(
         age[k + 1] = out.diag.frame_age_ms
         events.extend(out.diag.events)
         events.extend(bench.pop_events())
+        if progress is not None:
+            progress(meta or {}, k + 1, steps)
     vision[steps] = last_vision
     st = EpisodeState(steps, controller.q.copy(), last_vision, last_obstacle, None)
     target[steps] = target_fn(steps, st)

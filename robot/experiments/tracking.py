@@ -18,7 +18,7 @@ from robot.bench.base import Bench
 from robot.control.controller import ShapeController
 from robot.experiments.config import EvaluateConfig, TrackingConfig
 from robot.experiments.metrics import aggregate, node_error, tracking_metrics
-from robot.experiments.runner import Episode, run_episode
+from robot.experiments.runner import Episode, Progress, run_episode
 from robot.experiments.stats import paired_test
 from robot.experiments.targets import TrackingTarget
 
@@ -52,6 +52,7 @@ def tracking_episode_metrics(ep: Episode, tc: TrackingConfig) -> dict[str, float
 
 def run_tracking(
     bench: Bench, controller: ShapeController, targets: list[TrackingTarget], cfg: EvaluateConfig, observer: Any,
+    progress: Progress | None = None,
 ) -> TrackingResult:
     """Every target in turn on ``bench`` with ``controller``; the robot returns to q = start between targets."""
     tc = cfg.tracking
@@ -62,7 +63,7 @@ def run_tracking(
         pos = np.asarray(tgt.positions, dtype=np.float64)
         meta = {"task": "tracking", "level": tgt.level, "seed": tgt.seed, "target": tgt.index, "key": tgt.key}
         ep = run_episode(bench, controller, lambda k, st, p=pos: p, tc.steps, q0, observer,
-                         settle_steps=cfg.settle_steps, q_from=q_from, meta=meta)
+                         settle_steps=cfg.settle_steps, q_from=q_from, meta=meta, progress=progress)
         q_from = ep.q_cmd[-1]
         eps.append(ep)
         rows.append({**meta, "controller": controller.name, **tracking_episode_metrics(ep, tc)})

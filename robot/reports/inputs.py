@@ -142,7 +142,7 @@ def canonical_columns(df: pd.DataFrame) -> pd.DataFrame:
 
 def _meta_from_path(path: Path, root: Path, labels: dict[str, str] | None = None) -> dict[str, Any]:
     """experiment/controller/level from the path: the evaluation's layout
-    ``<mode>/<task>/episodes.parquet`` (mode → label through ``labels``), else guessed from names."""
+    ``<label>/<task>/episodes.parquet`` (folder → label through ``labels``), else guessed from names."""
     parts = [p.lower() for p in path.relative_to(root).with_suffix("").parts]
     if len(parts) >= 3 and parts[1] in _EXPERIMENTS:
         return {"controller": (labels or {}).get(parts[0], parts[0].upper()), "experiment": parts[1]}
@@ -165,8 +165,8 @@ def _meta_from_path(path: Path, root: Path, labels: dict[str, str] | None = None
 def load_trajectories(eval_dir: Path, labels: dict[str, str] | None = None) -> pd.DataFrame:
     """All Parquet files under ``eval_dir`` as one canonical table (see :data:`CANONICAL`).
 
-    ``labels`` maps a model mode (folder name) to its controller label (``evaluate.controllers``
-    inverted, e.g. {"phy": "PHY"}); columns in the files win over what the path says."""
+    ``labels`` maps a folder name (lower case) to its controller label (``evaluate.controllers``
+    labels, e.g. {"phy": "PHY"}); columns in the files win over what the path says."""
     eval_dir = Path(eval_dir)
     files = [eval_dir] if eval_dir.is_file() else sorted(eval_dir.rglob("*.parquet"))
     frames = []

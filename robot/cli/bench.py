@@ -1,0 +1,458 @@
+"""Bench subcommands: ``robot find-port``, ``calibrate-servos``, ``check``, ``record``, ``bench-eval``.
+
+Each takes ``--bench serial`` (default: the robot on a serial port) or ``--bench sim`` (the
+twin behind the firmware emulator on a pseudo-terminal, through the same pyserial code).
+Every command that moves the robot goes through :class:`robot.bench.serial.SerialBench`
+(shared clamp, calibration required, hold on camera loss, slow return home on exit/Ctrl-C).
+``check`` is :func:`robot.bench.preflight.preflight`; ``bench-eval`` is a front end over
+:mod:`robot.experiments.evaluation` (the evaluate stage's code). See docs/bench.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot.config import ParamsError, load_params, repo_root, robot_config
+
+EXIT_OK, EXIT_FAIL, EXIT_FAULT = 0, 1, 2
+
+
+class _Help(argparse.HelpFormatter):
+    """Help that shows every default: argparse's own where an option has one, else the help says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" not in text and action.default not in (None, False, argparse.SUPPRESS) and action.option_strings:
+            text += " (default: %(default)s)"
+        return text
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--bench", choices=["serial", "sim"], default="serial",
+                   help="serial: the robot (default); sim: the twin behind the firmware emulator on a pty")
+    p.add_argument("--port", help="serial port (default: params bench.port; 'auto' probes)")
+    p.add_argument("--calibration", help="servo calibration JSON (default: params bench.calibration_file; "
+                   "with --bench sim bench.sim.calibration_file)")
+    p.add_argument("--params", help="params.yaml to read (default: the project's)")
+    p.add_argument("--time-scale", type=float,
+                   help="--bench sim: simulated seconds per wall second (default: params bench.sim.time_scale)")
+
+
+def _params(args: argparse.Namespace) -> dict[str, Any]:
+    return load_params(args.params) if getattr(args, "params", None) else load_params()
+
+
+def _say(ok: bool, what: str) -> None:
+    print(f"  [{'ok' if ok else 'FAIL'}] {what}", flush=True)
+
+
+# --------------------------------------------------------------------------- find-port
+
+
+def cmd_find_port(args: argparse.Namespace) -> int:
+    from robot.bench.serial import SimRig, bench_config, find_ports
+
+    params = _params(args)
+    cfg = bench_config(params)
+    n_racks = 2 * robot_config(params).n_segments
+    rig = SimRig(params, cfg, with_camera=False) if args.bench == "sim" else None
+    try:
+        cands = [rig.port] if rig else None
+        print("probing serial ports for the servo controller:" if rig is None else f"emulator on {rig.port}:")
+        found = find_ports(cfg, n_racks, cands)
+    finally:
+        if rig:
+            rig.stop()
+    if not found:
+        print("no servo controller found: check the USB cable and power, and that your user may open the "
+              "port (group dialout)")
+        return EXIT_FAIL
+    print(f"found: {found[0]}\nset it in params.yaml (bench.port) or pass --port {found[0]}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- calibrate-servos
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from robot.bench.serial import SimRig, bench_config, find_ports
+    from robot.motors.calibration import calibrate_at_reference
+    from robot.motors.servo_controller import ServoController
+    from robot.motors.transport import SerialLink
+
+    params = _params(args)
+    cfg = bench_config(params)
+    n_racks = 2 * robot_config(params).n_segments
+    sim = args.bench == "sim"
+    path = Path(args.calibration) if args.calibration else cfg.calibration_path(sim)
+    rig = SimRig(params, cfg, with_camera=False) if sim else None
+    try:
+        port = rig.port if rig else (args.port or cfg.port)
+        if port == "auto":
+            found = find_ports(cfg, n_racks)
+            if not found:
+                print("no servo controller found (robot find-port)")
+                return EXIT_FAIL
+            port = found[0]
+        link = SerialLink(cfg.serial(port), clock=rig.clock if rig else None)
+        link.open()
+        try:
+            ctrl = ServoController(link, n_racks)
+            print(f"calibrating {n_racks} racks on {port}: the robot must be in its reference pose, every "
+                  f"rack at {cfg.reference_mm} mm (servos are read, nothing moves)")
+            cal = calibrate_at_reference(ctrl, cfg.per_rack(cfg.counts_per_mm, n_racks, "counts_per_mm").tolist(),
+                                         cfg.reference_mm, port)
+        finally:
+            link.close()
+    finally:
+        if rig:
+            rig.stop()
+    cal.save(path)
+    print(f"wrote {path}: offsets {np.round(cal.offset_counts).astype(int).tolist()} counts, "
+          f"{cal.counts_per_mm[0]:g} counts/mm")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- check
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from robot.bench.preflight import preflight
+    from robot.bench.serial import open_bench
+    from robot.motors.calibration import CalibrationError
+    from robot.motors.transport import LinkError
+
+    params = _params(args)
+    robot = robot_config(params)
+    print(f"checking the {'emulated ' if args.bench == 'sim' else ''}bench ({robot.n_segments} segments, "
+          f"{2 * robot.n_segments} racks):")
+    try:
+        bench = open_bench(args.bench, params, args.port, args.calibration, with_camera=not args.no_camera,
+                           camera_source=args.camera, time_scale=args.time_scale)
+    except CalibrationError as e:
+        _say(False, f"servo calibration: {e}")
+        return EXIT_FAIL
+    except (LinkError, OSError) as e:
+        _say(False, f"servo controller: {e}")
+        return EXIT_FAIL
+    try:
+        checks = preflight(bench, params, args.camera_wait_s)
+    finally:
+        bench.close(return_home=False)
+    for c in checks:
+        _say(c.ok, c.message)
+    problems = sum(1 for c in checks if c.required and not c.ok)
+    print("all checks passed" if not problems else f"{problems} problem(s)")
+    return EXIT_OK if not problems else EXIT_FAIL
+
+
+# --------------------------------------------------------------------------- record
+
+
+def _close_bench(bench: Any) -> None:
+    """Close the bench (slow return home); a second Ctrl-C stops at once and the watchdog holds."""
+    try:
+        bench.close()
+    except KeyboardInterrupt:
+        print("second Ctrl-C: stopping at once (the firmware watchdog holds the servos)", file=sys.stderr)
+
+
+def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
+    """Open the bench for a command that moves the robot, or say why not (None): no servo
+    calibration means no motion, and a controller that does not answer is reported by port."""
+    from robot.bench.serial import open_bench
+    from robot.motors.calibration import CalibrationError
+    from robot.motors.transport import LinkError
+
+    try:
+        return open_bench(args.bench, params, args.port, args.calibration, camera_source=args.camera,
+                          time_scale=args.time_scale)
+    except CalibrationError as e:
+        print(f"refusing to move: {e}", file=sys.stderr)
+    except (LinkError, OSError) as e:
+        print(f"servo controller: {e}", file=sys.stderr)
+    return None
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from robot.bench.base import Event
+    from robot.bench.recording import OrderedEvents, record_session
+    from robot.bench.serial import BenchFault, bench_config
+    from robot.cli.progress import StepBar
+    from robot.config import camera_config, load_section
+    from robot.data.babbling import BabblingConfig, generate_schedule
+    from robot.kinematics import RackBounds
+    from robot.session import SessionConfig, SessionWriter, session_meta
+
+    params = _params(args)
+    robot = robot_config(params)
+    cfg = bench_config(params)
+    bab = _section_or_default(lambda p: load_section(BabblingConfig, "collect.babbling", p), BabblingConfig, params)
+    if args.policy == "walk":
+        import dataclasses
+
+        bab = dataclasses.replace(bab, probe=dataclasses.replace(bab.probe, fraction=0.0))
+    elif args.policy == "probe":
+        import dataclasses
+
+        bab = dataclasses.replace(bab, probe=dataclasses.replace(bab.probe, fraction=1.0))
+    try:
+        scfg = load_section(SessionConfig, "session", params)
+    except ParamsError:
+        scfg = SessionConfig()
+    bounds = RackBounds.from_config(robot)
+    steps = int(round(args.duration * cfg.control_hz))
+    rng = np.random.default_rng(args.seed)
+    home = cfg.per_rack(cfg.home_mm, 2 * robot.n_segments, "home_mm")
+    sched = generate_schedule(bab, bounds, robot.rate_limit_mm, steps, home, rng)
+    bench = _open_moving_bench(args, params)
+    if bench is None:
+        return EXIT_FAIL
+    meta_extra = bench.session_metadata()
+    source = meta_extra["source"]
+    policy = {"name": f"babbling/{args.policy}", "seed": args.seed, "params": _asdict(bab), **sched.summary()}
+    meta = session_meta(robot, camera_config(params), source, cfg.control_hz, policy,
+                        sim=meta_extra.get("sim"))
+    meta["bench"] = meta_extra["bench"]
+    out_root = Path(args.out) if args.out else repo_root() / "data" / "bench_sessions"
+    folder = out_root / meta["id"]
+    rc = EXIT_OK
+    writer = SessionWriter(folder, meta, scfg)
+    ev = OrderedEvents(writer)
+    print(f"recording {steps} steps ({args.duration:g} s, policy {args.policy}) into {folder}", flush=True)
+    try:
+        for e in bench.pop_events():
+            ev.write(e)
+        ok = bench.move_to(sched.q[0])
+        for e in bench.pop_events():
+            ev.write(e)
+        ev.write(Event(bench.now_ns(), "note", {"what": "policy", "policy": policy["name"], "at_start_pose": ok}))
+        with StepBar(steps, "recording", enabled=not args.no_progress) as bar:
+            record_session(bar.counting(bench), ev, sched.q, sched.beyond_bounds, write_truth=source == "sim")
+    except KeyboardInterrupt:
+        bench.hold()
+        ev.write(Event(bench.now_ns(), "estop", {"reason": "Ctrl-C: hold, slow return home"}))
+        print("interrupted: holding, returning home slowly", file=sys.stderr)
+    except BenchFault as e:
+        ev.write(Event(bench.now_ns(), "fault", {"reason": str(e)}))
+        print(f"fault: {e}", file=sys.stderr)
+        rc = EXIT_FAULT
+    finally:
+        _close_bench(bench)
+        for e in bench.pop_events():
+            ev.write(e)
+        ev.write(Event(bench.now_ns(), "note", {"what": "exit", "exit": rc}))
+        if rc == EXIT_OK:
+            writer.close()
+        else:
+            writer.abort()
+    print(f"session {folder} ({'complete' if rc == EXIT_OK else 'incomplete: ' + str(rc)})")
+    return rc
+
+
+def _asdict(obj: Any) -> Any:
+    import dataclasses
+
+    return dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else obj
+
+
+def _section_or_default(loader: Any, cls: type, params: dict[str, Any]) -> Any:
+    """A params section, or the dataclass defaults where params has no such section."""
+    try:
+        return loader(params)
+    except ParamsError as e:
+        if "missing section" not in str(e):
+            raise
+        return cls()
+
+
+# --------------------------------------------------------------------------- bench-eval
+
+
+def _comma(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def bench_eval_params(args: argparse.Namespace, params: dict[str, Any]) -> dict[str, Any]:
+    """params.yaml with the command line applied: what runs is what the MLflow runs log."""
+    from robot.config import deep_merge
+
+    ev = params.get("evaluate") or {}
+    tr, over = dict(ev.get("tracking") or {}), {}
+    if args.steps is not None:
+        tr["steps"] = args.steps
+        tr["steady_window"] = min(int(tr.get("steady_window", args.steps)), args.steps)
+        over.update(gating={"steps": args.steps}, obstacle={"steps": args.steps})
+    if args.targets is not None:
+        tr["targets_per_level"] = args.targets
+    if args.levels:
+        tr["levels"] = _comma(args.levels)
+    if args.seeds:
+        tr["seeds"] = [int(x) for x in _comma(args.seeds)]
+    bench: dict[str, Any] = {}
+    sim = args.bench == "sim"
+    if args.port:
+        bench["port"] = args.port
+    if args.calibration:
+        bench.update({"sim": {"calibration_file": args.calibration}} if sim else {"calibration_file": args.calibration})
+    if args.time_scale is not None:
+        bench.setdefault("sim", {})["time_scale"] = args.time_scale
+    if args.camera:
+        bench["camera"] = {"source": args.camera}
+    return deep_merge(params, {"evaluate": {**over, "tracking": tr, "bench": "emulator" if sim else "serial"},
+                               "bench": bench})
+
+
+def _bench_eval_plan(args: argparse.Namespace, usage: Any) -> tuple[dict[str, Any], list, list[str], dict]:
+    """Parse and check everything that does not need the bench; a bad name is a usage error (exit 2)."""
+    from robot.experiments.config import evaluate_config
+    from robot.experiments.evaluation import TASKS
+    from robot.experiments.registry import controller_specs, spec_by_name
+    from robot.experiments.targets import LEVELS
+
+    tasks = _comma(args.tasks)
+    bad = [t for t in tasks if t not in TASKS]
+    if bad or not tasks:
+        usage(f"--tasks: unknown task {bad[0] if bad else '(none)'!r} (choose from {', '.join(TASKS)})")
+    if args.levels and any(lv not in LEVELS for lv in _comma(args.levels)):
+        usage(f"--levels: choose from {', '.join(LEVELS)}")
+    try:
+        params = bench_eval_params(args, _params(args))
+        specs = controller_specs(params)
+        chosen = [spec_by_name(specs, c) for c in _comma(args.controllers)]
+        evaluate_config(params)
+    except KeyError as e:
+        usage(f"--controllers: {e.args[0]}")
+    except (ParamsError, ValueError) as e:
+        usage(str(e))
+    if not chosen:
+        usage("--controllers: name at least one controller")
+    models = Path(args.models) if args.models else None
+    paths = {s.label: s.model_path(models) for s in chosen}
+    return params, chosen, tasks, paths
+
+
+BENCH_EVAL_HELP = ("The evaluate stage's items (controller x task) on the bench, one at a time, through the same "
+                   "code as `dvc exp run -S evaluate.bench=serial` (robot/experiments/evaluation.py). Each item is "
+                   "one MLflow run (tag stage=bench-eval) with the settings that ran, and writes "
+                   "<out>/<LABEL>/<task>/{episodes.parquet,metrics.json}.")
+
+
+def cmd_bench_eval(args: argparse.Namespace) -> int:
+    """The evaluate stage's items on the bench, one at a time: :func:`robot.experiments.evaluation.run_item`.
+
+    Each item is one MLflow run (``stage=bench-eval``, run name ``bench-eval-<LABEL>-<task>``, tags
+    controller/task/bench, params as they ran) and writes ``<out>/<LABEL>/<task>/`` in the stage's
+    layout. A fault fails the running item's run with the reason and stops the evaluation.
+    """
+    from robot.bench.preflight import PreflightError
+    from robot.bench.serial import BenchFault
+    from robot.cli.progress import StepBar
+    from robot.experiments.config import evaluate_config
+    from robot.experiments.evaluation import episodes_of, open_hardware, run_item, task_steps
+    from robot.io import write_json_atomic
+    from robot.motors.calibration import CalibrationError
+    from robot.motors.transport import LinkError
+
+    params, specs, tasks, paths = _bench_eval_plan(args, args.usage_error)
+    for label, path in paths.items():
+        if path is not None and not path.exists():
+            print(f"{label}: no trained model at {path} (run `dvc repro` first, or pass --models)", file=sys.stderr)
+            return EXIT_FAIL
+    cfg = evaluate_config(params)
+    print(f"bench-eval on the {cfg.bench} bench: {', '.join(s.label for s in specs)} × {', '.join(tasks)}; "
+          "preflight:", flush=True)
+    try:
+        hw = open_hardware(params, report=lambda c: _say(c.ok, c.message))
+    except CalibrationError as e:
+        print(f"refusing to move: {e}", file=sys.stderr)
+        return EXIT_FAIL
+    except (LinkError, OSError, PreflightError) as e:
+        print(f"{e}", file=sys.stderr)
+        return EXIT_FAIL
+    out_dir = Path(args.out) if args.out else repo_root() / "reports" / "bench_eval" / cfg.bench
+    index: dict[str, Any] = {"bench": cfg.bench, "items": []}
+    rc = EXIT_OK
+    try:
+        for spec in specs:
+            for task in tasks:
+                with StepBar(episodes_of(cfg, task) * task_steps(cfg, task), f"{spec.label} {task}",
+                             enabled=not args.no_progress) as bar:
+                    res = run_item(spec, task, params, out_dir / spec.label / task, mlflow_on=not args.no_mlflow,
+                                   stage="bench-eval", hardware=hw, model_path=paths[spec.label],
+                                   progress=bar.episode_step)
+                index["items"].append({"controller": spec.label, "task": task, "summary": res.get("summary"),
+                                       **res.get("mlflow", {})})
+        write_json_atomic(out_dir / "bench_eval.json", index)
+    except KeyboardInterrupt:
+        hw.bench.hold()
+        print("interrupted: holding, returning home slowly (the MLflow run is marked FAILED)", file=sys.stderr)
+        rc = EXIT_FAULT
+    except (BenchFault, RuntimeError, ValueError) as e:
+        print(f"fault: {e} (the MLflow run is marked FAILED with the reason)", file=sys.stderr)
+        rc = EXIT_FAULT
+    finally:
+        hw.close()
+    if rc == EXIT_OK:
+        print(f"wrote {out_dir / 'bench_eval.json'}")
+    return rc
+
+
+# --------------------------------------------------------------------------- registration
+
+
+def register(sub: Any, name: str) -> None:
+    """Add subcommand ``name`` (one of the bench commands) to the ``robot`` parser."""
+    if name == "find-port":
+        p = sub.add_parser(name, help="find the serial port of the servo controller", formatter_class=_Help)
+        _common(p)
+        p.set_defaults(func=cmd_find_port)
+    elif name == "calibrate-servos":
+        p = sub.add_parser(name, help="read the servos in the reference pose and write the calibration JSON", formatter_class=_Help)
+        _common(p)
+        p.set_defaults(func=cmd_calibrate)
+    elif name == "check":
+        p = sub.add_parser(name, help="ping the controller, check calibration, camera, markers and board", formatter_class=_Help)
+        _common(p)
+        p.add_argument("--camera", help="camera source (index, file, URL; default params bench.camera.source)")
+        p.add_argument("--no-camera", action="store_true", help="check the servo link only")
+        p.add_argument("--camera-wait-s", type=float, default=5.0, help="wait this long for a camera frame")
+        p.set_defaults(func=cmd_check)
+    elif name == "record":
+        p = sub.add_parser(name, help="record a raw session at the bench (babbling / boundary probing)", formatter_class=_Help)
+        _common(p)
+        p.add_argument("--camera", help="camera source (default params bench.camera.source)")
+        p.add_argument("--policy", choices=["babble", "walk", "probe"], default="babble",
+                       help="babble: collect.babbling as in params (walks + probes); walk / probe only")
+        p.add_argument("--duration", type=float, default=60.0, help="seconds of recording")
+        p.add_argument("--seed", type=int, default=0, help="seed of the babbling schedule")
+        p.add_argument("--out", help="folder for session folders (default: data/bench_sessions)")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.set_defaults(func=cmd_record)
+    elif name == "bench-eval":
+        p = sub.add_parser(name, help="run the evaluation items on the bench (the evaluate stage's code)",
+                           description=BENCH_EVAL_HELP, formatter_class=_Help)
+        _common(p)
+        p.add_argument("--camera", help="camera source (default: params bench.camera.source)")
+        p.add_argument("--tasks", default="tracking", help="comma list of tracking, gating, obstacle")
+        p.add_argument("--controllers", default="PHY",
+                       help="comma list of evaluate.controllers labels, case-insensitive (e.g. PHY,PURE_NN,HYBRID)")
+        p.add_argument("--targets", type=int,
+                       help="tracking targets per level, spread over the seeds (default: params evaluate.tracking)")
+        p.add_argument("--steps", type=int, help="control steps per episode of EVERY task (tracking, gating, "
+                       "obstacle; default: params evaluate.<task>.steps). Gating waypoints and obstacle timings "
+                       "are in steps and are not rescaled")
+        p.add_argument("--levels", help="comma list (default: params evaluate.tracking.levels)")
+        p.add_argument("--seeds", help="comma list of target seeds (default: params evaluate.tracking.seeds)")
+        p.add_argument("--models", help="folder with <mode>/model.pt (default: the work tree's models/)")
+        p.add_argument("--out", help="results folder (default: reports/bench_eval/<emulator|serial>)")
+        p.add_argument("--no-progress", action="store_true", help="no progress bar")
+        p.add_argument("--no-mlflow", action="store_true", help="do not log MLflow runs")
+        p.set_defaults(func=cmd_bench_eval, usage_error=p.error)
+    else:
+        raise ValueError(f"robot.cli.bench has no subcommand {name!r}")

@@ -1,0 +1,598 @@
+"""The evaluation: one item = one controller (spec) × one task on the bench of ``evaluate.bench``.
+
+The evaluate stage (``stages/evaluate.py``) and ``robot bench-eval`` both call :func:`run_item`
+and :func:`summarise`; there is no second copy of the experiment loop. Benches (SPEC §5):
+
+* ``sim``: the twin in-process (:class:`robot.bench.sim.SimBench`); tracking targets run in
+  ``evaluate.workers`` processes, each building its own bench from the job's seed; the camera
+  mapping is the calibrate stage's ``data/calibration/camera.json``;
+* ``emulator``: the twin behind the firmware emulator on a pty, through the real pyserial code
+  (:func:`robot.bench.serial.open_bench` ``"sim"``); ``serial``: the robot. Both run the
+  ``robot check`` list before anything moves (:mod:`robot.bench.preflight`), one item at a
+  time on the one bench, the camera mapping from the board tags of live frames; metrics come
+  from vision where the bench has no truth. A fault fails the item's MLflow run with its reason;
+  whoever opened the bench closes it (slow return home).
+
+An item writes ``<out>/episodes.parquet`` (per-step rows, the report's canonical columns) and
+``<out>/metrics.json`` (per-target rows, the item's summary, its bench, spec and input md5s,
+the MLflow run record), atomically; its MLflow run holds the per-step curves and the summary.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot.config import ParamsError, RobotConfig, camera_config, robot_config, workdir_root
+from robot.experiments.config import EvaluateConfig, evaluate_config
+from robot.experiments.registry import ControllerSpec, build_controller, controller_specs
+from robot.experiments.runner import Progress
+from robot.experiments.tracking import summarise_tracking
+from robot.io import write_json_atomic, write_parquet_atomic
+
+CALIBRATION = Path("data/calibration/camera.json")
+BOUNDS = Path("data/calibration/bounds.json")
+SECTIONS = ["robot", "camera", "sim", "difficulty", "vision", "control", "evaluate"]  # what an item reads
+HARDWARE = ("emulator", "serial")
+SUMMARY_CONTROLLER = "HYBRID"  # the paper's figures show this controller: its keys sit at the top level
+
+
+# --------------------------------------------------------------------------- what an item runs on
+
+
+def controller_robot(params: dict[str, Any], cfg: EvaluateConfig) -> RobotConfig:
+    """``robot`` with the calibrate stage's refitted bounds when present (``evaluate.bounds: refitted``)."""
+    from robot.config import BoundsConfig
+
+    rc = robot_config(params)
+    path = workdir_root() / BOUNDS
+    if cfg.bounds != "refitted" or not path.exists():
+        return rc
+    d = json.loads(path.read_text())
+    b = d.get("bounds", d)
+    try:
+        fmin = [[float(x) for x in c] for c in b["f_min"]]
+        fmax = [[float(x) for x in c] for c in b["f_max"]]
+    except (KeyError, TypeError, ValueError) as e:
+        raise ParamsError(f"{path}: bounds.f_min / f_max must be lists of coefficient lists ({e})") from e
+    if len(fmin) != rc.n_segments or len(fmax) != rc.n_segments:
+        raise ParamsError(f"{path}: bounds for {len(fmin)} segments, robot.n_segments is {rc.n_segments}")
+    return dataclasses.replace(rc, bounds=BoundsConfig(fmin, fmax))
+
+
+class Hardware:
+    """An open emulator / serial bench shared by consecutive items: preflight passed, and the
+    camera mapping from live frames, fitted once (the robot holds meanwhile)."""
+
+    def __init__(self, kind: str, bench: Any, params: dict[str, Any]) -> None:
+        self.kind, self.bench, self.params = kind, bench, params
+        self._observer: Any = None
+
+    def observer(self) -> Any:
+        from robot.bench.preflight import live_mapping
+        from robot.experiments.runner import VisionObserver
+
+        if self._observer is None:
+            mapping = live_mapping(self.bench, self.params, timeout_s=self.bench.cfg.camera.abort_after_s)
+            self._observer = VisionObserver(mapping, camera_config(self.params), self.bench.n_segments)
+        return self._observer
+
+    def tags(self) -> dict[str, str]:
+        b = self.bench
+        return {"bench.port": str(b.ctrl.link.port), "bench.firmware": f"{b.firmware.name} v{b.firmware.version}"}
+
+    def close(self) -> None:
+        """Slow return home; a second Ctrl-C stops at once (the firmware watchdog holds the servos)."""
+        try:
+            self.bench.close()
+        except KeyboardInterrupt:
+            print("second Ctrl-C: stopping at once (the firmware watchdog holds the servos)", file=sys.stderr)
+
+
+def open_hardware(params: dict[str, Any], report: Callable[[Any], None] | None = None) -> Hardware:
+    """Open ``evaluate.bench`` (emulator | serial) from ``bench:`` params and run the preflight;
+    :class:`~robot.bench.preflight.PreflightError` (nothing moved, bench closed) if a check fails."""
+    from robot.bench.preflight import PreflightError, failed, preflight
+    from robot.bench.serial import open_bench
+
+    kind = evaluate_config(params).bench
+    if kind not in HARDWARE:
+        raise ParamsError(f"evaluate.bench: {kind!r} is not a hardware bench ({', '.join(HARDWARE)})")
+    bench = open_bench("sim" if kind == "emulator" else "serial", params)
+    try:
+        checks = preflight(bench, params)
+        for c in checks:
+            if report is not None:
+                report(c)
+        bad = failed(checks)
+        if bad:
+            raise PreflightError("preflight failed: " + "; ".join(c.message for c in bad))
+    except BaseException:
+        bench.close(return_home=False)  # nothing moved
+        raise
+    return Hardware(kind, bench, params)
+
+
+def sim_bench(params: dict[str, Any], seed: int, cfg: EvaluateConfig) -> Any:
+    from robot.bench.sim import SimBench
+    from robot.sim.config import sim_config
+
+    return SimBench(robot_config(params), camera_config(params), sim_config(params), seed=seed,
+                    control_hz=cfg.control_hz)
+
+
+def sim_observer(params: dict[str, Any], bench: Any, cfg: EvaluateConfig, seed: int) -> Any:
+    """The in-process twin's observer: vision through data/calibration/camera.json, or truth."""
+    from robot.experiments.runner import TruthObserver, VisionObserver
+
+    if cfg.observation == "truth":
+        return TruthObserver(bench.n_segments, cfg.truth_noise_mm, seed)
+    from robot.vision.calibration import TableMapping
+    from robot.vision.markers import vision_config
+
+    cam, vcfg = camera_config(params), vision_config(params)
+    path = workdir_root() / CALIBRATION
+    if path.exists():
+        mapping = TableMapping.load(path)
+    else:  # outside the pipeline (tests, a first look): calibrate on a few of this bench's frames
+        print(f"evaluate: {path} missing, calibrating on the bench's board tags", file=sys.stderr)
+        mapping = calibrate_on_bench(bench, cam, vcfg)
+    return VisionObserver(mapping, cam, bench.n_segments, vcfg)
+
+
+def calibrate_on_bench(bench: Any, cam: Any, vcfg: Any, frames: int = 6) -> Any:
+    """Camera-to-table mapping from the board tags of ``frames`` fresh frames of the twin (the
+    calibrate stage's method, for runs without data/calibration/camera.json)."""
+    from robot.vision.calibration import calibrate_from_images
+
+    images, last = [], -1
+    q = np.asarray(bench.measured_positions(), dtype=np.float64)
+    for _ in range(40 * frames):
+        bench.send_command(q)
+        bench.wait_next_step()
+        f = bench.latest_frame()
+        if f is not None and f.frame_index > last + 2:
+            images.append(f.image)
+            last = f.frame_index
+        if len(images) >= frames:
+            break
+    r = bench.renderer
+    return calibrate_from_images(images, cam, vcfg, r.K, r.dist)
+
+
+@dataclasses.dataclass
+class Item:
+    """Everything one task runner needs."""
+
+    spec: ControllerSpec
+    params: dict[str, Any]
+    cfg: EvaluateConfig
+    model_path: Path | None
+    hardware: Hardware | None = None
+    progress: Progress | None = None
+
+    @property
+    def robot(self) -> RobotConfig:
+        return controller_robot(self.params, self.cfg)
+
+    def controller(self, bench: Any) -> Any:
+        return build_controller(self.spec, self.params, bench, robot=self.robot, model_path=self.model_path)
+
+    def shape_fn(self, bench: Any) -> Any:
+        """Target shapes: the twin's own static map where there is a twin, PCC at the robot."""
+        from robot.experiments.targets import pcc_shape
+
+        if hasattr(bench, "plant"):
+            return bench.plant.static_poses
+        rig = getattr(bench, "rig", None)
+        return rig.plant.static_poses if rig is not None else pcc_shape(robot_config(self.params))
+
+
+@dataclasses.dataclass
+class TaskOutput:
+    frames: Any  # pandas DataFrame, one row per step (canonical columns)
+    summary: Any
+    rows: list[dict[str, Any]] | None = None  # per-target metric rows (tracking)
+    events: list[Any] = dataclasses.field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- tasks
+
+
+def _tracking_job(job: tuple[ControllerSpec, str, int, list[int], dict[str, Any], Path | None]) -> tuple[list, list]:
+    """One worker job on the in-process twin: (spec, level, seed, target indices, params, model) →
+    (metric rows, DataFrames)."""
+    from robot.experiments.targets import tracking_targets
+    from robot.experiments.tracking import run_tracking
+    from robot.kinematics.difficulty import difficulty_config
+
+    spec, level, seed, indices, params, model_path = job
+    cfg = evaluate_config(params)
+    bench = sim_bench(params, seed, cfg)
+    targets = tracking_targets(level, seed, cfg.tracking.per_seed()[seed], robot_config(params),
+                               shape_fn=bench.plant.static_poses, difficulty_cfg=difficulty_config(params))
+    targets = [targets[i] for i in indices]
+    item = Item(spec, params, cfg, model_path)
+    res = run_tracking(bench, item.controller(bench), targets, cfg, sim_observer(params, bench, cfg, seed))
+    return res.metrics, [ep.to_frame() for ep in res.episodes]
+
+
+def tracking_jobs(item: Item) -> list[tuple]:
+    """Split levels × seeds × targets into ~2 jobs per worker (each job builds one bench)."""
+    tc, cfg = item.cfg.tracking, item.cfg
+    per = max(1, int(np.ceil(len(tc.levels) * tc.targets_per_level / (2 * cfg.workers))))
+    jobs = []
+    for level in tc.levels:
+        for seed, count in tc.per_seed().items():
+            idx = list(range(count))
+            for k in range(0, len(idx), per):
+                jobs.append((item.spec, level, int(seed), idx[k : k + per], item.params, item.model_path))
+    return jobs
+
+
+def run_tracking_task(item: Item) -> TaskOutput:
+    import pandas as pd
+
+    tc = item.cfg.tracking
+    if item.hardware is None:
+        jobs = tracking_jobs(item)
+        if item.cfg.workers > 1 and len(jobs) > 1:
+            with mp.get_context("fork").Pool(min(item.cfg.workers, len(jobs))) as pool:
+                results = pool.map(_tracking_job, jobs, chunksize=1)
+        else:
+            results = [_tracking_job(j) for j in jobs]
+        rows = [r for res in results for r in res[0]]
+        frames = pd.concat([f for res in results for f in res[1]], ignore_index=True)
+        events: list[Any] = []
+    else:  # one bench, every target in turn
+        from robot.experiments.targets import tracking_targets
+        from robot.experiments.tracking import run_tracking
+        from robot.kinematics.difficulty import difficulty_config
+
+        bench = item.hardware.bench
+        shape_fn, dcfg = item.shape_fn(bench), difficulty_config(item.params)
+        targets = [t for lv in tc.levels for s, k in tc.per_seed().items() if k > 0
+                   for t in tracking_targets(lv, s, k, robot_config(item.params), shape_fn=shape_fn,
+                                             difficulty_cfg=dcfg)]
+        res = run_tracking(bench, item.controller(bench), targets, item.cfg, item.hardware.observer(),
+                           progress=item.progress)
+        rows = res.metrics
+        frames = pd.concat([ep.to_frame() for ep in res.episodes], ignore_index=True)
+        events = [e for ep in res.episodes for e in ep.events]
+    summ = summarise_tracking(rows, tc.levels, n_boot=item.cfg.stats.bootstrap, seed=item.cfg.stats.seed)
+    return TaskOutput(frames, {lv: summ[lv].get(item.spec.label) for lv in tc.levels}, rows, events)
+
+
+def _bench(item: Item, seed: int) -> Any:
+    return item.hardware.bench if item.hardware is not None else sim_bench(item.params, seed, item.cfg)
+
+
+def _observer(item: Item, bench: Any, seed: int) -> Any:
+    return item.hardware.observer() if item.hardware is not None else sim_observer(item.params, bench, item.cfg, seed)
+
+
+def run_gating_task(item: Item) -> TaskOutput:
+    from robot.experiments.gating import gating_targets, run_gating
+    from robot.experiments.targets import gating_commands
+
+    gc = item.cfg.gating
+    bench = _bench(item, gc.seed)
+    q_traj = gating_commands(gc.waypoints, gc.steps, robot_config(item.params))
+    targets = gating_targets(q_traj, item.shape_fn(bench))
+    res = run_gating(bench, item.controller(bench), q_traj, targets, item.cfg, _observer(item, bench, gc.seed),
+                     progress=item.progress)
+    return TaskOutput(res.episode.to_frame(), res.summary, events=list(res.episode.events))
+
+
+def run_obstacle_task(item: Item) -> TaskOutput:
+    from robot.control.config import control_config
+    from robot.experiments.obstacle import run_obstacle
+
+    oc = item.cfg.obstacle
+    bench = _bench(item, oc.seed)
+    res = run_obstacle(bench, item.controller(bench), control_config(item.params).planner, item.cfg,
+                       _observer(item, bench, oc.seed), progress=item.progress)
+    return TaskOutput(res.episode.to_frame(), res.metrics, events=list(res.episode.events))
+
+
+# task name → runner: the one task registry (evaluate.tasks, the DVC matrix and bench-eval use it)
+TASKS: dict[str, Callable[[Item], TaskOutput]] = {
+    "tracking": run_tracking_task,
+    "gating": run_gating_task,
+    "obstacle": run_obstacle_task,
+}
+
+
+def task_steps(cfg: EvaluateConfig, task: str) -> int:
+    """Control steps of one episode of ``task`` (a progress bar's unit)."""
+    return {"tracking": cfg.tracking.steps, "gating": cfg.gating.steps, "obstacle": cfg.obstacle.steps}[task]
+
+
+def episodes_of(cfg: EvaluateConfig, task: str) -> int:
+    return len(cfg.tracking.levels) * cfg.tracking.targets_per_level if task == "tracking" else 1
+
+
+# --------------------------------------------------------------------------- one item
+
+
+def episode_curves(task: str, frames: Any) -> dict[str, np.ndarray]:
+    """Per-step curves logged to MLflow: mean e(t) per level (truth and vision) for tracking;
+    e(t), tip error, clearance (truth and vision where present) and β per segment otherwise."""
+    out: dict[str, np.ndarray] = {}
+    if task == "tracking":
+        for lv, g in frames.groupby("level"):
+            m = g.groupby("step")[["e_mm", "e_vision_mm"]].mean()
+            out[f"e_t_{lv}_mm"] = m["e_mm"].to_numpy()
+            out[f"e_t_vision_{lv}_mm"] = m["e_vision_mm"].to_numpy()
+        return out
+    for c in ("e_mm", "e_vision_mm", "tip_error_mm", "tip_error_vision_mm", "clearance_mm"):
+        if c in frames:
+            out["e_t_mm" if c == "e_mm" else c] = frames[c].to_numpy()
+    for c in frames.columns:
+        if c.startswith(("beta_x_", "beta_y_")) and np.isfinite(frames[c]).any():
+            out[c] = frames[c].to_numpy()
+    return out
+
+
+def flat_numbers(d: Any, prefix: str = "") -> dict[str, float]:
+    """Finite numbers of a nested dict as {"a.b.c": value}."""
+    out: dict[str, float] = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(flat_numbers(v, f"{prefix}{k}."))
+    elif isinstance(d, (int, float)) and not isinstance(d, bool) and np.isfinite(d):
+        out[prefix.rstrip(".")] = float(d)
+    return out
+
+
+def _event_dict(e: Any) -> dict[str, Any]:
+    """An Event as plain JSON (numpy values become numbers or strings)."""
+    return json.loads(json.dumps({"t_ns": int(e.t_ns), "kind": e.kind, "details": e.details},
+                                 default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+
+
+def item_inputs(spec: ControllerSpec, model_path: Path | None) -> list[Path]:
+    """The files an item reads besides params (hashed into its MLflow tags and metrics.json)."""
+    root = workdir_root()
+    paths = [CALIBRATION, BOUNDS]
+    if model_path is not None:
+        mp_ = Path(model_path)
+        paths.append(mp_.relative_to(root) if mp_.is_absolute() and mp_.is_relative_to(root) else mp_)
+    return [p for p in paths if (p if p.is_absolute() else root / p).exists()]
+
+
+def _md5(path: Path) -> str:
+    from robot.tracking import hash_path
+
+    return hash_path(path if path.is_absolute() else workdir_root() / path)
+
+
+def item_tags(spec: ControllerSpec, task: str, cfg: EvaluateConfig, stage: str, model_path: Path | None,
+              hardware: Hardware | None) -> dict[str, str]:
+    """MLflow tags of an item: plain ``stage`` and ``task`` (README's filters), bench, controller, model md5."""
+    tags = {"stage": stage, "dvc_stage": os.environ.get("DVC_STAGE", ""), "controller": spec.label, "task": task,
+            "bench": cfg.bench, "observation": cfg.observation, "paper": str(spec.paper).lower(),
+            "reference": str(spec.reference).lower(), "jacobian": spec.jacobian, "model": spec.model or "none"}
+    if model_path is not None:
+        tags["model_md5"] = _md5(model_path)
+    if hardware is not None:
+        tags.update(hardware.tags())
+    return tags
+
+
+@contextlib.contextmanager
+def _item_run(on: bool, stage: str, sections: list[str], inputs: list[Path], run_name: str,
+              params: dict[str, Any], tags: dict[str, str]) -> Iterator[Any]:
+    if not on:
+        yield None
+        return
+    from robot.tracking import stage_run
+
+    with stage_run(stage, sections, inputs, run_name=run_name, params=params, nested_tags=tags) as run:
+        yield run
+
+
+def _log_item(run: Any, task: str, frames: Any, summary: Any, wall_s: float) -> None:
+    from mlflow.entities import Metric
+    from mlflow.tracking import MlflowClient
+
+    now = int(time.time() * 1000)
+    ms = [Metric(k, float(v), now, int(i)) for k, arr in episode_curves(task, frames).items()
+          for i, v in enumerate(arr) if np.isfinite(v)]
+    flat = flat_numbers(summary)
+    flat["wall_s"] = wall_s
+    ms += [Metric(k.replace("/", "_").replace(" ", "_")[:250], v, now, 0) for k, v in flat.items()]
+    client = MlflowClient()
+    for k in range(0, len(ms), 900):
+        client.log_batch(run.info.run_id, metrics=ms[k : k + 900])
+
+
+def run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: Path, *, mlflow_on: bool = True,
+             stage: str = "evaluate", hardware: Hardware | None = None, model_path: Path | None = None,
+             progress: Progress | None = None) -> dict[str, Any]:
+    """Run ``spec`` × ``task`` on ``evaluate.bench``; write ``out_dir/{episodes.parquet, metrics.json}``.
+
+    The MLflow run (``mlflow_on``) is opened first, so a failure anywhere (preflight included) leaves
+    it FAILED with the reason. On a hardware bench without ``hardware`` the item opens (preflight)
+    and closes (slow return home) its own. ``model_path`` overrides ``models/<model>/model.pt``.
+    """
+    cfg = evaluate_config(params)
+    if task not in TASKS:
+        raise KeyError(f"unknown task {task!r} (known: {', '.join(TASKS)})")
+    if cfg.bench in HARDWARE and cfg.observation != "vision":
+        raise ParamsError(f"evaluate.observation: {cfg.observation!r} needs the in-process twin "
+                          f"(evaluate.bench: sim); a hardware bench is observed by its camera")
+    model_path = spec.model_path() if model_path is None else model_path
+    inputs = item_inputs(spec, model_path)
+    sections = SECTIONS + (["bench"] if cfg.bench in HARDWARE else [])
+    own = None
+    with _item_run(mlflow_on, stage, sections, inputs, f"{stage}-{spec.label}-{task}", params,
+                   item_tags(spec, task, cfg, stage, model_path, hardware)) as run:
+        t0 = time.perf_counter()
+        try:
+            if cfg.bench in HARDWARE and hardware is None:
+                hardware = own = open_hardware(params, report=lambda c: print(
+                    f"  [{'ok' if c.ok else 'FAIL'}] {c.message}", file=sys.stderr, flush=True))
+            item = Item(spec, params, cfg, model_path, hardware, progress)
+            try:
+                out = TASKS[task](item)
+            except BaseException as e:
+                if hardware is not None and run is not None:
+                    import mlflow
+
+                    from robot.bench.base import Event
+
+                    ev = hardware.bench.pop_events() + [Event(hardware.bench.now_ns(), "fault",
+                                                              {"reason": f"{type(e).__name__}: {e}"})]
+                    mlflow.log_dict([_event_dict(x) for x in ev], "bench_events.json")
+                raise
+            result: dict[str, Any] = {
+                "controller": spec.label, "spec": dataclasses.asdict(spec), "mode": spec.model, "task": task,
+                "bench": cfg.bench, "observation": cfg.observation,
+                "inputs": {Path(p).as_posix(): _md5(Path(p)) for p in inputs},
+            }
+            if out.rows is not None:
+                result["rows"] = out.rows
+            result["summary"] = out.summary
+            if hardware is not None:
+                events = out.events + hardware.bench.pop_events()
+                result["link"] = hardware.bench.ctrl.link.stats.as_dict()
+                if run is not None:
+                    import mlflow
+
+                    mlflow.log_dict([_event_dict(x) for x in events], "bench_events.json")
+            result["wall_s"] = time.perf_counter() - t0
+            if run is not None:
+                from robot.tracking import run_record
+
+                _log_item(run, task, out.frames, out.summary, result["wall_s"])
+                result["mlflow"] = run_record(run)
+            out_dir = Path(out_dir)
+            out_dir.mkdir(parents=True, exist_ok=True)
+            write_parquet_atomic(out_dir / "episodes.parquet", out.frames)
+            write_json_atomic(out_dir / "metrics.json", result)
+        finally:
+            if own is not None:
+                own.close()
+    return result
+
+
+# --------------------------------------------------------------------------- the controllers' inputs
+
+CONTROLLERS_DIR = Path("data/controllers")
+
+
+def freeze_controllers(params: dict[str, Any], out_dir: Path, models_dir: Path | None = None) -> dict[str, Any]:
+    """``out_dir/<label>/spec.json`` for every controller, plus a copy of its trained model
+    (``model.pt``) where it has one. An evaluate item depends on its own folder only, so DVC
+    re-runs exactly the items whose model changed (a controller without a model never)."""
+    import shutil
+
+    from robot.io import atomic_path
+    from robot.tracking import hash_path
+
+    out_dir = Path(out_dir)
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    index: dict[str, Any] = {}
+    for label, spec in controller_specs(params).items():
+        d = out_dir / label
+        d.mkdir(parents=True, exist_ok=True)
+        rec: dict[str, Any] = {"spec": dataclasses.asdict(spec)}
+        src = spec.model_path(models_dir)
+        if src is not None:
+            if not src.exists():
+                raise FileNotFoundError(f"{src}: no trained model for controller {label} "
+                                        f"(evaluate.controllers.{label}.model: {spec.model})")
+            with atomic_path(d / "model.pt") as tmp:
+                shutil.copyfile(src, tmp)
+            rec.update(model_source=src.relative_to(workdir_root()).as_posix()
+                       if src.is_relative_to(workdir_root()) else str(src), model_md5=hash_path(src))
+        write_json_atomic(d / "spec.json", rec)
+        index[label] = rec
+    return index
+
+
+def frozen_model(label: str, spec: ControllerSpec) -> Path | None:
+    """The model an evaluate item of the pipeline loads: its frozen copy under data/controllers/."""
+    if spec.model is None:
+        return None
+    path = workdir_root() / CONTROLLERS_DIR / label / "model.pt"
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: missing; the DVC stage `controllers` writes it "
+                                f"(python stages/evaluate.py --freeze) from models/{spec.model}/model.pt")
+    return path
+
+
+# --------------------------------------------------------------------------- the summary
+
+
+def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool, out_dir: Path | None = None,
+              stage: str = "evaluate_summary") -> dict[str, Any]:
+    """tracking / obstacle / gating JSON (``out_dir``, default reports/metrics) from every item under
+    ``eval_dir`` (``<label>/<task>/metrics.json``), controllers in params order, then any others."""
+    cfg = evaluate_config(params)
+    items = [json.loads(p.read_text()) for p in sorted(Path(eval_dir).glob("*/*/metrics.json"))]
+    rows = [r for it in items if it["task"] == "tracking" for r in it.get("rows", [])]
+    tracking = summarise_tracking(rows, cfg.tracking.levels, n_boot=cfg.stats.bootstrap, seed=cfg.stats.seed)
+    specs = controller_specs(params)
+    order = list(specs)
+    obstacle = {it["controller"]: it["summary"] for it in items if it["task"] == "obstacle"}
+    gating = {it["controller"]: it["summary"] for it in items if it["task"] == "gating"}
+    walls = {f"{it['controller']}/{it['task']}": it.get("wall_s") for it in items}
+    obstacle = {k: obstacle[k] for k in [*order, *sorted(set(obstacle) - set(order))] if k in obstacle}
+    gating = {k: gating[k] for k in [*order, *sorted(set(gating) - set(order))] if k in gating}
+    benches = sorted({str(it.get("bench", cfg.bench)) for it in items})
+    meta = {"observation": cfg.observation, "bench": benches[0] if len(benches) == 1 else benches,
+            "wall_s": walls, "total_wall_s": float(sum(v for v in walls.values() if v)),
+            "models": {it["controller"]: md5 for it in items for p, md5 in (it.get("inputs") or {}).items()
+                       if p.endswith("model.pt")}}
+    tracking["meta"] = meta
+    top = SUMMARY_CONTROLLER
+    if top in obstacle:
+        obstacle = {**{k: v for k, v in obstacle[top].items() if not isinstance(v, (dict, list))},
+                    "controllers": obstacle}
+    else:
+        obstacle = {"controllers": obstacle}
+    gating = {**({"beta": gating[top].get("beta")} if top in gating else {}), "controllers": gating}
+    out_dir = workdir_root() / "reports/metrics" if out_dir is None else Path(out_dir)
+    if mlflow_on:
+        import mlflow
+
+        from robot.tracking import run_record, stage_run
+
+        with stage_run(stage, ["evaluate"], [eval_dir], params=params,
+                       nested_tags={"stage": stage, "bench": ",".join(benches)}) as run:
+            flat = flat_numbers({lv: tracking.get(lv) for lv in cfg.tracking.levels})
+            mlflow.log_metrics({k.replace("/", "_")[:250]: v for k, v in flat.items()
+                                if k.endswith((".mean", ".median", ".count"))})
+            mlflow.log_metric("total_wall_s", meta["total_wall_s"])
+            meta["mlflow"] = run_record(run)
+    write_json_atomic(out_dir / "tracking.json", tracking)
+    write_json_atomic(out_dir / "obstacle.json", obstacle)
+    write_json_atomic(out_dir / "gating.json", gating)
+    return {"tracking": tracking, "obstacle": obstacle, "gating": gating}
+
+
+def print_table(tracking: dict[str, Any], levels: list[str]) -> None:
+    """One line per level × controller: the paper's metrics (mean ± std), median e, failures."""
+    from robot.experiments.tracking import PAPER_KEYS
+
+    for lv in levels:
+        for c, agg in (tracking.get(lv) or {}).items():
+            if not agg:
+                continue
+            vals = "  ".join(f"{k}={agg[k]['mean']:.3g}±{agg[k]['std']:.2g}" for k in PAPER_KEYS if k in agg)
+            nc = agg.get("never_converged", {})
+            print(f"{lv:8s} {c:8s} {vals}  median_e={agg['e_mean_mm']['median']:.3g} "
+                  f"failed={nc.get('count')}/{nc.get('n')}")
