@@ -196,24 +196,34 @@ def test_obstacle_path_and_run() -> None:
     assert {"obs_x", "obs_y", "obs_r", "clearance_mm"} <= set(df.columns)
 
 
+def _root(monkeypatch: pytest.MonkeyPatch, root: Path) -> None:
+    """The evaluation's work tree (data/, models/) is ``root``."""
+    import robot.experiments.evaluation as ev
+    import robot.experiments.registry as reg
+
+    monkeypatch.setattr(ev, "workdir_root", lambda: root)
+    monkeypatch.setattr(reg, "workdir_root", lambda: root)
+
+
 def test_stage_items_and_summary_on_the_twin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The stage's functions end to end on SimBench (truth observation, a few short episodes)."""
-    pytest.importorskip("robot.bench.sim")
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
-    import evaluate as E  # noqa: N812
+    """The evaluation's items end to end on SimBench (truth observation, a few short episodes)."""
+    from robot.experiments.evaluation import run_item, summarise
+    from robot.experiments.registry import controller_specs
 
     params = deep_merge(load_params(), {"evaluate": {
         "observation": "truth", "workers": 1, "settle_steps": 2,
         "tracking": {"levels": ["easy"], "seeds": [0], "targets_per_level": 1, "steps": 40, "steady_window": 10},
         "gating": {"steps": 40, "snapshots": [0, 20, 40]},
         "obstacle": {"steps": 40, "t_in": [5, 15], "t_out": [25, 35]}}})
-    monkeypatch.setattr(E, "workdir_root", lambda: tmp_path)
+    _root(monkeypatch, tmp_path)
+    spec = controller_specs(params)["PHY"]
     for task in ("tracking", "gating", "obstacle"):
-        r = E.run_item("phy", task, params, tmp_path / "data/eval/phy" / task, mlflow_on=False)
-        assert (tmp_path / "data/eval/phy" / task / "episodes.parquet").exists()
-        assert r["controller"] == "PHY"
-    out = E.summarise(tmp_path / "data/eval", params, mlflow_on=False)
+        r = run_item(spec, task, params, tmp_path / "data/eval/PHY" / task, mlflow_on=False)
+        assert (tmp_path / "data/eval/PHY" / task / "episodes.parquet").exists()
+        assert r["controller"] == "PHY" and r["bench"] == "sim" and r["spec"]["model"] is None
+    out = summarise(tmp_path / "data/eval", params, mlflow_on=False, out_dir=tmp_path / "reports/metrics")
     assert out["tracking"]["easy"]["PHY"]["e_mean_mm"]["n"] == 1
+    assert out["tracking"]["meta"]["bench"] == "sim"
     assert "tip_error_peak_mm" in out["obstacle"]["controllers"]["PHY"]
     for f in ("tracking", "obstacle", "gating"):
         assert (tmp_path / "reports/metrics" / f"{f}.json").exists()
@@ -221,27 +231,35 @@ def test_stage_items_and_summary_on_the_twin(tmp_path: Path, monkeypatch: pytest
 
 def test_stage_hybrid_item_loads_model_and_logs_beta(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A HYBRID item: models/hybrid/model.pt (untrained stand-in, saved with the model's io) is
-    loaded by the stage and β is recorded per segment per step."""
-    pytest.importorskip("robot.bench.sim")
+    frozen into data/controllers/HYBRID/, loaded from there, and β is recorded per segment per step."""
+    from robot.experiments.evaluation import CONTROLLERS_DIR, freeze_controllers, frozen_model, run_item
+    from robot.experiments.registry import build_controller, controller_specs
     from robot.model.config import ModelConfig
     from robot.model.io import save_model
     from robot.model.spatiocoupled import SpatioCoupledNet
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stages"))
-    import evaluate as E  # noqa: N812
 
     torch.manual_seed(0)
     save_model(SpatioCoupledNet(ModelConfig(expert_hidden=8, expert_blocks=1, gru_hidden=4, head_hidden=8), N,
                                 "hybrid"), tmp_path / "models" / "hybrid")
     params = deep_merge(load_params(), {"evaluate": {
         "observation": "truth", "settle_steps": 2, "gating": {"steps": 30, "snapshots": [0, 15, 30]}}})
-    monkeypatch.setattr(E, "workdir_root", lambda: tmp_path)
-    r = E.run_item("hybrid", "gating", params, tmp_path / "data/eval/hybrid/gating", mlflow_on=False)
+    params["evaluate"]["controllers"] = {k: v for k, v in params["evaluate"]["controllers"].items()
+                                         if k in ("PHY", "HYBRID")}
+    _root(monkeypatch, tmp_path)
+    index = freeze_controllers(params, tmp_path / CONTROLLERS_DIR)
+    assert "model_md5" in index["HYBRID"] and "model_md5" not in index["PHY"]
+    assert not (tmp_path / CONTROLLERS_DIR / "PHY" / "model.pt").exists()
+    spec = controller_specs(params)["HYBRID"]
+    r = run_item(spec, "gating", params, tmp_path / "data/eval/HYBRID/gating", mlflow_on=False,
+                 model_path=frozen_model("HYBRID", spec))
     assert r["controller"] == "HYBRID"
+    assert r["inputs"]["data/controllers/HYBRID/model.pt"] == index["HYBRID"]["model_md5"]
     assert set(r["summary"]["beta"]) == {f"segment_{i}" for i in range(1, N + 1)}
     import pandas as pd
 
-    df = pd.read_parquet(tmp_path / "data/eval/hybrid/gating/episodes.parquet")
+    df = pd.read_parquet(tmp_path / "data/eval/HYBRID/gating/episodes.parquet")
     assert np.isfinite(df[f"beta_x_{N}"].iloc[5:]).all()  # after the first frames arrive (latency)
+    params["evaluate"]["controllers"]["PURE_NN"] = {"model": "pure_nn", "jacobian": "net", "kind": "one_step",
+                                                   "fusion": "paper", "paper": True, "reference": False}
     with pytest.raises(FileNotFoundError, match="pure_nn"):
-        E.build_controller("pure_nn", params, E.evaluate_config(params))
+        build_controller(controller_specs(params)["PURE_NN"], params, None)

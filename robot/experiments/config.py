@@ -95,7 +95,9 @@ class StatsConfig:
 class EvaluateConfig:
     """``evaluate:`` — which controllers, on which bench, observed how."""
 
-    controllers: dict[str, Any]  # label → spec (robot.experiments.registry; no default: params says it)
+    # label → spec (robot.experiments.registry); loading params requires a non-empty mapping (validate),
+    # the empty default only serves the episode runners, which never read it
+    controllers: dict[str, Any] = dataclasses.field(default_factory=dict)
     tasks: list[str] = dataclasses.field(default_factory=lambda: ["tracking", "gating", "obstacle"])
     bench: Literal["sim", "emulator", "serial"] = "sim"  # the twin in-process | the twin behind the
     # firmware emulator on a pty (pyserial) | the robot on the serial port (docs/bench.md)
