@@ -85,12 +85,12 @@ def test_bench_eval_sim(cal: Path, params: str, tmp_path: Path, monkeypatch: pyt
     monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
     out = tmp_path / "eval"
     rc = main(["bench-eval", "--bench", "sim", "--calibration", str(cal), "--tasks", "tracking",
-               "--controllers", "PHY", "--levels", "easy", "--seeds", "0", "--targets", "1", "--steps", "20",
+               "--controllers", "phy", "--levels", "easy", "--seeds", "0", "--targets", "1", "--steps", "20",
                "--time-scale", "1", "--out", str(out), "--params", params])
     assert rc == 0
     index = json.loads((out / "bench_eval.json").read_text())
     (item,) = index["items"]
-    assert index["source"] == "sim" and item["controller"] == "PHY" and item["task"] == "tracking"
+    assert index["bench"] == "emulator" and item["controller"] == "PHY" and item["task"] == "tracking"
     res = json.loads((out / "PHY" / "tracking" / "metrics.json").read_text())
     assert res["rows"] and "e_mean_mm" in res["summary"]["easy"]
     frames = pd.read_parquet(out / "PHY" / "tracking" / "episodes.parquet")
@@ -99,35 +99,102 @@ def test_bench_eval_sim(cal: Path, params: str, tmp_path: Path, monkeypatch: pyt
 
     run = mlflow.get_run(item["mlflow_run_id"])
     assert run.info.status == "FINISHED" and run.data.tags["stage"] == "bench-eval"
-    assert run.data.tags["controller"] == "PHY" and run.data.tags["bench"] == "sim"
+    assert run.data.tags["controller"] == "PHY" and run.data.tags["bench"] == "emulator"
+    assert run.data.tags["task"] == "tracking"
+    # the settings that ran, not params.yaml's: --steps applies to every task
+    for task in ("tracking", "gating", "obstacle"):
+        assert run.data.params[f"evaluate.{task}.steps"] == "20"
+    assert run.data.params["evaluate.bench"] == "emulator"
     assert "e_t_easy_mm" in run.data.metrics and "e_t_vision_easy_mm" in run.data.metrics
 
 
 def test_bench_eval_fault_is_a_failed_run_with_reason(cal: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                       mlflow_uri: str) -> None:
-    """The camera never delivers a frame: bench-eval stops, and its MLflow run is FAILED with the reason."""
+    """The camera dies after the preflight: bench-eval stops, its MLflow run is FAILED with the reason,
+    and the bench returns home."""
     import mlflow
+    import yaml
+
+    import robot.experiments.evaluation as ev
+    from robot.config import load_params
+
+    p = load_params()
+    p["bench"]["camera"]["abort_after_s"] = 0.5
+    p["bench"]["return_speed_mm_s"] = 75.0
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(p, sort_keys=False))
+    homes: list[bool] = []
+    tracking = ev.TASKS["tracking"]
+
+    def camera_dies(item: ev.Item) -> ev.TaskOutput:
+        bench = item.hardware.bench
+        item.hardware.observer()  # the live mapping works, then every frame is lost
+        bench.camera.drop_probability = 1.0
+        real_home = bench.return_home
+        bench.return_home = lambda: homes.append(real_home()) or homes[-1]
+        return tracking(item)
+
+    monkeypatch.setitem(ev.TASKS, "tracking", camera_dies)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
+    rc = main(["bench-eval", "--bench", "sim", "--calibration", str(cal), "--tasks", "tracking", "--controllers",
+               "PHY", "--levels", "easy", "--seeds", "0", "--targets", "1", "--steps", "50", "--no-progress",
+               "--out", str(tmp_path / "eval"), "--params", str(params)])
+    assert rc == 2
+    assert homes == [True]
+    mlflow.set_tracking_uri(mlflow_uri)
+    (run,) = mlflow.search_runs(search_all_experiments=True, filter_string="attributes.status = 'FAILED'",
+                                output_format="list")
+    assert run.info.status == "FAILED" and "camera" in run.data.tags["failure_reason"]
+    assert run.data.tags["bench"] == "emulator" and run.data.tags["task"] == "tracking"
+    arts = [a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)]
+    assert "bench_events.json" in arts
+
+
+def test_bench_eval_preflight_refuses_before_anything_moves(cal: Path, tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """No camera frame: the preflight (the `robot check` list) fails and nothing runs."""
     import yaml
 
     from robot.config import load_params
 
     p = load_params()
     p["sim"]["bench"]["drop_probability"] = 0.999999
-    p["bench"]["camera"]["abort_after_s"] = 0.5
-    p["bench"]["return_speed_mm_s"] = 75.0
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump(p, sort_keys=False))
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
-    rc = main(["bench-eval", "--bench", "sim", "--calibration", str(cal), "--tasks", "tracking", "--controllers",
-               "PHY", "--levels", "easy", "--seeds", "0", "--targets", "1", "--steps", "5",
-               "--out", str(tmp_path / "eval"), "--params", str(params)])
-    assert rc == 2
-    mlflow.set_tracking_uri(mlflow_uri)
-    (run,) = mlflow.search_runs(search_all_experiments=True, filter_string="attributes.status = 'FAILED'",
-                                output_format="list")
-    assert run.info.status == "FAILED" and "camera" in run.data.tags["failure_reason"]
-    arts = [a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)]
-    assert "bench_events.json" in arts
+    rc = main(["bench-eval", "--bench", "sim", "--calibration", str(cal), "--no-mlflow", "--out",
+               str(tmp_path / "eval"), "--params", str(params)])
+    assert rc == 1
+    cap = capsys.readouterr()
+    assert "[FAIL] camera: no frame" in cap.out and "preflight failed" in cap.err
+    assert not (tmp_path / "eval").exists()
+
+
+def test_bench_eval_typo_is_a_usage_error_before_any_bench(monkeypatch: pytest.MonkeyPatch,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    import robot.bench.serial as serial
+    import robot.experiments.evaluation as ev
+
+    def no_bench(*a: object, **k: object) -> None:
+        raise AssertionError("a bench was opened")
+
+    monkeypatch.setattr(serial, "open_bench", no_bench)
+    monkeypatch.setattr(ev, "open_hardware", no_bench)
+    for argv, what in ((["--tasks", "trackin"], "trackin"), (["--controllers", "PHY,hybridd"], "hybridd"),
+                       (["--levels", "eazy"], "--levels")):
+        with pytest.raises(SystemExit) as e:
+            main(["bench-eval", "--bench", "sim", *argv])
+        assert e.value.code == 2
+        assert what in capsys.readouterr().err
+
+
+def test_version_and_help_show_defaults(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("robot ")
+    with pytest.raises(SystemExit):
+        main(["bench-eval", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "(default: tracking)" in out and "(default: PHY)" in out and "EVERY task" in out
 
 
 def test_record_ctrl_c_holds_then_returns_home(cal: Path, params: str, tmp_path: Path) -> None:
