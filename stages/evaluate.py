@@ -19,23 +19,15 @@ import os
 import sys
 
 from robot.config import load_params, workdir_root
+from robot.experiments import evaluation as ev
 from robot.experiments.config import evaluate_config
-from robot.experiments.evaluation import (
-    CONTROLLERS_DIR,
-    TASKS,
-    freeze_controllers,
-    frozen_model,
-    print_table,
-    run_item,
-    summarise,
-)
 from robot.experiments.registry import controller_specs, spec_by_name
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controller", help="a label of evaluate.controllers (case-insensitive)")
-    ap.add_argument("--task", choices=list(TASKS))
+    ap.add_argument("--task", choices=list(ev.TASKS))
     ap.add_argument("--freeze", action="store_true", help="write data/controllers/<label>/ (spec + model copy)")
     ap.add_argument("--summary", action="store_true", help="aggregate data/eval into reports/metrics")
     ap.add_argument("--no-mlflow", action="store_true")
@@ -44,12 +36,12 @@ def main(argv: list[str] | None = None) -> int:
     params = load_params()
     root = workdir_root()
     if args.freeze:
-        index = freeze_controllers(params, root / CONTROLLERS_DIR)
+        index = ev.freeze_controllers(params, root / ev.CONTROLLERS_DIR)
         print(json.dumps({k: v.get("model_md5") for k, v in index.items()}))
         return 0
     if args.summary:
-        out = summarise(root / "data/eval", params, not args.no_mlflow)
-        print_table(out["tracking"], evaluate_config(params).tracking.levels)
+        out = ev.summarise(root / "data/eval", params, not args.no_mlflow)
+        ev.print_table(out["tracking"], evaluate_config(params).tracking.levels)
         return 0
     if not args.controller or not args.task:
         ap.error("--controller and --task (or --freeze / --summary) are required")
@@ -57,8 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         spec = spec_by_name(controller_specs(params), args.controller)
     except KeyError as e:
         ap.error(str(e))
-    res = run_item(spec, args.task, params, root / "data/eval" / spec.label / args.task,
-                   mlflow_on=not args.no_mlflow, model_path=frozen_model(spec.label, spec))
+    res = ev.run_item(spec, args.task, params, root / "data/eval" / spec.label / args.task,
+                      mlflow_on=not args.no_mlflow, model_path=ev.frozen_model(spec.label, spec))
     print(json.dumps({"controller": res["controller"], "task": args.task, "bench": res["bench"],
                       "wall_s": round(res["wall_s"], 1)}))
     return 0

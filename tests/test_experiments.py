@@ -4,7 +4,6 @@ waypoint trajectory, the planner, the JSON summaries, and one short run on the t
 from __future__ import annotations
 
 import dataclasses
-import sys
 from pathlib import Path
 
 import numpy as np

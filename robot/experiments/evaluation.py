@@ -443,6 +443,10 @@ def run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: P
             if cfg.bench in HARDWARE and hardware is None:
                 hardware = own = open_hardware(params, report=lambda c: print(
                     f"  [{'ok' if c.ok else 'FAIL'}] {c.message}", file=sys.stderr, flush=True))
+                if run is not None:
+                    import mlflow
+
+                    mlflow.set_tags(hardware.tags())
             item = Item(spec, params, cfg, model_path, hardware, progress)
             try:
                 out = TASKS[task](item)

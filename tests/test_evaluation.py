@@ -1,0 +1,138 @@
+"""One evaluation for the stage and `robot bench-eval`; the registries; an item on the emulator."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from robot.config import ParamsError, deep_merge, load_params
+from robot.experiments.registry import ControllerSpec, build_controller, controller_specs, parse_specs
+
+STAGES = Path(__file__).resolve().parents[1] / "stages"
+SPEC = {"model": None, "jacobian": "phy", "kind": "one_step", "fusion": "paper", "paper": True, "reference": False}
+
+
+def _stage() -> Any:
+    sys.path.insert(0, str(STAGES))
+    import evaluate  # noqa: PLC0415
+
+    return evaluate
+
+
+def test_registry_reads_the_params_mapping_in_order() -> None:
+    specs = controller_specs({"evaluate": {"controllers": {"B": SPEC, "A": {**SPEC, "model": "m", "jacobian": "net"}}}})
+    assert list(specs) == ["B", "A"]
+    assert specs["A"] == ControllerSpec("A", "m", "net", "one_step", "paper", True, False)
+    assert specs["B"].model_path() is None and specs["A"].model_path(Path("/x")) == Path("/x/m/model.pt")
+
+
+@pytest.mark.parametrize(("fields", "key"), [
+    ({**SPEC, "jacobian": "magic"}, "evaluate.controllers.X.jacobian"),
+    ({k: v for k, v in SPEC.items() if k != "fusion"}, "evaluate.controllers.X.fusion"),
+    ({**SPEC, "kind": "sometimes"}, "evaluate.controllers.X.kind"),
+    ({**SPEC, "jacobian": "net"}, "evaluate.controllers.X.model"),
+    ({**SPEC, "colour": "red"}, "evaluate.controllers.X.colour"),
+    ("phy", "evaluate.controllers.X"),
+])
+def test_registry_errors_name_the_key(fields: Any, key: str) -> None:
+    with pytest.raises(ParamsError, match=key.replace(".", r"\.")):
+        parse_specs({"X": fields})
+
+
+def test_build_controller_dispatches_on_the_jacobian_and_names_unknown_ones() -> None:
+    params = load_params()
+    phy = controller_specs(params)["PHY"]
+    ctrl = build_controller(phy, params, None)
+    assert ctrl.name == "PHY" and ctrl.model is None
+    bad = ControllerSpec("ODD", None, "magic", "one_step", "paper", False, False)  # built around validation
+    with pytest.raises(ParamsError, match=r"evaluate\.controllers\.ODD\.jacobian"):
+        build_controller(bad, params, None)
+
+
+def test_unknown_task_in_params_names_the_key() -> None:
+    from robot.experiments.config import evaluate_config
+
+    params = deep_merge(load_params(), {"evaluate": {"tasks": ["tracking", "trackin"]}})
+    with pytest.raises(ParamsError, match=r"evaluate\.tasks.*trackin"):
+        evaluate_config(params)
+
+
+def test_stage_and_bench_eval_call_the_same_function(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """One implementation: both front ends end in robot.experiments.evaluation.run_item."""
+    import robot.experiments.evaluation as ev
+    from robot.cli import main
+
+    calls: list[tuple[str, str, str, str]] = []
+
+    def fake_run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: Path,
+                      **kw: Any) -> dict[str, Any]:
+        calls.append((spec.label, task, params["evaluate"]["bench"], kw.get("stage", "evaluate")))
+        return {"controller": spec.label, "bench": params["evaluate"]["bench"], "wall_s": 0.0, "summary": {}}
+
+    class FakeHardware:
+        bench = None
+
+        def close(self) -> None:
+            calls.append(("closed", "", "", ""))
+
+    monkeypatch.setattr(ev, "run_item", fake_run_item)
+    monkeypatch.setattr(ev, "open_hardware", lambda params, report=None: FakeHardware())
+    assert main(["bench-eval", "--bench", "sim", "--tasks", "tracking,gating", "--controllers", "phy",
+                 "--no-mlflow", "--no-progress", "--out", str(tmp_path / "cli")]) == 0
+    stage = _stage()
+    monkeypatch.setattr(stage, "workdir_root", lambda: tmp_path)
+    assert stage.main(["--controller", "phy", "--task", "obstacle", "--no-mlflow"]) == 0
+    assert calls == [("PHY", "tracking", "emulator", "bench-eval"), ("PHY", "gating", "emulator", "bench-eval"),
+                     ("closed", "", "", ""), ("PHY", "obstacle", "sim", "evaluate")]
+
+
+@pytest.mark.slow
+def test_stage_item_on_the_emulator_through_the_pty(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`evaluate.bench: emulator`: the stage's item opens the twin behind the firmware emulator on a
+    pty (pyserial), runs the preflight, evaluates, logs one FINISHED MLflow run and writes the
+    stage's files; the bench is closed (home) afterwards."""
+    import mlflow
+
+    import robot.experiments.evaluation as ev
+    import robot.experiments.registry as reg
+    from robot.cli import main
+
+    cal = tmp_path / "servos_sim.json"
+    assert main(["calibrate-servos", "--bench", "sim", "--calibration", str(cal)]) == 0
+    params = deep_merge(load_params(), {
+        "bench": {"return_speed_mm_s": 75.0, "sim": {"calibration_file": str(cal)}},
+        "evaluate": {"bench": "emulator", "settle_steps": 2,
+                     "tracking": {"levels": ["easy"], "seeds": [0], "targets_per_level": 1, "steps": 15,
+                                  "steady_window": 5}}})
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    for mod in (ev, reg):
+        monkeypatch.setattr(mod, "workdir_root", lambda: tmp_path)
+    stage = _stage()
+    monkeypatch.setattr(stage, "workdir_root", lambda: tmp_path)
+    monkeypatch.setattr(stage, "load_params", lambda: params)
+    closed: list[bool] = []
+    real_open = ev.open_hardware
+
+    def spy_open(p: dict[str, Any], report: Any = None) -> Any:
+        hw = real_open(p, report)
+        real_close = hw.close
+        hw.close = lambda: closed.append(True) or real_close()
+        return hw
+
+    monkeypatch.setattr(ev, "open_hardware", spy_open)
+    assert stage.main(["--controller", "PHY", "--task", "tracking"]) == 0
+    assert closed == [True]
+    item = tmp_path / "data/eval/PHY/tracking"
+    res = json.loads((item / "metrics.json").read_text())
+    assert res["bench"] == "emulator" and res["rows"] and res["link"]["requests"] > 0
+    assert (item / "episodes.parquet").exists()
+    mlflow.set_tracking_uri(uri)
+    (run,) = mlflow.search_runs(search_all_experiments=True, output_format="list",
+                                filter_string="tags.stage = 'evaluate' and tags.task = 'tracking'")
+    assert run.info.status == "FINISHED" and run.data.tags["bench"] == "emulator"
+    assert run.data.tags["bench.firmware"].startswith("robot-emu") and run.info.run_id == res["mlflow"]["mlflow_run_id"]
