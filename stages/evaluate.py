@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     params = load_params()
     root = workdir_root()
     if args.freeze:
-        index = ev.freeze_controllers(params, root / ev.CONTROLLERS_DIR)
+        index = ev.freeze_controllers(params, root / ev.CONTROLLERS_DIR, mlflow_on=not args.no_mlflow)
         print(json.dumps({k: v.get("model_md5") for k, v in index.items()}))
         return 0
     if args.summary:

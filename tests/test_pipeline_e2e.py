@@ -54,9 +54,10 @@ def test_every_stage_logged_one_mlflow_run_in_one_pipeline_run(repro):
         names = {s.name for s in r.index.stages}  # "train@hybrid", as DVC_STAGE names it
     client = MlflowClient(f"sqlite:///{repo.resolve()}/mlflow.db")
     runs = [run for exp in client.search_experiments() for run in client.search_runs([exp.experiment_id])]
-    by_stage = {run.data.tags.get("stage") for run in runs}
+    by_stage = {run.data.tags.get("dvc_stage") or run.data.tags.get("stage") for run in runs}  # evaluate items:
+    # tag stage = "evaluate" (README's filters), dvc_stage = "evaluate@PHY-tracking"
     assert names <= by_stage, f"stages without an MLflow run: {sorted(names - by_stage)}"
-    stage_runs = [run for run in runs if run.data.tags.get("stage") in names]
+    stage_runs = [run for run in runs if (run.data.tags.get("dvc_stage") or run.data.tags.get("stage")) in names]
     assert len({run.data.tags["pipeline_run"] for run in stage_runs}) == 1
     assert all(run.info.status == "FINISHED" for run in stage_runs)
     assert all(run.data.tags.get("git_commit", "unknown") != "unknown" for run in stage_runs)

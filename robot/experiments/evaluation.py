@@ -496,7 +496,8 @@ def run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: P
 CONTROLLERS_DIR = Path("data/controllers")
 
 
-def freeze_controllers(params: dict[str, Any], out_dir: Path, models_dir: Path | None = None) -> dict[str, Any]:
+def freeze_controllers(params: dict[str, Any], out_dir: Path, models_dir: Path | None = None,
+                       mlflow_on: bool = False) -> dict[str, Any]:
     """``out_dir/<label>/spec.json`` for every controller, plus a copy of its trained model
     (``model.pt``) where it has one. An evaluate item depends on its own folder only, so DVC
     re-runs exactly the items whose model changed (a controller without a model never)."""
@@ -524,6 +525,12 @@ def freeze_controllers(params: dict[str, Any], out_dir: Path, models_dir: Path |
                        if src.is_relative_to(workdir_root()) else str(src), model_md5=hash_path(src))
         write_json_atomic(d / "spec.json", rec)
         index[label] = rec
+    if mlflow_on:
+        from robot.tracking import stage_run
+
+        with stage_run("controllers", [], [], params=params, log_params=False,
+                       nested_tags={f"model_md5.{k}": v["model_md5"] for k, v in index.items() if "model_md5" in v}):
+            pass
     return index
 
 
