@@ -385,6 +385,11 @@ def item_tags(spec: ControllerSpec, task: str, cfg: EvaluateConfig, stage: str, 
             "reference": str(spec.reference).lower(), "jacobian": spec.jacobian, "model": spec.model or "none"}
     if model_path is not None:
         tags["model_md5"] = _md5(model_path)
+        frozen = Path(model_path).parent / "spec.json"  # data/controllers/<label>/: the model's provenance
+        if frozen.exists():
+            feat = json.loads(frozen.read_text()).get("model_features_md5")
+            if feat:
+                tags["model_features_md5"] = str(feat)
     if hardware is not None:
         tags.update(hardware.tags())
     return tags
@@ -523,6 +528,11 @@ def freeze_controllers(params: dict[str, Any], out_dir: Path, models_dir: Path |
                 shutil.copyfile(src, tmp)
             rec.update(model_source=src.relative_to(workdir_root()).as_posix()
                        if src.is_relative_to(workdir_root()) else str(src), model_md5=hash_path(src))
+            cfg_path = src.parent / "config.json"  # the trained model's record: which feature tables made it
+            if cfg_path.exists():
+                mc = json.loads(cfg_path.read_text())
+                rec["model_features_md5"] = (mc.get("features") or {}).get("data_hash")
+                rec["model_rows"] = mc.get("rows")
         write_json_atomic(d / "spec.json", rec)
         index[label] = rec
     if mlflow_on:
