@@ -24,7 +24,11 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
             tmp.unlink()
 
 
-def _json_default(o: Any) -> Any:
+def to_jsonable(o: Any) -> Any:
+    """``json.dumps(default=...)`` for the types our outputs hold: numpy scalars and arrays,
+    paths and dataclasses. The one converter every JSON writer of the project uses."""
+    import dataclasses
+
     import numpy as np
 
     if isinstance(o, np.generic):
@@ -33,6 +37,8 @@ def _json_default(o: Any) -> Any:
         return o.tolist()
     if isinstance(o, Path):
         return str(o)
+    if dataclasses.is_dataclass(o) and not isinstance(o, type):
+        return dataclasses.asdict(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
@@ -40,7 +46,7 @@ def write_json_atomic(path: str | Path, obj: Any) -> None:
     """JSON with numpy scalars/arrays converted, written atomically."""
     with atomic_path(path) as tmp:
         with open(tmp, "w") as f:
-            json.dump(obj, f, indent=2, default=_json_default, allow_nan=True)
+            json.dump(obj, f, indent=2, default=to_jsonable, allow_nan=True)
             f.write("\n")
 
 

@@ -84,3 +84,23 @@ def test_project_to_bounds_and_sampling_are_feasible():
     q = project_to_bounds(np.array([1e6, -1e6] * CFG.n_segments), BOUNDS)
     assert BOUNDS.is_feasible(q)
     assert BOUNDS.is_feasible(FEASIBLE).all()
+
+
+def test_bounds_from_mapping_round_trip_and_errors_name_the_source():
+    rb = RackBounds.from_mapping(
+        {"bounds": {"f_min": [[-50.0, 0.6]], "f_max": [[50.0, 1.4]]}, "rack_min_mm": 10, "rack_max_mm": 160},
+        "bounds.json", n_segments=1,
+    )
+    assert rb.rack_min == 10.0 and rb.rack_max == 160.0 and rb.n_segments == 1
+    cfg = rb.to_config()
+    assert cfg.f_min == [[-50.0, 0.6]] and cfg.f_max == [[50.0, 1.4]]
+    with pytest.raises(ValueError, match=r"bounds\.json: missing bounds key 'f_max'"):
+        RackBounds.from_mapping({"f_min": [[1.0]], "rack_min_mm": 10, "rack_max_mm": 160}, "bounds.json")
+    with pytest.raises(ValueError, match="has 1 segments, expected 2"):
+        RackBounds.from_mapping({"f_min": [[1.0]], "f_max": [[2.0]], "rack_min_mm": 1, "rack_max_mm": 2}, "b", 2)
+    with pytest.raises(ValueError, match="non-finite"):
+        RackBounds.from_mapping({"f_min": [[float("nan")]], "f_max": [[2.0]], "rack_min_mm": 1, "rack_max_mm": 2}, "b")
+    with pytest.raises(ValueError, match="missing 'rack_min_mm'"):
+        RackBounds.from_mapping({"f_min": [[1.0]], "f_max": [[2.0]]}, "b")
+    given = RackBounds.from_mapping({"f_min": [[1.0]], "f_max": [[2.0]]}, "b", rack_min=5.0, rack_max=6.0)
+    assert (given.rack_min, given.rack_max) == (5.0, 6.0)

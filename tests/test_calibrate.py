@@ -140,10 +140,10 @@ def test_calibrate_stage_end_to_end(tmp_path, monkeypatch):
     sim_camera = pytest.importorskip("robot.sim.camera")
     import sys
 
-    from robot.bench.base import Event, Frame
     from robot.kinematics import Geometry, pcc_forward
     from robot.session import SessionWriter, session_meta
     from robot.sim.config import SimCameraConfig
+    from robot.types import Event, Frame
     from robot.vision import TableMapping
 
     sys.path.insert(0, str(__import__("pathlib").Path(__file__).parents[1] / "stages"))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from robot.bench.base import Bench, Event, Frame
+from robot.bench.base import Bench
 from robot.config import deep_merge, load_params, robot_config
 from robot.control.config import ControlConfig, LatencyConfig, PlannerConfig
 from robot.control.controller import ShapeController
@@ -23,6 +23,7 @@ from robot.experiments.runner import TruthObserver
 from robot.experiments.targets import TrackingTarget, gating_commands, pcc_shape
 from robot.experiments.tracking import run_tracking, summarise_tracking
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
+from robot.types import Event, Frame
 
 torch.set_num_threads(1)
 RC = robot_config()

@@ -18,10 +18,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robot.bench.base import Event, Frame
 from robot.config import camera_config, load_params, robot_config
 from robot.session import SCHEMA, SessionConfig, SessionError, SessionWriter, read_session, session_meta
 from robot.session.format import columns_for
+from robot.types import Event, Frame
 
 W, H = 160, 96  # small frames keep the tests fast
 
@@ -179,7 +179,7 @@ _CHILD = textwrap.dedent(
     """
     import sys, numpy as np
     from pathlib import Path
-    from robot.bench.base import Frame, Event
+    from robot.types import Event, Frame
     sys.path.insert(0, {tests!r})
     from test_session import _meta, _image
     from robot.session import SessionWriter

@@ -11,26 +11,11 @@ Implementations: :class:`robot.bench.sim.SimBench` (the twin, in process) and
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-
-@dataclass
-class Frame:
-    """One camera frame as the host received it."""
-
-    image: np.ndarray  # (H, W) uint8 grayscale or (H, W, 3) BGR
-    t_capture_ns: int  # host timestamp of capture (what the session records as t_ns)
-    frame_index: int  # the expected capture slot (gaps = dropped frames)
-
-
-@dataclass
-class Event:
-    t_ns: int
-    kind: str  # start, stop, estop, jam, snap, fault, gap, note, ...
-    details: dict[str, Any] = field(default_factory=dict)
+from robot.types import Event, Frame
 
 
 class Bench(abc.ABC):

@@ -224,7 +224,7 @@ class OrderedEvents:
         self.writer, self.last = writer, -(2**62)
 
     def write(self, e: Any) -> None:
-        from robot.bench.base import Event
+        from robot.types import Event
 
         if e.t_ns < self.last:
             e = Event(self.last, e.kind, {**e.details, "t_event_ns": int(e.t_ns)})
@@ -240,7 +240,7 @@ def record_session(bench: Any, writer: Any, q_sched: np.ndarray, beyond: np.ndar
     (gaps become dropped rows), every bench event. KeyboardInterrupt and bench faults
     propagate (the caller records them and closes the bench).
     """
-    from robot.bench.base import Event
+    from robot.types import Event
 
     last_idx = -1
     n = q_sched.shape[0]
@@ -296,12 +296,12 @@ def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from robot.bench.base import Event
     from robot.bench.serial import BenchFault, bench_config
     from robot.config import camera_config, load_section
     from robot.data.babbling import BabblingConfig, generate_schedule
     from robot.kinematics import RackBounds
     from robot.session import SessionConfig, SessionWriter, session_meta
+    from robot.types import Event
 
     params = _params(args)
     robot = robot_config(params)
@@ -533,7 +533,6 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     """
     import dataclasses
 
-    from robot.bench.base import Event
     from robot.bench.serial import BenchFault
     from robot.config import camera_config
     from robot.control.config import ControlConfig, control_config
@@ -541,6 +540,7 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     from robot.experiments.runner import VisionObserver
     from robot.io import write_json_atomic, write_parquet_atomic
     from robot.tracking import run_record, stage_run
+    from robot.types import Event
 
     params = _params(args)
     robot = robot_config(params)

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from robot.bench.base import Bench, Event, Frame
+from robot.bench.base import Bench
 from robot.cameras.base import Camera
 from robot.cameras.opencv import CameraSourceConfig, OpenCVCamera
 from robot.config import RobotConfig, camera_config, load_section, repo_root, robot_config
@@ -37,6 +37,7 @@ from robot.motors.clock import Clock, MonotonicClock, ScaledClock
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, NackError, SerialConfig, SerialLink
 from robot.sim.firmware import FirmwareConfig
+from robot.types import Event, Frame
 
 
 class BenchFault(RuntimeError):

@@ -18,11 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from robot.bench.base import Bench, Event, Frame
+from robot.bench.base import Bench
 from robot.config import CameraConfig, RobotConfig
 from robot.sim.camera import CameraRenderer
 from robot.sim.config import SimConfig
 from robot.sim.plant import Plant
+from robot.types import Event, Frame
 
 
 @dataclass

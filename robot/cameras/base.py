@@ -15,8 +15,8 @@ import dataclasses
 import threading
 from collections import deque
 
-from robot.bench.base import Event, Frame
 from robot.motors.clock import Clock, MonotonicClock
+from robot.types import Event, Frame
 
 
 @dataclasses.dataclass

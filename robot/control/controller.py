@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 
-from robot.bench.base import Event
 from robot.config import RobotConfig
 from robot.control.config import ControlConfig
 from robot.control.jnet import NetJacobian
@@ -48,6 +47,7 @@ from robot.kinematics import (
     project_command,
     relative_local_poses,
 )
+from robot.types import Event
 
 
 @dataclass

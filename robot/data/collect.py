@@ -92,8 +92,8 @@ def record_session(
     time the recorder received it (strictly increasing), "bench" keeps ``Frame.t_capture_ns``.
     Returns the writer's counts and the wall time.
     """
-    from robot.bench.base import Event
     from robot.session import SessionWriter
+    from robot.types import Event
 
     t0 = time.perf_counter()
     last_frame, last_t = -1, -1
@@ -131,7 +131,7 @@ def record_session(
 
 def _write_frames(writer: Any, bench: Any, last_frame: int, last_t: int, stamp: str) -> tuple[int, int]:
     """Write the frames that arrived since ``last_frame``; returns the new (last index, last t_ns)."""
-    from robot.bench.base import Frame
+    from robot.types import Frame
 
     now = int(bench.now_ns())
     for fr in bench.frames_since(last_frame):

@@ -20,9 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from robot.bench.base import Bench, Event, Frame
+from robot.bench.base import Bench
 from robot.control.controller import ShapeController
 from robot.kinematics import project_command
+from robot.types import Event, Frame
 
 
 @dataclasses.dataclass

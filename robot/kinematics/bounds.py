@@ -11,12 +11,14 @@ far outside the bounds). Callers at the bench then hold.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.polynomial import polynomial as P
 
-from robot.config import RobotConfig
+from robot.config import BoundsConfig, RobotConfig
 
 _TOL = 1e-9  # mm: numerical slack for "on the bound"
 _HUGE = 1e12  # mm
@@ -46,6 +48,43 @@ class RackBounds:
             tuple(np.asarray(c, dtype=np.float64) for c in cfg.bounds.f_min),
             tuple(np.asarray(c, dtype=np.float64) for c in cfg.bounds.f_max),
         )
+
+    @classmethod
+    def from_mapping(cls, d: Mapping[str, Any], source: str, n_segments: int | None = None,
+                     rack_min: float | None = None, rack_max: float | None = None) -> RackBounds:
+        """Bounds from a JSON-like mapping (``data/calibration/bounds.json``, a session's
+        ``robot`` block): ``f_min``/``f_max`` coefficient lists, optionally under ``"bounds"``,
+        and ``rack_min_mm``/``rack_max_mm`` there or given by the caller. The one parser of
+        bounds files: a missing key, a wrong segment count or a non-finite coefficient is a
+        ``ValueError`` naming ``source`` and the key."""
+        b = d.get("bounds", d)
+        if not isinstance(b, Mapping):
+            raise ValueError(f"{source}: 'bounds' must be a mapping with f_min and f_max")
+        coeffs: dict[str, tuple[np.ndarray, ...]] = {}
+        for key in ("f_min", "f_max"):
+            if key not in b:
+                raise ValueError(f"{source}: missing bounds key {key!r}")
+            try:
+                coeffs[key] = tuple(np.asarray(c, dtype=np.float64).reshape(-1) for c in b[key])
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"{source}: bounds.{key} must be lists of numbers ({e})") from None
+            if n_segments is not None and len(coeffs[key]) != n_segments:
+                raise ValueError(f"{source}: bounds.{key} has {len(coeffs[key])} segments, expected {n_segments}")
+            if not all(len(c) and np.isfinite(c).all() for c in coeffs[key]):
+                raise ValueError(f"{source}: bounds.{key} holds an empty or non-finite coefficient list")
+        limits = {}
+        for key, given in (("rack_min_mm", rack_min), ("rack_max_mm", rack_max)):
+            v = given if given is not None else d.get(key, b.get(key))
+            if v is None:
+                raise ValueError(f"{source}: missing {key!r} (and none given by the caller)")
+            limits[key] = float(v)
+        if len(coeffs["f_min"]) != len(coeffs["f_max"]):
+            raise ValueError(f"{source}: bounds.f_min and bounds.f_max differ in segment count")
+        return cls(limits["rack_min_mm"], limits["rack_max_mm"], coeffs["f_min"], coeffs["f_max"])
+
+    def to_config(self) -> BoundsConfig:
+        """The ``robot.bounds`` params block of these bounds (e.g. refitted bounds in force)."""
+        return BoundsConfig([list(map(float, c)) for c in self.f_min], [list(map(float, c)) for c in self.f_max])
 
     def left_interval(self, q_right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """[lo, hi] allowed for q_L given q_R, per segment: q_right (..., N) → two (..., N)."""

@@ -14,10 +14,10 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from robot.bench.base import Event, Frame
-from robot.io import write_json_atomic, write_parquet_atomic
+from robot.io import to_jsonable, write_json_atomic, write_parquet_atomic
 from robot.session.avi import MjpegAviWriter
 from robot.session.format import EVENTS, PARQUET, SCHEMA, SESSION_JSON, STREAMS, columns_for
+from robot.types import Event, Frame
 
 
 @dataclass(frozen=True)
@@ -103,7 +103,7 @@ class SessionWriter:
         if (self.folder / SESSION_JSON).exists():
             raise FileExistsError(f"{self.folder}: already holds a session (sessions are never modified)")
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.meta = json.loads(json.dumps(meta, default=_jsonable))
+        self.meta = json.loads(json.dumps(meta, default=to_jsonable))
         self.meta["complete"] = False
         self.meta.setdefault("video", {})
         self.meta["video"].update({"file": _VIDEO_FILE[self.cfg.video_codec], "codec": self.cfg.video_codec})
@@ -210,7 +210,7 @@ class SessionWriter:
     def write_event(self, event: Event) -> None:
         """One event line of events.jsonl: {t_ns, kind, details}."""
         t = self._check_t("events", event.t_ns)
-        line = json.dumps({"t_ns": t, "kind": str(event.kind), "details": event.details or {}}, default=_jsonable)
+        line = json.dumps({"t_ns": t, "kind": str(event.kind), "details": event.details or {}}, default=to_jsonable)
         self._stream("events").write(line + "\n")
         self.counts["events"] += 1
         self._maybe_flush(t)
@@ -307,16 +307,3 @@ def _read_stream_exact(path: Path, columns: list[str]) -> pd.DataFrame:
         df["dropped"] = df["dropped"].astype(bool)
     return df[columns]
 
-
-def _jsonable(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    if hasattr(o, "__dataclass_fields__"):
-        import dataclasses
-
-        return dataclasses.asdict(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from robot.bench.base import Event
 from robot.config import RobotConfig
 from robot.kinematics.bounds import RackBounds
 from robot.kinematics.pcc import _SERIES_EPS, Geometry, segment_bend_length
 from robot.sim.config import PlantConfig
+from robot.types import Event
 
 
 def _arc_ab(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
