@@ -15,7 +15,7 @@ class OrderedEvents:
         self.writer, self.last = writer, -(2**62)
 
     def write(self, e: Any) -> None:
-        from robot.bench.base import Event
+        from robot.types import Event
 
         if e.t_ns < self.last:
             e = Event(self.last, e.kind, {**e.details, "t_event_ns": int(e.t_ns)})
@@ -31,7 +31,7 @@ def record_session(bench: Any, writer: Any, q_sched: np.ndarray, beyond: np.ndar
     (gaps become dropped rows), every bench event. KeyboardInterrupt and bench faults
     propagate (the caller records them and closes the bench).
     """
-    from robot.bench.base import Event
+    from robot.types import Event
 
     last_idx = -1
     n = q_sched.shape[0]

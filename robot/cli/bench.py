@@ -180,14 +180,15 @@ def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from robot.bench.base import Event
     from robot.bench.recording import OrderedEvents, record_session
     from robot.bench.serial import BenchFault, bench_config
     from robot.cli.progress import StepBar
     from robot.config import camera_config, load_section
     from robot.data.babbling import BabblingConfig, generate_schedule
+    from robot.io import to_jsonable
     from robot.kinematics import RackBounds
     from robot.session import SessionConfig, SessionWriter, session_meta
+    from robot.types import Event
 
     params = _params(args)
     robot = robot_config(params)
@@ -215,7 +216,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         return EXIT_FAIL
     meta_extra = bench.session_metadata()
     source = meta_extra["source"]
-    policy = {"name": f"babbling/{args.policy}", "seed": args.seed, "params": _asdict(bab), **sched.summary()}
+    policy = {"name": f"babbling/{args.policy}", "seed": args.seed, "params": to_jsonable(bab), **sched.summary()}
     meta = session_meta(robot, camera_config(params), source, cfg.control_hz, policy,
                         sim=meta_extra.get("sim"))
     meta["bench"] = meta_extra["bench"]
@@ -253,12 +254,6 @@ def cmd_record(args: argparse.Namespace) -> int:
             writer.abort()
     print(f"session {folder} ({'complete' if rc == EXIT_OK else 'incomplete: ' + str(rc)})")
     return rc
-
-
-def _asdict(obj: Any) -> Any:
-    import dataclasses
-
-    return dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else obj
 
 
 def _section_or_default(loader: Any, cls: type, params: dict[str, Any]) -> Any:

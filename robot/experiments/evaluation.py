@@ -52,22 +52,18 @@ SUMMARY_CONTROLLER = "HYBRID"  # the paper's figures show this controller: its k
 
 def controller_robot(params: dict[str, Any], cfg: EvaluateConfig) -> RobotConfig:
     """``robot`` with the calibrate stage's refitted bounds when present (``evaluate.bounds: refitted``)."""
-    from robot.config import BoundsConfig
+    from robot.kinematics import RackBounds
 
     rc = robot_config(params)
     path = workdir_root() / BOUNDS
     if cfg.bounds != "refitted" or not path.exists():
         return rc
-    d = json.loads(path.read_text())
-    b = d.get("bounds", d)
     try:
-        fmin = [[float(x) for x in c] for c in b["f_min"]]
-        fmax = [[float(x) for x in c] for c in b["f_max"]]
-    except (KeyError, TypeError, ValueError) as e:
-        raise ParamsError(f"{path}: bounds.f_min / f_max must be lists of coefficient lists ({e})") from e
-    if len(fmin) != rc.n_segments or len(fmax) != rc.n_segments:
-        raise ParamsError(f"{path}: bounds for {len(fmin)} segments, robot.n_segments is {rc.n_segments}")
-    return dataclasses.replace(rc, bounds=BoundsConfig(fmin, fmax))
+        fit = RackBounds.from_mapping(json.loads(path.read_text()), str(path), n_segments=rc.n_segments,
+                                      rack_min=rc.rack_min_mm, rack_max=rc.rack_max_mm)
+    except ValueError as e:
+        raise ParamsError(str(e)) from e
+    return dataclasses.replace(rc, bounds=fit.to_config())
 
 
 class Hardware:
@@ -356,9 +352,10 @@ def flat_numbers(d: Any, prefix: str = "") -> dict[str, float]:
 
 
 def _event_dict(e: Any) -> dict[str, Any]:
-    """An Event as plain JSON (numpy values become numbers or strings)."""
-    return json.loads(json.dumps({"t_ns": int(e.t_ns), "kind": e.kind, "details": e.details},
-                                 default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+    """An Event as plain JSON."""
+    from robot.io import to_jsonable
+
+    return json.loads(json.dumps({"t_ns": int(e.t_ns), "kind": e.kind, "details": e.details}, default=to_jsonable))
 
 
 def item_inputs(spec: ControllerSpec, model_path: Path | None) -> list[Path]:
@@ -459,7 +456,7 @@ def run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: P
                 if hardware is not None and run is not None:
                     import mlflow
 
-                    from robot.bench.base import Event
+                    from robot.types import Event
 
                     ev = hardware.bench.pop_events() + [Event(hardware.bench.now_ns(), "fault",
                                                               {"reason": f"{type(e).__name__}: {e}"})]

@@ -105,6 +105,8 @@ def _control_for(spec: ControllerSpec, cc: ControlConfig) -> ControlConfig:
         jnet = dataclasses.replace(jnet, kind=spec.kind)
     elif spec.kind != "one_step":
         raise ParamsError(f"{name}.kind: {spec.kind!r} is not available in this version (only one_step)")
+    if hasattr(jnet, "fusion"):  # control.jnet.fusion (issue 12) or the older control.fusion
+        return dataclasses.replace(cc, jnet=dataclasses.replace(jnet, fusion=spec.fusion))
     return dataclasses.replace(cc, jnet=jnet, fusion=spec.fusion)
 
 
