@@ -136,3 +136,30 @@ def test_stage_item_on_the_emulator_through_the_pty(tmp_path: Path, monkeypatch:
                                 filter_string="tags.stage = 'evaluate' and tags.task = 'tracking'")
     assert run.info.status == "FINISHED" and run.data.tags["bench"] == "emulator"
     assert run.data.tags["bench.firmware"].startswith("robot-emu") and run.info.run_id == res["mlflow"]["mlflow_run_id"]
+
+
+def test_bench_layer_imports_nothing_above_it() -> None:
+    """robot/bench holds benches only: no import of robot.experiments or the CLI (lazy ones included)."""
+    import ast
+
+    bench = Path(__file__).resolve().parents[1] / "robot" / "bench"
+    bad = []
+    for path in sorted(bench.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            bad += [f"{path.name}: {n}" for n in names if n.startswith(("robot.experiments", "robot.cli"))]
+    assert not bad, bad
+
+
+def test_typo_in_tasks_exits_2_before_loading_torch() -> None:
+    """`robot bench-eval --tasks trackin`: a usage error before any bench (or torch) is loaded."""
+    import os
+    import subprocess
+
+    res = subprocess.run([sys.executable, "-c", "import sys; from robot.cli import main\n"
+                          "try:\n    main(['bench-eval', '--bench', 'sim', '--tasks', 'trackin'])\n"
+                          "finally:\n    print('torch' in sys.modules, file=sys.stderr)"],
+                         capture_output=True, text=True, env={**os.environ}, timeout=60)
+    assert res.returncode == 2 and "unknown task 'trackin'" in res.stderr
+    assert res.stderr.strip().endswith("False")  # nothing heavy was imported, let alone a bench opened

@@ -29,16 +29,17 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from robot.config import ParamsError, RobotConfig, camera_config, robot_config, workdir_root
 from robot.experiments.config import EvaluateConfig, evaluate_config
 from robot.experiments.registry import ControllerSpec, build_controller, controller_specs
-from robot.experiments.runner import Progress
-from robot.experiments.tracking import summarise_tracking
 from robot.io import write_json_atomic, write_parquet_atomic
+
+if TYPE_CHECKING:  # the episode loop imports robot.control (torch): loaded when an item runs
+    from robot.experiments.runner import Progress
 
 CALIBRATION = Path("data/calibration/camera.json")
 BOUNDS = Path("data/calibration/bounds.json")
@@ -238,6 +239,8 @@ def tracking_jobs(item: Item) -> list[tuple]:
 
 def run_tracking_task(item: Item) -> TaskOutput:
     import pandas as pd
+
+    from robot.experiments.tracking import summarise_tracking
 
     tc = item.cfg.tracking
     if item.hardware is None:
@@ -559,6 +562,8 @@ def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool, out_dir: 
               stage: str = "evaluate_summary") -> dict[str, Any]:
     """tracking / obstacle / gating JSON (``out_dir``, default reports/metrics) from every item under
     ``eval_dir`` (``<label>/<task>/metrics.json``), controllers in params order, then any others."""
+    from robot.experiments.tracking import summarise_tracking
+
     cfg = evaluate_config(params)
     items = [json.loads(p.read_text()) for p in sorted(Path(eval_dir).glob("*/*/metrics.json"))]
     rows = [r for it in items if it["task"] == "tracking" for r in it.get("rows", [])]

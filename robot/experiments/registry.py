@@ -21,11 +21,13 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from robot.config import ParamsError, RobotConfig, from_dict, workdir_root
-from robot.control.config import ControlConfig
-from robot.control.controller import ShapeController
+
+if TYPE_CHECKING:  # robot.control imports torch: loaded when a controller is built, not to read params
+    from robot.control.config import ControlConfig
+    from robot.control.controller import ShapeController
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,6 +115,8 @@ def _control_for(spec: ControllerSpec, cc: ControlConfig) -> ControlConfig:
 def _phy(spec: ControllerSpec, robot: RobotConfig, cc: ControlConfig, hz: float, bench: Any,
          model_path: Path | None) -> ShapeController:
     """PCC only: no network, β ≡ 1."""
+    from robot.control.controller import ShapeController
+
     return ShapeController(robot, cc, None, spec.label, hz)
 
 
@@ -124,6 +128,7 @@ def _net(spec: ControllerSpec, robot: RobotConfig, cc: ControlConfig, hz: float,
     if not Path(path).exists():
         raise FileNotFoundError(f"{path}: no trained model for controller {spec.label} "
                                 f"(run `dvc repro train@{spec.model}`)")
+    from robot.control.controller import ShapeController
     from robot.model.io import load_model
 
     return ShapeController(robot, cc, load_model(path), spec.label, hz)
