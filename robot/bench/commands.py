@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from robot.bench.signals import stops_on_signals
 from robot.config import ParamsError, load_params, repo_root, robot_config
 
 EXIT_OK, EXIT_FAIL, EXIT_FAULT = 0, 1, 2
@@ -116,10 +117,7 @@ def check_frame(image: np.ndarray, params: dict[str, Any]) -> list[tuple[bool, s
     from robot.vision.markers import VisionConfig, detect_blobs, detect_tags
 
     cam = camera_config(params)
-    try:
-        vcfg = load_section(VisionConfig, "vision", params)
-    except ParamsError:
-        vcfg = VisionConfig()
+    vcfg = _section_or_default(lambda p: load_section(VisionConfig, "vision", p), VisionConfig, params)
     out: list[tuple[bool, str]] = []
     if image.shape[1] != cam.width or image.shape[0] != cam.height:
         out.append((False, f"frame is {image.shape[1]}x{image.shape[0]}, params say {cam.width}x{cam.height}"))
@@ -141,11 +139,18 @@ def check_frame(image: np.ndarray, params: dict[str, Any]) -> list[tuple[bool, s
 
 def cmd_check(args: argparse.Namespace) -> int:
     from robot.bench.serial import open_bench
+    from robot.config import load_section
     from robot.motors.calibration import CalibrationError
     from robot.motors.transport import LinkError
+    from robot.vision.markers import VisionConfig
 
-    params = _params(args)
-    robot = robot_config(params)
+    try:
+        params = _params(args)
+        robot = robot_config(params)
+        _section_or_default(lambda p: load_section(VisionConfig, "vision", p), VisionConfig, params)
+    except ParamsError as e:
+        print(f"params error: {e}", file=sys.stderr)
+        return EXIT_FAULT
     problems = 0
     print(f"checking the {'emulated ' if args.bench == 'sim' else ''}bench ({robot.n_segments} segments, "
           f"{2 * robot.n_segments} racks):")
@@ -216,66 +221,11 @@ def _protocol_version() -> int:
 # --------------------------------------------------------------------------- record
 
 
-class OrderedEvents:
-    """Writes events to a session in time order: an event that reaches the host after a later one
-    (a camera thread's, say) is stamped with the last written time, its own time kept in ``t_event_ns``."""
-
-    def __init__(self, writer: Any) -> None:
-        self.writer, self.last = writer, -(2**62)
-
-    def write(self, e: Any) -> None:
-        from robot.bench.base import Event
-
-        if e.t_ns < self.last:
-            e = Event(self.last, e.kind, {**e.details, "t_event_ns": int(e.t_ns)})
-        self.last = int(e.t_ns)
-        self.writer.write_event(e)
-
-
-def record_session(bench: Any, writer: Any, q_sched: np.ndarray, beyond: np.ndarray | None = None,
-                   write_truth: bool = False) -> dict[str, Any]:
-    """Play a command schedule on the bench into an open SessionWriter; returns counts.
-
-    Every command as sent (after the bench's clamp), every servo reading, every camera frame
-    (gaps become dropped rows), every bench event. KeyboardInterrupt and bench faults
-    propagate (the caller records them and closes the bench).
-    """
-    from robot.bench.base import Event
-
-    last_idx = -1
-    n = q_sched.shape[0]
-    k = -1
-    events = writer if isinstance(writer, OrderedEvents) else OrderedEvents(writer)
-    writer = events.writer
-    try:
-        for k in range(n):
-            bench.send_command(q_sched[k], beyond_bounds=bool(beyond[k]) if beyond is not None else False)
-            t = bench.now_ns()
-            writer.write_command(t, k, bench.last_command)
-            meas = bench.measured_positions()
-            if meas is not None:
-                writer.write_feedback(t, meas)
-            if write_truth:
-                writer.write_truth(t, k, bench.truth())
-            for f in bench.frames_since(last_idx):
-                writer.write_frame(f)
-                last_idx = f.frame_index
-            for e in bench.pop_events():
-                events.write(e)
-            bench.wait_next_step()
-    finally:
-        for e in bench.pop_events():
-            events.write(e)
-        events.write(Event(bench.now_ns(), "note", {"what": "steps_done", "steps": k + 1, "of": n}))
-    return {"steps": k + 1}
-
-
 def _close_bench(bench: Any) -> None:
-    """Close the bench (slow return home); a second Ctrl-C stops at once and the watchdog holds."""
-    try:
-        bench.close()
-    except KeyboardInterrupt:
-        print("second Ctrl-C: stopping at once (the firmware watchdog holds the servos)", file=sys.stderr)
+    """Close the bench (slow return home); a second stop signal stops at once and the watchdog holds."""
+    from robot.data.recording import close_bench
+
+    close_bench(bench)
 
 
 def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
@@ -295,18 +245,38 @@ def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
     return None
 
 
+def _positive_float(text: str) -> float:
+    """argparse type: a number > 0 (``--duration 0`` is a usage error, not an empty session)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not v > 0 or not np.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return v
+
+
 def cmd_record(args: argparse.Namespace) -> int:
-    from robot.bench.base import Event
-    from robot.bench.serial import BenchFault, bench_config
+    """``robot record``: a babbling schedule on the bench through the one recording loop
+    (:func:`robot.data.recording.record_on_bench`): complete only after a clean stop."""
+    from robot.bench.serial import bench_config
     from robot.config import camera_config, load_section
     from robot.data.babbling import BabblingConfig, generate_schedule
+    from robot.data.recording import record_on_bench
     from robot.kinematics import RackBounds
-    from robot.session import SessionConfig, SessionWriter, session_meta
+    from robot.session import SessionConfig, session_meta
 
-    params = _params(args)
-    robot = robot_config(params)
-    cfg = bench_config(params)
-    bab = _section_or_default(lambda p: load_section(BabblingConfig, "collect.babbling", p), BabblingConfig, params)
+    try:
+        params = _params(args)
+        robot = robot_config(params)
+        cfg = bench_config(params)
+        bab = _section_or_default(lambda p: load_section(BabblingConfig, "collect.babbling", p), BabblingConfig,
+                                  params)
+        scfg = _section_or_default(lambda p: load_section(SessionConfig, "session", p), SessionConfig, params)
+        cam = camera_config(params)
+    except ParamsError as e:
+        print(f"params error: {e}", file=sys.stderr)
+        return EXIT_FAULT
     if args.policy == "walk":
         import dataclasses
 
@@ -315,12 +285,12 @@ def cmd_record(args: argparse.Namespace) -> int:
         import dataclasses
 
         bab = dataclasses.replace(bab, probe=dataclasses.replace(bab.probe, fraction=1.0))
-    try:
-        scfg = load_section(SessionConfig, "session", params)
-    except ParamsError:
-        scfg = SessionConfig()
     bounds = RackBounds.from_config(robot)
     steps = int(round(args.duration * cfg.control_hz))
+    if steps < 1:
+        print(f"--duration {args.duration:g} s is less than one control step at {cfg.control_hz:g} Hz",
+              file=sys.stderr)
+        return EXIT_FAULT
     rng = np.random.default_rng(args.seed)
     home = cfg.per_rack(cfg.home_mm, 2 * robot.n_segments, "home_mm")
     sched = generate_schedule(bab, bounds, robot.rate_limit_mm, steps, home, rng)
@@ -330,42 +300,21 @@ def cmd_record(args: argparse.Namespace) -> int:
     meta_extra = bench.session_metadata()
     source = meta_extra["source"]
     policy = {"name": f"babbling/{args.policy}", "seed": args.seed, "params": _asdict(bab), **sched.summary()}
-    meta = session_meta(robot, camera_config(params), source, cfg.control_hz, policy,
-                        sim=meta_extra.get("sim"))
+    meta = session_meta(robot, cam, source, cfg.control_hz, policy, sim=meta_extra.get("sim"))
     meta["bench"] = meta_extra["bench"]
     out_root = Path(args.out) if args.out else repo_root() / "data" / "bench_sessions"
     folder = out_root / meta["id"]
-    rc = EXIT_OK
-    writer = SessionWriter(folder, meta, scfg)
-    ev = OrderedEvents(writer)
     print(f"recording {steps} steps ({args.duration:g} s, policy {args.policy}) into {folder}", flush=True)
-    try:
-        for e in bench.pop_events():
-            ev.write(e)
-        ok = bench.move_to(sched.q[0])
-        for e in bench.pop_events():
-            ev.write(e)
-        ev.write(Event(bench.now_ns(), "note", {"what": "policy", "policy": policy["name"], "at_start_pose": ok}))
-        record_session(bench, ev, sched.q, sched.beyond_bounds, write_truth=source == "sim")
-    except KeyboardInterrupt:
-        bench.hold()
-        ev.write(Event(bench.now_ns(), "estop", {"reason": "Ctrl-C: hold, slow return home"}))
-        print("interrupted: holding, returning home slowly", file=sys.stderr)
-    except BenchFault as e:
-        ev.write(Event(bench.now_ns(), "fault", {"reason": str(e)}))
-        print(f"fault: {e}", file=sys.stderr)
-        rc = EXIT_FAULT
-    finally:
-        _close_bench(bench)
-        for e in bench.pop_events():
-            ev.write(e)
-        ev.write(Event(bench.now_ns(), "note", {"what": "exit", "exit": rc}))
-        if rc == EXIT_OK:
-            writer.close()
-        else:
-            writer.abort()
-    print(f"session {folder} ({'complete' if rc == EXIT_OK else 'incomplete: ' + str(rc)})")
-    return rc
+    res = record_on_bench(bench, folder, meta, scfg, sched.q, sched.beyond_bounds, truth=source == "sim",
+                          policy_name=policy["name"], exit_fault=EXIT_FAULT)
+    if res.ended != "done":
+        print(f"{'interrupted' if res.ended == 'signal' else res.ended}: {res.reason}", file=sys.stderr)
+    if res.home_reached is False:
+        print("NOT HOME: the robot could not return home and holds where it is (see the fault events in "
+              f"{folder / 'events.jsonl'}); move it by hand before the next run", file=sys.stderr)
+    print(f"session {folder} ({'complete' if res.complete else 'incomplete: ' + res.ended}, "
+          f"{res.steps}/{res.of} steps, exit {res.exit_code})")
+    return res.exit_code
 
 
 def _asdict(obj: Any) -> Any:
@@ -385,10 +334,7 @@ def live_mapping(bench: Any, params: dict[str, Any], n_frames: int = 8, timeout_
     from robot.vision.markers import VisionConfig
 
     cam = camera_config(params)
-    try:
-        vcfg = load_section(VisionConfig, "vision", params)
-    except ParamsError:
-        vcfg = VisionConfig()
+    vcfg = _section_or_default(lambda p: load_section(VisionConfig, "vision", p), VisionConfig, params)
     images, last = [], -1
     t_end = time.monotonic() + timeout_s
     while len(images) < n_frames and time.monotonic() < t_end:
@@ -523,6 +469,7 @@ def run_bench_task(bench: Any, params: dict[str, Any], ecfg: Any, ccfg: Any, lab
     return frames, result, [e for ep in episodes for e in ep.events]
 
 
+@stops_on_signals  # SIGTERM / SIGHUP like Ctrl-C: hold, slow return home
 def cmd_bench_eval(args: argparse.Namespace) -> int:
     """The evaluation tasks on the bench, item by item (controller × task), like the evaluate stage.
 
@@ -655,7 +602,7 @@ def register(sub: Any, name: str) -> None:
         p.add_argument("--camera", help="camera source (default params bench.camera.source)")
         p.add_argument("--policy", choices=["babble", "walk", "probe"], default="babble",
                        help="babble: collect.babbling as in params (walks + probes); walk / probe only")
-        p.add_argument("--duration", type=float, default=60.0, help="seconds of recording")
+        p.add_argument("--duration", type=_positive_float, default=60.0, help="seconds of recording (> 0)")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--out", help="folder for session folders (default data/bench_sessions)")
         p.set_defaults(func=cmd_record)
@@ -685,4 +632,4 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - convenienc
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
 
-__all__ = ["check_frame", "live_mapping", "record_session", "register"]
+__all__ = ["check_frame", "live_mapping", "register"]

@@ -15,7 +15,12 @@ code path (:func:`open_bench`). Safety, in this order, on every command:
    ``estop`` event; the link failing for good → :class:`BenchFault`. The firmware watchdog
    holds the servos whenever commands stop;
 5. :meth:`SerialBench.close` returns slowly (``return_speed_mm_s``) to the home pose, also
-   after an e-stop (the latch is cleared first) or Ctrl-C.
+   after an e-stop (the latch is cleared first), Ctrl-C, SIGTERM or SIGHUP. From past a coupling
+   bound (a boundary probe) it first retraces the commands sent since the last feasible one back
+   into the feasible set, then goes home; if it cannot, it holds, logs a ``fault`` event and
+   :attr:`SerialBench.home_reached` is False (the CLI says so and exits non-zero);
+6. a controller reset (the ``BOOTED`` status flag after connect) is an event; limits and the
+   watchdog are sent again and the calibration is re-checked before the next move.
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ class BenchConfig:
 
     port: str = "auto"
     baud: int = 1_000_000
-    timeout_s: float = 0.02
+    timeout_s: float = 0.1  # per attempt; measured round trips in docs/bench.md
     retries: int = 3
     reconnect_timeout_s: float = 5.0
     watchdog_ms: int = 200
@@ -74,6 +79,8 @@ class BenchConfig:
     calibration_file: str = "calibration/servos.json"
     counts_per_mm: list[float] = dataclasses.field(default_factory=lambda: [40.96])  # one value or 2N
     reference_mm: float = 70.0  # rack extension at the calibration reference pose
+    limit_margin_mm: float = 5.0  # the controller's own limits: rack range widened by this
+    reset_tolerance_mm: float = 5.0  # after a controller reset: largest jump of a servo reading
     camera: CameraSourceConfig = dataclasses.field(default_factory=CameraSourceConfig)
     sim: BenchSimConfig = dataclasses.field(default_factory=BenchSimConfig)
 
@@ -84,8 +91,11 @@ class BenchConfig:
             raise ParamsError(f"{name}: control_hz and return_speed_mm_s must be positive")
         if self.watchdog_ms < P.MIN_WATCHDOG_MS:
             raise ParamsError(f"{name}.watchdog_ms: at least {P.MIN_WATCHDOG_MS}")
-        if self.timeout_s <= 0 or self.retries < 0:
-            raise ParamsError(f"{name}: timeout_s > 0 and retries >= 0 required")
+        if not 0 < self.timeout_s <= 1.0 or self.retries < 0:
+            raise ParamsError(f"{name}: timeout_s in (0, 1] s and retries >= 0 required, got "
+                              f"{self.timeout_s}, {self.retries}")
+        if self.limit_margin_mm < 0 or self.reset_tolerance_mm <= 0:
+            raise ParamsError(f"{name}: limit_margin_mm >= 0 and reset_tolerance_mm > 0 required")
 
     def serial(self, port: str | None = None) -> SerialConfig:
         return SerialConfig(port or self.port, self.baud, self.timeout_s, self.retries, self.reconnect_timeout_s)
@@ -139,18 +149,22 @@ class SerialBench(Bench):
         self.closed = False
         self.overruns = 0
         self.holds = 0
+        self.resets = 0
+        self.calibration_lost = False
+        self.home_reached: bool | None = None  # set by close(): False = the robot is NOT home
+        self._configured = False
         controller.link.on_event = lambda kind, d: self._event(kind, **d)
         self.firmware = controller.check_racks()
-        controller.set_watchdog(cfg.watchdog_ms)
-        travel = np.array([robot.rack_min_mm - 5.0, robot.rack_max_mm + 5.0])
-        lo, hi = calibration.to_counts(np.full(self.n_racks, travel[0])), calibration.to_counts(
-            np.full(self.n_racks, travel[1]))
-        controller.set_limits(np.minimum(lo, hi), np.maximum(lo, hi))
+        self._configure_controller()
         st = controller.read_state()
+        self._status = P.Status(st.status)
         if st.status & P.Status.ESTOP:
             self.estopped = True
         self._q_meas = calibration.to_mm(st.positions)
         self._q_sent = self._q_meas.copy()
+        # commands sent since (and including) the last feasible one: the way back from past a bound
+        self._path: list[np.ndarray] = [self._q_sent.copy()] if self._feasible(self._q_sent) else []
+        self._configured = True
         self._t_next = self.clock.now_ns() + self.period_ns
         if camera is not None:
             camera.start()
@@ -160,6 +174,17 @@ class SerialBench(Bench):
 
     def now_ns(self) -> int:
         return self.clock.now_ns()
+
+    def _configure_controller(self) -> None:
+        """Watchdog and the controller's own limits (rack range ± ``limit_margin_mm``): at connect and after a reset."""
+        r, m = self.robot, self.cfg.limit_margin_mm
+        lo = self.cal.to_counts(np.full(self.n_racks, r.rack_min_mm - m))
+        hi = self.cal.to_counts(np.full(self.n_racks, r.rack_max_mm + m))
+        self.ctrl.set_watchdog(self.cfg.watchdog_ms)  # also clears the controller's BOOTED flag
+        self.ctrl.set_limits(np.minimum(lo, hi), np.maximum(lo, hi))
+
+    def _feasible(self, q: np.ndarray) -> bool:
+        return bool(self.bounds.is_feasible(q, tol=1e-6))
 
     def _event(self, kind: str, **details: Any) -> None:
         self._events.append(Event(self.clock.now_ns(), kind, dict(details)))
@@ -198,6 +223,8 @@ class SerialBench(Bench):
             raise BenchFault("bench is closed")
         if self.estopped:
             raise EStop("e-stop latched: the bench holds until it is closed (slow return home)")
+        if self.calibration_lost:
+            raise BenchFault("servo calibration lost (controller reset): the bench holds; robot calibrate-servos")
         if not self._camera_ok():
             self.holds += 1
             self._transmit(self._q_sent)
@@ -225,9 +252,16 @@ class SerialBench(Bench):
             raise BenchFault(f"servo link failed: {e}") from e
         self._q_sent = np.asarray(q, dtype=np.float64).copy()
         self._q_meas = self.cal.to_mm(st.positions)
-        self._on_status(st.status)
+        if self._feasible(self._q_sent):
+            self._path = [self._q_sent.copy()]
+        else:
+            self._path.append(self._q_sent.copy())
+        self._on_status(P.Status(st.status))
 
     def _on_status(self, status: P.Status) -> None:
+        if status & P.Status.BOOTED and self._configured:
+            self._on_controller_reset()
+            return
         rising = status & ~self._status
         self._status = status
         if rising & P.Status.WATCHDOG_HOLD:
@@ -236,6 +270,43 @@ class SerialBench(Bench):
             self._event("jam", source="servo_status")
         if rising & P.Status.LIMITED:
             self._event("note", what="limits", reason="target clamped by the controller's limits")
+
+    def _on_controller_reset(self) -> None:
+        """The controller restarted (BOOTED): log it, re-send watchdog and limits, re-check the calibration.
+
+        A reset controller runs with its default watchdog and no limits, and a servo whose
+        reading jumped by more than ``reset_tolerance_mm`` (or lies outside the limits) means
+        the calibration no longer holds: :class:`BenchFault`, nothing more moves.
+        """
+        self.resets += 1
+        before = self._q_meas.copy()
+        self._event("fault", what="controller_reset",
+                    reason="BOOTED flag: the controller restarted; re-sending watchdog and limits")
+        try:
+            self._configure_controller()
+            st = self.ctrl.read_state()
+        except LinkError as e:
+            self._event("fault", what="serial_link", reason=f"reconfiguring after a reset: {e}")
+            raise BenchFault(f"controller reset and reconfiguration failed: {e}") from e
+        self._status = P.Status(st.status)
+        q = self.cal.to_mm(st.positions)
+        self._q_meas = q
+        r, m = self.robot, self.cfg.limit_margin_mm
+        jump = float(np.max(np.abs(q - before)))
+        inside = bool(np.all(q >= r.rack_min_mm - m) and np.all(q <= r.rack_max_mm + m))
+        if not inside or jump > self.cfg.reset_tolerance_mm:
+            self.calibration_lost = True  # nothing more moves, not even the return home
+            self._event("fault", what="calibration", reason=f"after a controller reset the servos read "
+                        f"{np.round(q, 2).tolist()} mm (jump {jump:.2f} mm): recalibrate (robot calibrate-servos)")
+            raise BenchFault(f"calibration no longer valid after a controller reset (servo jump {jump:.2f} mm, "
+                             f"tolerance {self.cfg.reset_tolerance_mm} mm): robot calibrate-servos")
+        self._q_sent = q.copy()  # the reset controller holds where it is; go on rate-limited from there
+        if self._feasible(q):
+            self._path = [q.copy()]
+        else:
+            self._path.append(q.copy())
+        self._event("note", what="controller_reset", reason="watchdog and limits re-sent, calibration "
+                    f"plausible (servo jump {jump:.2f} mm)", watchdog_ms=self.cfg.watchdog_ms)
 
     def wait_next_step(self) -> int:
         now = self.clock.now_ns()
@@ -313,44 +384,111 @@ class SerialBench(Bench):
             self._event("fault", what="serial_link", reason=f"e-stop not acknowledged: {e}")
 
     def move_to(self, q_target: np.ndarray, speed_mm_s: float | None = None, timeout_s: float = 120.0) -> bool:
-        """Slow, clamped move to ``q_target`` (camera loss does not stop it); True when reached."""
+        """Slow, clamped move to ``q_target`` from anywhere; True when reached, False on timeout.
+
+        From outside the feasible set (past a coupling bound after a boundary probe, or a
+        pose the robot was left in) it first gets back inside (:meth:`_back_inside`), because
+        the shared clamp finds no safe step from there. Camera loss does not stop it.
+        Raises :class:`BenchFault` when there is no safe way (the caller holds).
+        """
         speed = self.cfg.return_speed_mm_s if speed_mm_s is None else speed_mm_s
         step = min(self.rate, speed / self.cfg.control_hz)
         goal = project_to_bounds(np.asarray(q_target, dtype=np.float64), self.bounds)
         t_end = self.clock.now_ns() + int(timeout_s * 1e9)
+        if not self._back_inside(step, t_end):
+            return False
         while self.clock.now_ns() < t_end:
-            q = project_command(goal, self._q_sent, self.bounds, step)
+            try:
+                q = project_command(goal, self._q_sent, self.bounds, step)
+            except InfeasibleCommandError as e:
+                raise BenchFault(f"no safe step towards {np.round(goal, 2).tolist()}: {e}") from e
             self._transmit(q)
             self.wait_next_step()
             if np.max(np.abs(self._q_sent - goal)) < 1e-6:
                 return True
         return False
 
+    def _back_inside(self, step: float, t_end: int) -> bool:
+        """Into the feasible set along the way the robot came: the commands sent since the last
+        feasible one, in reverse, at ≤ ``step`` mm per tick inside the rack range; where there is
+        no recorded way (started outside, after a reset), the straight line to the nearest
+        feasible pose. True once inside, False on timeout; :class:`BenchFault` if still outside."""
+        if self._feasible(self._q_sent):
+            return True
+        start = self._q_sent.copy()
+        way = list(reversed(self._path))
+        via = "retrace" if way and self._feasible(way[-1]) else "nearest"
+        if via == "nearest":
+            way.append(project_to_bounds(start, self.bounds))
+        self._event("note", what="back_inside", via=via, from_mm=np.round(start, 3).tolist(), waypoints=len(way))
+        for w in way:
+            if not self._walk_to(w, step, t_end):
+                return False
+            if self._feasible(self._q_sent):
+                self._event("note", what="inside", mm_travelled=float(np.max(np.abs(self._q_sent - start))))
+                return True
+        raise BenchFault(f"could not get back inside the bounds from {np.round(start, 2).tolist()} mm")
+
+    def _walk_to(self, w: np.ndarray, step: float, t_end: int) -> bool:
+        """Straight to ``w`` at ≤ ``step`` mm per rack per tick, boxed to the rack range."""
+        lo, hi = self.robot.rack_min_mm, self.robot.rack_max_mm
+        w = np.clip(np.asarray(w, dtype=np.float64), lo, hi)
+        while self.clock.now_ns() < t_end:
+            d = w - self._q_sent
+            n = float(np.max(np.abs(d)))
+            if n < 1e-9:
+                return True
+            self._transmit(np.clip(self._q_sent + d * min(1.0, step / n), lo, hi))
+            self.wait_next_step()
+            if self._feasible(self._q_sent):
+                return True
+        return False
+
     def return_home(self) -> bool:
-        """Clear an e-stop latch if set, then the slow return to the home pose."""
-        if self.estopped:
-            self.ctrl.clear_estop()
-            self.estopped = False
-            st = self.ctrl.read_state()
-            self._q_meas = self.cal.to_mm(st.positions)
-            self._q_sent = self._q_meas.copy()
-            self._event("note", what="estop", reason="latch cleared for the slow return home")
-        self._event("note", what="return_home", home_mm=self.home.tolist())
-        ok = self.move_to(self.home)
-        self._event("note", what="home" if ok else "home_timeout")
-        return ok
+        """Clear an e-stop latch if set, then the slow return to the home pose (from anywhere).
+
+        True when home. Otherwise the robot holds where it is, a ``fault`` event says why and
+        the result is False: never a silent "complete".
+        """
+        if self.calibration_lost:
+            self._event("fault", what="return_home", reason="not moving: the servo calibration is lost")
+            return False
+        try:
+            if self.estopped:
+                self.ctrl.clear_estop()
+                self.estopped = False
+                st = self.ctrl.read_state()
+                self._q_meas = self.cal.to_mm(st.positions)
+                self._q_sent = self._q_meas.copy()
+                if not self._feasible(self._q_sent):
+                    self._path.append(self._q_sent.copy())
+                self._event("note", what="estop", reason="latch cleared for the slow return home")
+            self._event("note", what="return_home", home_mm=self.home.tolist())
+            ok = self.move_to(self.home)
+            why = "" if ok else "timed out before reaching home"
+        except (BenchFault, LinkError, InfeasibleCommandError) as e:
+            ok, why = False, str(e)
+        if ok:
+            self._event("note", what="home")
+            return True
+        self.hold()
+        self._event("fault", what="return_home", reason=f"NOT home, holding at {np.round(self._q_sent, 2).tolist()} "
+                    f"mm: {why}")
+        return False
 
     def close(self, return_home: bool = True) -> None:
-        """Slow return home (unless told not to), then release the link, the camera and the rig."""
+        """Slow return home (unless told not to), then release the link, the camera and the rig.
+
+        :attr:`home_reached` says how it ended: True home, False not (a ``fault`` event says
+        why; the servos hold on the watchdog), None when not asked to go home.
+        """
         if self.closed:
             return
         try:
             if return_home:
-                try:
-                    self.return_home()
-                except (BenchFault, LinkError, InfeasibleCommandError) as e:
-                    self._event("fault", what="return_home", reason=str(e))
-            self._event("stop", link=self.ctrl.link.stats.as_dict())
+                self.home_reached = False
+                self.home_reached = self.return_home()
+            self._event("stop", link=self.ctrl.link.stats.as_dict(), home_reached=self.home_reached)
         finally:
             self.closed = True
             if self.camera is not None:

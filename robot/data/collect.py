@@ -93,55 +93,24 @@ def record_session(
     Returns the writer's counts and the wall time.
     """
     from robot.bench.base import Event
+    from robot.data.recording import play_schedule
     from robot.session import SessionWriter
 
     t0 = time.perf_counter()
-    last_frame, last_t = -1, -1
-    truth = getattr(bench, "truth", None) if record_truth else None
     writer = SessionWriter(folder, meta, session_cfg)
     try:
         writer.write_event(Event(bench.now_ns(), "start", {"steps": int(len(q_schedule))}))
-        for step, q in enumerate(q_schedule):
-            if stop_after is not None and step >= stop_after:
-                writer.abort()
-                return {"counts": dict(writer.counts), "wall_s": time.perf_counter() - t0, "aborted": True}
-            t = int(bench.now_ns())
-            bench.send_command(q)
-            writer.write_command(t, step, q)
-            fb = bench.measured_positions()
-            if fb is not None:
-                writer.write_feedback(t, fb)
-            if truth is not None:
-                tr = truth()
-                poses = tr.get("poses") if isinstance(tr, dict) else tr
-                if poses is not None:
-                    writer.write_truth(t, step, poses)
-            bench.wait_next_step()
-            last_frame, last_t = _write_frames(writer, bench, last_frame, last_t, frame_stamp)
-            for ev in bench.pop_events():
-                writer.write_event(ev)
-        _write_frames(writer, bench, last_frame, last_t, frame_stamp)
+        done = play_schedule(bench, writer, q_schedule, truth=record_truth, frame_stamp=frame_stamp,
+                             stop_after=stop_after)
+        if done < len(q_schedule):
+            writer.abort()
+            return {"counts": dict(writer.counts), "wall_s": time.perf_counter() - t0, "aborted": True}
         writer.write_event(Event(bench.now_ns(), "stop", {}))
         writer.close()
     except BaseException:
         writer.abort()
         raise
     return {"counts": dict(writer.counts), "wall_s": time.perf_counter() - t0, "aborted": False}
-
-
-def _write_frames(writer: Any, bench: Any, last_frame: int, last_t: int, stamp: str) -> tuple[int, int]:
-    """Write the frames that arrived since ``last_frame``; returns the new (last index, last t_ns)."""
-    from robot.bench.base import Frame
-
-    now = int(bench.now_ns())
-    for fr in bench.frames_since(last_frame):
-        if stamp == "host_receipt":
-            t = max(now, last_t + 1_000)  # two frames in one poll: keep t strictly increasing
-            fr = Frame(fr.image, t, fr.frame_index)
-        writer.write_frame(fr)
-        last_frame = max(last_frame, int(fr.frame_index))
-        last_t = max(last_t, int(fr.t_capture_ns))
-    return last_frame, last_t
 
 
 def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:

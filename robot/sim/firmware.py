@@ -162,6 +162,7 @@ class FirmwareStats:
     set_targets: int = 0
     watchdog_trips: int = 0
     disconnects: int = 0
+    resets: int = 0
     overruns: int = 0  # physics ticks skipped because the host machine fell behind
 
 
@@ -304,6 +305,25 @@ class FirmwareEmulator:
         """The controller's own e-stop button."""
         with self._lock:
             self._latch_estop()
+
+    def power_cycle(self) -> None:
+        """A controller reset (brown-out, watchdog reboot): the firmware forgets the host's setup.
+
+        Default watchdog, no limits, e-stop and reply cache cleared, not armed, ``BOOTED`` set
+        until the next SET_WATCHDOG; the servos hold where they are (absolute encoders keep
+        their counts, so a correct calibration still holds).
+        """
+        with self._lock:
+            self.stats.resets += 1
+            self.watchdog_ms = self.cfg.watchdog_ms
+            self.booted = True
+            self.estopped = self.holding = self.limited = False
+            self._armed = False
+            self.limits_lo = np.full(self.n_racks, -(2**31), dtype=np.float64)
+            self.limits_hi = np.full(self.n_racks, 2**31 - 1, dtype=np.float64)
+            self._last = (-1, -1, b"", b"")
+            self.target_mm = self.servos.q_actual
+            self._parser.reset()
 
     def set_faults(self, faults: FaultConfig) -> None:
         self.faults = faults
