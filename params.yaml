@@ -132,7 +132,9 @@ sim:
 bench:
   port: auto                    # e.g. /dev/serial/by-id/usb-...; auto: probe (robot find-port)
   baud: 1000000
-  timeout_s: 0.02               # per attempt, request -> reply
+  timeout_s: 0.1                # per attempt, request -> reply; 20 ms gave 0.7-4.5 % spurious timeouts (docs/bench.md)
+  limit_margin_mm: 5.0          # the controller's own limits: rack range widened by this
+  reset_tolerance_mm: 5.0       # after a controller reset: largest servo jump that keeps the calibration
   retries: 3                    # extra attempts per request (same sequence number)
   reconnect_timeout_s: 5.0      # a dropped port must come back within this (else fault)
   watchdog_ms: 200              # firmware holds position when commands stop this long

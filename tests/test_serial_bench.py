@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot.bench.commands import record_session
+from robot.data.recording import play_schedule
 from robot.bench.serial import BenchFault, EStop, SerialBench, bench_config, open_bench
 from robot.cameras.base import Camera
 from robot.config import camera_config, load_params, robot_config
@@ -105,8 +105,7 @@ def test_pulled_port_reconnects_and_session_records_gap(tmp_path: Path) -> None:
     try:
         with SessionWriter(folder, meta) as w:
             timer.start()
-            out = record_session(bench, w, q)
-        assert out["steps"] == steps
+            assert play_schedule(bench, w, q) == steps
     finally:
         timer.cancel()
         bench.close(return_home=False)

@@ -62,6 +62,13 @@ class BenchSimConfig:
     calibration_file: str = "calibration/servos_sim.json"
     firmware: FirmwareConfig = dataclasses.field(default_factory=FirmwareConfig)
 
+    def validate(self, name: str = "bench.sim") -> None:
+        from robot.config import ParamsError
+
+        if not self.time_scale > 0 or self.session_index < 0:
+            raise ParamsError(f"{name}: time_scale > 0 and session_index >= 0 required, got "
+                              f"{self.time_scale}, {self.session_index}")
+
 
 @dataclasses.dataclass(frozen=True)
 class BenchConfig:
@@ -162,6 +169,7 @@ class SerialBench(Bench):
             self.estopped = True
         self._q_meas = calibration.to_mm(st.positions)
         self._q_sent = self._q_meas.copy()
+        self._q_meas_before = self._q_meas
         # commands sent since (and including) the last feasible one: the way back from past a bound
         self._path: list[np.ndarray] = [self._q_sent.copy()] if self._feasible(self._q_sent) else []
         self._configured = True
@@ -251,6 +259,7 @@ class SerialBench(Bench):
             self._event("fault", what="serial_link", reason=str(e))
             raise BenchFault(f"servo link failed: {e}") from e
         self._q_sent = np.asarray(q, dtype=np.float64).copy()
+        self._q_meas_before = self._q_meas
         self._q_meas = self.cal.to_mm(st.positions)
         if self._feasible(self._q_sent):
             self._path = [self._q_sent.copy()]
@@ -279,7 +288,7 @@ class SerialBench(Bench):
         the calibration no longer holds: :class:`BenchFault`, nothing more moves.
         """
         self.resets += 1
-        before = self._q_meas.copy()
+        before = self._q_meas_before.copy()  # the last reading before the reset
         self._event("fault", what="controller_reset",
                     reason="BOOTED flag: the controller restarted; re-sending watchdog and limits")
         try:

@@ -61,7 +61,7 @@ class SerialConfig:
 
     port: str = "auto"  # device path or pyserial URL; "auto": probe ports (robot find-port)
     baud: int = 1_000_000
-    timeout_s: float = 0.02  # per attempt: request written → reply decoded
+    timeout_s: float = 0.1  # per attempt: request written → reply decoded (docs/bench.md: measured)
     retries: int = 3  # extra attempts per request
     reconnect_timeout_s: float = 5.0  # give up reopening a dropped port after this long
     reconnect_backoff_s: float = 0.05  # first wait between reopen attempts (doubles, ≤ 0.5 s)
@@ -115,9 +115,17 @@ class SerialLink:
     # ---------------------------------------------------------------- port handling
 
     def open(self) -> None:
+        """Open the port; a port that cannot be opened (no such device, an unknown ``xyz://`` URL
+        scheme, no permission) is a :class:`LinkError` naming the port, never a traceback."""
         with self._lock:
             if self._ser is None:
-                self._ser = self._open_port()
+                try:
+                    self._ser = self._open_port()
+                except ValueError as e:  # pyserial: unknown URL protocol, bad URL parameters
+                    raise LinkError(f"cannot open serial port {self.port!r}: {e} (a device path such as "
+                                    "/dev/ttyUSB0, or a pyserial URL: socket://, rfc2217://, loop://)") from e
+                except (serial.SerialException, OSError) as e:
+                    raise LinkError(f"cannot open serial port {self.port!r}: {e}") from e
 
     def _open_port(self) -> serial.SerialBase:
         ser = serial.serial_for_url(self.port, baudrate=self.cfg.baud, timeout=0.005, write_timeout=0.5)

@@ -33,6 +33,17 @@ class HeadroomConfig:
     steady_window: int  # final steps averaged into e_mean
     fail_threshold_mm: float  # a target whose e(t) never gets below this counts as failed
 
+    def validate(self, name: str = "fidelity.headroom") -> None:
+        from robot.config import ParamsError
+
+        if self.n_targets < 1 or self.steps < 1:
+            raise ParamsError(f"{name}: n_targets and steps must be >= 1, got {self.n_targets}, {self.steps}")
+        if not 1 <= self.steady_window <= self.steps:
+            raise ParamsError(f"{name}.steady_window: must be in 1..steps ({self.steps}), got {self.steady_window}")
+        if not self.damping > 0 or not self.fail_threshold_mm > 0:
+            raise ParamsError(f"{name}: damping and fail_threshold_mm must be > 0, got {self.damping}, "
+                              f"{self.fail_threshold_mm}")
+
 
 @dataclass(frozen=True)
 class FidelityConfig:
@@ -42,6 +53,14 @@ class FidelityConfig:
     n_configs: int  # per level, for node error and Jacobian agreement
     fd_step_mm: float  # central-difference step of the oracle Jacobian
     headroom: HeadroomConfig
+
+    def validate(self, name: str = "fidelity") -> None:
+        from robot.config import ParamsError
+
+        if self.n_configs < 1:
+            raise ParamsError(f"{name}.n_configs: must be >= 1, got {self.n_configs}")
+        if not self.fd_step_mm > 0:
+            raise ParamsError(f"{name}.fd_step_mm: must be > 0 (a central-difference step), got {self.fd_step_mm}")
 
 
 def fidelity_config(params: dict[str, Any] | None = None) -> FidelityConfig:

@@ -134,6 +134,16 @@ class FaultConfig:
     garbage_prob: float = 0.0  # random bytes written before a reply
     garbage_max: int = 32
 
+    def validate(self, name: str = "bench.sim.firmware.faults") -> None:
+        from robot.config import ParamsError
+
+        for k in ("drop_rx", "corrupt_rx", "drop_tx", "corrupt_tx", "late_prob", "garbage_prob"):
+            v = getattr(self, k)
+            if not 0.0 <= v <= 1.0:
+                raise ParamsError(f"{name}.{k}: a probability in [0, 1], got {v}")
+        if self.late_s < 0 or self.garbage_max < 1:
+            raise ParamsError(f"{name}: late_s >= 0 and garbage_max >= 1 required")
+
 
 @dataclasses.dataclass(frozen=True)
 class FirmwareConfig:
@@ -148,6 +158,16 @@ class FirmwareConfig:
     physics_hz: float = 50.0  # backend steps per second of device time
     name: str = "robot-emu"
     faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
+
+    def validate(self, name: str = "bench.sim.firmware") -> None:
+        from robot.config import ParamsError
+
+        if not self.counts_per_mm > 0 or not self.physics_hz > 0 or self.offset_spread_counts < 0:
+            raise ParamsError(f"{name}: counts_per_mm > 0, physics_hz > 0 and offset_spread_counts >= 0 required")
+        if not self.travel_min_mm < self.travel_max_mm:
+            raise ParamsError(f"{name}: travel_min_mm must be < travel_max_mm")
+        if self.watchdog_ms < P.MIN_WATCHDOG_MS:
+            raise ParamsError(f"{name}.watchdog_ms: at least {P.MIN_WATCHDOG_MS}, got {self.watchdog_ms}")
 
 
 @dataclasses.dataclass
