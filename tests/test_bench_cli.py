@@ -130,8 +130,11 @@ def test_bench_eval_fault_is_a_failed_run_with_reason(cal: Path, tmp_path: Path,
     assert "bench_events.json" in arts
 
 
-def test_record_ctrl_c_holds_then_returns_home(cal: Path, params: str, tmp_path: Path) -> None:
-    """SIGINT during `robot record --bench sim`: hold, slow return home, clean session with the reason."""
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
+def test_record_stop_signal_holds_then_returns_home(sig: str, cal: Path, params: str, tmp_path: Path) -> None:
+    """Ctrl-C, SIGTERM or SIGHUP during `robot record --bench sim`: hold, slow return home, the reason
+    in events.jsonl, exit 128 + signum, and a readable session that is not marked complete."""
     import os
     import signal
     import subprocess
@@ -156,16 +159,21 @@ def test_record_ctrl_c_holds_then_returns_home(cal: Path, params: str, tmp_path:
             if streams and any(s.stat().st_size > 2000 for s in streams):
                 break
             time.sleep(0.2)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(getattr(signal, sig))
         stdout, _ = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, stdout
+    assert proc.returncode == 128 + getattr(signal, sig), stdout
     (folder,) = [d for d in out.iterdir() if d.is_dir()]
     events = [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines()]
     kinds = [(e["kind"], e["details"].get("what")) for e in events]
     i_stop = kinds.index(("estop", None))
-    assert "Ctrl-C" in events[i_stop]["details"]["reason"]
+    assert events[i_stop]["details"]["signal"] == sig and sig in events[i_stop]["details"]["reason"]
     assert ("note", "return_home") in kinds[i_stop:] and ("note", "home") in kinds[i_stop:]
-    assert json.loads((folder / "session.json").read_text())["complete"] is True
+    end = events[kinds.index(("note", "end"))]["details"]
+    assert end["ended"] == "signal" and end["home_reached"] is True and end["complete"] is False
+    assert json.loads((folder / "session.json").read_text())["complete"] is False
+    from robot.session import read_session
+
+    assert len(read_session(folder).commands) == end["steps"] > 0

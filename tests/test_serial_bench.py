@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot.data.recording import play_schedule
 from robot.bench.serial import BenchFault, EStop, SerialBench, bench_config, open_bench
 from robot.cameras.base import Camera
 from robot.config import camera_config, load_params, robot_config
+from robot.data.recording import play_schedule
 from robot.motors.calibration import CalibrationError, ServoCalibration, calibrate_at_reference
 from robot.motors.clock import ScaledClock
 from robot.motors.servo_controller import ServoController

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import signal
 from pathlib import Path
 from typing import Any
@@ -251,7 +252,7 @@ def test_robot_check_with_a_foo_port_says_so(tmp_path: Path, capsys: pytest.Capt
     ("fidelity.headroom.n_targets", -3, "fidelity.headroom"),
     ("fidelity.headroom.steady_window", 0, "fidelity.headroom.steady_window"),
     ("bench.timeout_s", 0.0, "bench"),
-    ("bench.reset_tolerance_mm", 0.0, "bench"),
+    ("bench.reset_tolerance_mm", 0.0, "reset_tolerance_mm > 0"),
     ("bench.sim.time_scale", -1.0, "bench.sim"),
     ("bench.sim.firmware.physics_hz", 0.0, "bench.sim.firmware"),
     ("bench.sim.firmware.faults", {"drop_rx": 1.5}, "bench.sim.firmware.faults.drop_rx"),
@@ -268,7 +269,7 @@ def test_params_out_of_range_name_the_key(key: str, value: Any, match: str) -> N
         node = node.setdefault(k, {})
     node[last] = value
     loader = fidelity_config if key.startswith("fidelity") else bench_config
-    with pytest.raises(ParamsError, match=match.replace(".", r"\.")):
+    with pytest.raises(ParamsError, match=re.escape(match)):
         loader(p)
 
 
