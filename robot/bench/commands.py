@@ -480,7 +480,6 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     """
     import dataclasses
 
-    from robot.bench.base import Event
     from robot.bench.serial import BenchFault
     from robot.config import camera_config
     from robot.control.config import ControlConfig, control_config
@@ -488,6 +487,7 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     from robot.experiments.runner import VisionObserver
     from robot.io import write_json_atomic, write_parquet_atomic
     from robot.tracking import run_record, stage_run
+    from robot.types import Event
 
     params = _params(args)
     robot = robot_config(params)

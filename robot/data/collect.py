@@ -92,9 +92,9 @@ def record_session(
     time the recorder received it (strictly increasing), "bench" keeps ``Frame.t_capture_ns``.
     Returns the writer's counts and the wall time.
     """
-    from robot.bench.base import Event
     from robot.data.recording import play_schedule
     from robot.session import SessionWriter
+    from robot.types import Event
 
     t0 = time.perf_counter()
     writer = SessionWriter(folder, meta, session_cfg)
@@ -113,6 +113,7 @@ def record_session(
     return {"counts": dict(writer.counts), "wall_s": time.perf_counter() - t0, "aborted": False}
 
 
+    from robot.data.recording import play_schedule
 def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     """Worker: generate the schedule of session k, record it under out_dir/<id>."""
     import cv2

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from robot.bench.base import Event, Frame
+from robot.types import Event, Frame
 
 FRAME_STAMPS = ("host_receipt", "bench")
 
