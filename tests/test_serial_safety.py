@@ -399,3 +399,42 @@ def test_fault_matrix(fault: str, tmp_path: Path) -> None:
         assert ("fault", "controller_reset") in kinds
     s = read_session(folder)  # the session is readable however it ended
     assert len(s.commands) == end["steps"] and end["steps"] >= first_out + (fault != "exception" and 3)
+
+
+def test_second_signal_on_the_way_home_stops_at_once(tmp_path: Path) -> None:
+    """SIGTERM stops the recording; a second one during the way home stops that too: the servos hold
+    (watchdog), the session says "not home", nothing hangs."""
+    from robot.session import read_session, session_meta
+
+    bench = _bench(tmp_path, time_scale=2.0, return_speed_mm_s=5.0)
+    q, beyond, first_out = _probe_schedule(bench.home)
+    wait = bench.wait_next_step
+    state = {"stopped": False, "ticks": 0}
+
+    def wait_then_second_signal() -> int:
+        if state["stopped"]:
+            state["ticks"] += 1
+            if state["ticks"] == 5:
+                os.kill(os.getpid(), signal.SIGTERM)
+        return wait()
+
+    bench.wait_next_step = wait_then_second_signal  # type: ignore[method-assign]
+    hold = bench.hold
+    bench.hold = lambda: (state.update(stopped=True), hold())[1]  # type: ignore[method-assign]
+    meta = session_meta(ROBOT, camera_config(PARAMS), "bench", CFG.control_hz, "second-signal")
+    try:
+        res = record_on_bench(_Inject(bench, first_out + 3, "SIGTERM"), tmp_path / "s", meta, None, q, beyond)
+    finally:
+        bench.close(return_home=False)
+    assert (res.ended, res.home_reached, res.complete, res.exit_code) == ("signal", False, False, 2)
+    assert not bench.bounds.is_feasible(bench.last_command), "it should have stopped on the way back"
+    end = [e["details"] for e in _events(tmp_path / "s") if e["details"].get("what") == "end"]
+    assert end and end[0]["home_reached"] is False
+    assert len(read_session(tmp_path / "s").commands) == res.steps
+
+
+def test_calibrate_servos_with_a_foo_port_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from robot.cli import main
+
+    assert main(["calibrate-servos", "--port", "foo://x", "--calibration", str(tmp_path / "c.json")]) == 1
+    assert "foo://x" in capsys.readouterr().err and not (tmp_path / "c.json").exists()

@@ -73,7 +73,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from robot.bench.serial import SimRig, bench_config, find_ports
     from robot.motors.calibration import calibrate_at_reference
     from robot.motors.servo_controller import ServoController
-    from robot.motors.transport import SerialLink
+    from robot.motors.transport import LinkError, SerialLink
 
     params = _params(args)
     cfg = bench_config(params)
@@ -90,7 +90,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 return EXIT_FAIL
             port = found[0]
         link = SerialLink(cfg.serial(port), clock=rig.clock if rig else None)
-        link.open()
+        try:
+            link.open()
+        except LinkError as e:
+            print(f"servo controller: {e}", file=sys.stderr)
+            return EXIT_FAIL
         try:
             ctrl = ServoController(link, n_racks)
             print(f"calibrating {n_racks} racks on {port}: the robot must be in its reference pose, every "
@@ -571,6 +575,9 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
         rc = EXIT_FAULT
     finally:
         _close_bench(bench)
+    if bench.home_reached is False:
+        print("NOT HOME: the robot could not return home and holds where it is", file=sys.stderr)
+        rc = EXIT_FAULT
     if rc == EXIT_OK:
         print(f"wrote {out_dir / 'bench_eval.json'}")
     return rc
