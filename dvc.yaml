@@ -229,6 +229,7 @@ stages:
     deps:
       - stages/collect.py
       - robot/data/collect.py
+      - robot/data/recording.py
       - robot/data/babbling.py
       - robot/bench/sim.py
       - robot/sim
