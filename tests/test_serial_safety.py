@@ -21,6 +21,7 @@ import pytest
 from numpy.polynomial import polynomial as npoly
 
 from robot.bench.serial import BenchConfig, BenchFault, SerialBench, bench_config
+from robot.cameras.base import Camera
 from robot.config import ParamsError, camera_config, load_params, robot_config
 from robot.data.recording import record_on_bench
 from robot.motors.calibration import ServoCalibration, calibrate_at_reference
@@ -36,9 +37,26 @@ NR = 2 * ROBOT.n_segments
 PAST_MM = 9.0  # how far a boundary probe may sit past a coupling bound (issue 17, finding 1)
 
 
-def _bench(tmp_path: Path, time_scale: float = 8.0, fw: FirmwareConfig | None = None, **cfg_kw: Any) -> SerialBench:
+class ManualCamera(Camera):
+    """A camera the test feeds by hand (the Camera contract, no device): frames of the params' size."""
+
+    def start(self) -> ManualCamera:
+        return self
+
+    def stop(self) -> None:
+        pass
+
+    def shoot(self) -> None:
+        cam = camera_config(PARAMS)
+        self._publish(np.zeros((cam.height, cam.width), np.uint8), self.clock.now_ns())
+
+
+def _bench(tmp_path: Path, time_scale: float = 8.0, fw: FirmwareConfig | None = None,
+           cam: Camera | None = None, **cfg_kw: Any) -> SerialBench:
     """A SerialBench on an emulator (ideal servos) over pyserial, calibrated in the reference pose."""
     clock = ScaledClock(time_scale)
+    if cam is not None:
+        cam.clock = clock
     emu = FirmwareEmulator(NR, IdealServos(NR, tau_s=0.01, rate_mm_s=300.0), fw, clock=clock, seed=5).start()
     cfg = dataclasses.replace(CFG, **{"return_speed_mm_s": 40.0, **cfg_kw})
     link = SerialLink(cfg.serial(emu.port), clock=clock)
@@ -56,7 +74,7 @@ def _bench(tmp_path: Path, time_scale: float = 8.0, fw: FirmwareConfig | None = 
         def sim_metadata(self) -> dict:
             return {}
 
-    bench = SerialBench(ROBOT, cfg, ctrl, ServoCalibration.load(tmp_path / "cal.json", NR), None, clock, Rig())
+    bench = SerialBench(ROBOT, cfg, ctrl, ServoCalibration.load(tmp_path / "cal.json", NR), cam, clock, Rig())
     bench.emu = emu  # type: ignore[attr-defined]
     return bench
 
@@ -331,6 +349,9 @@ class _Inject:
 
     def send_command(self, q: np.ndarray, beyond_bounds: bool = False) -> None:
         k, self._k = self._k, self._k + 1
+        cam = self._b.camera
+        if isinstance(cam, ManualCamera) and not (self._fault == "camera_lost" and k >= self._at):
+            cam.shoot()
         if k == self._at:
             emu = self._b.emu  # type: ignore[attr-defined]
             f = self._fault
@@ -361,6 +382,7 @@ MATRIX = {
     "controller_reset": ("done", True, True, 0),
     "calibration_lost": ("fault", False, False, 2),
     "link_lost": ("fault", False, False, 2),
+    "camera_lost": ("fault", False, True, 2),
 }
 
 
@@ -370,7 +392,8 @@ def test_fault_matrix(fault: str, tmp_path: Path) -> None:
     from robot.session import read_session, session_meta
 
     ended, complete, home, code = MATRIX[fault]
-    bench = _bench(tmp_path, reconnect_timeout_s=0.3)
+    lost = dataclasses.replace(CFG.camera, lost_after_s=0.1, abort_after_s=0.3)
+    bench = _bench(tmp_path, reconnect_timeout_s=0.3, cam=ManualCamera(fps=CFG.control_hz), camera=lost)
     emu = bench.emu  # type: ignore[attr-defined]
     q, beyond, first_out = _probe_schedule(bench.home)
     meta = session_meta(ROBOT, camera_config(PARAMS), "bench", CFG.control_hz, "fault-matrix")
@@ -399,6 +422,8 @@ def test_fault_matrix(fault: str, tmp_path: Path) -> None:
         assert ("fault", "return_home") in kinds
     if fault.startswith("controller_reset") or fault == "calibration_lost":
         assert ("fault", "controller_reset") in kinds
+    if fault == "camera_lost":
+        assert ("fault", "camera") in kinds and "camera lost" in end["reason"]
     s = read_session(folder)  # the session is readable however it ended
     assert len(s.commands) == end["steps"] and end["steps"] >= first_out + (fault != "exception" and 3)
 
@@ -440,3 +465,22 @@ def test_calibrate_servos_with_a_foo_port_says_so(tmp_path: Path, capsys: pytest
 
     assert main(["calibrate-servos", "--port", "foo://x", "--calibration", str(tmp_path / "c.json")]) == 1
     assert "foo://x" in capsys.readouterr().err and not (tmp_path / "c.json").exists()
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM", "SIGHUP"])
+def test_stop_signals_become_operator_stop(sig: str) -> None:
+    """What `robot bench-eval` runs under: each stop signal is an OperatorStop (a KeyboardInterrupt)."""
+    from robot.bench.signals import OperatorStop, stops_on_signals
+
+    before = signal.getsignal(getattr(signal, sig))
+
+    @stops_on_signals
+    def command() -> int:
+        os.kill(os.getpid(), getattr(signal, sig))
+        return 0
+
+    with pytest.raises(KeyboardInterrupt) as ex:
+        command()
+    assert isinstance(ex.value, OperatorStop) and ex.value.name == sig
+    assert ex.value.exit_code == 128 + getattr(signal, sig)
+    assert signal.getsignal(getattr(signal, sig)) == before
