@@ -128,6 +128,8 @@ def bench_config(params: dict[str, Any] | None = None) -> BenchConfig:
 class SerialBench(Bench):
     """The robot over a serial link plus a camera; see the module doc for the safety rules."""
 
+    MAX_WAY_BACK = 20_000  # points kept of the way back into the bounds (400 s at 50 Hz; then thinned)
+
     def __init__(
         self,
         robot: RobotConfig,
@@ -266,6 +268,8 @@ class SerialBench(Bench):
             self._path = [self._q_sent.copy()]
         else:
             self._path.append(self._q_sent.copy())
+            if len(self._path) > self.MAX_WAY_BACK:  # a long stay outside: keep every other point (memory)
+                self._path = self._path[:-1:2] + self._path[-1:]
         self._on_status(P.Status(st.status))
 
     def _on_status(self, status: P.Status) -> None:
