@@ -294,6 +294,7 @@ class SerialBench(Bench):
         """
         self.resets += 1
         before = self._q_meas_before.copy()  # the last reading before the reset
+        first = self._q_meas.copy()  # the reply that carried BOOTED: read before this command moved anything
         self._event("fault", what="controller_reset",
                     reason="BOOTED flag: the controller restarted; re-sending watchdog and limits")
         try:
@@ -306,12 +307,12 @@ class SerialBench(Bench):
         q = self.cal.to_mm(st.positions)
         self._q_meas = q
         r, m = self.robot, self.cfg.limit_margin_mm
-        jump = float(np.max(np.abs(q - before)))
+        jump = float(np.max(np.abs(first - before)))
         inside = bool(np.all(q >= r.rack_min_mm - m) and np.all(q <= r.rack_max_mm + m))
         if not inside or jump > self.cfg.reset_tolerance_mm:
             self.calibration_lost = True  # nothing more moves, not even the return home
             self._event("fault", what="calibration", reason=f"after a controller reset the servos read "
-                        f"{np.round(q, 2).tolist()} mm (jump {jump:.2f} mm): recalibrate (robot calibrate-servos)")
+                        f"{np.round(first, 2).tolist()} mm (jump {jump:.2f} mm): recalibrate (robot calibrate-servos)")
             raise BenchFault(f"calibration no longer valid after a controller reset (servo jump {jump:.2f} mm, "
                              f"tolerance {self.cfg.reset_tolerance_mm} mm): robot calibrate-servos")
         self._q_sent = q.copy()  # the reset controller holds where it is; go on rate-limited from there
