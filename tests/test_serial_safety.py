@@ -274,6 +274,7 @@ def test_robot_check_with_a_foo_port_says_so(tmp_path: Path, capsys: pytest.Capt
     ("bench.timeout_s", 0.0, "bench"),
     ("bench.reset_tolerance_mm", 0.0, "reset_tolerance_mm > 0"),
     ("bench.sim.time_scale", -1.0, "bench.sim"),
+    ("bench.camera.lost_after_s", 0.0, "bench.camera"),
     ("bench.sim.firmware.physics_hz", 0.0, "bench.sim.firmware"),
     ("bench.sim.firmware.faults", {"drop_rx": 1.5}, "bench.sim.firmware.faults.drop_rx"),
 ])

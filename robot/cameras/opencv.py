@@ -34,6 +34,15 @@ class CameraSourceConfig:
     buffer_s: float = 3.0
     loop_file: bool = False  # a video file restarts at its end instead of ending
 
+    def validate(self, name: str = "bench.camera") -> None:
+        from robot.config import ParamsError
+
+        if not 0 < self.lost_after_s <= self.abort_after_s:
+            raise ParamsError(f"{name}: 0 < lost_after_s <= abort_after_s required, got "
+                              f"{self.lost_after_s}, {self.abort_after_s}")
+        if not self.reconnect_backoff_s > 0 or not self.buffer_s > 0:
+            raise ParamsError(f"{name}: reconnect_backoff_s and buffer_s must be > 0")
+
 
 def parse_source(source: str | int) -> int | str:
     """A device index stays an int; anything else is a path or URL."""
