@@ -164,7 +164,11 @@ def record_on_bench(
 
     folder = Path(folder)
     n = int(len(q_schedule))
-    writer = SessionWriter(folder, meta, session_cfg)
+    try:
+        writer = SessionWriter(folder, meta, session_cfg)
+    except BaseException:
+        bench.close(return_home=False)  # nothing has moved yet: release the link and the camera
+        raise
     ev = OrderedEvents(writer)
     ended, reason, sig, code = "error", "did not start", None, exit_fault
     with operator_stop_signals():
