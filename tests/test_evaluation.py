@@ -74,7 +74,7 @@ def test_stage_and_bench_eval_call_the_same_function(monkeypatch: pytest.MonkeyP
         return {"controller": spec.label, "bench": params["evaluate"]["bench"], "wall_s": 0.0, "summary": {}}
 
     class FakeHardware:
-        bench = None
+        bench = type("Bench", (), {"home_reached": True})()
 
         def close(self) -> None:
             calls.append(("closed", "", "", ""))

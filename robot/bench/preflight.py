@@ -24,12 +24,15 @@ class PreflightError(RuntimeError):
     """A required check failed: nothing was moved."""
 
 
-def _vision_cfg(params: dict[str, Any]) -> Any:
+def vision_cfg(params: dict[str, Any]) -> Any:
+    """``vision:`` of params, its defaults where params has no such section (a bench-only params file)."""
     from robot.vision.markers import VisionConfig
 
     try:
         return load_section(VisionConfig, "vision", params)
-    except ParamsError:
+    except ParamsError as e:
+        if "missing section" not in str(e):
+            raise
         return VisionConfig()
 
 
@@ -38,7 +41,7 @@ def check_frame(image: np.ndarray, params: dict[str, Any]) -> list[Check]:
     from robot.vision.markers import detect_blobs, detect_tags
 
     cam = camera_config(params)
-    vcfg = _vision_cfg(params)
+    vcfg = vision_cfg(params)
     out: list[Check] = []
     if image.shape[1] != cam.width or image.shape[0] != cam.height:
         out.append(Check(False, f"frame is {image.shape[1]}x{image.shape[0]}, params say {cam.width}x{cam.height}"))
@@ -122,5 +125,5 @@ def live_mapping(bench: Any, params: dict[str, Any], n_frames: int = 8, timeout_
             last = f.frame_index
     if not images:
         raise RuntimeError(f"camera: no frame within {timeout_s} s")
-    return calibrate_from_images(images, cam, _vision_cfg(params), camera_matrix(cam),
+    return calibrate_from_images(images, cam, vision_cfg(params), camera_matrix(cam),
                                  np.asarray(cam.dist, dtype=np.float64))

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from robot.bench.signals import stops_on_signals
 from robot.config import ParamsError, load_params, repo_root, robot_config
 
 EXIT_OK, EXIT_FAIL, EXIT_FAULT = 0, 1, 2
@@ -83,7 +84,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from robot.bench.serial import SimRig, bench_config, find_ports
     from robot.motors.calibration import calibrate_at_reference
     from robot.motors.servo_controller import ServoController
-    from robot.motors.transport import SerialLink
+    from robot.motors.transport import LinkError, SerialLink
 
     params = _params(args)
     cfg = bench_config(params)
@@ -100,7 +101,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 return EXIT_FAIL
             port = found[0]
         link = SerialLink(cfg.serial(port), clock=rig.clock if rig else None)
-        link.open()
+        try:
+            link.open()
+        except LinkError as e:
+            print(f"servo controller: {e}", file=sys.stderr)
+            return EXIT_FAIL
         try:
             ctrl = ServoController(link, n_racks)
             print(f"calibrating {n_racks} racks on {port}: the robot must be in its reference pose, every "
@@ -122,13 +127,18 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from robot.bench.preflight import preflight
+    from robot.bench.preflight import preflight, vision_cfg
     from robot.bench.serial import open_bench
     from robot.motors.calibration import CalibrationError
     from robot.motors.transport import LinkError
 
-    params = _params(args)
-    robot = robot_config(params)
+    try:
+        params = _params(args)
+        robot = robot_config(params)
+        vision_cfg(params)
+    except ParamsError as e:
+        print(f"params error: {e}", file=sys.stderr)
+        return EXIT_FAULT
     print(f"checking the {'emulated ' if args.bench == 'sim' else ''}bench ({robot.n_segments} segments, "
           f"{2 * robot.n_segments} racks):")
     try:
@@ -154,12 +164,15 @@ def cmd_check(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- record
 
 
-def _close_bench(bench: Any) -> None:
-    """Close the bench (slow return home); a second Ctrl-C stops at once and the watchdog holds."""
+def _positive_float(text: str) -> float:
+    """argparse type: a number > 0 (``--duration 0`` is a usage error, not an empty session)."""
     try:
-        bench.close()
-    except KeyboardInterrupt:
-        print("second Ctrl-C: stopping at once (the firmware watchdog holds the servos)", file=sys.stderr)
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not v > 0 or not np.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return v
 
 
 def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
@@ -180,20 +193,28 @@ def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from robot.bench.recording import OrderedEvents, record_session
-    from robot.bench.serial import BenchFault, bench_config
+    """``robot record``: a babbling schedule on the bench through the one recording loop
+    (:func:`robot.data.recording.record_on_bench`): complete only after a clean stop."""
+    from robot.bench.serial import bench_config
     from robot.cli.progress import StepBar
     from robot.config import camera_config, load_section
     from robot.data.babbling import BabblingConfig, generate_schedule
+    from robot.data.recording import record_on_bench
     from robot.io import to_jsonable
     from robot.kinematics import RackBounds
-    from robot.session import SessionConfig, SessionWriter, session_meta
-    from robot.types import Event
+    from robot.session import SessionConfig, session_meta
 
-    params = _params(args)
-    robot = robot_config(params)
-    cfg = bench_config(params)
-    bab = _section_or_default(lambda p: load_section(BabblingConfig, "collect.babbling", p), BabblingConfig, params)
+    try:
+        params = _params(args)
+        robot = robot_config(params)
+        cfg = bench_config(params)
+        bab = _section_or_default(lambda p: load_section(BabblingConfig, "collect.babbling", p), BabblingConfig,
+                                  params)
+        scfg = _section_or_default(lambda p: load_section(SessionConfig, "session", p), SessionConfig, params)
+        cam = camera_config(params)
+    except ParamsError as e:
+        print(f"params error: {e}", file=sys.stderr)
+        return EXIT_FAULT
     if args.policy == "walk":
         import dataclasses
 
@@ -202,12 +223,12 @@ def cmd_record(args: argparse.Namespace) -> int:
         import dataclasses
 
         bab = dataclasses.replace(bab, probe=dataclasses.replace(bab.probe, fraction=1.0))
-    try:
-        scfg = load_section(SessionConfig, "session", params)
-    except ParamsError:
-        scfg = SessionConfig()
     bounds = RackBounds.from_config(robot)
     steps = int(round(args.duration * cfg.control_hz))
+    if steps < 1:
+        print(f"--duration {args.duration:g} s is less than one control step at {cfg.control_hz:g} Hz",
+              file=sys.stderr)
+        return EXIT_FAULT
     rng = np.random.default_rng(args.seed)
     home = cfg.per_rack(cfg.home_mm, 2 * robot.n_segments, "home_mm")
     sched = generate_schedule(bab, bounds, robot.rate_limit_mm, steps, home, rng)
@@ -217,43 +238,22 @@ def cmd_record(args: argparse.Namespace) -> int:
     meta_extra = bench.session_metadata()
     source = meta_extra["source"]
     policy = {"name": f"babbling/{args.policy}", "seed": args.seed, "params": to_jsonable(bab), **sched.summary()}
-    meta = session_meta(robot, camera_config(params), source, cfg.control_hz, policy,
-                        sim=meta_extra.get("sim"))
+    meta = session_meta(robot, cam, source, cfg.control_hz, policy, sim=meta_extra.get("sim"))
     meta["bench"] = meta_extra["bench"]
     out_root = Path(args.out) if args.out else repo_root() / "data" / "bench_sessions"
     folder = out_root / meta["id"]
-    rc = EXIT_OK
-    writer = SessionWriter(folder, meta, scfg)
-    ev = OrderedEvents(writer)
     print(f"recording {steps} steps ({args.duration:g} s, policy {args.policy}) into {folder}", flush=True)
-    try:
-        for e in bench.pop_events():
-            ev.write(e)
-        ok = bench.move_to(sched.q[0])
-        for e in bench.pop_events():
-            ev.write(e)
-        ev.write(Event(bench.now_ns(), "note", {"what": "policy", "policy": policy["name"], "at_start_pose": ok}))
-        with StepBar(steps, "recording", enabled=not args.no_progress) as bar:
-            record_session(bar.counting(bench), ev, sched.q, sched.beyond_bounds, write_truth=source == "sim")
-    except KeyboardInterrupt:
-        bench.hold()
-        ev.write(Event(bench.now_ns(), "estop", {"reason": "Ctrl-C: hold, slow return home"}))
-        print("interrupted: holding, returning home slowly", file=sys.stderr)
-    except BenchFault as e:
-        ev.write(Event(bench.now_ns(), "fault", {"reason": str(e)}))
-        print(f"fault: {e}", file=sys.stderr)
-        rc = EXIT_FAULT
-    finally:
-        _close_bench(bench)
-        for e in bench.pop_events():
-            ev.write(e)
-        ev.write(Event(bench.now_ns(), "note", {"what": "exit", "exit": rc}))
-        if rc == EXIT_OK:
-            writer.close()
-        else:
-            writer.abort()
-    print(f"session {folder} ({'complete' if rc == EXIT_OK else 'incomplete: ' + str(rc)})")
-    return rc
+    with StepBar(steps, "recording", enabled=not args.no_progress) as bar:
+        res = record_on_bench(bar.counting(bench), folder, meta, scfg, sched.q, sched.beyond_bounds,
+                              truth=source == "sim", policy_name=policy["name"], exit_fault=EXIT_FAULT)
+    if res.ended != "done":
+        print(f"{'interrupted' if res.ended == 'signal' else res.ended}: {res.reason}", file=sys.stderr)
+    if res.home_reached is False:
+        print("NOT HOME: the robot could not return home and holds where it is (see the fault events in "
+              f"{folder / 'events.jsonl'}); move it by hand before the next run", file=sys.stderr)
+    print(f"session {folder} ({'complete' if res.complete else 'incomplete: ' + res.ended}, "
+          f"{res.steps}/{res.of} steps, exit {res.exit_code})")
+    return res.exit_code
 
 
 def _section_or_default(loader: Any, cls: type, params: dict[str, Any]) -> Any:
@@ -338,6 +338,7 @@ BENCH_EVAL_HELP = ("The evaluate stage's items (controller x task) on the bench,
                    "<out>/<LABEL>/<task>/{episodes.parquet,metrics.json}.")
 
 
+@stops_on_signals  # SIGTERM / SIGHUP like Ctrl-C: hold, slow return home
 def cmd_bench_eval(args: argparse.Namespace) -> int:
     """The evaluate stage's items on the bench, one at a time: :func:`robot.experiments.evaluation.run_item`.
 
@@ -393,6 +394,9 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
         rc = EXIT_FAULT
     finally:
         hw.close()
+    if hw.bench.home_reached is False:
+        print("NOT HOME: the robot could not return home and holds where it is", file=sys.stderr)
+        rc = EXIT_FAULT
     if rc == EXIT_OK:
         print(f"wrote {out_dir / 'bench_eval.json'}")
     return rc
@@ -424,7 +428,7 @@ def register(sub: Any, name: str) -> None:
         p.add_argument("--camera", help="camera source (default params bench.camera.source)")
         p.add_argument("--policy", choices=["babble", "walk", "probe"], default="babble",
                        help="babble: collect.babbling as in params (walks + probes); walk / probe only")
-        p.add_argument("--duration", type=float, default=60.0, help="seconds of recording")
+        p.add_argument("--duration", type=_positive_float, default=60.0, help="seconds of recording (> 0)")
         p.add_argument("--seed", type=int, default=0, help="seed of the babbling schedule")
         p.add_argument("--out", help="folder for session folders (default: data/bench_sessions)")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")

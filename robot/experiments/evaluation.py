@@ -89,11 +89,10 @@ class Hardware:
         return {"bench.port": str(b.ctrl.link.port), "bench.firmware": f"{b.firmware.name} v{b.firmware.version}"}
 
     def close(self) -> None:
-        """Slow return home; a second Ctrl-C stops at once (the firmware watchdog holds the servos)."""
-        try:
-            self.bench.close()
-        except KeyboardInterrupt:
-            print("second Ctrl-C: stopping at once (the firmware watchdog holds the servos)", file=sys.stderr)
+        """Slow return home; a second stop signal stops at once (the firmware watchdog holds the servos)."""
+        from robot.data.recording import close_bench
+
+        close_bench(self.bench)
 
 
 def open_hardware(params: dict[str, Any], report: Callable[[Any], None] | None = None) -> Hardware:
@@ -493,6 +492,10 @@ def run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: P
         finally:
             if own is not None:
                 own.close()
+        if own is not None and own.bench.home_reached is False:
+            from robot.bench.serial import BenchFault
+
+            raise BenchFault("NOT HOME: the robot could not return home and holds where it is (see bench_events)")
     return result
 
 

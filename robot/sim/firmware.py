@@ -134,6 +134,16 @@ class FaultConfig:
     garbage_prob: float = 0.0  # random bytes written before a reply
     garbage_max: int = 32
 
+    def validate(self, name: str = "bench.sim.firmware.faults") -> None:
+        from robot.config import ParamsError
+
+        for k in ("drop_rx", "corrupt_rx", "drop_tx", "corrupt_tx", "late_prob", "garbage_prob"):
+            v = getattr(self, k)
+            if not 0.0 <= v <= 1.0:
+                raise ParamsError(f"{name}.{k}: a probability in [0, 1], got {v}")
+        if self.late_s < 0 or self.garbage_max < 1:
+            raise ParamsError(f"{name}: late_s >= 0 and garbage_max >= 1 required")
+
 
 @dataclasses.dataclass(frozen=True)
 class FirmwareConfig:
@@ -149,6 +159,16 @@ class FirmwareConfig:
     name: str = "robot-emu"
     faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
 
+    def validate(self, name: str = "bench.sim.firmware") -> None:
+        from robot.config import ParamsError
+
+        if not self.counts_per_mm > 0 or not self.physics_hz > 0 or self.offset_spread_counts < 0:
+            raise ParamsError(f"{name}: counts_per_mm > 0, physics_hz > 0 and offset_spread_counts >= 0 required")
+        if not self.travel_min_mm < self.travel_max_mm:
+            raise ParamsError(f"{name}: travel_min_mm must be < travel_max_mm")
+        if self.watchdog_ms < P.MIN_WATCHDOG_MS:
+            raise ParamsError(f"{name}.watchdog_ms: at least {P.MIN_WATCHDOG_MS}, got {self.watchdog_ms}")
+
 
 @dataclasses.dataclass
 class FirmwareStats:
@@ -162,6 +182,7 @@ class FirmwareStats:
     set_targets: int = 0
     watchdog_trips: int = 0
     disconnects: int = 0
+    resets: int = 0
     overruns: int = 0  # physics ticks skipped because the host machine fell behind
 
 
@@ -304,6 +325,25 @@ class FirmwareEmulator:
         """The controller's own e-stop button."""
         with self._lock:
             self._latch_estop()
+
+    def power_cycle(self) -> None:
+        """A controller reset (brown-out, watchdog reboot): the firmware forgets the host's setup.
+
+        Default watchdog, no limits, e-stop and reply cache cleared, not armed, ``BOOTED`` set
+        until the next SET_WATCHDOG; the servos hold where they are (absolute encoders keep
+        their counts, so a correct calibration still holds).
+        """
+        with self._lock:
+            self.stats.resets += 1
+            self.watchdog_ms = self.cfg.watchdog_ms
+            self.booted = True
+            self.estopped = self.holding = self.limited = False
+            self._armed = False
+            self.limits_lo = np.full(self.n_racks, -(2**31), dtype=np.float64)
+            self.limits_hi = np.full(self.n_racks, 2**31 - 1, dtype=np.float64)
+            self._last = (-1, -1, b"", b"")
+            self.target_mm = self.servos.q_actual
+            self._parser.reset()
 
     def set_faults(self, faults: FaultConfig) -> None:
         self.faults = faults
