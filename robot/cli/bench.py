@@ -28,7 +28,8 @@ class _Help(argparse.HelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        if "default" not in text and action.default not in (None, False, argparse.SUPPRESS) and action.option_strings:
+        d = action.default
+        if "default" not in text and action.option_strings and not (d is None or d is False or d == argparse.SUPPRESS):
             text += " (default: %(default)s)"
         return text
 
