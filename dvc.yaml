@@ -221,15 +221,18 @@ stages:
       - data/calibration/camera.json
       - data/calibration/bounds.json
 
-  # Motor babbling on the twin → raw sessions (robot-session/1) in data/raw/<id>/ (docs/curation.md).
-  # data/raw is this stage's output (rebuilt on each run): bench sessions live in their own
-  # DVC-tracked folder and are curated with `robot curate` or by pointing the stages at it.
+  # The pipeline's raw sessions (robot-session/1) in data/raw/<id>/ (docs/curation.md, SPEC §5).
+  # collect.source twin: motor babbling on the twin. bench: the sessions `robot record` wrote into
+  # collect.bench_dir (git-tracked folder, each session DVC-tracked), validated and mirrored here,
+  # so every later stage reads data/raw whatever the source. data/raw is rebuilt on each run.
   collect:
     cmd: python stages/collect.py --no-progress
     deps:
       - stages/collect.py
       - robot/data/collect.py
+      - robot/data/sources.py
       - robot/data/babbling.py
+      - ${collect.bench_dir}
       - robot/bench/sim.py
       - robot/sim
       - robot/session

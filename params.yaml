@@ -420,6 +420,8 @@ report:
 # Motor babbling on the twin (robot/data/collect.py, robot/data/babbling.py; docs/curation.md).
 # Session k: schedule seed [seed, k], twin seed seed + k, twin session_index k (E8 drift grows with k).
 collect:
+  source: twin                   # twin: babble on the twin below | bench: the sessions `robot record` wrote (SPEC §5)
+  bench_dir: data/bench_sessions # DVC-tracked bench sessions (source: bench), one folder per session
   n_sessions: 12
   steps_per_session: 7500        # control steps per session (150 s at 50 Hz, ≈ 4500 frames)
   control_hz: 50.0

@@ -9,12 +9,12 @@ curation reads), both with the MLflow run id. See docs/vision.md.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from robot.config import camera_config, load_params, load_section, robot_config, workdir_root
+from robot.data.sources import session_folders
 from robot.io import write_json_atomic
 from robot.session import read_session
 from robot.session.jams import BoundsFitConfig, fit_bounds, jam_points_from_sessions
@@ -22,28 +22,12 @@ from robot.tracking import run_record, stage_run
 from robot.vision import calibrate_camera, vision_config
 
 
-@dataclass(frozen=True)
-class CalibrateConfig:
-    """``calibrate:`` section of params.yaml."""
+@dataclass(frozen=True, kw_only=True)
+class CalibrateConfig(BoundsFitConfig):
+    """``calibrate:`` section of params.yaml: where to read and write, plus the bounds fit (its own fields)."""
 
-    raw_dir: str = "data/raw"
-    out_dir: str = "data/calibration"
-    bounds_degree: int = 2
-    bounds_min_points: int = 6
-    bounds_min_span_mm: float = 40.0
-    bounds_event_kinds: list[str] = field(default_factory=lambda: ["jam", "snap"])
-    bounds_recent_sessions: int = 0
-    bounds_outlier_mad: float = 4.0
-    bounds_drop_after_snap: bool = True
-
-    def bounds_fit(self) -> BoundsFitConfig:
-        names = {f.name for f in dataclasses.fields(BoundsFitConfig)}
-        return BoundsFitConfig(**{k: v for k, v in dataclasses.asdict(self).items() if k in names})
-
-
-def session_folders(raw_dir: Path) -> list[Path]:
-    """Session folders (holding session.json) directly under ``raw_dir``, sorted by name."""
-    return sorted(p.parent for p in raw_dir.glob("*/session.json"))
+    raw_dir: str
+    out_dir: str
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         used = sessions[-cfg.bounds_recent_sessions:] if cfg.bounds_recent_sessions > 0 else sessions
         points = jam_points_from_sessions(used, cfg.bounds_event_kinds)
         prior = used[-1].meta["robot"]["bounds"]  # the bounds in force while recording (latest session)
-        fit = fit_bounds(points, prior, rc.rack_min_mm, rc.rack_max_mm, cfg.bounds_fit())
+        fit = fit_bounds(points, prior, rc.rack_min_mm, rc.rack_max_mm, cfg)
         rec = run_record(run)
         rms = [f["residual_rms_mm"] for f in fit.fits if f["residual_rms_mm"] is not None]
         metrics = {

@@ -1,8 +1,10 @@
-"""DVC stage ``collect``: babbling sessions recorded on the twin into data/raw/<session_id>/.
+"""DVC stage ``collect``: the pipeline's raw sessions in data/raw/<session_id>/ (SPEC §5).
 
-Every knob is in params.yaml ``collect`` (counts, lengths, seeds, degraded sessions, babbling
-policy); the twin's own effects are in ``sim``. Writes ``data/raw/collect.json`` (per-session
-counts, wall time and the MLflow run id). See docs/curation.md.
+``collect.source: twin`` babbles on the twin (counts, lengths, seeds, degraded sessions, policy in
+``collect``; the twin's effects in ``sim``). ``collect.source: bench`` validates the sessions that
+``robot record`` wrote into ``collect.bench_dir`` and mirrors them (robot.data.sources). Either way
+``data/raw/collect.json`` holds the source, the per-session records and the MLflow run id. See
+docs/curation.md.
 """
 
 from __future__ import annotations
@@ -12,8 +14,9 @@ import shutil
 import sys
 import time
 
-from robot.config import load_params, workdir_root
-from robot.data.collect import collect
+from robot.config import load_params, load_section, workdir_root
+from robot.data.collect import CollectConfig, collect
+from robot.data.sources import SourceError, import_bench_sessions
 from robot.io import write_json_atomic
 from robot.tracking import run_record, stage_run
 
@@ -24,22 +27,34 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     params = load_params()
-    out = workdir_root() / args.out
+    cfg = load_section(CollectConfig, "collect", params)
+    root = workdir_root()
+    out = root / args.out
     if out.exists():  # a DVC output is rebuilt from scratch: no stale sessions of an older profile
         shutil.rmtree(out)
-    with stage_run("collect", sections=["collect", "robot", "camera", "sim", "session"], params=params) as run:
+    inputs = [cfg.bench_dir] if cfg.source == "bench" else []
+    with stage_run("collect", sections=["collect", "robot", "camera", "sim", "session"], inputs=inputs,
+                   params=params) as run:
         import mlflow
 
         t0 = time.perf_counter()
-        results = collect(params, out, progress=not args.no_progress)
+        if cfg.source == "bench":
+            try:
+                results = import_bench_sessions(root / cfg.bench_dir, out)
+            except SourceError as e:  # the run ends FAILED with the reason; the exit status is 1
+                raise SystemExit(f"collect: {e}") from None
+        else:
+            results = collect(params, out, progress=not args.no_progress)
         wall = time.perf_counter() - t0
-        frames = sum(r["counts"]["frames"] for r in results)
-        steps = sum(r["counts"]["commands"] for r in results)
-        mlflow.log_metrics({"collect_wall_s": wall, "frames": frames, "steps": steps, "sessions": len(results),
-                            "beyond_bounds_steps": sum(r["beyond_bounds_steps"] for r in results)})
-        write_json_atomic(out / "collect.json", {"wall_s": wall, "frames": frames, "steps": steps,
-                                                  "sessions": results, **run_record(run)})
-    print(f"collect: {len(results)} sessions, {steps} steps, {frames} frames in {wall:.0f} s -> {out}")
+        frames = sum(r["counts"]["frames"] if "counts" in r else r["frames"] for r in results)
+        steps = sum(r["counts"]["commands"] if "counts" in r else r["commands"] for r in results)
+        mlflow.log_metrics({"collect_wall_s": wall, "frames": frames, "steps": steps, "sessions": len(results)}
+                           | ({} if cfg.source == "bench" else
+                              {"beyond_bounds_steps": sum(r["beyond_bounds_steps"] for r in results)}))
+        mlflow.set_tags({"data_source": cfg.source, "sessions": ",".join(r["session"] for r in results)[:5000]})
+        write_json_atomic(out / "collect.json", {"source": cfg.source, "wall_s": wall, "frames": frames,
+                                                  "steps": steps, "sessions": results, **run_record(run)})
+    print(f"collect ({cfg.source}): {len(results)} sessions, {steps} steps, {frames} frames in {wall:.0f} s -> {out}")
     return 0
 
 

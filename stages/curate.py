@@ -7,7 +7,8 @@ reports/metrics/curation_funnel.json and reports/figures/curation_funnel_session
 
 ``curate_validate`` (the separate step that may read the twin's truth, after ``features``):
 node/heading errors, kept fraction, latency error, refitted-bounds error and transition
-counts → reports/metrics/curation.json. See docs/curation.md.
+counts → reports/metrics/curation.json. Twin-only: on bench data (``collect.source: bench``) it
+writes ``{"skipped": ...}`` with the reason instead (robot.data.sources). See docs/curation.md.
 """
 
 from __future__ import annotations
@@ -16,54 +17,20 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 from robot.config import load_params, workdir_root
 from robot.data.curation import REASONS, Calibration, curate_session, curation_config, n_workers
 from robot.data.curation_perception import perceive_many
-from robot.io import atomic_path, write_json_atomic
+from robot.data.funnel import fig_funnel_sessions, funnel_entry, funnel_record
+from robot.data.sources import session_folders, skipped_record, source_of, twin_only_skip
+from robot.io import write_json_atomic
 from robot.tracking import run_record, stage_run
 
 RAW, CURATED, CALIB = "data/raw", "data/curated", "data/calibration"
 FUNNEL_JSON = "reports/metrics/curation_funnel.json"
 FUNNEL_PNG = "reports/figures/curation_funnel_sessions.png"
 METRICS_JSON = "reports/metrics/curation.json"
-
-
-def session_folders(raw: Path) -> list[Path]:
-    return sorted(p.parent for p in raw.glob("*/session.json"))
-
-
-def funnel_figure(funnel: dict[str, Any], path: Path) -> None:
-    """Stacked bars per session: kept and each drop reason."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    sess = list(funnel)
-    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(sess) + 3), 4))
-    bottom = np.zeros(len(sess))
-    kept = np.array([funnel[s]["kept"] for s in sess], dtype=float)
-    ax.bar(sess, kept, bottom=bottom, label="kept", color="tab:green")
-    bottom += kept
-    cmap = plt.get_cmap("tab10")
-    for k, r in enumerate(REASONS):
-        v = np.array([funnel[s]["dropped"].get(r, 0) for s in sess], dtype=float)
-        if v.sum() == 0:
-            continue
-        ax.bar(sess, v, bottom=bottom, label=r, color=cmap(k % 10))
-        bottom += v
-    ax.set_ylabel("frames")
-    ax.set_title("curation funnel per session")
-    ax.tick_params(axis="x", rotation=60)
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
 
 
 def run_curate(params: dict[str, Any], progress: bool) -> int:
@@ -84,28 +51,20 @@ def run_curate(params: dict[str, Any], progress: bool) -> int:
         perc = perceive_many(folders, calibration.camera, params, n_workers(cfg.workers), cfg.chunk_frames,
                              progress=progress)
         funnel: dict[str, Any] = {}
-        frames = 0
         for f in folders:
             s = curate_session(f, out_root / f.name, cfg, calibration, params, perception=perc[str(f)],
                                progress=False)
             s.update(rec)
             write_json_atomic(out_root / f.name / "curation.json", s)
-            frames += s["frames"]
-            funnel[s["session"]] = {"total": s["frames"], "kept": s["frames_kept"],
-                                    "dropped": {r: c for r, c in s["counts"].items() if c},
-                                    "latency_ms": s["latency_ms"], "warnings": s["warnings"]}
-        wall = time.perf_counter() - t0
-        totals = {r: sum(v["dropped"].get(r, 0) for v in funnel.values()) for r in REASONS}
-        kept = sum(v["kept"] for v in funnel.values())
-        write_json_atomic(root / FUNNEL_JSON, {"sessions": funnel, "totals": {"frames": frames, "kept": kept,
-                                                                              "dropped": totals},
-                                               "wall_s": wall, "frames_per_s": frames / max(wall, 1e-9), **rec})
-        funnel_figure(funnel, root / FUNNEL_PNG)
+            funnel[s["session"]] = funnel_entry(s)
+        record = funnel_record(funnel, REASONS, time.perf_counter() - t0, source_of(params))
+        write_json_atomic(root / FUNNEL_JSON, {**record, **rec})
+        fig_funnel_sessions(funnel, REASONS, root / FUNNEL_PNG)
         write_json_atomic(out_root / "curate.json", {"sessions": sorted(funnel), **rec})
-        mlflow.log_metrics({"frames": frames, "frames_kept": kept, "wall_s": wall,
-                            "frames_per_s": frames / max(wall, 1e-9)})
+        frames, kept, wall = record["totals"]["frames"], record["totals"]["kept"], record["wall_s"]
+        mlflow.log_metrics({"frames": frames, "frames_kept": kept, "wall_s": wall, "frames_per_s": record["frames_per_s"]})
         mlflow.log_artifact(str(root / FUNNEL_PNG))
-    print(f"curate: {len(folders)} sessions, {frames} frames, {kept} kept, {frames / max(wall, 1e-9):.0f} frames/s")
+    print(f"curate: {len(folders)} sessions, {frames} frames, {kept} kept, {record['frames_per_s']:.0f} frames/s")
     return 0
 
 
@@ -113,6 +72,11 @@ def run_validate(params: dict[str, Any]) -> int:
     from robot.data.curation_validate import aggregate, validate_session
 
     root = workdir_root()
+    skip = twin_only_skip(params, "curate_validate")
+    if skip:
+        write_json_atomic(root / METRICS_JSON, skipped_record(skip))
+        print(f"curate_validate: {skip}", file=sys.stderr)
+        return 0
     folders = session_folders(root / RAW)
     calibration = Calibration.load(root / CALIB)
     feats = root / "data/features/summary.json"

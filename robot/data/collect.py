@@ -31,6 +31,8 @@ from robot.kinematics import RackBounds
 class CollectConfig:
     """The ``collect`` section of params.yaml."""
 
+    source: str  # twin (babbling below) | bench (the sessions under bench_dir; robot.data.sources)
+    bench_dir: str  # the DVC-tracked folder `robot record` fills
     n_sessions: int = 10
     steps_per_session: int = 8000  # control steps (at the bench's control rate)
     control_hz: float = 50.0
@@ -46,7 +48,9 @@ class CollectConfig:
 
     def validate(self, name: str = "collect") -> None:
         from robot.config import ParamsError
+        from robot.data.sources import check_source
 
+        check_source(self.source, f"{name}.source")
         if self.n_sessions < 1 or self.steps_per_session < 10:
             raise ParamsError(f"{name}: needs n_sessions >= 1 and steps_per_session >= 10")
         bad = [k for k in self.degraded_sessions if not 0 <= k < self.n_sessions]
