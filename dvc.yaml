@@ -53,11 +53,13 @@ stages:
       - robot/sim/config.py
       - robot/sim/fidelity.py
       - robot/kinematics
+      - robot/data/sources.py
     params:
       - robot
       - sim.plant
       - difficulty
       - fidelity
+      - collect.source       # bench data: skipped (twin-only), outputs say so
     outs:
       - reports/figures/twin_fidelity.png:
           cache: false
@@ -204,14 +206,15 @@ stages:
           cache: false
 
   # Camera-to-table mapping from the board tags and rack bounds refitted from the sessions'
-  # jam/snap events (docs/vision.md). Reads the sessions of `collect` (or bench sessions).
+  # jam/snap events (docs/vision.md). Reads the sessions of `collect` (twin or bench: collect.source).
   calibrate:
     cmd: python stages/calibrate.py
     deps:
       - stages/calibrate.py
+      - robot/data/sources.py
       - robot/session
       - robot/vision
-      - data/raw
+      - ${calibrate.raw_dir}
     params:
       - calibrate
       - camera
@@ -254,6 +257,8 @@ stages:
       - robot/data/curation.py
       - robot/data/curation_signals.py
       - robot/data/curation_perception.py
+      - robot/data/funnel.py
+      - robot/data/sources.py
       - robot/vision
       - robot/session
       - robot/kinematics
@@ -266,6 +271,7 @@ stages:
       - camera
       - vision
       - difficulty
+      - collect.source
     outs:
       - data/curated
       - reports/figures/curation_funnel_sessions.png:
@@ -281,6 +287,7 @@ stages:
       - stages/features.py
       - robot/data/features.py
       - robot/data/schema.py
+      - robot/data/sources.py
       - robot/kinematics
       - data/curated
     params:
@@ -295,10 +302,13 @@ stages:
     deps:
       - stages/curate.py
       - robot/data/curation_validate.py
+      - robot/data/sources.py
       - data/raw
       - data/curated
       - data/calibration/bounds.json
       - data/features/summary.json
+    params:
+      - collect.source       # bench data: skipped (no truth.parquet), curation.json says so
     metrics:
       - reports/metrics/curation.json:
           cache: false

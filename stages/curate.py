@@ -72,7 +72,8 @@ def run_validate(params: dict[str, Any]) -> int:
     from robot.data.curation_validate import aggregate, validate_session
 
     root = workdir_root()
-    skip = twin_only_skip(params, "curate_validate")
+    skip = twin_only_skip(params, "curate_validate", "compares curation with the twin's true poses, "
+                          "which the pipeline does not take from bench sessions")
     if skip:
         write_json_atomic(root / METRICS_JSON, skipped_record(skip))
         print(f"curate_validate: {skip}", file=sys.stderr)

@@ -2,7 +2,8 @@
 
 One row per control-step transition, columns of robot/data/schema.py, split by session,
 boundary-balancing weights on the training split, normalisation statistics of the training
-split. See docs/features.md.
+split. Too few sessions for a train/val/test split is an error naming the numbers
+(robot.data.sources.require_splits), never an empty split. See docs/features.md.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from pathlib import Path
 
 from robot.config import load_params, load_section, robot_config, workdir_root
 from robot.data.features import SPLITS, FeaturesConfig, build_feature_tables, read_curated
+from robot.data.sources import SourceError, require_splits
 from robot.io import write_json_atomic, write_parquet_atomic
 from robot.kinematics import Geometry
 from robot.tracking import run_record, stage_run
@@ -35,6 +37,10 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         curated = {f.name: read_curated(f) for f in folders}
         tables, stats, summary = build_feature_tables(curated, geom, cfg)
+        try:
+            require_splits(summary, SPLITS)
+        except SourceError as e:  # the run ends FAILED with the reason; nothing is written
+            raise SystemExit(str(e)) from None
         wall = time.perf_counter() - t0
         rec = run_record(run)
         out = root / OUT

@@ -3,7 +3,8 @@
 Writes ``reports/metrics/twin_fidelity.json`` — per level ``node_error_mean_mm``,
 ``node_error_p95_mm``, ``jacobian_cosine_mean`` (PCC vs the plant's memoryless map), the
 ``headroom`` block (the DLS loop with J_phy vs the finite-difference oracle; SPEC §4) and the
-MLflow run record — and ``reports/figures/twin_fidelity.png``. See docs/twin.md.
+MLflow run record — and ``reports/figures/twin_fidelity.png``. Twin-only: on bench data
+(``collect.source: bench``) both say "skipped: bench data" instead. See docs/twin.md.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import sys
 import time
 
 from robot.config import load_params, robot_config, workdir_root
+from robot.data.sources import skipped_figure, skipped_record, twin_only_skip
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS, difficulty_config
 from robot.sim.config import plant_config
@@ -31,6 +33,13 @@ def main(argv: list[str] | None = None) -> int:
     robot, pcfg = robot_config(params), plant_config(params)
     dcfg, fcfg = difficulty_config(params), fidelity_config(params)
     root = workdir_root()
+    skip = twin_only_skip(params, "twin_fidelity", "measures the twin against PCC, and the twin is not what "
+                                                    "the data came from")
+    if skip:
+        write_json_atomic(root / METRICS, skipped_record(skip))
+        skipped_figure("Twin fidelity", skip, root / FIGURE)
+        print(f"twin_fidelity: {skip}", file=sys.stderr)
+        return 0
     with stage_run("twin_fidelity", sections=["robot", "sim", "difficulty", "fidelity"], params=params) as run:
         import mlflow
 

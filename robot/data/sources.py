@@ -88,12 +88,11 @@ def import_bench_sessions(bench_dir: str | Path, out_dir: str | Path) -> list[di
     return records
 
 
-def twin_only_skip(params: dict[str, Any], stage: str) -> str | None:
-    """The skip message of a twin-only stage on bench data, else None (run normally)."""
+def twin_only_skip(params: dict[str, Any], stage: str, why: str) -> str | None:
+    """The skip message of a twin-only stage on bench data (``why``: what it needs of the twin), else None."""
     if source_of(params) == "twin":
         return None
-    return (f"{SKIPPED_PREFIX} (collect.source: bench): {stage} needs the twin's truth, which recorded "
-            "sessions do not have")
+    return f"{SKIPPED_PREFIX} (collect.source: bench): {stage} {why}"
 
 
 def skipped_record(message: str) -> dict[str, Any]:
@@ -122,3 +121,24 @@ def require_splits(summary: dict[str, Any], splits: tuple[str, ...] | list[str])
         f"{', '.join(f'{s} {int(transitions.get(s, 0))}' for s in splits)}). A train/val/test split by session "
         "needs at least 3 sessions with usable transitions: record more (`robot record`), or pin ids with "
         "features.val_sessions / features.test_sessions")
+
+
+def skipped_figure(title: str, message: str, path: str | Path) -> Path:
+    """A small PNG that says why a twin-only stage drew nothing (its declared DVC out must exist)."""
+    import textwrap
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from robot.io import atomic_path
+
+    path = Path(path)
+    fig = plt.figure(figsize=(5.0, 1.2))
+    fig.text(0.5, 0.7, f"{title}: not generated", ha="center", va="center", fontweight="bold")
+    fig.text(0.5, 0.32, "\n".join(textwrap.wrap(message, 80)), ha="center", va="center", fontsize=8)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+    return path

@@ -587,4 +587,3 @@ def tracking_curves(inp: ReportInputs, cfg: ReportConfig) -> dict[str, pd.DataFr
         df.index.name = "step"
         out[lv] = df.reset_index()[["step", *cfg.controllers]]
     return out
-
