@@ -124,10 +124,17 @@ stages:
       - reports/plots/train
       - reports/metrics/one_step.json
       - data/eval
+      - data/raw/collect.json          # provenance: the data source and its sessions
+      - data/features/summary.json     # provenance: the sessions of each split
     params:
       - report
       - tracking
       - evaluate.controllers
+      - evaluate.bench
+      - evaluate.tracking.levels
+      - evaluate.gating.snapshots
+      - collect.source
+      - collect.bench_dir
       - camera
       - sim.camera
     outs:

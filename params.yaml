@@ -374,9 +374,7 @@ report:
   column_width_in: 3.5       # one IEEE column: Fig. 6, 7 and our own figures
   text_width_in: 7.16        # figure* width: Fig. 4 (as in the paper)
   font_size_pt: 7.0
-  controllers: [PHY, PURE_NN, HYBRID]
-  levels: [easy, medium, extreme]
-  gating_snapshots: [0, 120, 240, 310, 400]   # Fig. 6(a)
+  # controllers, levels and Fig. 6(a)'s snapshots: evaluate.controllers, .tracking.levels, .gating.snapshots
   obstacle_snapshots: 5      # evenly spaced snapshots in Fig. 7(a)
   tracking_example_target: 0 # which target per level Fig. 4 draws in its left column
   required: [tracking]       # missing -> error naming the file; the rest is optional (RESULTS.md says what is missing)
@@ -391,6 +389,8 @@ report:
     train_metrics: reports/metrics/train     # <mode>.json
     train_curves: reports/plots/train        # <mode>.csv, per epoch
     eval_dir: data/eval                      # <mode>/<task>/episodes.parquet
+    collect: data/raw/collect.json           # the data source and its sessions (provenance)
+    features: data/features/summary.json     # which sessions went to train / val / test (provenance)
   animation:                 # one Extreme tracking run seen by the twin's camera, target overlaid
     experiment: tracking
     controller: HYBRID

@@ -183,7 +183,7 @@ def test_tracking_curves_per_level(good: Path) -> None:
 def test_stage_end_to_end_without_mlflow(good: Path, tmp_path: Path) -> None:
     import shutil
 
-    from stages.report import build_report
+    from robot.reports.build import build_report
 
     root = tmp_path / "r"
     shutil.copytree(good, root)
@@ -206,7 +206,7 @@ def test_stage_end_to_end_without_mlflow(good: Path, tmp_path: Path) -> None:
 
 
 def test_stage_tolerates_missing_optional_inputs(tmp_path: Path) -> None:
-    from stages.report import build_report, own_figures
+    from robot.reports.build import build_report, own_figures
 
     root = write_synthetic(tmp_path, optional=False)
     foreign = root / "reports/figures/twin_fidelity.png"  # another stage's output in the shared folder
@@ -226,7 +226,7 @@ def test_stage_logs_one_mlflow_run(good: Path, tmp_path: Path, monkeypatch: pyte
 
     import mlflow
 
-    from stages.report import build_report
+    from robot.reports.build import build_report
 
     root = tmp_path / "r"
     shutil.copytree(good, root)
@@ -299,7 +299,7 @@ def test_trajectory_labels_from_the_evaluation_layout(tmp_path: Path) -> None:
 
 def test_no_tracking_results_yet_is_not_evaluated(tmp_path: Path) -> None:
     """evaluate_summary with only gating/obstacle items: empty levels, PHY-only obstacle."""
-    from stages.report import build_report
+    from robot.reports.build import build_report
 
     m = tmp_path / "reports" / "metrics"
     m.mkdir(parents=True)

@@ -7,6 +7,11 @@ from typing import Any
 
 from robot.config import ParamsError, load_section
 
+PAPER_LEVELS = ("easy", "medium", "extreme")  # the paper's three configurations (its Table I)
+PAPER_CONTROLLERS = ("PHY", "PURE_NN", "HYBRID")  # the paper's three (its Table I), claims are about these
+FOLDED = {"controllers": "evaluate.controllers", "levels": "evaluate.tracking.levels",
+          "gating_snapshots": "evaluate.gating.snapshots"}
+
 DEFAULT_INPUTS: dict[str, str] = {
     "tracking": "reports/metrics/tracking.json",
     "obstacle": "reports/metrics/obstacle.json",
@@ -18,6 +23,8 @@ DEFAULT_INPUTS: dict[str, str] = {
     "train_metrics": "reports/metrics/train",
     "train_curves": "reports/plots/train",
     "eval_dir": "data/eval",
+    "collect": "data/raw/collect.json",
+    "features": "data/features/summary.json",
 }
 
 
@@ -63,9 +70,14 @@ class ReportConfig:
     column_width_in: float = 3.5  # one IEEE column
     text_width_in: float = 7.16  # a figure* spanning both columns (the paper's Fig. 4)
     font_size_pt: float = 7.0
-    controllers: list[str] = dataclasses.field(default_factory=lambda: ["PHY", "PURE_NN", "HYBRID"])
-    levels: list[str] = dataclasses.field(default_factory=lambda: ["easy", "medium", "extreme"])
-    gating_snapshots: list[int] = dataclasses.field(default_factory=lambda: [0, 120, 240, 310, 400])
+    # Not params keys of ``report`` (folded, :func:`report_config` fills them from ``evaluate``): the
+    # controllers in ``evaluate.controllers`` order with the paper's first, the references among them,
+    # ``evaluate.tracking.levels`` and ``evaluate.gating.snapshots``. The defaults are the paper's own
+    # controllers and configurations (its Table I), for inputs built without params.
+    controllers: list[str] = dataclasses.field(default_factory=lambda: list(PAPER_CONTROLLERS))
+    references: list[str] = dataclasses.field(default_factory=list)
+    levels: list[str] = dataclasses.field(default_factory=lambda: list(PAPER_LEVELS))
+    gating_snapshots: list[int] = dataclasses.field(default_factory=list)
     obstacle_snapshots: int = 5  # evenly spaced snapshots in Fig. 7(a)
     tracking_example_target: int = 0  # which target per level Fig. 4 draws in its left column
     required: list[str] = dataclasses.field(default_factory=lambda: ["tracking"])
@@ -88,8 +100,37 @@ class ReportConfig:
         return {**DEFAULT_INPUTS, **self.inputs}
 
 
+def controller_order(params: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """(labels, references) of ``evaluate.controllers``: the paper's (spec ``paper: true``) first, each
+    group in params order. Accepts the registry's mapping label → spec and the flat label → mode."""
+    node = (params.get("evaluate") or {}).get("controllers")
+    if node is None:
+        return list(PAPER_CONTROLLERS), []
+    if not isinstance(node, dict):
+        raise ParamsError(f"evaluate.controllers: a mapping label -> spec, got {type(node).__name__}")
+    paper, rest, refs = [], [], []
+    for label, spec in node.items():
+        flags = spec if isinstance(spec, dict) else {"paper": str(label) in PAPER_CONTROLLERS}
+        (paper if flags.get("paper") else rest).append(str(label))
+        if flags.get("reference"):
+            refs.append(str(label))
+    return paper + rest, refs
+
+
 def report_config(params: dict[str, Any] | None = None) -> ReportConfig:
-    """Load ``report:``; an absent section gives the defaults."""
+    """Load ``report:`` and fill the folded fields from ``evaluate``; an absent section gives the defaults."""
     if params is not None and "report" not in params:
         return ReportConfig()
-    return load_section(ReportConfig, "report", params)
+    from robot.config import load_params
+
+    params = load_params() if params is None else params
+    for key, where in FOLDED.items():
+        if key in (params.get("report") or {}):
+            raise ParamsError(f"report.{key}: not a report key any more, the report reads {where}")
+    cfg = load_section(ReportConfig, "report", params)
+    ev = params.get("evaluate") or {}
+    controllers, refs = controller_order(params)
+    levels = (ev.get("tracking") or {}).get("levels", cfg.levels)
+    snaps = (ev.get("gating") or {}).get("snapshots", cfg.gating_snapshots)
+    return dataclasses.replace(cfg, controllers=controllers, references=refs, levels=[str(x) for x in levels],
+                               gating_snapshots=[int(x) for x in snaps])

@@ -44,13 +44,16 @@ class ReportInputs:
     train_metrics: dict[str, dict[str, Any]]  # mode -> final metrics
     train_curves: dict[str, pd.DataFrame]  # mode -> per-epoch table
     trajectories: pd.DataFrame  # canonical long table, possibly empty
-    missing: dict[str, str]  # key -> path (optional inputs that were absent)
+    missing: dict[str, str]  # key -> path (optional inputs that were absent) or a skipped stage's reason
     paths: dict[str, Path]
+    skipped: dict[str, str] = dataclasses.field(default_factory=dict)  # key -> why its stage skipped
 
     def get(self, key: str) -> Any:
         return self.metrics.get(key)
 
     def missing_note(self, key: str) -> str:
+        if key in self.skipped:
+            return self.skipped[key]
         return f"`{self.paths[key].relative_to(self.root)}` not found" if key in self.paths else key
 
 
@@ -73,11 +76,17 @@ def load_inputs(root: Path, cfg: ReportConfig, labels: dict[str, str] | None = N
                 f"or change report.inputs.{key} / report.required in params.yaml)"
             )
     metrics: dict[str, Any] = {}
-    for key in ("tracking", "obstacle", "gating", "twin_fidelity", "curation", "funnel", "one_step"):
+    skipped: dict[str, str] = {}
+    for key in ("tracking", "obstacle", "gating", "twin_fidelity", "curation", "funnel", "one_step", "collect",
+                "features"):
         if key not in paths:
             continue
         if paths[key].is_file():
-            metrics[key] = _read_json(paths[key])
+            data = _read_json(paths[key])
+            if isinstance(data, dict) and isinstance(data.get("skipped"), str):  # a twin-only stage on bench data
+                skipped[key] = missing[key] = data["skipped"]
+            else:
+                metrics[key] = data
         else:
             missing[key] = str(paths[key])
     train_metrics: dict[str, dict[str, Any]] = {}
@@ -97,7 +106,7 @@ def load_inputs(root: Path, cfg: ReportConfig, labels: dict[str, str] | None = N
     traj = load_trajectories(paths["eval_dir"], labels) if paths["eval_dir"].exists() else empty_trajectories()
     if traj.empty:
         missing["eval_dir"] = str(paths["eval_dir"])
-    return ReportInputs(root, metrics, train_metrics, train_curves, traj, missing, paths)
+    return ReportInputs(root, metrics, train_metrics, train_curves, traj, missing, paths, skipped)
 
 
 # --------------------------------------------------------------------------- trajectories

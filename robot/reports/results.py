@@ -393,13 +393,23 @@ def render_results_md(
     missing: dict[str, str],
     provenance: dict[str, str],
     extra_notes: list[str] | None = None,
+    setting: dict[str, str] | None = None,
 ) -> str:
-    """The generated results page: verdict per claim with numbers, then every figure and table."""
+    """The generated results page: verdict per claim with numbers, then every figure and table.
+
+    ``setting`` (robot.reports.build.provenance): the page title, the name of the column of this run's
+    numbers, and whether the run is the twin reproduction (``on_twin``); default: the twin."""
     s = summary(claims)
+    setting = setting or {}
+    on_twin = setting.get("on_twin", "true") == "true"
+    col = setting.get("column", "Twin")
+    who = ("These are results of the built-in digital twin, not of the paper's robot." if on_twin else
+           "This run is not the twin reproduction: see the data source and evaluation rows below. Its verdicts "
+           "say how the paper's claims fare on this run's numbers; twin-only inputs are skipped (named below).")
     lines = [
-        "# Results on the digital twin",
+        f"# {setting.get('title', 'Results on the digital twin')}",
         "",
-        "> **These are results of the built-in digital twin, not of the paper's robot.** The paper's numbers "
+        f"> **{who}** The paper's numbers "
         "(its Table I, Sec. IV) were measured on the authors' real 5-segment robot; they are quoted beside ours "
         "only for comparison. Every number and verdict on this page is computed by `stages/report.py` from the "
         "pipeline's outputs — nothing here is written by hand. Regenerate with `dvc repro report`.",
@@ -416,7 +426,7 @@ def render_results_md(
         f"Of {sum(s.values())} claims: **{s[REPRODUCED]} reproduced**, {s[PARTLY]} partly, "
         f"{s[NOT_REPRODUCED]} not reproduced, {s[NOT_EVALUATED]} not evaluated.",
         "",
-        "| # | Claim (source) | Paper (real robot) | Twin | Verdict | Criterion |",
+        f"| # | Claim (source) | Paper (real robot) | {col} | Verdict | Criterion |",
         "|---|---|---|---|---|---|",
     ]
     for c in claims:
@@ -427,16 +437,16 @@ def render_results_md(
     prem = [c for c in claims if c.id.startswith("P")]
     if prem:
         lines += ["", "### Premise of the twin (not a claim of the paper)", "",
-                  "| # | Statement | Twin | Verdict | Criterion |", "|---|---|---|---|---|"]
+                  f"| # | Statement | {col} | Verdict | Criterion |", "|---|---|---|---|---|"]
         for c in prem:
             lines.append(f"| {c.id} | {_cell_text(c.statement)} ({_cell_text(c.source)}) | {_cell_text(c.twin) or '—'}"
                          f" | {BADGE[c.verdict]} | {_cell_text(c.detail)} |")
-    lines += ["", "Verdicts: *reproduced* — the claim holds on the twin by the criterion shown (thresholds in "
+    lines += ["", f"Verdicts: *reproduced* — the claim holds {'on the twin' if on_twin else 'on this run'} by the criterion shown (thresholds in "
               "`params.yaml` → `report.claims`); *partly* — the direction holds but not everywhere, not "
               "significantly, or not by the claimed margin; *not evaluated* — an input is missing (named).", ""]
     if missing:
-        lines += ["## Inputs not found", "", "These optional inputs were absent, so what depends on them is "
-                  "marked *not evaluated* or left out:", ""]
+        lines += ["## Inputs not found or skipped", "", "These optional inputs were absent (or their twin-only "
+                  "stage skipped on bench data), so what depends on them is marked *not evaluated* or left out:", ""]
         lines += [f"- `{k}`: `{v}`" for k, v in missing.items()]
         lines.append("")
     for n in extra_notes or []:

@@ -1,0 +1,340 @@
+"""The report: every paper table and figure, our own, RESULTS.md, one MLflow run (``stages/report.py``).
+
+Reads the pipeline's metrics, training curves and per-step trajectories (paths in
+``report.inputs``), writes ``reports/tables/``, ``reports/figures/``, ``reports/plots/report/``
+(curves for ``dvc plots``), ``reports/RESULTS.md`` and ``reports/metrics/report.json`` (the
+MLflow run id and the verdict counts), and logs every table (also as an MLflow table) and
+figure to one MLflow run. A missing required input stops with an error naming the file; a
+missing optional one (or one its twin-only stage skipped on bench data) is reported in RESULTS.md.
+RESULTS.md and the run say which data source, which sessions and which bench made them
+(:func:`provenance`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from PIL import Image
+
+from robot.config import git_commit
+from robot.io import atomic_path, write_json_atomic
+from robot.reports import figures as F
+from robot.reports import tables as T
+from robot.reports.animation import animate
+from robot.reports.config import ReportConfig, report_config
+from robot.reports.inputs import ReportInputs, load_inputs
+from robot.reports.results import Artifact, claims_frame, evaluate_claims, render_results_md, summary
+
+# params sections this stage reads (hashed into the run's tags): dvc.yaml's list for the stage
+SECTIONS = ["report", "tracking", "evaluate.controllers", "evaluate.bench", "evaluate.tracking.levels",
+            "evaluate.gating.snapshots", "collect.source", "collect.bench_dir", "camera", "sim.camera"]
+
+
+def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[str, pd.DataFrame],
+                                                                          dict[str, tuple[str, str]], list[Path]]:
+    """Write every table; returns (numeric frames for MLflow, {key: (title, markdown)}, paths)."""
+    frames: dict[str, pd.DataFrame] = {}
+    mds: dict[str, tuple[str, str]] = {}
+    paths: list[Path] = []
+    levels = cfg.levels
+    tr = inp.get("tracking")
+    if tr:
+        t1 = T.table1(tr, cfg.controllers, levels)
+        md = T.table1_markdown(t1)
+        paths += T.write_table(t1, md, T.table1_latex(t1), out / "table1")
+        frames["table1"], mds["table1"] = t1, ("Table I — tracking (twin vs the paper's real robot)", md)
+        pt = T.paired_table(tr.get("paired"), [lv.lower() for lv in levels], cfg.controllers)
+        md = T.paired_markdown(pt)
+        paths += T.write_table(pt, md, T.paired_latex(pt), out / "table1_paired")
+        frames["table1_paired"], mds["table1_paired"] = pt, ("Table I — paired tests (HYBRID vs each baseline)", md)
+        ex = T.extra_tracking_metrics(tr, cfg.controllers, levels)
+        if not ex.empty:
+            md = T.extra_markdown(ex)
+            paths += T.write_table(ex, md, T.generic_latex(ex, "Tracking metrics beyond the paper (twin).",
+                                                           "tab:twin_tracking_extra"), out / "tracking_extra")
+            frames["tracking_extra"], mds["tracking_extra"] = ex, ("Tracking — beyond the paper (median, time to "
+                                                                  "1 mm, failures)", md)
+    ab = T.ablation_table(inp.get("one_step"), tr, levels)
+    if not ab.empty:
+        md = T.ablation_markdown(ab, levels)
+        paths += T.write_table(ab, md, T.generic_latex(ab, "Ablation: one-step and closed-loop error (twin).",
+                                                       "tab:twin_ablation"), out / "ablation")
+        frames["ablation"], mds["ablation"] = ab, ("Ablation — one-step (test split) and closed-loop e_mean", md)
+    if inp.get("twin_fidelity"):
+        tf = T.twin_fidelity_table(inp.get("twin_fidelity"), levels)
+        md = T.generic_markdown(tf)
+        paths += T.write_table(tf, md, T.generic_latex(tf, "Twin fidelity and headroom.", "tab:twin_fidelity"),
+                               out / "twin_fidelity")
+        frames["twin_fidelity"], mds["twin_fidelity"] = tf, ("Twin fidelity — PCC vs plant, and headroom", md)
+    if inp.get("curation"):
+        ct = T.curation_table(inp.get("curation"))
+        md = T.generic_markdown(ct)
+        paths += T.write_table(ct, md, None, out / "curation")
+        frames["curation"], mds["curation"] = ct, ("Curation — accuracy against the twin's truth, splits", md)
+    if inp.get("funnel"):
+        fc = F.funnel_counts(inp.get("funnel"))
+        if not fc.empty:
+            md = T.generic_markdown(fc)
+            paths += T.write_table(fc, md, None, out / "curation_funnel")
+            frames["curation_funnel"], mds["curation_funnel"] = fc, ("Curation funnel — frames per reason", md)
+    if inp.train_metrics:
+        rows = [{"mode": m, **{k: v for k, v in d.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}}
+                for m, d in inp.train_metrics.items()]
+        tm = pd.DataFrame(rows)
+        md = T.generic_markdown(tm)
+        paths += T.write_table(tm, md, None, out / "training")
+        frames["training"], mds["training"] = tm, ("Training — final metrics per mode", md)
+    return frames, mds, paths
+
+
+FIGURES: list[tuple[str, str, str]] = [
+    # (key/file stem, title, caption)
+    ("fig4_tracking", "Fig. 4 — tracking per configuration",
+     "Rows: Easy, Medium, Extreme. Left: start, target and each controller's final shape for one target. "
+     "Middle: e(t), median and inter-quartile band over all targets × seeds. Right: ‖Δ³q‖ per step, mean over runs."),
+    ("fig6_gating", "Fig. 6 — confidence gating",
+     "(a) Snapshots of the gating trajectory. (b) β_x and β_y per segment over steps (blue: PCC prior, red: network); "
+     "dotted lines mark the snapshot steps."),
+    ("fig7_obstacle", "Fig. 7 — null-space obstacle avoidance",
+     "(a) Snapshots with the obstacle. (b) Node paths, light to dark with time; obstacle centre in red. "
+     "(c) Tip error over steps."),
+    ("twin_headroom", "Twin fidelity and headroom",
+     "(a) Static PCC-vs-plant node error per level, with the mean Jacobian column cosine. (b) The same DLS loop with "
+     "J_phy and with the plant's oracle Jacobian: the gap is the room a learned Jacobian has."),
+    ("curation_funnel", "Curation funnel", "(a) Frames kept and dropped per reason over all sessions. (b) Per session."),
+    ("training_curves", "Training curves of every mode", "Per-epoch losses; solid: train, dashed: validation."),
+    ("ablation", "Ablation — one-step error", "One-step prediction error on the test split per mode and level."),
+]
+
+
+def make_figures(inp: ReportInputs, cfg: ReportConfig, out: Path, ablation: pd.DataFrame | None,
+                 params: dict[str, Any]) -> list[Artifact]:
+    """Write every figure; a figure whose data is missing becomes an Artifact with the reason."""
+    arts: list[Artifact] = []
+    fns = {
+        "fig4_tracking": F.fig4_tracking, "fig6_gating": F.fig6_gating, "fig7_obstacle": F.fig7_obstacle,
+        "twin_headroom": F.fig_twin_fidelity, "curation_funnel": F.fig_curation_funnel,
+        "training_curves": F.fig_training_curves,
+        "ablation": lambda i, c: F.fig_ablation(i, c, ablation if ablation is not None else pd.DataFrame()),
+    }
+    with F.paper_style(cfg):
+        for key, title, caption in FIGURES:
+            try:
+                fig = fns[key](inp, cfg)
+            except F.FigureUnavailable as e:  # a placeholder keeps the declared output; RESULTS.md says why
+                F.save(F.placeholder(cfg, title, str(e)), out / f"{key}.png", cfg.dpi)
+                arts.append(Artifact(key, title, None, str(e)))
+                continue
+            path = F.save(fig, out / f"{key}.png", cfg.dpi)
+            arts.append(Artifact(key, title, f"figures/{path.name}", caption=caption))
+        title = "Animation — one Extreme tracking run"
+        try:
+            res = animate(inp, cfg.animation, out, params)
+            cap = f"{res.frames} frames of {res.run}, from the {res.source}; target shape in red."
+            if res.note:
+                cap += f" ({res.note})"
+            arts.append(Artifact("animation", title, f"figures/{res.path.name}", caption=cap))
+        except LookupError as e:
+            from robot.reports.animation import write_animation
+
+            frame = F.placeholder(cfg, title, str(e))
+            frame.canvas.draw()
+            img = Image.fromarray(np.asarray(frame.canvas.buffer_rgba())[..., :3].copy())
+            plt_close(frame)
+            write_animation([img], out / f"animation.{cfg.animation.format}", cfg.animation.fps)
+            arts.append(Artifact("animation", title, None, str(e)))
+    for name, title, caption in EXTERNAL_FIGURES:  # made by other stages, shown on the results page
+        if (out / name).is_file():
+            arts.append(Artifact(Path(name).stem, title, f"figures/{name}", caption=caption))
+    return arts
+
+
+# Figures other stages put in reports/figures (never written or removed by this stage).
+EXTERNAL_FIGURES: list[tuple[str, str, str]] = [
+    ("twin_fidelity.png", "Twin fidelity (twin_fidelity stage)",
+     "Made by `stages/twin_fidelity.py`: static PCC-vs-plant error and the closed-loop e(t) with J_phy and the "
+     "oracle Jacobian per level."),
+    ("curation_funnel_sessions.png", "Curation funnel per session (curate stage)",
+     "Made by `stages/curate.py`: frames kept and dropped per reason, per session."),
+]
+
+
+def plt_close(fig: Any) -> None:
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def own_figures(cfg: ReportConfig) -> list[str]:
+    """The file names this stage writes in reports/figures (its declared DVC outs)."""
+    return [f"{k}.png" for k, _, _ in FIGURES] + [f"animation.{cfg.animation.format}"]
+
+
+def _clean(d: Path) -> None:
+    if d.exists():
+        shutil.rmtree(d)
+    d.mkdir(parents=True, exist_ok=True)
+
+
+def folder_labels(params: dict[str, Any]) -> dict[str, str]:
+    """Eval item folder name → controller label: ``data/eval/<label>/`` (the registry's layout) and the
+    older ``data/eval/<mode>/`` (label → mode mapping)."""
+    node = (params.get("evaluate") or {}).get("controllers") or {}
+    out = {str(label).lower(): str(label) for label in node}
+    for label, spec in node.items():
+        mode = spec.get("model") if isinstance(spec, dict) else (spec or "phy")
+        if mode is not None:
+            out.setdefault(str(mode).lower(), str(label))
+    return out
+
+
+def with_present_controllers(cfg: ReportConfig, inp: ReportInputs) -> ReportConfig:
+    """Controllers to draw and tabulate: those in params order that ran (in the tracking metrics or the
+    trajectories), then any other the metrics hold; all of params' when nothing ran yet."""
+    tr = inp.get("tracking") or {}
+    ran = {str(c) for lv in cfg.levels if isinstance(tr.get(lv), dict) for c in tr[lv]}
+    if not inp.trajectories.empty:
+        ran |= set(inp.trajectories["controller"].astype(str))
+    ran.discard("")
+    if not ran:
+        return cfg
+    order = [c for c in cfg.controllers if c in ran] + sorted(ran - set(cfg.controllers))
+    return dataclasses.replace(cfg, controllers=order)
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """Where the report's numbers came from: rows for RESULTS.md, MLflow tags, the page's framing."""
+
+    rows: dict[str, str]
+    tags: dict[str, str]
+    page: dict[str, str]
+
+
+def provenance(inp: ReportInputs, params: dict[str, Any]) -> Setting:
+    """Which data source and sessions trained the models, and which bench evaluated them."""
+    source = str((params.get("collect") or {}).get("source", "twin"))
+    bench = str((params.get("evaluate") or {}).get("bench", "sim"))
+    col = inp.get("collect") or {}
+    sessions = [r.get("session", "?") for r in col.get("sessions") or [] if isinstance(r, dict)]
+    if col and col.get("source") != source:
+        raise ValueError(f"{inp.paths['collect']}: source {col.get('source')!r} but collect.source is {source!r} "
+                         "(rerun `dvc repro`)")
+    if sessions:
+        on = sorted({str(r.get("recorded_on")) for r in col["sessions"] if r.get("recorded_on")})
+        what = (f"{len(sessions)} babbling sessions on the twin" if source == "twin" else
+                f"{len(sessions)} bench sessions (`{(params.get('collect') or {}).get('bench_dir')}`, recorded "
+                f"on {', '.join(on) or '?'})")
+        data = f"`collect.source: {source}`: {what}: {', '.join(sessions)}"
+    else:
+        data = f"`collect.source: {source}` ({inp.missing_note('collect')}: sessions unknown)"
+    split = (inp.get("features") or {}).get("split_of_session") or {}
+    splits = "; ".join(f"{s}: {', '.join(sorted(k for k, v in split.items() if v == s)) or '—'}"
+                       for s in ("train", "val", "test")) if split else inp.missing_note("features")
+    meta = (inp.get("tracking") or {}).get("meta") or {}
+    ev = f"`evaluate.bench: {bench}`"
+    if meta:
+        ev += (f" (tracking.json: bench `{meta.get('bench', '?')}`, controllers fed by "
+               f"`{meta.get('observation', '?')}` observations)")
+    rows = {"data source": data, "feature splits (sessions)": splits, "evaluation": ev}
+    tags = {"data_source": source, "evaluate_bench": bench, "sessions": ",".join(sessions)[:5000]}
+    on_twin = source == "twin" and bench == "sim"
+    page = {"title": "Results on the digital twin" if on_twin else
+            f"Results: data from the {'twin' if source == 'twin' else 'bench'}, evaluated on `{bench}`",
+            "column": "Twin" if on_twin else "This run", "on_twin": str(on_twin).lower()}
+    return Setting(rows, tags, page)
+
+
+def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = None) -> dict[str, Any]:
+    """Run the whole report below ``root``; returns what went into reports/metrics/report.json."""
+    root = Path(root)
+    cfg = report_config(params)
+    log_mlflow = cfg.log_mlflow if log_mlflow is None else log_mlflow
+    inp = load_inputs(root, cfg, folder_labels(params))
+    cfg = with_present_controllers(cfg, inp)
+    rep = root / "reports"
+    tab_dir, fig_dir, plot_dir = rep / "tables", rep / "figures", rep / "plots" / "report"
+    for d in (tab_dir, plot_dir):  # wholly this stage's
+        _clean(d)
+    fig_dir.mkdir(parents=True, exist_ok=True)  # shared with other stages: remove only our own files
+    for name in own_figures(cfg):
+        (fig_dir / name).unlink(missing_ok=True)
+
+    setting = provenance(inp, params)
+
+    def body(run: Any) -> dict[str, Any]:
+        frames, mds, tab_paths = make_tables(inp, cfg, tab_dir)
+        arts = make_figures(inp, cfg, fig_dir, frames.get("ablation"), params)
+        curves = F.tracking_curves(inp, cfg)
+        for lv, df in curves.items():
+            with atomic_path(plot_dir / f"tracking_e_t_{lv}.csv") as tmp:
+                df.to_csv(tmp, index=False)
+        claims = evaluate_claims(inp, cfg)
+        cf = claims_frame(claims)
+        frames["claims"] = cf
+        tab_paths += T.write_table(cf, T.generic_markdown(cf[["id", "verdict", "twin", "detail"]]), None,
+                                   tab_dir / "claims")
+        sha, dirty = git_commit(root)
+        run_id = run.info.run_id if run is not None else "not logged (report.log_mlflow: false)"
+        prov = {
+            "generated (UTC)": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S"),
+            "git commit": f"{sha}{' (dirty)' if dirty else ''}",
+            "MLflow report run": run_id,
+            "MLflow experiment": (params.get("tracking") or {}).get("experiment", "spatiocoupled"),
+            "paper numbers": T.PAPER_TABLE_I_SOURCE,
+            **setting.rows,
+        }
+        notes = [a.caption for a in arts if a.key == "animation" and "unavailable" in a.caption]
+        md = render_results_md(claims, arts, mds, {k: str(Path(v).relative_to(root)) if str(v).startswith(str(root))
+                                                   else v for k, v in inp.missing.items()}, prov, notes,
+                               setting=setting.page)
+        with atomic_path(rep / "RESULTS.md") as tmp:
+            tmp.write_text(md)
+        counts = summary(claims)
+        record: dict[str, Any] = {
+            "claims": {c.id: c.verdict for c in claims},
+            "claims_reproduced": counts["reproduced"],
+            "claims_partly": counts["partly"],
+            "claims_not_reproduced": counts["not reproduced"],
+            "claims_not_evaluated": counts["not evaluated"],
+            "figures": {a.key: a.path for a in arts},
+            "missing_inputs": sorted(inp.missing),
+            "data_source": setting.tags["data_source"],
+            "evaluate_bench": setting.tags["evaluate_bench"],
+        }
+        if run is not None:
+            import mlflow
+
+            from robot.tracking import run_record
+
+            record.update(run_record(run))
+            for name, df in frames.items():
+                mlflow.log_table(data=df.astype(object).where(df.notna(), None), artifact_file=f"tables/{name}.json")
+            for p in tab_paths:
+                mlflow.log_artifact(str(p), artifact_path="tables")
+            for a in arts:
+                if a.path:
+                    mlflow.log_artifact(str(rep / a.path), artifact_path="figures")
+            for p in sorted(plot_dir.glob("*.csv")):
+                mlflow.log_artifact(str(p), artifact_path="plots")
+            mlflow.log_artifact(str(rep / "RESULTS.md"))
+            mlflow.log_metrics({k: float(v) for k, v in record.items() if k.startswith("claims_")})
+            mlflow.set_tags({f"claim.{c.id}": c.verdict for c in claims} | setting.tags)
+        else:
+            record["mlflow_run_id"] = None
+        write_json_atomic(rep / "metrics" / "report.json", record)
+        return record
+
+    if not log_mlflow:
+        return body(None)
+    from robot.tracking import stage_run
+
+    inputs = [p.relative_to(root) for p in inp.paths.values() if p.exists() and p.is_relative_to(root)]
+    with stage_run("report", sections=SECTIONS, inputs=inputs, params=params) as run:
+        return body(run)
