@@ -199,7 +199,7 @@ stages:
     deps:
       - stages/one_step.py
       - robot/model
-      - robot/kinematics/torch_pcc.py
+      - robot/kinematics
       - data/features/test.parquet
       - models
     params:

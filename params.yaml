@@ -363,8 +363,7 @@ train:
     device: auto           # auto (CUDA when present) | cpu | cuda
 
 # One-step evaluation on the test split (stages/one_step.py): node error at t+1 per level.
-one_step:
-  difficulties: [easy, medium, extreme]
+one_step:                  # per level of robot.kinematics.difficulty.LEVELS (every level the data can hold)
   batch_size: 8192
 
 # Report (stages/report.py, robot/reports, docs/reports.md): every paper table and figure,

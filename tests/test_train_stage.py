@@ -28,7 +28,7 @@ PARAMS = {
         "fit": {"seed": 0, "batch_size": 128, "lr": 0.003, "max_epochs": 3, "patience": 5, "threads": 1,
                 "device": "cpu", "amp": False},
     },
-    "one_step": {"difficulties": ["easy", "medium", "extreme"], "batch_size": 256},
+    "one_step": {"batch_size": 256},
 }
 
 

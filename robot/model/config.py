@@ -132,8 +132,7 @@ class TrainConfig:
 class OneStepConfig:
     """``one_step:``: the one-step evaluation on the test split."""
 
-    difficulties: list[str] = dataclasses.field(default_factory=lambda: ["easy", "medium", "extreme"])
-    batch_size: int = 8192
+    batch_size: int  # levels: every one of robot.kinematics.difficulty.LEVELS (no params key)
 
 
 def model_config(params: dict[str, Any] | None = None) -> ModelConfig:
