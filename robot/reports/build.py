@@ -45,7 +45,7 @@ def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[s
     levels = cfg.levels
     tr = inp.get("tracking")
     if tr:
-        t1 = T.table1(tr, cfg.controllers, levels)
+        t1 = T.table1(tr, cfg.controllers, levels, cfg.references)
         md = T.table1_markdown(t1)
         paths += T.write_table(t1, md, T.table1_latex(t1), out / "table1")
         frames["table1"], mds["table1"] = t1, ("Table I — tracking (twin vs the paper's real robot)", md)
@@ -53,7 +53,7 @@ def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[s
         md = T.paired_markdown(pt)
         paths += T.write_table(pt, md, T.paired_latex(pt), out / "table1_paired")
         frames["table1_paired"], mds["table1_paired"] = pt, ("Table I — paired tests (HYBRID vs each baseline)", md)
-        ex = T.extra_tracking_metrics(tr, cfg.controllers, levels)
+        ex = T.extra_tracking_metrics(tr, cfg.controllers, levels, cfg.references)
         if not ex.empty:
             md = T.extra_markdown(ex)
             paths += T.write_table(ex, md, T.generic_latex(ex, "Tracking metrics beyond the paper (twin).",

@@ -9,6 +9,7 @@ from robot.config import ParamsError, load_section
 
 PAPER_LEVELS = ("easy", "medium", "extreme")  # the paper's three configurations (its Table I)
 PAPER_CONTROLLERS = ("PHY", "PURE_NN", "HYBRID")  # the paper's three (its Table I), claims are about these
+PAPER_GATED = "HYBRID"  # the paper's learned-gate controller: its claims, Fig. 6 and Fig. 7 are about it
 FOLDED = {"controllers": "evaluate.controllers", "levels": "evaluate.tracking.levels",
           "gating_snapshots": "evaluate.gating.snapshots"}
 

@@ -27,7 +27,7 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from robot.io import atomic_path  # noqa: E402
-from robot.reports.config import ReportConfig  # noqa: E402
+from robot.reports.config import PAPER_GATED, ReportConfig  # noqa: E402
 from robot.reports.inputs import (  # noqa: E402
     ReportInputs,
     chatter_per_step,
@@ -53,11 +53,17 @@ class FigureUnavailable(Exception):
     """The data a figure needs is missing; the message says which."""
 
 
-def style(name: str) -> dict[str, Any]:
+def style(name: str, references: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
+    """Colour, line style and legend label of a controller; a reference (``evaluate.controllers``
+    ``reference: true``, e.g. the oracle) is dotted and labelled so."""
     if name in CONTROLLER_STYLE:
-        return CONTROLLER_STYLE[name]
-    k = sum(map(ord, name)) % len(_EXTRA_COLORS)
-    return {"color": _EXTRA_COLORS[k], "ls": "-.", "label": name}
+        st = dict(CONTROLLER_STYLE[name])
+    else:
+        k = sum(map(ord, name)) % len(_EXTRA_COLORS)
+        st = {"color": _EXTRA_COLORS[k], "ls": "-.", "label": name}
+    if name in references:
+        st.update(ls=":", label=f"{st['label']} (reference)")
+    return st
 
 
 @contextlib.contextmanager
@@ -171,7 +177,7 @@ def fig4_tracking(inp: ReportInputs, cfg: ReportConfig) -> Figure:
                     txy = np.vstack([nodes[0, :1], tgt[-1]])
                     _draw_shape(ax_shape, txy, "k", lw=2.2, alpha=0.35, marker="s", ms=3.5, label="target")
                 drawn_target = True
-            st = style(c)
+            st = style(c, cfg.references)
             _draw_shape(ax_shape, nodes[-1], st["color"], lw=0.9, ls=st["ls"], marker="o", ms=1.8,
                         label=f"{c} final")
         ax_shape.set_title(f"{lv.capitalize()}: target {tid}")
@@ -190,7 +196,7 @@ def fig4_tracking(inp: ReportInputs, cfg: ReportConfig) -> Figure:
                 if q is not None:
                     CH[j, : len(d)] = chatter_per_step(q)
             steps = np.arange(n_steps)
-            st = style(c)
+            st = style(c, cfg.references)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns (first steps of chatter)
                 med, lo, hi = (np.nanpercentile(E, p, axis=0) for p in (50, 25, 75))
@@ -328,7 +334,7 @@ def fig7_obstacle(inp: ReportInputs, cfg: ReportConfig) -> Figure:
     _panel_label(ax_b, "b")
     e = df["tip_error_mm"].to_numpy(float)
     ctrl = str(df["controller"].iloc[0]) if "controller" in df.columns else ""
-    ax_c.plot(steps, e, color=style(ctrl or "HYBRID")["color"], lw=0.9, label="tip error")
+    ax_c.plot(steps, e, color=style(ctrl or PAPER_GATED)["color"], lw=0.9, label="tip error")
     ax_c.axhline(np.nanmean(e), color="0.4", ls="--", lw=0.7, label=f"mean {np.nanmean(e):.2f} mm")
     ip = int(np.nanargmax(e))
     ax_c.plot(steps[ip], e[ip], "v", color="k", ms=3.5, label=f"peak {e[ip]:.2f} mm")

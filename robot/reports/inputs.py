@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from robot.reports.config import ReportConfig
+from robot.reports.config import PAPER_GATED, ReportConfig
 
 CANONICAL = """\
 Canonical trajectory table (one row per control step of one run):
@@ -286,7 +286,7 @@ def _find_key(node: Any, key: str, depth: int = 4) -> Any:
 
 def gating_betas(inp: ReportInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """(β_x (N, T), β_y (N, T), steps (T,)) of the HYBRID gating run, from its trajectory or gating.json."""
-    for _, df in runs(inp.trajectories, experiment="gating", controller="HYBRID") or runs(
+    for _, df in runs(inp.trajectories, experiment="gating", controller=PAPER_GATED) or runs(
         inp.trajectories, experiment="gating"
     ):
         bx, by = beta_matrix(df, "x"), beta_matrix(df, "y")
@@ -304,7 +304,7 @@ def gating_betas(inp: ReportInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 def gating_run(inp: ReportInputs) -> pd.DataFrame | None:
     """The HYBRID gating trajectory (canonical rows), if the evaluation wrote one."""
-    found = runs(inp.trajectories, experiment="gating", controller="HYBRID") or runs(
+    found = runs(inp.trajectories, experiment="gating", controller=PAPER_GATED) or runs(
         inp.trajectories, experiment="gating"
     )
     return found[0][1] if found else None
@@ -312,7 +312,7 @@ def gating_run(inp: ReportInputs) -> pd.DataFrame | None:
 
 def obstacle_run(inp: ReportInputs) -> pd.DataFrame | None:
     """The HYBRID obstacle-avoidance trajectory, if the evaluation wrote one."""
-    found = runs(inp.trajectories, experiment="obstacle", controller="HYBRID") or runs(
+    found = runs(inp.trajectories, experiment="obstacle", controller=PAPER_GATED) or runs(
         inp.trajectories, experiment="obstacle"
     )
     return found[0][1] if found else None

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from robot.reports.config import ClaimsConfig, ReportConfig
+from robot.reports.config import PAPER_GATED, ClaimsConfig, ReportConfig
 from robot.reports.inputs import ReportInputs, gating_betas
 from robot.reports.tables import (
     PAPER_OBSTACLE_REAL_ROBOT,
@@ -115,7 +115,7 @@ class ClaimChecker:
     def _hybrid_beats(self, metric: str, baseline: str, levels: list[str]) -> tuple[list[str], list[str]]:
         verdicts, parts = [], []
         for lv in self._levels(levels):
-            h, b = _mean(self.tr, lv, "HYBRID", metric), _mean(self.tr, lv, baseline, metric)
+            h, b = _mean(self.tr, lv, PAPER_GATED, metric), _mean(self.tr, lv, baseline, metric)
             p = paired_lookup(self.pt, lv, baseline, metric)
             verdicts.append(_lower(h, b, p, self.c.alpha))
             parts.append(f"{lv}: HYBRID {_g(h)} vs {baseline} {_g(b)} ({_p(p)})")
@@ -131,7 +131,7 @@ class ClaimChecker:
         best_lv, best, verdicts = "", -math.inf, []
         parts = []
         for lv in self._levels(self.cfg.levels):
-            h, b = _mean(self.tr, lv, "HYBRID", metric), _mean(self.tr, lv, baseline, metric)
+            h, b = _mean(self.tr, lv, PAPER_GATED, metric), _mean(self.tr, lv, baseline, metric)
             red = 100.0 * (1 - h / b) if b > 0 else math.nan
             p = paired_lookup(self.pt, lv, baseline, metric)
             parts.append(f"{lv}: {red:.1f} % ({_p(p)})")
@@ -239,10 +239,10 @@ class ClaimChecker:
             raise _Missing(self.inp.missing_note("obstacle"))
         ctrls = ob.get("controllers")
         if isinstance(ctrls, dict):  # evaluate_summary: HYBRID's keys at the top, every controller below
-            if not isinstance(ctrls.get("HYBRID"), dict):
+            if not isinstance(ctrls.get(PAPER_GATED), dict):
                 raise _Missing("`obstacle.json` has no HYBRID run (the paper's claims are about HYBRID)")
-            return ctrls["HYBRID"]
-        return ob["HYBRID"] if isinstance(ob.get("HYBRID"), dict) else ob
+            return ctrls[PAPER_GATED]
+        return ob[PAPER_GATED] if isinstance(ob.get(PAPER_GATED), dict) else ob
 
     def obstacle_tip(self) -> tuple[str, str, str]:
         ob = self._obstacle()

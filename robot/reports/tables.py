@@ -100,13 +100,19 @@ def tracking_levels(tracking: dict[str, Any], order: list[str]) -> list[str]:
 # --------------------------------------------------------------------------- Table I
 
 
-def table1(tracking: dict[str, Any], controllers: list[str], levels: list[str]) -> pd.DataFrame:
+def mark_reference(label: str, references: list[str] | tuple[str, ...]) -> str:
+    """A controller's name in a table: references (not deployable, e.g. the oracle) marked."""
+    return f"{label} (reference)" if label in references else label
+
+
+def table1(tracking: dict[str, Any], controllers: list[str], levels: list[str],
+           references: list[str] | tuple[str, ...] = ()) -> pd.DataFrame:
     """Long numeric Table I: one row per (level, controller) with twin mean/std/n and the paper's value."""
     rows = []
     for lv in tracking_levels(tracking, levels):
         ctrls = [c for c in controllers if c in tracking[lv]]
         for c in ctrls:
-            row: dict[str, Any] = {"level": lv, "controller": c}
+            row: dict[str, Any] = {"level": lv, "controller": mark_reference(c, references)}
             for m in TABLE_I_METRICS:
                 mean, std, n = stat(tracking[lv][c].get(m))
                 row[f"{m}_mean"], row[f"{m}_std"], row[f"{m}_n"] = mean, std, n
@@ -129,7 +135,8 @@ def _flat_cells(cell: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]
     return out
 
 
-def extra_tracking_metrics(tracking: dict[str, Any], controllers: list[str], levels: list[str]) -> pd.DataFrame:
+def extra_tracking_metrics(tracking: dict[str, Any], controllers: list[str], levels: list[str],
+                           references: list[str] | tuple[str, ...] = ()) -> pd.DataFrame:
     """Metrics beyond the paper's four (median e_mean, time to 1 mm, failures, ...)."""
     rows = []
     for lv in tracking_levels(tracking, levels):
@@ -142,12 +149,13 @@ def extra_tracking_metrics(tracking: dict[str, Any], controllers: list[str], lev
             for m, v in _flat_cells(cell):
                 if m in TABLE_I_METRICS:
                     if isinstance(v, dict) and np.isfinite(_num(v.get("median"))):
-                        rows.append({"level": lv, "controller": c, "metric": f"{m} median",
+                        rows.append({"level": lv, "controller": mark_reference(c, references), "metric": f"{m} median",
                                      "mean": _num(v["median"]), "std": math.nan, "n": _num(v.get("n"))})
                     continue
                 mean, std, n = stat(v)
                 if np.isfinite(mean):
-                    rows.append({"level": lv, "controller": c, "metric": m, "mean": mean, "std": std, "n": n})
+                    rows.append({"level": lv, "controller": mark_reference(c, references), "metric": m, "mean": mean,
+                                 "std": std, "n": n})
     return pd.DataFrame(rows, columns=["level", "controller", "metric", "mean", "std", "n"])
 
 
