@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
+from robot.config import ParamsError
 from robot.reports import figures as F
 from robot.reports import tables as T
 from robot.reports.config import ReportConfig, report_config
@@ -318,3 +319,67 @@ def test_cli_exits_with_the_missing_file_named(tmp_path: Path, capsys: pytest.Ca
     (tmp_path / "params.yaml").write_text("report: {}\n")
     assert main(["--root", str(tmp_path), "--no-mlflow"]) == 2
     assert "reports/metrics/tracking.json" in capsys.readouterr().err
+
+
+def _bench_root(tmp_path: Path, source_in_index: str = "bench") -> Path:
+    root = write_synthetic(tmp_path / "bench", reproduce=True)
+    m = root / "reports/metrics"
+    skip = "skipped: bench data (collect.source: bench): twin_fidelity measures the twin"
+    (m / "twin_fidelity.json").write_text(json.dumps({"skipped": skip}))
+    tr = json.loads((m / "tracking.json").read_text())
+    for lv in ("easy", "medium", "extreme"):
+        tr[lv] = {"ORACLE": tr[lv]["HYBRID"], **tr[lv]}  # a reference that ran, listed first in the file
+    (m / "tracking.json").write_text(json.dumps(tr))
+    raw = root / "data/raw"
+    raw.mkdir(parents=True, exist_ok=True)
+    (raw / "collect.json").write_text(json.dumps({"source": source_in_index, "sessions": [
+        {"session": f"lab-{k}", "recorded_on": "serial"} for k in range(3)]}))
+    (root / "data/features").mkdir(parents=True, exist_ok=True)
+    (root / "data/features/summary.json").write_text(json.dumps({"split_of_session": {
+        "lab-0": "train", "lab-1": "val", "lab-2": "test"}}))
+    return root
+
+
+BENCH_PARAMS = {
+    "report": {"animation": {"max_frames": 2}},
+    "collect": {"source": "bench", "bench_dir": "data/bench_sessions"},
+    "evaluate": {"bench": "sim", "controllers": {
+        "PHY": {"model": None, "paper": True, "reference": False},
+        "ORACLE": {"model": None, "paper": False, "reference": True},
+        "PURE_NN": {"model": "pure_nn", "paper": True, "reference": False},
+        "HYBRID": {"model": "hybrid", "paper": True, "reference": False}}},
+}
+
+
+def test_report_on_bench_data_says_so(tmp_path: Path) -> None:
+    """Bench data: provenance names source, sessions, splits and bench; the page is not framed as the twin;
+    a skipped twin-only input is named with its reason; controllers in params order, paper first, the
+    reference marked."""
+    from robot.reports.build import build_report
+
+    root = _bench_root(tmp_path)
+    rec = build_report(root, BENCH_PARAMS, log_mlflow=False)
+    md = (root / "reports/RESULTS.md").read_text()
+    assert md.startswith("# Results: data from the bench, evaluated on `sim`")
+    assert "not of the paper's robot" not in md and "| This run | Verdict |" in md
+    assert "3 bench sessions" in md and "recorded on serial" in md and "lab-0, lab-1, lab-2" in md
+    assert "train: lab-0; val: lab-1; test: lab-2" in md and "`evaluate.bench: sim`" in md
+    assert "## Inputs not found or skipped" in md and "skipped: bench data" in md
+    claims = json.loads((root / "reports/metrics/report.json").read_text())["claims"]
+    assert claims["P1"] == NOT_EVALUATED and rec["data_source"] == "bench" and rec["evaluate_bench"] == "sim"
+    t1 = pd.read_csv(root / "reports/tables/table1.csv")
+    assert list(dict.fromkeys(t1.controller)) == ["PHY", "PURE_NN", "HYBRID", "ORACLE (reference)"]
+
+
+def test_report_refuses_a_stale_collect_index(tmp_path: Path) -> None:
+    from robot.reports.build import build_report
+
+    root = _bench_root(tmp_path, source_in_index="twin")
+    with pytest.raises(ValueError, match="collect.json: source 'twin' but collect.source is 'bench'"):
+        build_report(root, BENCH_PARAMS, log_mlflow=False)
+
+
+def test_folded_report_keys_are_an_error() -> None:
+    with pytest.raises(ParamsError, match="report.levels: not a report key any more, the report reads "
+                                          "evaluate.tracking.levels"):
+        report_config({"report": {"levels": ["easy"]}})

@@ -223,8 +223,9 @@ def provenance(inp: ReportInputs, params: dict[str, Any]) -> Setting:
     bench = str((params.get("evaluate") or {}).get("bench", "sim"))
     col = inp.get("collect") or {}
     sessions = [r.get("session", "?") for r in col.get("sessions") or [] if isinstance(r, dict)]
-    if col and col.get("source") != source:
-        raise ValueError(f"{inp.paths['collect']}: source {col.get('source')!r} but collect.source is {source!r} "
+    written = col.get("source", "twin") if col else source  # an index without the key predates bench sources
+    if written != source:
+        raise ValueError(f"{inp.paths['collect']}: source {written!r} but collect.source is {source!r} "
                          "(rerun `dvc repro`)")
     if sessions:
         on = sorted({str(r.get("recorded_on")) for r in col["sessions"] if r.get("recorded_on")})
@@ -242,6 +243,8 @@ def provenance(inp: ReportInputs, params: dict[str, Any]) -> Setting:
     if meta:
         ev += (f" (tracking.json: bench `{meta.get('bench', '?')}`, controllers fed by "
                f"`{meta.get('observation', '?')}` observations)")
+    if bench == "sim":
+        ev += "; errors are measured on the twin's true node poses"
     rows = {"data source": data, "feature splits (sessions)": splits, "evaluation": ev}
     tags = {"data_source": source, "evaluate_bench": bench, "sessions": ",".join(sessions)[:5000]}
     on_twin = source == "twin" and bench == "sim"
