@@ -248,6 +248,7 @@ stages:
       - robot/session
     params:
       - collect
+      - bench.control_hz
       - robot
       - camera
       - sim
@@ -299,6 +300,7 @@ stages:
       - data/curated
     params:
       - features
+      - curate.boundary_margin_mm
       - robot
     outs:
       - data/features

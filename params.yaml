@@ -136,7 +136,7 @@ bench:
   retries: 3                    # extra attempts per request (same sequence number)
   reconnect_timeout_s: 5.0      # a dropped port must come back within this (else fault)
   watchdog_ms: 200              # firmware holds position when commands stop this long
-  control_hz: 50.0
+  control_hz: 50.0              # the control rate of every bench: the twin's babbling (collect), robot record, the robot
   home_mm: [70.0]               # home pose: one value for every rack, or 2N values
   return_speed_mm_s: 10.0       # slow return home on exit, Ctrl-C, e-stop
   calibration_file: calibration/servos.json
@@ -422,8 +422,7 @@ collect:
   source: twin                   # twin: babble on the twin below | bench: the sessions `robot record` wrote (SPEC §5)
   bench_dir: data/bench_sessions # DVC-tracked bench sessions (source: bench), one folder per session
   n_sessions: 12
-  steps_per_session: 7500        # control steps per session (150 s at 50 Hz, ≈ 4500 frames)
-  control_hz: 50.0
+  steps_per_session: 7500        # control steps per session (150 s at bench.control_hz 50 Hz, ≈ 4500 frames)
   seed: 1000
   degraded_sessions: [6, 7, 8, 9, 10, 11]  # run with sim.plant.degradation on; the others with it off
   q0_mm: 70.0
@@ -491,7 +490,6 @@ features:
   val_sessions: [sim-005]        # pinned (ids that do not exist are ignored)
   test_sessions: [sim-011]       # the most degraded session: the test split sees the aged robot
   std_floor: 1.0e-6
-  balance:
-    boundary_margin_mm: 5.0
+  balance:                       # strata: difficulty x boundary (curate.boundary_margin_mm)
     power: 1.0                   # weight ∝ count(difficulty × boundary)^-power, mean 1
     max_weight: 20.0

@@ -276,3 +276,15 @@ class CameraConfig:
 
 def camera_config(params: dict[str, Any] | None = None) -> CameraConfig:
     return load_section(CameraConfig, "camera", params)
+
+
+def control_hz(params: dict[str, Any]) -> float:
+    """The control rate of every bench (``bench.control_hz``): the twin's babbling, ``robot record``
+    and the robot's loop read this one knob."""
+    node = params.get("bench")
+    if not isinstance(node, dict) or "control_hz" not in node:
+        raise ParamsError("bench.control_hz: missing key")
+    hz = node["control_hz"]
+    if isinstance(hz, bool) or not isinstance(hz, (int, float)) or hz <= 0:
+        raise ParamsError(f"bench.control_hz: a positive rate in Hz, got {hz!r}")
+    return float(hz)

@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     if out.exists():  # a DVC output is rebuilt from scratch: no stale sessions of an older profile
         shutil.rmtree(out)
     inputs = [cfg.bench_dir] if cfg.source == "bench" else []
-    with stage_run("collect", sections=["collect", "robot", "camera", "sim", "session"], inputs=inputs,
+    with stage_run("collect", sections=["collect", "bench.control_hz", "robot", "camera", "sim", "session"], inputs=inputs,
                    params=params) as run:
         import mlflow
 

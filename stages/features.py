@@ -12,8 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from robot.config import load_params, load_section, robot_config, workdir_root
-from robot.data.features import SPLITS, FeaturesConfig, build_feature_tables, read_curated
+from robot.config import load_params, robot_config, workdir_root
+from robot.data.features import SPLITS, build_feature_tables, features_config, read_curated
 from robot.data.sources import SourceError, require_splits
 from robot.io import write_json_atomic, write_parquet_atomic
 from robot.kinematics import Geometry
@@ -24,14 +24,14 @@ CURATED, OUT = "data/curated", "data/features"
 
 def main(argv: list[str] | None = None) -> int:
     params = load_params()
-    cfg = load_section(FeaturesConfig, "features", params)
+    cfg = features_config(params)
     root = workdir_root()
     folders = sorted(p.parent for p in (root / CURATED).glob("*/steps.parquet"))
     if not folders:
         print(f"features: no curated sessions under {root / CURATED}", file=sys.stderr)
         return 2
     geom = Geometry.from_config(robot_config(params))
-    with stage_run("features", sections=["features", "robot"], inputs=[CURATED], params=params) as run:
+    with stage_run("features", sections=["features", "curate.boundary_margin_mm", "robot"], inputs=[CURATED], params=params) as run:
         import mlflow
 
         t0 = time.perf_counter()

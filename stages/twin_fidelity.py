@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         skipped_figure("Twin fidelity", skip, root / FIGURE)
         print(f"twin_fidelity: {skip}", file=sys.stderr)
         return 0
-    with stage_run("twin_fidelity", sections=["robot", "sim", "difficulty", "fidelity"], params=params) as run:
+    with stage_run("twin_fidelity", sections=["robot", "sim.plant", "difficulty", "fidelity", "collect.source"], params=params) as run:
         import mlflow
 
         t0 = time.perf_counter()

@@ -34,8 +34,7 @@ class CollectConfig:
     source: str  # twin (babbling below) | bench (the sessions under bench_dir; robot.data.sources)
     bench_dir: str  # the DVC-tracked folder `robot record` fills
     n_sessions: int = 10
-    steps_per_session: int = 8000  # control steps (at the bench's control rate)
-    control_hz: float = 50.0
+    steps_per_session: int = 8000  # control steps (at the bench's control rate, bench.control_hz)
     seed: int = 1000
     degraded_sessions: list[int] = field(default_factory=list)  # session indices run with E8 drift
     q0_mm: float = 70.0  # home pose of every rack (projected into the bounds)
@@ -152,7 +151,7 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     """Worker: generate the schedule of session k, record it under out_dir/<id>."""
     import cv2
 
-    from robot.config import camera_config, load_section, robot_config
+    from robot.config import camera_config, control_hz, load_section, robot_config
     from robot.session import SessionConfig, session_meta
 
     cv2.setNumThreads(1)
@@ -166,7 +165,8 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
                               np.full(2 * robot.n_segments, cfg.q0_mm), rng)
     check_schedule(sched, bounds, robot.rate_limit_mm)
     degraded = k in cfg.degraded_sessions
-    bench = make_sim_bench(params, k, cfg.seed + k, degraded, cfg.control_hz)
+    hz = control_hz(params)
+    bench = make_sim_bench(params, k, cfg.seed + k, degraded, hz)
     sid = session_id(cfg, k)
     policy = {
         "name": "babbling",
@@ -180,7 +180,7 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     }
     sim_meta = bench.session_metadata().get("sim") if hasattr(bench, "session_metadata") else None
     sim_meta = sim_meta or {"seed": cfg.seed + k, "session_index": k}
-    meta = session_meta(robot, camera, "sim", cfg.control_hz, policy, sim=sim_meta, session_id=sid)
+    meta = session_meta(robot, camera, "sim", hz, policy, sim=sim_meta, session_id=sid)
     meta["frame_stamp"] = cfg.frame_stamp
     scfg = load_section(SessionConfig, "session", params) if "session" in params else None
     out = Path(out_dir) / sid

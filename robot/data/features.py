@@ -282,3 +282,21 @@ def read_curated(folder: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(poses, steps) of one curated session folder."""
     folder = Path(folder)
     return pd.read_parquet(folder / "poses.parquet"), pd.read_parquet(folder / "steps.parquet")
+
+
+def features_config(params: dict[str, Any]) -> FeaturesConfig:
+    """``features:`` with the boundary threshold taken from ``curate.boundary_margin_mm``: the states
+    curation labels "boundary" are the ones balanced (one knob, not two that can disagree)."""
+    from robot.config import ParamsError, from_dict
+
+    node = params.get("features")
+    if not isinstance(node, dict):
+        raise ParamsError("features: missing section")
+    balance = node.get("balance") or {}
+    if "boundary_margin_mm" in balance:
+        raise ParamsError("features.balance.boundary_margin_mm: not a features key any more, balancing uses "
+                          "curate.boundary_margin_mm")
+    margin = (params.get("curate") or {}).get("boundary_margin_mm")
+    if margin is None:
+        raise ParamsError("curate.boundary_margin_mm: missing key (the boundary threshold features balances on)")
+    return from_dict(FeaturesConfig, {**node, "balance": {**balance, "boundary_margin_mm": margin}}, "features")
