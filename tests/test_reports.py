@@ -326,6 +326,8 @@ def _bench_root(tmp_path: Path, source_in_index: str = "bench") -> Path:
     m = root / "reports/metrics"
     skip = "skipped: bench data (collect.source: bench): twin_fidelity measures the twin"
     (m / "twin_fidelity.json").write_text(json.dumps({"skipped": skip}))
+    (root / "reports/figures").mkdir(parents=True, exist_ok=True)
+    (root / "reports/figures/twin_fidelity.png").write_bytes(b"the skipped stage's placeholder")
     tr = json.loads((m / "tracking.json").read_text())
     for lv in ("easy", "medium", "extreme"):
         tr[lv] = {"ORACLE": tr[lv]["HYBRID"], **tr[lv]}  # a reference that ran, listed first in the file
@@ -365,6 +367,7 @@ def test_report_on_bench_data_says_so(tmp_path: Path) -> None:
     assert "3 bench sessions" in md and "recorded on serial" in md and "lab-0, lab-1, lab-2" in md
     assert "train: lab-0; val: lab-1; test: lab-2" in md and "`evaluate.bench: sim`" in md
     assert "## Inputs not found or skipped" in md and "skipped: bench data" in md
+    assert "figures/twin_fidelity.png" not in md  # the skipped stage's placeholder is not shown as a result
     claims = json.loads((root / "reports/metrics/report.json").read_text())["claims"]
     assert claims["P1"] == NOT_EVALUATED and rec["data_source"] == "bench" and rec["evaluate_bench"] == "sim"
     t1 = pd.read_csv(root / "reports/tables/table1.csv")

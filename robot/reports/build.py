@@ -150,12 +150,16 @@ def make_figures(inp: ReportInputs, cfg: ReportConfig, out: Path, ablation: pd.D
             write_animation([img], out / f"animation.{cfg.animation.format}", cfg.animation.fps)
             arts.append(Artifact("animation", title, None, str(e)))
     for name, title, caption in EXTERNAL_FIGURES:  # made by other stages, shown on the results page
-        if (out / name).is_file():
+        why = inp.skipped.get(EXTERNAL_INPUT[name])  # its stage skipped on bench data: say so, not the caption
+        if why:
+            arts.append(Artifact(Path(name).stem, title, None, why))
+        elif (out / name).is_file():
             arts.append(Artifact(Path(name).stem, title, f"figures/{name}", caption=caption))
     return arts
 
 
 # Figures other stages put in reports/figures (never written or removed by this stage).
+EXTERNAL_INPUT = {"twin_fidelity.png": "twin_fidelity", "curation_funnel_sessions.png": "funnel"}  # its metrics
 EXTERNAL_FIGURES: list[tuple[str, str, str]] = [
     ("twin_fidelity.png", "Twin fidelity (twin_fidelity stage)",
      "Made by `stages/twin_fidelity.py`: static PCC-vs-plant error and the closed-loop e(t) with J_phy and the "
