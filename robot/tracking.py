@@ -163,6 +163,9 @@ def stage_run(
         "pipeline_run": pipeline_run_id(),
         "dvc_exp": os.environ.get("DVC_EXP_NAME", ""),
         "mlflow.source.git.commit": sha,
+        # where the data came from and where it is evaluated (SPEC §5), on every run
+        "data_source": str((params.get("collect") or {}).get("source", "")),
+        "evaluate_bench": str((params.get("evaluate") or {}).get("bench", "")),
     }
     for p in inputs:
         tags[f"input.{Path(p).as_posix()}"] = hash_path(workdir_root() / p)

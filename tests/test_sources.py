@@ -103,6 +103,10 @@ def test_bench_source_pipeline(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     assert index["source"] == "bench" and sorted(r["session"] for r in index["sessions"]) == ids
     assert all(r["recorded_on"] == "sim" and r["complete"] for r in index["sessions"])
     assert sorted(d.name for d in (root / "data/raw").iterdir() if d.is_dir()) == ids
+    from mlflow.tracking import MlflowClient
+
+    tags = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").get_run(index["mlflow_run_id"]).data.tags
+    assert tags["data_source"] == "bench" and sorted(tags["sessions"].split(",")) == ids
     assert calibrate.main([]) == 0
     assert curate.main(["--no-progress"]) == 0
     assert json.loads((root / "reports/metrics/curation_funnel.json").read_text())["source"] == "bench"
