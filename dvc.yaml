@@ -241,6 +241,7 @@ stages:
       - stages/collect.py
       - robot/data/collect.py
       - robot/data/sources.py
+      - robot/data/recording.py
       - robot/data/babbling.py
       - ${collect.bench_dir}
       - robot/bench/sim.py
