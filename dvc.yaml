@@ -204,6 +204,7 @@ stages:
       - models
     params:
       - one_step
+      - model          # the phy mode is built from it when models/phy has no file
       - train.modes
     metrics:
       - reports/metrics/one_step.json:

@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from robot.tracking import stage_run
 
-        ctx = stage_run("one_step", sections=["one_step", "model", "train"], inputs=[TEST, "models"],
+        ctx = stage_run("one_step", sections=["one_step", "model", "train.modes"], inputs=[TEST, "models"],
                         params=params)
     with ctx as run:
         summary, rows = evaluate_modes(test, modes, list(LEVELS), root, mcfg, cfg.batch_size)

@@ -142,7 +142,7 @@ def train_mode(root: Path, params: dict[str, Any], mode: str, *, log_mlflow: boo
     else:
         from robot.tracking import stage_run
 
-        ctx = stage_run("train", sections=["model", "train"], inputs=[FEATURES], run_name=f"train@{mode}",
+        ctx = stage_run("train", sections=["model", "train.loss", "train.fit"], inputs=[FEATURES], run_name=f"train@{mode}",
                         params=params, nested_tags={"mode": mode})
     with ctx as run:
         on_epoch = None
