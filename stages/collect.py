@@ -46,8 +46,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             results = collect(params, out, progress=not args.no_progress)
         wall = time.perf_counter() - t0
-        frames = sum(r["counts"]["frames"] if "counts" in r else r["frames"] for r in results)
-        steps = sum(r["counts"]["commands"] if "counts" in r else r["commands"] for r in results)
+        frames = sum(r["counts"]["frames"] for r in results)
+        steps = sum(r["counts"]["commands"] for r in results)
         mlflow.log_metrics({"collect_wall_s": wall, "frames": frames, "steps": steps, "sessions": len(results)}
                            | ({} if cfg.source == "bench" else
                               {"beyond_bounds_steps": sum(r["beyond_bounds_steps"] for r in results)}))

@@ -82,7 +82,8 @@ def import_bench_sessions(bench_dir: str | Path, out_dir: str | Path) -> list[di
             "session": s.id, "folder": f.name, "recorded_on": str(s.meta.get("source")),
             "firmware": bench.get("firmware") if isinstance(bench, dict) else None,
             "created": s.meta.get("created"), "complete": bool(s.complete),
-            "frames": int(len(s.frames)), "commands": int(len(s.commands)), "warnings": list(s.warnings),
+            "counts": {"frames": int(len(s.frames)), "commands": int(len(s.commands))},  # as the twin's records
+            "warnings": list(s.warnings),
         })
         shutil.copytree(f, out_dir / f.name, copy_function=_link_or_copy, dirs_exist_ok=False)
     return records
