@@ -1,7 +1,8 @@
 """DVC stage `report`: every paper table and figure, our own, RESULTS.md, one MLflow run.
 
 All of it is :func:`robot.reports.build.build_report` (tables, figures, claims, provenance, the
-MLflow run); see docs/reports.md. A missing required input exits 2 naming the file.
+MLflow run); see docs/reports.md. A missing required input, or an input that does not match
+params (e.g. data/raw/collect.json of another collect.source), exits 2 naming the file.
 
     python stages/report.py [--root DIR] [--no-mlflow]
 """
@@ -26,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     params = load_params(root / "params.yaml")
     try:
         rec = build_report(root, params, log_mlflow=False if args.no_mlflow else None)
-    except MissingInputError as e:
+    except (MissingInputError, ValueError) as e:  # a missing required input, an unreadable or stale one
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"report: {rec['claims_reproduced']} claims reproduced, {rec['claims_partly']} partly, "
