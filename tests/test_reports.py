@@ -10,10 +10,10 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from robot.config import ParamsError
+from robot.config import ParamsError, deep_merge
 from robot.reports import figures as F
 from robot.reports import tables as T
-from robot.reports.config import ReportConfig, report_config
+from robot.reports.config import report_config
 from robot.reports.inputs import MissingInputError, load_inputs
 from robot.reports.results import (
     NOT_EVALUATED,
@@ -25,7 +25,34 @@ from robot.reports.results import (
 )
 from robot.reports.synthetic import tracking_metrics, write_synthetic
 
-CFG = ReportConfig()
+# The test's own report params (the values of the checked-in params.yaml; the tests do not read it).
+REPORT: dict = {
+    "dpi": 300, "column_width_in": 3.5, "text_width_in": 7.16, "font_size_pt": 7.0, "obstacle_snapshots": 5,
+    "tracking_example_target": 0, "required": ["tracking"],
+    "inputs": {"tracking": "reports/metrics/tracking.json", "obstacle": "reports/metrics/obstacle.json",
+               "gating": "reports/metrics/gating.json", "twin_fidelity": "reports/metrics/twin_fidelity.json",
+               "curation": "reports/metrics/curation.json", "funnel": "reports/metrics/curation_funnel.json",
+               "one_step": "reports/metrics/one_step.json", "train_metrics": "reports/metrics/train",
+               "train_curves": "reports/plots/train", "eval_dir": "data/eval", "collect": "data/raw/collect.json",
+               "features": "data/features/summary.json"},
+    "animation": {"experiment": "tracking", "controller": "HYBRID", "level": "extreme", "target": 0, "seed": None,
+                  "stride": 4, "max_frames": 90, "fps": 12.0, "clean": True, "width_px": 480, "format": "gif"},
+    "claims": {"alpha": 0.05, "magnitude_fraction": 0.5, "gate_high": 0.8, "gate_low": 0.5,
+               "predominant_fraction": 0.5, "neutral_window": [90, 150], "smooth_window": [240, 400],
+               "beta_rise_min": 0.05, "obstacle_tolerance": 0.25, "final_tip_error_mm": 5.0,
+               "headroom_margin_mm": 1.0},
+    "log_mlflow": True,
+}
+EVALUATE = {"tracking": {"levels": ["easy", "medium", "extreme"]}, "gating": {"snapshots": [0, 120, 240, 310, 400]}}
+PARAMS = {"report": REPORT, "evaluate": EVALUATE}
+
+
+def params(**override: dict) -> dict:
+    """PARAMS with sections merged over it (e.g. report={"animation": {"max_frames": 4}})."""
+    return deep_merge(PARAMS, override)
+
+
+CFG = report_config(PARAMS)
 
 
 @pytest.fixture(scope="module")
@@ -129,14 +156,19 @@ def test_missing_required_input_names_the_file(tmp_path: Path) -> None:
         load_inputs(tmp_path, CFG)
 
 
-def test_report_config_defaults_and_validation() -> None:
-    assert report_config({}).dpi >= 200
-    cfg = report_config({"report": {"dpi": 250, "inputs": {"funnel": "x/y.json"}}})
-    assert cfg.input_paths()["funnel"] == "x/y.json" and cfg.input_paths()["tracking"].endswith("tracking.json")
-    from robot.config import ParamsError
+def test_report_config_validation() -> None:
+    with pytest.raises(ParamsError, match="report: missing section"):
+        report_config({})
+    with pytest.raises(ParamsError, match="report.claims.alpha: missing key"):
+        report_config({"report": {**REPORT, "claims": {k: v for k, v in REPORT["claims"].items() if k != "alpha"}}})
+    with pytest.raises(ParamsError, match="report.inputs.features: missing key"):
+        report_config({"report": {**REPORT, "inputs": {k: v for k, v in REPORT["inputs"].items() if k != "features"}}})
+    cfg = report_config(params(report={"dpi": 250, "inputs": {"funnel": "x/y.json"}}))
+    assert cfg.dpi == 250 and cfg.input_paths()["funnel"] == "x/y.json"
+    assert cfg.levels == EVALUATE["tracking"]["levels"] and cfg.gating_snapshots == EVALUATE["gating"]["snapshots"]
 
     with pytest.raises(ParamsError, match="report.dpi"):
-        report_config({"report": {"dpi": 72}})
+        report_config(params(report={"dpi": 72}))
 
 
 # --------------------------------------------------------------------------- figures
@@ -188,8 +220,7 @@ def test_stage_end_to_end_without_mlflow(good: Path, tmp_path: Path) -> None:
 
     root = tmp_path / "r"
     shutil.copytree(good, root)
-    params = {"report": {"animation": {"max_frames": 6}}}
-    rec = build_report(root, params, log_mlflow=False)
+    rec = build_report(root, params(report={"animation": {"max_frames": 6}}), log_mlflow=False)
     rep = root / "reports"
     for p in ("tables/table1.csv", "tables/table1.md", "tables/table1.tex", "tables/table1_paired.csv",
               "tables/ablation.csv", "figures/fig4_tracking.png", "figures/fig6_gating.png",
@@ -213,7 +244,7 @@ def test_stage_tolerates_missing_optional_inputs(tmp_path: Path) -> None:
     foreign = root / "reports/figures/twin_fidelity.png"  # another stage's output in the shared folder
     foreign.parent.mkdir(parents=True, exist_ok=True)
     foreign.write_bytes(b"not ours")
-    rec = build_report(root, {}, log_mlflow=False)
+    rec = build_report(root, PARAMS, log_mlflow=False)
     assert foreign.read_bytes() == b"not ours"
     for name in own_figures(CFG):  # declared DVC outs exist even when their data does not (placeholders)
         assert (root / "reports/figures" / name).stat().st_size > 0, name
@@ -234,8 +265,7 @@ def test_stage_logs_one_mlflow_run(good: Path, tmp_path: Path, monkeypatch: pyte
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     monkeypatch.setenv("ROBOT_PIPELINE_RUN", "test")
     monkeypatch.chdir(root)
-    params = {"tracking": {"experiment": "report-test"}, "report": {"animation": {"max_frames": 4}}}
-    rec = build_report(root, params)
+    rec = build_report(root, params(tracking={"experiment": "report-test"}, report={"animation": {"max_frames": 4}}))
     run = mlflow.get_run(rec["mlflow_run_id"])
     assert run.info.status == "FINISHED" and run.data.tags["stage"] == "report"
     assert run.data.metrics["claims_reproduced"] == 14
@@ -307,18 +337,23 @@ def test_no_tracking_results_yet_is_not_evaluated(tmp_path: Path) -> None:
     (m / "tracking.json").write_text(json.dumps({"easy": {}, "medium": {}, "extreme": {}, "paired": {},
                                                  "meta": {"observation": "vision"}}))
     (m / "obstacle.json").write_text(json.dumps({"controllers": {"PHY": {"tip_error_mean_mm": 30.0}}}))
-    rec = build_report(tmp_path, {}, log_mlflow=False)
+    rec = build_report(tmp_path, PARAMS, log_mlflow=False)
     assert rec["claims_not_evaluated"] == 14
     md = (tmp_path / "reports/RESULTS.md").read_text()
     assert "no HYBRID run" in md and "No tracking results" in md
 
 
 def test_cli_exits_with_the_missing_file_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import yaml
+
     from stages.report import main
 
-    (tmp_path / "params.yaml").write_text("report: {}\n")
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(PARAMS))
     assert main(["--root", str(tmp_path), "--no-mlflow"]) == 2
     assert "reports/metrics/tracking.json" in capsys.readouterr().err
+    (tmp_path / "params.yaml").write_text("report: {}\n")  # a params error names the key, same exit
+    assert main(["--root", str(tmp_path), "--no-mlflow"]) == 2
+    assert "report.dpi: missing key" in capsys.readouterr().err
 
 
 def _bench_root(tmp_path: Path, source_in_index: str = "bench") -> Path:
@@ -343,7 +378,7 @@ def _bench_root(tmp_path: Path, source_in_index: str = "bench") -> Path:
 
 
 BENCH_PARAMS = {
-    "report": {"animation": {"max_frames": 2}},
+    "report": {**REPORT, "animation": {**REPORT["animation"], "max_frames": 2}},
     "collect": {"source": "bench", "bench_dir": "data/bench_sessions"},
     "evaluate": {"bench": "sim", "controllers": {
         "PHY": {"model": None, "paper": True, "reference": False},
@@ -385,4 +420,4 @@ def test_report_refuses_a_stale_collect_index(tmp_path: Path) -> None:
 def test_folded_report_keys_are_an_error() -> None:
     with pytest.raises(ParamsError, match="report.levels: not a report key any more, the report reads "
                                           "evaluate.tracking.levels"):
-        report_config({"report": {"levels": ["easy"]}})
+        report_config(params(report={"levels": ["easy"]}))

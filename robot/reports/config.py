@@ -13,83 +13,74 @@ PAPER_GATED = "HYBRID"  # the paper's learned-gate controller: its claims, Fig. 
 FOLDED = {"controllers": "evaluate.controllers", "levels": "evaluate.tracking.levels",
           "gating_snapshots": "evaluate.gating.snapshots"}
 
-DEFAULT_INPUTS: dict[str, str] = {
-    "tracking": "reports/metrics/tracking.json",
-    "obstacle": "reports/metrics/obstacle.json",
-    "gating": "reports/metrics/gating.json",
-    "twin_fidelity": "reports/metrics/twin_fidelity.json",
-    "curation": "reports/metrics/curation.json",
-    "funnel": "reports/metrics/curation_funnel.json",
-    "one_step": "reports/metrics/one_step.json",
-    "train_metrics": "reports/metrics/train",
-    "train_curves": "reports/plots/train",
-    "eval_dir": "data/eval",
-    "collect": "data/raw/collect.json",
-    "features": "data/features/summary.json",
-}
+INPUT_KEYS = ("tracking", "obstacle", "gating", "twin_fidelity", "curation", "funnel", "one_step", "train_metrics",
+              "train_curves", "eval_dir", "collect", "features")  # report.inputs must name each
 
 
 @dataclasses.dataclass(frozen=True)
 class AnimationConfig:
     """Which tracking run is animated from the twin's camera, and how."""
 
-    experiment: str = "tracking"
-    controller: str = "HYBRID"
-    level: str = "extreme"
-    target: int = 0  # index among that level's targets (sorted ids)
-    seed: int | None = None  # None: the first seed found
-    stride: int = 4  # every k-th control step becomes a frame
-    max_frames: int = 90
-    fps: float = 12.0
-    clean: bool = True  # render without sensor noise and lighting flicker (the GIF stays small)
-    width_px: int = 480  # width of the animation after cropping the camera frame to the robot
-    format: str = "gif"  # "gif" (PIL) or "mp4" (OpenCV)
+    experiment: str
+    controller: str
+    level: str
+    target: int  # index among that level's targets (sorted ids)
+    seed: int | None  # None: the first seed found
+    stride: int  # every k-th control step becomes a frame
+    max_frames: int
+    fps: float
+    clean: bool  # render without sensor noise and lighting flicker (the GIF stays small)
+    width_px: int  # width of the animation after cropping the camera frame to the robot
+    format: str  # "gif" (PIL) or "mp4" (OpenCV)
 
 
 @dataclasses.dataclass(frozen=True)
 class ClaimsConfig:
     """Thresholds that turn the twin's numbers into a verdict on each claim of the paper."""
 
-    alpha: float = 0.05  # paired-test significance
-    magnitude_fraction: float = 0.5  # "up to X %" claims: reproduced at >= this fraction of X
-    gate_high: float = 0.8  # "β near 1"
-    gate_low: float = 0.5  # "β < 0.5"
-    predominant_fraction: float = 0.5  # "for the majority of the task"
-    neutral_window: list[int] = dataclasses.field(default_factory=lambda: [90, 150])  # steps near T=120
-    smooth_window: list[int] = dataclasses.field(default_factory=lambda: [240, 400])
-    beta_rise_min: float = 0.05  # "a widespread increase in β": at least this much on average
-    obstacle_tolerance: float = 0.25  # twin may exceed the paper's tip errors by this fraction
-    final_tip_error_mm: float = 5.0  # "converges to an exceptionally low value"
-    headroom_margin_mm: float = 1.0  # oracle must beat PHY on Extreme by this much (SPEC §4)
+    alpha: float  # paired-test significance
+    magnitude_fraction: float  # "up to X %" claims: reproduced at >= this fraction of X
+    gate_high: float  # "β near 1"
+    gate_low: float  # "β < 0.5"
+    predominant_fraction: float  # "for the majority of the task"
+    neutral_window: list[int]  # steps near T=120
+    smooth_window: list[int]
+    beta_rise_min: float  # "a widespread increase in β": at least this much on average
+    obstacle_tolerance: float  # twin may exceed the paper's tip errors by this fraction
+    final_tip_error_mm: float  # "converges to an exceptionally low value"
+    headroom_margin_mm: float  # oracle must beat PHY on Extreme by this much (SPEC §4)
 
 
 @dataclasses.dataclass(frozen=True)
 class ReportConfig:
     """Everything the report stage reads from params.yaml (section ``report``)."""
 
-    dpi: int = 300
-    column_width_in: float = 3.5  # one IEEE column
-    text_width_in: float = 7.16  # a figure* spanning both columns (the paper's Fig. 4)
-    font_size_pt: float = 7.0
+    dpi: int
+    column_width_in: float  # one IEEE column
+    text_width_in: float  # a figure* spanning both columns (the paper's Fig. 4)
+    font_size_pt: float
+    obstacle_snapshots: int  # evenly spaced snapshots in Fig. 7(a)
+    tracking_example_target: int  # which target per level Fig. 4 draws in its left column
+    required: list[str]
+    inputs: dict[str, str]  # every key of INPUT_KEYS
+    animation: AnimationConfig
+    claims: ClaimsConfig
+    log_mlflow: bool
     # Not params keys of ``report`` (folded, :func:`report_config` fills them from ``evaluate``): the
     # controllers in ``evaluate.controllers`` order with the paper's first, the references among them,
     # ``evaluate.tracking.levels`` and ``evaluate.gating.snapshots``. The defaults are the paper's own
-    # controllers and configurations (its Table I), for inputs built without params.
+    # controllers and configurations (its Table I), for a config built without ``evaluate``.
     controllers: list[str] = dataclasses.field(default_factory=lambda: list(PAPER_CONTROLLERS))
     references: list[str] = dataclasses.field(default_factory=list)
     levels: list[str] = dataclasses.field(default_factory=lambda: list(PAPER_LEVELS))
     gating_snapshots: list[int] = dataclasses.field(default_factory=list)
-    obstacle_snapshots: int = 5  # evenly spaced snapshots in Fig. 7(a)
-    tracking_example_target: int = 0  # which target per level Fig. 4 draws in its left column
-    required: list[str] = dataclasses.field(default_factory=lambda: ["tracking"])
-    inputs: dict[str, str] = dataclasses.field(default_factory=lambda: dict(DEFAULT_INPUTS))
-    animation: AnimationConfig = dataclasses.field(default_factory=AnimationConfig)
-    claims: ClaimsConfig = dataclasses.field(default_factory=ClaimsConfig)
-    log_mlflow: bool = True
 
     def validate(self, name: str = "report") -> None:
         if self.dpi < 200:
             raise ParamsError(f"{name}.dpi: at least 200 for print, got {self.dpi}")
+        absent = [k for k in INPUT_KEYS if k not in self.inputs]
+        if absent:
+            raise ParamsError(f"{name}.inputs.{absent[0]}: missing key (the report reads {', '.join(INPUT_KEYS)})")
         unknown = sorted(set(self.required) - set(self.input_paths()))
         if unknown:
             raise ParamsError(f"{name}.required: {unknown[0]!r} is not a key of {name}.inputs")
@@ -97,8 +88,8 @@ class ReportConfig:
             raise ParamsError(f"{name}.animation.format: 'gif' or 'mp4', got {self.animation.format!r}")
 
     def input_paths(self) -> dict[str, str]:
-        """Default input paths overridden by ``report.inputs``."""
-        return {**DEFAULT_INPUTS, **self.inputs}
+        """``report.inputs``: input key -> path below the root."""
+        return dict(self.inputs)
 
 
 def controller_order(params: dict[str, Any]) -> tuple[list[str], list[str]]:
@@ -119,9 +110,7 @@ def controller_order(params: dict[str, Any]) -> tuple[list[str], list[str]]:
 
 
 def report_config(params: dict[str, Any] | None = None) -> ReportConfig:
-    """Load ``report:`` and fill the folded fields from ``evaluate``; an absent section gives the defaults."""
-    if params is not None and "report" not in params:
-        return ReportConfig()
+    """Load ``report:`` (every key required) and fill the folded fields from ``evaluate``."""
     from robot.config import load_params
 
     params = load_params() if params is None else params
