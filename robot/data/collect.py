@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,17 +33,17 @@ class CollectConfig:
 
     source: str  # twin (babbling below) | bench (the sessions under bench_dir; robot.data.sources)
     bench_dir: str  # the DVC-tracked folder `robot record` fills
-    n_sessions: int = 10
-    steps_per_session: int = 8000  # control steps (at the bench's control rate, bench.control_hz)
-    seed: int = 1000
-    degraded_sessions: list[int] = field(default_factory=list)  # session indices run with E8 drift
-    q0_mm: float = 70.0  # home pose of every rack (projected into the bounds)
-    workers: int = 0  # parallel sessions (0: all cores)
-    id_prefix: str = "sim"
+    n_sessions: int
+    steps_per_session: int  # control steps (at the bench's control rate, bench.control_hz)
+    seed: int
+    degraded_sessions: list[int]  # session indices run with E8 drift
+    q0_mm: float  # home pose of every rack (projected into the bounds)
+    workers: int  # parallel sessions (0: all cores)
+    id_prefix: str
     # "host_receipt": frames are stamped with the bench clock when the recorder receives them (what a
     # host-side capture does: capture + latency + polling); "bench": the bench's own Frame.t_capture_ns.
-    frame_stamp: str = "host_receipt"
-    babbling: BabblingConfig = field(default_factory=BabblingConfig)
+    frame_stamp: str
+    babbling: BabblingConfig
 
     def validate(self, name: str = "collect") -> None:
         from robot.config import ParamsError
