@@ -138,7 +138,7 @@ bench:
   retries: 3                    # extra attempts per request (same sequence number)
   reconnect_timeout_s: 5.0      # a dropped port must come back within this (else fault)
   watchdog_ms: 200              # firmware holds position when commands stop this long
-  control_hz: 50.0              # the control rate of every bench: the twin's babbling (collect), robot record, the robot
+  control_hz: 50.0              # control rate: robot record, the robot, and collect's babbling on the twin
   home_mm: [70.0]               # home pose: one value for every rack, or 2N values
   return_speed_mm_s: 10.0       # slow return home on exit, Ctrl-C, e-stop
   calibration_file: calibration/servos.json

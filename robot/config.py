@@ -279,8 +279,8 @@ def camera_config(params: dict[str, Any] | None = None) -> CameraConfig:
 
 
 def control_hz(params: dict[str, Any]) -> float:
-    """The control rate of every bench (``bench.control_hz``): the twin's babbling, ``robot record``
-    and the robot's loop read this one knob."""
+    """The control rate of the benches (``bench.control_hz``): ``robot record``, the robot's loop and the
+    twin's babbling (``collect``) read this one knob."""
     node = params.get("bench")
     if not isinstance(node, dict) or "control_hz" not in node:
         raise ParamsError("bench.control_hz: missing key")
