@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from robot.reports.config import ClaimsConfig, ReportConfig
+from robot.reports.config import PAPER_GATED, ClaimsConfig, ReportConfig
 from robot.reports.inputs import ReportInputs, gating_betas
 from robot.reports.tables import (
     PAPER_OBSTACLE_REAL_ROBOT,
@@ -115,7 +115,7 @@ class ClaimChecker:
     def _hybrid_beats(self, metric: str, baseline: str, levels: list[str]) -> tuple[list[str], list[str]]:
         verdicts, parts = [], []
         for lv in self._levels(levels):
-            h, b = _mean(self.tr, lv, "HYBRID", metric), _mean(self.tr, lv, baseline, metric)
+            h, b = _mean(self.tr, lv, PAPER_GATED, metric), _mean(self.tr, lv, baseline, metric)
             p = paired_lookup(self.pt, lv, baseline, metric)
             verdicts.append(_lower(h, b, p, self.c.alpha))
             parts.append(f"{lv}: HYBRID {_g(h)} vs {baseline} {_g(b)} ({_p(p)})")
@@ -131,7 +131,7 @@ class ClaimChecker:
         best_lv, best, verdicts = "", -math.inf, []
         parts = []
         for lv in self._levels(self.cfg.levels):
-            h, b = _mean(self.tr, lv, "HYBRID", metric), _mean(self.tr, lv, baseline, metric)
+            h, b = _mean(self.tr, lv, PAPER_GATED, metric), _mean(self.tr, lv, baseline, metric)
             red = 100.0 * (1 - h / b) if b > 0 else math.nan
             p = paired_lookup(self.pt, lv, baseline, metric)
             parts.append(f"{lv}: {red:.1f} % ({_p(p)})")
@@ -239,10 +239,10 @@ class ClaimChecker:
             raise _Missing(self.inp.missing_note("obstacle"))
         ctrls = ob.get("controllers")
         if isinstance(ctrls, dict):  # evaluate_summary: HYBRID's keys at the top, every controller below
-            if not isinstance(ctrls.get("HYBRID"), dict):
+            if not isinstance(ctrls.get(PAPER_GATED), dict):
                 raise _Missing("`obstacle.json` has no HYBRID run (the paper's claims are about HYBRID)")
-            return ctrls["HYBRID"]
-        return ob["HYBRID"] if isinstance(ob.get("HYBRID"), dict) else ob
+            return ctrls[PAPER_GATED]
+        return ob[PAPER_GATED] if isinstance(ob.get(PAPER_GATED), dict) else ob
 
     def obstacle_tip(self) -> tuple[str, str, str]:
         ob = self._obstacle()
@@ -393,13 +393,23 @@ def render_results_md(
     missing: dict[str, str],
     provenance: dict[str, str],
     extra_notes: list[str] | None = None,
+    setting: dict[str, str] | None = None,
 ) -> str:
-    """The generated results page: verdict per claim with numbers, then every figure and table."""
+    """The generated results page: verdict per claim with numbers, then every figure and table.
+
+    ``setting`` (robot.reports.build.provenance): the page title, the name of the column of this run's
+    numbers, and whether the run is the twin reproduction (``on_twin``); default: the twin."""
     s = summary(claims)
+    setting = setting or {}
+    on_twin = setting.get("on_twin", "true") == "true"
+    col = setting.get("column", "Twin")
+    who = ("These are results of the built-in digital twin, not of the paper's robot." if on_twin else
+           "This run is not the twin reproduction: see the data source and evaluation rows below. Its verdicts "
+           "say how the paper's claims fare on this run's numbers; twin-only inputs are skipped (named below).")
     lines = [
-        "# Results on the digital twin",
+        f"# {setting.get('title', 'Results on the digital twin')}",
         "",
-        "> **These are results of the built-in digital twin, not of the paper's robot.** The paper's numbers "
+        f"> **{who}** The paper's numbers "
         "(its Table I, Sec. IV) were measured on the authors' real 5-segment robot; they are quoted beside ours "
         "only for comparison. Every number and verdict on this page is computed by `stages/report.py` from the "
         "pipeline's outputs — nothing here is written by hand. Regenerate with `dvc repro report`.",
@@ -416,7 +426,7 @@ def render_results_md(
         f"Of {sum(s.values())} claims: **{s[REPRODUCED]} reproduced**, {s[PARTLY]} partly, "
         f"{s[NOT_REPRODUCED]} not reproduced, {s[NOT_EVALUATED]} not evaluated.",
         "",
-        "| # | Claim (source) | Paper (real robot) | Twin | Verdict | Criterion |",
+        f"| # | Claim (source) | Paper (real robot) | {col} | Verdict | Criterion |",
         "|---|---|---|---|---|---|",
     ]
     for c in claims:
@@ -427,16 +437,16 @@ def render_results_md(
     prem = [c for c in claims if c.id.startswith("P")]
     if prem:
         lines += ["", "### Premise of the twin (not a claim of the paper)", "",
-                  "| # | Statement | Twin | Verdict | Criterion |", "|---|---|---|---|---|"]
+                  f"| # | Statement | {col} | Verdict | Criterion |", "|---|---|---|---|---|"]
         for c in prem:
             lines.append(f"| {c.id} | {_cell_text(c.statement)} ({_cell_text(c.source)}) | {_cell_text(c.twin) or '—'}"
                          f" | {BADGE[c.verdict]} | {_cell_text(c.detail)} |")
-    lines += ["", "Verdicts: *reproduced* — the claim holds on the twin by the criterion shown (thresholds in "
+    lines += ["", f"Verdicts: *reproduced* — the claim holds {'on the twin' if on_twin else 'on this run'} by the criterion shown (thresholds in "
               "`params.yaml` → `report.claims`); *partly* — the direction holds but not everywhere, not "
               "significantly, or not by the claimed margin; *not evaluated* — an input is missing (named).", ""]
     if missing:
-        lines += ["## Inputs not found", "", "These optional inputs were absent, so what depends on them is "
-                  "marked *not evaluated* or left out:", ""]
+        lines += ["## Inputs not found or skipped", "", "These optional inputs were absent (or their twin-only "
+                  "stage skipped on bench data), so what depends on them is marked *not evaluated* or left out:", ""]
         lines += [f"- `{k}`: `{v}`" for k, v in missing.items()]
         lines.append("")
     for n in extra_notes or []:
