@@ -176,6 +176,14 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _bench_dir(params: dict[str, Any]) -> str:
+    """``collect.bench_dir``: the DVC-tracked folder of bench sessions (``collect.source: bench`` reads it)."""
+    node = params.get("collect")
+    if not isinstance(node, dict) or not isinstance(node.get("bench_dir"), str):
+        raise ParamsError("collect.bench_dir: missing key (the folder `robot record` writes sessions into)")
+    return node["bench_dir"]
+
+
 def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
     """Open the bench for a command that moves the robot, or say why not (None): no servo
     calibration means no motion, and a controller that does not answer is reported by port."""
@@ -213,6 +221,7 @@ def cmd_record(args: argparse.Namespace) -> int:
                                   params)
         scfg = _section_or_default(lambda p: load_section(SessionConfig, "session", p), SessionConfig, params)
         cam = camera_config(params)
+        out_root = Path(args.out) if args.out else repo_root() / _bench_dir(params)
     except ParamsError as e:
         print(f"params error: {e}", file=sys.stderr)
         return EXIT_FAULT
@@ -241,7 +250,6 @@ def cmd_record(args: argparse.Namespace) -> int:
     policy = {"name": f"babbling/{args.policy}", "seed": args.seed, "params": to_jsonable(bab), **sched.summary()}
     meta = session_meta(robot, cam, source, cfg.control_hz, policy, sim=meta_extra.get("sim"))
     meta["bench"] = meta_extra["bench"]
-    out_root = Path(args.out) if args.out else repo_root() / "data" / "bench_sessions"
     folder = out_root / meta["id"]
     print(f"recording {steps} steps ({args.duration:g} s, policy {args.policy}) into {folder}", flush=True)
     with StepBar(steps, "recording", enabled=not args.no_progress) as bar:
@@ -431,7 +439,7 @@ def register(sub: Any, name: str) -> None:
                        help="babble: collect.babbling as in params (walks + probes); walk / probe only")
         p.add_argument("--duration", type=_positive_float, default=60.0, help="seconds of recording (> 0)")
         p.add_argument("--seed", type=int, default=0, help="seed of the babbling schedule")
-        p.add_argument("--out", help="folder for session folders (default: data/bench_sessions)")
+        p.add_argument("--out", help="folder for session folders (default: params collect.bench_dir)")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
         p.set_defaults(func=cmd_record)
     elif name == "bench-eval":

@@ -106,7 +106,6 @@ class EvaluateConfig:
     truth_noise_mm: float = 0.0  # noise added to positions in "truth" observation
     bounds: Literal["refitted", "params"] = "refitted"  # the controller enforces data/calibration/bounds.json
     # (the calibrate stage's refit from jam events) when present, else robot.bounds
-    control_hz: float = 50.0
     settle_steps: int = 25  # after ramping to the start pose, hold it this many steps
     workers: int = 2  # processes over tracking targets
     tracking: TrackingConfig = dataclasses.field(default_factory=TrackingConfig)
@@ -122,8 +121,8 @@ class EvaluateConfig:
         for t in self.tasks:
             if t not in TASKS:
                 raise ParamsError(f"{name}.tasks: unknown task {t!r} (known: {', '.join(TASKS)})")
-        if self.workers < 1 or self.control_hz <= 0:
-            raise ParamsError(f"{name}: workers >= 1 and control_hz > 0")
+        if self.workers < 1:
+            raise ParamsError(f"{name}.workers: at least 1")
 
 
 def evaluate_config(params: dict[str, Any] | None = None) -> EvaluateConfig:

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from robot.config import ParamsError, RobotConfig, camera_config, robot_config, workdir_root
+from robot.config import ParamsError, RobotConfig, camera_config, control_hz, robot_config, workdir_root
 from robot.experiments.config import EvaluateConfig, evaluate_config
 from robot.experiments.registry import ControllerSpec, build_controller, controller_specs
 from robot.io import write_json_atomic, write_parquet_atomic
@@ -124,7 +124,7 @@ def sim_bench(params: dict[str, Any], seed: int, cfg: EvaluateConfig) -> Any:
     from robot.sim.config import sim_config
 
     return SimBench(robot_config(params), camera_config(params), sim_config(params), seed=seed,
-                    control_hz=cfg.control_hz)
+                    control_hz=control_hz(params))
 
 
 def sim_observer(params: dict[str, Any], bench: Any, cfg: EvaluateConfig, seed: int) -> Any:

@@ -149,9 +149,8 @@ def build_controller(spec: ControllerSpec, params: dict[str, Any], bench: Any, *
     enforces, ``model_path`` overrides ``models/<model>/model.pt``."""
     import torch
 
-    from robot.config import robot_config
+    from robot.config import control_hz, robot_config
     from robot.control.config import control_config
-    from robot.experiments.config import evaluate_config
 
     builder = JACOBIANS.get(spec.jacobian)
     if builder is None:
@@ -160,5 +159,5 @@ def build_controller(spec: ControllerSpec, params: dict[str, Any], bench: Any, *
     cc = _control_for(spec, control_config(params))
     torch.set_num_threads(cc.threads)
     torch.set_flush_denormal(True)  # a converged loop feeds tiny values: denormals are slow on CPU
-    hz = evaluate_config(params).control_hz
+    hz = control_hz(params)  # bench.control_hz: the one control rate of every bench
     return builder(spec, robot or robot_config(params), cc, hz, bench, model_path)
