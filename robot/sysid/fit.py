@@ -1,0 +1,454 @@
+"""Fit the twin's plant parameters to recorded sessions: replay the plant on the recorded commands.
+
+The fit is a nonlinear least squares (``scipy.optimize.least_squares``, trust-region reflective,
+finite-difference Jacobian) over the node positions (x, y of nodes 1..N, mm) that the plant
+predicts when it replays the recorded commands, window by window, against the observed ones.
+Each window starts at rest at its first command and skips ``burn_in_steps`` before it is scored,
+so the unknown servo and friction states at the cut die out. A replay, not a static fit: the
+servo lag (E6) and the friction deflections (E4) exist only in motion, and the stiffening (E2) and
+forced bending (E3) of the memoryless map are identified by the same residual.
+
+Modelled effects are ``model_effects``; the others are switched off in the replay: the
+near-neutral slip (E5) is a random process no replay can reproduce, the hidden jam limits (E7)
+are drawn per session, and E8 is what the fit absorbs (it recovers the session's effective
+values). Windows stop before the first snap of a session (a snapped rack keeps a slip offset the
+model does not know) and steps curation excluded (jams, snaps, beyond bounds) are not scored.
+
+Identifiability: parameters are fitted in relative units x_j = (p_j − p0_j)/|p0_j|. At the prior,
+the predicted relative standard deviation sd_j = σ·sqrt((JᵀJ)⁻¹_jj), σ the recording's noise
+floor, says what the data can pin down; parameters above ``max_rel_sd`` are dropped one by one
+(the worst first, since collinear parameters inflate each other) and stay at the prior. After
+the fit the Gauss-Newton covariance s²(JᵀJ)⁻¹ gives each parameter's uncertainty (s² from the
+residual). Residuals are correlated in time, so that covariance is optimistic; docs say so.
+
+Adequacy: a model inside the plant's family fits down to the noise floor (node scatter while the
+robot rests, from the same data); a residual well above it (``adequacy_ratio``) is reported as
+"model inadequate", with the fitted values, instead of being presented as the lab's robot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from robot.config import ParamsError, RobotConfig
+from robot.sim.config import PlantConfig
+from robot.sysid.data import StepSeries
+
+
+@dataclass(frozen=True)
+class SysIdConfig:
+    """The ``system_id`` section of params.yaml (docs/system_id.md)."""
+
+    parameters: list[str]  # candidate "block.field" names of sim.plant to fit
+    bounds: dict[str, list[float]]  # absolute [low, high] per candidate
+    model_effects: list[str]  # sim.plant blocks the replay models (others switched off)
+    sessions: list[str]  # curated sessions to use ([] = all)
+    holdout_sessions: list[str]  # held out for the before/after check (ids that exist)
+    holdout_count: int  # when none of holdout_sessions exists: the last this many sessions
+    max_sessions: int  # fit sessions used (evenly spread over the list)
+    max_steps_per_session: int  # scored+burn-in steps taken per session (cost knob)
+    window_steps: int  # replay window length (steps); each starts at rest
+    burn_in_steps: int  # steps replayed before a window is scored
+    before_first_snap: bool  # use only the part of a session before its first snap
+    snap_guard_steps: int  # steps before the first snap that are not used either
+    min_window_valid: int  # a window with fewer scored steps is skipped
+    diff_step: float  # relative finite-difference step of the Jacobian (the plant is not smooth)
+    max_nfev: int
+    max_rel_sd: float  # predicted relative sd above this at the prior: not identifiable
+    settle_steps: int  # command unchanged this long: the robot rests (noise floor)
+    min_settled: int  # settled steps needed for a noise floor
+    adequacy_ratio: float  # holdout residual RMS / noise floor above this: model inadequate
+    seed: int  # plant seed of the replay (its random effects are off)
+
+    def validate(self, name: str = "system_id") -> None:
+        for p in self.parameters:
+            if p.count(".") != 1:
+                raise ParamsError(f"{name}.parameters: {p!r} must be 'block.field' of sim.plant")
+            if p not in self.bounds or len(self.bounds[p]) != 2 or not self.bounds[p][0] < self.bounds[p][1]:
+                raise ParamsError(f"{name}.bounds.{p}: needs [low, high] with low < high")
+        if self.window_steps <= self.burn_in_steps:
+            raise ParamsError(f"{name}.window_steps: must exceed burn_in_steps")
+        if not 0 < self.diff_step < 1:
+            raise ParamsError(f"{name}.diff_step: must lie in (0, 1)")
+        for key in ("max_sessions", "max_steps_per_session", "holdout_count", "max_nfev"):
+            if getattr(self, key) < 1:
+                raise ParamsError(f"{name}.{key}: must be >= 1")
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+def get_param(cfg: PlantConfig, name: str) -> float:
+    block, field = name.split(".")
+    try:
+        return float(getattr(getattr(cfg, block), field))
+    except AttributeError as e:
+        raise ParamsError(f"system_id.parameters: {name!r} is not a field of sim.plant") from e
+
+
+def set_params(cfg: PlantConfig, values: dict[str, float]) -> PlantConfig:
+    """A copy of ``cfg`` with ``{"block.field": value}`` replaced."""
+    blocks: dict[str, dict[str, float]] = {}
+    for name, v in values.items():
+        get_param(cfg, name)
+        block, field = name.split(".")
+        blocks.setdefault(block, {})[field] = float(v)
+    return cfg.with_(**blocks)
+
+
+def model_config(prior: PlantConfig, effects: list[str]) -> PlantConfig:
+    """The replay's plant: the prior with only ``effects`` switched on (each as the prior has it)."""
+    on = [e for e in effects if getattr(prior, e).enabled]
+    return prior.only(*on)
+
+
+# --------------------------------------------------------------------------- windows and replay
+
+
+@dataclass
+class Window:
+    """A replayed stretch of one session: steps [start, stop), scored where ``score``."""
+
+    session: str
+    start: int
+    stop: int
+    score: np.ndarray  # (stop − start,) bool
+
+
+def session_windows(s: StepSeries, cfg: SysIdConfig, max_steps: int | None = None) -> list[Window]:
+    """Evenly spaced replay windows inside the usable part of a session (cost: ``max_steps``)."""
+    limit = s.n_steps
+    if cfg.before_first_snap:
+        limit = max(0, s.first_snap() - cfg.snap_guard_steps)
+    w = cfg.window_steps
+    n_fit = limit // w
+    budget = (max_steps if max_steps is not None else cfg.max_steps_per_session) // w
+    if n_fit == 0 or budget == 0:
+        return []
+    starts = np.linspace(0, (n_fit - 1) * w, min(n_fit, budget)).round().astype(int)
+    usable = s.valid & ~s.excluded & np.all(np.isfinite(s.obs[:, 1:, :2]), axis=(1, 2))
+    out = []
+    for a in starts:
+        score = usable[a : a + w].copy()
+        score[: cfg.burn_in_steps] = False
+        if score.sum() >= cfg.min_window_valid:
+            out.append(Window(s.session, int(a), int(a + w), score))
+    return out
+
+
+def replay(robot: RobotConfig, plant_cfg: PlantConfig, q_cmd: np.ndarray, dt_s: float, seed: int) -> np.ndarray:
+    """Node poses (W, N+1, 3) after each command of ``q_cmd`` (W, 2N), the plant starting at rest."""
+    from robot.sim.plant import Plant
+
+    plant = Plant(robot, plant_cfg, seed=seed)
+    plant.reset(q_cmd[0])
+    out = np.empty((q_cmd.shape[0], robot.n_segments + 1, 3))
+    for k in range(q_cmd.shape[0]):
+        plant.step(q_cmd[k], dt_s)
+        out[k] = plant.node_poses()
+    return out
+
+
+class Problem:
+    """Residual of the replay against the observations, in relative parameter units."""
+
+    def __init__(self, robot: RobotConfig, base: PlantConfig, names: list[str], series: dict[str, StepSeries],
+                 windows: list[Window], seed: int) -> None:
+        self.robot, self.base, self.names, self.series, self.windows, self.seed = (
+            robot, base, list(names), series, windows, seed)
+        self.p0 = np.array([get_param(base, n) for n in names])
+        self.scale = np.where(np.abs(self.p0) > 0, np.abs(self.p0), 1.0)
+        self.evaluations = 0
+
+    def values(self, x: np.ndarray) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(self.names, self.p0 + self.scale * np.asarray(x))}
+
+    def predict(self, x: np.ndarray) -> list[np.ndarray]:
+        cfg = set_params(self.base, self.values(x))
+        self.evaluations += 1
+        out = []
+        for w in self.windows:
+            s = self.series[w.session]
+            out.append(replay(self.robot, cfg, s.q_cmd[w.start : w.stop], s.dt_s, self.seed))
+        return out
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        parts = []
+        for w, pred in zip(self.windows, self.predict(x)):
+            obs = self.series[w.session].obs[w.start : w.stop]
+            parts.append((pred[w.score, 1:, :2] - obs[w.score, 1:, :2]).ravel())
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def jacobian(self, x: np.ndarray, diff_step: float, r0: np.ndarray | None = None) -> np.ndarray:
+        """Forward differences with step ``diff_step`` in relative units (what least_squares uses)."""
+        r0 = self.residual(x) if r0 is None else r0
+        jac = np.empty((r0.size, len(x)))
+        for j in range(len(x)):
+            xp = np.array(x, dtype=np.float64)
+            xp[j] += diff_step
+            jac[:, j] = (self.residual(xp) - r0) / diff_step
+        return jac
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def noise_floor(series: list[StepSeries], settle_steps: int, min_settled: int) -> float | None:
+    """RMS scatter (mm, per coordinate) of observed node positions while the commands rest.
+
+    A step is settled when the command has not changed for ``settle_steps`` steps; each run of
+    settled steps is centred on its own mean (the robot's static error is not noise). What is left
+    is camera noise plus whatever the robot does at rest (the twin's E5 slip): the floor a
+    model of the commanded motion can reach.
+    """
+    sq, count = 0.0, 0
+    for s in series:
+        dq = np.abs(np.diff(s.q_cmd, axis=0)).max(-1) < 1e-9
+        still = np.zeros(s.n_steps, bool)
+        run = 0
+        for k in range(1, s.n_steps):
+            run = run + 1 if dq[k - 1] else 0
+            still[k] = run >= settle_steps
+        ok = still & s.valid & ~s.excluded & np.all(np.isfinite(s.obs[:, 1:, :2]), axis=(1, 2))
+        idx = np.flatnonzero(ok)
+        if idx.size < 2:
+            continue
+        groups = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+        for g in groups:
+            if g.size < 3:
+                continue
+            p = s.obs[g, 1:, :2]
+            d = p - p.mean(0)
+            sq += float((d * d).sum()) * g.size / (g.size - 1)
+            count += d.size
+    if count < 2 * min_settled:
+        return None
+    return float(np.sqrt(sq / count))
+
+
+def prediction_error(problem: Problem, x: np.ndarray) -> dict[str, float]:
+    """Node error of a replay against the observations: mean Euclidean (nodes 1..N) and RMS per coordinate."""
+    errs, sq, n = [], 0.0, 0
+    for w, pred in zip(problem.windows, problem.predict(x)):
+        obs = problem.series[w.session].obs[w.start : w.stop]
+        d = pred[w.score, 1:, :2] - obs[w.score, 1:, :2]
+        errs.append(np.linalg.norm(d, axis=-1).ravel())
+        sq += float((d * d).sum())
+        n += d.size
+    if n == 0:
+        return {"node_error_mean_mm": float("nan"), "node_error_p95_mm": float("nan"), "rms_mm": float("nan"),
+                "scored_steps": 0}
+    e = np.concatenate(errs)
+    return {"node_error_mean_mm": float(e.mean()), "node_error_p95_mm": float(np.percentile(e, 95)),
+            "rms_mm": float(np.sqrt(sq / n)), "scored_steps": int(sum(int(w.score.sum()) for w in problem.windows))}
+
+
+def correlation_time(problem: Problem, residual: np.ndarray) -> float:
+    """Integrated autocorrelation time (steps) of the residual along each window, ≥ 1.
+
+    The Gauss-Newton covariance assumes independent residuals; slip noise, friction hysteresis and
+    lag errors make neighbouring steps agree, so there are fewer independent samples than rows.
+    The reported sd is the Gauss-Newton one times sqrt(this time) (the usual effective-sample-size
+    correction, summed over the initial positive autocorrelations); both are written out.
+    """
+    max_lag = max((int(w.score.sum()) for w in problem.windows), default=1)
+    num, den, off = np.zeros(max_lag + 1), 0.0, 0
+    for w in problem.windows:
+        k = int(w.score.sum())
+        r = residual[off : off + 2 * problem.robot.n_segments * k].reshape(k, -1)
+        off += r.size
+        r = r - r.mean(0)
+        den += float((r * r).sum())
+        for lag in range(min(max_lag, k - 1) + 1):
+            num[lag] += float((r[lag:] * r[: k - lag]).sum())
+    if den <= 0:
+        return 1.0
+    rho = num / den
+    cut = np.flatnonzero(rho <= 0.0)  # initial positive sequence: sum until the first non-positive lag
+    last = int(cut[0]) if cut.size else rho.size
+    return float(max(1.0, 1.0 + 2.0 * rho[1:last].sum()))
+
+
+def predicted_rel_sd(jac: np.ndarray, sigma: float) -> np.ndarray:
+    """sd of each relative parameter for noise σ: σ·sqrt(diag((JᵀJ)⁻¹)) (inf where singular)."""
+    jtj = jac.T @ jac
+    try:
+        cov = np.linalg.inv(jtj)
+    except np.linalg.LinAlgError:
+        return np.full(jac.shape[1], np.inf)
+    d = np.diag(cov)
+    return np.where(d > 0, sigma * np.sqrt(np.abs(d)), np.inf)
+
+
+def select_identifiable(jac: np.ndarray, names: list[str], sigma: float, max_rel_sd: float
+                        ) -> tuple[list[int], dict[str, dict[str, float]]]:
+    """Drop, worst first, parameters whose predicted relative sd exceeds ``max_rel_sd``."""
+    keep = list(range(len(names)))
+    dropped: dict[str, dict[str, float]] = {}
+    while keep:
+        sd = predicted_rel_sd(jac[:, keep], sigma)
+        worst = int(np.argmax(sd))
+        if sd[worst] <= max_rel_sd:
+            break
+        j = keep.pop(worst)
+        dropped[names[j]] = {"predicted_rel_sd": float(sd[worst]),
+                             "sensitivity_mm": float(np.linalg.norm(jac[:, j]) / np.sqrt(max(jac.shape[0], 1)))}
+    return keep, dropped
+
+
+# --------------------------------------------------------------------------- the fit
+
+
+@dataclass
+class FitResult:
+    """What system_id reports; ``plant`` is the prior with the identified values put in."""
+
+    plant: PlantConfig
+    fitted: dict[str, dict[str, float]]
+    not_identifiable: dict[str, dict[str, Any]]
+    holdout: dict[str, Any]
+    train: dict[str, Any]
+    noise_floor_mm: float | None
+    adequate: bool | None
+    verdict: str
+    details: dict[str, Any]
+    problems: dict[str, Problem] = dataclasses.field(repr=False, default_factory=dict)
+    x_hat: np.ndarray = dataclasses.field(repr=False, default_factory=lambda: np.zeros(0))
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "verdict": self.verdict,
+            "adequate": self.adequate,
+            "noise_floor_mm": self.noise_floor_mm,
+            "fitted": self.fitted,
+            "not_identifiable": self.not_identifiable,
+            "holdout": self.holdout,
+            "train": self.train,
+            **self.details,
+        }
+
+
+def split_sessions(ids: list[str], cfg: SysIdConfig) -> tuple[list[str], list[str], list[str]]:
+    """(fit, holdout, warnings): pinned holdout ids that exist, else the last ``holdout_count``."""
+    warnings: list[str] = []
+    ids = sorted(ids)
+    if cfg.sessions:
+        missing = [s for s in cfg.sessions if s not in ids]
+        if missing:
+            raise ParamsError(f"system_id.sessions: {missing} not among the usable sessions {ids}")
+        ids = [s for s in ids if s in cfg.sessions]
+    hold = [s for s in ids if s in cfg.holdout_sessions]
+    if not hold:
+        hold = ids[-cfg.holdout_count :]
+        warnings.append(f"system_id.holdout_sessions: none usable; holding out the last {len(hold)}: {hold}")
+    fit = [s for s in ids if s not in hold]
+    if not fit:
+        raise ValueError(f"system_id: no session left to fit after holding out {hold}")
+    if len(fit) > cfg.max_sessions:
+        fit = [fit[i] for i in np.linspace(0, len(fit) - 1, cfg.max_sessions).round().astype(int)]
+    return fit, hold, warnings
+
+
+def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeries], cfg: SysIdConfig,
+              fit_ids: list[str], holdout_ids: list[str], progress: Any = None) -> FitResult:
+    """Identify ``cfg.parameters`` of ``prior`` from the fit sessions; check them on the held-out ones."""
+    from scipy.optimize import least_squares
+
+    t0 = time.perf_counter()
+    log = progress or (lambda *_: None)
+    model = model_config(prior, cfg.model_effects)
+    names = []
+    skipped: dict[str, dict[str, Any]] = {}
+    for n in cfg.parameters:
+        block = n.split(".")[0]
+        if block not in cfg.model_effects:
+            raise ParamsError(f"system_id.parameters: {n!r} belongs to block {block!r}, not in model_effects")
+        if not getattr(model, block).enabled:
+            skipped[n] = {"reason": f"sim.plant.{block} is disabled in the prior"}
+            continue
+        names.append(n)
+    fit_w = [w for s in fit_ids for w in session_windows(series[s], cfg)]
+    hold_w = [w for s in holdout_ids for w in session_windows(series[s], cfg)]
+    if not fit_w:
+        raise ValueError(f"system_id: no usable replay window in the fit sessions {fit_ids}")
+    floor = noise_floor([series[s] for s in fit_ids + holdout_ids], cfg.settle_steps, cfg.min_settled)
+    full = Problem(robot, model, names, series, fit_w, cfg.seed)
+    x0 = np.zeros(len(names))
+    r0 = full.residual(x0)
+    sigma = floor if floor is not None else float(np.sqrt(np.mean(r0 * r0)))
+    log(f"system_id: {len(fit_w)} windows, {r0.size // 2} node samples; prior RMS {np.sqrt(np.mean(r0**2)):.2f} mm")
+    jac0 = full.jacobian(x0, cfg.diff_step, r0)
+    keep, dropped = select_identifiable(jac0, names, sigma, cfg.max_rel_sd)
+    not_ident: dict[str, dict[str, Any]] = {**skipped, **{k: {"reason": "predicted sd too large at the prior", **v}
+                                                          for k, v in dropped.items()}}
+    kept = [names[j] for j in keep]
+    prob = Problem(robot, model, kept, series, fit_w, cfg.seed)
+    fitted: dict[str, dict[str, float]] = {}
+    x_hat = np.zeros(len(kept))
+    opt: dict[str, Any] = {"nfev": 0, "status": None, "message": "nothing identifiable"}
+    if kept:
+        lo = np.array([(cfg.bounds[n][0] - p) / s for n, p, s in zip(kept, prob.p0, prob.scale)])
+        hi = np.array([(cfg.bounds[n][1] - p) / s for n, p, s in zip(kept, prob.p0, prob.scale)])
+        x_start = np.clip(np.zeros(len(kept)), lo + 1e-9, hi - 1e-9)
+        res = least_squares(prob.residual, x_start, bounds=(lo, hi), method="trf", diff_step=cfg.diff_step,
+                            x_scale=1.0, max_nfev=cfg.max_nfev)
+        x_hat = res.x
+        opt = {"nfev": int(res.nfev), "status": int(res.status), "message": str(res.message)}
+        m, p = res.fun.size, len(kept)
+        s2 = 2.0 * float(res.cost) / max(m - p, 1)
+        try:
+            cov = s2 * np.linalg.inv(res.jac.T @ res.jac)
+        except np.linalg.LinAlgError:
+            cov = np.full((p, p), np.inf)
+        inflate = correlation_time(prob, res.fun)
+        sd_gn = np.sqrt(np.abs(np.diag(cov))) * prob.scale
+        sd_abs = sd_gn * np.sqrt(inflate)
+        opt["correlation_time_steps"] = inflate
+        vals = prob.values(x_hat)
+        corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)) + 1e-300)
+        for j, n in enumerate(kept):
+            at_bound = bool(np.isclose(x_hat[j], lo[j], atol=1e-6) or np.isclose(x_hat[j], hi[j], atol=1e-6))
+            fitted[n] = {"value": vals[n], "prior": float(prob.p0[j]), "sd": float(sd_abs[j]), "sd_gn": float(sd_gn[j]),
+                         "rel_sd": float(sd_abs[j] / max(abs(vals[n]), 1e-300)), "at_bound": at_bound}
+        opt["correlation"] = {n: {k: float(corr[a, b]) for b, k in enumerate(kept)} for a, n in enumerate(kept)}
+        log(f"system_id: fitted {', '.join(f'{n}={v:.4g}' for n, v in vals.items())} ({res.nfev} replays)")
+    values = {n: d["value"] for n, d in fitted.items()}
+    plant = set_params(prior, values)
+    train_err = {"prior": prediction_error(prob, np.zeros(len(kept))), "fitted": prediction_error(prob, x_hat)}
+    hold: dict[str, Any] = {"sessions": holdout_ids, "windows": len(hold_w)}
+    hprob = Problem(robot, model, kept, series, hold_w, cfg.seed)
+    if hold_w:
+        hold["prior"] = prediction_error(hprob, np.zeros(len(kept)))
+        hold["fitted"] = prediction_error(hprob, x_hat)
+        hold["error_ratio"] = hold["fitted"]["node_error_mean_mm"] / max(hold["prior"]["node_error_mean_mm"], 1e-12)
+    ref = hold.get("fitted", train_err["fitted"])
+    adequate: bool | None = None
+    if floor is not None and np.isfinite(ref["rms_mm"]):
+        adequate = bool(ref["rms_mm"] <= cfg.adequacy_ratio * floor)
+    verdict = ("model inadequate" if adequate is False else "identified" if adequate else "identified (no noise floor)")
+    if not kept:
+        verdict = "nothing identifiable"
+    details = {
+        "residual_to_floor": None if floor is None else float(ref["rms_mm"] / floor),
+        "adequacy_ratio": cfg.adequacy_ratio,
+        "fit_sessions": fit_ids,
+        "fit_windows": len(fit_w),
+        "fit_samples": int(r0.size // 2),
+        "model_effects": [e for e in cfg.model_effects if getattr(model, e).enabled],
+        "identifiability": {
+            "sigma_mm": sigma,
+            "singular_values": [float(v) for v in np.linalg.svd(jac0, compute_uv=False)] if names else [],
+            "sensitivity_mm": {n: float(np.linalg.norm(jac0[:, j]) / np.sqrt(max(jac0.shape[0], 1)))
+                               for j, n in enumerate(names)},
+            "predicted_rel_sd": dict(zip(names, map(float, predicted_rel_sd(jac0, sigma)))) if names else {},
+        },
+        "optimizer": opt,
+        "wall_s": time.perf_counter() - t0,
+    }
+    return FitResult(plant, fitted, not_ident, hold, train_err, floor, adequate, verdict, details,
+                     {"fit": prob, "holdout": hprob}, x_hat)
