@@ -82,7 +82,7 @@ def load_curated(folder: str | Path, n_segments: int, max_interp_gap_s: float) -
 
 
 def curation_meta(summary: dict[str, Any]) -> dict[str, Any]:
-    """What the monitor reads from a session's curation.json: latency, servo lag, jam-onset margins.
+    """What the monitor reads from a session's curation.json: latency, servo lag, detected jams.
 
     ``servo_lag_ms`` is taken as written when curation reports it, else as the command-to-observation
     lag minus the camera latency (curation estimates both; SPEC §3 keeps them apart).
@@ -92,13 +92,12 @@ def curation_meta(summary: dict[str, Any]) -> dict[str, Any]:
     total = summary.get("command_to_observation_lag_ms")
     if lag is None and total is not None and lat is not None:
         lag = float(total) - float(lat)
-    margins = [float(np.min(r["margin_mm"])) for r in summary.get("jam_records", [])
-               if r.get("kind") == "jam" and r.get("margin_mm") is not None]
+    jams = [{"segment": int(r["segment"]), "rack": int(r["rack"]), "step": int(r["start"])}
+            for r in summary.get("jam_records", []) if r.get("kind") == "jam"]
     return {
         "latency_ms": None if lat is None else float(lat),
         "servo_lag_ms": None if lag is None else float(lag),
-        "jam_onset_margin_mm": float(np.median(margins)) if margins else None,
-        "jams": len(margins),
+        "jams": jams,
     }
 
 
@@ -126,16 +125,21 @@ def simulate_session(
     obs = np.empty((t, robot.n_segments + 1, 3))
     snap = np.zeros(t, bool)
     jam = np.zeros(t, bool)
+    jams: list[dict[str, int]] = []
     for k in range(t):
         plant.step(q_cmd[k], dt_s)
         obs[k] = plant.node_poses()
         for ev in plant.pop_events():
             (snap if ev.kind == "snap" else jam)[k] = True
+            if ev.kind == "jam":
+                seg = int(ev.details["segment"])
+                m = ev.details["margin_mm"]
+                jams.append({"segment": seg, "rack": int(np.argmin(m)), "step": k})
     rng = np.random.default_rng([seed, session_index, 7])
     obs[:, 1:, :2] += rng.normal(0.0, noise_mm, obs[:, 1:, :2].shape)
     obs[:, 1:, 2] += rng.normal(0.0, noise_mm / 100.0, obs[:, 1:, 2].shape)
     lag_ms = 1e3 * plant_cfg.actuators.tau_s if plant_cfg.actuators.enabled else 0.0
-    meta = {"latency_ms": 0.0, "servo_lag_ms": lag_ms, "jam_onset_margin_mm": None, "jams": int(jam.sum())}
+    meta = {"latency_ms": 0.0, "servo_lag_ms": lag_ms, "jams": jams}
     t_ns = np.arange(t, dtype=np.int64) * int(round(dt_s * 1e9))
     return StepSeries(session, t_ns, q_cmd, obs, np.ones(t, bool), jam | snap, snap, dt_s, meta)
 
