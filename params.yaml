@@ -494,3 +494,61 @@ features:
     boundary_margin_mm: 5.0
     power: 1.0                   # weight ∝ count(difficulty × boundary)^-power, mean 1
     max_weight: 20.0
+
+# System identification of the twin's plant from curated sessions (robot/sysid; docs/system_id.md):
+# replay the plant on the recorded commands, least squares on the node positions.
+system_id:
+  parameters:                    # candidates (sim.plant block.field); the non-identifiable are reported and kept
+    - stiffening.gain
+    - forced_bending.gain_pos
+    - forced_bending.gain_neg
+    - forced_bending.theta0_rad
+    - friction.compliance_rad_per_mm
+    - friction.relax_s
+    - actuators.tau_s
+    - actuators.backlash_mm
+  bounds:                        # absolute search range per candidate
+    stiffening.gain: [0.0, 0.5]
+    forced_bending.gain_pos: [0.0, 30.0]
+    forced_bending.gain_neg: [0.0, 30.0]
+    forced_bending.theta0_rad: [0.05, 0.8]
+    friction.compliance_rad_per_mm: [0.0, 1.0e-4]
+    friction.relax_s: [0.005, 1.0]
+    actuators.tau_s: [0.001, 0.3]
+    actuators.backlash_mm: [0.0, 3.0]
+  model_effects: [stiffening, forced_bending, friction, actuators]  # E5 slip, E7 limits, E8 drift: not replayed
+  sessions: []                   # [] = every curated session with a usable window
+  holdout_sessions: [sim-005]    # held out for the before/after check (the last holdout_count if none exists)
+  holdout_count: 1
+  max_sessions: 4                # fit sessions (evenly spread): cost knob
+  max_steps_per_session: 600     # replayed steps per session: cost knob
+  window_steps: 200              # each window starts at rest at its first command
+  burn_in_steps: 20              # replayed, not scored (servo and friction states settle)
+  after_snap: offsets            # windows after a possible snap fit 2N rack offsets (nuisance); skip: drop them
+  snap_guard_steps: 15
+  min_window_valid: 40
+  diff_step: 0.02                # relative finite-difference step (the plant has quantisation, stick-slip)
+  max_nfev: 15
+  max_rel_sd: 0.25               # predicted relative sd above this at the prior: not identifiable
+  settle_steps: 5                # command unchanged this long: at rest (noise floor)
+  min_settled: 50
+  adequacy_ratio: 3.0            # held-out residual RMS above this x the noise floor: "model inadequate"
+  seed: 0
+
+# Drift monitor (robot/sysid/drift.py; docs/system_id.md): each session against the training split.
+monitor:
+  pcc_max_bend_rad: 0.30         # PCC residual over steps below the forced-bending clearance
+  refit_parameters: [stiffening.gain, friction.compliance_rad_per_mm]
+  max_steps_per_session: 400
+  max_nfev: 12
+  abs_floor:                     # spread floors (metric units): below them a change is noise
+    pcc_residual_mm: 0.3
+    fit.stiffening.gain: 0.002
+    fit.friction.compliance_rad_per_mm: 3.0e-7
+    latency_ms: 3.0
+    servo_lag_ms: 3.0
+    jam_onset_margin_mm: 0.5
+  rel_floor: 0.05                # and 5 % of the reference median
+  drifting_z: 3.0
+  retrain_z: 6.0
+  min_reference: 3

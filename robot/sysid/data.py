@@ -25,7 +25,8 @@ from robot.data.features import command_columns, interpolate_poses, node_pose_co
 class StepSeries:
     """One session per control step: ``q_cmd`` (T, 2N) mm, ``obs`` (T, N+1, 3) the pose after step k
     (NaN where unknown), ``valid`` (T,) usable observation, ``excluded`` (T,) steps curation kept out
-    (jam / snap / beyond bounds), ``snap`` (T,) steps marked as snaps, ``dt_s`` the control period,
+    (jam / snap / beyond bounds), ``snap`` (T,) steps where a rack may have snapped (detected snaps,
+    and commands beyond the bounds, where the hidden limits are), ``dt_s`` the control period,
     ``meta`` what curation measured (``latency_ms``, ``servo_lag_ms``, jam margins, ...)."""
 
     session: str
@@ -43,7 +44,7 @@ class StepSeries:
         return int(self.q_cmd.shape[0])
 
     def first_snap(self) -> int:
-        """Index of the first snap step (T if none): after a snap a rack carries a lasting slip offset."""
+        """Index of the first possible snap (T if none): after it a rack may carry a lasting slip offset."""
         idx = np.flatnonzero(self.snap)
         return int(idx[0]) if idx.size else self.n_steps
 
@@ -73,11 +74,16 @@ def load_curated(folder: str | Path, n_segments: int, max_interp_gap_s: float) -
     obs[:-1], valid = at[1:], np.zeros(len(t_step), bool)
     valid[:-1] = ok[1:]
     reason = steps["exclude_reason"].astype(str).to_numpy()
+    snap = np.isin(reason, ["snap", "beyond_bounds"])
     meta: dict[str, Any] = {}
     cj = folder / "curation.json"
     if cj.exists():
-        meta = curation_meta(json.loads(cj.read_text()))
-    return StepSeries(folder.name, t_step, q, obs, valid, steps["excluded"].to_numpy(bool), reason == "snap",
+        summary = json.loads(cj.read_text())
+        meta = curation_meta(summary)
+        for r in summary.get("jam_records", []):
+            if r.get("kind") == "snap":
+                snap[int(r["start"]) : int(r["stop"]) + 1] = True
+    return StepSeries(folder.name, t_step, q, obs, valid, steps["excluded"].to_numpy(bool), snap,
                       _control_period(t_step, str(folder / "steps.parquet")), meta)
 
 

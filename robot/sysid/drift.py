@@ -87,8 +87,6 @@ def jam_onset_margin(s: StepSeries, bounds: RackBounds) -> float | None:
 def refit_session(robot: RobotConfig, prior: PlantConfig, s: StepSeries, sysid: SysIdConfig, cfg: MonitorConfig
                   ) -> dict[str, float | None]:
     """Per-session values of ``cfg.refit_parameters`` (the system_id replay on a few windows of it)."""
-    from scipy.optimize import least_squares
-
     out: dict[str, float | None] = {p: None for p in cfg.refit_parameters}
     model = model_config(prior, sysid.model_effects)
     names = [p for p in cfg.refit_parameters if getattr(model, p.split(".")[0]).enabled]
@@ -96,10 +94,8 @@ def refit_session(robot: RobotConfig, prior: PlantConfig, s: StepSeries, sysid: 
     if not names or not windows:
         return out
     prob = Problem(robot, model, names, {s.session: s}, windows, sysid.seed)
-    lo = np.array([(sysid.bounds[n][0] - p) / c for n, p, c in zip(names, prob.p0, prob.scale)])
-    hi = np.array([(sysid.bounds[n][1] - p) / c for n, p, c in zip(names, prob.p0, prob.scale)])
-    res = least_squares(prob.residual, np.clip(np.zeros(len(names)), lo + 1e-9, hi - 1e-9), bounds=(lo, hi),
-                        method="trf", diff_step=sysid.diff_step, max_nfev=cfg.max_nfev)
+    lo, hi = prob.bounds_for(sysid.bounds)
+    res = prob.solve(np.zeros(prob.size), lo, hi, sysid.diff_step, cfg.max_nfev)
     out.update(prob.values(res.x))
     return out
 

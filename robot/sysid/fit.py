@@ -31,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -54,8 +54,8 @@ class SysIdConfig:
     max_steps_per_session: int  # scored+burn-in steps taken per session (cost knob)
     window_steps: int  # replay window length (steps); each starts at rest
     burn_in_steps: int  # steps replayed before a window is scored
-    before_first_snap: bool  # use only the part of a session before its first snap
-    snap_guard_steps: int  # steps before the first snap that are not used either
+    after_snap: Literal["offsets", "skip"]  # windows after a possible snap: fit rack offsets, or drop them
+    snap_guard_steps: int  # steps around a possible snap that no window covers
     min_window_valid: int  # a window with fewer scored steps is skipped
     diff_step: float  # relative finite-difference step of the Jacobian (the plant is not smooth)
     max_nfev: int
@@ -102,9 +102,13 @@ def set_params(cfg: PlantConfig, values: dict[str, float]) -> PlantConfig:
 
 
 def model_config(prior: PlantConfig, effects: list[str]) -> PlantConfig:
-    """The replay's plant: the prior with only ``effects`` switched on (each as the prior has it)."""
+    """The replay's plant: the prior with only ``effects`` switched on (each as the prior has it).
+
+    The servo quantisation (E6) is set to 0: it is far below the noise floor and would make the
+    replay piecewise constant in the parameters (finite differences would see steps, not slopes).
+    """
     on = [e for e in effects if getattr(prior, e).enabled]
-    return prior.only(*on)
+    return prior.only(*on).with_(actuators={"quantum_mm": 0.0})
 
 
 # --------------------------------------------------------------------------- windows and replay
@@ -112,33 +116,63 @@ def model_config(prior: PlantConfig, effects: list[str]) -> PlantConfig:
 
 @dataclass
 class Window:
-    """A replayed stretch of one session: steps [start, stop), scored where ``score``."""
+    """A replayed stretch of one session: steps [start, stop), scored where ``score``.
+
+    ``offset`` indexes the window's rack-offset block (2N nuisance parameters, mm added to the
+    commands: what a snapped rack's slip does) or is None before the session's first possible snap.
+    """
 
     session: str
     start: int
     stop: int
     score: np.ndarray  # (stop − start,) bool
+    offset: int | None = None
 
 
 def session_windows(s: StepSeries, cfg: SysIdConfig, max_steps: int | None = None) -> list[Window]:
-    """Evenly spaced replay windows inside the usable part of a session (cost: ``max_steps``)."""
-    limit = s.n_steps
-    if cfg.before_first_snap:
-        limit = max(0, s.first_snap() - cfg.snap_guard_steps)
-    w = cfg.window_steps
-    n_fit = limit // w
+    """Evenly spaced replay windows between possible snaps (cost: ``max_steps`` replayed steps).
+
+    No window covers a possible snap (± ``snap_guard_steps``): the slip happens inside the hidden
+    limits the replay does not model. Windows after the first one get a rack-offset block
+    (``after_snap: offsets``) or are dropped (``skip``).
+    """
+    w, t = cfg.window_steps, s.n_steps
     budget = (max_steps if max_steps is not None else cfg.max_steps_per_session) // w
-    if n_fit == 0 or budget == 0:
+    if budget == 0:
         return []
-    starts = np.linspace(0, (n_fit - 1) * w, min(n_fit, budget)).round().astype(int)
+    event = np.convolve(s.snap.astype(float), np.ones(2 * cfg.snap_guard_steps + 1), "same") > 0
+    first = int(np.flatnonzero(s.snap)[0]) if s.snap.any() else t
+    cand: list[int] = []
+    k = 0
+    while k + w <= t:
+        hit = np.flatnonzero(event[k : k + w])
+        if hit.size:
+            k += int(hit[-1]) + 1
+            continue
+        if cfg.after_snap == "offsets" or k + w <= first:
+            cand.append(k)
+        k += w
+    if not cand:
+        return []
+    pick = np.unique(np.linspace(0, len(cand) - 1, min(len(cand), budget)).round().astype(int))
     usable = s.valid & ~s.excluded & np.all(np.isfinite(s.obs[:, 1:, :2]), axis=(1, 2))
     out = []
-    for a in starts:
+    for a in (cand[i] for i in pick):
         score = usable[a : a + w].copy()
         score[: cfg.burn_in_steps] = False
         if score.sum() >= cfg.min_window_valid:
-            out.append(Window(s.session, int(a), int(a + w), score))
+            out.append(Window(s.session, int(a), int(a + w), score, None if a + w <= first else -1))
     return out
+
+
+def number_offsets(windows: list[Window]) -> int:
+    """Give every window that needs a rack-offset block its own index; returns how many."""
+    n = 0
+    for w in windows:
+        if w.offset is not None:
+            w.offset = n
+            n += 1
+    return n
 
 
 def replay(robot: RobotConfig, plant_cfg: PlantConfig, q_cmd: np.ndarray, dt_s: float, seed: int) -> np.ndarray:
@@ -155,26 +189,46 @@ def replay(robot: RobotConfig, plant_cfg: PlantConfig, q_cmd: np.ndarray, dt_s: 
 
 
 class Problem:
-    """Residual of the replay against the observations, in relative parameter units."""
+    """Residual of the replay against the observations.
+
+    x = [plant parameters in relative units (p − p0)/|p0|, then 2N rack offsets (mm) per window
+    that has an offset block]. The offsets are nuisance parameters: fitted, never reported as plant.
+    """
 
     def __init__(self, robot: RobotConfig, base: PlantConfig, names: list[str], series: dict[str, StepSeries],
                  windows: list[Window], seed: int) -> None:
-        self.robot, self.base, self.names, self.series, self.windows, self.seed = (
-            robot, base, list(names), series, windows, seed)
+        self.robot, self.base, self.names, self.series, self.seed = robot, base, list(names), series, seed
+        self.windows = [dataclasses.replace(w) for w in windows]
+        self.n_offsets = number_offsets(self.windows)
+        self.n_racks = 2 * robot.n_segments
         self.p0 = np.array([get_param(base, n) for n in names])
         self.scale = np.where(np.abs(self.p0) > 0, np.abs(self.p0), 1.0)
         self.evaluations = 0
 
+    @property
+    def n_global(self) -> int:
+        return len(self.names)
+
+    @property
+    def size(self) -> int:
+        return self.n_global + self.n_racks * self.n_offsets
+
     def values(self, x: np.ndarray) -> dict[str, float]:
-        return {n: float(v) for n, v in zip(self.names, self.p0 + self.scale * np.asarray(x))}
+        g = np.asarray(x)[: self.n_global]
+        return {n: float(v) for n, v in zip(self.names, self.p0 + self.scale * g)}
 
     def predict(self, x: np.ndarray) -> list[np.ndarray]:
+        x = np.asarray(x, dtype=np.float64)
         cfg = set_params(self.base, self.values(x))
+        off = x[self.n_global :].reshape(self.n_offsets, self.n_racks)
         self.evaluations += 1
         out = []
         for w in self.windows:
             s = self.series[w.session]
-            out.append(replay(self.robot, cfg, s.q_cmd[w.start : w.stop], s.dt_s, self.seed))
+            q = s.q_cmd[w.start : w.stop]
+            if w.offset is not None:
+                q = q + off[w.offset]
+            out.append(replay(self.robot, cfg, q, s.dt_s, self.seed))
         return out
 
     def residual(self, x: np.ndarray) -> np.ndarray:
@@ -184,15 +238,66 @@ class Problem:
             parts.append((pred[w.score, 1:, :2] - obs[w.score, 1:, :2]).ravel())
         return np.concatenate(parts) if parts else np.zeros(0)
 
+    def sparsity(self) -> np.ndarray:
+        """Which residual rows each unknown touches: plant parameters all, an offset block its window."""
+        rows = [int(w.score.sum()) * 2 * self.robot.n_segments for w in self.windows]
+        sp = np.zeros((sum(rows), self.size), dtype=np.int8)
+        sp[:, : self.n_global] = 1
+        r = 0
+        for w, m in zip(self.windows, rows):
+            if w.offset is not None:
+                c = self.n_global + self.n_racks * w.offset
+                sp[r : r + m, c : c + self.n_racks] = 1
+            r += m
+        return sp
+
     def jacobian(self, x: np.ndarray, diff_step: float, r0: np.ndarray | None = None) -> np.ndarray:
-        """Forward differences with step ``diff_step`` in relative units (what least_squares uses)."""
+        """Forward differences, ``diff_step`` per unknown; offset coordinates of all windows at once."""
+        x = np.asarray(x, dtype=np.float64)
         r0 = self.residual(x) if r0 is None else r0
-        jac = np.empty((r0.size, len(x)))
-        for j in range(len(x)):
-            xp = np.array(x, dtype=np.float64)
+        jac = np.zeros((r0.size, self.size))
+        sp = self.sparsity().astype(bool)
+        for j in range(self.n_global):
+            xp = x.copy()
             xp[j] += diff_step
             jac[:, j] = (self.residual(xp) - r0) / diff_step
+        if self.n_offsets:
+            for i in range(self.n_racks):
+                cols = self.n_global + self.n_racks * np.arange(self.n_offsets) + i
+                xp = x.copy()
+                xp[cols] += diff_step
+                d = (self.residual(xp) - r0) / diff_step
+                for c in cols:
+                    jac[sp[:, c], c] = d[sp[:, c]]
         return jac
+
+    def solve(self, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, diff_step: float, max_nfev: int) -> Any:
+        """scipy least_squares over every unknown (offsets unbounded), sparse finite differences."""
+        from scipy.optimize import least_squares
+
+        lo_all = np.concatenate([lo, np.full(self.size - self.n_global, -np.inf)])
+        hi_all = np.concatenate([hi, np.full(self.size - self.n_global, np.inf)])
+        start = np.concatenate([np.clip(x0[: self.n_global], lo + 1e-9, hi - 1e-9), x0[self.n_global :]])
+        kw: dict[str, Any] = {}
+        if self.n_offsets:
+            kw = {"jac_sparsity": self.sparsity(), "tr_solver": "lsmr"}
+        return least_squares(self.residual, start, bounds=(lo_all, hi_all), method="trf", diff_step=diff_step,
+                             x_scale=1.0, max_nfev=max_nfev, **kw)
+
+    def bounds_for(self, bounds: dict[str, list[float]]) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.array([(bounds[n][0] - p) / s for n, p, s in zip(self.names, self.p0, self.scale)])
+        hi = np.array([(bounds[n][1] - p) / s for n, p, s in zip(self.names, self.p0, self.scale)])
+        return lo, hi
+
+
+def fit_offsets(problem: Problem, x_global: np.ndarray, diff_step: float, max_nfev: int) -> np.ndarray:
+    """The rack offsets of ``problem``'s windows with the plant parameters held at ``x_global``."""
+    if not problem.n_offsets:
+        return np.asarray(x_global, dtype=np.float64)
+    frozen = set_params(problem.base, problem.values(np.concatenate([x_global, np.zeros(problem.size - problem.n_global)])))
+    sub = Problem(problem.robot, frozen, [], problem.series, problem.windows, problem.seed)
+    res = sub.solve(np.zeros(sub.size), np.zeros(0), np.zeros(0), diff_step, max_nfev)
+    return np.concatenate([x_global, res.x])
 
 
 # --------------------------------------------------------------------------- metrics
@@ -274,24 +379,29 @@ def correlation_time(problem: Problem, residual: np.ndarray) -> float:
     return float(max(1.0, 1.0 + 2.0 * rho[1:last].sum()))
 
 
-def predicted_rel_sd(jac: np.ndarray, sigma: float) -> np.ndarray:
-    """sd of each relative parameter for noise σ: σ·sqrt(diag((JᵀJ)⁻¹)) (inf where singular)."""
+def predicted_rel_sd(jac: np.ndarray, sigma: float, n_global: int) -> np.ndarray:
+    """sd of each plant parameter (relative units) for noise σ, the nuisance offsets marginalised:
+    σ·sqrt(diag((JᵀJ)⁻¹)) over the first ``n_global`` columns (inf where singular)."""
     jtj = jac.T @ jac
     try:
         cov = np.linalg.inv(jtj)
     except np.linalg.LinAlgError:
-        return np.full(jac.shape[1], np.inf)
-    d = np.diag(cov)
+        return np.full(n_global, np.inf)
+    d = np.diag(cov)[:n_global]
     return np.where(d > 0, sigma * np.sqrt(np.abs(d)), np.inf)
 
 
 def select_identifiable(jac: np.ndarray, names: list[str], sigma: float, max_rel_sd: float
                         ) -> tuple[list[int], dict[str, dict[str, float]]]:
-    """Drop, worst first, parameters whose predicted relative sd exceeds ``max_rel_sd``."""
+    """Drop, worst first, plant parameters whose predicted relative sd exceeds ``max_rel_sd``.
+
+    ``jac`` has the plant parameters first (one per name) and then the nuisance offsets.
+    """
     keep = list(range(len(names)))
+    nuisance = list(range(len(names), jac.shape[1]))
     dropped: dict[str, dict[str, float]] = {}
     while keep:
-        sd = predicted_rel_sd(jac[:, keep], sigma)
+        sd = predicted_rel_sd(jac[:, keep + nuisance], sigma, len(keep))
         worst = int(np.argmax(sd))
         if sd[worst] <= max_rel_sd:
             break
@@ -319,6 +429,7 @@ class FitResult:
     details: dict[str, Any]
     problems: dict[str, Problem] = dataclasses.field(repr=False, default_factory=dict)
     x_hat: np.ndarray = dataclasses.field(repr=False, default_factory=lambda: np.zeros(0))
+    x_holdout: np.ndarray = dataclasses.field(repr=False, default_factory=lambda: np.zeros(0))
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -327,7 +438,7 @@ class FitResult:
             "noise_floor_mm": self.noise_floor_mm,
             "fitted": self.fitted,
             "not_identifiable": self.not_identifiable,
-            "holdout": self.holdout,
+            "holdout": {k: v for k, v in self.holdout.items() if k != "x_prior"},
             "train": self.train,
             **self.details,
         }
@@ -357,8 +468,6 @@ def split_sessions(ids: list[str], cfg: SysIdConfig) -> tuple[list[str], list[st
 def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeries], cfg: SysIdConfig,
               fit_ids: list[str], holdout_ids: list[str], progress: Any = None) -> FitResult:
     """Identify ``cfg.parameters`` of ``prior`` from the fit sessions; check them on the held-out ones."""
-    from scipy.optimize import least_squares
-
     t0 = time.perf_counter()
     log = progress or (lambda *_: None)
     model = model_config(prior, cfg.model_effects)
@@ -378,33 +487,34 @@ def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeri
         raise ValueError(f"system_id: no usable replay window in the fit sessions {fit_ids}")
     floor = noise_floor([series[s] for s in fit_ids + holdout_ids], cfg.settle_steps, cfg.min_settled)
     full = Problem(robot, model, names, series, fit_w, cfg.seed)
-    x0 = np.zeros(len(names))
+    # rack offsets at the prior first: the identifiability check is about the plant, not the slips
+    x0 = fit_offsets(full, np.zeros(len(names)), cfg.diff_step, cfg.max_nfev)
     r0 = full.residual(x0)
     sigma = floor if floor is not None else float(np.sqrt(np.mean(r0 * r0)))
-    log(f"system_id: {len(fit_w)} windows, {r0.size // 2} node samples; prior RMS {np.sqrt(np.mean(r0**2)):.2f} mm")
+    log(f"system_id: {len(fit_w)} windows ({full.n_offsets} with rack offsets), {r0.size // 2} node samples; "
+        f"prior RMS {np.sqrt(np.mean(r0**2)):.2f} mm")
     jac0 = full.jacobian(x0, cfg.diff_step, r0)
     keep, dropped = select_identifiable(jac0, names, sigma, cfg.max_rel_sd)
     not_ident: dict[str, dict[str, Any]] = {**skipped, **{k: {"reason": "predicted sd too large at the prior", **v}
                                                           for k, v in dropped.items()}}
     kept = [names[j] for j in keep]
     prob = Problem(robot, model, kept, series, fit_w, cfg.seed)
+    x_prior = np.concatenate([np.zeros(len(kept)), x0[len(names) :]])
     fitted: dict[str, dict[str, float]] = {}
-    x_hat = np.zeros(len(kept))
+    x_hat = x_prior
     opt: dict[str, Any] = {"nfev": 0, "status": None, "message": "nothing identifiable"}
     if kept:
-        lo = np.array([(cfg.bounds[n][0] - p) / s for n, p, s in zip(kept, prob.p0, prob.scale)])
-        hi = np.array([(cfg.bounds[n][1] - p) / s for n, p, s in zip(kept, prob.p0, prob.scale)])
-        x_start = np.clip(np.zeros(len(kept)), lo + 1e-9, hi - 1e-9)
-        res = least_squares(prob.residual, x_start, bounds=(lo, hi), method="trf", diff_step=cfg.diff_step,
-                            x_scale=1.0, max_nfev=cfg.max_nfev)
+        lo, hi = prob.bounds_for(cfg.bounds)
+        res = prob.solve(x_prior, lo, hi, cfg.diff_step, cfg.max_nfev)
         x_hat = res.x
         opt = {"nfev": int(res.nfev), "status": int(res.status), "message": str(res.message)}
-        m, p = res.fun.size, len(kept)
+        jac = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
+        m, p = res.fun.size, prob.size
         s2 = 2.0 * float(res.cost) / max(m - p, 1)
         try:
-            cov = s2 * np.linalg.inv(res.jac.T @ res.jac)
+            cov = s2 * np.linalg.inv(jac.T @ jac)[: len(kept), : len(kept)]
         except np.linalg.LinAlgError:
-            cov = np.full((p, p), np.inf)
+            cov = np.full((len(kept), len(kept)), np.inf)
         inflate = correlation_time(prob, res.fun)
         sd_gn = np.sqrt(np.abs(np.diag(cov))) * prob.scale
         sd_abs = sd_gn * np.sqrt(inflate)
@@ -413,19 +523,30 @@ def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeri
         corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)) + 1e-300)
         for j, n in enumerate(kept):
             at_bound = bool(np.isclose(x_hat[j], lo[j], atol=1e-6) or np.isclose(x_hat[j], hi[j], atol=1e-6))
-            fitted[n] = {"value": vals[n], "prior": float(prob.p0[j]), "sd": float(sd_abs[j]), "sd_gn": float(sd_gn[j]),
-                         "rel_sd": float(sd_abs[j] / max(abs(vals[n]), 1e-300)), "at_bound": at_bound}
+            fitted[n] = {"value": vals[n], "prior": float(prob.p0[j]), "sd": float(sd_abs[j]),
+                         "sd_gn": float(sd_gn[j]), "rel_sd": float(sd_abs[j] / max(abs(vals[n]), 1e-300)),
+                         "at_bound": at_bound}
         opt["correlation"] = {n: {k: float(corr[a, b]) for b, k in enumerate(kept)} for a, n in enumerate(kept)}
-        log(f"system_id: fitted {', '.join(f'{n}={v:.4g}' for n, v in vals.items())} ({res.nfev} replays)")
+        if prob.n_offsets:
+            off = x_hat[len(kept) :]
+            opt["rack_offsets_mm"] = {"windows": prob.n_offsets, "rms": float(np.sqrt(np.mean(off**2))),
+                                      "max_abs": float(np.abs(off).max())}
+        log(f"system_id: fitted {', '.join(f'{n}={v:.4g}' for n, v in vals.items())} ({res.nfev} evaluations)")
     values = {n: d["value"] for n, d in fitted.items()}
     plant = set_params(prior, values)
-    train_err = {"prior": prediction_error(prob, np.zeros(len(kept))), "fitted": prediction_error(prob, x_hat)}
+    train_err = {"prior": prediction_error(prob, x_prior), "fitted": prediction_error(prob, x_hat)}
     hold: dict[str, Any] = {"sessions": holdout_ids, "windows": len(hold_w)}
     hprob = Problem(robot, model, kept, series, hold_w, cfg.seed)
+    x_hold = np.zeros(0)
     if hold_w:
-        hold["prior"] = prediction_error(hprob, np.zeros(len(kept)))
-        hold["fitted"] = prediction_error(hprob, x_hat)
+        # the held-out windows' own rack offsets are session state: re-estimated for either plant
+        hx_prior = fit_offsets(hprob, np.zeros(len(kept)), cfg.diff_step, cfg.max_nfev)
+        x_hold = fit_offsets(hprob, x_hat[: len(kept)], cfg.diff_step, cfg.max_nfev)
+        hold["windows_with_offsets"] = hprob.n_offsets
+        hold["prior"] = prediction_error(hprob, hx_prior)
+        hold["fitted"] = prediction_error(hprob, x_hold)
         hold["error_ratio"] = hold["fitted"]["node_error_mean_mm"] / max(hold["prior"]["node_error_mean_mm"], 1e-12)
+        hold["x_prior"] = hx_prior
     ref = hold.get("fitted", train_err["fitted"])
     adequate: bool | None = None
     if floor is not None and np.isfinite(ref["rms_mm"]):
@@ -442,13 +563,14 @@ def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeri
         "model_effects": [e for e in cfg.model_effects if getattr(model, e).enabled],
         "identifiability": {
             "sigma_mm": sigma,
-            "singular_values": [float(v) for v in np.linalg.svd(jac0, compute_uv=False)] if names else [],
+            "singular_values_plant": ([float(v) for v in np.linalg.svd(jac0[:, : len(names)], compute_uv=False)]
+                                      if names else []),
             "sensitivity_mm": {n: float(np.linalg.norm(jac0[:, j]) / np.sqrt(max(jac0.shape[0], 1)))
                                for j, n in enumerate(names)},
-            "predicted_rel_sd": dict(zip(names, map(float, predicted_rel_sd(jac0, sigma)))) if names else {},
+            "predicted_rel_sd": dict(zip(names, map(float, predicted_rel_sd(jac0, sigma, len(names))))),
         },
         "optimizer": opt,
         "wall_s": time.perf_counter() - t0,
     }
     return FitResult(plant, fitted, not_ident, hold, train_err, floor, adequate, verdict, details,
-                     {"fit": prob, "holdout": hprob}, x_hat)
+                     {"fit": prob, "holdout": hprob}, x_hat, x_hold)

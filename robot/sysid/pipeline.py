@@ -1,0 +1,104 @@
+"""What the ``system_id`` and ``monitor`` stages run: curated folder in, reports out."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from robot.config import ParamsError, load_section, robot_config
+from robot.sim.config import plant_config
+from robot.sysid.data import StepSeries, load_curated
+from robot.sysid.drift import MonitorConfig, judge, metric_names, session_metrics
+from robot.sysid.fit import FitResult, SysIdConfig, fit_plant, split_sessions
+
+
+def sysid_config(params: dict[str, Any]) -> SysIdConfig:
+    return load_section(SysIdConfig, "system_id", params)
+
+
+def monitor_config(params: dict[str, Any]) -> MonitorConfig:
+    return load_section(MonitorConfig, "monitor", params)
+
+
+def interp_gap_s(params: dict[str, Any]) -> float:
+    """The features stage's interpolation gap: system_id sees the steps the models were trained on."""
+    try:
+        return float(params["features"]["max_interp_gap_s"])
+    except (KeyError, TypeError) as e:
+        raise ParamsError("features.max_interp_gap_s: missing key (system_id and monitor use it)") from e
+
+
+def read_sessions(curated: str | Path, params: dict[str, Any]) -> dict[str, StepSeries]:
+    """Every curated session folder (one with steps.parquet) under ``curated``, by id."""
+    n = robot_config(params).n_segments
+    folders = sorted(p.parent for p in Path(curated).glob("*/steps.parquet"))
+    if not folders:
+        raise FileNotFoundError(f"{curated}: no curated sessions (*/steps.parquet)")
+    gap = interp_gap_s(params)
+    return {f.name: load_curated(f, n, gap) for f in folders}
+
+
+def run_system_id(params: dict[str, Any], curated: str | Path, progress: Any = None) -> tuple[FitResult, dict]:
+    """Fit the plant to the curated sessions; returns the result and the ``plant.yaml`` mapping."""
+    cfg = sysid_config(params)
+    robot, prior = robot_config(params), plant_config(params)
+    series = read_sessions(curated, params)
+    from robot.sysid.fit import session_windows
+
+    usable = [s for s, ser in series.items() if session_windows(ser, cfg)]
+    skipped = sorted(set(series) - set(usable))
+    if not usable:
+        raise ValueError(f"system_id: no session in {curated} has a usable replay window "
+                         f"(system_id.window_steps, before_first_snap)")
+    fit_ids, hold_ids, warnings = split_sessions(usable, cfg)
+    result = fit_plant(robot, prior, series, cfg, fit_ids, hold_ids, progress)
+    result.details["warnings"] = warnings
+    result.details["sessions_without_window"] = skipped
+    plant_yaml = {"sim": {"plant": dataclasses.asdict(result.plant)}}
+    return result, plant_yaml
+
+
+def plant_yaml_text(plant_yaml: dict, result: FitResult) -> str:
+    """plant.yaml with a header that says what it is and how to use it."""
+    head = [
+        "# sim.plant identified by the system_id stage (docs/system_id.md). Verdict: " + result.verdict,
+        "# Fitted: " + (", ".join(f"{k}={v['value']:.6g} ± {v['sd']:.2g}" for k, v in result.fitted.items())
+                        or "nothing"),
+        "# Not identifiable (kept at the prior): " + (", ".join(result.not_identifiable) or "none"),
+        "# Use: dvc exp run $(cat data/system_id/dvc_exp_args.txt)   (or copy this block into params.yaml)",
+    ]
+    return "\n".join(head) + "\n" + yaml.safe_dump(plant_yaml, sort_keys=False)
+
+
+def exp_args(result: FitResult) -> str:
+    """``-S sim.plant.<block>.<field>=<value>`` for every identified parameter (for ``dvc exp run``)."""
+    return " ".join(f"-S sim.plant.{k}={v['value']:.8g}" for k, v in result.fitted.items()) + "\n"
+
+
+def train_sessions(summary_path: str | Path) -> list[str]:
+    """Sessions of the training split from data/features/summary.json (``split_of_session``)."""
+    data = json.loads(Path(summary_path).read_text())
+    if "split_of_session" not in data:
+        raise ValueError(f"{summary_path}: missing key 'split_of_session'")
+    return sorted(s for s, sp in data["split_of_session"].items() if sp == "train")
+
+
+def run_monitor(params: dict[str, Any], series: dict[str, StepSeries], reference: list[str],
+                progress: Any = None) -> dict[str, Any]:
+    """Per-session drift metrics and verdicts against the reference (training) sessions."""
+    cfg, scfg = monitor_config(params), sysid_config(params)
+    robot, prior = robot_config(params), plant_config(params)
+    log = progress or (lambda *_: None)
+    metrics = {}
+    order = sorted(series)
+    for sid in order:
+        metrics[sid] = session_metrics(robot, prior, series[sid], scfg, cfg)
+        log(f"monitor: {sid} " + " ".join(f"{k}={v:.4g}" for k, v in metrics[sid].items() if v is not None))
+    out = judge(metrics, order, reference, cfg)
+    out["order"] = "session id"
+    out["metrics"] = metric_names(cfg)
+    return out
