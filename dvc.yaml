@@ -299,3 +299,52 @@ stages:
     metrics:
       - reports/metrics/curation.json:
           cache: false
+
+  # The twin's plant identified from the curated sessions (bench or twin): replay least squares,
+  # identifiable parameters only, held-out check (docs/system_id.md). `dvc exp run
+  # $(cat data/system_id/dvc_exp_args.txt)` runs the pipeline on the identified twin.
+  system_id:
+    cmd: python stages/system_id.py
+    deps:
+      - stages/system_id.py
+      - robot/sysid
+      - robot/sim/plant.py
+      - robot/sim/config.py
+      - robot/data/features.py
+      - robot/kinematics
+      - data/curated
+    params:
+      - system_id
+      - sim.plant
+      - robot
+      - features.max_interp_gap_s
+    outs:
+      - data/system_id
+      - reports/metrics/system_id.json:
+          cache: false
+      - reports/figures/system_id_holdout.png:
+          cache: false
+
+  # Drift monitor: each curated session against the training split (ok / drifting / retrain).
+  monitor:
+    cmd: python stages/monitor.py
+    deps:
+      - stages/monitor.py
+      - robot/sysid
+      - robot/sim/plant.py
+      - robot/sim/config.py
+      - robot/data/features.py
+      - robot/kinematics
+      - data/curated
+      - data/features/summary.json
+    params:
+      - monitor
+      - system_id
+      - sim.plant
+      - robot
+      - features.max_interp_gap_s
+    outs:
+      - reports/metrics/drift.json:
+          cache: false
+      - reports/figures/drift.png:
+          cache: false

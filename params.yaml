@@ -517,18 +517,20 @@ system_id:
     actuators.tau_s: [0.001, 0.3]
     actuators.backlash_mm: [0.0, 3.0]
   model_effects: [stiffening, forced_bending, friction, actuators]  # E5 slip, E7 limits, E8 drift: not replayed
-  sessions: []                   # [] = every curated session with a usable window
+  sessions: [sim-000, sim-001, sim-002, sim-003, sim-004, sim-005]  # the twin's healthy robot ([] = all;
+                                 # bench: [] or your ids). The degraded sessions are the monitor's business
   holdout_sessions: [sim-005]    # held out for the before/after check (the last holdout_count if none exists)
   holdout_count: 1
-  max_sessions: 4                # fit sessions (evenly spread): cost knob
-  max_steps_per_session: 600     # replayed steps per session: cost knob
+  max_sessions: 3                # fit sessions (evenly spread): cost knob
+  max_steps_per_session: 400     # replayed steps per session: cost knob
   window_steps: 200              # each window starts at rest at its first command
   burn_in_steps: 20              # replayed, not scored (servo and friction states settle)
   after_snap: offsets            # windows after a possible snap fit 2N rack offsets (nuisance); skip: drop them
   snap_guard_steps: 15
+  max_offset_mm: 10.0            # bound of each rack offset (the twin slips 3 mm per snap)
   min_window_valid: 40
   diff_step: 0.02                # relative finite-difference step (the plant has quantisation, stick-slip)
-  max_nfev: 15
+  max_nfev: 10
   max_rel_sd: 0.25               # predicted relative sd above this at the prior: not identifiable
   settle_steps: 5                # command unchanged this long: at rest (noise floor)
   min_settled: 50

@@ -95,7 +95,7 @@ def refit_session(robot: RobotConfig, prior: PlantConfig, s: StepSeries, sysid: 
         return out
     prob = Problem(robot, model, names, {s.session: s}, windows, sysid.seed)
     lo, hi = prob.bounds_for(sysid.bounds)
-    res = prob.solve(np.zeros(prob.size), lo, hi, sysid.diff_step, cfg.max_nfev)
+    res = prob.solve(np.zeros(prob.size), lo, hi, sysid.diff_step, cfg.max_nfev, sysid.max_offset_mm)
     out.update(prob.values(res.x))
     return out
 

@@ -56,6 +56,7 @@ class SysIdConfig:
     burn_in_steps: int  # steps replayed before a window is scored
     after_snap: Literal["offsets", "skip"]  # windows after a possible snap: fit rack offsets, or drop them
     snap_guard_steps: int  # steps around a possible snap that no window covers
+    max_offset_mm: float  # bound of each fitted rack offset (a few slips' worth)
     min_window_valid: int  # a window with fewer scored steps is skipped
     diff_step: float  # relative finite-difference step of the Jacobian (the plant is not smooth)
     max_nfev: int
@@ -271,13 +272,14 @@ class Problem:
                     jac[sp[:, c], c] = d[sp[:, c]]
         return jac
 
-    def solve(self, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, diff_step: float, max_nfev: int) -> Any:
-        """scipy least_squares over every unknown (offsets unbounded), sparse finite differences."""
+    def solve(self, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, diff_step: float, max_nfev: int,
+              max_offset_mm: float) -> Any:
+        """scipy least_squares over every unknown (offsets within ±max_offset_mm), sparse differences."""
         from scipy.optimize import least_squares
 
-        lo_all = np.concatenate([lo, np.full(self.size - self.n_global, -np.inf)])
-        hi_all = np.concatenate([hi, np.full(self.size - self.n_global, np.inf)])
-        start = np.concatenate([np.clip(x0[: self.n_global], lo + 1e-9, hi - 1e-9), x0[self.n_global :]])
+        lo_all = np.concatenate([lo, np.full(self.size - self.n_global, -max_offset_mm)])
+        hi_all = np.concatenate([hi, np.full(self.size - self.n_global, max_offset_mm)])
+        start = np.clip(x0, lo_all + 1e-9, hi_all - 1e-9)
         kw: dict[str, Any] = {}
         if self.n_offsets:
             kw = {"jac_sparsity": self.sparsity(), "tr_solver": "lsmr"}
@@ -290,13 +292,13 @@ class Problem:
         return lo, hi
 
 
-def fit_offsets(problem: Problem, x_global: np.ndarray, diff_step: float, max_nfev: int) -> np.ndarray:
+def fit_offsets(problem: Problem, x_global: np.ndarray, cfg: SysIdConfig) -> np.ndarray:
     """The rack offsets of ``problem``'s windows with the plant parameters held at ``x_global``."""
     if not problem.n_offsets:
         return np.asarray(x_global, dtype=np.float64)
     frozen = set_params(problem.base, problem.values(np.concatenate([x_global, np.zeros(problem.size - problem.n_global)])))
     sub = Problem(problem.robot, frozen, [], problem.series, problem.windows, problem.seed)
-    res = sub.solve(np.zeros(sub.size), np.zeros(0), np.zeros(0), diff_step, max_nfev)
+    res = sub.solve(np.zeros(sub.size), np.zeros(0), np.zeros(0), cfg.diff_step, cfg.max_nfev, cfg.max_offset_mm)
     return np.concatenate([x_global, res.x])
 
 
@@ -380,15 +382,24 @@ def correlation_time(problem: Problem, residual: np.ndarray) -> float:
 
 
 def predicted_rel_sd(jac: np.ndarray, sigma: float, n_global: int) -> np.ndarray:
-    """sd of each plant parameter (relative units) for noise σ, the nuisance offsets marginalised:
-    σ·sqrt(diag((JᵀJ)⁻¹)) over the first ``n_global`` columns (inf where singular)."""
-    jtj = jac.T @ jac
-    try:
-        cov = np.linalg.inv(jtj)
-    except np.linalg.LinAlgError:
-        return np.full(n_global, np.inf)
-    d = np.diag(cov)[:n_global]
-    return np.where(d > 0, sigma * np.sqrt(np.abs(d)), np.inf)
+    """sd of each plant parameter (relative units) for noise σ, the other columns marginalised.
+
+    σ / ‖(I − P_others) J_j‖ — the square root of diag((JᵀJ)⁻¹) computed column by column, so a
+    column the data cannot see (or one another column explains) gets inf without making the
+    others' singular too.
+    """
+    out = np.full(n_global, np.inf)
+    tiny = np.finfo(float).eps * max(float(np.abs(jac).max(initial=0.0)), 1.0) * np.sqrt(jac.shape[0])
+    for j in range(n_global):
+        col = jac[:, j]
+        others = np.delete(jac, j, axis=1)
+        if others.shape[1]:
+            coef, *_ = np.linalg.lstsq(others, col, rcond=None)
+            col = col - others @ coef
+        norm = float(np.linalg.norm(col))
+        if norm > tiny:
+            out[j] = sigma / norm
+    return out
 
 
 def select_identifiable(jac: np.ndarray, names: list[str], sigma: float, max_rel_sd: float
@@ -454,12 +465,12 @@ def split_sessions(ids: list[str], cfg: SysIdConfig) -> tuple[list[str], list[st
             raise ParamsError(f"system_id.sessions: {missing} not among the usable sessions {ids}")
         ids = [s for s in ids if s in cfg.sessions]
     hold = [s for s in ids if s in cfg.holdout_sessions]
-    if not hold:
-        hold = ids[-cfg.holdout_count :]
+    if not hold and len(ids) > 1:
+        hold = ids[-min(cfg.holdout_count, len(ids) - 1) :]
         warnings.append(f"system_id.holdout_sessions: none usable; holding out the last {len(hold)}: {hold}")
+    if not hold:
+        warnings.append("system_id: a single usable session: no held-out check")
     fit = [s for s in ids if s not in hold]
-    if not fit:
-        raise ValueError(f"system_id: no session left to fit after holding out {hold}")
     if len(fit) > cfg.max_sessions:
         fit = [fit[i] for i in np.linspace(0, len(fit) - 1, cfg.max_sessions).round().astype(int)]
     return fit, hold, warnings
@@ -488,7 +499,7 @@ def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeri
     floor = noise_floor([series[s] for s in fit_ids + holdout_ids], cfg.settle_steps, cfg.min_settled)
     full = Problem(robot, model, names, series, fit_w, cfg.seed)
     # rack offsets at the prior first: the identifiability check is about the plant, not the slips
-    x0 = fit_offsets(full, np.zeros(len(names)), cfg.diff_step, cfg.max_nfev)
+    x0 = fit_offsets(full, np.zeros(len(names)), cfg)
     r0 = full.residual(x0)
     sigma = floor if floor is not None else float(np.sqrt(np.mean(r0 * r0)))
     log(f"system_id: {len(fit_w)} windows ({full.n_offsets} with rack offsets), {r0.size // 2} node samples; "
@@ -505,7 +516,7 @@ def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeri
     opt: dict[str, Any] = {"nfev": 0, "status": None, "message": "nothing identifiable"}
     if kept:
         lo, hi = prob.bounds_for(cfg.bounds)
-        res = prob.solve(x_prior, lo, hi, cfg.diff_step, cfg.max_nfev)
+        res = prob.solve(x_prior, lo, hi, cfg.diff_step, cfg.max_nfev, cfg.max_offset_mm)
         x_hat = res.x
         opt = {"nfev": int(res.nfev), "status": int(res.status), "message": str(res.message)}
         jac = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
@@ -540,8 +551,8 @@ def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeri
     x_hold = np.zeros(0)
     if hold_w:
         # the held-out windows' own rack offsets are session state: re-estimated for either plant
-        hx_prior = fit_offsets(hprob, np.zeros(len(kept)), cfg.diff_step, cfg.max_nfev)
-        x_hold = fit_offsets(hprob, x_hat[: len(kept)], cfg.diff_step, cfg.max_nfev)
+        hx_prior = fit_offsets(hprob, np.zeros(len(kept)), cfg)
+        x_hold = fit_offsets(hprob, x_hat[: len(kept)], cfg)
         hold["windows_with_offsets"] = hprob.n_offsets
         hold["prior"] = prediction_error(hprob, hx_prior)
         hold["fitted"] = prediction_error(hprob, x_hold)

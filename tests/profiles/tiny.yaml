@@ -54,3 +54,19 @@ curate:
   latency:
     coarse_step_ms: 8.0
     fine_step_ms: 1.0
+system_id:               # one short fit of one parameter (docs/system_id.md)
+  parameters: [stiffening.gain]
+  sessions: []
+  holdout_sessions: []
+  max_sessions: 2
+  max_steps_per_session: 160
+  window_steps: 80
+  burn_in_steps: 10
+  snap_guard_steps: 5
+  min_window_valid: 20
+  max_nfev: 3
+monitor:
+  refit_parameters: [stiffening.gain]
+  max_steps_per_session: 80
+  max_nfev: 2
+  min_reference: 2
