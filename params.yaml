@@ -534,7 +534,7 @@ system_id:
   max_rel_sd: 0.25               # predicted relative sd above this at the prior: not identifiable
   settle_steps: 5                # command unchanged this long: at rest (noise floor)
   min_settled: 50
-  adequacy_ratio: 3.0            # held-out residual RMS above this x the noise floor: "model inadequate"
+  adequacy_ratio: 5.0            # held-out RMS above this x the floor: "model inadequate" (exact twin on its own data: 2.8)
   seed: 0
 
 # Drift monitor (robot/sysid/drift.py; docs/system_id.md): each session against the training split.

@@ -1,0 +1,79 @@
+"""Drift monitor (robot/sysid/drift.py): step changes in stiffness or friction are flagged, unchanged sessions pass."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+
+from robot.config import ParamsError, from_dict, load_params, robot_config
+from robot.data.babbling import BabblingConfig
+from robot.sim.config import plant_config
+from robot.sysid.data import babbling_commands, simulate_session
+from robot.sysid.drift import MonitorConfig, judge, metric_names, session_metrics
+from robot.sysid.fit import SysIdConfig
+
+PARAMS = load_params()
+ROBOT = robot_config(PARAMS)
+PRIOR = plant_config(PARAMS)
+BABBLING = from_dict(BabblingConfig, PARAMS["collect"]["babbling"], "collect.babbling")
+DT = 1.0 / PARAMS["collect"]["control_hz"]
+
+
+def monitor_cfg(**over) -> MonitorConfig:
+    d = copy.deepcopy(PARAMS["monitor"])
+    d.update(over)
+    return from_dict(MonitorConfig, d, "monitor")
+
+
+@pytest.mark.slow
+def test_step_change_in_stiffness_or_friction_is_flagged_unchanged_passes():
+    sysid = from_dict(SysIdConfig, PARAMS["system_id"], "system_id")
+    mon = monitor_cfg(max_steps_per_session=400)
+    # healthy robot: the twin's own per-session jitter (E8 session_sd), no drift
+    healthy = PRIOR.only("stiffening", "forced_bending", "friction", "actuators", "neutral_slip",
+                         "degradation").with_(degradation={"stiffness_drift_per_session": 0.0,
+                                                           "friction_drift_per_session": 0.0,
+                                                           "limit_drift_mm_per_session": 0.0})
+    k_step = 8  # session index of the changed robot; E8 drift per session gives the step size
+    cases = {f"ref{k}": (healthy, k) for k in range(5)}
+    cases["unchanged"] = (healthy, 6)
+    cases["softer"] = (healthy.with_(degradation={"stiffness_drift_per_session": -0.3 / k_step}), k_step)
+    cases["rougher"] = (healthy.with_(degradation={"friction_drift_per_session": 1.0 / k_step}), k_step)
+    metrics = {}
+    for i, (sid, (cfg, k)) in enumerate(cases.items()):
+        q = babbling_commands(ROBOT, BABBLING, 450, PARAMS["collect"]["q0_mm"], 300 + i)
+        s = simulate_session(ROBOT, cfg, q, DT, seed=50 + i, noise_mm=0.2, session=sid, session_index=k)
+        metrics[sid] = session_metrics(ROBOT, PRIOR, s, sysid, mon)
+    out = judge(metrics, list(cases), [f"ref{k}" for k in range(5)], mon)
+    v = {sid: rec["verdict"] for sid, rec in out["sessions"].items()}
+    assert v["unchanged"] == "ok", out["sessions"]["unchanged"]
+    assert v["softer"] in ("drifting", "retrain"), out["sessions"]["softer"]
+    assert v["rougher"] in ("drifting", "retrain"), out["sessions"]["rougher"]
+    assert out["sessions"]["rougher"]["worst_metric"] == "fit.friction.compliance_rad_per_mm"
+
+
+def test_judge_thresholds_floors_and_missing_metrics():
+    mon = monitor_cfg(refit_parameters=[], abs_floor={"latency_ms": 2.0}, rel_floor=0.0, drifting_z=3.0,
+                      retrain_z=6.0, min_reference=3)
+    names = metric_names(mon)
+    base = dict.fromkeys(names)
+    ref = {f"r{i}": {**base, "latency_ms": 80.0 + d} for i, d in enumerate([-1.0, 0.0, 0.5, 1.0])}
+    # median 80.25, MAD spread ≈ 0.74 → floored at 2 ms
+    new = {"same": {**base, "latency_ms": 81.0}, "late": {**base, "latency_ms": 88.0},
+           "very_late": {**base, "latency_ms": 100.0}, "no_data": base}
+    out = judge({**ref, **new}, [*ref, *new], list(ref), mon)
+    s = out["sessions"]
+    assert out["reference"]["latency_ms"]["spread"] == pytest.approx(2.0)
+    assert s["same"]["verdict"] == "ok" and s["late"]["verdict"] == "drifting"
+    assert s["very_late"]["verdict"] == "retrain" and s["very_late"]["worst_metric"] == "latency_ms"
+    assert s["no_data"]["verdict"] == "ok" and "latency_ms" in s["no_data"]["missing"]
+    few = judge({**ref, **new}, list(new), ["r0", "r1"], mon)
+    assert all(r["verdict"] == "unknown" for r in few["sessions"].values())
+
+
+def test_monitor_config_errors_name_the_key():
+    with pytest.raises(ParamsError, match="monitor.drifting_z"):
+        monitor_cfg(drifting_z=7.0, retrain_z=6.0)
+    with pytest.raises(ParamsError, match="monitor.min_reference"):
+        monitor_cfg(min_reference=1)
