@@ -60,8 +60,8 @@ def test_fit_recovers_perturbed_plant_and_halves_heldout_error():
     truth_values = {"stiffening.gain": 0.06, "forced_bending.gain_pos": 5.0, "forced_bending.gain_neg": 4.2}
     truth = PRIOR.only(*TRUTH_EFFECTS).with_(stiffening={"gain": 0.06},
                                              forced_bending={"gain_pos": 5.0, "gain_neg": 4.2})
-    data = sessions(truth, 3, 400, seed=30)
-    cfg = sysid_cfg(parameters=list(truth_values))
+    data = sessions(truth, 3, 600, seed=30)
+    cfg = sysid_cfg(parameters=list(truth_values), max_steps_per_session=600)
     r = fit_plant(ROBOT, PRIOR, data, cfg, ["fit0", "fit1"], ["hold"])
     assert r.verdict == "identified", r.summary()
     assert not r.not_identifiable
@@ -70,6 +70,7 @@ def test_fit_recovers_perturbed_plant_and_halves_heldout_error():
         err = abs(f["value"] - true)
         assert err <= 0.10 * true or err <= 2 * f["sd"], (name, f, true)
         assert abs(f["prior"] - true) > 0.10 * true  # the prior was genuinely wrong
+        assert f["well_determined"], (name, f)
     h = r.holdout
     assert h["fitted"]["node_error_mean_mm"] <= 0.5 * h["prior"]["node_error_mean_mm"], h
     # the identified plant is the params' sim.plant with the fitted values in (the other effects as they were)

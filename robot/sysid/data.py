@@ -98,6 +98,7 @@ def curation_meta(summary: dict[str, Any]) -> dict[str, Any]:
     total = summary.get("command_to_observation_lag_ms")
     if lag is None and total is not None and lat is not None:
         lag = float(total) - float(lat)
+    # "rack" is the global rack index (0..2N−1, as curation_signals.detect_jams writes it)
     jams = [{"segment": int(r["segment"]), "rack": int(r["rack"]), "step": int(r["start"])}
             for r in summary.get("jam_records", []) if r.get("kind") == "jam"]
     return {
@@ -140,7 +141,7 @@ def simulate_session(
             if ev.kind == "jam":
                 seg = int(ev.details["segment"])
                 m = ev.details["margin_mm"]
-                jams.append({"segment": seg, "rack": int(np.argmin(m)), "step": k})
+                jams.append({"segment": seg, "rack": 2 * (seg - 1) + int(np.argmin(m)), "step": k})
     rng = np.random.default_rng([seed, session_index, 7])
     obs[:, 1:, :2] += rng.normal(0.0, noise_mm, obs[:, 1:, :2].shape)
     obs[:, 1:, 2] += rng.normal(0.0, noise_mm / 100.0, obs[:, 1:, 2].shape)

@@ -80,7 +80,7 @@ def jam_onset_margin(s: StepSeries, bounds: RackBounds) -> float | None:
     for j in s.meta.get("jams", []):
         k = int(j["step"])
         if 0 <= k < s.n_steps:
-            vals.append(float(bounds.margins(s.q_cmd[k])[2 * (int(j["segment"]) - 1) + int(j["rack"])]))
+            vals.append(float(bounds.margins(s.q_cmd[k])[int(j["rack"])]))  # rack: global index 0..2N−1
     return float(np.median(vals)) if vals else None
 
 

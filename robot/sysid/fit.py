@@ -537,6 +537,8 @@ def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeri
             fitted[n] = {"value": vals[n], "prior": float(prob.p0[j]), "sd": float(sd_abs[j]),
                          "sd_gn": float(sd_gn[j]), "rel_sd": float(sd_abs[j] / max(abs(vals[n]), 1e-300)),
                          "at_bound": at_bound}
+            # the prior's prediction can be optimistic: say so when the solution's sd is not small
+            fitted[n]["well_determined"] = bool(fitted[n]["rel_sd"] <= cfg.max_rel_sd and not at_bound)
         opt["correlation"] = {n: {k: float(corr[a, b]) for b, k in enumerate(kept)} for a, n in enumerate(kept)}
         if prob.n_offsets:
             off = x_hat[len(kept) :]
