@@ -77,3 +77,61 @@ def test_monitor_config_errors_name_the_key():
         monitor_cfg(drifting_z=7.0, retrain_z=6.0)
     with pytest.raises(ParamsError, match="monitor.min_reference"):
         monitor_cfg(min_reference=1)
+
+
+def _write_curated(folder, s, latency_ms: float) -> None:
+    """A curated session folder (poses, steps, curation.json) holding a simulated StepSeries."""
+    import json
+
+    import numpy as np
+    import pandas as pd
+
+    from robot.data.features import command_columns, node_pose_columns
+
+    n = ROBOT.n_segments
+    folder.mkdir(parents=True)
+    prev = np.concatenate([np.full_like(s.obs[:1], np.nan), s.obs[:-1]])  # the pose at τ_k
+    poses = pd.DataFrame(prev.reshape(s.n_steps, -1), columns=node_pose_columns(n))
+    poses.insert(0, "t_capture_ns", s.t_ns)
+    poses["kept"] = np.isfinite(prev).all(axis=(1, 2))
+    steps = pd.DataFrame({"step": np.arange(s.n_steps), "t_ns": s.t_ns})
+    for j, c in enumerate(command_columns(n)):
+        steps[c] = s.q_cmd[:, j]
+    steps["excluded"] = s.excluded
+    steps["exclude_reason"] = np.where(s.snap, "snap", np.where(s.excluded, "jam", ""))
+    poses.to_parquet(folder / "poses.parquet")
+    steps.to_parquet(folder / "steps.parquet")
+    recs = [{"kind": "jam", "segment": j["segment"], "rack": j["rack"], "start": j["step"], "stop": j["step"]}
+            for j in s.meta["jams"]]
+    (folder / "curation.json").write_text(json.dumps({"latency_ms": latency_ms,
+                                                      "command_to_observation_lag_ms": latency_ms + 30.0,
+                                                      "jam_records": recs}))
+
+
+@pytest.mark.slow
+def test_pipeline_functions_run_on_curated_folders(tmp_path):
+    """system_id and monitor from curated folders with the tiny profile's settings (what dvc runs)."""
+    import yaml
+
+    from robot.config import deep_merge
+    from robot.sysid.pipeline import exp_args, plant_yaml_text, read_sessions, run_monitor, run_system_id
+
+    tiny = yaml.safe_load((__import__("pathlib").Path(__file__).parent / "profiles" / "tiny.yaml").read_text())
+    params = deep_merge(PARAMS, {k: tiny[k] for k in ("system_id", "monitor")})
+    truth = PRIOR.only("stiffening", "forced_bending", "friction", "actuators", "limits")
+    for k in range(3):
+        q = babbling_commands(ROBOT, BABBLING, 300, PARAMS["collect"]["q0_mm"], 70 + k)
+        s = simulate_session(ROBOT, truth, q, DT, seed=80 + k, noise_mm=0.2, session=f"s{k}")
+        _write_curated(tmp_path / f"s{k}", s, latency_ms=80.0 + k)
+    result, plant_yaml = run_system_id(params, tmp_path)
+    assert result.details["fit_sessions"] == ["s0", "s1"] and result.holdout["sessions"] == ["s2"]
+    assert result.details["warnings"]  # holdout_sessions [] → the last one, said so
+    text = plant_yaml_text(plant_yaml, result)
+    back = yaml.safe_load(text)["sim"]["plant"]
+    assert from_dict(type(PRIOR), back, "sim.plant").stiffening.gain == pytest.approx(
+        result.fitted["stiffening.gain"]["value"])
+    assert exp_args(result).startswith("-S sim.plant.stiffening.gain=")
+    drift = run_monitor(params, read_sessions(tmp_path, params), ["s0", "s1"])
+    assert set(drift["sessions"]) == {"s0", "s1", "s2"}
+    assert drift["sessions"]["s2"]["metrics"]["latency_ms"] == pytest.approx(82.0)
+    assert drift["sessions"]["s2"]["metrics"]["servo_lag_ms"] == pytest.approx(30.0)
