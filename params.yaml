@@ -543,7 +543,7 @@ system_id:
 monitor:
   pcc_max_bend_rad: 0.30         # PCC residual over steps below the forced-bending clearance
   refit_parameters: [stiffening.gain, friction.compliance_rad_per_mm]
-  max_steps_per_session: 400
+  max_steps_per_session: 400     # two replay windows per session (one is too few: tested): cost knob
   max_nfev: 12
   abs_floor:                     # spread floors (metric units): below them a change is noise
     pcc_residual_mm: 0.3

@@ -29,7 +29,7 @@ def monitor_cfg(**over) -> MonitorConfig:
 @pytest.mark.slow
 def test_step_change_in_stiffness_or_friction_is_flagged_unchanged_passes():
     sysid = from_dict(SysIdConfig, PARAMS["system_id"], "system_id")
-    mon = monitor_cfg(max_steps_per_session=400)
+    mon = monitor_cfg()  # the stage's defaults
     # healthy robot: the twin's own per-session jitter (E8 session_sd), no drift
     healthy = PRIOR.only("stiffening", "forced_bending", "friction", "actuators", "neutral_slip",
                          "degradation").with_(degradation={"stiffness_drift_per_session": 0.0,
