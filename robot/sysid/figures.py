@@ -19,7 +19,7 @@ def holdout_paths_figure(result: FitResult, path: str | Path) -> None:
     import matplotlib.pyplot as plt
 
     prob = result.problems.get("holdout")
-    fig, ax = plt.subplots(figsize=(7, 7))
+    fig, (ax, ax_e) = plt.subplots(1, 2, figsize=(12, 6.5), gridspec_kw={"width_ratios": [1.1, 1]})
     if prob is None or not prob.windows:
         ax.text(0.5, 0.5, "no held-out window", ha="center", va="center", transform=ax.transAxes)
     else:
@@ -44,6 +44,16 @@ def holdout_paths_figure(result: FitResult, path: str | Path) -> None:
             title += (f"\nnode error {h['prior']['node_error_mean_mm']:.2f} mm (default) → "
                       f"{h['fitted']['node_error_mean_mm']:.2f} mm (identified); {result.verdict}")
         ax.set_title(title, fontsize=9)
+        steps = np.arange(w.start, w.stop)[m]
+        for pred, label, style in ((prior, "default twin", "--"), (fitted, "identified twin", "-")):
+            err = np.linalg.norm(pred[m, 1:, :2] - obs[m, 1:, :2], axis=-1).mean(-1)
+            ax_e.plot(steps, err, style, lw=1.0, label=label)
+        if result.noise_floor_mm is not None:
+            ax_e.axhline(result.noise_floor_mm, color="0.5", lw=0.8, ls=":", label="noise floor (RMS at rest)")
+        ax_e.set_xlabel("control step")
+        ax_e.set_ylabel("mean node error (mm)")
+        ax_e.set_title("node error along the held-out window", fontsize=9)
+        ax_e.legend(fontsize=8)
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
