@@ -547,8 +547,8 @@ monitor:
   max_nfev: 12
   abs_floor:                     # spread floors (metric units): below them a change is noise
     pcc_residual_mm: 0.3
-    fit.stiffening.gain: 0.002
-    fit.friction.compliance_rad_per_mm: 3.0e-7
+    fit.stiffening.gain: 0.003   # the refits' scatter over the twin's healthy sessions (0.040-0.047)
+    fit.friction.compliance_rad_per_mm: 1.0e-6   # ditto (3.7e-6 - 5.5e-6)
     latency_ms: 3.0
     servo_lag_ms: 3.0
     jam_onset_margin_mm: 0.5
@@ -556,3 +556,4 @@ monitor:
   drifting_z: 3.0
   retrain_z: 6.0
   min_reference: 3
+  reference_sessions: []         # [] = the training split (data/features/summary.json); or pinned ids

@@ -48,6 +48,7 @@ class MonitorConfig:
     drifting_z: float
     retrain_z: float
     min_reference: int  # reference (train) sessions needed for a verdict
+    reference_sessions: list[str]  # [] = the training split; else these ids (e.g. a known-healthy robot)
 
     def validate(self, name: str = "monitor") -> None:
         if not 0 < self.drifting_z < self.retrain_z:

@@ -87,10 +87,17 @@ def train_sessions(summary_path: str | Path) -> list[str]:
     return sorted(s for s, sp in data["split_of_session"].items() if sp == "train")
 
 
-def run_monitor(params: dict[str, Any], series: dict[str, StepSeries], reference: list[str],
+def run_monitor(params: dict[str, Any], series: dict[str, StepSeries], train: list[str],
                 progress: Any = None) -> dict[str, Any]:
-    """Per-session drift metrics and verdicts against the reference (training) sessions."""
+    """Per-session drift metrics and verdicts against the reference: the training split ``train``,
+    or ``monitor.reference_sessions`` when it lists ids."""
     cfg, scfg = monitor_config(params), sysid_config(params)
+    reference = train
+    if cfg.reference_sessions:
+        missing = [s for s in cfg.reference_sessions if s not in series]
+        if missing:
+            raise ParamsError(f"monitor.reference_sessions: {missing} are not curated sessions")
+        reference = list(cfg.reference_sessions)
     robot, prior = robot_config(params), plant_config(params)
     log = progress or (lambda *_: None)
     metrics = {}
@@ -100,5 +107,6 @@ def run_monitor(params: dict[str, Any], series: dict[str, StepSeries], reference
         log(f"monitor: {sid} " + " ".join(f"{k}={v:.4g}" for k, v in metrics[sid].items() if v is not None))
     out = judge(metrics, order, reference, cfg)
     out["order"] = "session id"
+    out["reference_from"] = "monitor.reference_sessions" if cfg.reference_sessions else "train split"
     out["metrics"] = metric_names(cfg)
     return out
