@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from robot.config import RobotConfig
 from robot.data.features import command_columns, interpolate_poses, node_pose_columns, read_curated
@@ -121,7 +120,8 @@ def simulate_session(
     """Run the twin's plant on commands and observe its node poses with Gaussian noise (no camera).
 
     For tests and validation: the observation is the plant's true pose after each step plus
-    ``noise_mm`` (x, y) and ``noise_mm / 100`` rad on θ — a stand-in for curated camera poses.
+    Gaussian ``noise_mm`` on x and y — a stand-in for curated camera poses (headings are left exact:
+    the fit and the monitor use node positions only).
     """
     from robot.sim.plant import Plant
 
@@ -144,7 +144,6 @@ def simulate_session(
                 jams.append({"segment": seg, "rack": 2 * (seg - 1) + int(np.argmin(m)), "step": k})
     rng = np.random.default_rng([seed, session_index, 7])
     obs[:, 1:, :2] += rng.normal(0.0, noise_mm, obs[:, 1:, :2].shape)
-    obs[:, 1:, 2] += rng.normal(0.0, noise_mm / 100.0, obs[:, 1:, 2].shape)
     lag_ms = 1e3 * plant_cfg.actuators.tau_s if plant_cfg.actuators.enabled else 0.0
     meta = {"latency_ms": 0.0, "servo_lag_ms": lag_ms, "jams": jams}
     t_ns = np.arange(t, dtype=np.int64) * int(round(dt_s * 1e9))
@@ -160,12 +159,3 @@ def babbling_commands(robot: RobotConfig, babbling: Any, n_steps: int, q0_mm: fl
     q0 = np.full(2 * robot.n_segments, q0_mm)
     return generate_schedule(babbling, bounds, robot.rate_limit_mm, n_steps, q0,
                              np.random.default_rng(seed)).q
-
-
-def pose_frame(series: StepSeries) -> pd.DataFrame:
-    """Observed node poses per step as a frame (for figures and debugging)."""
-    n = series.obs.shape[1] - 1
-    df = pd.DataFrame(series.obs.reshape(series.n_steps, -1), columns=node_pose_columns(n))
-    df.insert(0, "t_ns", series.t_ns)
-    df["valid"] = series.valid
-    return df
