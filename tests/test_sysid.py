@@ -33,7 +33,7 @@ PARAMS = load_params()
 ROBOT = robot_config(PARAMS)
 PRIOR = plant_config(PARAMS)
 BABBLING = from_dict(BabblingConfig, PARAMS["collect"]["babbling"], "collect.babbling")
-DT = 1.0 / PARAMS["collect"]["control_hz"]
+DT = 1.0 / PARAMS["bench"]["control_hz"]
 NOISE_MM = 0.2
 # the twin as the recordings' robot: E5 slip on (unmodelled noise), E7 limits and E8 drift off
 TRUTH_EFFECTS = ("stiffening", "forced_bending", "friction", "actuators", "neutral_slip")

@@ -17,7 +17,7 @@ PARAMS = load_params()
 ROBOT = robot_config(PARAMS)
 PRIOR = plant_config(PARAMS)
 BABBLING = from_dict(BabblingConfig, PARAMS["collect"]["babbling"], "collect.babbling")
-DT = 1.0 / PARAMS["collect"]["control_hz"]
+DT = 1.0 / PARAMS["bench"]["control_hz"]
 
 
 def monitor_cfg(**over) -> MonitorConfig:
