@@ -94,6 +94,7 @@ stages:
       - robot/control
       - robot/experiments
       - robot/bench
+      - robot/data/recording.py        # close_bench: the slow return home of a hardware item
       - data/controllers/${item.controller}
       - data/calibration/camera.json
       - data/calibration/bounds.json
