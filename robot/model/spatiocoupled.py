@@ -166,6 +166,48 @@ class SegmentGRU(nn.Module):
         fwd, bwd = out.unbind(0)
         return torch.cat([fwd, bwd.flip(0)], -1)  # (N, B, 2G), segment order
 
+    def forward_perturbed(self, h: torch.Tensor) -> torch.Tensor:
+        """The GRU of a base row and P one-segment variants per segment, sharing unchanged states.
+
+        h (N, 1+P, E): column 0 the base row's expert outputs, columns 1..P the P perturbed
+        variants of each segment's. The rows are the base and, for every segment j and
+        variant p, the base with segment j's expert output replaced by h[j, 1+p]. Such a row's
+        base→tip states before j and tip→base states after j are the base row's, so step k of
+        a direction runs only on the base row and the rows whose perturbed segment is already
+        behind: 1 + (k+1)P rows instead of 1 + NP (≈ (N+1)/2N of the work, N+1 steps instead
+        of 2N per row). Returns H (N, 1+NP, D·G), rows [base, (j=0, p=0..P−1), (j=1, ...), ...],
+        equal to ``forward`` on those rows.
+        """
+        n, c, e = h.shape
+        p = c - 1
+        d, g = self.n_dir, self.hidden
+        seq = torch.stack([h, h.flip(0)]) if d == 2 else h[None]  # (D, N, 1+P, E), step order
+        gi = torch.baddbmm(self.b_ih, seq.reshape(d, n * c, e), self.w_ih).view(d, n, c, 3 * g)
+        state = None  # (D, 1+kP, G): the base row, then the active rows in their direction's step order
+        outs = []
+        for k, x in enumerate(gi.unbind(1)):  # N × (D, 1+P, 3G): step k's base and perturbed inputs
+            # the base row and the kP rows perturbed at earlier steps see the base input; the P
+            # rows perturbed at this step see their own and start from the base row's state
+            x = torch.cat([x[:, :1].expand(d, 1 + k * p, 3 * g), x[:, 1:]], 1)  # (D, 1+(k+1)P, 3G)
+            i_rz, i_n = x.split([2 * g, g], -1)
+            if state is None:  # W_hh h_0 = 0: only the bias
+                h_rz, h_n = self.b_hh.split([2 * g, g], -1)
+            else:
+                state = torch.cat([state, state[:, :1].expand(d, p, g)], 1)  # (D, 1+(k+1)P, G)
+                h_rz, h_n = torch.baddbmm(self.b_hh, state, self.w_hh).split([2 * g, g], -1)
+            r, z = torch.sigmoid(i_rz + h_rz).chunk(2, -1)
+            cand = torch.tanh(torch.addcmul(i_n, r, h_n))
+            state = cand - z * cand if state is None else torch.lerp(cand, state, z)
+            # rows perturbed at later steps still hold the base row's state
+            outs.append(torch.cat([state, state[:, :1].expand(d, (n - 1 - k) * p, g)], 1))  # (D, 1+NP, G)
+        out = torch.stack(outs, 1)  # (D, N, 1+NP, G), step order
+        if d == 1:
+            return out[0]
+        fwd, bwd = out.unbind(0)
+        bwd = bwd.flip(0)  # segment order; its row blocks run j = N−1 … 0: put them back in j order
+        bwd = torch.cat([bwd[:, :1], bwd[:, 1:].unflatten(1, (n, p)).flip(1).flatten(1, 2)], 1)
+        return torch.cat([fwd, bwd], -1)  # (N, 1+NP, 2G)
+
     def load_from_nn_gru(self, gru: nn.GRU) -> None:
         """Copy the weights of a one-layer ``nn.GRU`` (same direction count) into this module."""
         sfx = ["", "_reverse"][: self.n_dir]
@@ -193,11 +235,48 @@ class DualHead(nn.Module):
         self.fc2_bias = nn.Parameter(torch.empty(2, 1, 3).uniform_(-bound, bound))
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        n, b, _ = z.shape
-        a = self.fc1(z).view(n * b, 2, self.hidden)  # (NB, 2, hh)
+        return self.from_first_layer(self.fc1(z))
+
+    def from_first_layer(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The heads after fc1: pre-activations a (N, B, 2·hh) → (raw ΔX_net, gate logits) (B, N, 3)."""
+        n, b, _ = a.shape
+        a = a.reshape(n * b, 2, self.hidden)  # (NB, 2, hh)
         a = F.gelu(torch.addcmul(self.ln_bias, F.layer_norm(a, a.shape[-1:]), self.ln_weight))
         pred, gate = torch.baddbmm(self.fc2_bias, a.transpose(0, 1), self.fc2_weight).unbind(0)  # (NB, 3)
         return pred.view(n, b, 3).transpose(0, 1), gate.view(n, b, 3).transpose(0, 1)
+
+
+class _PerturbationPlan(NamedTuple):
+    """Where the rows of a one-segment perturbation batch live (R rows, P = most rows of a segment).
+
+    Big batch: row 0 the base, row 1 + j·P + p the p-th variant of segment j (slots of segments
+    with fewer than P rows repeat the base row).
+    """
+
+    x_idx: torch.Tensor  # (N, 1+P) into [base (N rows); rows (R)]: the experts' inputs per segment
+    head_idx: torch.Tensor  # (N·(1+NP),) into the (N·(1+P)) expert variants: segment k's on each big row
+    out_idx: torch.Tensor  # (1+R,) the big row of each output row
+
+    @staticmethod
+    def build(seg: tuple[int, ...], n: int) -> _PerturbationPlan:
+        count = [0] * n
+        slot = []  # (segment, variant) of every row
+        for j in seg:
+            slot.append((j, count[j]))
+            count[j] += 1
+        p = max(count)
+        x_idx = torch.arange(n)[:, None].repeat(1, 1 + p)  # base row j of the stack by default
+        variant = torch.zeros(n, 1 + n * p, dtype=torch.long)  # expert variant of segment k on a big row
+        out_idx = torch.zeros(1 + len(seg), dtype=torch.long)
+        for r, (j, v) in enumerate(slot):
+            x_idx[j, 1 + v] = n + r
+            variant[j, 1 + j * p + v] = 1 + v
+            out_idx[1 + r] = 1 + j * p + v
+        for j in range(n):  # padding slots: the base row, at its own place
+            for v in range(count[j], p):
+                variant[j, 1 + j * p + v] = 1 + v
+        head_idx = (torch.arange(n)[:, None] * (1 + p) + variant).reshape(-1)
+        return _PerturbationPlan(x_idx, head_idx, out_idx)
 
 
 class SpatioCoupledNet(nn.Module):
@@ -209,6 +288,7 @@ class SpatioCoupledNet(nn.Module):
             raise ValueError(f"n_segments must be >= 1, got {n_segments}")
         self.cfg, self.n_segments, self.mode = cfg, n_segments, mode
         self.spec = mode_spec(mode)
+        self._plans: dict[tuple[int, ...], _PerturbationPlan] = {}  # forward_segment_perturbations
         n, e, g = n_segments, cfg.expert_hidden, cfg.gru_hidden
 
         # Normalisation of raw inputs and scale of ΔX_net (set from stats.json; identity here).
@@ -272,6 +352,10 @@ class SpatioCoupledNet(nn.Module):
         z = torch.cat(parts, -1)  # (N, B, Z)
 
         pred, gate_logit = self.heads(z)  # (B, N, 3) each
+        return self._fuse(dx_nom, pred, gate_logit)
+
+    def _fuse(self, dx_nom: torch.Tensor, pred: torch.Tensor, gate_logit: torch.Tensor) -> ModelOutput:
+        """The gate mode's output from ΔX_nom, the raw prediction and the gate logits, (B, N, 3) each."""
         dx_net = pred * self.out_scale  # (B, N, 3), raw units
         gate = self.spec.gate
         if gate == "zero":  # pure_nn
@@ -283,6 +367,62 @@ class SpatioCoupledNet(nn.Module):
         beta = torch.sigmoid(gate_logit)  # (B, N, 3)
         dx_hybrid = dx_net + beta * (dx_nom - dx_net)  # = β ⊙ ΔX_nom + (1 − β) ⊙ ΔX_net
         return ModelOutput(dx_hybrid, dx_net, dx_nom, beta)
+
+    # ------------------------------------------------------------------ perturbation batches
+
+    def forward_segment_perturbations(
+        self, base: torch.Tensor, seg_index: torch.Tensor | list[int], rows: torch.Tensor
+    ) -> ModelOutput:
+        """``forward`` of [base; R rows that each differ from base in one segment], sharing work.
+
+        base (N, 15) raw features; seg_index (R,) the segment row r changes; rows (R, 15) that
+        segment's raw features in row r. Returns the :class:`ModelOutput` of the batch
+        s (1+R, N, 15) with s[0] = base and s[1+r] = base except s[1+r, seg_index[r]] = rows[r]
+        (the FD batch of J_net: each perturbation moves one rack's inputs). Only the perturbed
+        segment's expert runs per row (the others' are the base row's), the GRU reuses the
+        unchanged prefix/suffix states (:meth:`SegmentGRU.forward_perturbed`), and the heads'
+        first layer adds the expert part once per segment variant. Equal to ``forward`` up to
+        float rounding (tests: 1e-10 in float64, 2e-5 in float32).
+        """
+        if base.dtype != self.in_mean.dtype:
+            base, rows = base.to(self.in_mean.dtype), rows.to(self.in_mean.dtype)
+        n, r = self.n_segments, rows.shape[0]
+        seg = [int(v) for v in (seg_index.tolist() if torch.is_tensor(seg_index) else seg_index)]
+        if base.shape != (n, INPUT_WIDTH) or rows.shape != (r, INPUT_WIDTH) or len(seg) != r:
+            raise ValueError(f"base must be ({n}, {INPUT_WIDTH}), rows (R, {INPUT_WIDTH}) with R = len(seg_index)")
+        if any(not 0 <= j < n for j in seg):
+            raise ValueError(f"seg_index entries must lie in [0, {n}), got {seg}")
+        s = base.expand(1 + r, n, INPUT_WIDTH).clone()  # (1+R, N, 15): the full batch
+        s[torch.arange(1, 1 + r), torch.tensor(seg, dtype=torch.long)] = rows
+        if self.spec.gate == "one" or r == 0:  # phy: no network to share; nothing to perturb
+            return self.forward(s)
+        plan = self._perturbation_plan(tuple(seg))
+        dx_nom = nominal_increment(s)  # (1+R, N, 3)
+
+        # Experts on the base row and the variants only: x_e[j] = [base_j, its P variants] (N, 1+P, 15).
+        x_e = torch.cat([base, rows])[plan.x_idx]  # padding slots repeat the base row
+        x_e = (x_e - self.in_mean[:, None]) / self.in_std[:, None]
+        h_e = self.experts(x_e)  # (N, 1+P, E)
+        # The heads' first layer is linear in z = [h, H, vec J]: its h and vec J part is computed
+        # per segment variant and gathered onto the rows of the big batch (N, 1+NP, ·).
+        w, e = self.heads.fc1.weight, h_e.shape[-1]  # w (2hh, Z)
+        a_e = torch.addmm(self.heads.fc1.bias, h_e.reshape(-1, e), w[:, :e].t())
+        a_e = torch.addmm(a_e, x_e[..., J_PHY].reshape(-1, 6), w[:, -6:].t())  # (N(1+P), 2hh)
+        a = a_e[plan.head_idx]  # (N·(1+NP), 2hh), segment-major
+        if self.gru is not None:
+            hh = self.gru.forward_perturbed(h_e)  # (N, 1+NP, dH)
+            a = torch.addmm(a, hh.reshape(a.shape[0], -1), w[:, e:-6].t())
+        b_big = plan.head_idx.shape[0] // n
+        pred, gate_logit = self.heads.from_first_layer(a.view(n, b_big, -1))  # (1+NP, N, 3) each
+        return self._fuse(dx_nom, pred[plan.out_idx], gate_logit[plan.out_idx])
+
+    def _perturbation_plan(self, seg: tuple[int, ...]) -> _PerturbationPlan:
+        """Index tensors of :meth:`forward_segment_perturbations` for one row pattern (cached)."""
+        plan = self._plans.get(seg)
+        if plan is None:
+            plan = _PerturbationPlan.build(seg, self.n_segments)
+            self._plans[seg] = plan
+        return plan
 
     def n_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
