@@ -1,36 +1,66 @@
-"""One control step of the shape controller (one thread, N from params): PHY, PURE_NN, HYBRID.
+"""One control step of the shape controller (one thread, N from params), every controller.
 
-Times ShapeController.step — vision checks, J_phy, the network batch of 1 + 2N rows for
-J_net (forward perturbation), fusion, latency compensation, DLS and the projection — on
-states drawn from the feasible set. Models: models/<mode>/model.pt when trained, else an
-untrained paper-sized SpatioCoupledNet (same cost). Also compares the fd and autodiff J_net
-(max deviation and time). Targets (issue 6): HYBRID median ≤ 1.5 ms, p99 ≤ 4 ms.
+Times ShapeController.step — vision checks, J_phy, the network batch for J_net, the FK layer,
+fusion, latency compensation, DLS and the projection — on states drawn from the feasible set,
+for PHY, PURE_NN, HYBRID (the paper's one-step J_net, fusion paper) and PURE_NN-SS, HYBRID-SS
+(the steady-state J_net: Δq_cmd and Δq_hist of one rack perturbed together, central
+differences, 1 + 4N rows, fusion output). The controllers are stepped interleaved (one step
+each, in turn) so that they share the machine's load; the load average before and after and
+the process's niceness are recorded beside the figures.
+
+Also: a breakdown of the HYBRID-SS step into its parts (each part timed alone on the inputs of
+a real step), the network call plain vs the one-segment fast path
+(``SpatioCoupledNet.forward_segment_perturbations``), eager vs jit, and the fd vs autodiff
+J_net. Models: models/<mode>/model.pt when trained, else an untrained SpatioCoupledNet of the
+params.yaml sizes (same cost). Targets (issue 18): HYBRID-SS median ≤ 1.5 ms, p99 ≤ 4 ms,
+median ≤ 2× PHY's in the same run.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import os
+import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch
 
-from benchmarks.common import time_call
 from robot.config import load_params, robot_config, workdir_root
-from robot.control.config import control_config
-from robot.control.controller import ShapeController
-from robot.control.jnet import compare_methods
+from robot.control.config import ControlConfig, JnetConfig, control_config
+from robot.control.controller import ShapeController, StepDiagnostics
+from robot.control.jnet import NetEval, NetJacobian, chain_positions, compare_methods, segment_features
+from robot.control.safety import fill_poses, jacobian_ok
 from robot.kinematics import (
     Geometry,
     RackBounds,
+    global_jacobian,
     local_jacobians,
+    local_poses,
     pcc_forward,
+    project_command,
     relative_local_poses,
     sample_feasible,
 )
 
 TARGET_MEDIAN_MS = 1.5
 TARGET_P99_MS = 4.0
+TARGET_RATIO_TO_PHY = 2.0
 STEP_NS = 20_000_000
+STEPS = 2000  # timed steps per controller
+WARMUP = 50
+
+# label → (trained mode or None, Jacobian kind, fusion)
+CONTROLLERS: dict[str, tuple[str | None, str, str]] = {
+    "PHY": (None, "one_step", "paper"),
+    "PURE_NN": ("pure_nn", "one_step", "paper"),
+    "HYBRID": ("hybrid", "one_step", "paper"),
+    "PURE_NN-SS": ("pure_nn", "steady", "output"),
+    "HYBRID-SS": ("hybrid", "steady", "output"),
+}
+STEADY_SCHEME, STEADY_EPS_MM = "central", 0.5  # the steady kind's defaults (issue 12) when emulated
+_DQ_HIST, _DQ_CMD = slice(2, 4), slice(7, 9)
 
 
 def _model(mode: str, n: int, params: dict[str, Any]) -> tuple[Any, str]:
@@ -45,6 +75,152 @@ def _model(mode: str, n: int, params: dict[str, Any]) -> tuple[Any, str]:
     return SpatioCoupledNet(model_config(params), n, mode).eval(), "untrained"
 
 
+class _EmulatedSteady(NetJacobian):
+    """The steady-state FD rows (issue 12) for a checkout whose robot/control lacks ``kind``."""
+
+    def _fd(self, s0: np.ndarray, x_loc: np.ndarray, base: np.ndarray, *_: Any) -> NetEval:
+        n, eps = s0.shape[0], STEADY_EPS_MM
+        m = 2 * n
+        central = STEADY_SCHEME == "central"
+        rows = 1 + (2 * m if central else m)
+        s = np.repeat(s0[None], rows, 0)
+        idx = np.arange(m)
+        for cols in (_DQ_CMD, _DQ_HIST):
+            dq = s[:, :, cols].reshape(rows, m)
+            dq[1 + idx, idx] += eps
+            if central:
+                dq[1 + m + idx, idx] -= eps
+            s[:, :, cols] = dq.reshape(rows, n, 2)
+        with torch.inference_mode():
+            out_hyb, out_net, _nom, out_beta = self._forward(torch.from_numpy(s).to(self.dtype))
+        dx_net, dx_hyb = out_net.to(torch.float64).numpy(), out_hyb.to(torch.float64).numpy()
+        p = chain_positions(np.concatenate([dx_net, dx_hyb], 0) + x_loc[None], base)
+        p_net, p_hyb = p[:rows], p[rows:]
+        if central:
+            j_net = (p_net[1 : 1 + m] - p_net[1 + m :]).T / (2 * eps)
+            j_out = (p_hyb[1 : 1 + m] - p_hyb[1 + m :]).T / (2 * eps)
+        else:
+            j_net, j_out = (p_net[1:] - p_net[0]).T / eps, (p_hyb[1:] - p_hyb[0]).T / eps
+        return NetEval(j_net, j_out, out_beta.to(torch.float64).numpy()[0], dx_net[0], dx_hyb[0])
+
+
+def _controller(label: str, rc: Any, cc: ControlConfig, params: dict[str, Any], n: int) -> tuple[ShapeController, dict]:
+    """The controller of a label; steady kinds through robot/control's ``kind`` or emulated here."""
+    mode, kind, fusion = CONTROLLERS[label]
+    model, src = _model(mode, n, params) if mode else (None, "none")
+    jfields = {f.name for f in dataclasses.fields(JnetConfig)}
+    jnet = cc.jnet
+    if "kind" in jfields:
+        jnet = dataclasses.replace(jnet, kind=kind)
+    if "fusion" in jfields:
+        jnet = dataclasses.replace(jnet, fusion=fusion)
+    cfg = dataclasses.replace(cc, jnet=jnet)
+    if "fusion" in {f.name for f in dataclasses.fields(ControlConfig)}:
+        cfg = dataclasses.replace(cfg, fusion=fusion)
+    ctrl = ShapeController(rc, cfg, model, label)
+    emulated = kind == "steady" and "kind" not in jfields
+    if emulated and ctrl.jnet is not None:
+        ctrl.jnet = _EmulatedSteady(model, cfg.jnet)
+    info = {"model": src, "kind": kind, "fusion": fusion, "steady_rows_emulated": emulated}
+    return ctrl, info
+
+
+def _stats(t_ns: np.ndarray) -> dict[str, float]:
+    return {"median_ms": float(np.median(t_ns) / 1e6), "p99_ms": float(np.percentile(t_ns, 99) / 1e6),
+            "mean_ms": float(t_ns.mean() / 1e6), "calls": int(t_ns.size)}
+
+
+def _time_parts(parts: dict[str, Callable[[], Any]], repeat: int = 400) -> dict[str, float]:
+    """Median µs of each part, interleaved (same load for all)."""
+    for f in parts.values():
+        for _ in range(20):
+            f()
+    t = {k: np.empty(repeat) for k in parts}
+    for r in range(repeat):
+        for k, f in parts.items():
+            t0 = time.perf_counter_ns()
+            f()
+            t[k][r] = time.perf_counter_ns() - t0
+    return {k: float(np.median(v) / 1e3) for k, v in t.items()}
+
+
+def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: float, q: np.ndarray,
+               target: np.ndarray, rng: np.random.Generator) -> dict[str, Any]:
+    """The parts of one step of ``ctrl`` at command q, each timed alone on a real step's inputs."""
+    n = geom.n_segments
+    nodes = pcc_forward(q, geom)
+    poses = nodes.copy()
+    poses[:, :2] += rng.normal(0, 0.3, poses[:, :2].shape)
+    dq_hist = rng.normal(0, 0.5, 2 * n)
+    filled, _ = fill_poses(poses, local_poses(q, geom))
+    x_loc, jloc = relative_local_poses(filled), local_jacobians(q, geom)
+    j_phy = global_jacobian(q, geom, nodes)[ctrl.rows]
+    e = (target.reshape(-1) - filled[1:, :2].reshape(-1))
+    d = StepDiagnostics()
+    parts: dict[str, Callable[[], Any]] = {
+        "vision_fill_us": lambda: fill_poses(poses, local_poses(q, geom)),
+        "jphy_us": lambda: global_jacobian(q, geom, pcc_forward(q, geom))[ctrl.rows],
+        "jacobian_ok_us": lambda: jacobian_ok(j_phy, ctrl.cfg.safety),
+        "node_weights_us": lambda: ctrl.node_weights(2),
+        "dls_us": lambda: ctrl.dls(j_phy, e, 2, d),
+        "projection_us": lambda: project_command(q + rng.normal(0, 1.0, q.shape), q, bounds, rate),
+    }
+    out: dict[str, Any] = {}
+    if ctrl.jnet is not None:
+        nj = ctrl.jnet
+        cap: dict[str, torch.Tensor] = {}
+        orig = nj._forward
+
+        def record(s: torch.Tensor) -> tuple[torch.Tensor, ...]:
+            cap["s"] = s
+            return orig(s)
+
+        nj._forward = record  # type: ignore[method-assign]
+        nj.evaluate(q, dq_hist, x_loc, jloc, filled[0])
+        nj._forward = orig  # type: ignore[method-assign]
+        s = cap["s"]
+        rows = s.shape[0]
+        both = rng.normal(0, 1, (2 * rows, n, 3)) + x_loc[None]
+        parts |= {
+            "jnet_total_us": lambda: nj.evaluate(q, dq_hist, x_loc, jloc, filled[0]),
+            "features_us": lambda: segment_features(q, dq_hist, x_loc, np.zeros(2 * n), jloc),
+            "network_us": lambda: nj._forward(s),
+            "fk_layer_us": lambda: chain_positions(both, filled[0]),
+        }
+        out["network_rows"] = int(rows)
+        out["network_path"] = "fast" if hasattr(nj.model, "forward_segment_perturbations") else "plain"
+        out["jit"] = bool(nj.cfg.jit and nj.jit_error is None)
+        out["jit_error"] = nj.jit_error
+        out["network_variants_us"] = _network_variants(nj.model, s)
+    out["parts"] = _time_parts(parts)
+    return out
+
+
+def _network_variants(model: Any, s: torch.Tensor) -> dict[str, float]:
+    """The FD batch s through the plain forward and the fast path, eager and jit (µs, interleaved)."""
+    import warnings
+
+    from robot.control.jnet import _one_segment_rows, _SegmentPerturbations
+
+    seg = _one_segment_rows(s)
+    if seg is None or not hasattr(model, "forward_segment_perturbations"):
+        return {}
+    rows = s[1:][torch.arange(s.shape[0] - 1), torch.tensor(seg)]
+    fast = _SegmentPerturbations(model, seg)
+
+    with torch.inference_mode(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain_jit = torch.jit.trace(model, s, check_trace=False)
+        fast_jit = torch.jit.trace(fast, (s[0], rows), check_trace=False)
+        dev = max(float((a - b).abs().max()) for a, b in zip(model(s), fast(s[0], rows), strict=True))
+        t = _time_parts({
+            "plain_eager_us": lambda: model(s), "plain_jit_us": lambda: plain_jit(s),
+            "fast_eager_us": lambda: fast(s[0], rows), "fast_jit_us": lambda: fast_jit(s[0], rows),
+            "one_row_eager_us": lambda: model(s[:1]),
+        })
+    return t | {"fast_vs_plain_max_abs_dev": dev}
+
+
 def run() -> dict:
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)  # as in stages/evaluate.py
@@ -55,36 +231,62 @@ def run() -> dict:
     rng = np.random.default_rng(0)
     states = sample_feasible(rng, bounds, 64)
     targets = pcc_forward(sample_feasible(rng, bounds, 64), geom)[:, 1:, :2]
-    out: dict[str, Any] = {"n_segments": n, "threads": torch.get_num_threads(),
-                           "target_median_ms": TARGET_MEDIAN_MS, "target_p99_ms": TARGET_P99_MS}
-    for label, mode in (("PHY", None), ("PURE_NN", "pure_nn"), ("HYBRID", "hybrid")):
-        model, src = _model(mode, n, params) if mode else (None, "none")
-        ctrl = ShapeController(rc, cc, model, label)
-        k = [0]
+    out: dict[str, Any] = {
+        "n_segments": n, "threads": torch.get_num_threads(), "niceness": os.nice(0),
+        "loadavg_before": list(os.getloadavg()),
+        "target_median_ms": TARGET_MEDIAN_MS, "target_p99_ms": TARGET_P99_MS,
+        "target_ratio_to_phy": TARGET_RATIO_TO_PHY, "timing": "controllers stepped interleaved",
+    }
+    ctrls = {label: _controller(label, rc, cc, params, n) for label in CONTROLLERS}
+    k = {label: 0 for label in ctrls}
 
-        def step(ctrl: ShapeController = ctrl, k: list[int] = k) -> None:
-            i = k[0] % states.shape[0]
-            if i == 0:
-                ctrl.reset(states[0])
-            poses = pcc_forward(ctrl.q, geom)
-            poses[:, :2] += rng.normal(0, 0.3, poses[:, :2].shape)
-            t = k[0] * STEP_NS
-            ctrl.step(poses, t - 70_000_000, t, targets[i])
-            k[0] += 1
+    def step(label: str) -> None:
+        ctrl = ctrls[label][0]
+        i = k[label] % states.shape[0]
+        if i == 0:
+            ctrl.reset(states[0])
+        poses = pcc_forward(ctrl.q, geom)
+        poses[:, :2] += rng.normal(0, 0.3, poses[:, :2].shape)
+        t = k[label] * STEP_NS
+        ctrl.step(poses, t - 70_000_000, t, targets[i])
+        k[label] += 1
 
-        fig = time_call(step, repeat=2000, warmup=50)
-        out[label] = {"median_ms": fig["median_ms"], "p99_ms": fig["p99_ms"], "mean_ms": fig["mean_us"] / 1e3,
-                      "model": src}
-        if model is not None:
-            st = []
-            for q in states[:8]:
-                nodes = pcc_forward(q, geom)
-                st.append((q, rng.normal(0, 0.5, 2 * n), relative_local_poses(nodes), local_jacobians(q, geom),
-                           nodes[0]))
-            try:
-                out[label]["jnet_fd_vs_autodiff"] = compare_methods(model, cc.jnet, st, repeat=5)
-            except Exception as e:  # noqa: BLE001 (a model torch.func cannot trace: report it)
-                out[label]["jnet_fd_vs_autodiff"] = {"error": f"{type(e).__name__}: {e}"[:300]}
-    h = out["HYBRID"]
-    out["hybrid_meets_target"] = bool(h["median_ms"] <= TARGET_MEDIAN_MS and h["p99_ms"] <= TARGET_P99_MS)
+    t_ns = {label: np.empty(STEPS) for label in ctrls}
+    for label in ctrls:
+        for _ in range(WARMUP):
+            step(label)
+    for r in range(STEPS):
+        for label in ctrls:
+            t0 = time.perf_counter_ns()
+            step(label)
+            t_ns[label][r] = time.perf_counter_ns() - t0
+    out["loadavg_after_steps"] = list(os.getloadavg())
+    for label, (ctrl, info) in ctrls.items():
+        out[label] = _stats(t_ns[label]) | info
+        if ctrl.jnet is not None:
+            out[label]["jit_error"] = ctrl.jnet.jit_error
+    phy = out["PHY"]["median_ms"]
+    for label in ctrls:
+        out[label]["ratio_to_phy"] = out[label]["median_ms"] / phy
+
+    q, tgt = states[3], targets[3]
+    out["breakdown"] = {label: _breakdown(ctrls[label][0], geom, bounds, float(rc.rate_limit_mm), q, tgt, rng)
+                        for label in ("PHY", "HYBRID", "HYBRID-SS")}
+    for label in ("PURE_NN", "HYBRID"):
+        model = ctrls[label][0].model
+        st = []
+        for qq in states[:8]:
+            nodes = pcc_forward(qq, geom)
+            st.append((qq, rng.normal(0, 0.5, 2 * n), relative_local_poses(nodes), local_jacobians(qq, geom),
+                       nodes[0]))
+        try:
+            out[label]["jnet_fd_vs_autodiff"] = compare_methods(model, cc.jnet, st, repeat=5)
+        except Exception as e:  # noqa: BLE001 (a model torch.func cannot trace: report it)
+            out[label]["jnet_fd_vs_autodiff"] = {"error": f"{type(e).__name__}: {e}"[:300]}
+    out["loadavg_after"] = list(os.getloadavg())
+    h = out["HYBRID-SS"]
+    out["hybrid_ss_meets_target"] = bool(h["median_ms"] <= TARGET_MEDIAN_MS and h["p99_ms"] <= TARGET_P99_MS
+                                         and h["ratio_to_phy"] <= TARGET_RATIO_TO_PHY)
+    out["hybrid_meets_target"] = bool(out["HYBRID"]["median_ms"] <= TARGET_MEDIAN_MS
+                                      and out["HYBRID"]["p99_ms"] <= TARGET_P99_MS)
     return out

@@ -75,6 +75,34 @@ def segment_features(
     )[0]
 
 
+# ---- speed (#18): FD batches whose rows each perturb one segment ------------------------------
+
+
+def _one_segment_rows(s: torch.Tensor) -> tuple[int, ...] | None:
+    """The segment each row s[1:] changes w.r.t. s[0], or None if some row changes several."""
+    if s.shape[0] < 2:
+        return None
+    a = s.detach().numpy()
+    diff = (a[1:] != a[:1]).any(-1)  # (R, N)
+    if (diff.sum(-1) > 1).any():
+        return None
+    return tuple(diff.argmax(-1).tolist())  # a row equal to the base counts as segment 0's
+
+
+class _SegmentPerturbations(torch.nn.Module):
+    """forward(base (N, 15), rows (R, 15)) → the model's outputs of its one-segment batch (traceable)."""
+
+    def __init__(self, model: torch.nn.Module, seg: tuple[int, ...]) -> None:
+        super().__init__()
+        self.model, self.seg = model, seg
+
+    def forward(self, base: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        return tuple(self.model.forward_segment_perturbations(base, self.seg, rows))
+
+
+# ---- end speed (#18) ------------------------------------------------------------------------
+
+
 class NetJacobian:
     """Evaluate a model (``forward(s: (B, N, 15)) -> ModelOutput``) and its position Jacobian."""
 
@@ -89,27 +117,41 @@ class NetJacobian:
         if hasattr(model, "eval"):
             model.eval()
         self._traced: Any | None = None
-        self._traced_rows = -1
+        self._traced_key: tuple | None = None
         self.jit_error: str | None = None
 
+    # ---- speed (#18): the network call of the FD batch ------------------------------------
     def _forward(self, s: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """(dx_hybrid, dx_net, dx_nom, beta) for a batch; a checked jit trace when enabled."""
-        rows = s.shape[0]
+        """(dx_hybrid, dx_net, dx_nom, beta) of the batch s (B, N, 15); row 0 is the base row.
+
+        When every other row differs from row 0 in one segment only (every FD perturbation
+        moves one rack's inputs) and the model has ``forward_segment_perturbations``, that fast
+        path computes the same outputs with the unperturbed segments' work shared; otherwise
+        the plain batched forward. ``jit``: a torch.jit trace of whichever path, checked against
+        the eager plain forward on this batch (else eager, reason in ``jit_error``).
+        """
+        seg = _one_segment_rows(s) if hasattr(self.model, "forward_segment_perturbations") else None
+        if seg is None:
+            fn, args = self.model, (s,)
+        else:
+            rows = s[1:][torch.arange(s.shape[0] - 1), torch.tensor(seg)]  # (R, 15) the perturbed segments
+            fn, args = _SegmentPerturbations(self.model, seg), (s[0], rows)
         if self.cfg.jit and self.jit_error is None and isinstance(self.model, torch.nn.Module):
-            if self._traced_rows != rows:
+            key = (s.shape[0], seg)
+            if self._traced_key != key:
                 try:
                     with torch.no_grad(), warnings.catch_warnings():
                         warnings.simplefilter("ignore")  # jit.trace is deprecated in torch 2.13 (still works)
-                        tr = torch.jit.trace(self.model, s, check_trace=False)
-                        a, b = tuple(self.model(s)), tuple(tr(s))
+                        tr = torch.jit.trace(fn, args, check_trace=False)
+                        a, b = tuple(self.model(s)), tuple(tr(*args))
                     if not all(torch.allclose(x, y, rtol=1e-5, atol=1e-6, equal_nan=True) for x, y in zip(a, b, strict=True)):
                         raise RuntimeError("traced outputs differ from eager")
-                    self._traced, self._traced_rows = tr, rows
+                    self._traced, self._traced_key = tr, key
                 except Exception as e:  # noqa: BLE001 (any tracing failure: stay eager)
                     self.jit_error = f"{type(e).__name__}: {e}"[:300]
-            if self._traced is not None and self._traced_rows == rows:
-                return tuple(self._traced(s))
-        return tuple(self.model(s))
+            if self._traced is not None and self._traced_key == key:
+                return tuple(self._traced(*args))
+        return tuple(fn(*args))
 
     # ------------------------------------------------------------------ public
 

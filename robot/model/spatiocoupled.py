@@ -26,6 +26,7 @@ scalar_gate (one β per segment), no_gru (z = [h, vec J]), uni_gru (base→tip G
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -174,39 +175,41 @@ class SegmentGRU(nn.Module):
         variant p, the base with segment j's expert output replaced by h[j, 1+p]. Such a row's
         base→tip states before j and tip→base states after j are the base row's, so step k of
         a direction runs only on the base row and the rows whose perturbed segment is already
-        behind: 1 + (k+1)P rows instead of 1 + NP (≈ (N+1)/2N of the work, N+1 steps instead
-        of 2N per row). Returns H (N, 1+NP, D·G), rows [base, (j=0, p=0..P−1), (j=1, ...), ...],
-        equal to ``forward`` on those rows.
+        behind: 1 + (k+1)P rows instead of 1 + NP (N+1 steps per row instead of 2N). Returns
+        H (N, 1+NP, D·G), rows [base, (j=0, p=0..P−1), (j=1, ...), ...], equal to ``forward``
+        on those rows.
         """
         n, c, e = h.shape
         p = c - 1
         d, g = self.n_dir, self.hidden
+        rows = 1 + n * p
+        step_rows, bwd_rows = _perturbed_gru_indices(n, p)
         seq = torch.stack([h, h.flip(0)]) if d == 2 else h[None]  # (D, N, 1+P, E), step order
-        gi = torch.baddbmm(self.b_ih, seq.reshape(d, n * c, e), self.w_ih).view(d, n, c, 3 * g)
-        state = None  # (D, 1+kP, G): the base row, then the active rows in their direction's step order
-        outs = []
-        for k, x in enumerate(gi.unbind(1)):  # N × (D, 1+P, 3G): step k's base and perturbed inputs
-            # the base row and the kP rows perturbed at earlier steps see the base input; the P
-            # rows perturbed at this step see their own and start from the base row's state
-            x = torch.cat([x[:, :1].expand(d, 1 + k * p, 3 * g), x[:, 1:]], 1)  # (D, 1+(k+1)P, 3G)
-            i_rz, i_n = x.split([2 * g, g], -1)
-            if state is None:  # W_hh h_0 = 0: only the bias
+        gi = torch.baddbmm(self.b_ih, seq.reshape(d, n * c, e), self.w_ih)  # (D, N(1+P), 3G)
+        # Each direction orders its rows by the step that perturbs them (base row first): at step k
+        # the base row and the kP rows perturbed earlier see the base input, the next P rows their own.
+        gi = gi.index_select(1, step_rows).view(d, n, rows, 3 * g)  # (D, N, 1+NP, 3G)
+        # out[:, k]: states after step k; rows not yet perturbed hold the base row's state, which is
+        # also where a row's own recurrence starts at its perturbed step.
+        out = h.new_empty(d, n, rows, g)
+        for k in range(n):
+            a = 1 + (k + 1) * p  # active rows
+            i_rz, i_n = gi[:, k, :a].split([2 * g, g], -1)
+            if k == 0:  # W_hh h_0 = 0: only the bias
                 h_rz, h_n = self.b_hh.split([2 * g, g], -1)
             else:
-                state = torch.cat([state, state[:, :1].expand(d, p, g)], 1)  # (D, 1+(k+1)P, G)
-                h_rz, h_n = torch.baddbmm(self.b_hh, state, self.w_hh).split([2 * g, g], -1)
-            r, z = torch.sigmoid(i_rz + h_rz).chunk(2, -1)
+                prev = out[:, k - 1, :a]  # (D, a, G)
+                h_rz, h_n = torch.baddbmm(self.b_hh, prev, self.w_hh).split([2 * g, g], -1)
+            r, z = torch.sigmoid(i_rz + h_rz).chunk(2, -1)  # reset and update gates (D, a, G)
             cand = torch.tanh(torch.addcmul(i_n, r, h_n))
-            state = cand - z * cand if state is None else torch.lerp(cand, state, z)
-            # rows perturbed at later steps still hold the base row's state
-            outs.append(torch.cat([state, state[:, :1].expand(d, (n - 1 - k) * p, g)], 1))  # (D, 1+NP, G)
-        out = torch.stack(outs, 1)  # (D, N, 1+NP, G), step order
+            new = cand - z * cand if k == 0 else torch.lerp(cand, prev, z)  # h' = (1 − z) ⊙ n + z ⊙ h
+            out[:, k, :a] = new
+            out[:, k, a:] = new[:, :1]
         if d == 1:
-            return out[0]
-        fwd, bwd = out.unbind(0)
-        bwd = bwd.flip(0)  # segment order; its row blocks run j = N−1 … 0: put them back in j order
-        bwd = torch.cat([bwd[:, :1], bwd[:, 1:].unflatten(1, (n, p)).flip(1).flatten(1, 2)], 1)
-        return torch.cat([fwd, bwd], -1)  # (N, 1+NP, 2G)
+            return out[0]  # (N, 1+NP, G): steps are segments, rows already in j order
+        # tip → base: steps back to segment order and row blocks back to j order, in one gather
+        bwd = out[1].reshape(n * rows, g).index_select(0, bwd_rows).view(n, rows, g)
+        return torch.cat([out[0], bwd], -1)  # (N, 1+NP, 2G)
 
     def load_from_nn_gru(self, gru: nn.GRU) -> None:
         """Copy the weights of a one-layer ``nn.GRU`` (same direction count) into this module."""
@@ -246,6 +249,27 @@ class DualHead(nn.Module):
         return pred.view(n, b, 3).transpose(0, 1), gate.view(n, b, 3).transpose(0, 1)
 
 
+@functools.lru_cache(maxsize=64)
+def _perturbed_gru_indices(n: int, p: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Index tensors of :meth:`SegmentGRU.forward_perturbed` for N segments, P variants each.
+
+    step_rows (N(1+NP),) into the N(1+P) input projections: the input of each row at step k
+    (rows in step order: base, then the P rows perturbed at step 0, at step 1, ...);
+    bwd_rows (N(1+NP),): (segment, row in j order) → (step, row in step order) of direction 1.
+    """
+    rows = 1 + n * p
+    step_rows = torch.zeros(n, rows, dtype=torch.long)
+    for k in range(n):
+        step_rows[k] = k * (1 + p)  # the base input of step k ...
+        step_rows[k, 1 + k * p : 1 + (k + 1) * p] = k * (1 + p) + 1 + torch.arange(p)  # ... but its own rows
+    step = torch.arange(n - 1, -1, -1)[:, None]  # segment k is step N−1−k of direction 1
+    row = torch.arange(rows)
+    blk, var = (row - 1).div(max(p, 1), rounding_mode="floor"), (row - 1).remainder(max(p, 1))
+    row_bwd = torch.where(row == 0, 0, 1 + (n - 1 - blk) * p + var)  # row (j, v) → 1 + (N−1−j)P + v
+    bwd_rows = (step * rows + row_bwd[None]).reshape(-1)
+    return step_rows.reshape(-1), bwd_rows
+
+
 class _PerturbationPlan(NamedTuple):
     """Where the rows of a one-segment perturbation batch live (R rows, P = most rows of a segment).
 
@@ -253,7 +277,7 @@ class _PerturbationPlan(NamedTuple):
     with fewer than P rows repeat the base row).
     """
 
-    x_idx: torch.Tensor  # (N, 1+P) into [base (N rows); rows (R)]: the experts' inputs per segment
+    x_idx: torch.Tensor  # (N(1+P),) into [base (N rows); rows (R)]: the experts' inputs per segment
     head_idx: torch.Tensor  # (N·(1+NP),) into the (N·(1+P)) expert variants: segment k's on each big row
     out_idx: torch.Tensor  # (1+R,) the big row of each output row
 
@@ -276,7 +300,7 @@ class _PerturbationPlan(NamedTuple):
             for v in range(count[j], p):
                 variant[j, 1 + j * p + v] = 1 + v
         head_idx = (torch.arange(n)[:, None] * (1 + p) + variant).reshape(-1)
-        return _PerturbationPlan(x_idx, head_idx, out_idx)
+        return _PerturbationPlan(x_idx.reshape(-1), head_idx, out_idx)
 
 
 class SpatioCoupledNet(nn.Module):
@@ -400,7 +424,7 @@ class SpatioCoupledNet(nn.Module):
         dx_nom = nominal_increment(s)  # (1+R, N, 3)
 
         # Experts on the base row and the variants only: x_e[j] = [base_j, its P variants] (N, 1+P, 15).
-        x_e = torch.cat([base, rows])[plan.x_idx]  # padding slots repeat the base row
+        x_e = torch.cat([base, rows]).index_select(0, plan.x_idx).view(n, -1, INPUT_WIDTH)  # pads: base row
         x_e = (x_e - self.in_mean[:, None]) / self.in_std[:, None]
         h_e = self.experts(x_e)  # (N, 1+P, E)
         # The heads' first layer is linear in z = [h, H, vec J]: its h and vec J part is computed
@@ -408,13 +432,13 @@ class SpatioCoupledNet(nn.Module):
         w, e = self.heads.fc1.weight, h_e.shape[-1]  # w (2hh, Z)
         a_e = torch.addmm(self.heads.fc1.bias, h_e.reshape(-1, e), w[:, :e].t())
         a_e = torch.addmm(a_e, x_e[..., J_PHY].reshape(-1, 6), w[:, -6:].t())  # (N(1+P), 2hh)
-        a = a_e[plan.head_idx]  # (N·(1+NP), 2hh), segment-major
+        a = a_e.index_select(0, plan.head_idx)  # (N·(1+NP), 2hh), segment-major
         if self.gru is not None:
             hh = self.gru.forward_perturbed(h_e)  # (N, 1+NP, dH)
             a = torch.addmm(a, hh.reshape(a.shape[0], -1), w[:, e:-6].t())
         b_big = plan.head_idx.shape[0] // n
         pred, gate_logit = self.heads.from_first_layer(a.view(n, b_big, -1))  # (1+NP, N, 3) each
-        return self._fuse(dx_nom, pred[plan.out_idx], gate_logit[plan.out_idx])
+        return self._fuse(dx_nom, pred.index_select(0, plan.out_idx), gate_logit.index_select(0, plan.out_idx))
 
     def _perturbation_plan(self, seg: tuple[int, ...]) -> _PerturbationPlan:
         """Index tensors of :meth:`forward_segment_perturbations` for one row pattern (cached)."""
