@@ -40,10 +40,10 @@ from robot.kinematics import (
     Geometry,
     InfeasibleCommandError,
     RackBounds,
+    fk_and_jacobian,
     global_jacobian,
     local_jacobians,
     local_poses,
-    pcc_forward,
     position_rows,
     project_command,
     relative_local_poses,
@@ -183,11 +183,17 @@ class ShapeController:
             self._stale = False
         return True
 
+    def jphy(self, q: np.ndarray, filled: np.ndarray) -> np.ndarray:
+        """J_phy,P (2N, 2N) at PCC(q) (``jphy_at: command``; the scalar one-configuration path,
+        ≈ 5× faster than the batched one for N = 5 and tested equal) or on the vision poses."""
+        if self.cfg.jphy_at == "command":
+            return fk_and_jacobian(q, self.geom)[1][self.rows]
+        return global_jacobian(q, self.geom, filled)[self.rows]
+
     def jacobians(self, filled: np.ndarray, d: StepDiagnostics, t_ns: int = 0) -> np.ndarray:
         """J_fused (2N, 2N) at the current command and filled vision poses (sets d.beta, d.mode)."""
         q = self.q
-        lin_poses = pcc_forward(q, self.geom) if self.cfg.jphy_at == "command" else filled
-        j_phy = global_jacobian(q, self.geom, lin_poses)[self.rows]
+        j_phy = self.jphy(q, filled)
         if self.jnet is None:
             return j_phy
         x_loc = relative_local_poses(filled)
@@ -231,8 +237,7 @@ class ShapeController:
             d.events.append(Event(int(t_ns), "jacobian_singular", {"cond": cond, "controller": self.name}))
             if self.jnet is not None and d.mode != "fallback_phy":
                 d.mode = "fallback_phy"
-                lin = pcc_forward(self.q, self.geom) if cfg.jphy_at == "command" else filled
-                j = global_jacobian(self.q, self.geom, lin)[self.rows]
+                j = self.jphy(self.q, filled)
                 ok, cond = jacobian_ok(j, s)
             if not np.all(np.isfinite(j)):
                 return self._hold(d, t_ns, "jacobian_nonfinite")

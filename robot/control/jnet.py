@@ -30,7 +30,7 @@ import torch
 
 from robot.control.config import JnetConfig
 from robot.data.schema import build_segment_inputs
-from robot.kinematics import torch_pcc
+from robot.kinematics import compose_local_poses, torch_pcc
 
 _DQ_CMD = slice(7, 9)  # Δq_cmd columns of the 15 per-segment inputs (SPEC §2 order)
 
@@ -47,21 +47,13 @@ class NetEval:
 
 
 def chain_positions(x_loc: np.ndarray, base: np.ndarray) -> np.ndarray:
-    """FK layer in numpy: local poses (B, N, 3), base pose (3,) → node 1..N positions (B, 2N)."""
+    """FK layer in numpy: local poses (B, N, 3), base pose (3,) → node 1..N positions (B, 2N).
+
+    The SE(2) chain as cumulative sums (:func:`robot.kinematics.compose_local_poses`), no loop
+    over segments (speed, #18).
+    """
     b, n = x_loc.shape[0], x_loc.shape[1]
-    out = np.empty((b, n, 2))
-    px = np.full(b, base[0])
-    py = np.full(b, base[1])
-    ph = np.full(b, base[2])
-    for i in range(n):
-        c, s = np.cos(ph), np.sin(ph)
-        lx, ly = x_loc[:, i, 0], x_loc[:, i, 1]
-        px = px + c * lx + s * ly
-        py = py - s * lx + c * ly
-        ph = ph + x_loc[:, i, 2]
-        out[:, i, 0] = px
-        out[:, i, 1] = py
-    return out.reshape(b, 2 * n)
+    return compose_local_poses(x_loc, base)[:, 1:, :2].reshape(b, 2 * n)
 
 
 def segment_features(

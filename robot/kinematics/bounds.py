@@ -11,6 +11,7 @@ far outside the bounds). Callers at the bench then hold.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,13 @@ from robot.config import RobotConfig
 _TOL = 1e-9  # mm: numerical slack for "on the bound"
 _HUGE = 1e12  # mm
 _GRID = 257  # q_R candidates scanned when the proposal's q_L interval is empty
+
+
+def _coef_matrix(coefs: tuple[np.ndarray, ...]) -> np.ndarray:
+    out = np.zeros((len(coefs), max(len(c) for c in coefs)))
+    for i, c in enumerate(coefs):
+        out[i, : len(c)] = c
+    return out
 
 
 class InfeasibleCommandError(RuntimeError):
@@ -37,6 +45,15 @@ class RackBounds:
     @property
     def n_segments(self) -> int:
         return len(self.f_min)
+
+    @functools.cached_property
+    def f_min_matrix(self) -> np.ndarray:
+        """f_min as an (N, degree + 1) array, zero-padded (vectorised projection)."""
+        return _coef_matrix(self.f_min)
+
+    @functools.cached_property
+    def f_max_matrix(self) -> np.ndarray:
+        return _coef_matrix(self.f_max)
 
     @classmethod
     def from_config(cls, cfg: RobotConfig) -> RackBounds:
@@ -123,10 +140,31 @@ def project_command(q_proposed: np.ndarray, q_prev: np.ndarray, bounds: RackBoun
     prop = np.clip(prop, -_HUGE, _HUGE)  # keeps squared distances finite; far beyond any rack
     if not (rate_limit > 0 and np.isfinite(rate_limit)):
         raise ValueError(f"rate_limit must be positive and finite, got {rate_limit}")
-    out = np.empty(n2)
-    for i in range(bounds.n_segments):
+    out = _project_all(prop, q_prev, rate_limit, bounds)  # every segment at once (the common case)
+    for i in np.flatnonzero(~np.isfinite(out[0::2])):  # empty q_L interval or infeasible: per segment
         out[2 * i : 2 * i + 2] = _project_segment(prop[2 * i : 2 * i + 2], q_prev[2 * i : 2 * i + 2], rate_limit, bounds, i)
     return out
+
+
+def _project_all(prop: np.ndarray, prev: np.ndarray, rate: float, bounds: RackBounds) -> np.ndarray:
+    """:func:`_project_segment`'s first branch for all segments at once (same arithmetic, no loop
+    over segments); NaN q_L where that segment needs the per-segment path (speed, #18)."""
+    p, q = prop.reshape(-1, 2), prev.reshape(-1, 2)
+    r_lo = np.maximum(bounds.rack_min, q[:, 1] - rate)
+    r_hi = np.minimum(bounds.rack_max, q[:, 1] + rate)
+    qr = np.clip(p[:, 1], r_lo, r_hi)
+    lo = np.maximum(np.maximum(_polyval_rows(qr, bounds.f_min_matrix), bounds.rack_min), q[:, 0] - rate)
+    hi = np.minimum(np.minimum(_polyval_rows(qr, bounds.f_max_matrix), bounds.rack_max), q[:, 0] + rate)
+    ql = np.where((lo <= hi) & (r_lo <= r_hi + _TOL), np.clip(p[:, 0], lo, hi), np.nan)
+    return np.stack([ql, qr], -1).reshape(-1)
+
+
+def _polyval_rows(x: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """Row i's polynomial (ascending coefficients, zero-padded) at x[i]: Horner as numpy's polyval."""
+    v = coef[:, -1] + x * 0
+    for k in range(coef.shape[1] - 2, -1, -1):
+        v = coef[:, k] + v * x
+    return v
 
 
 def project_to_bounds(q: np.ndarray, bounds: RackBounds) -> np.ndarray:
