@@ -35,7 +35,6 @@ from robot.control.safety import fill_poses, jacobian_ok
 from robot.kinematics import (
     Geometry,
     RackBounds,
-    global_jacobian,
     local_jacobians,
     local_poses,
     pcc_forward,
@@ -125,23 +124,26 @@ def _controller(label: str, rc: Any, cc: ControlConfig, params: dict[str, Any], 
     return ctrl, info
 
 
-def _stats(t_ns: np.ndarray) -> dict[str, float]:
+def _stats(t_ns: np.ndarray, cpu_ns: np.ndarray) -> dict[str, float]:
+    """Wall-clock figures (the budget) and the thread's CPU time (what the step costs when the
+    shared machine's scheduler does not preempt it)."""
     return {"median_ms": float(np.median(t_ns) / 1e6), "p99_ms": float(np.percentile(t_ns, 99) / 1e6),
-            "mean_ms": float(t_ns.mean() / 1e6), "calls": int(t_ns.size)}
+            "mean_ms": float(t_ns.mean() / 1e6), "cpu_median_ms": float(np.median(cpu_ns) / 1e6),
+            "cpu_p99_ms": float(np.percentile(cpu_ns, 99) / 1e6), "calls": int(t_ns.size)}
 
 
-def _time_parts(parts: dict[str, Callable[[], Any]], repeat: int = 400) -> dict[str, float]:
-    """Median µs of each part, interleaved (same load for all)."""
+def _time_parts(parts: dict[str, Callable[[], Any]], repeat: int = 400) -> dict[str, dict[str, float]]:
+    """Median wall and CPU µs of each part, interleaved (same load for all)."""
     for f in parts.values():
         for _ in range(20):
             f()
-    t = {k: np.empty(repeat) for k in parts}
+    t = {k: np.empty((repeat, 2)) for k in parts}
     for r in range(repeat):
         for k, f in parts.items():
-            t0 = time.perf_counter_ns()
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             f()
-            t[k][r] = time.perf_counter_ns() - t0
-    return {k: float(np.median(v) / 1e3) for k, v in t.items()}
+            t[k][r] = time.perf_counter_ns() - t0, time.thread_time_ns() - c0
+    return {k: {"wall": float(np.median(v[:, 0]) / 1e3), "cpu": float(np.median(v[:, 1]) / 1e3)} for k, v in t.items()}
 
 
 def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: float, q: np.ndarray,
@@ -154,12 +156,12 @@ def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: 
     dq_hist = rng.normal(0, 0.5, 2 * n)
     filled, _ = fill_poses(poses, local_poses(q, geom))
     x_loc, jloc = relative_local_poses(filled), local_jacobians(q, geom)
-    j_phy = global_jacobian(q, geom, nodes)[ctrl.rows]
+    j_phy = ctrl.jphy(q, filled)
     e = (target.reshape(-1) - filled[1:, :2].reshape(-1))
     d = StepDiagnostics()
     parts: dict[str, Callable[[], Any]] = {
         "vision_fill_us": lambda: fill_poses(poses, local_poses(q, geom)),
-        "jphy_us": lambda: global_jacobian(q, geom, pcc_forward(q, geom))[ctrl.rows],
+        "jphy_us": lambda: ctrl.jphy(q, filled),
         "jacobian_ok_us": lambda: jacobian_ok(j_phy, ctrl.cfg.safety),
         "node_weights_us": lambda: ctrl.node_weights(2),
         "dls_us": lambda: ctrl.dls(j_phy, e, 2, d),
@@ -184,7 +186,7 @@ def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: 
         parts |= {
             "jnet_total_us": lambda: nj.evaluate(q, dq_hist, x_loc, jloc, filled[0]),
             "features_us": lambda: segment_features(q, dq_hist, x_loc, np.zeros(2 * n), jloc),
-            "network_us": lambda: nj._forward(s),
+            "network_us": lambda: _inference(nj._forward, s),
             "fk_layer_us": lambda: chain_positions(both, filled[0]),
         }
         out["network_rows"] = int(rows)
@@ -196,6 +198,11 @@ def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: 
     return out
 
 
+def _inference(fn: Callable[..., Any], *args: Any) -> Any:
+    with torch.inference_mode():  # as in NetJacobian._fd
+        return fn(*args)
+
+
 def _network_variants(model: Any, s: torch.Tensor) -> dict[str, float]:
     """The FD batch s through the plain forward and the fast path, eager and jit (µs, interleaved)."""
     import warnings
@@ -205,17 +212,16 @@ def _network_variants(model: Any, s: torch.Tensor) -> dict[str, float]:
     seg = _one_segment_rows(s)
     if seg is None or not hasattr(model, "forward_segment_perturbations"):
         return {}
-    rows = s[1:][torch.arange(s.shape[0] - 1), torch.tensor(seg)]
     fast = _SegmentPerturbations(model, seg)
 
     with torch.inference_mode(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         plain_jit = torch.jit.trace(model, s, check_trace=False)
-        fast_jit = torch.jit.trace(fast, (s[0], rows), check_trace=False)
-        dev = max(float((a - b).abs().max()) for a, b in zip(model(s), fast(s[0], rows), strict=True))
+        fast_jit = torch.jit.trace(fast, s, check_trace=False)
+        dev = max(float((a - b).abs().max()) for a, b in zip(model(s), fast(s), strict=True))
         t = _time_parts({
             "plain_eager_us": lambda: model(s), "plain_jit_us": lambda: plain_jit(s),
-            "fast_eager_us": lambda: fast(s[0], rows), "fast_jit_us": lambda: fast_jit(s[0], rows),
+            "fast_eager_us": lambda: fast(s), "fast_jit_us": lambda: fast_jit(s),
             "one_row_eager_us": lambda: model(s[:1]),
         })
     return t | {"fast_vs_plain_max_abs_dev": dev}
@@ -235,7 +241,8 @@ def run() -> dict:
         "n_segments": n, "threads": torch.get_num_threads(), "niceness": os.nice(0),
         "loadavg_before": list(os.getloadavg()),
         "target_median_ms": TARGET_MEDIAN_MS, "target_p99_ms": TARGET_P99_MS,
-        "target_ratio_to_phy": TARGET_RATIO_TO_PHY, "timing": "controllers stepped interleaved",
+        "target_ratio_to_phy": TARGET_RATIO_TO_PHY,
+        "timing": "controllers stepped interleaved; wall clock (perf_counter) and thread CPU time (thread_time)",
     }
     ctrls = {label: _controller(label, rc, cc, params, n) for label in CONTROLLERS}
     k = {label: 0 for label in ctrls}
@@ -252,22 +259,24 @@ def run() -> dict:
         k[label] += 1
 
     t_ns = {label: np.empty(STEPS) for label in ctrls}
+    cpu_ns = {label: np.empty(STEPS) for label in ctrls}
     for label in ctrls:
         for _ in range(WARMUP):
             step(label)
     for r in range(STEPS):
         for label in ctrls:
-            t0 = time.perf_counter_ns()
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             step(label)
-            t_ns[label][r] = time.perf_counter_ns() - t0
+            t_ns[label][r], cpu_ns[label][r] = time.perf_counter_ns() - t0, time.thread_time_ns() - c0
     out["loadavg_after_steps"] = list(os.getloadavg())
     for label, (ctrl, info) in ctrls.items():
-        out[label] = _stats(t_ns[label]) | info
+        out[label] = _stats(t_ns[label], cpu_ns[label]) | info
         if ctrl.jnet is not None:
             out[label]["jit_error"] = ctrl.jnet.jit_error
-    phy = out["PHY"]["median_ms"]
+    phy, phy_cpu = out["PHY"]["median_ms"], out["PHY"]["cpu_median_ms"]
     for label in ctrls:
         out[label]["ratio_to_phy"] = out[label]["median_ms"] / phy
+        out[label]["cpu_ratio_to_phy"] = out[label]["cpu_median_ms"] / phy_cpu
 
     q, tgt = states[3], targets[3]
     out["breakdown"] = {label: _breakdown(ctrls[label][0], geom, bounds, float(rc.rate_limit_mm), q, tgt, rng)
@@ -287,6 +296,9 @@ def run() -> dict:
     h = out["HYBRID-SS"]
     out["hybrid_ss_meets_target"] = bool(h["median_ms"] <= TARGET_MEDIAN_MS and h["p99_ms"] <= TARGET_P99_MS
                                          and h["ratio_to_phy"] <= TARGET_RATIO_TO_PHY)
+    out["hybrid_ss_meets_target_in_cpu_time"] = bool(
+        h["cpu_median_ms"] <= TARGET_MEDIAN_MS and h["cpu_p99_ms"] <= TARGET_P99_MS
+        and h["cpu_ratio_to_phy"] <= TARGET_RATIO_TO_PHY)
     out["hybrid_meets_target"] = bool(out["HYBRID"]["median_ms"] <= TARGET_MEDIAN_MS
                                       and out["HYBRID"]["p99_ms"] <= TARGET_P99_MS)
     return out

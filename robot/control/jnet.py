@@ -76,20 +76,25 @@ def _one_segment_rows(s: torch.Tensor) -> tuple[int, ...] | None:
         return None
     a = s.detach().numpy()
     diff = (a[1:] != a[:1]).any(-1)  # (R, N)
-    if (diff.sum(-1) > 1).any():
-        return None
-    return tuple(diff.argmax(-1).tolist())  # a row equal to the base counts as segment 0's
+    seg = diff.argmax(-1)  # a row equal to the base counts as segment 0's
+    if np.count_nonzero(diff) > np.count_nonzero(diff[np.arange(diff.shape[0]), seg]):
+        return None  # some row changes several segments
+    return tuple(seg.tolist())
 
 
 class _SegmentPerturbations(torch.nn.Module):
-    """forward(base (N, 15), rows (R, 15)) → the model's outputs of its one-segment batch (traceable)."""
+    """forward(s (1+R, N, 15)) → the model's outputs through its one-segment fast path, for
+    batches whose row 1+r differs from row 0 in segment ``seg[r]`` only (traceable)."""
 
     def __init__(self, model: torch.nn.Module, seg: tuple[int, ...]) -> None:
         super().__init__()
         self.model, self.seg = model, seg
+        self.register_buffer("row_idx", torch.arange(1, 1 + len(seg)), persistent=False)
+        self.register_buffer("seg_idx", torch.tensor(seg, dtype=torch.long), persistent=False)
 
-    def forward(self, base: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        return tuple(self.model.forward_segment_perturbations(base, self.seg, rows))
+    def forward(self, s: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        rows = s[self.row_idx, self.seg_idx]  # (R, 15) the perturbed segment of each row
+        return tuple(self.model.forward_segment_perturbations(s[0], self.seg, rows))
 
 
 # ---- end speed (#18) ------------------------------------------------------------------------
@@ -110,6 +115,7 @@ class NetJacobian:
             model.eval()
         self._traced: Any | None = None
         self._traced_key: tuple | None = None
+        self._fast: _SegmentPerturbations | None = None
         self.jit_error: str | None = None
 
     # ---- speed (#18): the network call of the FD batch ------------------------------------
@@ -123,27 +129,27 @@ class NetJacobian:
         the eager plain forward on this batch (else eager, reason in ``jit_error``).
         """
         seg = _one_segment_rows(s) if hasattr(self.model, "forward_segment_perturbations") else None
-        if seg is None:
-            fn, args = self.model, (s,)
-        else:
-            rows = s[1:][torch.arange(s.shape[0] - 1), torch.tensor(seg)]  # (R, 15) the perturbed segments
-            fn, args = _SegmentPerturbations(self.model, seg), (s[0], rows)
+        fn = self.model
+        if seg is not None:
+            if self._fast is None or self._fast.seg != seg:
+                self._fast = _SegmentPerturbations(self.model, seg)
+            fn = self._fast
         if self.cfg.jit and self.jit_error is None and isinstance(self.model, torch.nn.Module):
             key = (s.shape[0], seg)
             if self._traced_key != key:
                 try:
                     with torch.no_grad(), warnings.catch_warnings():
                         warnings.simplefilter("ignore")  # jit.trace is deprecated in torch 2.13 (still works)
-                        tr = torch.jit.trace(fn, args, check_trace=False)
-                        a, b = tuple(self.model(s)), tuple(tr(*args))
+                        tr = torch.jit.trace(fn, s, check_trace=False)
+                        a, b = tuple(self.model(s)), tuple(tr(s))
                     if not all(torch.allclose(x, y, rtol=1e-5, atol=1e-6, equal_nan=True) for x, y in zip(a, b, strict=True)):
                         raise RuntimeError("traced outputs differ from eager")
                     self._traced, self._traced_key = tr, key
                 except Exception as e:  # noqa: BLE001 (any tracing failure: stay eager)
                     self.jit_error = f"{type(e).__name__}: {e}"[:300]
             if self._traced is not None and self._traced_key == key:
-                return tuple(self._traced(*args))
-        return tuple(fn(*args))
+                return tuple(self._traced(s))
+        return tuple(fn(s))
 
     # ------------------------------------------------------------------ public
 

@@ -416,16 +416,16 @@ class SpatioCoupledNet(nn.Module):
             raise ValueError(f"base must be ({n}, {INPUT_WIDTH}), rows (R, {INPUT_WIDTH}) with R = len(seg_index)")
         if any(not 0 <= j < n for j in seg):
             raise ValueError(f"seg_index entries must lie in [0, {n}), got {seg}")
-        s = base.expand(1 + r, n, INPUT_WIDTH).clone()  # (1+R, N, 15): the full batch
-        s[torch.arange(1, 1 + r), torch.tensor(seg, dtype=torch.long)] = rows
         if self.spec.gate == "one" or r == 0:  # phy: no network to share; nothing to perturb
+            s = base.expand(1 + r, n, INPUT_WIDTH).clone()  # (1+R, N, 15): the full batch
+            s[torch.arange(1, 1 + r), torch.tensor(seg, dtype=torch.long)] = rows
             return self.forward(s)
         plan = self._perturbation_plan(tuple(seg))
-        dx_nom = nominal_increment(s)  # (1+R, N, 3)
 
         # Experts on the base row and the variants only: x_e[j] = [base_j, its P variants] (N, 1+P, 15).
-        x_e = torch.cat([base, rows]).index_select(0, plan.x_idx).view(n, -1, INPUT_WIDTH)  # pads: base row
-        x_e = (x_e - self.in_mean[:, None]) / self.in_std[:, None]
+        s_e = torch.cat([base, rows]).index_select(0, plan.x_idx).view(n, -1, INPUT_WIDTH)  # pads: base row
+        nom_e = nominal_increment(s_e)  # (N, 1+P, 3) ΔX_nom of every segment variant
+        x_e = (s_e - self.in_mean[:, None]) / self.in_std[:, None]
         h_e = self.experts(x_e)  # (N, 1+P, E)
         # The heads' first layer is linear in z = [h, H, vec J]: its h and vec J part is computed
         # per segment variant and gathered onto the rows of the big batch (N, 1+NP, ·).
@@ -438,7 +438,9 @@ class SpatioCoupledNet(nn.Module):
             a = torch.addmm(a, hh.reshape(a.shape[0], -1), w[:, e:-6].t())
         b_big = plan.head_idx.shape[0] // n
         pred, gate_logit = self.heads.from_first_layer(a.view(n, b_big, -1))  # (1+NP, N, 3) each
-        return self._fuse(dx_nom, pred.index_select(0, plan.out_idx), gate_logit.index_select(0, plan.out_idx))
+        dx_nom = nom_e.reshape(-1, 3).index_select(0, plan.head_idx).view(n, b_big, 3).transpose(0, 1)
+        pick = plan.out_idx  # big row → output row
+        return self._fuse(dx_nom.index_select(0, pick), pred.index_select(0, pick), gate_logit.index_select(0, pick))
 
     def _perturbation_plan(self, seg: tuple[int, ...]) -> _PerturbationPlan:
         """Index tensors of :meth:`forward_segment_perturbations` for one row pattern (cached)."""
