@@ -190,7 +190,7 @@ def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: 
             "fk_layer_us": lambda: chain_positions(both, filled[0]),
         }
         out["network_rows"] = int(rows)
-        out["network_path"] = "fast" if hasattr(nj.model, "forward_segment_perturbations") else "plain"
+        out["network_path"] = "fast" if hasattr(nj.model, "forward_one_segment_batch") else "plain"
         out["jit"] = bool(nj.cfg.jit and nj.jit_error is None)
         out["jit_error"] = nj.jit_error
         out["network_variants_us"] = _network_variants(nj.model, s)
@@ -210,7 +210,7 @@ def _network_variants(model: Any, s: torch.Tensor) -> dict[str, float]:
     from robot.control.jnet import _one_segment_rows, _SegmentPerturbations
 
     seg = _one_segment_rows(s)
-    if seg is None or not hasattr(model, "forward_segment_perturbations"):
+    if seg is None or not hasattr(model, "forward_one_segment_batch"):
         return {}
     fast = _SegmentPerturbations(model, seg)
 

@@ -161,3 +161,13 @@ def test_jnet_fast_path_equals_plain(mode: str, jit: bool, scheme: str) -> None:
     for f in ("j_net", "j_out", "beta", "dx_net", "dx_hybrid"):
         np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=0, atol=1e-9)
     assert np.abs(a.j_out).max() > 1e-3
+
+
+@pytest.mark.parametrize("mode", ["hybrid", "uni_gru", "no_gru", "phy"])
+def test_full_batch_entry_equals_plain_forward(mode: str) -> None:
+    net = _net(mode, torch.float64)
+    s = _fd_batch(_base(N, torch.float64), steady=True, central=True)
+    seg = _one_segment_rows(s)
+    with torch.no_grad():
+        dev, _ = _max_dev(tuple(net(s)), tuple(net.forward_one_segment_batch(s, seg)))
+    assert dev <= 1e-10

@@ -167,7 +167,7 @@ class SegmentGRU(nn.Module):
         fwd, bwd = out.unbind(0)
         return torch.cat([fwd, bwd.flip(0)], -1)  # (N, B, 2G), segment order
 
-    def forward_perturbed(self, h: torch.Tensor) -> torch.Tensor:
+    def forward_perturbed(self, h: torch.Tensor, pick: torch.Tensor | None = None) -> torch.Tensor:
         """The GRU of a base row and P one-segment variants per segment, sharing unchanged states.
 
         h (N, 1+P, E): column 0 the base row's expert outputs, columns 1..P the P perturbed
@@ -175,15 +175,16 @@ class SegmentGRU(nn.Module):
         variant p, the base with segment j's expert output replaced by h[j, 1+p]. Such a row's
         base→tip states before j and tip→base states after j are the base row's, so step k of
         a direction runs only on the base row and the rows whose perturbed segment is already
-        behind: 1 + (k+1)P rows instead of 1 + NP (N+1 steps per row instead of 2N). Returns
-        H (N, 1+NP, D·G), rows [base, (j=0, p=0..P−1), (j=1, ...), ...], equal to ``forward``
-        on those rows.
+        behind: 1 + (k+1)P rows instead of 1 + NP (N+1 steps per row instead of 2N).
+        Returns H (N, 1+NP, D·G), rows [base, (j=0, p=0..P−1), (j=1, ...), ...], equal to
+        ``forward`` on those rows; or, with ``pick`` (:func:`_perturbed_gru_pick`), the rows it
+        picks (N, B', D·G) in one gather.
         """
         n, c, e = h.shape
         p = c - 1
         d, g = self.n_dir, self.hidden
         rows = 1 + n * p
-        step_rows, bwd_rows = _perturbed_gru_indices(n, p)
+        step_rows = _perturbed_gru_inputs(n, p)
         seq = torch.stack([h, h.flip(0)]) if d == 2 else h[None]  # (D, N, 1+P, E), step order
         gi = torch.baddbmm(self.b_ih, seq.reshape(d, n * c, e), self.w_ih)  # (D, N(1+P), 3G)
         # Each direction orders its rows by the step that perturbs them (base row first): at step k
@@ -195,6 +196,7 @@ class SegmentGRU(nn.Module):
         for k in range(n):
             a = 1 + (k + 1) * p  # active rows
             i_rz, i_n = gi[:, k, :a].split([2 * g, g], -1)
+            dst = out[:, k, :a]
             if k == 0:  # W_hh h_0 = 0: only the bias
                 h_rz, h_n = self.b_hh.split([2 * g, g], -1)
             else:
@@ -202,14 +204,16 @@ class SegmentGRU(nn.Module):
                 h_rz, h_n = torch.baddbmm(self.b_hh, prev, self.w_hh).split([2 * g, g], -1)
             r, z = torch.sigmoid(i_rz + h_rz).chunk(2, -1)  # reset and update gates (D, a, G)
             cand = torch.tanh(torch.addcmul(i_n, r, h_n))
-            new = cand - z * cand if k == 0 else torch.lerp(cand, prev, z)  # h' = (1 − z) ⊙ n + z ⊙ h
-            out[:, k, :a] = new
-            out[:, k, a:] = new[:, :1]
-        if d == 1:
-            return out[0]  # (N, 1+NP, G): steps are segments, rows already in j order
-        # tip → base: steps back to segment order and row blocks back to j order, in one gather
-        bwd = out[1].reshape(n * rows, g).index_select(0, bwd_rows).view(n, rows, g)
-        return torch.cat([out[0], bwd], -1)  # (N, 1+NP, 2G)
+            if k == 0:  # h' = (1 − z) ⊙ n + z ⊙ h
+                torch.sub(cand, z * cand, out=dst)
+            else:
+                torch.lerp(cand, prev, z, out=dst)
+            if a < rows:
+                out[:, k, a:] = dst[:, :1]
+        if pick is None:
+            pick = _perturbed_gru_pick(n, p, d, torch.arange(rows))
+        # (step, row in step order) of each direction → (segment, row) with [fwd | bwd] features
+        return out.view(-1, g).index_select(0, pick).view(n, -1, d * g)
 
     def load_from_nn_gru(self, gru: nn.GRU) -> None:
         """Copy the weights of a one-layer ``nn.GRU`` (same direction count) into this module."""
@@ -250,36 +254,48 @@ class DualHead(nn.Module):
 
 
 @functools.lru_cache(maxsize=64)
-def _perturbed_gru_indices(n: int, p: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Index tensors of :meth:`SegmentGRU.forward_perturbed` for N segments, P variants each.
-
-    step_rows (N(1+NP),) into the N(1+P) input projections: the input of each row at step k
-    (rows in step order: base, then the P rows perturbed at step 0, at step 1, ...);
-    bwd_rows (N(1+NP),): (segment, row in j order) → (step, row in step order) of direction 1.
-    """
+def _perturbed_gru_inputs(n: int, p: int) -> torch.Tensor:
+    """(N(1+NP),) into the N(1+P) input projections of :meth:`SegmentGRU.forward_perturbed`:
+    the input of each row at step k (rows in step order: base, then the P rows perturbed at
+    step 0, at step 1, ...)."""
     rows = 1 + n * p
     step_rows = torch.zeros(n, rows, dtype=torch.long)
     for k in range(n):
         step_rows[k] = k * (1 + p)  # the base input of step k ...
         step_rows[k, 1 + k * p : 1 + (k + 1) * p] = k * (1 + p) + 1 + torch.arange(p)  # ... but its own rows
-    step = torch.arange(n - 1, -1, -1)[:, None]  # segment k is step N−1−k of direction 1
-    row = torch.arange(rows)
-    blk, var = (row - 1).div(max(p, 1), rounding_mode="floor"), (row - 1).remainder(max(p, 1))
-    row_bwd = torch.where(row == 0, 0, 1 + (n - 1 - blk) * p + var)  # row (j, v) → 1 + (N−1−j)P + v
-    bwd_rows = (step * rows + row_bwd[None]).reshape(-1)
-    return step_rows.reshape(-1), bwd_rows
+    return step_rows.reshape(-1)
+
+
+def _perturbed_gru_pick(n: int, p: int, d: int, big: torch.Tensor) -> torch.Tensor:
+    """Gather index of :meth:`SegmentGRU.forward_perturbed`'s output rows.
+
+    ``big`` (B',) the big rows wanted (0 the base, 1 + jP + v variant v of segment j). For each
+    segment k and wanted row: the base→tip state after step k (row order j) and, when D = 2,
+    the tip→base state after step N−1−k (row order N−1−j), adjacent so that the gather's
+    (N·B'·D, G) result views as (N, B', D·G).
+    """
+    rows = 1 + n * p
+    blk, var = (big - 1).div(max(p, 1), rounding_mode="floor"), (big - 1).remainder(max(p, 1))
+    fwd = torch.arange(n)[:, None] * rows + big[None]  # (N, B')
+    if d == 1:
+        return fwd.reshape(-1)
+    row_bwd = torch.where(big == 0, 0, 1 + (n - 1 - blk) * p + var)  # row (j, v) → 1 + (N−1−j)P + v
+    bwd = (n + torch.arange(n - 1, -1, -1)[:, None]) * rows + row_bwd[None]
+    return torch.stack([fwd, bwd], -1).reshape(-1)
 
 
 class _PerturbationPlan(NamedTuple):
     """Where the rows of a one-segment perturbation batch live (R rows, P = most rows of a segment).
 
-    Big batch: row 0 the base, row 1 + j·P + p the p-th variant of segment j (slots of segments
-    with fewer than P rows repeat the base row).
+    Expert variants: segment j's column 0 is the base row, columns 1..P its perturbed rows
+    (padding repeats the base). GRU rows ("big"): 0 the base, 1 + j·P + v variant v of j.
+    Everything after the GRU is in the caller's row order (0 the base, 1 + r row r).
     """
 
-    x_idx: torch.Tensor  # (N(1+P),) into [base (N rows); rows (R)]: the experts' inputs per segment
-    head_idx: torch.Tensor  # (N·(1+NP),) into the (N·(1+P)) expert variants: segment k's on each big row
-    out_idx: torch.Tensor  # (1+R,) the big row of each output row
+    x_idx: torch.Tensor  # (N(1+P),) into [base (N rows); rows (R)]: the experts' inputs
+    s_idx: torch.Tensor  # (N(1+P),) into the full batch s (1+R, N, 15) flattened to (·, 15)
+    head_idx: torch.Tensor  # (N(1+R),) segment k's expert variant on each output row
+    gru_pick: dict[int, torch.Tensor]  # directions → forward_perturbed's pick of the output rows
 
     @staticmethod
     def build(seg: tuple[int, ...], n: int) -> _PerturbationPlan:
@@ -290,17 +306,17 @@ class _PerturbationPlan(NamedTuple):
             count[j] += 1
         p = max(count)
         x_idx = torch.arange(n)[:, None].repeat(1, 1 + p)  # base row j of the stack by default
-        variant = torch.zeros(n, 1 + n * p, dtype=torch.long)  # expert variant of segment k on a big row
-        out_idx = torch.zeros(1 + len(seg), dtype=torch.long)
+        s_idx = x_idx.clone()  # row 0, segment j of s
+        variant = torch.zeros(n, 1 + len(seg), dtype=torch.long)  # expert variant of segment k on a row
+        big = torch.zeros(1 + len(seg), dtype=torch.long)  # GRU row of each output row
         for r, (j, v) in enumerate(slot):
             x_idx[j, 1 + v] = n + r
-            variant[j, 1 + j * p + v] = 1 + v
-            out_idx[1 + r] = 1 + j * p + v
-        for j in range(n):  # padding slots: the base row, at its own place
-            for v in range(count[j], p):
-                variant[j, 1 + j * p + v] = 1 + v
+            s_idx[j, 1 + v] = (1 + r) * n + j
+            variant[j, 1 + r] = 1 + v
+            big[1 + r] = 1 + j * p + v
         head_idx = (torch.arange(n)[:, None] * (1 + p) + variant).reshape(-1)
-        return _PerturbationPlan(x_idx.reshape(-1), head_idx, out_idx)
+        picks = {d: _perturbed_gru_pick(n, p, d, big) for d in (1, 2)}
+        return _PerturbationPlan(x_idx.reshape(-1), s_idx.reshape(-1), head_idx, picks)
 
 
 class SpatioCoupledNet(nn.Module):
@@ -395,7 +411,7 @@ class SpatioCoupledNet(nn.Module):
     # ------------------------------------------------------------------ perturbation batches
 
     def forward_segment_perturbations(
-        self, base: torch.Tensor, seg_index: torch.Tensor | list[int], rows: torch.Tensor
+        self, base: torch.Tensor, seg_index: torch.Tensor | list[int] | tuple[int, ...], rows: torch.Tensor
     ) -> ModelOutput:
         """``forward`` of [base; R rows that each differ from base in one segment], sharing work.
 
@@ -411,36 +427,55 @@ class SpatioCoupledNet(nn.Module):
         if base.dtype != self.in_mean.dtype:
             base, rows = base.to(self.in_mean.dtype), rows.to(self.in_mean.dtype)
         n, r = self.n_segments, rows.shape[0]
-        seg = [int(v) for v in (seg_index.tolist() if torch.is_tensor(seg_index) else seg_index)]
-        if base.shape != (n, INPUT_WIDTH) or rows.shape != (r, INPUT_WIDTH) or len(seg) != r:
+        seg = self._check_segments(seg_index, r)
+        if base.shape != (n, INPUT_WIDTH) or rows.shape != (r, INPUT_WIDTH):
             raise ValueError(f"base must be ({n}, {INPUT_WIDTH}), rows (R, {INPUT_WIDTH}) with R = len(seg_index)")
-        if any(not 0 <= j < n for j in seg):
-            raise ValueError(f"seg_index entries must lie in [0, {n}), got {seg}")
         if self.spec.gate == "one" or r == 0:  # phy: no network to share; nothing to perturb
             s = base.expand(1 + r, n, INPUT_WIDTH).clone()  # (1+R, N, 15): the full batch
             s[torch.arange(1, 1 + r), torch.tensor(seg, dtype=torch.long)] = rows
             return self.forward(s)
-        plan = self._perturbation_plan(tuple(seg))
+        plan = self._perturbation_plan(seg)
+        s_e = torch.cat([base, rows]).index_select(0, plan.x_idx)  # pads: base row
+        return self._perturbed(s_e, plan)
 
-        # Experts on the base row and the variants only: x_e[j] = [base_j, its P variants] (N, 1+P, 15).
-        s_e = torch.cat([base, rows]).index_select(0, plan.x_idx).view(n, -1, INPUT_WIDTH)  # pads: base row
+    def forward_one_segment_batch(self, s: torch.Tensor, seg_index: list[int] | tuple[int, ...]) -> ModelOutput:
+        """:meth:`forward_segment_perturbations` of a full batch s (1+R, N, 15) whose row 1+r
+        differs from row 0 in segment ``seg_index[r]`` only (the caller's promise: other
+        columns are read from row 0); one gather instead of splitting the batch."""
+        if s.dtype != self.in_mean.dtype:
+            s = s.to(self.in_mean.dtype)
+        seg = self._check_segments(seg_index, s.shape[0] - 1)
+        if self.spec.gate == "one" or not seg:
+            return self.forward(s)
+        plan = self._perturbation_plan(seg)
+        return self._perturbed(s.reshape(-1, INPUT_WIDTH).index_select(0, plan.s_idx), plan)
+
+    def _check_segments(self, seg_index: torch.Tensor | list[int] | tuple[int, ...], r: int) -> tuple[int, ...]:
+        seg = tuple(int(v) for v in (seg_index.tolist() if torch.is_tensor(seg_index) else seg_index))
+        if len(seg) != r or any(not 0 <= j < self.n_segments for j in seg):
+            raise ValueError(f"seg_index must hold {r} segments in [0, {self.n_segments}), got {seg}")
+        return seg
+
+    def _perturbed(self, s_e: torch.Tensor, plan: _PerturbationPlan) -> ModelOutput:
+        """The shared-work forward: s_e (N(1+P), 15) raw segment variants → outputs (1+R, N, 3)."""
+        n = self.n_segments
+        s_e = s_e.view(n, -1, INPUT_WIDTH)  # (N, 1+P, 15): segment j's base and its P variants
+        b = plan.head_idx.shape[0] // n  # 1 + R output rows
         nom_e = nominal_increment(s_e)  # (N, 1+P, 3) ΔX_nom of every segment variant
         x_e = (s_e - self.in_mean[:, None]) / self.in_std[:, None]
-        h_e = self.experts(x_e)  # (N, 1+P, E)
+        h_e = self.experts(x_e)  # (N, 1+P, E): the experts on the base and the variants only
         # The heads' first layer is linear in z = [h, H, vec J]: its h and vec J part is computed
-        # per segment variant and gathered onto the rows of the big batch (N, 1+NP, ·).
+        # per segment variant and gathered onto the output rows (N, 1+R, ·), segment-major.
         w, e = self.heads.fc1.weight, h_e.shape[-1]  # w (2hh, Z)
         a_e = torch.addmm(self.heads.fc1.bias, h_e.reshape(-1, e), w[:, :e].t())
         a_e = torch.addmm(a_e, x_e[..., J_PHY].reshape(-1, 6), w[:, -6:].t())  # (N(1+P), 2hh)
-        a = a_e.index_select(0, plan.head_idx)  # (N·(1+NP), 2hh), segment-major
+        a = a_e.index_select(0, plan.head_idx)  # (N(1+R), 2hh)
         if self.gru is not None:
-            hh = self.gru.forward_perturbed(h_e)  # (N, 1+NP, dH)
-            a = torch.addmm(a, hh.reshape(a.shape[0], -1), w[:, e:-6].t())
-        b_big = plan.head_idx.shape[0] // n
-        pred, gate_logit = self.heads.from_first_layer(a.view(n, b_big, -1))  # (1+NP, N, 3) each
-        dx_nom = nom_e.reshape(-1, 3).index_select(0, plan.head_idx).view(n, b_big, 3).transpose(0, 1)
-        pick = plan.out_idx  # big row → output row
-        return self._fuse(dx_nom.index_select(0, pick), pred.index_select(0, pick), gate_logit.index_select(0, pick))
+            hh = self.gru.forward_perturbed(h_e, plan.gru_pick[self.gru.n_dir])  # (N, 1+R, dH)
+            a = torch.addmm(a, hh.view(a.shape[0], -1), w[:, e:-6].t())
+        pred, gate_logit = self.heads.from_first_layer(a.view(n, b, -1))  # (1+R, N, 3) each
+        dx_nom = nom_e.view(-1, 3).index_select(0, plan.head_idx).view(n, b, 3).transpose(0, 1)
+        return self._fuse(dx_nom, pred, gate_logit)
 
     def _perturbation_plan(self, seg: tuple[int, ...]) -> _PerturbationPlan:
         """Index tensors of :meth:`forward_segment_perturbations` for one row pattern (cached)."""
