@@ -4,9 +4,10 @@ Times ShapeController.step — vision checks, J_phy, the network batch for J_net
 fusion, latency compensation, DLS and the projection — on states drawn from the feasible set,
 for PHY, PURE_NN, HYBRID (the paper's one-step J_net, fusion paper) and PURE_NN-SS, HYBRID-SS
 (the steady-state J_net: Δq_cmd and Δq_hist of one rack perturbed together, central
-differences, 1 + 4N rows, fusion output). The controllers are stepped interleaved (one step
-each, in turn) so that they share the machine's load; the load average before and after and
-the process's niceness are recorded beside the figures.
+differences, 1 + 4N rows, fusion output). The controllers are stepped in turn, BLOCK steps
+each (warm caches, as one controller in a loop; over the run they share the machine's load);
+wall-clock and thread CPU time are both reported (on the shared machine the scheduler's
+preemption dominates the wall-clock tail), with the load average and the niceness.
 
 Also: a breakdown of the HYBRID-SS step into its parts (each part timed alone on the inputs of
 a real step), the network call plain vs the one-segment fast path
@@ -28,7 +29,7 @@ import numpy as np
 import torch
 
 from robot.config import load_params, robot_config, workdir_root
-from robot.control.config import ControlConfig, JnetConfig, control_config
+from robot.control.config import ControlConfig, control_config
 from robot.control.controller import ShapeController, StepDiagnostics
 from robot.control.jnet import NetEval, NetJacobian, chain_positions, compare_methods, segment_features
 from robot.control.safety import fill_poses, jacobian_ok
@@ -49,6 +50,7 @@ TARGET_RATIO_TO_PHY = 2.0
 STEP_NS = 20_000_000
 STEPS = 2000  # timed steps per controller
 WARMUP = 50
+BLOCK = 50  # consecutive steps of one controller before the next one's (one controller runs in a loop)
 
 # label → (trained mode or None, Jacobian kind, fusion)
 CONTROLLERS: dict[str, tuple[str | None, str, str]] = {
@@ -103,25 +105,32 @@ class _EmulatedSteady(NetJacobian):
         return NetEval(j_net, j_out, out_beta.to(torch.float64).numpy()[0], dx_net[0], dx_hyb[0])
 
 
-def _controller(label: str, rc: Any, cc: ControlConfig, params: dict[str, Any], n: int) -> tuple[ShapeController, dict]:
-    """The controller of a label; steady kinds through robot/control's ``kind`` or emulated here."""
+def _controller(label: str, rc: Any, cc: ControlConfig, params: dict[str, Any], n: int) -> tuple[ShapeController, Any, dict]:
+    """(controller, model, info) of a label: through robot/control's ``controller_for`` (issue 12)
+    when it exists, else the steady-state rows emulated here."""
     mode, kind, fusion = CONTROLLERS[label]
     model, src = _model(mode, n, params) if mode else (None, "none")
-    jfields = {f.name for f in dataclasses.fields(JnetConfig)}
-    jnet = cc.jnet
-    if "kind" in jfields:
-        jnet = dataclasses.replace(jnet, kind=kind)
-    if "fusion" in jfields:
-        jnet = dataclasses.replace(jnet, fusion=fusion)
-    cfg = dataclasses.replace(cc, jnet=jnet)
-    if "fusion" in {f.name for f in dataclasses.fields(ControlConfig)}:
-        cfg = dataclasses.replace(cfg, fusion=fusion)
-    ctrl = ShapeController(rc, cfg, model, label)
-    emulated = kind == "steady" and "kind" not in jfields
+    info: dict[str, Any] = {"model": src, "kind": kind, "fusion": fusion}
+    try:
+        from robot.control.controller import controller_for  # type: ignore[attr-defined]
+    except ImportError:
+        controller_for = None
+    if controller_for is not None:
+        ctrl = controller_for("phy" if model is None else "net", label, rc, cc, 1e9 / STEP_NS, model=model,
+                              kind=kind, fusion=fusion)
+        return ctrl, model, info | {"steady_rows_emulated": False}
+    cfg = dataclasses.replace(cc, fusion=fusion) if hasattr(cc, "fusion") else cc
+    ctrl = ShapeController(rc, cfg, model, label, control_hz=1e9 / STEP_NS)
+    emulated = kind == "steady"
     if emulated and ctrl.jnet is not None:
         ctrl.jnet = _EmulatedSteady(model, cfg.jnet)
-    info = {"model": src, "kind": kind, "fusion": fusion, "steady_rows_emulated": emulated}
-    return ctrl, info
+    return ctrl, model, info | {"steady_rows_emulated": emulated}
+
+
+def _net_jacobian(ctrl: ShapeController) -> NetJacobian | None:
+    """The controller's NetJacobian (``ctrl.jnet``, or its Jacobian source's after issue 12)."""
+    nj = getattr(ctrl, "jnet", None)
+    return nj if nj is not None else getattr(getattr(ctrl, "source", None), "jnet", None)
 
 
 def _stats(t_ns: np.ndarray, cpu_ns: np.ndarray) -> dict[str, float]:
@@ -168,8 +177,8 @@ def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: 
         "projection_us": lambda: project_command(q + rng.normal(0, 1.0, q.shape), q, bounds, rate),
     }
     out: dict[str, Any] = {}
-    if ctrl.jnet is not None:
-        nj = ctrl.jnet
+    nj = _net_jacobian(ctrl)
+    if nj is not None:
         cap: dict[str, torch.Tensor] = {}
         orig = nj._forward
 
@@ -227,6 +236,18 @@ def _network_variants(model: Any, s: torch.Tensor) -> dict[str, float]:
     return t | {"fast_vs_plain_max_abs_dev": dev}
 
 
+def _evaluation_steps(params: dict[str, Any]) -> int | None:
+    """Control steps of one controller in the default evaluation (tracking + gating + obstacle
+    episodes, settling steps not counted); None when evaluate's params have another shape."""
+    ev = params.get("evaluate", {})
+    try:
+        tr = ev["tracking"]
+        return int(len(tr["levels"]) * tr["targets_per_level"] * tr["steps"] + ev["gating"]["steps"]
+                   + ev["obstacle"]["steps"])
+    except (KeyError, TypeError):
+        return None
+
+
 def run() -> dict:
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)  # as in stages/evaluate.py
@@ -242,7 +263,7 @@ def run() -> dict:
         "loadavg_before": list(os.getloadavg()),
         "target_median_ms": TARGET_MEDIAN_MS, "target_p99_ms": TARGET_P99_MS,
         "target_ratio_to_phy": TARGET_RATIO_TO_PHY,
-        "timing": "controllers stepped interleaved; wall clock (perf_counter) and thread CPU time (thread_time)",
+        "timing": f"controllers stepped in turn, {BLOCK} steps each; wall clock (perf_counter) and thread CPU time (thread_time)",
     }
     ctrls = {label: _controller(label, rc, cc, params, n) for label in CONTROLLERS}
     k = {label: 0 for label in ctrls}
@@ -263,16 +284,18 @@ def run() -> dict:
     for label in ctrls:
         for _ in range(WARMUP):
             step(label)
-    for r in range(STEPS):
+    for r0 in range(0, STEPS, BLOCK):  # blocks of steps per controller, in turn: warm caches, shared load
         for label in ctrls:
-            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
-            step(label)
-            t_ns[label][r], cpu_ns[label][r] = time.perf_counter_ns() - t0, time.thread_time_ns() - c0
+            for r in range(r0, min(r0 + BLOCK, STEPS)):
+                t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+                step(label)
+                t_ns[label][r], cpu_ns[label][r] = time.perf_counter_ns() - t0, time.thread_time_ns() - c0
     out["loadavg_after_steps"] = list(os.getloadavg())
-    for label, (ctrl, info) in ctrls.items():
+    for label, (ctrl, _, info) in ctrls.items():
         out[label] = _stats(t_ns[label], cpu_ns[label]) | info
-        if ctrl.jnet is not None:
-            out[label]["jit_error"] = ctrl.jnet.jit_error
+        nj = _net_jacobian(ctrl)
+        if nj is not None:
+            out[label]["jit_error"] = nj.jit_error
     phy, phy_cpu = out["PHY"]["median_ms"], out["PHY"]["cpu_median_ms"]
     for label in ctrls:
         out[label]["ratio_to_phy"] = out[label]["median_ms"] / phy
@@ -282,7 +305,7 @@ def run() -> dict:
     out["breakdown"] = {label: _breakdown(ctrls[label][0], geom, bounds, float(rc.rate_limit_mm), q, tgt, rng)
                         for label in ("PHY", "HYBRID", "HYBRID-SS")}
     for label in ("PURE_NN", "HYBRID"):
-        model = ctrls[label][0].model
+        model = ctrls[label][1]
         st = []
         for qq in states[:8]:
             nodes = pcc_forward(qq, geom)
@@ -292,6 +315,11 @@ def run() -> dict:
             out[label]["jnet_fd_vs_autodiff"] = compare_methods(model, cc.jnet, st, repeat=5)
         except Exception as e:  # noqa: BLE001 (a model torch.func cannot trace: report it)
             out[label]["jnet_fd_vs_autodiff"] = {"error": f"{type(e).__name__}: {e}"[:300]}
+    steps = _evaluation_steps(params)
+    if steps is not None:  # the controllers' share of the default evaluation (not its wall time)
+        out["evaluation_control_share"] = {"steps_per_controller": steps} | {
+            f"{label}_s": steps * out[label]["median_ms"] / 1e3 for label in ctrls} | {
+            f"{label}_cpu_s": steps * out[label]["cpu_median_ms"] / 1e3 for label in ctrls}
     out["loadavg_after"] = list(os.getloadavg())
     h = out["HYBRID-SS"]
     out["hybrid_ss_meets_target"] = bool(h["median_ms"] <= TARGET_MEDIAN_MS and h["p99_ms"] <= TARGET_P99_MS
