@@ -53,11 +53,13 @@ stages:
       - robot/sim/config.py
       - robot/sim/fidelity.py
       - robot/kinematics
+      - robot/data/sources.py
     params:
       - robot
       - sim.plant
       - difficulty
       - fidelity
+      - collect.source       # bench data: skipped (twin-only), outputs say so
     outs:
       - reports/figures/twin_fidelity.png:
           cache: false
@@ -122,10 +124,17 @@ stages:
       - reports/plots/train
       - reports/metrics/one_step.json
       - data/eval
+      - data/raw/collect.json          # provenance: the data source and its sessions
+      - data/features/summary.json     # provenance: the sessions of each split
     params:
       - report
       - tracking
       - evaluate.controllers
+      - evaluate.bench
+      - evaluate.tracking.levels
+      - evaluate.gating.snapshots
+      - collect.source
+      - collect.bench_dir
       - camera
       - sim.camera
     outs:
@@ -190,11 +199,12 @@ stages:
     deps:
       - stages/one_step.py
       - robot/model
-      - robot/kinematics/torch_pcc.py
+      - robot/kinematics
       - data/features/test.parquet
       - models
     params:
       - one_step
+      - model          # the phy mode is built from it when models/phy has no file
       - train.modes
     metrics:
       - reports/metrics/one_step.json:
@@ -204,14 +214,15 @@ stages:
           cache: false
 
   # Camera-to-table mapping from the board tags and rack bounds refitted from the sessions'
-  # jam/snap events (docs/vision.md). Reads the sessions of `collect` (or bench sessions).
+  # jam/snap events (docs/vision.md). Reads the sessions of `collect` (twin or bench: collect.source).
   calibrate:
     cmd: python stages/calibrate.py
     deps:
       - stages/calibrate.py
+      - robot/data/sources.py
       - robot/session
       - robot/vision
-      - data/raw
+      - ${calibrate.raw_dir}
     params:
       - calibrate
       - camera
@@ -221,21 +232,25 @@ stages:
       - data/calibration/camera.json
       - data/calibration/bounds.json
 
-  # Motor babbling on the twin → raw sessions (robot-session/1) in data/raw/<id>/ (docs/curation.md).
-  # data/raw is this stage's output (rebuilt on each run): bench sessions live in their own
-  # DVC-tracked folder and are curated with `robot curate` or by pointing the stages at it.
+  # The pipeline's raw sessions (robot-session/1) in data/raw/<id>/ (docs/curation.md, SPEC §5).
+  # collect.source twin: motor babbling on the twin. bench: the sessions `robot record` wrote into
+  # collect.bench_dir (git-tracked folder, each session DVC-tracked), validated and mirrored here,
+  # so every later stage reads data/raw whatever the source. data/raw is rebuilt on each run.
   collect:
     cmd: python stages/collect.py --no-progress
     deps:
       - stages/collect.py
       - robot/data/collect.py
+      - robot/data/sources.py
       - robot/data/recording.py
       - robot/data/babbling.py
+      - ${collect.bench_dir}
       - robot/bench/sim.py
       - robot/sim
       - robot/session
     params:
       - collect
+      - bench.control_hz
       - robot
       - camera
       - sim
@@ -252,6 +267,8 @@ stages:
       - robot/data/curation.py
       - robot/data/curation_signals.py
       - robot/data/curation_perception.py
+      - robot/data/funnel.py
+      - robot/data/sources.py
       - robot/vision
       - robot/session
       - robot/kinematics
@@ -264,6 +281,7 @@ stages:
       - camera
       - vision
       - difficulty
+      - collect.source
     outs:
       - data/curated
       - reports/figures/curation_funnel_sessions.png:
@@ -279,10 +297,12 @@ stages:
       - stages/features.py
       - robot/data/features.py
       - robot/data/schema.py
+      - robot/data/sources.py
       - robot/kinematics
       - data/curated
     params:
       - features
+      - curate.boundary_margin_mm
       - robot
     outs:
       - data/features
@@ -293,10 +313,62 @@ stages:
     deps:
       - stages/curate.py
       - robot/data/curation_validate.py
+      - robot/data/sources.py
       - data/raw
       - data/curated
       - data/calibration/bounds.json
       - data/features/summary.json
+    params:
+      - collect.source       # bench data: skipped (no truth.parquet), curation.json says so
     metrics:
       - reports/metrics/curation.json:
+          cache: false
+
+  # The twin's plant identified from the curated sessions (bench or twin): replay least squares,
+  # identifiable parameters only, held-out check (docs/system_id.md). `dvc exp run
+  # $(cat data/system_id/dvc_exp_args.txt)` runs the pipeline on the identified twin.
+  system_id:
+    cmd: python stages/system_id.py
+    deps:
+      - stages/system_id.py
+      - robot/sysid
+      - robot/sim/plant.py
+      - robot/sim/config.py
+      - robot/data/features.py
+      - robot/kinematics
+      - data/curated
+    params:
+      - system_id
+      - sim.plant
+      - robot
+      - features.max_interp_gap_s
+    outs:
+      - data/system_id
+      - reports/metrics/system_id.json:
+          cache: false
+      - reports/figures/system_id_holdout.png:
+          cache: false
+
+  # Drift monitor: each curated session against the training split (ok / drifting / retrain).
+  monitor:
+    cmd: python stages/monitor.py
+    deps:
+      - stages/monitor.py
+      - robot/sysid
+      - robot/sim/plant.py
+      - robot/sim/config.py
+      - robot/data/features.py
+      - robot/kinematics
+      - data/curated
+      - data/features/summary.json
+    params:
+      - monitor
+      - system_id
+      - sim.plant
+      - robot
+      - features.max_interp_gap_s
+    outs:
+      - reports/metrics/drift.json:
+          cache: false
+      - reports/figures/drift.png:
           cache: false
