@@ -262,7 +262,7 @@ class CameraConfig:
     board_tag_size_mm: float
     board: dict[int, list[float]]
     obstacle_family: str
-    obstacle_tag_id: int
+    obstacle_tag_id: int | None  # None: no obstacle tag (SPEC §3 allows null)
     latency_ms: float  # nominal capture-to-availability latency (the twin's true value in sim)
 
     def validate(self, name: str = "camera") -> None:

@@ -28,8 +28,8 @@ def register(subparsers: Any, name: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from robot.config import camera_config, load_params
-    from robot.data.curation import Calibration, curate_session, curation_config
+    from robot.config import ParamsError, camera_config, load_params
+    from robot.data.curation import Calibration, curate_session, curation_config, require_curatable
     from robot.data.curation_perception import _camera_cfg, _vision_cfg
     from robot.session import SessionError, read_session
 
@@ -46,13 +46,18 @@ def run(args: argparse.Namespace) -> int:
             from robot.vision import calibrate_camera
 
             sess = read_session(args.session_dir)
+            require_curatable(sess)
             cam = _camera_cfg(sess.meta, params) if sess is not None else camera_config(params)
-            mapping = calibrate_camera([args.session_dir], cam, _vision_cfg(params))
+            try:
+                mapping = calibrate_camera([args.session_dir], cam, _vision_cfg(params))
+            except ValueError as e:  # too few board tags seen: a property of the session, not a bug
+                raise SessionError(f"{args.session_dir}: camera calibration from the session's own board tags "
+                                   f"failed ({e}); pass --calibration DIR with a camera.json") from e
             calibration.camera = mapping.to_dict()
             calibration.source["camera"] = f"fitted from {args.session_dir} (board tags)"
         summary = curate_session(args.session_dir, args.out, cfg, calibration, params,
                                  progress=not args.no_progress)
-    except SessionError as e:
+    except (SessionError, ParamsError) as e:
         print(f"robot curate: {e}", file=sys.stderr)
         return 2
     brief = {k: summary[k] for k in ("session", "frames", "frames_kept", "latency_ms", "counts", "warnings")}

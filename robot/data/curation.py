@@ -9,7 +9,7 @@ and writes into ``out_dir``:
 * ``samples.parquet`` — per frame row: perception quality (markers found, reprojection error,
   sharpness) and labels (margin to the bounds, difficulty) at the capture time.
 * ``steps.parquet`` — per control step: commands, ``margins`` (min over racks), ``difficulty``,
-  ``excluded`` + ``exclude_reason`` (jam, snap, beyond_bounds), what the features stage uses.
+  ``excluded`` + ``exclude_reason`` (nonfinite, jam, snap, beyond_bounds), what the features stage uses.
 * ``curation.json`` — latency estimate (``latency_ms``), counts per reason, jams/snaps
   detected (and the bench's own jam/snap events for comparison), warnings, the run record.
 
@@ -55,7 +55,7 @@ REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "b
            "jam", "snap", "beyond_bounds")
 PERCEPTION_REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "implausible",
                       "jump")
-STEP_REASONS = ("jam", "snap", "beyond_bounds", "no_pose")
+STEP_REASONS = ("nonfinite", "jam", "snap", "beyond_bounds", "no_pose")
 
 
 @dataclass(frozen=True)
@@ -142,6 +142,21 @@ def _geometry(meta: dict[str, Any]) -> Geometry:
     return Geometry(np.asarray(r["c_mm"], dtype=np.float64), float(r["length_offset_mm"]))
 
 
+def require_curatable(sess: Any) -> None:
+    """Stop with a :class:`SessionError` naming the table when a readable session holds nothing to curate."""
+    from robot.session import SessionError
+    from robot.session.format import COMMANDS, FRAMES
+
+    problems = []
+    if len(sess.commands) == 0:
+        problems.append(f"{sess.folder / COMMANDS}: no command rows (nothing to align the video with)")
+    if int((~sess.frames["dropped"].to_numpy(bool)).sum()) == 0:
+        problems.append(f"{sess.folder / FRAMES}: no received frame ({len(sess.frames)} rows, all dropped or none; "
+                        f"empty video)")
+    if problems:
+        raise SessionError("nothing to curate: " + "; ".join(problems))
+
+
 def n_workers(cfg_workers: int) -> int:
     return max(1, cfg_workers if cfg_workers > 0 else (os.cpu_count() or 1))
 
@@ -207,6 +222,7 @@ def curate_session(
     for w in warnings:
         log.warning("%s: %s", session_dir.name, w)
     meta = sess.meta
+    require_curatable(sess)
     geom = _geometry(meta)
     bounds = calibration.bounds or _session_bounds(meta)
     if calibration.bounds is None:
@@ -290,6 +306,19 @@ def _curate_arrays(
     cmd_cols = [c for c in cmd.columns if c.startswith("q_cmd_")]
     t_cmd = cmd["t_ns"].to_numpy(np.int64)
     q_cmd = cmd[cmd_cols].to_numpy(np.float64)
+    # SPEC §3: a NaN/inf command is never data. Its step is excluded (reason nonfinite); for the
+    # signal work (alignment, predicted motion) the last finite command stands in, which is what a
+    # controller that refuses a non-finite target holds.
+    cmd_bad = np.asarray(getattr(sess, "nonfinite", {}).get("commands", np.zeros(len(cmd), bool)), bool)
+    if cmd_bad.any():
+        if cmd_bad.all():
+            from robot.session import SessionError
+
+            raise SessionError(f"{sess.folder}: every commands row holds a NaN/inf value: nothing to curate")
+        good = np.flatnonzero(~cmd_bad)
+        src = good[np.clip(np.searchsorted(good, np.arange(len(cmd)), side="right") - 1, 0, good.size - 1)]
+        src = np.where(np.arange(len(cmd)) < good[0], good[0], src)
+        q_cmd = q_cmd[src]
     control_dt = 1.0 / float(sess.meta["control_hz"])
     ref = cfg.latency.reference
     fb = sess.feedback
@@ -297,8 +326,9 @@ def _curate_arrays(
     if ref == "feedback" and not use_fb:
         warnings.append("latency.reference is feedback but the session has none: using commands")
     if use_fb:
-        t_ref = fb["t_ns"].to_numpy(np.int64)
-        q_ref = fb[[c for c in fb.columns if c.startswith("q_meas_")]].to_numpy(np.float64)
+        fb_ok = ~np.asarray(getattr(sess, "nonfinite", {}).get("feedback", np.zeros(len(fb), bool)), bool)
+        t_ref = fb["t_ns"].to_numpy(np.int64)[fb_ok]
+        q_ref = fb[[c for c in fb.columns if c.startswith("q_meas_")]].to_numpy(np.float64)[fb_ok]
     else:
         t_ref, q_ref = t_cmd, q_cmd
     lat: dict[str, Any] = {"latency_ns": None}
@@ -352,11 +382,12 @@ def _curate_arrays(
     beyond = margin_min < -cfg.beyond_tol_mm
     difficulty = difficulty_labels(q_cmd, geom, bounds, params) if big_t else np.zeros(0, object)
     step_reason = np.full(big_t, "", dtype=object)
-    for mask, why in ((beyond, "beyond_bounds"), (snap, "snap"), (jam, "jam")):
+    for mask, why in ((cmd_bad, "nonfinite"), (beyond, "beyond_bounds"), (snap, "snap"), (jam, "jam")):
         step_reason[mask & (step_reason == "")] = why
     steps_df = pd.DataFrame({"step": cmd["step"].to_numpy(np.int64), "t_ns": t_cmd})
+    q_sent = cmd[cmd_cols].to_numpy(np.float64)  # as recorded: a nonfinite step keeps its NaN/inf (and is excluded)
     for j, c in enumerate(cmd_cols):
-        steps_df[c] = q_cmd[:, j]
+        steps_df[c] = q_sent[:, j]
     steps_df["margin_min_mm"] = margin_min
     steps_df["boundary"] = margin_min < cfg.boundary_margin_mm
     steps_df["difficulty"] = pd.Series(difficulty, dtype=object)
@@ -412,7 +443,7 @@ def _curate_arrays(
         "counts": counts,
         "perception_dropped": int(sum(counts[r] for r in PERCEPTION_REASONS)),
         "steps": int(big_t),
-        "steps_excluded": {r: int((step_reason == r).sum()) for r in ("jam", "snap", "beyond_bounds")},
+        "steps_excluded": {r: int((step_reason == r).sum()) for r in ("nonfinite", "jam", "snap", "beyond_bounds")},
         "steps_with_pose": int(ok_steps.sum()),
         "jams_detected": sum(1 for r in jam_recs if r["kind"] == "jam"),
         "snaps_detected": sum(1 for r in jam_recs if r["kind"] == "snap"),
@@ -439,4 +470,5 @@ __all__ = [
     "curate_session",
     "curation_config",
     "difficulty_labels",
+    "require_curatable",
 ]

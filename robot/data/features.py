@@ -164,8 +164,15 @@ def session_transitions(
     # one float block (inputs, local targets, globals at t and t+1) → a single pandas block
     block = np.concatenate([inputs.reshape(b, n * INPUT_WIDTH), (xl_t1 - xl_t).reshape(b, 3 * n),
                             x_t.reshape(b, 3 * (n + 1)), x_t1.reshape(b, 3 * (n + 1))], axis=1)
+    # SPEC §3: a non-finite value is never data. Curation excludes nonfinite steps already; this
+    # guard makes sure no row of any feature table holds NaN/inf whatever reached it.
+    fin = np.isfinite(block).all(axis=1)
+    if not fin.all():
+        block, meta = block[fin], meta.loc[fin].reset_index(drop=True)
     num = pd.DataFrame(block, columns=feature_columns(n)[len(META_COLUMNS):], copy=False)
-    return pd.concat([meta, num], axis=1)
+    out = pd.concat([meta, num], axis=1)
+    out.attrs["nonfinite_dropped"] = int((~fin).sum())
+    return out
 
 
 def feature_columns(n_segments: int) -> list[str]:
@@ -257,7 +264,8 @@ def build_feature_tables(
         df = session_transitions(poses, steps, geom, cfg, sid)
         df["split"] = splits[sid]
         df["boundary"] = df["margin_min_mm"].to_numpy(np.float64) < cfg.balance.boundary_margin_mm
-        per_session[sid] = {"split": splits[sid], "steps": int(len(steps)), "transitions": int(len(df))}
+        per_session[sid] = {"split": splits[sid], "steps": int(len(steps)), "transitions": int(len(df)),
+                            "nonfinite_dropped": int(df.attrs.get("nonfinite_dropped", 0))}
         parts[splits[sid]].append(df)
     tables = {s: (pd.concat(v, ignore_index=True) if v else _empty_table(n)) for s, v in parts.items()}
     for s, df in tables.items():

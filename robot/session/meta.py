@@ -102,3 +102,191 @@ def camera_config_from_meta(meta: dict[str, Any]) -> dict[str, Any]:
     cam = dict(meta["camera"])
     cam["board"] = {int(k): v for k, v in cam.get("board", {}).items()}
     return cam
+
+
+# --------------------------------------------------------------------------- reading side (SPEC §3)
+
+_FAMILY_PREFIXES = ("DICT_APRILTAG_", "APRILTAG_", "DICT_", "TAG")
+
+
+def canonical_family(name: Any, key: str = "tag_family") -> str:
+    """One spelling for a tag family: ``36h11``, ``tag36h11``, ``APRILTAG_36h11`` → ``APRILTAG_36h11``.
+
+    AprilTag families (``NNhMM``) take the ``APRILTAG_`` prefix cv2.aruco uses; other cv2.aruco
+    dictionaries (``4X4_50``, ``DICT_6X6_250``, ``ARUCO_ORIGINAL``) lose ``DICT_``. Sessions come
+    from other labs' recorders, which spell families differently (SPEC §3).
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f"{key}: expected a tag family name, got {name!r}")
+    s = name.strip()
+    up = s.upper()
+    core = s
+    for p in _FAMILY_PREFIXES:
+        if up.startswith(p):
+            core = s[len(p):]
+            break
+    import re
+
+    m = re.fullmatch(r"(\d+)[hH](\d+)", core)
+    if m:
+        return f"APRILTAG_{m.group(1)}h{m.group(2)}"
+    return core.upper() if not up.startswith("DICT_") else s[len("DICT_"):].upper()
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+class _Checker:
+    """Field checks of session.json whose errors name the file and the dotted key."""
+
+    def __init__(self, path: Any, error: type[Exception]) -> None:
+        self.path, self.error = path, error
+
+    def fail(self, key: str, msg: str) -> Exception:
+        return self.error(f"{self.path}: field {key!r} {msg}")
+
+    def get(self, d: dict[str, Any], key: str, prefix: str = "") -> Any:
+        full = f"{prefix}{key}"
+        if not isinstance(d, dict) or key not in d:
+            raise self.error(f"{self.path}: missing required field {full!r} (SPEC §3)")
+        return d[key]
+
+    def number(self, v: Any, key: str, positive: bool = False, nonneg: bool = False) -> float:
+        if not _num(v):
+            raise self.fail(key, f"= {v!r} is not a number")
+        if not math.isfinite(v):
+            raise self.fail(key, f"= {v!r} is not finite")
+        if positive and v <= 0:
+            raise self.fail(key, f"= {v!r} must be > 0")
+        if nonneg and v < 0:
+            raise self.fail(key, f"= {v!r} must be >= 0")
+        return float(v)
+
+    def integer(self, v: Any, key: str, minimum: int | None = None) -> int:
+        if isinstance(v, bool) or not (isinstance(v, int) or (isinstance(v, float) and v.is_integer())):
+            raise self.fail(key, f"= {v!r} is not an integer")
+        if minimum is not None and v < minimum:
+            raise self.fail(key, f"= {v!r} must be >= {minimum}")
+        return int(v)
+
+    def numbers(self, v: Any, key: str, length: int | None = None, positive: bool = False) -> list[float]:
+        if not isinstance(v, list):
+            raise self.fail(key, f"= {v!r} is not a list")
+        if length is not None and len(v) != length:
+            raise self.fail(key, f"has {len(v)} entries, needs {length}")
+        return [self.number(x, f"{key}[{i}]", positive=positive) for i, x in enumerate(v)]
+
+
+def validate_meta(meta: dict[str, Any], path: Any, error: type[Exception] = ValueError) -> dict[str, Any]:
+    """Check every required session.json field (SPEC §3) and fill the optional ones from the session.
+
+    Returns a normalised copy (the file is never rewritten): tag families in one spelling
+    (:func:`canonical_family`), ``camera.board_family``/``obstacle_family`` defaulting to
+    ``camera.tag_family``, ``camera.board_tag_size_mm`` to ``camera.tag_size_mm``,
+    ``camera.obstacle_tag_id`` null when there is no obstacle, board keys as strings. Any
+    missing, non-numeric, non-finite or inconsistent field raises ``error`` naming the file and
+    the dotted key. Never reads this project's params.yaml: sessions come from other recorders.
+    """
+    import copy
+
+    ck = _Checker(path, error)
+    m = copy.deepcopy(meta)
+    for k in ("schema", "id", "created", "source", "robot", "camera", "control_hz", "policy", "software",
+              "complete"):
+        ck.get(m, k)
+    if m["source"] not in ("bench", "sim"):
+        raise ck.fail("source", f"= {m['source']!r} must be 'bench' or 'sim'")
+    if not isinstance(m["id"], str) or not m["id"]:
+        raise ck.fail("id", f"= {m['id']!r} must be a non-empty string")
+    if not isinstance(m["complete"], bool):
+        raise ck.fail("complete", f"= {m['complete']!r} must be true or false")
+    if m["source"] == "sim":
+        ck.get(m, "sim")
+    sw = m["software"]
+    if not isinstance(sw, dict):
+        raise ck.fail("software", "must be an object {version, commit}")
+    for k in ("version", "commit"):
+        ck.get(sw, k, "software.")
+    m["control_hz"] = ck.number(m["control_hz"], "control_hz", positive=True)
+
+    r = m["robot"]
+    if not isinstance(r, dict):
+        raise ck.fail("robot", "must be an object")
+    for k in ("n_segments", "c_mm", "length_offset_mm", "rack_min_mm", "rack_max_mm", "bounds"):
+        ck.get(r, k, "robot.")
+    n = r["n_segments"] = ck.integer(r["n_segments"], "robot.n_segments", minimum=1)
+    r["c_mm"] = ck.numbers(r["c_mm"], "robot.c_mm", n, positive=True)
+    r["length_offset_mm"] = ck.number(r["length_offset_mm"], "robot.length_offset_mm", nonneg=True)
+    r["rack_min_mm"] = ck.number(r["rack_min_mm"], "robot.rack_min_mm")
+    r["rack_max_mm"] = ck.number(r["rack_max_mm"], "robot.rack_max_mm")
+    if r["rack_max_mm"] <= r["rack_min_mm"]:
+        raise ck.fail("robot.rack_max_mm", f"= {r['rack_max_mm']} must exceed robot.rack_min_mm = {r['rack_min_mm']}")
+    if "rate_limit_mm" in r:
+        r["rate_limit_mm"] = ck.number(r["rate_limit_mm"], "robot.rate_limit_mm", positive=True)
+    b = r["bounds"]
+    if not isinstance(b, dict):
+        raise ck.fail("robot.bounds", "must be an object {f_min, f_max} (polynomial coefficients per segment)")
+    for side in ("f_min", "f_max"):
+        coeffs = ck.get(b, side, "robot.bounds.")
+        if not isinstance(coeffs, list) or len(coeffs) != n:
+            got = len(coeffs) if isinstance(coeffs, list) else type(coeffs).__name__
+            raise ck.fail(f"robot.bounds.{side}", f"needs {n} coefficient lists (n_segments), got {got}")
+        b[side] = [ck.numbers(c, f"robot.bounds.{side}[{i}]") for i, c in enumerate(coeffs)]
+        for i, c in enumerate(b[side]):
+            if not c:
+                raise ck.fail(f"robot.bounds.{side}[{i}]", "is empty (needs at least the constant term)")
+
+    c = m["camera"]
+    if not isinstance(c, dict):
+        raise ck.fail("camera", "must be an object")
+    for k in ("fps", "width", "height", "K", "dist", "marker", "tag_family", "tag_size_mm", "node_tag_ids", "board",
+              "obstacle_tag_id"):
+        ck.get(c, k, "camera.")
+    c["fps"] = ck.number(c["fps"], "camera.fps", positive=True)
+    c["width"] = ck.integer(c["width"], "camera.width", minimum=1)
+    c["height"] = ck.integer(c["height"], "camera.height", minimum=1)
+    K = c["K"]
+    if not isinstance(K, list) or len(K) != 3:
+        raise ck.fail("camera.K", "must be a 3×3 matrix (list of 3 rows)")
+    c["K"] = [ck.numbers(row, f"camera.K[{i}]", 3) for i, row in enumerate(K)]
+    if c["K"][0][0] <= 0 or c["K"][1][1] <= 0:
+        raise ck.fail("camera.K", "focal lengths K[0][0], K[1][1] must be > 0")
+    c["dist"] = ck.numbers(c["dist"], "camera.dist")
+    if len(c["dist"]) not in (4, 5, 8, 12, 14):
+        raise ck.fail("camera.dist", f"has {len(c['dist'])} coefficients (OpenCV takes 4, 5, 8, 12 or 14)")
+    if c["marker"] not in ("apriltag", "blob"):
+        raise ck.fail("camera.marker", f"= {c['marker']!r} must be 'apriltag' or 'blob'")
+    try:
+        c["tag_family"] = canonical_family(c["tag_family"], "camera.tag_family")
+        for k in ("board_family", "obstacle_family"):
+            c[k] = canonical_family(c[k], f"camera.{k}") if c.get(k) is not None else c["tag_family"]
+    except ValueError as e:
+        raise error(f"{path}: {e}") from e
+    c["tag_size_mm"] = ck.number(c["tag_size_mm"], "camera.tag_size_mm", positive=True)
+    if c.get("board_tag_size_mm") is None:
+        c["board_tag_size_mm"] = c["tag_size_mm"]
+    c["board_tag_size_mm"] = ck.number(c["board_tag_size_mm"], "camera.board_tag_size_mm", positive=True)
+    ids = c["node_tag_ids"]
+    if not isinstance(ids, list) or len(ids) != n + 1:
+        got = len(ids) if isinstance(ids, list) else type(ids).__name__
+        raise ck.fail("camera.node_tag_ids", f"needs n_segments + 1 = {n + 1} ids (base first), got {got}")
+    c["node_tag_ids"] = [ck.integer(v, f"camera.node_tag_ids[{i}]", minimum=0) for i, v in enumerate(ids)]
+    if len(set(c["node_tag_ids"])) != len(ids):
+        raise ck.fail("camera.node_tag_ids", f"= {ids} repeats an id")
+    board = c["board"]
+    if not isinstance(board, dict):
+        raise ck.fail("camera.board", "must be an object {tag_id: [x_mm, y_mm]}")
+    out_board: dict[str, list[float]] = {}
+    for k, v in board.items():
+        try:
+            tid = int(k)
+        except (TypeError, ValueError):
+            raise ck.fail("camera.board", f"key {k!r} is not a tag id") from None
+        out_board[str(tid)] = ck.numbers(v, f"camera.board.{k}", 2)
+    c["board"] = out_board
+    if c["obstacle_tag_id"] is not None:
+        c["obstacle_tag_id"] = ck.integer(c["obstacle_tag_id"], "camera.obstacle_tag_id", minimum=0)
+    if c.get("latency_ms") is not None:
+        c["latency_ms"] = ck.number(c["latency_ms"], "camera.latency_ms", nonneg=True)
+    return m

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -27,9 +26,7 @@ from robot.session.format import (
     SessionError,
     columns_for,
 )
-
-_REQUIRED_META = ("schema", "id", "created", "source", "robot", "camera", "control_hz", "policy", "software",
-                  "complete")
+from robot.session.meta import validate_meta
 
 
 @dataclass
@@ -48,6 +45,8 @@ class Session:
     video_path: Path | None = None
     _offsets: np.ndarray | None = None  # MJPEG AVI frame offsets/sizes (own reader)
     _sizes: np.ndarray | None = None
+    # per table, rows holding a NaN/inf value (SPEC §3: never data; curation excludes them, reason nonfinite)
+    nonfinite: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def n_segments(self) -> int:
@@ -113,22 +112,23 @@ def _load_meta(folder: Path) -> dict[str, Any]:
         raise _fail(f"{path}: top level must be an object")
     if meta.get("schema") != SCHEMA:
         raise _fail(f"{path}: field 'schema' is {meta.get('schema')!r}, this reader knows {SCHEMA!r}")
-    for k in _REQUIRED_META:
-        if k not in meta:
-            raise _fail(f"{path}: missing field {k!r}")
-    try:
-        n = int(meta["robot"]["n_segments"])
-        assert n >= 1
-    except Exception as e:
-        raise _fail(f"{path}: field 'robot.n_segments' missing or invalid") from e
-    for k in ("fps", "width", "height"):
-        if k not in meta["camera"]:
-            raise _fail(f"{path}: missing field 'camera.{k}'")
+    meta = validate_meta(meta, path, SessionError)
+    cam = meta["camera"]
+    if cam["marker"] == "apriltag" or cam["board"]:
+        for k in ("tag_family", "board_family", "obstacle_family"):
+            if not hasattr(cv2.aruco, f"DICT_{cam[k]}"):
+                raise _fail(f"{path}: field 'camera.{k}' = {cam[k]!r} is not a tag family OpenCV knows "
+                            f"(e.g. 36h11, tag16h5, APRILTAG_25h9, 4X4_50)")
     return meta
 
 
 def _read_stream(path: Path, columns: list[str], warnings: list[str]) -> pd.DataFrame:
-    """Rows of an append-only CSV stream up to its last complete, well-formed line."""
+    """Rows of an append-only CSV stream: every well-formed line, malformed ones skipped and counted.
+
+    A crash normally leaves at most a partial *last* line, but a disk or recorder fault can
+    garble one in the middle: that line is skipped (not everything after it), and the warning
+    says how many rows were lost and where, so the loss reported is the real one.
+    """
     raw = path.read_bytes()
     end = raw.rfind(b"\n")
     if end < 0:
@@ -136,21 +136,61 @@ def _read_stream(path: Path, columns: list[str], warnings: list[str]) -> pd.Data
     cut = len(raw) - (end + 1)
     body = raw[: end + 1]
     header = body[: body.find(b"\n")].decode(errors="replace").split(",")
+    _check_columns(header, columns, path)
     if header != columns:
         raise _fail(f"{path}: header {header} does not match the expected columns {columns}")
     lines = body.split(b"\n")[1:-1]
-    good = len(lines)
     ncol = len(columns)
-    for k, ln in enumerate(lines):  # a crash can only leave a bad *last* line; find the first bad one
-        if ln.count(b",") != ncol - 1:
-            good = k
-            break
-    lost = len(lines) - good
-    df = pd.read_csv(io.BytesIO(b"\n".join([body[: body.find(b"\n")]] + lines[:good]) + b"\n"),
-                     dtype={c: np.float64 for c in columns if c not in INT_COLUMNS | BOOL_COLUMNS})
-    if cut or lost:
-        warnings.append(f"{path.name}: dropped {lost} malformed and {cut} bytes of partial trailing data")
+    ints = [c in INT_COLUMNS for c in columns]
+    bools = [c in BOOL_COLUMNS for c in columns]
+    rows: list[list[Any]] = []
+    bad: list[int] = []
+    for k, ln in enumerate(lines):
+        parts = ln.split(b",")
+        if len(parts) != ncol:
+            bad.append(k)
+            continue
+        try:
+            row: list[Any] = []
+            for v, is_int, is_bool in zip(parts, ints, bools):
+                t = v.strip()
+                if is_bool:
+                    if t.lower() not in (b"true", b"false", b"1", b"0"):
+                        raise ValueError(t)
+                    row.append(t.lower() in (b"true", b"1"))
+                elif is_int:
+                    row.append(int(t))
+                else:
+                    row.append(float(t))
+        except ValueError:
+            bad.append(k)
+            continue
+        rows.append(row)
+    df = pd.DataFrame(rows, columns=columns)
+    for c, is_int, is_bool in zip(columns, ints, bools):
+        df[c] = df[c].astype(bool if is_bool else np.int64 if is_int else np.float64)
+    if bad or cut:
+        where = ", ".join(str(b + 2) for b in bad[:5]) + (" …" if len(bad) > 5 else "")
+        msg = f"{path.name}: skipped {len(bad)} malformed line(s) of {len(lines)}"
+        if bad:
+            msg += f" (file lines {where})"
+        if cut:
+            msg += f" and {cut} bytes of a partial trailing line"
+        warnings.append(msg)
     return df
+
+
+def _check_columns(cols: list[str], expected: list[str], path: Path) -> None:
+    """Motor/pose columns beyond robot.n_segments mean the session.json and the table disagree."""
+    import re
+
+    exp = set(expected)
+    pat = re.compile(r"^(q_cmd_|q_meas_)\d+[LR]$|^(x|y|th)_\d+$")
+    extra = [c for c in cols if c not in exp and pat.match(str(c))]
+    if extra:
+        raise _fail(f"{path}: column {extra[0]!r} is beyond robot.n_segments (expected {len(expected)} columns "
+                    f"{expected[:3] + ['…'] if len(expected) > 3 else expected}; {len(extra)} extra motor/pose "
+                    f"column(s): n_segments in session.json too small?)")
 
 
 def _read_parquet(path: Path) -> pd.DataFrame:
@@ -161,27 +201,38 @@ def _read_parquet(path: Path) -> pd.DataFrame:
 
 
 def _validate_table(df: pd.DataFrame, columns: list[str], path: Path, strict_time: bool) -> pd.DataFrame:
+    _check_columns([str(c) for c in df.columns], columns, path)
     missing = [c for c in columns if c not in df.columns]
     if missing:
         raise _fail(f"{path}: missing column {missing[0]!r} (expected {columns})")
     df = df[columns].copy()
     for c in columns:
         s = df[c]
-        if c in INT_COLUMNS:
-            if s.isna().any():
-                r = int(np.flatnonzero(s.isna().to_numpy())[0])
-                raise _fail(f"{path}: row {r} field {c!r} is NaN/null")
-            if not pd.api.types.is_integer_dtype(s):
-                v = s.to_numpy(dtype=np.float64)
-                bad = np.flatnonzero(v != np.round(v))
-                if bad.size:
-                    raise _fail(f"{path}: row {int(bad[0])} field {c!r} = {v[bad[0]]!r} is not an integer")
-            df[c] = s.astype(np.int64)
-        elif c in BOOL_COLUMNS:
+        if c in BOOL_COLUMNS:
             if s.isna().any():
                 r = int(np.flatnonzero(s.isna().to_numpy())[0])
                 raise _fail(f"{path}: row {r} field {c!r} is null")
             df[c] = s.astype(bool)
+            continue
+        if not pd.api.types.is_numeric_dtype(s) or pd.api.types.is_bool_dtype(s):
+            num = pd.to_numeric(s, errors="coerce")
+            bad = np.flatnonzero(num.isna().to_numpy() & s.notna().to_numpy()
+                                 & ~s.astype(str).str.strip().str.lower().isin(["nan", "none", ""]).to_numpy())
+            if bad.size:
+                r = int(bad[0])
+                raise _fail(f"{path}: row {r} field {c!r} = {s.iloc[r]!r} is not a number "
+                            f"({bad.size} such rows)")
+            s = num
+        if c in INT_COLUMNS:
+            v = s.to_numpy(dtype=np.float64) if not pd.api.types.is_integer_dtype(s) else None
+            if v is not None:
+                badi = np.flatnonzero(~np.isfinite(v))
+                if badi.size:
+                    raise _fail(f"{path}: row {int(badi[0])} field {c!r} is NaN/null/inf ({badi.size} such rows)")
+                badi = np.flatnonzero(v != np.round(v))
+                if badi.size:
+                    raise _fail(f"{path}: row {int(badi[0])} field {c!r} = {v[badi[0]]!r} is not an integer")
+            df[c] = s.astype(np.int64)
         else:
             df[c] = s.astype(np.float64)
     t = df["t_ns"].to_numpy()
@@ -303,6 +354,20 @@ def read_session(folder: str | Path) -> Session:
             else:
                 raise _fail(f"{stream}: missing file (unclosed session without its {table} stream)")
         tables[table] = _validate_table(df, cols, pth, strict_time=(table == "frames"))
+    nonfinite: dict[str, np.ndarray] = {}
+    for table, df in tables.items():
+        if df is None:
+            continue
+        fcols = [c for c in df.columns if c not in INT_COLUMNS | BOOL_COLUMNS]
+        if not fcols:
+            continue
+        bad = ~np.isfinite(df[fcols].to_numpy(np.float64)).all(axis=1)
+        if bad.any():
+            nonfinite[table] = bad
+            rows = np.flatnonzero(bad)
+            where = ", ".join(str(r) for r in rows[:5]) + (" …" if rows.size > 5 else "")
+            warnings.append(f"{table}: {rows.size} row(s) hold NaN/inf values (rows {where}): never used as data "
+                            f"(reason nonfinite)")
     if meta.get("source") == "sim" and complete and tables["truth"] is None:
         warnings.append("sim session without truth.parquet")
     events = _read_events(folder / EVENTS, complete, warnings)
@@ -358,8 +423,12 @@ def read_session(folder: str | Path) -> Session:
     if not complete:
         tcut = int(frames["t_ns"].iloc[-1]) if len(frames) else None
         last = max((int(df["t_ns"].iloc[-1]) for df in tables.values() if df is not None and len(df)), default=None)
+        skipped = [w for w in warnings if "malformed line" in w or "frames beyond" in w or "rows lost" in w]
+        loss = ("; rows skipped or cut: " + "; ".join(skipped)) if skipped else ""
         warnings.insert(0, f"unclosed session: read {len(frames)} frame rows and "
-                           f"{len(tables['commands'])} command rows up to the last good row "
-                           f"(last t_ns {last}, last frame t_ns {tcut}); lost ≤ 1 s")
+                           f"{len(tables['commands'])} command rows (last t_ns {last}, last frame t_ns {tcut}); "
+                           f"whatever the recorder had not flushed before it stopped is missing{loss}")
+    if "frames" in nonfinite:  # frames has no float column today; keep the mask aligned if one appears
+        nonfinite["frames"] = nonfinite["frames"][: len(frames)]
     return Session(folder, meta, frames, tables["commands"], tables["feedback"], events,
-                   tables["truth"], complete, warnings, video, offsets, sizes)
+                   tables["truth"], complete, warnings, video, offsets, sizes, nonfinite)

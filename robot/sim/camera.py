@@ -109,7 +109,7 @@ class CameraRenderer:
         self._scale = float(self.K[0, 0] / camera.height_mm)  # px per mm near the image centre
         self._node_tags = self._tag_images(camera.tag_family, camera.node_tag_ids, camera.tag_size_mm)
         self._board_tags = self._tag_images(camera.board_family, list(camera.board), camera.board_tag_size_mm)
-        self._obstacle_tag = self._tag_images(
+        self._obstacle_tag = None if camera.obstacle_tag_id is None else self._tag_images(
             camera.obstacle_family, [camera.obstacle_tag_id], cfg.obstacle_tag_size_mm
         )[0]
         self._base = np.full((self.height, self.width), cfg.table_level, np.uint8)
@@ -285,5 +285,6 @@ class CameraRenderer:
     def _draw_obstacle(self, canvas: np.ndarray, obstacle: tuple[float, float, float]) -> None:
         x, y, r = (float(v) for v in obstacle)
         self._fill(canvas, self._circle(np.array([x, y]), r), self.cfg.obstacle_level)
-        img, half = self._obstacle_tag
-        self._draw_tag(canvas, img, half, np.array([x, y, 0.0]))
+        if self._obstacle_tag is not None:  # no obstacle tag id: the disc alone
+            img, half = self._obstacle_tag
+            self._draw_tag(canvas, img, half, np.array([x, y, 0.0]))

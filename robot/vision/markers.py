@@ -59,8 +59,10 @@ def vision_config(params: dict | None = None) -> VisionConfig:
 
 
 def dictionary_id(family: str) -> int:
-    """cv2.aruco predefined dictionary id from a family name without ``DICT_`` (e.g. APRILTAG_36h11)."""
-    name = family if family.startswith("DICT_") else f"DICT_{family}"
+    """cv2.aruco predefined dictionary id from a family name (``36h11``, ``tag36h11``, ``APRILTAG_36h11``)."""
+    from robot.session.meta import canonical_family
+
+    name = f"DICT_{canonical_family(family)}"
     if not hasattr(cv2.aruco, name):
         raise ValueError(f"unknown tag family {family!r} (cv2.aruco has no {name})")
     return int(getattr(cv2.aruco, name))

@@ -205,6 +205,8 @@ def estimate_obstacle(
 ) -> tuple[float, float] | None:
     """Centre (x_mm, y_mm) of the obstacle tag in the robot frame, or None when not seen."""
     vision_cfg = vision_cfg or VisionConfig()
+    if camera_cfg.obstacle_tag_id is None:  # the session has no obstacle
+        return None
     if tags is None:
         tags = detect_tags_multi(image, [camera_cfg.obstacle_family], vision_cfg)[camera_cfg.obstacle_family]
     d = tags.get(camera_cfg.obstacle_tag_id)
@@ -219,7 +221,7 @@ def detect_frame(image: np.ndarray, camera_cfg: CameraConfig, vision_cfg: Vision
                  obstacle: bool = True) -> dict[str, dict[int, TagDetection]]:
     """One detection pass for the node and obstacle families: {family: {id: TagDetection}}."""
     fams = [camera_cfg.tag_family] if camera_cfg.marker == "apriltag" else []
-    if obstacle:
+    if obstacle and camera_cfg.obstacle_tag_id is not None:
         fams.append(camera_cfg.obstacle_family)
     if not fams:
         return {}
