@@ -38,18 +38,10 @@ class PerceptionResult:
 def _camera_cfg(meta: dict[str, Any], params: dict[str, Any] | None) -> Any:
     """CameraConfig: params' camera section with the session's own marker/tag fields on top."""
     from robot.config import camera_config, load_params
-    from robot.session.meta import camera_config_from_meta
+    from robot.session.meta import session_camera_config
 
     params = load_params() if params is None else params
-    base = dataclasses.asdict(camera_config(params))
-    cam = camera_config_from_meta(meta)
-    for k in ("fps", "width", "height", "dist", "marker", "tag_family", "tag_size_mm", "node_tag_ids",
-              "board_family", "board_tag_size_mm", "board", "obstacle_family", "obstacle_tag_id"):
-        if k in cam:
-            base[k] = cam[k]
-    from robot.config import CameraConfig, from_dict
-
-    return from_dict(CameraConfig, base, "camera")
+    return session_camera_config(meta, camera_config(params))
 
 
 def _vision_cfg(params: dict[str, Any] | None) -> Any:

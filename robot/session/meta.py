@@ -290,3 +290,25 @@ def validate_meta(meta: dict[str, Any], path: Any, error: type[Exception] = Valu
     if c.get("latency_ms") is not None:
         c["latency_ms"] = ck.number(c["latency_ms"], "camera.latency_ms", nonneg=True)
     return m
+
+
+SESSION_CAMERA_KEYS = ("fps", "width", "height", "dist", "marker", "tag_family", "tag_size_mm", "node_tag_ids",
+                       "board_family", "board_tag_size_mm", "board", "obstacle_family", "obstacle_tag_id")
+
+
+def session_camera_config(meta: dict[str, Any], base: CameraConfig) -> CameraConfig:
+    """``base`` (params' camera section) with every marker/tag/board field taken from the session.
+
+    What a session recorded wins: another lab's board family, tag size or ids must never be
+    replaced by this project's params.yaml. Only fields a session does not carry (the twin's
+    rendering geometry: hfov, height, tilt, nominal latency) come from ``base``. ``meta`` is a
+    reader-validated session.json (optional keys already filled from the session).
+    """
+    from robot.config import from_dict
+
+    d = dataclasses.asdict(base)
+    cam = camera_config_from_meta(meta)
+    for k in SESSION_CAMERA_KEYS:
+        if k in cam:
+            d[k] = cam[k]
+    return from_dict(CameraConfig, d, "camera")

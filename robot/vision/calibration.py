@@ -287,7 +287,8 @@ def calibrate_camera(
 ) -> TableMapping:
     """Camera-to-table mapping from the board tags of a sample of frames of the given sessions.
 
-    K/dist: from the first session's metadata (``camera.K``, ``camera.dist``). Frames: up to
+    K/dist and the board (family, ids, positions, tag size): from the first session's metadata, never
+    params (``camera_cfg`` supplies only what a session does not record). Frames: up to
     ``calib_frames_per_session`` evenly spaced frames of up to ``calib_max_sessions`` sessions.
     """
     from robot.session import read_session
@@ -297,6 +298,9 @@ def calibrate_camera(
     if not folders:
         raise ValueError("calibrate_camera: no session folders given")
     sessions = [read_session(f) for f in folders]
+    from robot.session.meta import session_camera_config
+
+    camera_cfg = session_camera_config(sessions[0].meta, camera_cfg)  # the session's board, not params'
     K = np.array(sessions[0].meta["camera"]["K"], float)
     dist = np.array(sessions[0].meta["camera"]["dist"], float)
 
