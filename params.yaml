@@ -429,6 +429,7 @@ collect:
   workers: 0                     # parallel sessions (0: all cores)
   id_prefix: sim
   frame_stamp: host_receipt      # frames stamped when the recorder receives them (capture + latency)
+  servo_tau_s: [0.02, 0.06]      # sim.plant.actuators.tau_s drawn uniformly per session ([]: params' value)
   babbling:
     episode_steps: [300, 900]    # length of a random-walk episode
     walk:
@@ -468,7 +469,11 @@ curate:
     coarse_step_ms: 4.0
     fine_step_ms: 0.25
     reference: auto              # auto: servo feedback if recorded, else commands
-    servo_tau_ms: [0.0]          # first-order servo lags tried when the reference is the commands
+    servo_tau_range_ms: [0.0, 150.0]  # first-order servo lag τ searched (commands → motion or → feedback)
+    servo_tau_step_ms: 5.0
+    servo_delay_range_ms: [0.0, 100.0]  # servo dead time searched (feedback only: without, it is in the latency)
+    blocks: 4                    # latency re-estimated per block: their spread says how well it is pinned down
+    max_uncertainty_frames: 1.0  # warn when the latency is not pinned down to this many frames
     max_frames: 6000
     min_motion_mm: 0.5
     trim_fraction: 0.1           # frame pairs with the largest residual left out at each lag

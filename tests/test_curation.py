@@ -147,7 +147,7 @@ def test_estimate_latency_recovers_lag() -> None:
     from robot.data.curation_signals import interp_rows
 
     poses = pcc_forward(interp_rows(t_ref, q, t_f - lag), g) + rng.normal(0, 0.1, (len(t_f), 6, 3))
-    r = estimate_latency(t_f, poses, np.ones(len(t_f), bool), t_ref, q, g, LatencyConfig(), 0.02, False)
+    r = estimate_latency(t_f, poses, np.ones(len(t_f), bool), t_ref, q, g, LatencyConfig())
     assert abs(r["latency_ms"] - 83.0) < 3.0
 
 

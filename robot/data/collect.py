@@ -42,6 +42,9 @@ class CollectConfig:
     # "host_receipt": frames are stamped with the bench clock when the recorder receives them (what a
     # host-side capture does: capture + latency + polling); "bench": the bench's own Frame.t_capture_ns.
     frame_stamp: str = "host_receipt"
+    # [lo, hi]: the twin's servo lag sim.plant.actuators.tau_s drawn uniformly per session (curation must
+    # tell servo lag from camera latency whatever it is); []: every session uses params' value
+    servo_tau_s: list[float] = field(default_factory=list)
     babbling: BabblingConfig = field(default_factory=BabblingConfig)
 
     def validate(self, name: str = "collect") -> None:
@@ -52,6 +55,8 @@ class CollectConfig:
         bad = [k for k in self.degraded_sessions if not 0 <= k < self.n_sessions]
         if bad:
             raise ParamsError(f"{name}.degraded_sessions: {bad} outside 0..{self.n_sessions - 1}")
+        if self.servo_tau_s and not (len(self.servo_tau_s) == 2 and 0 <= self.servo_tau_s[0] <= self.servo_tau_s[1]):
+            raise ParamsError(f"{name}.servo_tau_s: needs [] or [lo, hi] with 0 <= lo <= hi, got {self.servo_tau_s}")
 
 
 def session_id(cfg: CollectConfig, k: int) -> str:
@@ -162,6 +167,10 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
                               np.full(2 * robot.n_segments, cfg.q0_mm), rng)
     check_schedule(sched, bounds, robot.rate_limit_mm)
     degraded = k in cfg.degraded_sessions
+    if cfg.servo_tau_s:  # own stream: the schedule's draws stay as they were
+        tau = float(np.random.default_rng([cfg.seed, k, 1]).uniform(*cfg.servo_tau_s))
+        params = {**params, "sim": {**params["sim"], "plant": {**params["sim"]["plant"], "actuators": {
+            **params["sim"]["plant"]["actuators"], "tau_s": tau}}}}
     bench = make_sim_bench(params, k, cfg.seed + k, degraded, cfg.control_hz)
     sid = session_id(cfg, k)
     policy = {

@@ -40,9 +40,12 @@ from robot.data.curation_signals import (
     chain_unwrap_headings,
     detect_jams,
     estimate_latency,
+    estimate_latency_and_servo,
+    fit_servo_lag,
     interp_rows,
     observed_racks,
     runs,
+    servo_response,
     spike_mask,
 )
 from robot.data.features import interpolate_poses, node_pose_columns
@@ -331,26 +334,41 @@ def _curate_arrays(
         q_ref = fb[[c for c in fb.columns if c.startswith("q_meas_")]].to_numpy(np.float64)[fb_ok]
     else:
         t_ref, q_ref = t_cmd, q_cmd
-    lat: dict[str, Any] = {"latency_ns": None}
-    if len(t_cmd) >= 4 and usable.sum() >= 10:
-        lat = estimate_latency(t_ns, poses, usable, t_ref, q_ref, geom, cfg.latency, control_dt, not use_fb)
+    fps = float(sess.meta["camera"]["fps"])
+    servo: dict[str, Any] = {}
+    if use_fb:  # the servos' own lag, commands → feedback (no camera involved)
+        servo = fit_servo_lag(t_cmd, q_cmd, t_ref, q_ref, control_dt, cfg.latency)
+
+    def timing(mask: np.ndarray) -> dict[str, Any]:
+        if len(t_cmd) < 4 or mask.sum() < 10:
+            return {"latency_ns": None}
+        if use_fb:
+            out = estimate_latency(t_ns, poses, mask, t_ref, q_ref, geom, cfg.latency)
+            out.pop("curve", None)
+            return out
+        return estimate_latency_and_servo(t_ns, poses, mask, t_cmd, q_cmd, geom, cfg.latency, control_dt, fps)
+
+    lat = timing(usable)
+    if not use_fb and lat.get("latency_ns") is not None:
+        servo = {"servo_delay_ms": lat["servo_delay_ms"], "servo_tau_ms": lat["servo_tau_ms"],
+                 "servo_lag_ms": lat["servo_lag_ms"], "score": lat["score"]}
     latency_ns = lat.get("latency_ns")
+    servo_ok = servo.get("servo_lag_ms") is not None
+    s_delay = float(servo["servo_delay_ms"]) if servo_ok else 0.0
+    s_tau = float(servo["servo_tau_ms"]) if servo_ok else 0.0
     if latency_ns is None:
         warnings.append("latency could not be estimated (too little usable motion): assuming 0")
         latency_ns = 0
-        total_lag_ns = 0
-    else:
-        # command → observation lag (camera + servo) for the command-vs-motion checks
-        total_lag_ns = int(round(lat.get("total_lag_ms", lat["latency_ms"]) * 1e6))
-        if use_fb:  # the servo lag is not in the feedback: estimate it against the commands once
-            lat_cmd = estimate_latency(t_ns, poses, usable, t_cmd, q_cmd, geom, cfg.latency, control_dt, False)
-            if lat_cmd.get("latency_ns") is not None:
-                total_lag_ns = int(lat_cmd["latency_ns"])
+    # command → observation model: the servo response to the commands, seen latency_ns later
+    t_srv, q_srv = servo_response(t_cmd, q_cmd, control_dt, s_tau, s_delay)
+    # its low-frequency equivalent delay (for aligning observations with command steps):
+    # camera latency + servo dead time + τ + half a period of zero-order hold
+    total_lag_ns = int(round(latency_ns + (s_delay + s_tau) * 1e6 + 0.5 * control_dt * 1e9))
     t_cap = t_ns - int(latency_ns)
 
     # ---- implausible jumps: spike of observed minus command-predicted node positions
     if len(t_cmd) >= 2:
-        q_at_frames = interp_rows(t_cmd, q_cmd, t_ns - total_lag_ns)
+        q_at_frames = interp_rows(t_srv, q_srv, t_ns - int(latency_ns))
         pred = pcc_forward(q_at_frames, geom)
         resid = poses[:, 1:, :2] - pred[:, 1:, :2]
         flag(spike_mask(resid, usable, g.jump_window_frames, g.jump_mm), "jump")
@@ -410,11 +428,16 @@ def _curate_arrays(
     # ---- second latency pass without the jammed/slipping stretches (their motion is not the
     # reference's): the estimate the poses are aligned with
     if lat.get("latency_ns") is not None and (reason != "").sum() > (~usable).sum() and kept.sum() >= 10:
-        lat2 = estimate_latency(t_ns, poses, kept, t_ref, q_ref, geom, cfg.latency, control_dt, not use_fb)
+        lat2 = timing(kept)
         if lat2.get("latency_ns") is not None:
             lat = dict(lat2, first_pass_ms=lat["latency_ms"])
             latency_ns = int(lat["latency_ns"])
             t_cap = t_ns - latency_ns
+            if not use_fb:
+                servo = {"servo_delay_ms": lat["servo_delay_ms"], "servo_tau_ms": lat["servo_tau_ms"],
+                         "servo_lag_ms": lat["servo_lag_ms"], "score": lat["score"]}
+    if lat.get("warning") and lat.get("latency_ns") is not None:
+        warnings.append(lat["warning"])
 
     poses_df = pd.DataFrame({"frame_index": frames["frame_index"].to_numpy(np.int64), "t_ns": t_ns,
                              "t_capture_ns": t_cap.astype(np.int64)})
@@ -437,6 +460,12 @@ def _curate_arrays(
         "latency_ms": None if lat.get("latency_ns") is None else float(lat["latency_ms"]),
         "latency": {k2: v for k2, v in lat.items() if k2 != "curve"},
         "latency_reference": "feedback" if use_fb else "commands",
+        # SPEC §3: the servos' own lag behind their commands, apart from the camera's latency
+        "servo_lag_ms": servo.get("servo_lag_ms"),
+        "servo": {**servo, "model": "first-order lag of zero-order-held commands + dead time",
+                  "source": "feedback" if use_fb else "commands vs poses (dead time counted in latency)"},
+        "latency_uncertainty_ms": lat.get("latency_uncertainty_ms"),
+        "latency_separable": lat.get("separable", True if use_fb and lat.get("latency_ns") is not None else None),
         "command_to_observation_lag_ms": total_lag_ns / 1e6,
         "frames": int(f),
         "frames_kept": int(kept.sum()),

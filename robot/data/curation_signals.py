@@ -23,7 +23,13 @@ class LatencyConfig:
     coarse_step_ms: float = 4.0
     fine_step_ms: float = 0.25
     reference: str = "auto"  # "auto" (feedback if recorded, else commands), "feedback", "commands"
-    servo_tau_ms: list[float] = field(default_factory=lambda: [0.0])  # first-order servo lags tried
+    # servo model: first-order lag τ of the zero-order-held commands plus a dead time d (SPEC §3:
+    # reported as servo_lag_ms = d + τ, apart from the camera's latency)
+    servo_tau_range_ms: list[float] = field(default_factory=lambda: [0.0, 150.0])  # [lo, hi] τ searched
+    servo_tau_step_ms: float = 5.0
+    servo_delay_range_ms: list[float] = field(default_factory=lambda: [0.0, 100.0])  # d searched (feedback fit)
+    blocks: int = 4  # the session is cut into this many blocks to measure how well the latency is pinned down
+    max_uncertainty_frames: float = 1.0  # latency uncertain beyond this (frames): a warning says so
     max_frames: int = 6000  # frames used (evenly strided) for the estimate
     min_motion_mm: float = 0.5  # frame pairs whose predicted motion is smaller do not vote
     trim_fraction: float = 0.1  # at each lag, the pairs with the largest residual do not vote (outliers)
@@ -120,16 +126,14 @@ def estimate_latency(
     q_ref: np.ndarray,
     geom: Geometry,
     cfg: LatencyConfig,
-    control_dt_s: float,
-    servo_model: bool,
 ) -> dict:
-    """Lag (ns) between the reference stream and the camera's timestamps, by grid search.
+    """Lag (ns) between a position reference (servo feedback) and the camera's timestamps, by grid search.
 
     ``t_frames`` are the recorded frame times, ``poses`` (F, N+1, 3) the observed node poses,
-    ``usable`` the frames that passed the perception gates. With ``servo_model`` (the reference
-    is the command stream) each lag is also tried against commands passed through first-order
-    servo lags ``servo_tau_ms``; the lag reported is then the camera's alone.
-    Returns {"latency_ns", "latency_ms", "score", "servo_tau_ms", "frames_used", "curve"}.
+    ``usable`` the frames that passed the perception gates; ``q_ref`` are rack positions at
+    ``t_ref`` (the servos' reports), so the lag found is the camera's alone. Against the command
+    stream use :func:`estimate_latency_and_servo`, which models the servo lag.
+    Returns {"latency_ns", "latency_ms", "score", "frames_used", "curve"}.
     """
     n_all = len(t_frames)
     stride = max(1, n_all // max(cfg.max_frames, 2))
@@ -141,11 +145,11 @@ def estimate_latency(
     pair_ok = ok[1:] & ok[:-1]
     pos = np.where(np.isfinite(pos), pos, 0.0)
     lo, hi = cfg.search_ms
-    taus = cfg.servo_tau_ms if servo_model else [0.0]
+    taus = [0.0]
     best = (-np.inf, 0.0, 0.0)
     curve: list[list[float]] = []
     for tau in taus:
-        qf = servo_filter(q_ref, control_dt_s, tau / 1e3)
+        qf = q_ref
         coarse = np.arange(lo, hi + 1e-9, cfg.coarse_step_ms)
         sc = np.array([_alignment_score(t_f, pos, pair_ok, t_ref, qf, geom, lag * 1e6, cfg.min_motion_mm,
                                    cfg.trim_fraction)
@@ -162,16 +166,13 @@ def estimate_latency(
         if sf[k] > best[0]:
             best = (float(sf[k]), float(fine[k]), float(tau))
     if not np.isfinite(best[0]):
-        return {"latency_ns": None, "latency_ms": None, "score": None, "servo_tau_ms": None,
+        return {"latency_ns": None, "latency_ms": None, "score": None,
                 "frames_used": int(pair_ok.sum()), "curve": curve}
-    score, lag_ms, tau = best
-    # With the command stream a first-order servo lag adds ≈ tau of delay: report the camera's.
+    score, lag_ms, _ = best
     return {
         "latency_ns": int(round(lag_ms * 1e6)),
         "latency_ms": lag_ms,
-        "total_lag_ms": lag_ms + tau,
         "score": score,
-        "servo_tau_ms": tau,
         "frames_used": int(pair_ok.sum()),
         "curve": curve,
     }
@@ -286,3 +287,196 @@ def detect_jams(
 def observed_racks(poses_at_steps: np.ndarray, geom: Geometry) -> np.ndarray:
     """Inverse PCC of observed node poses (T, N+1, 3) → rack positions (T, 2N)."""
     return inverse_pcc(relative_local_poses(poses_at_steps), geom)
+
+
+# --------------------------------------------------------------------------- latency vs servo lag
+
+
+def servo_response(t_cmd: np.ndarray, q_cmd: np.ndarray, dt_s: float, tau_ms: float,
+                   delay_ms: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(times, positions) of a servo following zero-order-held commands with lag τ and dead time d.
+
+    Command k is held over [t_k, t_k + dt]; a first-order lag then reaches the exact discrete
+    value ``servo_filter`` gives at t_k + dt (no approximation for piecewise-constant input), so the
+    samples are placed at t_k + dt + d. With τ = 0 the servo is at q_k one period after it was sent.
+    """
+    q = servo_filter(q_cmd, dt_s, tau_ms / 1e3)
+    return np.asarray(t_cmd, np.float64) + (dt_s + delay_ms / 1e3) * 1e9, q
+
+
+def _grid(lo: float, hi: float, step: float) -> np.ndarray:
+    return np.arange(lo, hi + 1e-9, step) if hi > lo else np.array([lo])
+
+
+def fit_servo_lag(t_cmd: np.ndarray, q_cmd: np.ndarray, t_fb: np.ndarray, q_fb: np.ndarray, dt_s: float,
+                  cfg: LatencyConfig) -> dict:
+    """Servo dead time d and first-order lag τ from commands vs the servos' own position reports.
+
+    Least squares over a (d, τ) grid of the feedback's motion (first differences, so a static
+    offset such as backlash does not count) against :func:`servo_response`. No camera is
+    involved, so this is the servos' lag alone. Returns servo_delay_ms, servo_tau_ms,
+    servo_lag_ms (= d + τ), and the fit quality r2 (of the differences) and rms_mm (of positions).
+    """
+    ok = np.all(np.isfinite(q_fb), axis=1)
+    t_fb, q_fb = np.asarray(t_fb, np.float64)[ok], q_fb[ok]
+    if len(t_fb) < 10 or len(t_cmd) < 10:
+        return {"servo_delay_ms": None, "servo_tau_ms": None, "servo_lag_ms": None, "r2": None, "rms_mm": None}
+    d_obs = np.diff(q_fb, axis=0)
+    sst = float(np.sum((d_obs - d_obs.mean(0)) ** 2)) or 1.0
+    best = (np.inf, 0.0, 0.0)
+    taus = _grid(*cfg.servo_tau_range_ms, cfg.servo_tau_step_ms)
+    delays = _grid(*cfg.servo_delay_range_ms, cfg.coarse_step_ms)
+    for tau in taus:
+        t_pos, q_pos = servo_response(t_cmd, q_cmd, dt_s, float(tau))
+        for d in delays:
+            pred = interp_rows(t_pos, q_pos, t_fb - d * 1e6)
+            sse = float(np.sum((np.diff(pred, axis=0) - d_obs) ** 2))
+            if sse < best[0]:
+                best = (sse, float(d), float(tau))
+    sse, d, tau = best
+    # refine d on a fine grid at the best τ
+    t_pos, q_pos = servo_response(t_cmd, q_cmd, dt_s, tau)
+    for dd in _grid(max(d - cfg.coarse_step_ms, cfg.servo_delay_range_ms[0]), d + cfg.coarse_step_ms,
+                    cfg.fine_step_ms):
+        pred = interp_rows(t_pos, q_pos, t_fb - dd * 1e6)
+        e = float(np.sum((np.diff(pred, axis=0) - d_obs) ** 2))
+        if e < sse:
+            sse, d = e, float(dd)
+    pred = interp_rows(t_pos, q_pos, t_fb - d * 1e6)
+    return {"servo_delay_ms": d, "servo_tau_ms": tau, "servo_lag_ms": d + tau, "r2": 1.0 - sse / sst,
+            "rms_mm": float(np.sqrt(np.mean((pred - q_fb) ** 2)))}
+
+
+def _pair_terms(t_f: np.ndarray, pos: np.ndarray, pair_ok: np.ndarray, t_pos: np.ndarray, nodes: np.ndarray,
+                lag_ns: float, min_motion: float, trim: float, block: np.ndarray, n_blocks: int
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """Per-block sums (a·b, a·a, b·b, |a−b|²) of observed (a) vs predicted (b) frame displacements."""
+    pred = interp_rows(t_pos, nodes, t_f - lag_ns).reshape(len(t_f), -1, 2)
+    d_pred = np.diff(pred, axis=0)[pair_ok]
+    d_obs = np.diff(pos, axis=0)[pair_ok]
+    blk = block[pair_ok]
+    moving = np.linalg.norm(d_pred, axis=-1).max(-1) >= min_motion
+    a = d_obs[moving].reshape(int(moving.sum()), -1)
+    b = d_pred[moving].reshape(a.shape)
+    blk = blk[moving]
+    if a.shape[0] < 10:
+        z = np.zeros(n_blocks)
+        return z, z, z, z, 0
+    r = np.sum((a - b) ** 2, axis=1)
+    if trim > 0:
+        keep = r <= np.quantile(r, 1.0 - trim)
+        a, b, r, blk = a[keep], b[keep], r[keep], blk[keep]
+
+    def by(x: np.ndarray) -> np.ndarray:
+        return np.bincount(blk, weights=x, minlength=n_blocks)
+
+    return by(np.sum(a * b, 1)), by(np.sum(a * a, 1)), by(np.sum(b * b, 1)), by(r), int(a.shape[0])
+
+
+def estimate_latency_and_servo(
+    t_frames: np.ndarray,
+    poses: np.ndarray,
+    usable: np.ndarray,
+    t_cmd: np.ndarray,
+    q_cmd: np.ndarray,
+    geom: Geometry,
+    cfg: LatencyConfig,
+    control_dt_s: float,
+    fps: float,
+) -> dict:
+    """Camera latency L and servo lag τ together, from commands vs observed motion (no feedback).
+
+    Observed node positions at t_frame − L are compared with PCC of :func:`servo_response`
+    (first-order lag τ of the zero-order-held commands) over an (L, τ) grid; the score is the
+    correlation of frame-to-frame displacements. A pure servo dead time cannot be told from camera
+    latency without feedback, so it is counted in L here (documented in docs/curation.md).
+    How well L is pinned down is measured two ways: the spread of the best L over ``cfg.blocks``
+    consecutive blocks of the session, and the width in L of the region whose residual is within
+    a 95 % likelihood-ratio bound of the best. Beyond ``max_uncertainty_frames`` a warning says
+    the motion does not separate latency from servo lag.
+    Returns latency_ns/latency_ms, servo_tau_ms, servo_lag_ms, score, latency_uncertainty_ms,
+    block_latency_ms, separable, warning (None or text), frames_used.
+    """
+    n_all = len(t_frames)
+    stride = max(1, n_all // max(cfg.max_frames, 2))
+    sel = np.arange(0, n_all, stride)
+    t_f = t_frames[sel].astype(np.float64)
+    pos = poses[sel, 1:, :2]
+    ok = usable[sel] & np.all(np.isfinite(pos), axis=(1, 2))
+    pair_ok = ok[1:] & ok[:-1]
+    pos = np.where(np.isfinite(pos), pos, 0.0)
+    nb = max(1, int(cfg.blocks))
+    block = np.minimum((np.arange(len(t_f) - 1) * nb) // max(len(t_f) - 1, 1), nb - 1)
+    none = {"latency_ns": None, "latency_ms": None, "servo_tau_ms": None, "servo_lag_ms": None, "score": None,
+            "latency_uncertainty_ms": None, "block_latency_ms": [], "separable": False,
+            "warning": "too little usable motion to estimate the latency", "frames_used": int(pair_ok.sum())}
+    lags = _grid(*cfg.search_ms, cfg.coarse_step_ms)
+    taus = _grid(*cfg.servo_tau_range_ms, cfg.servo_tau_step_ms)
+    score = np.full((len(taus), len(lags)), np.nan)
+    sse = np.full_like(score, np.nan)
+    bscore = np.full((len(taus), len(lags), nb), np.nan)
+    used = 0
+    node_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def nodes_for(tau: float) -> tuple[np.ndarray, np.ndarray]:
+        if tau not in node_cache:
+            t_pos, q_pos = servo_response(t_cmd, q_cmd, control_dt_s, tau)
+            node_cache[tau] = (t_pos, pcc_forward(q_pos, geom)[:, 1:, :2].reshape(len(t_pos), -1))
+        return node_cache[tau]
+
+    for i, tau in enumerate(taus):
+        t_pos, nodes = nodes_for(float(tau))
+        for j, lag in enumerate(lags):
+            ab, aa, bb, rr, m = _pair_terms(t_f, pos, pair_ok, t_pos, nodes, lag * 1e6, cfg.min_motion_mm,
+                                            cfg.trim_fraction, block, nb)
+            if m < 10:
+                continue
+            used = max(used, m)
+            score[i, j] = ab.sum() / np.sqrt(aa.sum() * bb.sum())
+            sse[i, j] = rr.sum()
+            with np.errstate(invalid="ignore", divide="ignore"):
+                bscore[i, j] = ab / np.sqrt(aa * bb)
+    if not np.isfinite(score).any():
+        return none
+    i, j = np.unravel_index(int(np.nanargmax(score)), score.shape)
+    tau_best = float(taus[i])
+    # fine search of L (and τ around the best) near the coarse optimum
+    best = (float(score[i, j]), float(lags[j]), tau_best)
+    fine_taus = _grid(max(tau_best - cfg.servo_tau_step_ms, cfg.servo_tau_range_ms[0]),
+                      min(tau_best + cfg.servo_tau_step_ms, cfg.servo_tau_range_ms[1]),
+                      max(cfg.servo_tau_step_ms / 5, cfg.fine_step_ms))
+    for tau in fine_taus:
+        t_pos, nodes = nodes_for(float(tau))
+        for lag in _grid(max(lags[j] - cfg.coarse_step_ms, cfg.search_ms[0]),
+                         min(lags[j] + cfg.coarse_step_ms, cfg.search_ms[1]), cfg.fine_step_ms):
+            ab, aa, bb, _, m = _pair_terms(t_f, pos, pair_ok, t_pos, nodes, lag * 1e6, cfg.min_motion_mm,
+                                           cfg.trim_fraction, block, nb)
+            if m >= 10:
+                sc = float(ab.sum() / np.sqrt(aa.sum() * bb.sum()))
+                if sc > best[0]:
+                    best = (sc, float(lag), float(tau))
+    sc, lag_ms, tau_ms = best
+    # how well is L pinned down? (a) best L per block, (b) likelihood-ratio region of the residual
+    blk_lat = []
+    for b in range(nb):
+        sb = bscore[..., b]
+        if np.isfinite(sb).any():
+            blk_lat.append(float(lags[np.unravel_index(int(np.nanargmax(sb)), sb.shape)[1]]))
+    spread = (max(blk_lat) - min(blk_lat)) if len(blk_lat) >= 2 else float("inf")
+    dof = max(used * 2, 1)  # x and y of each pair: roughly independent residuals
+    lr_bound = np.nanmin(sse) * (1.0 + 5.99 / dof)  # χ²₂(0.95) = 5.99: two parameters (L, τ)
+    region = np.isfinite(sse) & (sse <= lr_bound)
+    lr_width = float(lags[region.any(0)].max() - lags[region.any(0)].min()) if region.any() else float("inf")
+    unc = max(spread, lr_width)
+    frame_ms = 1e3 / fps
+    separable = unc <= cfg.max_uncertainty_frames * frame_ms
+    warning = None
+    if not separable:
+        warning = (f"latency not pinned down to {cfg.max_uncertainty_frames:g} frame by this session's motion: "
+                   f"estimates across {nb} blocks span {spread:.0f} ms and the residual allows {lr_width:.0f} ms "
+                   f"of latency traded against servo lag (best {lag_ms:.1f} ms latency + {tau_ms:.0f} ms servo "
+                   f"lag); record feedback.parquet or motion with speed changes to separate them")
+    return {"latency_ns": int(round(lag_ms * 1e6)), "latency_ms": lag_ms, "servo_tau_ms": tau_ms,
+            "servo_delay_ms": 0.0, "servo_lag_ms": tau_ms, "score": sc, "latency_uncertainty_ms": unc,
+            "block_latency_ms": blk_lat, "lr_width_ms": lr_width, "separable": bool(separable), "warning": warning,
+            "frames_used": int(pair_ok.sum())}
