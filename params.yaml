@@ -462,7 +462,7 @@ curate:
     blur_ratio: 0.45             # sharpness below this x session median: "blur"
     jump_mm: 10.0                # spike of (observed - command-predicted) node position: "jump"
     jump_window_frames: 9
-    min_nodes: -1                # -1: all N+1 nodes must be found
+    min_nodes: 1                 # fewer nodes seen: missing_markers; some but not all: partial (-1: all needed)
     max_local_bend_rad: 3.0      # an observed segment bend beyond this: "implausible"
   latency:
     search_ms: [0.0, 250.0]
@@ -472,7 +472,7 @@ curate:
     servo_tau_range_ms: [0.0, 150.0]  # first-order servo lag τ searched (commands → motion or → feedback)
     servo_tau_step_ms: 5.0
     servo_delay_range_ms: [0.0, 100.0]  # servo dead time searched (feedback only: without, it is in the latency)
-    blocks: 4                    # latency re-estimated per block: their spread says how well it is pinned down
+    blocks: 8                    # latency re-estimated per block: their scatter says how well it is pinned down
     max_uncertainty_frames: 1.0  # warn when the latency is not pinned down to this many frames
     max_frames: 6000
     min_motion_mm: 0.5

@@ -35,6 +35,7 @@ import pandas as pd
 
 from robot.data.curation_perception import PerceptionResult, perceive_session
 from robot.data.curation_signals import (
+    InferConfig,
     JamConfig,
     LatencyConfig,
     chain_unwrap_headings,
@@ -42,6 +43,7 @@ from robot.data.curation_signals import (
     estimate_latency,
     estimate_latency_and_servo,
     fit_servo_lag,
+    infer_missing_nodes,
     interp_rows,
     observed_racks,
     runs,
@@ -50,14 +52,14 @@ from robot.data.curation_signals import (
 )
 from robot.data.features import interpolate_poses, node_pose_columns
 from robot.io import write_json_atomic, write_parquet_atomic
-from robot.kinematics import Geometry, RackBounds, pcc_forward
+from robot.kinematics import Geometry, RackBounds, pcc_forward, relative_local_poses, segment_bend_length
 
 log = logging.getLogger(__name__)
 
-REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "implausible", "jump",
-           "jam", "snap", "beyond_bounds")
+REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "implausible", "partial",
+           "jump", "jam", "snap", "beyond_bounds")
 PERCEPTION_REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "implausible",
-                      "jump")
+                      "partial", "jump")
 STEP_REASONS = ("nonfinite", "jam", "snap", "beyond_bounds", "no_pose")
 
 
@@ -70,7 +72,7 @@ class GateConfig:
     blur_ratio: float = 0.45  # sharpness below this fraction of the session median: "blur"
     jump_mm: float = 10.0  # spike of the observed-minus-predicted node position beyond its running median
     jump_window_frames: int = 9  # running-median window of the spike gate (odd)
-    min_nodes: int = -1  # nodes that must be found per frame (-1: all N+1)
+    min_nodes: int = 1  # fewer nodes seen: "missing_markers"; more but not all: "partial" (-1: all N+1 needed)
     max_local_bend_rad: float = 3.0  # an observed segment bend beyond this is not a physical pose
 
 
@@ -88,6 +90,7 @@ class CurateConfig:
     gates: GateConfig = field(default_factory=GateConfig)
     latency: LatencyConfig = field(default_factory=LatencyConfig)
     jams: JamConfig = field(default_factory=JamConfig)
+    infer: InferConfig = field(default_factory=InferConfig)
 
 
 @dataclass
@@ -291,17 +294,19 @@ def _curate_arrays(
     flag(dropped & ~gap, "dropped")
     flag(gap, "gap")
     flag(~dropped & ~readable, "unreadable")
-    need = n + 1 if g.min_nodes < 0 else g.min_nodes
-    flag(found.sum(1) < need, "missing_markers")
+    # fewer than min_nodes seen: nothing worth keeping; some but not all: "partial" (flagged after the
+    # image gates, so a partial frame whose missing nodes are inferred has passed every other gate)
+    need = n + 1 if g.min_nodes < 0 else max(1, g.min_nodes)
+    n_found = found.sum(1)
+    flag(n_found < need, "missing_markers")
     flag(reproj > g.max_reprojection_px, "reprojection")
     med_sharp = float(np.nanmedian(sharp)) if np.isfinite(sharp).any() else np.nan
     if np.isfinite(med_sharp):
         flag(sharp < g.blur_ratio * med_sharp, "blur")
-    from robot.kinematics import relative_local_poses
-
     with np.errstate(invalid="ignore"):
         bend = np.abs(relative_local_poses(poses)[..., 2])
     flag(np.nan_to_num(bend, nan=0.0).max(-1) > g.max_local_bend_rad, "implausible")
+    flag(~dropped & (n_found < n + 1), "partial")
     usable = reason == ""
 
     # ---- latency: align the observed motion with the command (or feedback) stream
@@ -366,9 +371,23 @@ def _curate_arrays(
     total_lag_ns = int(round(latency_ns + (s_delay + s_tau) * 1e6 + 0.5 * control_dt * 1e9))
     t_cap = t_ns - int(latency_ns)
 
+    # ---- partial frames: infer a missing node from its neighbours + PCC where well-posed
+    q_at_frames = interp_rows(t_srv, q_srv, t_ns - int(latency_ns)) if len(t_cmd) >= 2 else None
+    inferred = np.zeros_like(found)
+    infer_counts: dict[str, int] = {}
+    cand = reason == "partial"
+    if q_at_frames is not None and cand.any():
+        lengths = segment_bend_length(q_at_frames, geom)[1]
+        poses, inferred, infer_counts = infer_missing_nodes(poses, found, lengths, cand, cfg.infer)
+        done = cand & np.all(np.isfinite(poses[..., :2]), axis=(1, 2))
+        with np.errstate(invalid="ignore"):
+            bend2 = np.abs(relative_local_poses(poses)[..., 2])
+        reason[done] = ""
+        flag(done & (np.nan_to_num(bend2, nan=0.0).max(-1) > g.max_local_bend_rad), "implausible")
+    usable = reason == ""
+
     # ---- implausible jumps: spike of observed minus command-predicted node positions
-    if len(t_cmd) >= 2:
-        q_at_frames = interp_rows(t_srv, q_srv, t_ns - int(latency_ns))
+    if q_at_frames is not None:
         pred = pcc_forward(q_at_frames, geom)
         resid = poses[:, 1:, :2] - pred[:, 1:, :2]
         flag(spike_mask(resid, usable, g.jump_window_frames, g.jump_mm), "jump")
@@ -449,6 +468,10 @@ def _curate_arrays(
     samples_df = pd.DataFrame({
         "frame_index": poses_df["frame_index"],
         "markers_found": found.sum(1).astype(np.int64),
+        "nodes_inferred": inferred.sum(1).astype(np.int64),
+        # bit k set: node k seen (found) / inferred from its neighbours
+        "found_mask": (found.astype(np.int64) << np.arange(n + 1)).sum(1),
+        "inferred_mask": (inferred.astype(np.int64) << np.arange(n + 1)).sum(1),
         "reprojection_px": reproj,
         "sharpness": sharp,
         "margin_min_mm": fr_margin,
@@ -469,6 +492,17 @@ def _curate_arrays(
         "command_to_observation_lag_ms": total_lag_ns / 1e6,
         "frames": int(f),
         "frames_kept": int(kept.sum()),
+        # the funnel at node level: of the nodes of the frames that arrived, seen / inferred / known in kept frames
+        "nodes": {
+            "arrived": int((~dropped).sum() * (n + 1)),
+            "seen": int(found[~dropped].sum()),
+            "inferred": int(inferred.sum()),
+            "known_in_kept_frames": int(((found | inferred) & kept[:, None]).sum()),
+            "seen_fraction": float(found[~dropped].mean()) if (~dropped).any() else None,
+            "kept_fraction": float((found | inferred)[kept].sum() / max((~dropped).sum() * (n + 1), 1)),
+        },
+        "frames_partial_inferred": int((inferred.any(1) & kept).sum()),
+        "inference": infer_counts,
         "counts": counts,
         "perception_dropped": int(sum(counts[r] for r in PERCEPTION_REASONS)),
         "steps": int(big_t),

@@ -28,7 +28,7 @@ class LatencyConfig:
     servo_tau_range_ms: list[float] = field(default_factory=lambda: [0.0, 150.0])  # [lo, hi] τ searched
     servo_tau_step_ms: float = 5.0
     servo_delay_range_ms: list[float] = field(default_factory=lambda: [0.0, 100.0])  # d searched (feedback fit)
-    blocks: int = 4  # the session is cut into this many blocks to measure how well the latency is pinned down
+    blocks: int = 8  # the session is cut into this many blocks to measure how well the latency is pinned down
     max_uncertainty_frames: float = 1.0  # latency uncertain beyond this (frames): a warning says so
     max_frames: int = 6000  # frames used (evenly strided) for the estimate
     min_motion_mm: float = 0.5  # frame pairs whose predicted motion is smaller do not vote
@@ -463,20 +463,156 @@ def estimate_latency_and_servo(
         if np.isfinite(sb).any():
             blk_lat.append(float(lags[np.unravel_index(int(np.nanargmax(sb)), sb.shape)[1]]))
     spread = (max(blk_lat) - min(blk_lat)) if len(blk_lat) >= 2 else float("inf")
+    # the whole-session estimate's uncertainty from the blocks' scatter (robust s.d. / √blocks, ×2 ≈ 95 %)
+    if len(blk_lat) >= 3:
+        bl = np.asarray(blk_lat)
+        block_unc = float(2.0 * 1.4826 * np.median(np.abs(bl - np.median(bl))) / np.sqrt(bl.size))
+    else:
+        block_unc = float("inf")
     dof = max(used * 2, 1)  # x and y of each pair: roughly independent residuals
     lr_bound = np.nanmin(sse) * (1.0 + 5.99 / dof)  # χ²₂(0.95) = 5.99: two parameters (L, τ)
     region = np.isfinite(sse) & (sse <= lr_bound)
     lr_width = float(lags[region.any(0)].max() - lags[region.any(0)].min()) if region.any() else float("inf")
-    unc = max(spread, lr_width)
+    unc = max(block_unc, lr_width)
     frame_ms = 1e3 / fps
     separable = unc <= cfg.max_uncertainty_frames * frame_ms
     warning = None
     if not separable:
         warning = (f"latency not pinned down to {cfg.max_uncertainty_frames:g} frame by this session's motion: "
-                   f"estimates across {nb} blocks span {spread:.0f} ms and the residual allows {lr_width:.0f} ms "
+                   f"estimates across {nb} blocks span {spread:.0f} ms (±{block_unc:.0f} ms on the whole) and the "
+                   f"residual allows {lr_width:.0f} ms "
                    f"of latency traded against servo lag (best {lag_ms:.1f} ms latency + {tau_ms:.0f} ms servo "
                    f"lag); record feedback.parquet or motion with speed changes to separate them")
     return {"latency_ns": int(round(lag_ms * 1e6)), "latency_ms": lag_ms, "servo_tau_ms": tau_ms,
             "servo_delay_ms": 0.0, "servo_lag_ms": tau_ms, "score": sc, "latency_uncertainty_ms": unc,
             "block_latency_ms": blk_lat, "lr_width_ms": lr_width, "separable": bool(separable), "warning": warning,
             "frames_used": int(pair_ok.sum())}
+
+
+# --------------------------------------------------------------------------- partial frames
+
+
+@dataclass(frozen=True)
+class InferConfig:
+    """Inference of a node whose marker was not seen, from its neighbours and PCC geometry.
+
+    A middle node k (both neighbours seen, with headings): the two segments between them have
+    bends b_k + b_{k+1} = Δθ (measured) and arc lengths L_k, L_{k+1}; the neighbours' relative
+    position gives two more equations, and the commanded lengths (servo model at the frame's
+    capture time, which PCC ties to the racks whatever bends them) a prior of ``length_sd_mm``.
+    Accepted only where the answer is pinned down: position s.d. of the inferred node below
+    ``max_node_sd_mm`` and a fit residual below ``max_residual_mm``. The base (fixed) is the
+    session's median observed base pose. A tip node, or two missing nodes in a row, stay NaN.
+    """
+
+    enabled: bool = True
+    position_sd_mm: float = 0.3  # node position noise of the vision
+    length_sd_mm: float = 1.0  # how far a segment's arc length may be from the commanded one
+    max_node_sd_mm: float = 1.0
+    max_residual_mm: float = 2.0
+    min_base_frames: int = 10  # frames with the base seen needed to infer a missing base
+
+
+def _seg_xy(b: np.ndarray, length: np.ndarray) -> np.ndarray:
+    from robot.kinematics.pcc import arc_terms
+
+    a, bb, _, _ = arc_terms(b)
+    return np.stack([length * a, length * bb], -1)
+
+
+def _two_segment_xy(p: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Position of node k+1 in node k−1's frame for parameters p = (b1, L1, L2), bends b1 + b2 = φ."""
+    from robot.kinematics import rotation
+
+    b1, l1, l2 = p[:, 0], p[:, 1], p[:, 2]
+    first = _seg_xy(b1, l1)
+    second = _seg_xy(phi - b1, l2)
+    return first + np.einsum("fij,fj->fi", rotation(b1), second)
+
+
+def _infer_resid_jac(p: np.ndarray, phi: np.ndarray, rel: np.ndarray, l1c: np.ndarray, l2c: np.ndarray,
+                     w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted residuals (F, 4) of the two-segment fit and their numerical Jacobian (F, 4, 3)."""
+
+    def resid(pp: np.ndarray) -> np.ndarray:
+        xy = _two_segment_xy(pp, phi) - rel
+        return np.concatenate([xy, (pp[:, 1:2] - l1c[:, None]), (pp[:, 2:3] - l2c[:, None])], 1) * w
+
+    r0 = resid(p)
+    jac = np.empty((p.shape[0], 4, 3))
+    for j, h in enumerate((1e-6, 1e-4, 1e-4)):
+        dp = np.zeros(3)
+        dp[j] = h
+        jac[:, :, j] = (resid(p + dp) - r0) / h
+    return r0, jac
+
+
+def infer_missing_nodes(poses: np.ndarray, found: np.ndarray, lengths_cmd: np.ndarray, candidates: np.ndarray,
+                        cfg: InferConfig) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Fill missing nodes where well-posed: (poses (F, N+1, 3) copy, inferred (F, N+1) bool, counts).
+
+    ``found`` (F, N+1) marks the nodes seen; ``lengths_cmd`` (F, N) the commanded arc lengths at
+    each frame's capture time; only ``candidates`` (F,) frames are touched.
+    """
+    from robot.kinematics import rotation
+
+    out = np.array(poses, dtype=np.float64, copy=True)
+    f, k1 = found.shape
+    n = k1 - 1
+    inferred = np.zeros_like(found)
+    counts = {"base": 0, "middle": 0, "rejected_sd": 0, "rejected_residual": 0, "not_posed": 0}
+    if not cfg.enabled or not candidates.any():
+        return out, inferred, counts
+    known = found & np.all(np.isfinite(out), axis=-1)
+    # base: fixed on the table
+    if known[:, 0].sum() >= cfg.min_base_frames:
+        base = np.median(out[known[:, 0], 0], axis=0)
+        sel = candidates & ~known[:, 0]
+        out[sel, 0] = base
+        inferred[sel, 0] = True
+        known[sel, 0] = True
+        counts["base"] = int(sel.sum())
+    for k in range(1, n):
+        sel = candidates & ~known[:, k] & known[:, k - 1] & known[:, k + 1]
+        idx = np.flatnonzero(sel)
+        if idx.size == 0:
+            continue
+        pa, pb = out[idx, k - 1], out[idx, k + 1]
+        rel = np.einsum("fji,fj->fi", rotation(pa[:, 2]), pb[:, :2] - pa[:, :2])  # R(θa)ᵀ (pb − pa)
+        phi = pb[:, 2] - pa[:, 2]
+        l1c, l2c = lengths_cmd[idx, k - 1], lengths_cmd[idx, k]
+        p = np.stack([phi * l1c / np.maximum(l1c + l2c, 1e-9), l1c, l2c], -1)
+        w = np.array([1 / cfg.position_sd_mm] * 2 + [1 / cfg.length_sd_mm] * 2)
+
+        args = (phi, rel, l1c, l2c, w)
+        for _ in range(12):  # Gauss–Newton, numerical Jacobian (3 unknowns)
+            r0, jac = _infer_resid_jac(p, *args)
+            jtj = np.einsum("fri,frj->fij", jac, jac) + 1e-12 * np.eye(3)
+            step = np.linalg.solve(jtj, -np.einsum("fri,fr->fi", jac, r0)[..., None])[..., 0]
+            p = p + step
+            if np.abs(step).max() < 1e-9:
+                break
+        r, jac = _infer_resid_jac(p, *args)
+        with np.errstate(invalid="ignore"):
+            cov = np.linalg.pinv(np.einsum("fri,frj->fij", jac, jac))
+            g = np.empty((idx.size, 2, 2))  # ∂(node k local xy)/∂(b1, L1)
+            base_xy = _seg_xy(p[:, 0], p[:, 1])
+            g[:, :, 0] = (_seg_xy(p[:, 0] + 1e-6, p[:, 1]) - base_xy) / 1e-6
+            g[:, :, 1] = (_seg_xy(p[:, 0], p[:, 1] + 1e-4) - base_xy) / 1e-4
+            cn = np.einsum("fij,fjk,flk->fil", g, cov[:, :2, :2], g)
+            sd = np.sqrt(np.maximum(np.linalg.eigvalsh(cn)[:, -1], 0.0))
+        res_mm = np.linalg.norm(r[:, :2], axis=1) * cfg.position_sd_mm
+        good = np.isfinite(sd) & (sd <= cfg.max_node_sd_mm) & (res_mm <= cfg.max_residual_mm)
+        counts["rejected_sd"] += int((~(np.isfinite(sd) & (sd <= cfg.max_node_sd_mm))).sum())
+        counts["rejected_residual"] += int((np.isfinite(sd) & (sd <= cfg.max_node_sd_mm)
+                                            & (res_mm > cfg.max_residual_mm)).sum())
+        gi = idx[good]
+        xy_world = pa[good, :2] + np.einsum("fij,fj->fi", rotation(pa[good, 2]), base_xy[good])
+        out[gi, k, :2] = xy_world
+        out[gi, k, 2] = pa[good, 2] + p[good, 0]
+        inferred[gi, k] = True
+        known[gi, k] = True
+        counts["middle"] += int(good.sum())
+    still = candidates & ~known.all(1)
+    counts["not_posed"] = int(still.sum())
+    return out, inferred, counts
