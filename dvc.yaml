@@ -251,6 +251,8 @@ stages:
       - robot/data/curation.py
       - robot/data/curation_signals.py
       - robot/data/curation_perception.py
+      - robot/data/features.py
+      - robot/config.py
       - robot/vision
       - robot/session
       - robot/kinematics
@@ -292,6 +294,7 @@ stages:
     deps:
       - stages/curate.py
       - robot/data/curation_validate.py
+      - robot/data/curation.py
       - data/raw
       - data/curated
       - data/calibration/bounds.json

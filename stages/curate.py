@@ -93,12 +93,15 @@ def run_curate(params: dict[str, Any], progress: bool) -> int:
             frames += s["frames"]
             funnel[s["session"]] = {"total": s["frames"], "kept": s["frames_kept"],
                                     "dropped": {r: c for r, c in s["counts"].items() if c},
-                                    "latency_ms": s["latency_ms"], "warnings": s["warnings"]}
+                                    "latency_ms": s["latency_ms"], "servo_lag_ms": s.get("servo_lag_ms"),
+                                    "nodes": s.get("nodes", {}), "warnings": s["warnings"]}
         wall = time.perf_counter() - t0
         totals = {r: sum(v["dropped"].get(r, 0) for v in funnel.values()) for r in REASONS}
         kept = sum(v["kept"] for v in funnel.values())
+        nodes = {k: sum(int(v["nodes"].get(k, 0)) for v in funnel.values())
+                 for k in ("arrived", "seen", "inferred", "known_in_kept_frames")}
         write_json_atomic(root / FUNNEL_JSON, {"sessions": funnel, "totals": {"frames": frames, "kept": kept,
-                                                                              "dropped": totals},
+                                                                              "dropped": totals, "nodes": nodes},
                                                "wall_s": wall, "frames_per_s": frames / max(wall, 1e-9), **rec})
         funnel_figure(funnel, root / FUNNEL_PNG)
         write_json_atomic(out_root / "curate.json", {"sessions": sorted(funnel), **rec})

@@ -77,6 +77,12 @@ def validate_session(raw_dir: str | Path, curated_dir: str | Path) -> dict[str, 
     true_lat_ms = float(np.median((poses["t_ns"].to_numpy(np.int64) - t_pose)[not_dropped]) / 1e6)
     est_lat = summary.get("latency_ms")
     fps = float(sess.meta["camera"]["fps"])
+    # node-level funnel: nodes known (seen or inferred) in kept frames, of the nodes of arrived frames
+    # (a partial frame's seen nodes count: they are kept, NaN only where not seen)
+    known = np.isfinite(est[..., 0]) & (perception_ok | (poses["reason"] == "partial").to_numpy())[:, None]
+    nodes_arrived = int(not_dropped.sum() * (n + 1))
+    act = ((sess.meta.get("sim", {}).get("plant", {}) or {}).get("actuators", {}) or {})
+    true_tau_ms = 1e3 * float(act["tau_s"]) if act.get("enabled", False) and "tau_s" in act else None
     policy = sess.meta.get("policy", {}) if isinstance(sess.meta.get("policy"), dict) else {}
     return {
         "session": sess.id,
@@ -94,6 +100,11 @@ def validate_session(raw_dir: str | Path, curated_dir: str | Path) -> dict[str, 
         "frames_tags_touching": int((not_dropped & ~separated).sum()),
         "latency_true_ms": true_lat_ms,
         "latency_est_ms": est_lat,
+        "servo_lag_ms": summary.get("servo_lag_ms"),
+        "servo_tau_true_ms": true_tau_ms,
+        "nodes_arrived": nodes_arrived,
+        "nodes_kept": int(known[not_dropped].sum()),
+        "nodes_inferred": int((summary.get("nodes") or {}).get("inferred", 0)),
         "latency_error_frames": None if est_lat is None else abs(float(est_lat) - true_lat_ms) * fps / 1e3,
         "jam_offset_mm": (sess.meta.get("sim", {}).get("session_draw", {}) or {}).get("jam_offset_mm"),
         "probes": (policy.get("schedule", {}) or {}).get("probes", []),
@@ -162,6 +173,10 @@ def aggregate(vals: list[dict[str, Any]], refit: Any, transitions: dict[str, int
         # ... and over the frames where no two node tags touch (true centres ≥ 1.25 tag sizes apart)
         "frames_kept_fraction_clean_separated": kept_s / arrived_s if arrived_s else None,
         "frames_tags_touching": int(sum(x["frames_tags_touching"] for x in v)),
+        # node level: nodes known (seen or inferred) in kept frames / nodes of the frames that arrived
+        "nodes_kept_fraction_clean": (sum(x["nodes_kept"] for x in clean) / max(sum(x["nodes_arrived"] for x in clean), 1)
+                                      if clean else None),
+        "nodes_inferred": int(sum(x["nodes_inferred"] for x in v)),
         "latency_error_frames": float(np.max(lat)) if lat else None,
         "latency_error_frames_mean": float(np.mean(lat)) if lat else None,
         "bounds_rms_mm": b["bounds_rms_mm"],
@@ -174,6 +189,10 @@ def aggregate(vals: list[dict[str, Any]], refit: Any, transitions: dict[str, int
                 "node_error_median_mm": float(np.median(x["err_xy"])) if x["err_xy"].size else None,
                 "latency_true_ms": x["latency_true_ms"],
                 "latency_est_ms": x["latency_est_ms"],
+                "servo_lag_ms": x.get("servo_lag_ms"),
+                "servo_tau_true_ms": x.get("servo_tau_true_ms"),
+                "nodes_kept_fraction": x["nodes_kept"] / max(x["nodes_arrived"], 1),
+                "nodes_inferred": x["nodes_inferred"],
                 "frames_perception_kept_fraction": x["frames_perception_kept"] / max(x["frames_arrived"], 1),
                 "frames_twin_unphysical": x["frames_twin_unphysical"],
             }
