@@ -216,6 +216,10 @@ vision:
   blob_merge_ratio: 1.35     # larger: several nodes merged, the chain stops there
   blob_max_chord_mm: 190.0   # chaining: longest segment chord (length offset + rack max + margin)
   blob_max_bend_rad: 4.5     # chaining: largest bend of one segment (the twin's forced bending reaches ~3.8)
+  fallback_passes: true     # a missed node tag: cv2.aruco default parameters, then CLAHE-normalised, merged in
+  clahe_clip: 2.0
+  clahe_tile: 8
+  upscale_max_px: 400000   # ROI windows up to this many pixels also get a 2x upscaled pass (small tags)
   calib_frames_per_session: 12
   calib_max_sessions: 8
   refine_intrinsics: false

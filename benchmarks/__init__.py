@@ -15,4 +15,5 @@ BENCHMARKS = [
     "control_step",
     "curation",
     "features",
+    "detection_hard",
 ]

@@ -45,6 +45,7 @@ from robot.data.curation_signals import (
     fit_servo_lag,
     infer_missing_nodes,
     interp_rows,
+    length_prior,
     observed_racks,
     runs,
     servo_response,
@@ -374,11 +375,13 @@ def _curate_arrays(
     # ---- partial frames: infer a missing node from its neighbours + PCC where well-posed
     q_at_frames = interp_rows(t_srv, q_srv, t_ns - int(latency_ns)) if len(t_cmd) >= 2 else None
     inferred = np.zeros_like(found)
-    infer_counts: dict[str, int] = {}
+    infer_counts: dict[str, Any] = {}
     cand = reason == "partial"
     if q_at_frames is not None and cand.any():
         lengths = segment_bend_length(q_at_frames, geom)[1]
-        poses, inferred, infer_counts = infer_missing_nodes(poses, found, lengths, cand, cfg.infer)
+        bias, l_sd, l_rec = length_prior(poses, usable, lengths, geom, cfg.infer)
+        poses, inferred, infer_counts = infer_missing_nodes(poses, found, lengths + bias, cand, cfg.infer, l_sd)
+        infer_counts = {**infer_counts, "length_prior": l_rec}
         done = cand & np.all(np.isfinite(poses[..., :2]), axis=(1, 2))
         with np.errstate(invalid="ignore"):
             bend2 = np.abs(relative_local_poses(poses)[..., 2])

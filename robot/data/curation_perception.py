@@ -67,12 +67,15 @@ class _RoiDetector:
 
     The robot covers a small part of the image and moves little between frames, so detecting
     inside the previous tags' bounding box (+ ``margin_px``) is several times faster than a
-    full-frame pass. Whenever the window finds fewer node tags than the previous frame, the
-    full frame is searched again, so the window never hides a tag that is visible.
+    full-frame pass. Whenever the window finds fewer node tags than the previous frame, or (with
+    ``vision.fallback_passes``) misses any node tag, the full frame is searched again, so the
+    window never hides a tag that is visible. Each pass that misses an expected tag adds the
+    fallback passes of :func:`robot.vision.detect_tags` (cv2.aruco defaults, CLAHE).
     """
 
     def __init__(self, cam_cfg: Any, vis_cfg: Any, margin_px: int) -> None:
         self.cam, self.vis, self.margin = cam_cfg, vis_cfg, int(margin_px)
+        self._ids = frozenset(cam_cfg.node_tag_ids)
         self.box: tuple[int, int, int, int] | None = None
         self.last_count = 0
         self.full_passes = 0
@@ -80,7 +83,7 @@ class _RoiDetector:
     def _detect(self, img: np.ndarray) -> dict:
         from robot.vision import detect_tags
 
-        return detect_tags(img, self.cam.tag_family, self.vis)
+        return detect_tags(img, self.cam.tag_family, self.vis, expect=self._ids)
 
     def __call__(self, img: np.ndarray) -> dict:
         from robot.vision import TagDetection
@@ -94,8 +97,10 @@ class _RoiDetector:
             if len(sub) >= self.last_count:
                 off = np.array([x0, y0], dtype=np.float64)
                 tags = {k: TagDetection(v.tag_id, v.corners + off, v.centre + off) for k, v in sub.items()}
-        if tags is None:
-            tags = {k: v for k, v in self._detect(img).items() if k in ids}
+        if tags is None or (len(tags) < len(ids) and getattr(self.vis, "fallback_passes", False)):
+            # a node tag still missing: the whole frame too (with the fallback passes), merged
+            full = {k: v for k, v in self._detect(img).items() if k in ids}
+            tags = {**full, **(tags or {})}
             self.full_passes += 1
         self.last_count = len(tags)
         if tags:

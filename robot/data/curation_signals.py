@@ -511,6 +511,7 @@ class InferConfig:
     max_node_sd_mm: float = 1.0
     max_residual_mm: float = 2.0
     min_base_frames: int = 10  # frames with the base seen needed to infer a missing base
+    min_length_frames: int = 50  # fully seen frames needed to measure the length prior's bias and s.d.
 
 
 def _seg_xy(b: np.ndarray, length: np.ndarray) -> np.ndarray:
@@ -547,12 +548,34 @@ def _infer_resid_jac(p: np.ndarray, phi: np.ndarray, rel: np.ndarray, l1c: np.nd
     return r0, jac
 
 
+def length_prior(poses: np.ndarray, full: np.ndarray, lengths_cmd: np.ndarray, geom: Geometry, cfg: InferConfig
+                 ) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Per-segment bias and s.d. of the observed arc length against the commanded one.
+
+    Measured on the session's own fully seen frames (inverse PCC of the observed local poses):
+    a segment the plant makes systematically shorter or longer than PCC's l0 + (q_L + q_R)/2
+    gets its prior shifted, and one whose length scatters gets a wider prior (so its nodes are
+    only inferred where the neighbours pin them down). Returns (bias (N,), sd (N,), record).
+    """
+    n = lengths_cmd.shape[1]
+    bias, sd = np.zeros(n), np.full(n, cfg.length_sd_mm)
+    if full.sum() >= cfg.min_length_frames:
+        qo = inverse_pcc(relative_local_poses(poses[full]), geom)
+        obs = geom.length_offset_mm + 0.5 * (qo[:, 0::2] + qo[:, 1::2])
+        d = obs - lengths_cmd[full]
+        bias = np.nanmedian(d, axis=0)
+        sd = np.maximum(cfg.length_sd_mm, 1.4826 * np.nanmedian(np.abs(d - bias), axis=0))
+    return bias, sd, {"length_bias_mm": np.round(bias, 3).tolist(), "length_sd_mm": np.round(sd, 3).tolist(),
+                      "frames": int(full.sum())}
+
+
 def infer_missing_nodes(poses: np.ndarray, found: np.ndarray, lengths_cmd: np.ndarray, candidates: np.ndarray,
-                        cfg: InferConfig) -> tuple[np.ndarray, np.ndarray, dict]:
+                        cfg: InferConfig, length_sd: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Fill missing nodes where well-posed: (poses (F, N+1, 3) copy, inferred (F, N+1) bool, counts).
 
-    ``found`` (F, N+1) marks the nodes seen; ``lengths_cmd`` (F, N) the commanded arc lengths at
-    each frame's capture time; only ``candidates`` (F,) frames are touched.
+    ``found`` (F, N+1) marks the nodes seen; ``lengths_cmd`` (F, N) the expected arc lengths at
+    each frame's capture time (commanded, bias-corrected by :func:`length_prior`), ``length_sd``
+    (N,) their s.d. (default ``cfg.length_sd_mm``); only ``candidates`` (F,) frames are touched.
     """
     from robot.kinematics import rotation
 
@@ -582,7 +605,9 @@ def infer_missing_nodes(poses: np.ndarray, found: np.ndarray, lengths_cmd: np.nd
         phi = pb[:, 2] - pa[:, 2]
         l1c, l2c = lengths_cmd[idx, k - 1], lengths_cmd[idx, k]
         p = np.stack([phi * l1c / np.maximum(l1c + l2c, 1e-9), l1c, l2c], -1)
-        w = np.array([1 / cfg.position_sd_mm] * 2 + [1 / cfg.length_sd_mm] * 2)
+        sd_l = np.full(n, cfg.length_sd_mm) if length_sd is None else np.asarray(length_sd, np.float64)
+        w = np.concatenate([np.full((idx.size, 2), 1 / cfg.position_sd_mm),
+                            np.full((idx.size, 1), 1 / sd_l[k - 1]), np.full((idx.size, 1), 1 / sd_l[k])], 1)
 
         args = (phi, rel, l1c, l2c, w)
         for _ in range(12):  # Gauss–Newton, numerical Jacobian (3 unknowns)

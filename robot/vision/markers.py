@@ -46,6 +46,13 @@ class VisionConfig:
     blob_merge_ratio: float = 1.35  # a blob this many times the median area holds merged nodes: chain stops
     blob_min_area_ratio: float = 0.4  # blobs below this × the median of the N+1 largest are not nodes
     blob_max_bend_rad: float = 4.5  # chaining: largest bend of one segment (the twin's E3 reaches ~3.8)
+    # when a fast pass misses an expected tag: passes with cv2.aruco's default parameters (three
+    # adaptive-threshold windows) on the image and on a contrast-normalised (CLAHE) copy, merged in,
+    # so detection never sees fewer tags than plain cv2.aruco on the same frame
+    fallback_passes: bool = True
+    clahe_clip: float = 2.0
+    clahe_tile: int = 8
+    upscale_max_px: int = 400_000  # images up to this size (ROI windows) also get a 2× upscaled pass (small tags)
     calib_frames_per_session: int = 12  # frames sampled per session by calibrate_camera
     calib_max_sessions: int = 8
     refine_intrinsics: bool = False  # calibrate_camera: also refine focal length and k1 (see docs/vision.md)
@@ -147,13 +154,53 @@ def _to_dict(corners: tuple, ids: np.ndarray | None, image: np.ndarray | None = 
     return out
 
 
-def detect_tags(image: np.ndarray, family: str, cfg: VisionConfig | None = None) -> dict[int, TagDetection]:
-    """Tags of one family in a gray or BGR image: {id: TagDetection}."""
+@functools.lru_cache(maxsize=8)
+def _default_detector(family: str) -> cv2.aruco.ArucoDetector:
+    """cv2.aruco with its default DetectorParameters: the baseline detection must never fall below."""
+    return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dictionary_id(family)),
+                                   cv2.aruco.DetectorParameters())
+
+
+def _clahe(gray: np.ndarray, cfg: VisionConfig) -> np.ndarray:
+    tile = max(1, int(cfg.clahe_tile))
+    return cv2.createCLAHE(clipLimit=float(cfg.clahe_clip), tileGridSize=(tile, tile)).apply(gray)
+
+
+def detect_tags(image: np.ndarray, family: str, cfg: VisionConfig | None = None,
+                expect: set[int] | frozenset[int] | None = None) -> dict[int, TagDetection]:
+    """Tags of one family in a gray or BGR image: {id: TagDetection}.
+
+    With ``expect`` (the ids that should be there, e.g. the node tags) and ``cfg.fallback_passes``,
+    a missed id triggers cv2.aruco's default parameters on the image, then on a CLAHE-normalised
+    copy (uneven light, low contrast); new ids are merged in, the fast pass's detections kept.
+    """
     cfg = cfg or VisionConfig()
     det = _detector((family,), cfg)
     gray = _gray(image)
+    refine_img = gray if cfg.corner_refine == "edges" else None
     corners, ids, _ = det.detectMarkers(gray)
-    return _to_dict(corners, ids, gray if cfg.corner_refine == "edges" else None)
+    out = _to_dict(corners, ids, refine_img)
+    if expect is None or not cfg.fallback_passes or set(expect) <= set(out):
+        return out
+    base = _default_detector(family)
+    passes = ["plain", "clahe"] + (["upscale"] if 0 < gray.size <= cfg.upscale_max_px else [])
+    clahe = None
+    for name in passes:
+        if name == "plain":
+            c2, i2, _ = base.detectMarkers(gray)
+        else:
+            clahe = _clahe(gray, cfg) if clahe is None else clahe
+            if name == "clahe":
+                c2, i2, _ = base.detectMarkers(clahe)
+            else:  # a 2× upscaled window: tags below ~3 px per cell become detectable
+                big = cv2.resize(clahe, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+                c2, i2, _ = base.detectMarkers(big)
+                c2 = tuple((np.asarray(c, np.float64) + 0.5) / 2.0 - 0.5 for c in c2)  # pixel centres
+        for k, v in _to_dict(c2, i2, refine_img).items():
+            out.setdefault(k, v)
+        if set(expect) <= set(out):
+            break
+    return out
 
 
 def detect_tags_multi(
