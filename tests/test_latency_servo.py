@@ -111,3 +111,19 @@ def test_servo_lag_from_feedback() -> None:
     r = fit_servo_lag(t_cmd, q, t_fb, q_fb, DT, LatencyConfig())
     assert abs(r["servo_tau_ms"] - tau_ms) <= 5.0 and abs(r["servo_delay_ms"] - delay_ms) <= 4.0, r
     assert r["r2"] > 0.9
+
+
+def test_collect_draws_servo_lag_per_session() -> None:
+    from robot.config import ParamsError, load_params, load_section
+    from robot.data.collect import CollectConfig, session_params
+    from robot.sim.config import sim_config
+
+    params = load_params()
+    cfg = dataclasses.replace(load_section(CollectConfig, "collect", params), servo_tau_s=[0.0, 0.1])
+    taus = [sim_config(session_params(params, cfg, k)).plant.actuators.tau_s for k in range(6)]
+    assert all(0.0 <= t <= 0.1 for t in taus) and len(set(taus)) == 6
+    assert params["sim"]["plant"]["actuators"]["tau_s"] not in taus  # the params dict is not mutated
+    off = dataclasses.replace(cfg, servo_tau_s=[])
+    assert session_params(params, off, 3) is params
+    with pytest.raises(ParamsError, match="servo_tau_s"):
+        load_section(CollectConfig, "collect", {"collect": {**params["collect"], "servo_tau_s": [0.1, 0.0]}})

@@ -59,6 +59,18 @@ class CollectConfig:
             raise ParamsError(f"{name}.servo_tau_s: needs [] or [lo, hi] with 0 <= lo <= hi, got {self.servo_tau_s}")
 
 
+def session_params(params: dict[str, Any], cfg: CollectConfig, k: int) -> dict[str, Any]:
+    """Params of session k: the twin's servo lag drawn from ``collect.servo_tau_s`` when set.
+
+    Its own random stream ([seed, k, 1]), so the schedule's draws stay what they were.
+    """
+    if not cfg.servo_tau_s:
+        return params
+    tau = float(np.random.default_rng([cfg.seed, k, 1]).uniform(*cfg.servo_tau_s))
+    plant = params["sim"]["plant"]
+    return {**params, "sim": {**params["sim"], "plant": {**plant, "actuators": {**plant["actuators"], "tau_s": tau}}}}
+
+
 def session_id(cfg: CollectConfig, k: int) -> str:
     return f"{cfg.id_prefix}-{k:03d}"
 
@@ -167,10 +179,7 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
                               np.full(2 * robot.n_segments, cfg.q0_mm), rng)
     check_schedule(sched, bounds, robot.rate_limit_mm)
     degraded = k in cfg.degraded_sessions
-    if cfg.servo_tau_s:  # own stream: the schedule's draws stay as they were
-        tau = float(np.random.default_rng([cfg.seed, k, 1]).uniform(*cfg.servo_tau_s))
-        params = {**params, "sim": {**params["sim"], "plant": {**params["sim"]["plant"], "actuators": {
-            **params["sim"]["plant"]["actuators"], "tau_s": tau}}}}
+    params = session_params(params, cfg, k)
     bench = make_sim_bench(params, k, cfg.seed + k, degraded, cfg.control_hz)
     sid = session_id(cfg, k)
     policy = {
