@@ -221,7 +221,8 @@ vision:
   fallback_passes: true     # a missed node tag: cv2.aruco default parameters, then CLAHE-normalised, merged in
   clahe_clip: 2.0
   clahe_tile: 8
-  upscale_max_px: 400000   # ROI windows up to this many pixels also get a 2x upscaled pass (small tags)
+  upscale_max_px: 400000   # ROI windows up to this many pixels also get a 2x upscaled pass ...
+  upscale_below_side_px: 30.0  # ... when the tags found there are smaller than this (px side) or none
   calib_frames_per_session: 12
   calib_max_sessions: 8
   refine_intrinsics: false

@@ -69,8 +69,10 @@ class _RoiDetector:
     inside the previous tags' bounding box (+ ``margin_px``) is several times faster than a
     full-frame pass. Whenever the window finds fewer node tags than the previous frame, or (with
     ``vision.fallback_passes``) misses any node tag, the full frame is searched again, so the
-    window never hides a tag that is visible. Each pass that misses an expected tag adds the
-    fallback passes of :func:`robot.vision.detect_tags` (cv2.aruco defaults, CLAHE).
+    window never hides a tag that is visible. A window pass, or a full-frame pass without a usable
+    window, that misses an expected tag adds the fallback passes of
+    :func:`robot.vision.detect_tags` (cv2.aruco defaults, CLAHE, 2× upscaled window): the
+    "second pass near the last known positions"; the extra full-frame pass is then a fast one.
     """
 
     def __init__(self, cam_cfg: Any, vis_cfg: Any, margin_px: int) -> None:
@@ -80,10 +82,12 @@ class _RoiDetector:
         self.last_count = 0
         self.full_passes = 0
 
-    def _detect(self, img: np.ndarray) -> dict:
+    def _detect(self, img: np.ndarray, passes: tuple[str, ...] | None = None) -> dict:
         from robot.vision import detect_tags
+        from robot.vision.markers import FALLBACK_PASSES
 
-        return detect_tags(img, self.cam.tag_family, self.vis, expect=self._ids)
+        return detect_tags(img, self.cam.tag_family, self.vis, expect=self._ids,
+                           passes=FALLBACK_PASSES if passes is None else passes)
 
     def __call__(self, img: np.ndarray) -> dict:
         from robot.vision import TagDetection
@@ -97,10 +101,15 @@ class _RoiDetector:
             if len(sub) >= self.last_count:
                 off = np.array([x0, y0], dtype=np.float64)
                 tags = {k: TagDetection(v.tag_id, v.corners + off, v.centre + off) for k, v in sub.items()}
-        if tags is None or (len(tags) < len(ids) and getattr(self.vis, "fallback_passes", False)):
-            # a node tag still missing: the whole frame too (with the fallback passes), merged
-            full = {k: v for k, v in self._detect(img).items() if k in ids}
-            tags = {**full, **(tags or {})}
+        if tags is None:  # no window, or it lost a tag: the whole frame (fallback passes included)
+            tags = {k: v for k, v in self._detect(img).items() if k in ids}
+            self.full_passes += 1
+        elif len(tags) < len(ids) and getattr(self.vis, "fallback_passes", False):
+            # the window (with its fallback passes) still misses a node tag: the whole frame with the
+            # fast pass and cv2.aruco's defaults (a tag that left the window; never below plain
+            # cv2.aruco); the CLAHE and upscaled passes stay on the window
+            full = {k: v for k, v in self._detect(img, passes=("plain",)).items() if k in ids}
+            tags = {**full, **tags}
             self.full_passes += 1
         self.last_count = len(tags)
         if tags:

@@ -52,7 +52,8 @@ class VisionConfig:
     fallback_passes: bool = True
     clahe_clip: float = 2.0
     clahe_tile: int = 8
-    upscale_max_px: int = 400_000  # images up to this size (ROI windows) also get a 2× upscaled pass (small tags)
+    upscale_max_px: int = 400_000  # images up to this size (ROI windows) also get a 2× upscaled pass ...
+    upscale_below_side_px: float = 30.0  # ... when the tags found there are smaller than this (or none)
     calib_frames_per_session: int = 12  # frames sampled per session by calibrate_camera
     calib_max_sessions: int = 8
     refine_intrinsics: bool = False  # calibrate_camera: also refine focal length and k1 (see docs/vision.md)
@@ -166,13 +167,18 @@ def _clahe(gray: np.ndarray, cfg: VisionConfig) -> np.ndarray:
     return cv2.createCLAHE(clipLimit=float(cfg.clahe_clip), tileGridSize=(tile, tile)).apply(gray)
 
 
+FALLBACK_PASSES = ("plain", "clahe", "upscale")
+
+
 def detect_tags(image: np.ndarray, family: str, cfg: VisionConfig | None = None,
-                expect: set[int] | frozenset[int] | None = None) -> dict[int, TagDetection]:
+                expect: set[int] | frozenset[int] | None = None,
+                passes: tuple[str, ...] = FALLBACK_PASSES) -> dict[int, TagDetection]:
     """Tags of one family in a gray or BGR image: {id: TagDetection}.
 
     With ``expect`` (the ids that should be there, e.g. the node tags) and ``cfg.fallback_passes``,
     a missed id triggers cv2.aruco's default parameters on the image, then on a CLAHE-normalised
-    copy (uneven light, low contrast); new ids are merged in, the fast pass's detections kept.
+    copy (uneven light, low contrast), then (small tags in a small window) 2× upscaled; new ids are
+    merged in, the fast pass's detections kept. ``passes`` picks which of :data:`FALLBACK_PASSES` run.
     """
     cfg = cfg or VisionConfig()
     det = _detector((family,), cfg)
@@ -183,7 +189,9 @@ def detect_tags(image: np.ndarray, family: str, cfg: VisionConfig | None = None,
     if expect is None or not cfg.fallback_passes or set(expect) <= set(out):
         return out
     base = _default_detector(family)
-    passes = ["plain", "clahe"] + (["upscale"] if 0 < gray.size <= cfg.upscale_max_px else [])
+    sides = [d.side_px for d in out.values()]
+    small = not sides or float(np.median(sides)) < cfg.upscale_below_side_px
+    passes = tuple(p for p in passes if p != "upscale" or (small and 0 < gray.size <= cfg.upscale_max_px))
     clahe = None
     for name in passes:
         if name == "plain":
