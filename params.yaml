@@ -138,7 +138,7 @@ bench:
   retries: 3                    # extra attempts per request (same sequence number)
   reconnect_timeout_s: 5.0      # a dropped port must come back within this (else fault)
   watchdog_ms: 200              # firmware holds position when commands stop this long
-  control_hz: 50.0
+  control_hz: 50.0              # control rate: robot record, the robot, and collect's babbling on the twin
   home_mm: [70.0]               # home pose: one value for every rack, or 2N values
   return_speed_mm_s: 10.0       # slow return home on exit, Ctrl-C, e-stop
   calibration_file: calibration/servos.json
@@ -370,8 +370,7 @@ train:
     device: auto           # auto (CUDA when present) | cpu | cuda
 
 # One-step evaluation on the test split (stages/one_step.py): node error at t+1 per level.
-one_step:
-  difficulties: [easy, medium, extreme]
+one_step:                  # per level of robot.kinematics.difficulty.LEVELS (every level the data can hold)
   batch_size: 8192
 
 # Report (stages/report.py, robot/reports, docs/reports.md): every paper table and figure,
@@ -381,9 +380,7 @@ report:
   column_width_in: 3.5       # one IEEE column: Fig. 6, 7 and our own figures
   text_width_in: 7.16        # figure* width: Fig. 4 (as in the paper)
   font_size_pt: 7.0
-  controllers: [PHY, PURE_NN, HYBRID]
-  levels: [easy, medium, extreme]
-  gating_snapshots: [0, 120, 240, 310, 400]   # Fig. 6(a)
+  # controllers, levels and Fig. 6(a)'s snapshots: evaluate.controllers, .tracking.levels, .gating.snapshots
   obstacle_snapshots: 5      # evenly spaced snapshots in Fig. 7(a)
   tracking_example_target: 0 # which target per level Fig. 4 draws in its left column
   required: [tracking]       # missing -> error naming the file; the rest is optional (RESULTS.md says what is missing)
@@ -398,6 +395,8 @@ report:
     train_metrics: reports/metrics/train     # <mode>.json
     train_curves: reports/plots/train        # <mode>.csv, per epoch
     eval_dir: data/eval                      # <mode>/<task>/episodes.parquet
+    collect: data/raw/collect.json           # the data source and its sessions (provenance)
+    features: data/features/summary.json     # which sessions went to train / val / test (provenance)
   animation:                 # one Extreme tracking run seen by the twin's camera, target overlaid
     experiment: tracking
     controller: HYBRID
@@ -427,9 +426,10 @@ report:
 # Motor babbling on the twin (robot/data/collect.py, robot/data/babbling.py; docs/curation.md).
 # Session k: schedule seed [seed, k], twin seed seed + k, twin session_index k (E8 drift grows with k).
 collect:
+  source: twin                   # twin: babble on the twin below | bench: the sessions `robot record` wrote (SPEC §5)
+  bench_dir: data/bench_sessions # DVC-tracked bench sessions (source: bench), one folder per session
   n_sessions: 12
-  steps_per_session: 7500        # control steps per session (150 s at 50 Hz, ≈ 4500 frames)
-  control_hz: 50.0
+  steps_per_session: 7500        # control steps per session (150 s at bench.control_hz 50 Hz, ≈ 4500 frames)
   seed: 1000
   degraded_sessions: [6, 7, 8, 9, 10, 11]  # run with sim.plant.degradation on; the others with it off
   q0_mm: 70.0
@@ -502,7 +502,67 @@ features:
   val_sessions: [sim-005]        # pinned (ids that do not exist are ignored)
   test_sessions: [sim-011]       # the most degraded session: the test split sees the aged robot
   std_floor: 1.0e-6
-  balance:
-    boundary_margin_mm: 5.0
+  balance:                       # strata: difficulty x boundary (curate.boundary_margin_mm)
     power: 1.0                   # weight ∝ count(difficulty × boundary)^-power, mean 1
     max_weight: 20.0
+
+# System identification of the twin's plant from curated sessions (robot/sysid; docs/system_id.md):
+# replay the plant on the recorded commands, least squares on the node positions.
+system_id:
+  parameters:                    # candidates (sim.plant block.field); the non-identifiable are reported and kept
+    - stiffening.gain
+    - forced_bending.gain_pos
+    - forced_bending.gain_neg
+    - forced_bending.theta0_rad
+    - friction.compliance_rad_per_mm
+    - friction.relax_s
+    - actuators.tau_s
+    - actuators.backlash_mm
+  bounds:                        # absolute search range per candidate
+    stiffening.gain: [0.0, 0.5]
+    forced_bending.gain_pos: [0.0, 30.0]
+    forced_bending.gain_neg: [0.0, 30.0]
+    forced_bending.theta0_rad: [0.05, 0.8]
+    friction.compliance_rad_per_mm: [0.0, 1.0e-4]
+    friction.relax_s: [0.005, 1.0]
+    actuators.tau_s: [0.001, 0.3]
+    actuators.backlash_mm: [0.0, 3.0]
+  model_effects: [stiffening, forced_bending, friction, actuators]  # E5 slip, E7 limits, E8 drift: not replayed
+  sessions: [sim-000, sim-001, sim-002, sim-003, sim-004, sim-005]  # the twin's healthy robot ([] = all;
+                                 # bench: [] or your ids). The degraded sessions are the monitor's business
+  holdout_sessions: [sim-005]    # held out for the before/after check (the last holdout_count if none exists)
+  holdout_count: 1
+  max_sessions: 3                # fit sessions (evenly spread): cost knob
+  max_steps_per_session: 400     # replayed steps per session: cost knob
+  window_steps: 200              # each window starts at rest at its first command
+  burn_in_steps: 20              # replayed, not scored (servo and friction states settle)
+  after_snap: offsets            # windows after a possible snap fit 2N rack offsets (nuisance); skip: drop them
+  snap_guard_steps: 15
+  max_offset_mm: 10.0            # bound of each rack offset (the twin slips 3 mm per snap)
+  min_window_valid: 40
+  diff_step: 0.02                # relative finite-difference step (the plant has quantisation, stick-slip)
+  max_nfev: 10
+  max_rel_sd: 0.25               # predicted relative sd above this at the prior: not identifiable
+  settle_steps: 5                # command unchanged this long: at rest (noise floor)
+  min_settled: 50
+  adequacy_ratio: 5.0            # held-out RMS above this x the floor: "model inadequate" (exact twin on its own data: 2.8)
+  seed: 0
+
+# Drift monitor (robot/sysid/drift.py; docs/system_id.md): each session against the training split.
+monitor:
+  pcc_max_bend_rad: 0.30         # PCC residual over steps below the forced-bending clearance
+  refit_parameters: [stiffening.gain, friction.compliance_rad_per_mm]
+  max_steps_per_session: 400     # two replay windows per session (one is too few: tested): cost knob
+  max_nfev: 12
+  abs_floor:                     # spread floors (metric units): below them a change is noise
+    pcc_residual_mm: 0.3
+    fit.stiffening.gain: 0.003   # the refits' scatter over the twin's healthy sessions (0.040-0.047)
+    fit.friction.compliance_rad_per_mm: 1.0e-6   # ditto (3.7e-6 - 5.5e-6)
+    latency_ms: 3.0
+    servo_lag_ms: 3.0
+    jam_onset_margin_mm: 0.5
+  rel_floor: 0.05                # and 5 % of the reference median
+  drifting_z: 3.0
+  retrain_z: 6.0
+  min_reference: 3
+  reference_sessions: []         # [] = the training split (data/features/summary.json); or pinned ids
