@@ -267,6 +267,8 @@ stages:
       - robot/data/curation.py
       - robot/data/curation_signals.py
       - robot/data/curation_perception.py
+      - robot/data/features.py
+      - robot/config.py
       - robot/data/funnel.py
       - robot/data/sources.py
       - robot/vision
@@ -313,6 +315,7 @@ stages:
     deps:
       - stages/curate.py
       - robot/data/curation_validate.py
+      - robot/data/curation.py
       - robot/data/sources.py
       - data/raw
       - data/curated
