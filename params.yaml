@@ -484,6 +484,14 @@ curate:
     max_frames: 6000
     min_motion_mm: 0.5
     trim_fraction: 0.1           # frame pairs with the largest residual left out at each lag
+  infer:                         # a node whose marker was not seen, from its neighbours + PCC (docs/curation.md)
+    enabled: true
+    position_sd_mm: 0.3          # node position noise of the vision
+    length_sd_mm: 1.0            # how far a segment's arc length may be from the commanded one
+    max_node_sd_mm: 1.0          # accepted only where the inferred node's position s.d. is below this
+    max_residual_mm: 2.0         # ... and the fit residual below this
+    min_base_frames: 10          # frames with the base seen needed to infer a missing base
+    min_length_frames: 50        # fully seen frames needed to measure the length prior's bias and s.d.
   jams:                          # from the observed arc length (l0 + (qL+qR)/2) vs the commanded one
     window_steps: 25
     min_command_mm: 1.5
