@@ -286,6 +286,8 @@ stages:
       - robot/data/curation.py
       - robot/data/curation_signals.py
       - robot/data/curation_perception.py
+      - robot/data/features.py
+      - robot/config.py
       - robot/data/funnel.py
       - robot/data/sources.py
       - robot/vision
@@ -332,6 +334,7 @@ stages:
     deps:
       - stages/curate.py
       - robot/data/curation_validate.py
+      - robot/data/curation.py
       - robot/data/sources.py
       - data/raw
       - data/curated

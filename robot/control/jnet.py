@@ -30,7 +30,7 @@ import torch
 
 from robot.control.config import JnetConfig
 from robot.data.schema import build_segment_inputs
-from robot.kinematics import torch_pcc
+from robot.kinematics import compose_local_poses, torch_pcc
 
 _DQ_CMD = slice(7, 9)  # Δq_cmd columns of the 15 per-segment inputs (SPEC §2 order)
 
@@ -47,21 +47,13 @@ class NetEval:
 
 
 def chain_positions(x_loc: np.ndarray, base: np.ndarray) -> np.ndarray:
-    """FK layer in numpy: local poses (B, N, 3), base pose (3,) → node 1..N positions (B, 2N)."""
+    """FK layer in numpy: local poses (B, N, 3), base pose (3,) → node 1..N positions (B, 2N).
+
+    The SE(2) chain as cumulative sums (:func:`robot.kinematics.compose_local_poses`), no loop
+    over segments (speed, #18).
+    """
     b, n = x_loc.shape[0], x_loc.shape[1]
-    out = np.empty((b, n, 2))
-    px = np.full(b, base[0])
-    py = np.full(b, base[1])
-    ph = np.full(b, base[2])
-    for i in range(n):
-        c, s = np.cos(ph), np.sin(ph)
-        lx, ly = x_loc[:, i, 0], x_loc[:, i, 1]
-        px = px + c * lx + s * ly
-        py = py - s * lx + c * ly
-        ph = ph + x_loc[:, i, 2]
-        out[:, i, 0] = px
-        out[:, i, 1] = py
-    return out.reshape(b, 2 * n)
+    return compose_local_poses(x_loc, base)[:, 1:, :2].reshape(b, 2 * n)
 
 
 def segment_features(
@@ -73,6 +65,44 @@ def segment_features(
         q_t.reshape(1, 2 * n), dq_hist.reshape(1, 2 * n), x_loc.reshape(1, n, 3),
         dq_cmd.reshape(1, 2 * n), jloc.reshape(1, n, 3, 2),
     )[0]
+
+
+# ---- speed (#18): FD batches whose rows each perturb one segment ------------------------------
+
+
+def _one_segment_rows(s: torch.Tensor) -> tuple[int, ...] | None:
+    """The segment each row s[1:] changes w.r.t. s[0], or None if some row changes several."""
+    if s.shape[0] < 2:
+        return None
+    a = s.detach().numpy()
+    diff = (a[1:] != a[:1]).any(-1)  # (R, N)
+    seg = diff.argmax(-1)  # a row equal to the base counts as segment 0's
+    if np.count_nonzero(diff) > np.count_nonzero(diff[np.arange(diff.shape[0]), seg]):
+        return None  # some row changes several segments
+    return tuple(seg.tolist())
+
+
+def _frozen(tr: Any) -> Any:
+    """The trace with its weights folded in and inference passes run (≈ 5 % faster here), else as is."""
+    try:
+        return torch.jit.optimize_for_inference(torch.jit.freeze(tr.eval()))
+    except Exception:  # noqa: BLE001 (freezing is an optimisation: keep the plain trace)
+        return tr
+
+
+class _SegmentPerturbations(torch.nn.Module):
+    """forward(s (1+R, N, 15)) → the model's outputs through its one-segment fast path, for
+    batches whose row 1+r differs from row 0 in segment ``seg[r]`` only (traceable)."""
+
+    def __init__(self, model: torch.nn.Module, seg: tuple[int, ...]) -> None:
+        super().__init__()
+        self.model, self.seg = model, seg
+
+    def forward(self, s: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        return tuple(self.model.forward_one_segment_batch(s, self.seg))
+
+
+# ---- end speed (#18) ------------------------------------------------------------------------
 
 
 class NetJacobian:
@@ -89,27 +119,44 @@ class NetJacobian:
         if hasattr(model, "eval"):
             model.eval()
         self._traced: Any | None = None
-        self._traced_rows = -1
+        self._traced_key: tuple | None = None
+        self._fast: _SegmentPerturbations | None = None
         self.jit_error: str | None = None
 
+    # ---- speed (#18): the network call of the FD batch ------------------------------------
     def _forward(self, s: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """(dx_hybrid, dx_net, dx_nom, beta) for a batch; a checked jit trace when enabled."""
-        rows = s.shape[0]
+        """(dx_hybrid, dx_net, dx_nom, beta) of the batch s (B, N, 15); row 0 is the base row.
+
+        When every other row differs from row 0 in one segment only (every FD perturbation
+        moves one rack's inputs) and the model has ``forward_one_segment_batch``, that fast
+        path computes the same outputs with the unperturbed segments' work shared; otherwise
+        the plain batched forward. ``jit``: a torch.jit trace of whichever path (frozen when
+        possible), checked against the eager plain forward on this batch (else eager, reason in
+        ``jit_error``); retraced when the batch's row count or row pattern changes.
+        """
+        seg = _one_segment_rows(s) if hasattr(self.model, "forward_one_segment_batch") else None
+        fn = self.model
+        if seg is not None:
+            if self._fast is None or self._fast.seg != seg:
+                self._fast = _SegmentPerturbations(self.model, seg)
+            fn = self._fast
         if self.cfg.jit and self.jit_error is None and isinstance(self.model, torch.nn.Module):
-            if self._traced_rows != rows:
+            key = (s.shape[0], seg)
+            if self._traced_key != key:
                 try:
                     with torch.no_grad(), warnings.catch_warnings():
                         warnings.simplefilter("ignore")  # jit.trace is deprecated in torch 2.13 (still works)
-                        tr = torch.jit.trace(self.model, s, check_trace=False)
+                        tr = torch.jit.trace(fn, s, check_trace=False)
+                        tr = _frozen(tr)
                         a, b = tuple(self.model(s)), tuple(tr(s))
                     if not all(torch.allclose(x, y, rtol=1e-5, atol=1e-6, equal_nan=True) for x, y in zip(a, b, strict=True)):
                         raise RuntimeError("traced outputs differ from eager")
-                    self._traced, self._traced_rows = tr, rows
+                    self._traced, self._traced_key = tr, key
                 except Exception as e:  # noqa: BLE001 (any tracing failure: stay eager)
                     self.jit_error = f"{type(e).__name__}: {e}"[:300]
-            if self._traced is not None and self._traced_rows == rows:
+            if self._traced is not None and self._traced_key == key:
                 return tuple(self._traced(s))
-        return tuple(self.model(s))
+        return tuple(fn(s))
 
     # ------------------------------------------------------------------ public
 

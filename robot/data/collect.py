@@ -43,6 +43,9 @@ class CollectConfig:
     # "host_receipt": frames are stamped with the bench clock when the recorder receives them (what a
     # host-side capture does: capture + latency + polling); "bench": the bench's own Frame.t_capture_ns.
     frame_stamp: str
+    # [lo, hi]: the twin's servo lag sim.plant.actuators.tau_s drawn uniformly per session (curation must
+    # tell servo lag from camera latency whatever it is); []: every session uses params' value
+    servo_tau_s: list[float]
     babbling: BabblingConfig
 
     def validate(self, name: str = "collect") -> None:
@@ -55,6 +58,20 @@ class CollectConfig:
         bad = [k for k in self.degraded_sessions if not 0 <= k < self.n_sessions]
         if bad:
             raise ParamsError(f"{name}.degraded_sessions: {bad} outside 0..{self.n_sessions - 1}")
+        if self.servo_tau_s and not (len(self.servo_tau_s) == 2 and 0 <= self.servo_tau_s[0] <= self.servo_tau_s[1]):
+            raise ParamsError(f"{name}.servo_tau_s: needs [] or [lo, hi] with 0 <= lo <= hi, got {self.servo_tau_s}")
+
+
+def session_params(params: dict[str, Any], cfg: CollectConfig, k: int) -> dict[str, Any]:
+    """Params of session k: the twin's servo lag drawn from ``collect.servo_tau_s`` when set.
+
+    Its own random stream ([seed, k, 1]), so the schedule's draws stay what they were.
+    """
+    if not cfg.servo_tau_s:
+        return params
+    tau = float(np.random.default_rng([cfg.seed, k, 1]).uniform(*cfg.servo_tau_s))
+    plant = params["sim"]["plant"]
+    return {**params, "sim": {**params["sim"], "plant": {**plant, "actuators": {**plant["actuators"], "tau_s": tau}}}}
 
 
 def session_id(cfg: CollectConfig, k: int) -> str:
@@ -135,6 +152,7 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
                               np.full(2 * robot.n_segments, cfg.q0_mm), rng)
     check_schedule(sched, bounds, robot.rate_limit_mm)
     degraded = k in cfg.degraded_sessions
+    params = session_params(params, cfg, k)
     hz = control_hz(params)
     bench = make_sim_bench(params, k, cfg.seed + k, degraded, hz)
     sid = session_id(cfg, k)
