@@ -234,13 +234,16 @@ calibrate:
 
 # Closed-loop shape controller (robot/control, docs/control.md; paper §III-C, SPEC §7).
 control:
-  fusion: auto             # auto | paper (B_β J_phy + (I−B_β) J_net) | output (∂P(ΔX_hybrid)/∂Δq)
   jphy_at: command         # J_phy,P at PCC(q_t) | chained on the vision poses
   threads: 1               # torch threads in the loop
   jnet:
     method: fd             # fd (forward perturbation, paper) | autodiff (torch.func.jacfwd)
-    eps_mm: 0.5            # Δq_cmd perturbation (mm)
-    scheme: forward        # forward (1 + 2N rows) | central (1 + 4N rows)
+    kind: one_step         # one_step (∂/∂Δq_cmd, paper) | steady (Δq_cmd and Δq_hist together); evaluate.controllers override
+    fusion: auto           # auto (output for additive models) | paper (B_β J_phy + (I−B_β) J_net) | output (∂P(ΔX_hybrid)/∂Δq)
+    eps_mm: 0.5            # one_step: Δq_cmd perturbation (mm)
+    scheme: forward        # one_step: forward (1 + 2N rows) | central (1 + 4N rows)
+    steady_eps_mm: 0.5     # steady: perturbation of one rack's Δq_cmd and Δq_hist (mm)
+    steady_scheme: central # steady: forward | central
     base: zero             # Δq_cmd linearised at zero | at the last step (Δq_hist)
     jit: true              # fd: a checked torch.jit trace of the model for the fixed FD batch (else eager)
   dls:
@@ -267,6 +270,16 @@ control:
     max_missing_nodes: 1   # unseen nodes are filled from PCC; more than this: event vision_missing
     min_seen_nodes: 1      # fewer of nodes 1..N seen: hold
     max_pose_jump_mm: 120.0  # frames jumping further are rejected unless two in a row agree
+  model_less:              # MODEL_LESS: J from J_phy, updated online from observed Δp/Δq (robot/control/sources.py)
+    update: rls            # rls (recursive least squares with forgetting) | broyden
+    anchor: phy            # phy (J = J_phy(q) + D, D estimated) | none (the whole J estimated, started at J_phy)
+    alpha: 0.5             # broyden step in (0, 1]
+    delta: 1.0e-3          # broyden regulariser of ΔqᵀΔq (mm²)
+    forgetting: 0.98       # rls λ in (0, 1] (memory ≈ 1/(1−λ) frame pairs)
+    p0: 1.0                # rls initial covariance P = p0·I
+    p_max: 100.0           # rls cap of trace(P)/2N (windup guard)
+    min_dq_mm: 0.05        # frame pairs with less command motion carry no information: skipped
+    max_dp_mm: 30.0        # frame pairs with a node moving more (a vision glitch): skipped
   planner:                 # APF + envelope obstacle planner, tip fixed (robot/control/planner.py)
     d0_mm: 60.0            # repulsion range (envelope clearance)
     w_repulse: 2000.0

@@ -14,17 +14,57 @@ from robot.config import ParamsError, load_section
 
 @dataclasses.dataclass(frozen=True)
 class JnetConfig:
-    """How J_net = ∂P(ΔX_net)/∂Δq_cmd is extracted from the network (through the FK layer)."""
+    """How J_net is extracted from the network (through the FK layer); docs/control.md.
+
+    ``kind`` one_step (the paper's ∂P(ΔX)/∂Δq_cmd) or steady (Δq_cmd and Δq_hist of the
+    perturbed rack moved together: the displacement per unit command in steady motion);
+    ``fusion`` paper (B_β J_phy + (I − B_β) J_net), output (the Jacobian of the fused output
+    ΔX_hybrid, ∂β/∂Δq included) or auto (output for additive models only). A controller of
+    the evaluate registry overrides kind and fusion; scheme/ε are per kind.
+    """
 
     method: Literal["fd", "autodiff"] = "fd"  # forward perturbation (paper) | torch.func.jacfwd
-    eps_mm: float = 0.5  # perturbation of one Δq_cmd entry (mm)
-    scheme: Literal["forward", "central"] = "forward"  # 1 + 2N or 4N network rows
+    kind: Literal["one_step", "steady"] = "one_step"
+    fusion: Literal["auto", "paper", "output"] = "auto"
+    eps_mm: float = 0.5  # one_step: perturbation of one Δq_cmd entry (mm)
+    scheme: Literal["forward", "central"] = "forward"  # one_step: 1 + 2N or 1 + 4N network rows
+    steady_eps_mm: float = 0.5  # steady: perturbation of one rack's Δq_cmd and Δq_hist (mm)
+    steady_scheme: Literal["forward", "central"] = "central"
     base: Literal["zero", "last"] = "zero"  # Δq_cmd the linearisation is taken at: 0 or Δq_hist
     jit: bool = True  # fd: run a torch.jit trace of the model for the fixed FD batch (checked, else eager)
 
     def validate(self, name: str = "control.jnet") -> None:
-        if not self.eps_mm > 0:
-            raise ParamsError(f"{name}.eps_mm: must be positive")
+        if not self.eps_mm > 0 or not self.steady_eps_mm > 0:
+            raise ParamsError(f"{name}.eps_mm / steady_eps_mm: must be positive")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelLessConfig:
+    """MODEL_LESS: an online Jacobian estimate, no training (docs/control.md).
+
+    J starts from J_phy at the first frame and is updated from each pair of accepted frames
+    with the command displacement the frames reflect (the latency model of ``control.latency``):
+    Broyden J += α (Δp − J Δq) Δqᵀ / (ΔqᵀΔq + δ), or RLS with forgetting λ and covariance P.
+    ``anchor: phy`` estimates only the error D of J = J_phy(q) + D (PCC plus an online
+    correction), ``none`` the whole J (pure model-less)."""
+
+    update: Literal["broyden", "rls"] = "rls"
+    anchor: Literal["none", "phy"] = "phy"
+    alpha: float = 0.5  # Broyden step (0, 1]
+    delta: float = 1e-3  # Broyden regulariser of ΔqᵀΔq (mm²)
+    forgetting: float = 0.98  # RLS λ in (0, 1]
+    p0: float = 1.0  # RLS initial covariance P = p0·I (1/mm²)
+    p_max: float = 100.0  # RLS covariance trace cap per input (windup guard under poor excitation)
+    min_dq_mm: float = 0.05  # pairs with ‖Δq‖ below this carry no information: no update
+    max_dp_mm: float = 30.0  # pairs with ‖Δp‖ above this per node (a vision glitch): no update
+
+    def validate(self, name: str = "control.model_less") -> None:
+        if not 0 < self.alpha <= 1 or self.delta < 0:
+            raise ParamsError(f"{name}: alpha in (0, 1], delta >= 0")
+        if not 0 < self.forgetting <= 1 or self.p0 <= 0 or self.p_max <= 0:
+            raise ParamsError(f"{name}: forgetting in (0, 1], p0 and p_max > 0")
+        if self.min_dq_mm < 0 or self.max_dp_mm <= 0:
+            raise ParamsError(f"{name}: min_dq_mm >= 0, max_dp_mm > 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,7 +155,7 @@ class ControlConfig:
     latency: LatencyConfig = dataclasses.field(default_factory=LatencyConfig)
     safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
     planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
-    fusion: Literal["auto", "paper", "output"] = "auto"  # B_β J_phy + (I−B_β) J_net | ∂FK(ΔX_hybrid)
+    model_less: ModelLessConfig = dataclasses.field(default_factory=ModelLessConfig)
     jphy_at: Literal["command", "vision"] = "command"  # J_phy,P at PCC(q_t) or chained on vision poses
     threads: int = 1  # torch threads in the loop
 

@@ -34,19 +34,17 @@ import numpy as np
 from robot.bench.base import Event
 from robot.config import RobotConfig
 from robot.control.config import ControlConfig
-from robot.control.jnet import NetJacobian
-from robot.control.safety import fill_poses, jacobian_ok, net_output_ok
+from robot.control.safety import fill_poses, jacobian_ok
+from robot.control.sources import JacobianSource, JacobianState, PhySource, net_source
 from robot.kinematics import (
     Geometry,
     InfeasibleCommandError,
     RackBounds,
     global_jacobian,
-    local_jacobians,
     local_poses,
     pcc_forward,
     position_rows,
     project_command,
-    relative_local_poses,
 )
 
 
@@ -72,15 +70,17 @@ class ControlOutput:
 
 
 class ShapeController:
-    """Vision-feedback shape controller; ``model`` None means PHY (β ≡ 1, J_phy only).
+    """Vision-feedback shape controller around one Jacobian source (:mod:`robot.control.sources`).
 
-    ``model`` is anything with ``forward(s: (B, N, 15)) -> ModelOutput`` (a
-    :class:`robot.model.spatiocoupled.SpatioCoupledNet`); ``name`` labels the results.
+    ``source`` is a :class:`~robot.control.sources.JacobianSource` (PHY, a network of a given
+    kind/fusion, the twin's oracle, MODEL_LESS); for convenience a model (anything with
+    ``forward(s: (B, N, 15)) -> ModelOutput``) is wrapped with ``control.jnet``'s kind/fusion,
+    and None means PHY (β ≡ 1, J_phy only). ``name`` labels the results.
     """
 
     def __init__(
         self, robot_cfg: RobotConfig, cfg: ControlConfig, model: Any | None = None, name: str = "PHY",
-        control_hz: float = 50.0,
+        control_hz: float = 50.0, source: JacobianSource | None = None,
     ) -> None:
         self.robot_cfg, self.cfg, self.name = robot_cfg, cfg, name
         self.geom = Geometry.from_config(robot_cfg)
@@ -89,15 +89,16 @@ class ShapeController:
         self.rate = float(robot_cfg.rate_limit_mm)
         self.control_hz = float(control_hz)
         self.rows = position_rows(self.n)
-        self.model = model
-        self.jnet = NetJacobian(model, cfg.jnet) if model is not None else None
-        fusion = cfg.fusion
-        if fusion == "auto":
-            gate = getattr(getattr(model, "spec", None), "gate", None)
-            fusion = "output" if gate == "additive" else "paper"
-        self.fusion = fusion
-        if model is not None and getattr(getattr(model, "spec", None), "gate", None) == "one":
-            self.jnet = None  # a phy-mode model is PCC exactly: skip the network
+        if isinstance(model, JacobianSource):
+            model, source = None, model
+        if source is not None and model is not None:
+            raise ValueError("give a model or a Jacobian source, not both")
+        if source is None:
+            source = net_source(model, cfg) if model is not None else PhySource()
+        self.source = source
+        self.model = getattr(source, "model", None)
+        self.jnet = getattr(source, "jnet", None)  # the network evaluator (None without a network)
+        self.fusion = source.fusion
         self.q = np.zeros(2 * self.n)
         self.q_prev = np.zeros(2 * self.n)
         self.node_gain = np.ones(self.n)  # extra per-node weight multiplying W (e.g. a held tip)
@@ -123,6 +124,7 @@ class ShapeController:
         self._degraded = False
         self._history.clear()
         self._q_start = self.q.copy()
+        self.source.reset(self.q)
 
     # ------------------------------------------------------------------ step
 
@@ -168,7 +170,10 @@ class ShapeController:
                 self._candidate = poses
                 d.events.append(Event(int(t_ns), "vision_jump", {"controller": self.name}))
             elif self._last_t_ns is None or t_capture_ns >= self._last_t_ns:
+                fresh = self._last_t_ns is None or t_capture_ns > self._last_t_ns
                 self._last_poses, self._last_t_ns, self._candidate = poses, int(t_capture_ns), None
+                if fresh:
+                    self.source.observe(poses[1:, :2].reshape(-1), self.command_reflected(int(t_capture_ns)))
         if self._last_poses is None or self._last_t_ns is None:
             return False
         age_ms = (t_ns - self._last_t_ns) / 1e6
@@ -188,24 +193,15 @@ class ShapeController:
         q = self.q
         lin_poses = pcc_forward(q, self.geom) if self.cfg.jphy_at == "command" else filled
         j_phy = global_jacobian(q, self.geom, lin_poses)[self.rows]
-        if self.jnet is None:
+        if self.source.is_phy:
             return j_phy
-        x_loc = relative_local_poses(filled)
-        jloc = local_jacobians(q, self.geom)
-        dq_hist = q - self.q_prev
-        base = dq_hist if self.cfg.jnet.base == "last" else None
-        ev = self.jnet.evaluate(q, dq_hist, x_loc, jloc, filled[0], base)
-        d.beta = ev.beta
-        j_use = ev.j_out if self.fusion == "output" else ev.j_net
-        beta_ok = bool(np.all(np.isfinite(ev.beta)) and np.all((ev.beta >= 0) & (ev.beta <= 1)))
-        if not (beta_ok and net_output_ok(ev.dx_net, j_use, self.cfg.safety)):
+        res = self.source.jacobian(JacobianState(q, self.q_prev, filled, j_phy, self.geom))
+        d.beta = res.beta
+        if res.fault:
             d.mode = "fallback_phy"
             d.events.append(Event(int(t_ns), "net_invalid", {"controller": self.name}))
             return j_phy
-        if self.fusion == "output":
-            return j_use
-        b = ev.beta[:, :2].reshape(-1, 1)  # diag(B_β) as a column: rows x_1, y_1, ..., x_N, y_N
-        return b * j_phy + (1.0 - b) * j_use
+        return res.j
 
     def _step(
         self, poses: np.ndarray | None, t_capture_ns: int | None, t_ns: int, target: np.ndarray, d: StepDiagnostics
@@ -229,7 +225,7 @@ class ShapeController:
         ok, cond = jacobian_ok(j, s)
         if not ok:
             d.events.append(Event(int(t_ns), "jacobian_singular", {"cond": cond, "controller": self.name}))
-            if self.jnet is not None and d.mode != "fallback_phy":
+            if not self.source.is_phy and d.mode != "fallback_phy":
                 d.mode = "fallback_phy"
                 lin = pcc_forward(self.q, self.geom) if cfg.jphy_at == "command" else filled
                 j = global_jacobian(self.q, self.geom, lin)[self.rows]
@@ -266,13 +262,19 @@ class ShapeController:
             return (self.q - self.q_prev) * self.control_hz * (age_ms / 1e3)
         # a command sent at t reaches the plant over the next control period: the frame shows
         # the commands sent at least one period (plus the servo lag) before its capture
-        t_ref = t_ns - age_ms * 1e6 - 1e9 / self.control_hz
-        q_ref = self._q_start
+        return self.q - self._command_before(t_ns - age_ms * 1e6 - 1e9 / self.control_hz)
+
+    def _command_before(self, t_ref: float) -> np.ndarray:
+        """The newest command sent at or before ``t_ref`` (ns); the start command before any."""
         for t_sent, q_sent in reversed(self._history):
             if t_sent <= t_ref + 1.0:
-                q_ref = q_sent
-                break
-        return self.q - q_ref
+                return q_sent
+        return self._q_start
+
+    def command_reflected(self, t_capture_ns: int) -> np.ndarray:
+        """The command a frame captured at ``t_capture_ns`` shows (the latency model above)."""
+        lat = self.cfg.latency
+        return self._command_before(t_capture_ns - lat.extra_ms * 1e6 - 1e9 / self.control_hz)
 
     def node_weights(self, worst: int) -> np.ndarray:
         """Gaussian weight over nodes 1..N peaked at ``worst`` (0-based), with a floor: (N,)."""
@@ -306,3 +308,12 @@ def make_controller(
 
         model = load_model(model_path)
     return ShapeController(robot_cfg, cfg, model=model, name=name, control_hz=control_hz)
+
+
+def model_less_controller(robot_cfg: RobotConfig, cfg: ControlConfig, name: str = "MODEL_LESS",
+                          control_hz: float = 50.0) -> ShapeController:
+    """The MODEL_LESS controller: J_phy updated online from observed motion (no training)."""
+    from robot.control.sources import ModelLessSource
+
+    src = ModelLessSource(cfg.model_less, Geometry.from_config(robot_cfg))
+    return ShapeController(robot_cfg, cfg, name=name, control_hz=control_hz, source=src)

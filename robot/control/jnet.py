@@ -12,6 +12,12 @@ Two extraction methods, chosen by ``control.jnet.method``:
 * ``autodiff``: exact forward-mode derivatives with ``torch.func.jacfwd`` through the
   network and the torch FK layer (:mod:`robot.kinematics.torch_pcc`).
 
+Two kinds (``control.jnet.kind``): ``one_step`` perturbs Δq_cmd only (the paper's
+∂P/∂Δq_cmd); ``steady`` perturbs Δq_cmd and Δq_hist of the same rack together, the
+displacement per unit command when the robot moves steadily (a lagging servo realises only part
+of one step's command, so the one-step derivative is smaller than the robot's Jacobian and
+shares its effect with Δq_hist; docs/control.md).
+
 Both return the Jacobian of the prediction head alone (ΔX_net, used by the paper's fusion
 J_fused = B_β J_phy,P + (I − B_β) J_net,P) and of the model's fused output ΔX_hybrid (used
 by fusion "output", e.g. the residual ablation), plus β, ΔX_net and ΔX_hybrid at the base.
@@ -32,7 +38,8 @@ from robot.control.config import JnetConfig
 from robot.data.schema import build_segment_inputs
 from robot.kinematics import torch_pcc
 
-_DQ_CMD = slice(7, 9)  # Δq_cmd columns of the 15 per-segment inputs (SPEC §2 order)
+_DQ_HIST = slice(2, 4)  # Δq_hist columns of the 15 per-segment inputs (SPEC §2 order)
+_DQ_CMD = slice(7, 9)  # Δq_cmd columns
 
 
 @dataclass
@@ -116,30 +123,39 @@ class NetJacobian:
     def evaluate(
         self, q_t: np.ndarray, dq_hist: np.ndarray, x_loc: np.ndarray, jloc: np.ndarray,
         base_pose: np.ndarray, dq_base: np.ndarray | None = None, method: str | None = None,
+        kind: str | None = None, eps_mm: float | None = None,
     ) -> NetEval:
-        """Network outputs and Jacobians at the state; Δq_cmd linearised at ``dq_base`` (default 0)."""
+        """Network outputs and Jacobians at the state; Δq_cmd linearised at ``dq_base`` (default 0).
+
+        ``kind``/``eps_mm`` override the config's (one_step | steady; the FD step of that kind)."""
         n = x_loc.shape[0]
         dq0 = np.zeros(2 * n) if dq_base is None else np.asarray(dq_base, dtype=np.float64)
         s0 = segment_features(q_t, dq_hist, x_loc, dq0, jloc)
+        kind = kind or self.cfg.kind
+        if kind not in ("one_step", "steady"):
+            raise ValueError(f"control.jnet.kind: {kind!r} is not one_step or steady")
         if (method or self.cfg.method) == "autodiff":
-            return self._autodiff(s0, x_loc, base_pose)
-        return self._fd(s0, x_loc, base_pose)
+            return self._autodiff(s0, x_loc, base_pose, kind)
+        c = self.cfg
+        cfg_eps, scheme = (c.steady_eps_mm, c.steady_scheme) if kind == "steady" else (c.eps_mm, c.scheme)
+        return self._fd(s0, x_loc, base_pose, kind, cfg_eps if eps_mm is None else eps_mm, scheme)
 
     # ------------------------------------------------------------------ methods
 
-    def _fd(self, s0: np.ndarray, x_loc: np.ndarray, base: np.ndarray) -> NetEval:
+    def _fd(self, s0: np.ndarray, x_loc: np.ndarray, base: np.ndarray, kind: str, eps: float,
+            scheme: str) -> NetEval:
         n = s0.shape[0]
         m = 2 * n
-        eps = self.cfg.eps_mm
-        central = self.cfg.scheme == "central"
+        central = scheme == "central"
         rows = 1 + (2 * m if central else m)
         s = np.repeat(s0[None], rows, 0)
-        dq = s[:, :, _DQ_CMD].reshape(rows, m)  # a copy
         idx = np.arange(m)
-        dq[1 + idx, idx] += eps
-        if central:
-            dq[1 + m + idx, idx] -= eps
-        s[:, :, _DQ_CMD] = dq.reshape(rows, n, 2)
+        for cols in ((_DQ_CMD, _DQ_HIST) if kind == "steady" else (_DQ_CMD,)):
+            dq = s[:, :, cols].reshape(rows, m)  # a copy
+            dq[1 + idx, idx] += eps
+            if central:
+                dq[1 + m + idx, idx] -= eps
+            s[:, :, cols] = dq.reshape(rows, n, 2)
         with torch.inference_mode():
             out_hyb, out_net, _nom, out_beta = self._forward(torch.from_numpy(s).to(self.dtype))
         dx_net = out_net.detach().to(torch.float64).numpy()
@@ -157,30 +173,34 @@ class NetJacobian:
                 j_out = (p_hyb[1:] - p_hyb[0]).T / eps
         return NetEval(j_net, j_out, beta, dx_net[0], dx_hyb[0])
 
-    def _autodiff(self, s0: np.ndarray, x_loc: np.ndarray, base: np.ndarray) -> NetEval:
+    def _autodiff(self, s0: np.ndarray, x_loc: np.ndarray, base: np.ndarray, kind: str = "one_step") -> NetEval:
         from torch.func import jacfwd
 
         n = s0.shape[0]
         st = torch.from_numpy(s0).to(self.dtype)
         xl = torch.from_numpy(x_loc).to(self.dtype)
         bt = torch.from_numpy(np.asarray(base, dtype=np.float64)).to(self.dtype)
-        dq0 = st[:, _DQ_CMD].reshape(-1).clone()
+        steady = kind == "steady"
+        u0 = torch.zeros(2 * n, dtype=self.dtype)  # the perturbation: added to Δq_cmd (and Δq_hist)
 
-        def f(dq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-            s = torch.cat([st[:, :7], dq.reshape(n, 2), st[:, 9:]], -1)[None]
+        def f(u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            du = u.reshape(n, 2)
+            hist = st[:, _DQ_HIST] + du if steady else st[:, _DQ_HIST]
+            s = torch.cat([st[:, :2], hist, st[:, 4:7], st[:, _DQ_CMD] + du, st[:, 9:]], -1)[None]
             out = self.model(s)
             x = torch.cat([xl[None] + out.dx_net, xl[None] + out.dx_hybrid], 0)
             p = torch_pcc.compose_local_poses(x, bt)[:, 1:, :2].reshape(2, 2 * n)
             return p, (out.dx_net[0], out.dx_hybrid[0], out.beta[0])
 
-        jac, (dxn, dxh, beta) = jacfwd(f, has_aux=True)(dq0)
+        jac, (dxn, dxh, beta) = jacfwd(f, has_aux=True)(u0)
         j = jac.detach().to(torch.float64).numpy()  # (2, 2N, 2N)
         as_np = [t.detach().to(torch.float64).numpy() for t in (dxn, dxh, beta)]
         return NetEval(j[0], j[1], as_np[2], as_np[0], as_np[1])
 
 
 def compare_methods(
-    model: Any, cfg: JnetConfig, states: list[tuple[np.ndarray, ...]], repeat: int = 1
+    model: Any, cfg: JnetConfig, states: list[tuple[np.ndarray, ...]], repeat: int = 1,
+    kind: str | None = None,
 ) -> dict[str, float]:
     """Max |J_fd − J_autodiff| and median time of each method over ``states``.
 
@@ -192,9 +212,9 @@ def compare_methods(
     for st in states:
         for _ in range(repeat):
             t0 = time.perf_counter()
-            a = nj.evaluate(*st, method="fd")
+            a = nj.evaluate(*st, method="fd", kind=kind)
             t1 = time.perf_counter()
-            b = nj.evaluate(*st, method="autodiff")
+            b = nj.evaluate(*st, method="autodiff", kind=kind)
             t2 = time.perf_counter()
             t_fd.append(t1 - t0)
             t_ad.append(t2 - t1)
