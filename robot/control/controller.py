@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 
-from robot.bench.base import Event
 from robot.config import RobotConfig
 from robot.control.config import ControlConfig
 from robot.control.safety import fill_poses, jacobian_ok
@@ -46,6 +45,7 @@ from robot.kinematics import (
     position_rows,
     project_command,
 )
+from robot.types import Event
 
 
 @dataclass
