@@ -65,6 +65,34 @@ stages:
       - reports/metrics/twin_fidelity.json:
           cache: false
 
+  # Every controller's Jacobian against the twin plant's oracle (issue 12, docs/control.md).
+  # Twin only: with collect.source: bench both outputs say "skipped".
+  jacobian_audit:
+    cmd: python stages/jacobian_audit.py
+    deps:
+      - stages/jacobian_audit.py
+      - robot/experiments/audit.py
+      - robot/control
+      - robot/model
+      - robot/sim
+      - robot/kinematics
+      - robot/config.py
+      - models/pure_nn/model.pt
+      - models/hybrid/model.pt
+    params:
+      - robot
+      - sim.plant
+      - difficulty
+      - fidelity
+      - control
+      - evaluate.controllers
+      - jacobian_audit
+    outs:
+      - reports/metrics/jacobian_audit.json:
+          cache: false
+      - reports/figures/jacobian_audit.png:
+          cache: false
+
   # Closed-loop evaluation on the bench (the twin by default): one item per controller × task.
   evaluate:
     matrix:

@@ -186,6 +186,15 @@ fidelity:
     steady_window: 50
     fail_threshold_mm: 2.0
 
+# Jacobian audit (stages/jacobian_audit.py, robot/experiments/audit.py; twin only): every controller of
+# evaluate.controllers against the plant's oracle Jacobian (fidelity.fd_step_mm) at states of each level.
+jacobian_audit:
+  seed: 11
+  n_states: 200            # per level
+  hist_mm: 0.0             # Δq_hist uniform in ±hist_mm per rack at each state (0: at rest, as a converging loop)
+  model_less_steps: 20     # random moves MODEL_LESS observes before its J is read at the state
+  model_less_step_mm: 0.5  # std of each move per rack
+
 # Raw session recording (robot/session, docs/session-format.md): one writer for twin and bench.
 session:
   video_codec: MJPG        # MJPG (crash-safe AVI, default: measured in docs/vision.md) | FFV1 | mp4v
@@ -236,6 +245,7 @@ calibrate:
 control:
   jphy_at: command         # J_phy,P at PCC(q_t) | chained on the vision poses
   threads: 1               # torch threads in the loop
+  oracle_step_mm: 0.01     # ORACLE (twin-only reference): central-difference step of the plant's memoryless Jacobian
   jnet:
     method: fd             # fd (forward perturbation, paper) | autodiff (torch.func.jacfwd)
     kind: one_step         # one_step (∂/∂Δq_cmd, paper) | steady (Δq_cmd and Δq_hist together); evaluate.controllers override

@@ -156,6 +156,7 @@ class ControlConfig:
     safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
     planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
     model_less: ModelLessConfig = dataclasses.field(default_factory=ModelLessConfig)
+    oracle_step_mm: float = 0.01  # ORACLE (twin reference): central-difference step of the plant's Jacobian
     jphy_at: Literal["command", "vision"] = "command"  # J_phy,P at PCC(q_t) or chained on vision poses
     threads: int = 1  # torch threads in the loop
 

@@ -215,3 +215,26 @@ class ModelLessSource(JacobianSource):
 def net_source(model: Any, cfg: ControlConfig, kind: str | None = None, fusion: str | None = None) -> NetSource:
     """A model's source with ``control.jnet``'s kind/fusion unless overridden (a registry spec's)."""
     return NetSource(model, cfg.jnet, cfg.safety, kind, fusion)
+
+
+def build_source(
+    jacobian: str, cc: ControlConfig, geom: Geometry, *, model: Any | None = None, kind: str | None = None,
+    fusion: str | None = None, bench: Any | None = None,
+) -> JacobianSource:
+    """The source named by a controller spec's ``jacobian`` (phy | net | oracle | model_less).
+
+    ``net`` needs ``model``; ``oracle`` needs the twin's ``bench`` (its ``plant``)."""
+    if jacobian == "phy":
+        return PhySource()
+    if jacobian == "net":
+        if model is None:
+            raise ValueError("jacobian 'net' needs a trained model")
+        return net_source(model, cc, kind, fusion)
+    if jacobian == "oracle":
+        plant = getattr(bench, "plant", None)
+        if plant is None:
+            raise ValueError("jacobian 'oracle' is the twin plant's own: it needs the twin bench (evaluate.bench: sim)")
+        return OracleSource(plant, cc.oracle_step_mm)
+    if jacobian == "model_less":
+        return ModelLessSource(cc.model_less, geom)
+    raise ValueError(f"unknown Jacobian source {jacobian!r} (known: {', '.join(SOURCE_KINDS)})")

@@ -1,0 +1,221 @@
+"""Jacobian audit: every controller's Jacobian against the twin plant's oracle (issue 12, SPEC §6–§7).
+
+Why a controller wins or loses on the twin is visible in its Jacobian: the DLS loop only
+converges where J points the way the plant moves. Per difficulty level, at ``n_states``
+configurations from the level's target sampler, each controller's J (through its own
+:class:`~robot.control.sources.JacobianSource`, the same object the controller uses) is compared
+with the oracle, the central-difference Jacobian of the plant's memoryless map
+(:func:`robot.sim.fidelity.oracle_jacobian`):
+
+* ``cosine_mean``: mean over states and columns (racks) of cos(J_col, J_oracle,col);
+* ``rel_error_mean``: mean of ‖J − J_oracle‖_F / ‖J_oracle‖_F;
+* ``scale_mean``: mean of ‖J_col‖ / ‖J_oracle,col‖ (1: the right magnitude);
+* ``sign_flip_cosine``: ``cosine_mean`` over the states where J_phy points the loop the wrong
+  way (J_oracle J_phy⁺ has an eigenvalue with negative real part, as in the twin-fidelity
+  report); None where a level has none (``n_sign_flip`` says how many);
+* ``per_segment``: cosine and scale per segment (mean of its two racks' columns).
+
+The state the network sees: vision = the plant's true node poses at q, Δq_hist drawn
+uniformly in ±``hist_mm`` per rack (0: at rest, the converging end of a tracking run).
+MODEL_LESS has no Jacobian before it has seen motion: it is reset at each state and fed
+``model_less_steps`` random moves of ``model_less_step_mm`` around q (plant positions, no
+latency), then asked for J at q. The twin only: on bench data there is no oracle.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot.config import ParamsError, RobotConfig, load_section
+from robot.control.sources import JacobianSource, JacobianState
+from robot.kinematics import Geometry, RackBounds, global_jacobian, position_rows, project_to_bounds
+from robot.kinematics.difficulty import LEVELS, DifficultyConfig, sample_targets
+from robot.sim.fidelity import column_cosines, has_negative_eig, oracle_jacobian
+
+
+@dataclass(frozen=True)
+class AuditConfig:
+    """``jacobian_audit`` in params.yaml."""
+
+    seed: int
+    n_states: int  # per level (≥ 200 for the issue's numbers)
+    hist_mm: float  # Δq_hist uniform in ±hist_mm per rack at each state (0: at rest)
+    model_less_steps: int  # random moves MODEL_LESS observes before its J is read
+    model_less_step_mm: float  # std of each move per rack (mm)
+
+    def validate(self, name: str = "jacobian_audit") -> None:
+        if self.n_states < 1 or self.hist_mm < 0 or self.model_less_steps < 0 or self.model_less_step_mm <= 0:
+            raise ParamsError(f"{name}: n_states >= 1, hist_mm >= 0, model_less_steps >= 0, model_less_step_mm > 0")
+
+
+def audit_config(params: dict[str, Any] | None = None) -> AuditConfig:
+    return load_section(AuditConfig, "jacobian_audit", params)
+
+
+def _scales(j: np.ndarray, j_or: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(j, axis=0) / np.maximum(np.linalg.norm(j_or, axis=0), 1e-12)
+
+
+def _summary(cos: np.ndarray, rel: np.ndarray, scale: np.ndarray, flip: np.ndarray) -> dict[str, Any]:
+    """cos, scale (S, 2N), rel (S,), flip (S,) bool → the audit block of one controller and level."""
+    n = cos.shape[1] // 2
+    seg_cos = cos.reshape(cos.shape[0], n, 2).mean(-1).mean(0)
+    seg_scale = scale.reshape(scale.shape[0], n, 2).mean(-1).mean(0)
+    return {
+        "cosine_mean": float(cos.mean()),
+        "cosine_median": float(np.median(cos.mean(1))),
+        "rel_error_mean": float(rel.mean()),
+        "scale_mean": float(scale.mean()),
+        "sign_flip_cosine": float(cos[flip].mean()) if flip.any() else None,
+        "n_sign_flip": int(flip.sum()),
+        "n_states": int(cos.shape[0]),
+        "per_segment": {"cosine": [float(v) for v in seg_cos], "scale": [float(v) for v in seg_scale]},
+    }
+
+
+def model_less_walk(src: JacobianSource, shape_fn: Callable[[np.ndarray], np.ndarray], q: np.ndarray,
+                    bounds: RackBounds, steps: int, step_mm: float, rng: np.random.Generator) -> None:
+    """Reset ``src`` and feed it ``steps`` random moves around ``q`` ending at q (plant positions)."""
+    src.reset(q)
+    path = [project_to_bounds(q + rng.normal(0.0, step_mm, q.shape), bounds) for _ in range(steps)] + [q]
+    for qk in path:
+        src.observe(shape_fn(qk)[1:, :2].reshape(-1), qk)
+
+
+def audit(
+    plant: Any, robot: RobotConfig, dcfg: DifficultyConfig, cfg: AuditConfig, oracle_step_mm: float,
+    sources: dict[str, JacobianSource],
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """({level: {label: block}}, per-state cosines for the figure) for the given sources."""
+    geom, bounds = Geometry.from_config(robot), RackBounds.from_config(robot)
+    rows = position_rows(geom.n_segments)
+    rng = np.random.default_rng(cfg.seed)
+    report: dict[str, Any] = {}
+    extra: dict[str, Any] = {}
+    for level in LEVELS:
+        qs = sample_targets(rng, level, cfg.n_states, geom, bounds, dcfg)
+        acc: dict[str, dict[str, list]] = {k: {"cos": [], "rel": [], "scale": []} for k in sources}
+        flips = []
+        for q in qs:
+            poses = plant.static_poses(q)
+            j_or = oracle_jacobian(plant, q, oracle_step_mm)[rows]
+            j_phy = global_jacobian(q, geom)[rows]
+            flips.append(has_negative_eig(j_or, j_phy))
+            dq_hist = rng.uniform(-cfg.hist_mm, cfg.hist_mm, q.shape) if cfg.hist_mm > 0 else np.zeros_like(q)
+            st = JacobianState(q, q - dq_hist, poses, j_phy, geom)
+            for label, src in sources.items():
+                if src.kind == "model_less":
+                    model_less_walk(src, plant.static_poses, q, bounds, cfg.model_less_steps,
+                                    cfg.model_less_step_mm, rng)
+                j = j_phy if src.is_phy else src.jacobian(st).j
+                a = acc[label]
+                a["cos"].append(column_cosines(j_or, j))
+                a["rel"].append(np.linalg.norm(j - j_or) / max(np.linalg.norm(j_or), 1e-12))
+                a["scale"].append(_scales(j, j_or))
+        flip = np.asarray(flips)
+        report[level] = {
+            label: _summary(np.asarray(a["cos"]), np.asarray(a["rel"]), np.asarray(a["scale"]), flip)
+            for label, a in acc.items()
+        }
+        extra[level] = {label: np.asarray(a["cos"]).mean(1) for label, a in acc.items()}
+    return report, extra
+
+
+def controller_entries(params: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """``evaluate.controllers`` as label → {model, jacobian, kind, fusion, reference}, in params order.
+
+    Uses the controller registry (:mod:`robot.experiments.registry`) when it exists; the old
+    form label → mode string (PHY → phy/None) is read as the paper's definitions."""
+    try:
+        from robot.experiments.registry import controller_specs
+    except ImportError:
+        controller_specs = None
+    if controller_specs is not None:
+        return {k: {"model": s.model, "jacobian": s.jacobian, "kind": s.kind, "fusion": s.fusion,
+                    "reference": s.reference} for k, s in controller_specs(params).items()}
+    raw = (params.get("evaluate") or {}).get("controllers")
+    if not isinstance(raw, dict) or not raw:
+        raise ParamsError("evaluate.controllers: expected a non-empty mapping")
+    out = {}
+    for label, v in raw.items():
+        if isinstance(v, dict):
+            out[label] = {"model": v.get("model"), "jacobian": v.get("jacobian", "net" if v.get("model") else "phy"),
+                          "kind": v.get("kind"), "fusion": v.get("fusion"), "reference": bool(v.get("reference"))}
+        elif v is None or v == "phy":
+            out[label] = {"model": None, "jacobian": "phy", "kind": None, "fusion": None, "reference": False}
+        elif isinstance(v, str):
+            out[label] = {"model": v, "jacobian": "net", "kind": None, "fusion": None, "reference": False}
+        else:
+            raise ParamsError(f"evaluate.controllers.{label}: expected a spec mapping or a mode name, got {v!r}")
+    return out
+
+
+def audit_sources(params: dict[str, Any], plant: Any, models_dir: Path) -> dict[str, JacobianSource]:
+    """Each controller's Jacobian source, built as the evaluation builds it (the plant for ORACLE)."""
+    from types import SimpleNamespace
+
+    from robot.config import robot_config
+    from robot.control.config import control_config
+    from robot.control.sources import build_source
+    from robot.model.io import load_model
+
+    cc = control_config(params)
+    geom = Geometry.from_config(robot_config(params))
+    bench = SimpleNamespace(plant=plant)
+    out: dict[str, JacobianSource] = {}
+    models: dict[str, Any] = {}
+    for label, e in controller_entries(params).items():
+        model = None
+        if e["model"] is not None and e["jacobian"] == "net":
+            path = models_dir / e["model"] / "model.pt"
+            if not path.exists():
+                raise FileNotFoundError(f"{path}: no trained model for controller {label}")
+            if e["model"] not in models:
+                models[e["model"]] = load_model(path)
+            model = models[e["model"]]
+        out[label] = build_source(e["jacobian"], cc, geom, model=model, kind=e["kind"], fusion=e["fusion"],
+                                  bench=bench)
+    return out
+
+
+def figure(report: dict[str, Any], extra: dict[str, Any], path: str) -> None:
+    """Per level: the distribution of each controller's state-mean column cosine (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    levels = [lv for lv in LEVELS if lv in extra]
+    fig, axes = plt.subplots(1, max(1, len(levels)), figsize=(4.6 * max(1, len(levels)), 3.8), squeeze=False)
+    for ax, lv in zip(axes[0], levels):
+        labels = list(extra[lv])
+        ax.boxplot([extra[lv][k] for k in labels], showfliers=False)
+        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=35, ha="right", fontsize=8)
+        for i, k in enumerate(labels, start=1):
+            ax.text(i, 1.02, f"{report[lv][k]['scale_mean']:.2f}", ha="center", fontsize=7,
+                    transform=ax.get_xaxis_transform())
+        ax.axhline(1.0, color="grey", lw=0.6)
+        ax.set_ylabel("column cosine vs oracle (state mean)")
+        ax.set_title(f"{lv} (numbers: scale vs oracle)", fontsize=9, pad=14)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def skipped_figure(path: str, reason: str) -> None:
+    """The figure output when the audit does not apply (bench data): says why."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 1.6))
+    ax.axis("off")
+    ax.text(0.5, 0.5, f"Jacobian audit skipped: {reason}", ha="center", va="center", wrap=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,87 @@
+"""DVC stage ``jacobian_audit``: every controller's Jacobian against the twin plant's oracle (twin only).
+
+Writes ``reports/metrics/jacobian_audit.json`` — ``{level: {CONTROLLER: {cosine_mean,
+rel_error_mean, scale_mean, sign_flip_cosine, ...}}}`` plus ``meta`` (skip reason, timing, the
+MLflow run record) — and ``reports/figures/jacobian_audit.png``. On bench data
+(``collect.source: bench``) there is no oracle: both outputs say so and the stage exits 0.
+See robot/experiments/audit.py and docs/control.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from robot.config import load_params, robot_config, workdir_root
+from robot.experiments.audit import audit, audit_config, audit_sources, figure, skipped_figure
+from robot.io import write_json_atomic
+from robot.kinematics.difficulty import LEVELS, difficulty_config
+from robot.sim.config import plant_config
+from robot.sim.fidelity import fidelity_config
+from robot.sim.plant import Plant
+from robot.tracking import flatten, run_record, stage_run
+
+METRICS = "reports/metrics/jacobian_audit.json"
+FIGURE = "reports/figures/jacobian_audit.png"
+SECTIONS = ["robot", "sim", "difficulty", "fidelity", "control", "evaluate", "jacobian_audit"]
+
+
+def data_source(params: dict) -> str:
+    """``collect.source`` (twin | bench); absent (older params) means the twin."""
+    return str((params.get("collect") or {}).get("source", "twin"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", default=None, help="models directory (default: <repo>/models)")
+    ap.add_argument("--no-mlflow", action="store_true")
+    args = ap.parse_args(argv)
+    params = load_params()
+    root = workdir_root()
+    (root / FIGURE).parent.mkdir(parents=True, exist_ok=True)
+    if data_source(params) == "bench":
+        reason = "collect.source is bench: the real robot has no oracle Jacobian (twin only)"
+        print(f"jacobian_audit: skipped ({reason})")
+        skipped_figure(str(root / FIGURE), reason)
+        write_json_atomic(root / METRICS, {"meta": {"skipped": reason}})
+        return 0
+    robot, cfg = robot_config(params), audit_config(params)
+    models = Path(args.models) if args.models else root / "models"
+    t0 = time.perf_counter()
+
+    def run() -> dict:
+        plant = Plant(robot, plant_config(params), seed=cfg.seed, session_index=0)
+        sources = audit_sources(params, plant, models)
+        report, extra = audit(plant, robot, difficulty_config(params), cfg, fidelity_config(params).fd_step_mm,
+                              sources)
+        figure(report, extra, str(root / FIGURE))
+        report["meta"] = {"skipped": None, "elapsed_s": time.perf_counter() - t0,
+                          "reference": [k for k, s in sources.items() if s.reference]}
+        return report
+
+    if args.no_mlflow:
+        report = run()
+    else:
+        with stage_run("jacobian_audit", sections=SECTIONS, inputs=[models], params=params) as r:
+            import mlflow
+
+            report = run()
+            report["meta"]["mlflow"] = run_record(r)
+            flat = flatten({lv: report[lv] for lv in LEVELS})
+            mlflow.log_metrics({k.replace("/", "_")[:250]: float(v) for k, v in flat.items()
+                                if k.endswith(("_mean", "_cosine")) and v not in (None, "None")})
+            mlflow.log_artifact(str(root / FIGURE))
+    write_json_atomic(root / METRICS, report)
+    for lv in LEVELS:
+        for k, b in report[lv].items():
+            flip = b["sign_flip_cosine"]
+            print(f"{lv:8s} {k:12s} cos {b['cosine_mean']:.3f}  rel {b['rel_error_mean']:.3f}  "
+                  f"scale {b['scale_mean']:.2f}  flip-cos {'-' if flip is None else f'{flip:.3f}'} "
+                  f"({b['n_sign_flip']}/{b['n_states']})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
