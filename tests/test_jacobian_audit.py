@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 from robot.config import load_params, robot_config
 from robot.control.config import ControlConfig
 from robot.control.sources import JacobianResult, JacobianSource, ModelLessSource, OracleSource, PhySource
