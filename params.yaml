@@ -380,7 +380,7 @@ train:
     patience: 8
     min_delta: 0.001       # relative val improvement that resets patience
     grad_clip: 1.0
-    max_train_s: 270.0     # wall-clock guard per mode (≤ 5 min target)
+    warn_train_s: 270.0    # wall-clock guard per mode: warns, never stops (epochs / early stopping decide)
     threads: 1
     amp: true              # bf16 autocast of the training forward where the hardware has it
     device: auto           # auto (CUDA when present) | cpu | cuda

@@ -77,3 +77,15 @@ def test_early_stopping_on_validation() -> None:
               _cfg(max_epochs=200, patience=2, lr=0.5), progress=False)  # lr so large it cannot improve
     assert res.stop_reason in ("converged_patience", "diverged") and len(res.history) < 200
     assert res.best_epoch <= len(res.history)
+
+
+def test_wall_clock_guard_warns_but_does_not_change_the_model() -> None:
+    """warn_train_s past on the first epoch: a warning, the same epochs, bit-identical weights."""
+    df, train, val = _data()
+    norm = normalisation_from_frame(df)
+    a = fit(build_model(SMALL, 3, "hybrid", norm), train, val, _cfg(warn_train_s=0.0), progress=False)
+    with pytest.warns(RuntimeWarning, match="warn_train_s"):
+        b = fit(build_model(SMALL, 3, "hybrid", norm), train, val, _cfg(warn_train_s=1e-9), progress=False)
+    assert len(a.history) == len(b.history) == 4 and a.stop_reason == b.stop_reason == "max_epochs"
+    for (k, va), vb in zip(a.model.state_dict().items(), b.model.state_dict().values()):
+        assert torch.equal(va, vb), k

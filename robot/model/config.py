@@ -102,7 +102,8 @@ class FitConfig:
     patience: int = 8  # epochs without a val improvement > min_delta before stopping
     min_delta: float = 0.0  # relative improvement that counts (e.g. 0.001 = 0.1 %)
     grad_clip: float = 1.0  # max global grad norm (0: off)
-    max_train_s: float = 270.0  # wall-clock guard (stops early, logged; 0: off)
+    warn_train_s: float = 270.0  # wall-clock guard: warns once past it, never stops (the model must not
+    # depend on machine speed; epochs and early stopping decide; 0: off)
     threads: int = 1  # torch CPU threads
     amp: bool = True  # bf16 autocast of the training forward where supported (CUDA; CPU with AVX512-BF16/AMX)
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda

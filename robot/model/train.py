@@ -5,8 +5,8 @@ stage (stages/train.py) wraps it with files and MLflow. Determinism: the initial
 from ``torch.manual_seed(seed)`` (:func:`build_model`), epoch e shuffles with a generator
 seeded by (seed, e), the learning rate is a pure function of the epoch, and a checkpoint holds
 everything else (weights, optimiser, best state, history), so a resumed run ends bit-identical
-to an uninterrupted one on CPU. The wall-clock guard ``max_train_s`` is the one exception (it
-stops at whatever epoch the machine reached; the stop reason says so).
+to an uninterrupted one on CPU. Training stops by epochs or early stopping only: the wall-clock
+guard ``warn_train_s`` warns once but never changes the result.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -117,7 +118,7 @@ class FitResult:
     history: list[dict[str, Any]]  # one row per epoch (train and val terms, β, lr, timings)
     best_epoch: int
     best_val: dict[str, Any]
-    stop_reason: str  # converged_patience | max_epochs | max_train_s | no_training (phy)
+    stop_reason: str  # converged_patience | max_epochs | diverged | no_training (phy)
     train_time_s: float
     samples_per_s: float
     resumed_from_epoch: int  # 0 when started fresh
@@ -230,6 +231,10 @@ def fit(
         row = {"epoch": epoch + 1, "lr": lr, "train_total": acc[0], "train_local": acc[1], "train_global": acc[2],
                **_flat("val", ev), "epoch_s": time.perf_counter() - t0,
                "samples_per_s": n_batches * bs / max(train_s, 1e-9)}
+        if fit_cfg.warn_train_s > 0 and elapsed >= fit_cfg.warn_train_s > elapsed - row["epoch_s"]:
+            warnings.warn(f"train@{model.mode}: {elapsed:.0f} s of training passed train.fit.warn_train_s "
+                          f"({fit_cfg.warn_train_s:.0f} s) at epoch {epoch + 1}; it goes on (epochs and early "
+                          "stopping decide)", RuntimeWarning, stacklevel=2)
         history.append(row)
         if hasattr(bar, "set_postfix"):
             bar.set_postfix(train=f"{acc[0]:.4g}", val=f"{score:.4g}", node_mm=f"{ev['node_err_mm']:.3f}")
@@ -237,8 +242,6 @@ def fit(
             stop_reason = "diverged"
         elif bad >= fit_cfg.patience:
             stop_reason = "converged_patience"
-        elif fit_cfg.max_train_s > 0 and elapsed >= fit_cfg.max_train_s:
-            stop_reason = "max_train_s"
         else:
             stop_reason = "max_epochs"
         done = stop_reason != "max_epochs" or epoch + 1 >= fit_cfg.max_epochs

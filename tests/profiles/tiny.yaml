@@ -12,7 +12,7 @@ train:
   fit:
     batch_size: 256
     max_epochs: 2
-    max_train_s: 30.0
+    warn_train_s: 30.0
 fidelity:
   n_configs: 16
   headroom:
