@@ -461,6 +461,10 @@ collect:
       local_radius_mm: 25.0
       max_leg_steps: 400
       min_segment_mean_mm: 40.0  # goals keep (qL+qR)/2 >= this per segment: 40 mm node tags would overlap
+      dither_mm: 0.4             # ±uniform per rack on every walk step: decorrelates Δq_cmd from Δq_hist (issue 12)
+      easy_fraction: 0.2         # legs to an Easy goal (|θ_i| <= easy_bend_rad on every segment)
+      easy_bend_rad: 0.3         # = difficulty.easy_max_bend_rad
+      flip_fraction: 0.15        # legs that reverse one segment's bend (cross the forced-bending sign flip)
     probe:                       # boundary probing: the ONLY commands past the controller's f_min/f_max
       fraction: 0.5              # share of episodes that probe (one segment's left rack, others hold)
       overshoot_mm: [1.0, 9.0]   # commanded past the bound (clipped to the rack range, rate-limited)

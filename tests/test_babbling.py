@@ -60,3 +60,37 @@ def test_check_schedule_rejects_unflagged() -> None:
     s.beyond_bounds[:] = False
     with pytest.raises(AssertionError, match="unflagged"):
         check_schedule(s, bounds, rate)
+
+
+def test_dither_and_leg_kinds_identify_the_jacobian() -> None:
+    """Dither decorrelates Δq_cmd from Δq_hist; Easy legs add Easy states; flip legs reverse bends. Still safe."""
+    from robot.data.babbling import WalkConfig
+    from robot.kinematics import Geometry
+    from robot.kinematics.difficulty import classify, difficulty_config
+    from robot.kinematics.pcc import segment_bend_length
+
+    bounds, rate = _bounds(5)
+    geom = Geometry.from_config(robot_config())
+    base = dataclasses.replace(BabblingConfig(), probe=ProbeConfig(fraction=0.0))
+    new = dataclasses.replace(base, walk=WalkConfig(dither_mm=0.4, easy_fraction=0.3, flip_fraction=0.2))
+    flip = dataclasses.replace(base, walk=WalkConfig(flip_fraction=0.6))
+    out = {}
+    for name, cfg in (("base", base), ("new", new), ("flip", flip)):
+        s = generate_schedule(cfg, bounds, rate, 4000, np.full(10, 70.0), np.random.default_rng(4), geom.c_mm)
+        check_schedule(s, bounds, rate)
+        dq = np.diff(s.q, axis=0)
+        c, h = dq[1:], dq[:-1]
+        mv = (np.linalg.norm(c, axis=1) > 1e-9) & (np.linalg.norm(h, axis=1) > 1e-9)
+        cos = (c[mv] * h[mv]).sum(1) / np.linalg.norm(c[mv], axis=1) / np.linalg.norm(h[mv], axis=1)
+        theta, _ = segment_bend_length(s.q, geom)
+        # reversals across the forced-bending onset: from θ_i > θ0 to θ_i < −θ0 or back (θ0 = 0.3 rad)
+        rev = 0
+        for th in theta.T:
+            big = np.sign(th[np.abs(th) > 0.3])
+            rev += int(np.sum(np.diff(big) != 0))
+        out[name] = {"collinear": float(np.mean(cos > 0.99)),
+                     "easy": float(np.mean(classify(s.q, geom, bounds, difficulty_config()) == "easy")),
+                     "reversals": rev}
+    assert out["new"]["collinear"] < 0.5 * out["base"]["collinear"], out
+    assert out["new"]["easy"] > 2 * out["base"]["easy"], out
+    assert out["flip"]["reversals"] > 1.5 * out["base"]["reversals"], out

@@ -3,8 +3,10 @@
 Two episode kinds alternate at random (shares and lengths in ``params.yaml`` → ``collect.babbling``):
 
 * **walk** — random walks in q inside the controller's bounds: legs toward a random goal
-  (uniform over the feasible set, or a local perturbation of the current command) at a
-  speed drawn per leg (varied step sizes), each followed by a dwell of random length.
+  (uniform over the feasible set, a local perturbation of the current command, an Easy
+  configuration, or the current one with a segment's bend reversed) at a speed drawn per leg
+  (varied step sizes), each followed by a dwell of random length; an optional per-step dither
+  decorrelates consecutive steps (Δq_cmd vs Δq_hist) so a model can identify both effects.
   Every command goes through :func:`robot.kinematics.project_command` (bounds + rate limit).
 * **probe** — boundary probing: one segment at a time, at a q_R drawn over the rack range,
   the left rack is driven slowly to its coupling bound (f_max or f_min) and then **past it** by
@@ -44,6 +46,14 @@ class WalkConfig:
     # goals with a segment shorter than this mean rack extension are redrawn (walks may still pass
     # through such states): with 40 mm node tags, shorter segments make neighbouring tags overlap
     min_segment_mean_mm: float = 0.0
+    # Data that identify the Jacobian (issue 12): a per-step dither decorrelates Δq_cmd from Δq_hist
+    # (on smooth legs they are almost equal, so a model cannot tell their effects apart), and two
+    # leg kinds put more states where the controller needs the model.
+    dither_mm: float = 0.0  # uniform ±dither per rack added to every walk step (then rate-limited, bounded)
+    easy_fraction: float = 0.0  # share of legs to an Easy goal: every |θ_i| ≤ easy_bend_rad
+    easy_bend_rad: float = 0.3  # (difficulty.easy_max_bend_rad by default in params)
+    flip_fraction: float = 0.0  # share of legs that reverse the most bent proximal segment's bend (swap
+    # its q_L, q_R): they cross θ_i = 0, the sign flip of the forced bending segment i imposes on i + 1
 
 
 @dataclass(frozen=True)
@@ -69,6 +79,11 @@ class BabblingConfig:
 
         if not 0.0 <= self.probe.fraction <= 1.0:
             raise ParamsError(f"{name}.probe.fraction: must lie in [0, 1]")
+        w = self.walk
+        if w.dither_mm < 0 or w.easy_bend_rad <= 0:
+            raise ParamsError(f"{name}.walk: dither_mm >= 0 and easy_bend_rad > 0")
+        if not (0 <= w.easy_fraction and 0 <= w.flip_fraction and w.easy_fraction + w.flip_fraction <= 1):
+            raise ParamsError(f"{name}.walk: easy_fraction, flip_fraction >= 0 with a sum <= 1")
         for key, rng in (
             ("episode_steps", self.episode_steps),
             ("walk.speed_mm", self.walk.speed_mm),
@@ -107,6 +122,7 @@ class _Builder:
 
     def __init__(self, q0: np.ndarray, bounds: RackBounds, rate: float, n_steps: int) -> None:
         self.bounds, self.rate, self.n = bounds, rate, n_steps
+        self.dither: tuple[np.random.Generator, float] | None = None  # set for walk legs
         self.q = np.empty((n_steps, q0.size))
         self.phase = np.empty(n_steps, np.int8)
         self.beyond = np.zeros(n_steps, bool)
@@ -133,7 +149,12 @@ class _Builder:
         """One projected step toward ``goal`` at ``speed`` mm/step; returns the remaining distance."""
         d = goal - self.prev
         step = np.clip(d, -speed, speed)
-        q = project_command(self.prev + step, self.prev, self.bounds, min(self.rate, max(speed, 1e-6)))
+        limit = min(self.rate, max(speed, 1e-6))
+        if self.dither is not None and self.dither[1] > 0:
+            rng, amp = self.dither
+            step = step + rng.uniform(-amp, amp, step.shape)
+            limit = self.rate
+        q = project_command(self.prev + step, self.prev, self.bounds, limit)
         self.push(q, phase)
         return float(np.max(np.abs(goal - q)))
 
@@ -143,11 +164,26 @@ def _uniform(rng: np.random.Generator, lo_hi: list[float] | list[int], integer: 
     return int(rng.integers(int(lo), int(hi) + 1)) if integer else float(rng.uniform(lo, hi))
 
 
-def _walk_episode(b: _Builder, rng: np.random.Generator, cfg: BabblingConfig, length: int) -> None:
+def _walk_episode(b: _Builder, rng: np.random.Generator, cfg: BabblingConfig, length: int,
+                  c_mm: np.ndarray | None = None) -> None:
     end = min(b.n, b.k + length)
     w = cfg.walk
+    b.dither = (rng, w.dither_mm) if w.dither_mm > 0 else None
     while b.k < end:
-        if rng.random() < w.local_fraction:
+        kind = rng.random()
+        if c_mm is not None and kind < w.easy_fraction:
+            # an Easy goal: q_R uniform, q_L = q_R + c_i θ_i with |θ_i| ≤ easy_bend_rad (then projected)
+            qr = rng.uniform(b.bounds.rack_min, b.bounds.rack_max, c_mm.shape)
+            qr = np.maximum(qr, w.min_segment_mean_mm)
+            ql = qr + c_mm * rng.uniform(-w.easy_bend_rad, w.easy_bend_rad, c_mm.shape)
+            goal = np.clip(np.stack([ql, qr], -1).reshape(-1), b.bounds.rack_min, b.bounds.rack_max)
+        elif kind < w.easy_fraction + w.flip_fraction:
+            # reverse the most bent of the proximal segments (it forces the bend of the next one)
+            goal = b.prev.copy()
+            d = np.abs(goal[0::2] - goal[1::2])[:-1]
+            i = int(np.argmax(d)) if d.size else 0
+            goal[2 * i], goal[2 * i + 1] = b.prev[2 * i + 1], b.prev[2 * i]  # θ_i → −θ_i, same length
+        elif rng.random() < w.local_fraction:
             goal = b.prev + rng.normal(0.0, w.local_radius_mm, b.prev.shape)
             goal = np.clip(goal, b.bounds.rack_min, b.bounds.rack_max)
             short = 0.5 * (goal[0::2] + goal[1::2]) < w.min_segment_mean_mm
@@ -168,6 +204,7 @@ def _walk_episode(b: _Builder, rng: np.random.Generator, cfg: BabblingConfig, le
             if b.k >= end:
                 break
             b.push(b.prev.copy(), DWELL)
+    b.dither = None
 
 
 def _probe_episode(b: _Builder, rng: np.random.Generator, cfg: BabblingConfig, geom_rate: float) -> dict:
@@ -240,10 +277,13 @@ def generate_schedule(
     n_steps: int,
     q0: np.ndarray,
     rng: np.random.Generator,
+    c_mm: np.ndarray | None = None,
 ) -> Schedule:
     """A whole session's command schedule of ``n_steps`` control steps starting from ``q0``.
 
     ``q0`` is projected into the bounds first (the bench starts at a home pose inside them).
+    ``c_mm`` (segment widths) enables the Easy legs (``walk.easy_fraction``); without it they
+    are not drawn.
     """
     from robot.kinematics import project_to_bounds
 
@@ -256,7 +296,8 @@ def generate_schedule(
             rec["episode"] = b.ep
             probes.append(rec)
         else:
-            _walk_episode(b, rng, cfg, _uniform(rng, cfg.episode_steps, integer=True))
+            _walk_episode(b, rng, cfg, _uniform(rng, cfg.episode_steps, integer=True),
+                          None if c_mm is None else np.asarray(c_mm, dtype=np.float64))
         b.ep += 1
     return Schedule(b.q, b.phase, b.beyond, b.episode, probes)
 

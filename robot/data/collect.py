@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from robot.data.babbling import BabblingConfig, check_schedule, generate_schedule
-from robot.kinematics import RackBounds
+from robot.kinematics import Geometry, RackBounds
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,7 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     bounds = RackBounds.from_config(robot)
     rng = np.random.default_rng([cfg.seed, k])
     sched = generate_schedule(cfg.babbling, bounds, robot.rate_limit_mm, cfg.steps_per_session,
-                              np.full(2 * robot.n_segments, cfg.q0_mm), rng)
+                              np.full(2 * robot.n_segments, cfg.q0_mm), rng, Geometry.from_config(robot).c_mm)
     check_schedule(sched, bounds, robot.rate_limit_mm)
     degraded = k in cfg.degraded_sessions
     bench = make_sim_bench(params, k, cfg.seed + k, degraded, cfg.control_hz)
