@@ -246,3 +246,26 @@ def test_stage_hybrid_item_loads_model_and_logs_beta(tmp_path: Path, monkeypatch
     assert np.isfinite(df[f"beta_x_{N}"].iloc[5:]).all()  # after the first frames arrive (latency)
     with pytest.raises(FileNotFoundError, match="pure_nn"):
         E.build_controller("pure_nn", params, E.evaluate_config(params))
+
+
+def test_summarise_tracking_pairs_every_controller_and_holm() -> None:
+    """Every controller against each one before it (params order), Holm ≥ raw p, failures counted."""
+    from robot.experiments.stats import holm
+
+    rows = []
+    rng = np.random.default_rng(2)
+    order = ["PHY", "PURE_NN", "HYBRID", "HYBRID-SS", "MODEL_LESS"]
+    for t in range(25):
+        for c, off in zip(order, (3.0, 2.0, 2.0, 0.5, 1.0)):
+            rows.append({"level": "extreme", "controller": c, "key": f"x-{t}", "e_mean_mm": off + rng.random(),
+                         "t95_steps": 50.0, "chatter_mm": 0.1, "cost_mm": 100.0, "t_1mm_steps": 20.0,
+                         "failed": float(c == "PHY" and t < 4), "e_final_mm": off})
+    out = summarise_tracking(rows, ["extreme"], n_boot=100, order=order)
+    assert list(out["extreme"]) == order
+    cmp = out["paired"]["extreme"]
+    assert len(cmp) == 10 and "HYBRID-SS_vs_PHY" in cmp and "MODEL_LESS_vs_HYBRID-SS" in cmp
+    ss = cmp["HYBRID-SS_vs_PHY"]["e_mean_mm"]
+    assert ss["n"] == 25 and ss["mean_diff"] < -2 and ss["p_holm"] < 0.05 and ss["p_holm"] >= ss["p_value"]
+    assert out["extreme"]["PHY"]["never_converged"] == {"count": 4, "n": 25}
+    assert out["extreme"]["PHY"]["e_mean_mm"]["median"] > 3.0
+    np.testing.assert_allclose(holm([0.01, 0.04, float("nan"), 0.03]), [0.03, 0.06, np.nan, 0.06])

@@ -37,3 +37,22 @@ def paired_test(a: np.ndarray, b: np.ndarray, n_boot: int = 2000, seed: int = 0,
         except ValueError:
             pass
     return out
+
+
+def holm(p_values: list[float]) -> list[float]:
+    """Holm–Bonferroni adjusted p-values (same order; NaN stays NaN and is not counted).
+
+    Many controllers give many paired tests per level and metric; the adjusted p keeps the
+    family-wise error at the nominal level across them."""
+    p = np.asarray(p_values, dtype=np.float64)
+    out = np.full(p.shape, np.nan)
+    ok = np.flatnonzero(np.isfinite(p))
+    m = ok.size
+    if m == 0:
+        return out.tolist()
+    order = ok[np.argsort(p[ok], kind="stable")]
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out.tolist()

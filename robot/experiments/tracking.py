@@ -4,7 +4,7 @@
 ``robot bench-eval`` calls it too) and returns the episodes and per-target metrics, each
 computed twice: from the bench's truth (``e_mean_mm`` ...) where it has one, and from
 vision (``vision_e_mean_mm`` ...). :func:`summarise_tracking` builds the JSON layout of
-reports/metrics/tracking.json with paired tests of HYBRID against each baseline.
+reports/metrics/tracking.json with paired tests of every controller against each one before it.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from robot.control.controller import ShapeController
 from robot.experiments.config import EvaluateConfig, TrackingConfig
 from robot.experiments.metrics import aggregate, node_error, tracking_metrics
 from robot.experiments.runner import Episode, run_episode
-from robot.experiments.stats import paired_test
+from robot.experiments.stats import holm, paired_test
 from robot.experiments.targets import TrackingTarget
 
 PAPER_KEYS = ("e_mean_mm", "t95_steps", "chatter_mm", "cost_mm")
@@ -71,13 +71,20 @@ def run_tracking(
 
 def summarise_tracking(
     rows: list[dict[str, Any]], levels: list[str], baselines: tuple[str, ...] = ("PHY", "PURE_NN"),
-    hybrid: str = "HYBRID", n_boot: int = 2000, seed: int = 0,
+    hybrid: str = "HYBRID", n_boot: int = 2000, seed: int = 0, order: list[str] | None = None,
 ) -> dict[str, Any]:
-    """reports/metrics/tracking.json: level → controller → metric → {mean, std, n, median};
-    vision-based metrics under ``vision``; paired tests under ``paired``."""
+    """reports/metrics/tracking.json: level → controller → metric → {mean, std, n, median} (+ the
+    never-converged count); vision-based metrics under ``vision``; paired tests under ``paired``.
+
+    Controllers are listed in ``order`` (default: ``baselines``, ``hybrid``, then the rest sorted);
+    every controller is tested, paired on the same targets, against each one listed before it
+    (``paired[level]["<A>_vs_<B>"][metric]``: every learned controller vs PHY and vs each other),
+    with a Holm-adjusted ``p_holm`` over the comparisons of that level and metric."""
     out: dict[str, Any] = {}
     keys = PAPER_KEYS + EXTRA_KEYS
-    controllers = sorted({r["controller"] for r in rows})
+    present = {r["controller"] for r in rows}
+    first = [*(order or [*baselines, hybrid])]
+    controllers = [c for c in first if c in present] + sorted(present - set(first))
     for lv in levels:
         out[lv] = {}
         for c in controllers:
@@ -89,17 +96,22 @@ def summarise_tracking(
                                        for r in sel], keys)
             out[lv][c] = agg
     paired: dict[str, Any] = {}
+    metrics = PAPER_KEYS + ("t_1mm_steps",)
     for lv in levels:
-        for base in baselines:
-            if hybrid not in controllers or base not in controllers:
-                continue
-            h = {r["key"]: r for r in rows if r["level"] == lv and r["controller"] == hybrid}
-            b = {r["key"]: r for r in rows if r["level"] == lv and r["controller"] == base}
-            common = sorted(set(h) & set(b))
-            paired.setdefault(lv, {})[f"{hybrid}_vs_{base}"] = {
-                k: paired_test(np.array([h[t].get(k, np.nan) for t in common]),
-                               np.array([b[t].get(k, np.nan) for t in common]), n_boot, seed)
-                for k in PAPER_KEYS + ("t_1mm_steps",)
-            }
+        by = {c: {r["key"]: r for r in rows if r["level"] == lv and r["controller"] == c} for c in controllers}
+        for i, a in enumerate(controllers):
+            for b in controllers[:i]:
+                common = sorted(set(by[a]) & set(by[b]))
+                if not common:
+                    continue
+                paired.setdefault(lv, {})[f"{a}_vs_{b}"] = {
+                    k: paired_test(np.array([by[a][t].get(k, np.nan) for t in common]),
+                                   np.array([by[b][t].get(k, np.nan) for t in common]), n_boot, seed)
+                    for k in metrics
+                }
+        for k in metrics:
+            tests = [cmp[k] for cmp in paired.get(lv, {}).values()]
+            for t, ph in zip(tests, holm([t["p_value"] for t in tests])):
+                t["p_holm"] = ph
     out["paired"] = paired
     return out
