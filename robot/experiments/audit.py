@@ -164,7 +164,10 @@ def audit_sources(params: dict[str, Any], plant: Any, models_dir: Path) -> dict[
     from robot.control.sources import build_source
     from robot.model.io import load_model
 
+    import torch
+
     cc = control_config(params)
+    torch.set_num_threads(cc.threads)  # as in the control loop (a shared machine: no oversubscription)
     geom = Geometry.from_config(robot_config(params))
     bench = SimpleNamespace(plant=plant)
     out: dict[str, JacobianSource] = {}
