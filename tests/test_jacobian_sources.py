@@ -10,7 +10,7 @@ import torch
 
 from robot.config import robot_config
 from robot.control.config import ControlConfig, JnetConfig, LatencyConfig, ModelLessConfig
-from robot.control.controller import ShapeController, StepDiagnostics, model_less_controller
+from robot.control.controller import ShapeController, StepDiagnostics, controller_for
 from robot.control.jnet import NetJacobian
 from robot.control.sources import JacobianState, ModelLessSource, NetSource, OracleSource, PhySource
 from robot.kinematics import (
@@ -170,10 +170,32 @@ def test_model_less_controller_converges_where_phy_is_biased() -> None:
     q_star = sample_feasible(rng, BOUNDS, 1)[0]
     target = plant(q_star)[1:, :2]
     out = {}
-    for name, ctrl in (("PHY", ShapeController(RC, cfg)), ("ML", model_less_controller(RC, cfg))):
+    for name, ctrl in (("PHY", ShapeController(RC, cfg)), ("ML", controller_for("model_less", "MODEL_LESS", RC, cfg))):
         ctrl.reset(np.full(m, 70.0))
         step = 20_000_000
         for k in range(300):
             ctrl.step(plant(ctrl.q), k * step, k * step, target)
         out[name] = float(np.linalg.norm(plant(ctrl.q)[1:, :2] - target, axis=1).mean())
     assert out["ML"] < out["PHY"], out
+
+
+def test_controller_for_each_source_and_errors() -> None:
+    """Every spec's source builds; the oracle needs the twin's plant; unknown names are errors."""
+    cfg = ControlConfig()
+
+    class Bench:
+        class plant:  # noqa: N801 (a stand-in twin: PCC)
+            @staticmethod
+            def static_poses(qs: np.ndarray) -> np.ndarray:
+                return pcc_forward(qs, GEOM)
+
+    net = small_net("hybrid")
+    kinds = {"phy": PhySource, "model_less": ModelLessSource, "oracle": OracleSource, "net": NetSource}
+    for jac, cls in kinds.items():
+        c = controller_for(jac, jac.upper(), RC, cfg, bench=Bench(), model=net, kind="steady", fusion="output")
+        assert isinstance(c.source, cls) and c.name == jac.upper()
+    assert c.source.jkind == "steady" and c.fusion == "output" and c.model is net
+    with pytest.raises(ValueError, match="twin"):
+        controller_for("oracle", "ORACLE", RC, cfg, bench=object())
+    with pytest.raises(ValueError, match="unknown Jacobian source"):
+        controller_for("magic", "X", RC, cfg)

@@ -310,10 +310,15 @@ def make_controller(
     return ShapeController(robot_cfg, cfg, model=model, name=name, control_hz=control_hz)
 
 
-def model_less_controller(robot_cfg: RobotConfig, cfg: ControlConfig, name: str = "MODEL_LESS",
-                          control_hz: float = 50.0) -> ShapeController:
-    """The MODEL_LESS controller: J_phy updated online from observed motion (no training)."""
-    from robot.control.sources import ModelLessSource
+def controller_for(
+    jacobian: str, name: str, robot_cfg: RobotConfig, cfg: ControlConfig, control_hz: float = 50.0, *,
+    bench: Any | None = None, model: Any | None = None, kind: str | None = None, fusion: str | None = None,
+) -> ShapeController:
+    """The controller of one ``evaluate.controllers`` spec: its Jacobian source (phy | net | oracle |
+    model_less, :func:`robot.control.sources.build_source`) in the one controller. ``kind`` and
+    ``fusion`` override ``control.jnet``'s for a network; ``bench`` is needed by the oracle (twin)."""
+    from robot.control.sources import build_source
 
-    src = ModelLessSource(cfg.model_less, Geometry.from_config(robot_cfg))
+    src = build_source(jacobian, cfg, Geometry.from_config(robot_cfg), model=model, kind=kind, fusion=fusion,
+                       bench=bench)
     return ShapeController(robot_cfg, cfg, name=name, control_hz=control_hz, source=src)

@@ -13,6 +13,9 @@ train:
     batch_size: 256
     max_epochs: 2
     warn_train_s: 30.0
+jacobian_audit:
+  n_states: 4
+  model_less_steps: 5
 fidelity:
   n_configs: 16
   headroom:
