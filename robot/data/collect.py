@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,22 +31,25 @@ from robot.kinematics import Geometry, RackBounds
 class CollectConfig:
     """The ``collect`` section of params.yaml."""
 
-    n_sessions: int = 10
-    steps_per_session: int = 8000  # control steps (at the bench's control rate)
-    control_hz: float = 50.0
-    seed: int = 1000
-    degraded_sessions: list[int] = field(default_factory=list)  # session indices run with E8 drift
-    q0_mm: float = 70.0  # home pose of every rack (projected into the bounds)
-    workers: int = 0  # parallel sessions (0: all cores)
-    id_prefix: str = "sim"
+    source: str  # twin (babbling below) | bench (the sessions under bench_dir; robot.data.sources)
+    bench_dir: str  # the DVC-tracked folder `robot record` fills
+    n_sessions: int
+    steps_per_session: int  # control steps (at the bench's control rate, bench.control_hz)
+    seed: int
+    degraded_sessions: list[int]  # session indices run with E8 drift
+    q0_mm: float  # home pose of every rack (projected into the bounds)
+    workers: int  # parallel sessions (0: all cores)
+    id_prefix: str
     # "host_receipt": frames are stamped with the bench clock when the recorder receives them (what a
     # host-side capture does: capture + latency + polling); "bench": the bench's own Frame.t_capture_ns.
-    frame_stamp: str = "host_receipt"
-    babbling: BabblingConfig = field(default_factory=BabblingConfig)
+    frame_stamp: str
+    babbling: BabblingConfig
 
     def validate(self, name: str = "collect") -> None:
         from robot.config import ParamsError
+        from robot.data.sources import check_source
 
+        check_source(self.source, f"{name}.source")
         if self.n_sessions < 1 or self.steps_per_session < 10:
             raise ParamsError(f"{name}: needs n_sessions >= 1 and steps_per_session >= 10")
         bad = [k for k in self.degraded_sessions if not 0 <= k < self.n_sessions]
@@ -118,7 +121,7 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     """Worker: generate the schedule of session k, record it under out_dir/<id>."""
     import cv2
 
-    from robot.config import camera_config, load_section, robot_config
+    from robot.config import camera_config, control_hz, load_section, robot_config
     from robot.session import SessionConfig, session_meta
 
     cv2.setNumThreads(1)
@@ -132,7 +135,8 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
                               np.full(2 * robot.n_segments, cfg.q0_mm), rng, Geometry.from_config(robot).c_mm)
     check_schedule(sched, bounds, robot.rate_limit_mm)
     degraded = k in cfg.degraded_sessions
-    bench = make_sim_bench(params, k, cfg.seed + k, degraded, cfg.control_hz)
+    hz = control_hz(params)
+    bench = make_sim_bench(params, k, cfg.seed + k, degraded, hz)
     sid = session_id(cfg, k)
     policy = {
         "name": "babbling",
@@ -146,7 +150,7 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     }
     sim_meta = bench.session_metadata().get("sim") if hasattr(bench, "session_metadata") else None
     sim_meta = sim_meta or {"seed": cfg.seed + k, "session_index": k}
-    meta = session_meta(robot, camera, "sim", cfg.control_hz, policy, sim=sim_meta, session_id=sid)
+    meta = session_meta(robot, camera, "sim", hz, policy, sim=sim_meta, session_id=sid)
     meta["frame_stamp"] = cfg.frame_stamp
     scfg = load_section(SessionConfig, "session", params) if "session" in params else None
     out = Path(out_dir) / sid
