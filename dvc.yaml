@@ -79,6 +79,10 @@ stages:
       - robot/sim
       - robot/kinematics
       - robot/config.py
+      - robot/data/sources.py
+      - robot/data/schema.py
+      - robot/io.py
+      - robot/tracking.py
       - models/pure_nn/model.pt
       - models/hybrid/model.pt
     params:
@@ -89,6 +93,7 @@ stages:
       - control
       - evaluate.controllers
       - jacobian_audit
+      - collect.source       # bench data: skipped (twin-only), outputs say so
     outs:
       - reports/metrics/jacobian_audit.json:
           cache: false

@@ -1,9 +1,9 @@
 """DVC stage ``jacobian_audit``: every controller's Jacobian against the twin plant's oracle (twin only).
 
 Writes ``reports/metrics/jacobian_audit.json`` — ``{level: {CONTROLLER: {cosine_mean,
-rel_error_mean, scale_mean, sign_flip_cosine, ...}}}`` plus ``meta`` (skip reason, timing, the
+rel_error_mean, scale_mean, sign_flip_cosine, ...}}}`` plus ``meta`` (timing, references, the
 MLflow run record) — and ``reports/figures/jacobian_audit.png``. On bench data
-(``collect.source: bench``) there is no oracle: both outputs say so and the stage exits 0.
+(``collect.source: bench``) there is no oracle: both outputs say "skipped" and why, exit 0.
 See robot/experiments/audit.py and docs/control.md.
 """
 
@@ -15,7 +15,8 @@ import time
 from pathlib import Path
 
 from robot.config import load_params, robot_config, workdir_root
-from robot.experiments.audit import audit, audit_config, audit_sources, figure, skipped_figure
+from robot.data.sources import skipped_figure, skipped_record, twin_only_skip
+from robot.experiments.audit import audit, audit_config, audit_sources, figure
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS, difficulty_config
 from robot.sim.config import plant_config
@@ -25,12 +26,7 @@ from robot.tracking import flatten, run_record, stage_run
 
 METRICS = "reports/metrics/jacobian_audit.json"
 FIGURE = "reports/figures/jacobian_audit.png"
-SECTIONS = ["robot", "sim", "difficulty", "fidelity", "control", "evaluate", "jacobian_audit"]
-
-
-def data_source(params: dict) -> str:
-    """``collect.source`` (twin | bench); absent (older params) means the twin."""
-    return str((params.get("collect") or {}).get("source", "twin"))
+SECTIONS = ["robot", "sim", "difficulty", "fidelity", "control", "evaluate", "jacobian_audit", "collect.source"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,11 +37,12 @@ def main(argv: list[str] | None = None) -> int:
     params = load_params()
     root = workdir_root()
     (root / FIGURE).parent.mkdir(parents=True, exist_ok=True)
-    if data_source(params) == "bench":
-        reason = "collect.source is bench: the real robot has no oracle Jacobian (twin only)"
-        print(f"jacobian_audit: skipped ({reason})")
-        skipped_figure(str(root / FIGURE), reason)
-        write_json_atomic(root / METRICS, {"meta": {"skipped": reason}})
+    skip = twin_only_skip(params, "jacobian_audit", "compares each Jacobian with the twin plant's own, and the "
+                                                     "real robot has no oracle Jacobian")
+    if skip:
+        write_json_atomic(root / METRICS, skipped_record(skip))
+        skipped_figure("Jacobian audit", skip, root / FIGURE)
+        print(f"jacobian_audit: {skip}", file=sys.stderr)
         return 0
     robot, cfg = robot_config(params), audit_config(params)
     models = Path(args.models) if args.models else root / "models"
@@ -57,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         report, extra = audit(plant, robot, difficulty_config(params), cfg, fidelity_config(params).fd_step_mm,
                               sources)
         figure(report, extra, str(root / FIGURE))
-        report["meta"] = {"skipped": None, "elapsed_s": time.perf_counter() - t0,
+        report["meta"] = {"elapsed_s": time.perf_counter() - t0,
                           "reference": [k for k, s in sources.items() if s.reference]}
         return report
 

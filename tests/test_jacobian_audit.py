@@ -70,3 +70,20 @@ def test_controller_entries_reads_both_forms() -> None:
                                                                  "fusion": None, "reference": False}
     e = controller_entries(new)
     assert e["ORACLE"]["jacobian"] == "oracle" and e["ORACLE"]["reference"] is True
+
+
+def test_stage_skips_on_bench_data(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    """collect.source: bench → both outputs exist and say why; nothing is computed."""
+    import copy
+    import json
+
+    import stages.jacobian_audit as stage
+
+    params = copy.deepcopy(PARAMS)
+    params["collect"]["source"] = "bench"
+    monkeypatch.setattr(stage, "load_params", lambda: params)
+    monkeypatch.setattr(stage, "workdir_root", lambda: tmp_path)
+    assert stage.main([]) == 0
+    rec = json.loads((tmp_path / stage.METRICS).read_text())
+    assert "bench" in rec["skipped"] and "oracle" in rec["skipped"]
+    assert (tmp_path / stage.FIGURE).stat().st_size > 0

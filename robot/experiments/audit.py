@@ -159,12 +159,12 @@ def audit_sources(params: dict[str, Any], plant: Any, models_dir: Path) -> dict[
     """Each controller's Jacobian source, built as the evaluation builds it (the plant for ORACLE)."""
     from types import SimpleNamespace
 
+    import torch
+
     from robot.config import robot_config
     from robot.control.config import control_config
     from robot.control.sources import build_source
     from robot.model.io import load_model
-
-    import torch
 
     cc = control_config(params)
     torch.set_num_threads(cc.threads)  # as in the control loop (a shared machine: no oversubscription)
@@ -207,18 +207,4 @@ def figure(report: dict[str, Any], extra: dict[str, Any], path: str) -> None:
         ax.set_title(f"{lv} (numbers: scale vs oracle)", fontsize=9, pad=14)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def skipped_figure(path: str, reason: str) -> None:
-    """The figure output when the audit does not apply (bench data): says why."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 1.6))
-    ax.axis("off")
-    ax.text(0.5, 0.5, f"Jacobian audit skipped: {reason}", ha="center", va="center", wrap=True)
-    fig.savefig(path, dpi=100)
     plt.close(fig)
