@@ -286,7 +286,8 @@ def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool) -> dict[s
     cfg = evaluate_config(params)
     items = [json.loads(p.read_text()) for p in sorted(eval_dir.glob("*/*/metrics.json"))]
     rows = [r for it in items if it["task"] == "tracking" for r in it.get("rows", [])]
-    tracking = summarise_tracking(rows, cfg.tracking.levels, n_boot=cfg.stats.bootstrap, seed=cfg.stats.seed)
+    tracking = summarise_tracking(rows, cfg.tracking.levels, n_boot=cfg.stats.bootstrap, seed=cfg.stats.seed,
+                                  order=list(cfg.controllers))
     order = list(cfg.controllers)
     obstacle = {it["controller"]: it["summary"] for it in items if it["task"] == "obstacle"}
     gating = {it["controller"]: it["summary"] for it in items if it["task"] == "gating"}
