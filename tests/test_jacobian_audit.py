@@ -87,3 +87,14 @@ def test_stage_skips_on_bench_data(tmp_path, monkeypatch) -> None:  # noqa: ANN0
     rec = json.loads((tmp_path / stage.METRICS).read_text())
     assert "bench" in rec["skipped"] and "oracle" in rec["skipped"]
     assert (tmp_path / stage.FIGURE).stat().st_size > 0
+
+
+def test_audited_states_do_not_depend_on_the_controllers() -> None:
+    """Adding MODEL_LESS (which draws its own random moves) leaves PHY's numbers unchanged."""
+    plant = Plant(RC, plant_config(PARAMS), seed=0)
+    geom = Geometry.from_config(RC)
+    a, _ = audit(plant, RC, difficulty_config(PARAMS), CFG, 0.01, {"PHY": PhySource()})
+    b, _ = audit(plant, RC, difficulty_config(PARAMS), CFG, 0.01,
+                 {"MODEL_LESS": ModelLessSource(ControlConfig().model_less, geom), "PHY": PhySource()})
+    for lv in LEVELS:
+        assert a[lv]["PHY"] == b[lv]["PHY"]

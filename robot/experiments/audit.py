@@ -95,6 +95,7 @@ def audit(
     geom, bounds = Geometry.from_config(robot), RackBounds.from_config(robot)
     rows = position_rows(geom.n_segments)
     rng = np.random.default_rng(cfg.seed)
+    rng_walk = np.random.default_rng([cfg.seed, 1])  # own stream: the states do not depend on the controllers
     report: dict[str, Any] = {}
     extra: dict[str, Any] = {}
     for level in LEVELS:
@@ -111,7 +112,7 @@ def audit(
             for label, src in sources.items():
                 if src.kind == "model_less":
                     model_less_walk(src, plant.static_poses, q, bounds, cfg.model_less_steps,
-                                    cfg.model_less_step_mm, rng)
+                                    cfg.model_less_step_mm, rng_walk)
                 j = j_phy if src.is_phy else src.jacobian(st).j
                 a = acc[label]
                 a["cos"].append(column_cosines(j_or, j))
