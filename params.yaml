@@ -227,6 +227,11 @@ vision:
   blob_merge_ratio: 1.35     # larger: several nodes merged, the chain stops there
   blob_max_chord_mm: 190.0   # chaining: longest segment chord (length offset + rack max + margin)
   blob_max_bend_rad: 4.5     # chaining: largest bend of one segment (the twin's forced bending reaches ~3.8)
+  fallback_passes: true     # a missed node tag: cv2.aruco default parameters, then CLAHE-normalised, merged in
+  clahe_clip: 2.0
+  clahe_tile: 8
+  upscale_max_px: 400000   # ROI windows up to this many pixels also get a 2x upscaled pass ...
+  upscale_below_side_px: 30.0  # ... when the tags found there are smaller than this (px side) or none
   calib_frames_per_session: 12
   calib_max_sessions: 8
   refine_intrinsics: false
@@ -454,6 +459,7 @@ collect:
   workers: 0                     # parallel sessions (0: all cores)
   id_prefix: sim
   frame_stamp: host_receipt      # frames stamped when the recorder receives them (capture + latency)
+  servo_tau_s: [0.02, 0.06]      # sim.plant.actuators.tau_s drawn uniformly per session ([]: params' value)
   babbling:
     episode_steps: [300, 900]    # length of a random-walk episode
     walk:
@@ -490,17 +496,29 @@ curate:
     blur_ratio: 0.45             # sharpness below this x session median: "blur"
     jump_mm: 10.0                # spike of (observed - command-predicted) node position: "jump"
     jump_window_frames: 9
-    min_nodes: -1                # -1: all N+1 nodes must be found
+    min_nodes: 1                 # fewer nodes seen: missing_markers; some but not all: partial (-1: all needed)
     max_local_bend_rad: 3.0      # an observed segment bend beyond this: "implausible"
   latency:
     search_ms: [0.0, 250.0]
     coarse_step_ms: 4.0
     fine_step_ms: 0.25
     reference: auto              # auto: servo feedback if recorded, else commands
-    servo_tau_ms: [0.0]          # first-order servo lags tried when the reference is the commands
+    servo_tau_range_ms: [0.0, 150.0]  # first-order servo lag τ searched (commands → motion or → feedback)
+    servo_tau_step_ms: 5.0
+    servo_delay_range_ms: [0.0, 100.0]  # servo dead time searched (feedback only: without, it is in the latency)
+    blocks: 8                    # latency re-estimated per block: their scatter says how well it is pinned down
+    max_uncertainty_frames: 1.0  # warn when the latency is not pinned down to this many frames
     max_frames: 6000
     min_motion_mm: 0.5
     trim_fraction: 0.1           # frame pairs with the largest residual left out at each lag
+  infer:                         # a node whose marker was not seen, from its neighbours + PCC (docs/curation.md)
+    enabled: true
+    position_sd_mm: 0.3          # node position noise of the vision
+    length_sd_mm: 1.0            # how far a segment's arc length may be from the commanded one
+    max_node_sd_mm: 1.0          # accepted only where the inferred node's position s.d. is below this
+    max_residual_mm: 2.0         # ... and the fit residual below this
+    min_base_frames: 10          # frames with the base seen needed to infer a missing base
+    min_length_frames: 50        # fully seen frames needed to measure the length prior's bias and s.d.
   jams:                          # from the observed arc length (l0 + (qL+qR)/2) vs the commanded one
     window_steps: 25
     min_command_mm: 1.5

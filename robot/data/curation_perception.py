@@ -38,18 +38,10 @@ class PerceptionResult:
 def _camera_cfg(meta: dict[str, Any], params: dict[str, Any] | None) -> Any:
     """CameraConfig: params' camera section with the session's own marker/tag fields on top."""
     from robot.config import camera_config, load_params
-    from robot.session.meta import camera_config_from_meta
+    from robot.session.meta import session_camera_config
 
     params = load_params() if params is None else params
-    base = dataclasses.asdict(camera_config(params))
-    cam = camera_config_from_meta(meta)
-    for k in ("fps", "width", "height", "dist", "marker", "tag_family", "tag_size_mm", "node_tag_ids",
-              "board_family", "board_tag_size_mm", "board", "obstacle_family", "obstacle_tag_id"):
-        if k in cam:
-            base[k] = cam[k]
-    from robot.config import CameraConfig, from_dict
-
-    return from_dict(CameraConfig, base, "camera")
+    return session_camera_config(meta, camera_config(params))
 
 
 def _vision_cfg(params: dict[str, Any] | None) -> Any:
@@ -75,20 +67,27 @@ class _RoiDetector:
 
     The robot covers a small part of the image and moves little between frames, so detecting
     inside the previous tags' bounding box (+ ``margin_px``) is several times faster than a
-    full-frame pass. Whenever the window finds fewer node tags than the previous frame, the
-    full frame is searched again, so the window never hides a tag that is visible.
+    full-frame pass. Whenever the window finds fewer node tags than the previous frame, or (with
+    ``vision.fallback_passes``) misses any node tag, the full frame is searched again, so the
+    window never hides a tag that is visible. A window pass, or a full-frame pass without a usable
+    window, that misses an expected tag adds the fallback passes of
+    :func:`robot.vision.detect_tags` (cv2.aruco defaults, CLAHE, 2× upscaled window): the
+    "second pass near the last known positions"; the extra full-frame pass is then a fast one.
     """
 
     def __init__(self, cam_cfg: Any, vis_cfg: Any, margin_px: int) -> None:
         self.cam, self.vis, self.margin = cam_cfg, vis_cfg, int(margin_px)
+        self._ids = frozenset(cam_cfg.node_tag_ids)
         self.box: tuple[int, int, int, int] | None = None
         self.last_count = 0
         self.full_passes = 0
 
-    def _detect(self, img: np.ndarray) -> dict:
+    def _detect(self, img: np.ndarray, passes: tuple[str, ...] | None = None) -> dict:
         from robot.vision import detect_tags
+        from robot.vision.markers import FALLBACK_PASSES
 
-        return detect_tags(img, self.cam.tag_family, self.vis)
+        return detect_tags(img, self.cam.tag_family, self.vis, expect=self._ids,
+                           passes=FALLBACK_PASSES if passes is None else passes)
 
     def __call__(self, img: np.ndarray) -> dict:
         from robot.vision import TagDetection
@@ -102,8 +101,15 @@ class _RoiDetector:
             if len(sub) >= self.last_count:
                 off = np.array([x0, y0], dtype=np.float64)
                 tags = {k: TagDetection(v.tag_id, v.corners + off, v.centre + off) for k, v in sub.items()}
-        if tags is None:
+        if tags is None:  # no window, or it lost a tag: the whole frame (fallback passes included)
             tags = {k: v for k, v in self._detect(img).items() if k in ids}
+            self.full_passes += 1
+        elif len(tags) < len(ids) and getattr(self.vis, "fallback_passes", False):
+            # the window (with its fallback passes) still misses a node tag: the whole frame with the
+            # fast pass and cv2.aruco's defaults (a tag that left the window; never below plain
+            # cv2.aruco); the CLAHE and upscaled passes stay on the window
+            full = {k: v for k, v in self._detect(img, passes=("plain",)).items() if k in ids}
+            tags = {**full, **tags}
             self.full_passes += 1
         self.last_count = len(tags)
         if tags:

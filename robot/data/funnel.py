@@ -15,7 +15,8 @@ from robot.io import atomic_path
 def funnel_entry(s: dict[str, Any]) -> dict[str, Any]:
     """One session's funnel row from its curation record."""
     return {"total": s["frames"], "kept": s["frames_kept"], "dropped": {r: c for r, c in s["counts"].items() if c},
-            "latency_ms": s["latency_ms"], "warnings": s["warnings"]}
+            "latency_ms": s["latency_ms"], "servo_lag_ms": s.get("servo_lag_ms"), "nodes": s.get("nodes", {}),
+            "warnings": s["warnings"]}
 
 
 def funnel_record(funnel: dict[str, dict[str, Any]], reasons: list[str] | tuple[str, ...], wall_s: float,
@@ -24,7 +25,9 @@ def funnel_record(funnel: dict[str, dict[str, Any]], reasons: list[str] | tuple[
     frames = sum(v["total"] for v in funnel.values())
     totals = {r: sum(v["dropped"].get(r, 0) for v in funnel.values()) for r in reasons}
     kept = sum(v["kept"] for v in funnel.values())
-    return {"sessions": funnel, "totals": {"frames": frames, "kept": kept, "dropped": totals},
+    nodes = {k: sum(int(v.get("nodes", {}).get(k, 0)) for v in funnel.values())
+             for k in ("arrived", "seen", "inferred", "known_in_kept_frames")}  # the funnel at node level
+    return {"sessions": funnel, "totals": {"frames": frames, "kept": kept, "dropped": totals, "nodes": nodes},
             "wall_s": wall_s, "frames_per_s": frames / max(wall_s, 1e-9), "source": source}
 
 
