@@ -67,6 +67,39 @@ stages:
       - reports/metrics/twin_fidelity.json:
           cache: false
 
+  # Every controller's Jacobian against the twin plant's oracle (issue 12, docs/control.md).
+  # Twin only: with collect.source: bench both outputs say "skipped".
+  jacobian_audit:
+    cmd: python stages/jacobian_audit.py
+    deps:
+      - stages/jacobian_audit.py
+      - robot/experiments/audit.py
+      - robot/control
+      - robot/model
+      - robot/sim
+      - robot/kinematics
+      - robot/config.py
+      - robot/data/sources.py
+      - robot/data/schema.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/experiments/registry.py
+      - models                 # every trained model a controller of evaluate.controllers uses
+    params:
+      - robot
+      - sim.plant
+      - difficulty
+      - fidelity
+      - control
+      - evaluate.controllers
+      - jacobian_audit
+      - collect.source       # bench data: skipped (twin-only), outputs say so
+    outs:
+      - reports/metrics/jacobian_audit.json:
+          cache: false
+      - reports/figures/jacobian_audit.png:
+          cache: false
+
   # The controllers of evaluate.controllers, frozen: data/controllers/<label>/spec.json plus a copy of
   # its trained model where it has one. Each evaluate item depends on its own folder, so a changed
   # model re-runs exactly the items that use it (DVC cannot look up a label's model in a matrix).

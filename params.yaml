@@ -188,6 +188,15 @@ fidelity:
     steady_window: 50
     fail_threshold_mm: 2.0
 
+# Jacobian audit (stages/jacobian_audit.py, robot/experiments/audit.py; twin only): every controller of
+# evaluate.controllers against the plant's oracle Jacobian (fidelity.fd_step_mm) at states of each level.
+jacobian_audit:
+  seed: 11
+  n_states: 200            # per level
+  hist_mm: 0.0             # Δq_hist uniform in ±hist_mm per rack at each state (0: at rest, as a converging loop)
+  model_less_steps: 20     # random moves MODEL_LESS observes before its J is read at the state
+  model_less_step_mm: 0.5  # std of each move per rack
+
 # Raw session recording (robot/session, docs/session-format.md): one writer for twin and bench.
 session:
   video_codec: MJPG        # MJPG (crash-safe AVI, default: measured in docs/vision.md) | FFV1 | mp4v
@@ -241,13 +250,17 @@ calibrate:
 
 # Closed-loop shape controller (robot/control, docs/control.md; paper §III-C, SPEC §7).
 control:
-  fusion: auto             # auto | paper (B_β J_phy + (I−B_β) J_net) | output (∂P(ΔX_hybrid)/∂Δq)
   jphy_at: command         # J_phy,P at PCC(q_t) | chained on the vision poses
   threads: 1               # torch threads in the loop
+  oracle_step_mm: 0.01     # ORACLE (twin-only reference): central-difference step of the plant's memoryless Jacobian
   jnet:
     method: fd             # fd (forward perturbation, paper) | autodiff (torch.func.jacfwd)
-    eps_mm: 0.5            # Δq_cmd perturbation (mm)
-    scheme: forward        # forward (1 + 2N rows) | central (1 + 4N rows)
+    kind: one_step         # one_step (∂/∂Δq_cmd, paper) | steady (Δq_cmd and Δq_hist together); evaluate.controllers override
+    fusion: auto           # auto (output for additive models) | paper (B_β J_phy + (I−B_β) J_net) | output (∂P(ΔX_hybrid)/∂Δq)
+    eps_mm: 0.5            # one_step: Δq_cmd perturbation (mm)
+    scheme: forward        # one_step: forward (1 + 2N rows) | central (1 + 4N rows)
+    steady_eps_mm: 0.5     # steady: perturbation of one rack's Δq_cmd and Δq_hist (mm)
+    steady_scheme: central # steady: forward | central
     base: zero             # Δq_cmd linearised at zero | at the last step (Δq_hist)
     jit: true              # fd: a checked torch.jit trace of the model for the fixed FD batch (else eager)
   dls:
@@ -274,6 +287,16 @@ control:
     max_missing_nodes: 1   # unseen nodes are filled from PCC; more than this: event vision_missing
     min_seen_nodes: 1      # fewer of nodes 1..N seen: hold
     max_pose_jump_mm: 120.0  # frames jumping further are rejected unless two in a row agree
+  model_less:              # MODEL_LESS: J from J_phy, updated online from observed Δp/Δq (robot/control/sources.py)
+    update: rls            # rls (recursive least squares with forgetting) | broyden
+    anchor: phy            # phy (J = J_phy(q) + D, D estimated) | none (the whole J estimated, started at J_phy)
+    alpha: 0.5             # broyden step in (0, 1]
+    delta: 1.0e-3          # broyden regulariser of ΔqᵀΔq (mm²)
+    forgetting: 0.98       # rls λ in (0, 1] (memory ≈ 1/(1−λ) frame pairs)
+    p0: 1.0                # rls initial covariance P = p0·I
+    p_max: 100.0           # rls cap of trace(P)/2N (windup guard)
+    min_dq_mm: 0.05        # frame pairs with less command motion carry no information: skipped
+    max_dp_mm: 30.0        # frame pairs with a node moving more (a vision glitch): skipped
   planner:                 # APF + envelope obstacle planner, tip fixed (robot/control/planner.py)
     d0_mm: 60.0            # repulsion range (envelope clearance)
     w_repulse: 2000.0
@@ -288,12 +311,19 @@ control:
 # Evaluation (stages/evaluate.py, docs/experiments.md; paper §IV, SPEC §6): controllers × tasks.
 evaluate:
   # label -> spec, every field explicit (robot/experiments/registry.py): model = trained mode under
-  # models/<mode>/model.pt or null; jacobian = phy | net; kind/fusion override control.jnet.kind / control.fusion;
-  # paper = one of the paper's three; reference = not deployable (marked in reports)
+  # models/<mode>/model.pt or null; jacobian = phy | net | oracle | model_less; kind/fusion override
+  # control.jnet.kind / control.jnet.fusion; paper = one of the paper's three (as the paper defines them);
+  # reference = not deployable (ORACLE: the twin plant's own Jacobian, twin only; marked in reports).
+  # Beyond the paper (SPEC §6-7): the same trained models with the steady-state Jacobian and output
+  # fusion (-SS), an online Jacobian needing no training (MODEL_LESS), and the oracle as a reference.
   controllers:
-    PHY:     {model: null,    jacobian: phy, kind: one_step, fusion: paper, paper: true, reference: false}
-    PURE_NN: {model: pure_nn, jacobian: net, kind: one_step, fusion: paper, paper: true, reference: false}
-    HYBRID:  {model: hybrid,  jacobian: net, kind: one_step, fusion: paper, paper: true, reference: false}
+    PHY:        {model: null,    jacobian: phy,        kind: one_step, fusion: paper,  paper: true,  reference: false}
+    PURE_NN:    {model: pure_nn, jacobian: net,        kind: one_step, fusion: paper,  paper: true,  reference: false}
+    HYBRID:     {model: hybrid,  jacobian: net,        kind: one_step, fusion: paper,  paper: true,  reference: false}
+    PURE_NN-SS: {model: pure_nn, jacobian: net,        kind: steady,   fusion: output, paper: false, reference: false}
+    HYBRID-SS:  {model: hybrid,  jacobian: net,        kind: steady,   fusion: output, paper: false, reference: false}
+    MODEL_LESS: {model: null,    jacobian: model_less, kind: one_step, fusion: paper,  paper: false, reference: false}
+    ORACLE:     {model: null,    jacobian: oracle,     kind: one_step, fusion: paper,  paper: false, reference: true}
   tasks: [tracking, gating, obstacle]
   bench: sim               # sim (the twin in-process) | emulator (twin + firmware emulator on a pty) | serial (the robot)
   observation: vision      # vision (camera frames → robot.vision) | truth (twin truth at capture: diagnostic)
@@ -369,7 +399,7 @@ train:
     patience: 8
     min_delta: 0.001       # relative val improvement that resets patience
     grad_clip: 1.0
-    max_train_s: 270.0     # wall-clock guard per mode (≤ 5 min target)
+    warn_train_s: 270.0    # wall-clock guard per mode: warns, never stops (epochs / early stopping decide)
     threads: 1
     amp: true              # bf16 autocast of the training forward where the hardware has it
     device: auto           # auto (CUDA when present) | cpu | cuda
@@ -451,6 +481,10 @@ collect:
       local_radius_mm: 25.0
       max_leg_steps: 400
       min_segment_mean_mm: 40.0  # goals keep (qL+qR)/2 >= this per segment: 40 mm node tags would overlap
+      dither_mm: 0.4             # ±uniform per rack on every walk step: decorrelates Δq_cmd from Δq_hist (issue 12)
+      easy_fraction: 0.2         # legs to an Easy goal (|θ_i| <= easy_bend_rad on every segment)
+      easy_bend_rad: 0.3         # = difficulty.easy_max_bend_rad
+      flip_fraction: 0.15        # legs that reverse one segment's bend (cross the forced-bending sign flip)
     probe:                       # boundary probing: the ONLY commands past the controller's f_min/f_max
       fraction: 0.5              # share of episodes that probe (one segment's left rack, others hold)
       overshoot_mm: [1.0, 9.0]   # commanded past the bound (clipped to the rack range, rate-limited)

@@ -100,44 +100,45 @@ def spec_by_name(specs: dict[str, ControllerSpec], name: str) -> ControllerSpec:
 
 
 def _control_for(spec: ControllerSpec, cc: ControlConfig) -> ControlConfig:
-    """``control`` with this spec's ``kind`` and ``fusion`` applied."""
-    name = f"evaluate.controllers.{spec.label}"
-    jnet = cc.jnet
-    if hasattr(jnet, "kind"):
-        jnet = dataclasses.replace(jnet, kind=spec.kind)
-    elif spec.kind != "one_step":
-        raise ParamsError(f"{name}.kind: {spec.kind!r} is not available in this version (only one_step)")
-    if hasattr(jnet, "fusion"):  # control.jnet.fusion (issue 12) or the older control.fusion
-        return dataclasses.replace(cc, jnet=dataclasses.replace(jnet, fusion=spec.fusion))
-    return dataclasses.replace(cc, jnet=jnet, fusion=spec.fusion)
+    """``control`` with this spec's ``kind`` and ``fusion`` applied to ``control.jnet``."""
+    return dataclasses.replace(cc, jnet=dataclasses.replace(cc.jnet, kind=spec.kind, fusion=spec.fusion))
 
 
-def _phy(spec: ControllerSpec, robot: RobotConfig, cc: ControlConfig, hz: float, bench: Any,
-         model_path: Path | None) -> ShapeController:
-    """PCC only: no network, β ≡ 1."""
-    from robot.control.controller import ShapeController
-
-    return ShapeController(robot, cc, None, spec.label, hz)
-
-
-def _net(spec: ControllerSpec, robot: RobotConfig, cc: ControlConfig, hz: float, bench: Any,
-         model_path: Path | None) -> ShapeController:
-    """The trained network's Jacobian fused with PCC's (``fusion``)."""
+def _model_for(spec: ControllerSpec, model_path: Path | None) -> Any:
+    """The trained network of ``spec`` (``jacobian: net``), loaded; a missing file names the stage to run."""
     path = model_path or spec.model_path()
     assert path is not None  # validate(): jacobian "net" has a model
     if not Path(path).exists():
         raise FileNotFoundError(f"{path}: no trained model for controller {spec.label} "
                                 f"(run `dvc repro train@{spec.model}`)")
-    from robot.control.controller import ShapeController
     from robot.model.io import load_model
 
-    return ShapeController(robot, cc, load_model(path), spec.label, hz)
+    return load_model(path)
+
+
+def _source_builder(needs_model: bool = False, needs_twin: bool = False) -> Callable[..., ShapeController]:
+    """A builder of the one controller with the spec's Jacobian source (robot.control.sources)."""
+
+    def build(spec: ControllerSpec, robot: RobotConfig, cc: ControlConfig, hz: float, bench: Any,
+              model_path: Path | None) -> ShapeController:
+        from robot.control.controller import controller_for
+
+        if needs_twin and getattr(bench, "plant", None) is None:
+            raise ParamsError(f"evaluate.controllers.{spec.label}.jacobian: {spec.jacobian!r} is the twin "
+                              "plant's own Jacobian; it runs on the twin only (evaluate.bench: sim)")
+        model = _model_for(spec, model_path) if needs_model else None
+        return controller_for(spec.jacobian, spec.label, robot, cc, hz, bench=bench, model=model,
+                              kind=spec.kind, fusion=spec.fusion)
+
+    return build
 
 
 # spec.jacobian → builder(spec, robot, control, control_hz, bench, model_path): the ONE dispatch table
 JACOBIANS: dict[str, Callable[..., ShapeController]] = {
-    "phy": _phy,
-    "net": _net,
+    "phy": _source_builder(),  # PCC only: no network, β ≡ 1
+    "net": _source_builder(needs_model=True),  # the trained network's, fused with PCC's (``fusion``)
+    "oracle": _source_builder(needs_twin=True),  # the twin plant's own (a reference)
+    "model_less": _source_builder(),  # an online estimate from observed motion, no training
 }
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(ControllerSpec) if f.name != "label")
