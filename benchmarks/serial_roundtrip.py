@@ -14,9 +14,9 @@ import numpy as np
 
 from robot.bench.serial import bench_config
 from robot.config import robot_config
+from robot.motors.emulator import FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import SerialLink
-from robot.sim.firmware import FirmwareEmulator, IdealServos
 
 TARGET_P99_MS = 2.0  # a 50 Hz loop budgets 20 ms per step; the link should take a small slice
 N_REQUESTS = 10_000

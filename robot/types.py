@@ -2,7 +2,7 @@
 
 They sit at the bottom of the house (they import nothing of the project) so that cameras, the
 session writer, the twin, the controller and the benches can all speak of frames and events
-without importing one another. Clocks live in :mod:`robot.motors.clock`.
+without importing one another. The shared clock is :mod:`robot.clock`, beside it at the bottom.
 """
 
 from __future__ import annotations

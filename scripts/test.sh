@@ -8,4 +8,6 @@ bash scripts/setup.sh
   || .venv/bin/python -m pip install -q -e ".[team]"
 export MLFLOW_DISABLE_TELEMETRY=true DO_NOT_TRACK=true
 .venv/bin/ruff check .
+# The layering of the house (docs/architecture.md): .importlinter at the top level.
+.venv/bin/lint-imports --no-logo
 .venv/bin/python -m pytest -q "$@"

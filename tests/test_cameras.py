@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from robot.cameras import Camera, OpenCVCamera, VideoFileCamera, parse_source
-from robot.motors.clock import ScaledClock
+from robot.clock import ScaledClock
 
 
 def _video(path: Path, n: int = 12, fps: float = 30.0) -> Path:

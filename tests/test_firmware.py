@@ -11,9 +11,9 @@ import pytest
 import serial
 
 from robot.motors import protocol as P
+from robot.motors.emulator import FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import NackError, SerialConfig, SerialLink
-from robot.sim.firmware import FirmwareEmulator, IdealServos
 
 NR = 4
 

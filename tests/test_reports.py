@@ -23,7 +23,7 @@ from robot.reports.results import (
     evaluate_claims,
     summary,
 )
-from robot.reports.synthetic import tracking_metrics, write_synthetic
+from tests.fixtures.report_inputs import tracking_metrics, write_synthetic
 
 # The test's own report params (the values of the checked-in params.yaml; the tests do not read it).
 REPORT: dict = {

@@ -12,13 +12,13 @@ import pytest
 
 from robot.bench.serial import BenchFault, EStop, SerialBench, bench_config, open_bench
 from robot.cameras.base import Camera
+from robot.clock import ScaledClock
 from robot.config import camera_config, load_params, robot_config
 from robot.data.recording import play_schedule
 from robot.motors.calibration import CalibrationError, ServoCalibration, calibrate_at_reference
-from robot.motors.clock import ScaledClock
+from robot.motors.emulator import FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import SerialLink
-from robot.sim.firmware import FirmwareEmulator, IdealServos
 
 PARAMS = load_params()
 ROBOT = robot_config(PARAMS)

@@ -12,11 +12,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from robot.clock import ScaledClock
 from robot.motors import protocol as P
-from robot.motors.clock import ScaledClock
+from robot.motors.emulator import FaultConfig, FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, SerialConfig, SerialLink
-from robot.sim.firmware import FaultConfig, FirmwareConfig, FirmwareEmulator, IdealServos
 
 N_RACKS = 6  # any 2N works; nothing here assumes five segments
 

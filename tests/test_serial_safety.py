@@ -22,13 +22,13 @@ from numpy.polynomial import polynomial as npoly
 
 from robot.bench.serial import BenchConfig, BenchFault, SerialBench, bench_config
 from robot.cameras.base import Camera
+from robot.clock import ScaledClock
 from robot.config import ParamsError, camera_config, load_params, robot_config
 from robot.data.recording import record_on_bench
 from robot.motors.calibration import ServoCalibration, calibrate_at_reference
-from robot.motors.clock import ScaledClock
+from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, SerialConfig, SerialLink
-from robot.sim.firmware import FirmwareConfig, FirmwareEmulator, IdealServos
 
 PARAMS = load_params()
 ROBOT = robot_config(PARAMS)

@@ -34,14 +34,14 @@ import numpy as np
 from robot.bench.base import Bench
 from robot.cameras.base import Camera
 from robot.cameras.opencv import CameraSourceConfig, OpenCVCamera
+from robot.clock import Clock, MonotonicClock, ScaledClock
 from robot.config import RobotConfig, camera_config, load_section, repo_root, robot_config
 from robot.kinematics import InfeasibleCommandError, RackBounds, project_command, project_to_bounds
 from robot.motors import protocol as P
 from robot.motors.calibration import CalibrationError, ServoCalibration
-from robot.motors.clock import Clock, MonotonicClock, ScaledClock
+from robot.motors.emulator import FirmwareConfig
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, NackError, SerialConfig, SerialLink
-from robot.sim.firmware import FirmwareConfig
 from robot.types import Event, Frame
 
 
@@ -521,8 +521,8 @@ class SimRig:
 
     def __init__(self, params: dict[str, Any], cfg: BenchConfig, with_camera: bool = True,
                  time_scale: float | None = None) -> None:
+        from robot.motors.emulator import FirmwareEmulator, PlantServos
         from robot.sim.config import sim_config
-        from robot.sim.firmware import FirmwareEmulator, PlantServos
         from robot.sim.plant import Plant
 
         self.robot = robot_config(params)

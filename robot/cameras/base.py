@@ -15,7 +15,7 @@ import dataclasses
 import threading
 from collections import deque
 
-from robot.motors.clock import Clock, MonotonicClock
+from robot.clock import Clock, MonotonicClock
 from robot.types import Event, Frame
 
 

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from robot.cameras.base import Camera
-from robot.motors.clock import Clock
+from robot.clock import Clock
 
 
 @dataclasses.dataclass(frozen=True)

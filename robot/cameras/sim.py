@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from robot.cameras.base import Camera
-from robot.motors.clock import Clock
+from robot.clock import Clock
 
 
 class SimCamera(Camera):

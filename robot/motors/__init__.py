@@ -1,18 +1,14 @@
 """Servo motors: the framed serial protocol, the pyserial link, the controller client, calibration."""
 
 from robot.motors.calibration import CalibrationError, ServoCalibration, calibrate_at_reference
-from robot.motors.clock import Clock, MonotonicClock, ScaledClock
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkDown, LinkError, NackError, SerialConfig, SerialLink
 
 __all__ = [
     "CalibrationError",
-    "Clock",
     "LinkDown",
     "LinkError",
-    "MonotonicClock",
     "NackError",
-    "ScaledClock",
     "SerialConfig",
     "SerialLink",
     "ServoCalibration",

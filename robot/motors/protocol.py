@@ -11,7 +11,7 @@ init 0xFFFF) over ``len .. payload``. The host numbers each new request with ``s
 (wrapping u8; a retry reuses it); the controller answers every frame it can decode with an
 ACK (``cmd | 0x80``, same ``seq``) or a NACK (``cmd 0xFF``, payload ``[request cmd, error]``).
 The controller never speaks unprompted. This module is pure: no I/O, no robot imports, so
-the host link (:mod:`robot.motors.transport`) and the emulator (:mod:`robot.sim.firmware`)
+the host link (:mod:`robot.motors.transport`) and the emulator (:mod:`robot.motors.emulator`)
 share one codec.
 """
 

@@ -21,8 +21,8 @@ from typing import Any
 
 import serial
 
+from robot.clock import Clock, MonotonicClock
 from robot.motors import protocol as P
-from robot.motors.clock import Clock, MonotonicClock
 
 
 class LinkError(RuntimeError):

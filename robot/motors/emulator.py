@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from robot.clock import Clock, MonotonicClock
 from robot.motors import protocol as P
-from robot.motors.clock import Clock, MonotonicClock
 
 # --------------------------------------------------------------------------- servo backends
 
