@@ -26,7 +26,6 @@ from __future__ import annotations
 import collections
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -301,18 +300,6 @@ class ShapeController:
             d.lam = lam
         jtw = j.T * w
         return np.linalg.solve(jtw @ j + lam * np.eye(j.shape[1]), jtw @ e)
-
-
-def make_controller(
-    name: str, robot_cfg: RobotConfig, cfg: ControlConfig, model_path: str | Path | None = None,
-    model: Any | None = None, control_hz: float = 50.0,
-) -> ShapeController:
-    """A controller by name: ``model_path``/``model`` None → PHY; else the loaded model."""
-    if model is None and model_path is not None:
-        from robot.model.io import load_model
-
-        model = load_model(model_path)
-    return ShapeController(robot_cfg, cfg, model=model, name=name, control_hz=control_hz)
 
 
 def controller_for(

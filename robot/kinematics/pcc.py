@@ -218,12 +218,6 @@ def position_rows(n_segments: int) -> np.ndarray:
     return np.stack([3 * k, 3 * k + 1], -1).reshape(-1)
 
 
-def straight_length(q: np.ndarray, geom: Geometry) -> float:
-    """Total arc length of all segments (a straight robot's tip lies this far along +y)."""
-    _, length = segment_bend_length(q, geom)
-    return float(np.sum(length))
-
-
 def relative_local_poses(nodes: np.ndarray) -> np.ndarray:
     """Inverse of :func:`compose_local_poses`: node poses (..., N+1, 3) → local poses (..., N, 3)."""
     nodes = np.asarray(nodes, dtype=np.float64)

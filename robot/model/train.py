@@ -19,7 +19,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from robot.io import atomic_path
@@ -306,9 +305,3 @@ def history_table(history: list[dict[str, Any]]) -> Any:
     import pandas as pd
 
     return pd.DataFrame(history)
-
-
-def seed_everything(seed: int) -> None:
-    """Seed torch and numpy (the loop itself uses explicit generators)."""
-    torch.manual_seed(seed)
-    np.random.seed(seed % (2**32))

@@ -24,12 +24,12 @@ import cv2
 import numpy as np
 
 from robot.config import CameraConfig
+from robot.session.meta import camera_matrix
 from robot.sim.config import SimCameraConfig
 
 _CIRCLE_VERTS = 48
 _ARC_SAMPLES = 8
 _SHIFT = 4  # fixed-point bits for sub-pixel drawing
-_UNDISTORT_ITERS = 30
 _VIEW_MARGIN = 1.5  # draw only what lies within 1.5x the image corner's normalised radius
 _SUPERSAMPLE = 2  # tag warps are drawn at this factor and area-averaged
 
@@ -40,12 +40,6 @@ def aruco_dictionary(family: str) -> cv2.aruco.Dictionary:
     if not hasattr(cv2.aruco, name):
         raise ValueError(f"unknown tag family {family!r} (no cv2.aruco.{name})")
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
-
-
-def camera_matrix(camera: CameraConfig) -> np.ndarray:
-    """K from the horizontal field of view, principal point at the image centre."""
-    f = 0.5 * camera.width / math.tan(math.radians(camera.hfov_deg) / 2)
-    return np.array([[f, 0.0, (camera.width - 1) / 2], [0.0, f, (camera.height - 1) / 2], [0.0, 0.0, 1.0]])
 
 
 def camera_pose(camera: CameraConfig, tilt: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -72,20 +66,6 @@ def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     return np.stack([xd, yd], -1)
-
-
-def undistort_normalized(xyd: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`distort_normalized` by fixed-point iteration (mild lens distortion)."""
-    k1, k2, p1, p2, k3 = dist
-    xd, yd = xyd[..., 0], xyd[..., 1]
-    x, y = xd.copy(), yd.copy()
-    for _ in range(_UNDISTORT_ITERS):
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        x, y = (xd - dx) / radial, (yd - dy) / radial
-    return np.stack([x, y], -1)
 
 
 class CameraRenderer:

@@ -11,7 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from robot.config import ParamsError, from_dict, load_params, load_section
+from robot.config import ParamsError, load_params, load_section
 
 
 @dataclass(frozen=True)
@@ -214,11 +214,6 @@ def sim_config(params: dict[str, Any] | None = None) -> SimConfig:
 def plant_config(params: dict[str, Any] | None = None) -> PlantConfig:
     """``sim.plant`` from params.yaml."""
     return load_section(PlantConfig, "sim.plant", params)
-
-
-def plant_config_from(data: dict[str, Any]) -> PlantConfig:
-    """A PlantConfig from a plain mapping (e.g. session.json ``sim.plant``)."""
-    return from_dict(PlantConfig, data, "sim.plant")
 
 
 __all__ = [
