@@ -49,10 +49,17 @@ stages:
     cmd: python stages/twin_fidelity.py
     deps:
       - stages/twin_fidelity.py
+      - robot/sim/__init__.py
       - robot/sim/plant.py
       - robot/sim/config.py
       - robot/sim/fidelity.py
+      - robot/bench/__init__.py
+      - robot/bench/base.py
       - robot/kinematics
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
     params:
       - robot
       - sim.plant
@@ -75,6 +82,19 @@ stages:
       - stages/evaluate.py
       - robot/control
       - robot/experiments
+      - robot/bench/__init__.py
+      - robot/bench/base.py
+      - robot/bench/sim.py
+      - robot/sim
+      - robot/session
+      - robot/vision
+      - robot/model
+      - robot/kinematics
+      - robot/data/schema.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - models/${item.controller}/model.pt
       - data/calibration/camera.json
       - data/calibration/bounds.json
@@ -93,7 +113,22 @@ stages:
   evaluate_summary:
     cmd: python stages/evaluate.py --summary
     deps:
-      - stages/evaluate.py
+      - stages/evaluate.py    # one script with the items: it imports all of their code too
+      - robot/control
+      - robot/experiments
+      - robot/bench/__init__.py
+      - robot/bench/base.py
+      - robot/bench/sim.py
+      - robot/sim
+      - robot/session
+      - robot/vision
+      - robot/model
+      - robot/kinematics
+      - robot/data/schema.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/eval
     params:
       - evaluate
@@ -112,6 +147,11 @@ stages:
     deps:
       - stages/report.py
       - robot/reports
+      - robot/sim               # the animation renders frames with the twin's camera
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - reports/metrics/tracking.json
       - reports/metrics/obstacle.json
       - reports/metrics/gating.json
@@ -164,9 +204,12 @@ stages:
     deps:
       - stages/train.py
       - robot/model
-      - robot/kinematics/torch_pcc.py
-      - robot/kinematics/pcc.py
+      - robot/kinematics
       - robot/data/schema.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/features
     params:
       - model
@@ -190,7 +233,12 @@ stages:
     deps:
       - stages/one_step.py
       - robot/model
-      - robot/kinematics/torch_pcc.py
+      - robot/kinematics
+      - robot/data/schema.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/features/test.parquet
       - models
     params:
@@ -211,6 +259,12 @@ stages:
       - stages/calibrate.py
       - robot/session
       - robot/vision
+      - robot/bench/__init__.py
+      - robot/bench/base.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/raw
     params:
       - calibrate
@@ -230,9 +284,16 @@ stages:
       - stages/collect.py
       - robot/data/collect.py
       - robot/data/babbling.py
+      - robot/bench/__init__.py
+      - robot/bench/base.py
       - robot/bench/sim.py
       - robot/sim
       - robot/session
+      - robot/kinematics
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
     params:
       - collect
       - robot
@@ -247,13 +308,22 @@ stages:
   curate:
     cmd: python stages/curate.py --no-progress
     deps:
-      - stages/curate.py
+      - stages/curate.py       # one script with curate_validate: it imports that code too
       - robot/data/curation.py
       - robot/data/curation_signals.py
       - robot/data/curation_perception.py
+      - robot/data/curation_validate.py
+      - robot/data/features.py
+      - robot/data/schema.py
+      - robot/bench/__init__.py
+      - robot/bench/base.py
       - robot/vision
       - robot/session
       - robot/kinematics
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/raw
       - data/calibration/camera.json
       - data/calibration/bounds.json
@@ -279,6 +349,10 @@ stages:
       - robot/data/features.py
       - robot/data/schema.py
       - robot/kinematics
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/curated
     params:
       - features
@@ -291,7 +365,21 @@ stages:
     cmd: python stages/curate.py --validate
     deps:
       - stages/curate.py
+      - robot/data/curation.py
+      - robot/data/curation_signals.py
+      - robot/data/curation_perception.py
       - robot/data/curation_validate.py
+      - robot/data/features.py
+      - robot/data/schema.py
+      - robot/bench/__init__.py
+      - robot/bench/base.py
+      - robot/vision
+      - robot/session
+      - robot/kinematics
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/raw
       - data/curated
       - data/calibration/bounds.json
