@@ -17,11 +17,12 @@ import fcntl
 import hashlib
 import json
 import os
+import subprocess
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from robot.config import git_commit, load_params, repo_root, workdir_root
+from robot.config import ParamsError, git_commit, load_params, repo_root, workdir_root
 from robot.io import write_json_atomic  # noqa: F401  (re-exported for stages)
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
@@ -131,43 +132,133 @@ def pipeline_run_id() -> str:
     return hashlib.sha1(f"{os.getpid()}-{_proc_start(os.getpid())}".encode()).hexdigest()[:12]
 
 
+def _dvc_outputs(root: Path) -> list[str]:
+    """Paths the pipeline writes (every stage's outs/metrics/plots, cut at a ``${`` template)."""
+    from robot.pipeline import load_dvc_yaml
+
+    try:
+        dvc = load_dvc_yaml(root)
+    except OSError:
+        return []
+    paths = ["dvc.lock"]
+    for st in (dvc.get("stages") or {}).values():
+        for key in ("outs", "metrics", "plots"):
+            for o in st.get(key) or []:
+                p = o if isinstance(o, str) else next(iter(o))
+                paths.append(p.split("${", 1)[0])
+    return paths
+
+
+def code_or_params_dirty(root: Path | None = None) -> bool:
+    """True when tracked files other than the pipeline's own outputs differ from the commit.
+
+    Stages rewrite git-tracked results (cache: false reports) and DVC deletes them before a
+    rerun: those do not make the code or params differ from the commit, so they are ignored.
+    """
+    root = root or workdir_root()
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "-z"], cwd=root,
+                             capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return False
+    changed = [e[3:] for e in out.split("\0") if len(e) > 3]
+    outs = _dvc_outputs(root)
+    return any(not any(c == o or (o.endswith("/") and c.startswith(o)) or c.startswith(o.rstrip("/") + "/")
+                       for o in outs if o) for c in changed)
+
+
+def in_pipeline() -> bool:
+    """Running as a DVC stage (or under an explicit ROBOT_PIPELINE_RUN): stage runs get a parent."""
+    return bool(os.environ.get("DVC_STAGE") or os.environ.get("ROBOT_PIPELINE_RUN"))
+
+
+def _parent_run(exp_id: str, prun: str, tags: dict[str, str]) -> str:
+    """The run id of this ``dvc repro``'s parent run, created (under a lock) by its first stage."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri())
+    flt = f"tags.pipeline_run = '{prun}' and tags.pipeline_parent = 'true'"
+    lock_path = repo_root() / "mlflow.db.lock"  # the store's lock file, git-ignored
+    with open(lock_path, "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            found = client.search_runs([exp_id], flt, max_results=1)
+            if found:
+                run_id = found[0].info.run_id
+                client.update_run(run_id, status="RUNNING")
+                return run_id
+            name = f"pipeline-{tags['dvc_exp']}" if tags.get("dvc_exp") else f"pipeline-{prun}"
+            run = client.create_run(exp_id, run_name=name, tags={**tags, "pipeline_parent": "true",
+                                                                 "stage": "pipeline"})
+            return run.info.run_id
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 @contextlib.contextmanager
 def stage_run(
     stage: str,
-    sections: Iterable[str] = (),
+    sections: Iterable[str] | None = None,
     inputs: Iterable[str | Path] = (),
     run_name: str | None = None,
     params: dict[str, Any] | None = None,
     log_params: bool = True,
     nested_tags: dict[str, str] | None = None,
 ) -> Iterator[Any]:
-    """Open the MLflow run of one stage (or one matrix item) with the project's tags.
+    """Open the MLflow run of one stage (or one matrix item) with the project's tags; open it
+    when the work starts, so its duration is real and a crash leaves a FAILED run.
 
-    ``sections`` name the params sections the stage reads: they are hashed into a tag and
-    logged flattened as MLflow params. ``inputs`` are the stage's input paths (hashed).
-    A failure inside the block ends the run as FAILED with the reason as a tag.
+    The params sections are dvc.yaml's list for the stage (:func:`robot.pipeline.stage_sections`):
+    they are hashed into a tag and logged flattened as MLflow params. ``sections`` is only for
+    runs that are not a dvc.yaml stage (the bench CLI, tests); for a dvc.yaml stage a list that
+    differs from dvc.yaml's is an error (the lists must not drift). ``inputs`` are the stage's
+    input paths (hashed). Under DVC each stage run is nested in one parent run per ``dvc repro``
+    (or queued experiment), found by the ``pipeline_run`` tag. Tags: ``stage`` (the dvc.yaml
+    stage, e.g. ``evaluate``), ``dvc_stage`` (with the matrix item, ``evaluate@hybrid-tracking``),
+    MLflow's ``mlflow.source.git.commit``, ``git_dirty``, ``params_hash``, ``pipeline_run``,
+    ``dvc_exp``, ``input.<path>``.
     """
     import mlflow
 
+    from robot.pipeline import select_sections, stage_sections
+
     ensure_store()
     params = load_params() if params is None else params
-    chosen = {s: params.get(s) for s in sections}
+    dvc_stage = os.environ.get("DVC_STAGE", stage)
+    root = workdir_root()
+    try:
+        declared: list[str] | None = stage_sections(dvc_stage, root)
+    except (ParamsError, OSError):
+        declared = None
+    if declared is not None and sections is not None and list(sections) != declared:
+        raise ParamsError(f"stage {stage}: params sections {list(sections)} differ from dvc.yaml's {declared}; "
+                          "drop the list: dvc.yaml is the one place that names them")
+    chosen = select_sections(params, declared if declared is not None else list(sections or ()))
     exp_name = (params.get("tracking") or {}).get("experiment", "spatiocoupled")
     exp_id = get_or_create_experiment(exp_name)
-    sha, dirty = git_commit(workdir_root())
+    sha, _ = git_commit(root)
+    prun = pipeline_run_id()
     tags = {
-        "stage": os.environ.get("DVC_STAGE", stage),
-        "git_commit": sha,
-        "git_dirty": str(dirty).lower(),
+        "stage": dvc_stage.split("@", 1)[0],
+        "dvc_stage": dvc_stage,
+        "git_dirty": str(code_or_params_dirty(root)).lower(),
         "params_hash": params_hash(chosen),
-        "pipeline_run": pipeline_run_id(),
+        "pipeline_run": prun,
         "dvc_exp": os.environ.get("DVC_EXP_NAME", ""),
+        "profile": str(params.get("profile", "")),
         "mlflow.source.git.commit": sha,
     }
     for p in inputs:
-        tags[f"input.{Path(p).as_posix()}"] = hash_path(workdir_root() / p)
+        tags[f"input.{Path(p).as_posix()}"] = hash_path(root / p)
     tags.update(nested_tags or {})
-    with mlflow.start_run(experiment_id=exp_id, run_name=run_name or stage, tags=tags) as run:
+    parent = None
+    if in_pipeline():
+        parent = _parent_run(exp_id, prun, {k: tags[k] for k in ("pipeline_run", "dvc_exp", "profile",
+                                                                   "mlflow.source.git.commit", "git_dirty")})
+    from mlflow.tracking import MlflowClient
+
+    with mlflow.start_run(experiment_id=exp_id, run_name=run_name or dvc_stage, tags=tags,
+                          parent_run_id=parent) as run:
         if log_params and chosen:
             flat = flatten(chosen)
             items = list(flat.items())
@@ -178,7 +269,11 @@ def stage_run(
         except BaseException as e:
             mlflow.set_tag("failure_reason", f"{type(e).__name__}: {e}"[:4000])
             mlflow.end_run(status="FAILED")
+            if parent:
+                MlflowClient(tracking_uri()).set_terminated(parent, status="FAILED")
             raise
+    if parent:  # the parent's end time follows its latest stage; FINISHED until a stage fails
+        MlflowClient(tracking_uri()).set_terminated(parent, status="FINISHED")
 
 
 def flatten(d: Any, prefix: str = "") -> dict[str, str]:

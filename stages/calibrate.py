@@ -61,8 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     if not folders:
         print(f"calibrate: no sessions (*/session.json) under {raw}", file=sys.stderr)
         return 2
-    with stage_run("calibrate", sections=["calibrate", "camera", "vision", "robot"], inputs=[cfg.raw_dir],
-                   params=params) as run:
+    with stage_run("calibrate", inputs=[cfg.raw_dir], params=params) as run:
         import mlflow
 
         mapping = calibrate_camera(folders, cc, vc)

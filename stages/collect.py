@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     out = workdir_root() / args.out
     if out.exists():  # a DVC output is rebuilt from scratch: no stale sessions of an older profile
         shutil.rmtree(out)
-    with stage_run("collect", sections=["collect", "robot", "camera", "sim", "session"], params=params) as run:
+    with stage_run("collect", params=params) as run:
         import mlflow
 
         t0 = time.perf_counter()

@@ -75,8 +75,7 @@ def run_curate(params: dict[str, Any], progress: bool) -> int:
         return 2
     calibration = Calibration.load(root / CALIB)
     out_root = root / CURATED
-    with stage_run("curate", sections=["curate", "robot", "camera", "vision", "difficulty"],
-                   inputs=[RAW, CALIB], params=params) as run:
+    with stage_run("curate", inputs=[RAW, CALIB], params=params) as run:
         import mlflow
 
         rec = run_record(run)
@@ -117,7 +116,7 @@ def run_validate(params: dict[str, Any]) -> int:
     calibration = Calibration.load(root / CALIB)
     feats = root / "data/features/summary.json"
     transitions = json.loads(feats.read_text()).get("transitions") if feats.exists() else None
-    with stage_run("curate_validate", sections=["curate"], inputs=[RAW, CURATED, CALIB], params=params) as run:
+    with stage_run("curate_validate", inputs=[RAW, CURATED, CALIB], params=params) as run:
         import mlflow
 
         vals = [validate_session(f, root / CURATED / f.name) for f in folders

@@ -36,7 +36,6 @@ from robot.experiments.config import EvaluateConfig, evaluate_config
 from robot.experiments.tracking import PAPER_KEYS, run_tracking, summarise_tracking
 from robot.io import write_json_atomic, write_parquet_atomic
 
-SECTIONS = ["robot", "camera", "sim", "difficulty", "vision", "control", "evaluate"]
 CALIBRATION = Path("data/calibration/camera.json")
 BOUNDS = Path("data/calibration/bounds.json")
 
@@ -263,7 +262,7 @@ def log_item(label: str, task: str, params: dict[str, Any], result: dict[str, An
     from robot.tracking import run_record, stage_run
 
     inputs = [p for p in (CALIBRATION, BOUNDS, Path("models") / mode / "model.pt") if (workdir_root() / p).exists()]
-    with stage_run("evaluate", SECTIONS, inputs, run_name=f"evaluate-{label}-{task}", params=params,
+    with stage_run("evaluate", inputs=inputs, run_name=f"evaluate-{label}-{task}", params=params,
                    nested_tags={"controller": label, "task": task}) as run:
         now = int(time.time() * 1000)
         ms = [Metric(k, float(v), now, int(i)) for k, arr in _curves(task, frames).items()
@@ -306,7 +305,7 @@ def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool) -> dict[s
     if mlflow_on:
         from robot.tracking import run_record, stage_run
 
-        with stage_run("evaluate_summary", ["evaluate"], [eval_dir], params=params) as run:
+        with stage_run("evaluate_summary", inputs=[eval_dir], params=params) as run:
             import mlflow
 
             flat = _flat_numbers({lv: tracking.get(lv) for lv in cfg.tracking.levels})

@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"features: no curated sessions under {root / CURATED}", file=sys.stderr)
         return 2
     geom = Geometry.from_config(robot_config(params))
-    with stage_run("features", sections=["features", "robot"], inputs=[CURATED], params=params) as run:
+    with stage_run("features", inputs=[CURATED], params=params) as run:
         import mlflow
 
         t0 = time.perf_counter()

@@ -105,8 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from robot.tracking import stage_run
 
-        ctx = stage_run("one_step", sections=["one_step", "model", "train"], inputs=[TEST, "models"],
-                        params=params)
+        ctx = stage_run("one_step", inputs=[TEST, "models"], params=params)
     with ctx as run:
         summary, rows = evaluate_modes(test, modes, cfg.difficulties, root, mcfg, cfg.batch_size)
         record: dict[str, str] = {}

@@ -32,8 +32,6 @@ from robot.reports.config import ReportConfig, report_config
 from robot.reports.inputs import MissingInputError, ReportInputs, load_inputs
 from robot.reports.results import Artifact, claims_frame, evaluate_claims, render_results_md, summary
 
-SECTIONS = ["report", "tracking"]  # params sections this stage reads (hashed into the run's tags)
-
 
 def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[str, pd.DataFrame],
                                                                           dict[str, tuple[str, str]], list[Path]]:
@@ -265,7 +263,7 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
     from robot.tracking import stage_run
 
     inputs = [p.relative_to(root) for p in inp.paths.values() if p.exists() and p.is_relative_to(root)]
-    with stage_run("report", sections=SECTIONS, inputs=inputs, params=params) as run:
+    with stage_run("report", inputs=inputs, params=params) as run:
         return body(run)
 
 

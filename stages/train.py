@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from robot.tracking import stage_run
 
-        ctx = stage_run("train", sections=["model", "train"], inputs=[FEATURES], run_name=f"train@{mode}",
+        ctx = stage_run("train", inputs=[FEATURES], run_name=f"train@{mode}",
                         params=params, nested_tags={"mode": mode})
     with ctx as run:
         on_epoch = None

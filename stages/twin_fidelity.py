@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     robot, pcfg = robot_config(params), plant_config(params)
     dcfg, fcfg = difficulty_config(params), fidelity_config(params)
     root = workdir_root()
-    with stage_run("twin_fidelity", sections=["robot", "sim", "difficulty", "fidelity"], params=params) as run:
+    with stage_run("twin_fidelity", params=params) as run:
         import mlflow
 
         t0 = time.perf_counter()

@@ -81,10 +81,10 @@ def test_pipeline_logs_to_server_on_postgres(server, tmp_path):
     assert tr.data.tags["stage"] == "train"
     assert tr.data.metrics["loss"] == pytest.approx(rec["loss"])
     head = run(["git", "rev-parse", "HEAD"], repo, env).stdout.strip()
-    assert tr.data.tags["git_commit"] == head
+    assert tr.data.tags["mlflow.source.git.commit"] == head
     exp = c.get_experiment_by_name("toy")
     runs = c.search_runs([exp.experiment_id], f"tags.pipeline_run = '{rec['pipeline_run']}'")
-    assert {r.data.tags["stage"] for r in runs} == {"gen", "train"}
+    assert {r.data.tags["stage"] for r in runs} == {"gen", "train", "pipeline"}  # + the repro's parent
 
     # Artifacts go through the server (mlflow-artifacts:/) into --artifacts-destination.
     assert tr.info.artifact_uri.startswith("mlflow-artifacts:"), tr.info.artifact_uri
@@ -136,6 +136,6 @@ def test_real_collect_stage_logs_to_server(server, tmp_path):
     r = MlflowClient(url).get_run(rec["mlflow_run_id"])
     assert r.info.status == "FINISHED"
     assert r.data.tags["stage"] == "collect"
-    assert r.data.tags["git_commit"] == run(["git", "rev-parse", "HEAD"], repo, env).stdout.strip()
+    assert r.data.tags["mlflow.source.git.commit"] == run(["git", "rev-parse", "HEAD"], repo, env).stdout.strip()
     assert r.data.metrics["frames"] == rec["frames"] > 0
     assert "collect.seed" in r.data.params

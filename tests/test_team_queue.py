@@ -159,7 +159,7 @@ def test_queue_modes_by_seeds_two_workers_land_in_parent_store(tmp_path):
     assert 2 <= len(gen) <= 4 and {r.data.params["toy.seed"] for r in gen} == {"1", "2"}
     assert all(r.info.status == "FINISHED" for r in runs)
     head = run(["git", "rev-parse", "HEAD"], repo, env).stdout.strip()
-    assert {r.data.tags["git_commit"] for r in runs} == {head}  # the queue's baseline commit
+    assert {r.data.tags["mlflow.source.git.commit"] for r in runs} == {head}  # the queue's baseline commit
     exps_dir = (repo / ".dvc" / "tmp" / "exps").resolve()
     artifacts = (repo.resolve() / "mlartifacts").as_uri()
     for r in train:

@@ -55,8 +55,11 @@ def test_rerun_identical_noop_repro_fast_and_runs_traceable(tmp_path):
     first = load_json(repo / "metrics" / "train.json")
     first_lock = _out_md5s(repo)
     runs_before = _runs(repo)
-    assert {r.data.tags["stage"] for r in runs_before} == {"gen", "train"}
+    assert sorted(r.data.tags["stage"] for r in runs_before) == ["gen", "pipeline", "train"]
     assert all(r.data.tags["git_dirty"] == "false" for r in runs_before), "clean checkout, first run"
+    parent = next(r for r in runs_before if r.data.tags["stage"] == "pipeline")
+    assert all(r.data.tags.get("mlflow.parentRunId") == parent.info.run_id for r in runs_before if r is not parent)
+    assert parent.info.status == "FINISHED" and parent.info.end_time >= max(r.info.end_time for r in runs_before)
 
     # Nothing changed: nothing reruns, no MLflow run is logged, and it is quick.
     t0 = time.monotonic()
@@ -83,9 +86,10 @@ def test_rerun_identical_noop_repro_fast_and_runs_traceable(tmp_path):
     c = _client(repo)
     tr = c.get_run(second["mlflow_run_id"])
     assert tr.data.tags["stage"] == "train"
-    assert tr.data.tags["git_commit"] == head
-    # git_dirty is "true" here: DVC deletes a stage's git-tracked metrics file before rerunning
-    # it. On the first run of a clean checkout it is "false" (checked above).
+    assert tr.data.tags["mlflow.source.git.commit"] == head
+    # DVC deleted the stage's git-tracked metrics file before rerunning it: an output, not code
+    # or params, so the checkout still counts as clean.
+    assert tr.data.tags["git_dirty"] == "false"
     assert tr.data.tags["input.data/gen.json"] == dvc_lock_md5(repo, "train", "data/gen.json")
     params = load_json_yaml(repo / "params.yaml")
     assert tr.data.tags["params_hash"] == params_hash({"toy": params["toy"]})

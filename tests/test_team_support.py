@@ -40,7 +40,7 @@ p = load_params()
 toy = p["toy"]
 which = sys.argv[1]
 if which == "gen":
-    with stage_run("gen", sections=["toy"], inputs=["toy/stage.py"]) as run:
+    with stage_run("gen", inputs=["toy/stage.py"]) as run:
         rng = random.Random(toy["seed"])
         xs = [rng.gauss(0.0, 1.0) for _ in range(toy["n"])]
         Path("data").mkdir(exist_ok=True)
@@ -48,7 +48,7 @@ if which == "gen":
         mlflow.log_metric("n", len(xs))
 else:
     mode = toy["mode"]
-    with stage_run("train", sections=["toy"], inputs=["data/gen.json"], run_name=f"train_{mode}") as run:
+    with stage_run("train", inputs=["data/gen.json"], run_name=f"train_{mode}") as run:
         xs = json.loads(Path("data/gen.json").read_text())["xs"]
         w = {"learned": 0.5, "beta0": 0.0, "phy": 1.0}[mode]
         loss = sum((x - w) ** 2 for x in xs) / len(xs)

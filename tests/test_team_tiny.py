@@ -66,7 +66,7 @@ def test_real_collect_queued_two_seeds_two_workers(tmp_path):
     assert {r.data.tags["dvc_exp"] for r in collect} == names
     assert sorted(r.data.params["collect.seed"] for r in collect) == list(SEEDS)
     head = run(["git", "rev-parse", "HEAD"], repo, env).stdout.strip()
-    assert all(r.info.status == "FINISHED" and r.data.tags["git_commit"] == head for r in collect)
+    assert all(r.info.status == "FINISHED" and r.data.tags["mlflow.source.git.commit"] == head for r in collect)
     assert all(r.data.metrics.get("frames", 0) > 0 for r in collect)
     # Outputs went into the experiments, not into the parent's workspace.
     assert not (repo / "data" / "raw").exists()

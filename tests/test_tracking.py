@@ -43,7 +43,11 @@ def test_stage_run_tags_and_record(repo: Path):
     got = client.get_run(rec["mlflow_run_id"])
     assert got.info.status == "FINISHED"
     tags = got.data.tags
-    assert tags["stage"] == "unit_stage"
+    assert tags["stage"] == "unit_stage" and tags["dvc_stage"] == "unit_stage"
+    assert "git_commit" not in tags and "mlflow.source.git.commit" in tags  # MLflow's own source tag
+    parent = client.get_run(tags["mlflow.parentRunId"])  # under DVC: nested in the repro's parent
+    assert parent.data.tags["pipeline_parent"] == "true" and parent.data.tags["pipeline_run"] == "prun-1"
+    assert parent.info.status == "FINISHED"
     assert tags["pipeline_run"] == "prun-1"
     assert tags["input.data/in.txt"] == tracking.hash_path(repo / "data" / "in.txt")
     assert tags["params_hash"] == tracking.params_hash({"robot": {"n_segments": 2}})
@@ -59,9 +63,62 @@ def test_failed_stage_marks_run_failed_with_reason(repo: Path):
         with tracking.stage_run("unit") as run:
             run_id = run.info.run_id
             raise RuntimeError("camera lost")
-    got = MlflowClient(tracking.tracking_uri()).get_run(run_id)
+    client = MlflowClient(tracking.tracking_uri())
+    got = client.get_run(run_id)
     assert got.info.status == "FAILED"
     assert "camera lost" in got.data.tags["failure_reason"]
+    assert client.get_run(got.data.tags["mlflow.parentRunId"]).info.status == "FAILED"
+
+
+def test_stages_of_one_pipeline_run_share_one_parent_opened_at_start(repo: Path):
+    import time
+
+    from mlflow.tracking import MlflowClient
+
+    ids = []
+    for name in ("a", "b@item"):
+        with tracking.stage_run(name, sections=["robot"]) as run:
+            time.sleep(0.3)  # the run is open while the work runs: its duration covers it
+            ids.append(run.info.run_id)
+    client = MlflowClient(tracking.tracking_uri())
+    runs = [client.get_run(i) for i in ids]
+    assert len({r.data.tags["mlflow.parentRunId"] for r in runs}) == 1
+    assert all(r.info.end_time - r.info.start_time >= 300 for r in runs)
+    parents = client.search_runs([runs[0].info.experiment_id], "tags.pipeline_parent = 'true'")
+    assert len(parents) == 1
+
+
+def test_sections_for_a_dvc_stage_come_from_dvc_yaml(repo: Path, monkeypatch: pytest.MonkeyPatch):
+    from mlflow.tracking import MlflowClient
+
+    (repo / "dvc.yaml").write_text("stages:\n  unit:\n    cmd: python x.py\n    params: [robot.n_segments]\n")
+    monkeypatch.setenv("DVC_STAGE", "unit@one")
+    with tracking.stage_run("unit") as run:
+        pass
+    got = MlflowClient(tracking.tracking_uri()).get_run(run.info.run_id)
+    assert got.data.params == {"robot.n_segments": "2"}
+    assert got.data.tags["stage"] == "unit" and got.data.tags["dvc_stage"] == "unit@one"
+    with pytest.raises(tracking.ParamsError, match="differ from dvc.yaml"):
+        with tracking.stage_run("unit", sections=["robot"]):
+            pass
+
+
+def test_git_dirty_ignores_pipeline_outputs(tmp_path: Path):
+    import subprocess
+
+    git = ["git", "-c", "user.email=t@example.com", "-c", "user.name=t"]
+    (tmp_path / "params.yaml").write_text("a: 1\n")
+    (tmp_path / "reports").mkdir()
+    (tmp_path / "reports" / "r.json").write_text("{}")
+    (tmp_path / "dvc.yaml").write_text("stages:\n  s:\n    cmd: python s.py\n    metrics:\n"
+                                       "      - reports/r.json: {cache: false}\n")
+    subprocess.run([*git, "init", "-q"], cwd=tmp_path, check=True)
+    subprocess.run([*git, "add", "-A"], cwd=tmp_path, check=True)
+    subprocess.run([*git, "commit", "-qm", "x"], cwd=tmp_path, check=True)
+    (tmp_path / "reports" / "r.json").write_text('{"new": 1}')  # a stage rewrote its result
+    assert tracking.code_or_params_dirty(tmp_path) is False
+    (tmp_path / "params.yaml").write_text("a: 2\n")
+    assert tracking.code_or_params_dirty(tmp_path) is True
 
 
 def test_hash_path_changes_with_content(tmp_path: Path):
