@@ -23,6 +23,12 @@ plots:
       title: "Tracking, Extreme: median e(t) over targets x seeds"
       x_label: control step
       y_label: e(t) (mm)
+  # The paper's figures as image plots: `dvc plots diff <exp-a> <exp-b>` shows them side by side.
+  - reports/figures/fig4_tracking.png
+  - reports/figures/fig6_gating.png
+  - reports/figures/fig7_obstacle.png
+  - reports/figures/twin_headroom.png
+  - reports/figures/training_curves.png
   - training_total_loss:
       title: "Training: total loss per epoch (train and validation)"
       x: epoch
@@ -68,7 +74,6 @@ stages:
     outs:
       - reports/figures/twin_fidelity.png:
           cache: false
-    metrics:
       - reports/metrics/twin_fidelity.json:
           cache: false
 
@@ -132,7 +137,7 @@ stages:
       - data/eval
     params:
       - evaluate
-    metrics:
+    outs:   # detail JSON: plain outputs (the DVC metrics are reports/metrics/headline.json)
       - reports/metrics/tracking.json:
           cache: false
       - reports/metrics/obstacle.json:
@@ -165,6 +170,7 @@ stages:
     params:
       - report
       - tracking
+      - profile
       - evaluate.controllers
       - camera
       - sim.camera
@@ -193,8 +199,10 @@ stages:
           cache: false
       - reports/plots/report:
           cache: false
-    metrics:
       - reports/metrics/report.json:
+          cache: false
+    metrics:   # the one DVC metrics file: tens of numbers (robot/reports/headline.py, SPEC §9)
+      - reports/metrics/headline.json:
           cache: false
   # SpatioCoupledNet per gate mode (docs/model.md). Ablations: add them to train.modes.
   train:
@@ -219,7 +227,6 @@ stages:
       - models/${item.mode}/model.pt
       - models/${item.mode}/config.json
       - models/${item.mode}/checkpoint.pt
-    metrics:
       - reports/metrics/train/${item.mode}.json:
           cache: false
     plots:
@@ -244,10 +251,9 @@ stages:
     params:
       - one_step
       - train.modes
-    metrics:
+    outs:
       - reports/metrics/one_step.json:
           cache: false
-    outs:
       - reports/metrics/one_step_detail.json:
           cache: false
 
@@ -337,7 +343,6 @@ stages:
       - data/curated
       - reports/figures/curation_funnel_sessions.png:
           cache: false
-    metrics:
       - reports/metrics/curation_funnel.json:
           cache: false
 
@@ -384,6 +389,6 @@ stages:
       - data/curated
       - data/calibration/bounds.json
       - data/features/summary.json
-    metrics:
+    outs:
       - reports/metrics/curation.json:
           cache: false

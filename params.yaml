@@ -54,6 +54,10 @@ camera:
 tracking:
   experiment: spatiocoupled
 
+# Which run profile made these params (robot/profiles.py: profiles/<name>.yaml sets it); the
+# report prints it in RESULTS.md. `default` is this file as committed.
+profile: default
+
 # Digital twin (SPEC §4; robot/sim, docs/twin.md). Each effect is its own block with a switch;
 # every switch off is E1, the ideal plant that equals PCC.
 sim:

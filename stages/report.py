@@ -29,6 +29,8 @@ from robot.reports import figures as F
 from robot.reports import tables as T
 from robot.reports.animation import animate
 from robot.reports.config import ReportConfig, report_config
+from robot.reports.headline import headline
+from robot.pipeline import select_sections
 from robot.reports.inputs import MissingInputError, ReportInputs, load_inputs
 from robot.reports.results import Artifact, claims_frame, evaluate_claims, render_results_md, summary
 
@@ -214,6 +216,7 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
             "git commit": f"{sha}{' (dirty)' if dirty else ''}",
             "MLflow report run": run_id,
             "MLflow experiment": (params.get("tracking") or {}).get("experiment", "spatiocoupled"),
+            "profile": f"`{select_sections(params, ['profile'])['profile']}` (params.yaml `profile`; docs/team.md)",
             "paper numbers": T.PAPER_TABLE_I_SOURCE,
         }
         meta = (inp.get("tracking") or {}).get("meta") or {}
@@ -256,6 +259,8 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
         else:
             record["mlflow_run_id"] = None
         write_json_atomic(rep / "metrics" / "report.json", record)
+        write_json_atomic(rep / "metrics" / "headline.json",
+                          headline(inp.get("tracking"), cfg.controllers, cfg.levels, counts))
         return record
 
     if not log_mlflow:

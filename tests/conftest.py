@@ -12,6 +12,7 @@ import pytest
 import yaml
 
 from robot.config import deep_merge
+from robot.profiles import apply_profile
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
@@ -26,7 +27,8 @@ def _tracked_files(root: Path) -> list[str]:
 
 def make_tiny_repo(dest: Path, extra_params: dict | None = None) -> Path:
     """Copy the working tree (tracked + untracked, not ignored) to ``dest`` as a fresh git+DVC repo
-    whose params.yaml is params.yaml deep-merged with tests/profiles/tiny.yaml (and ``extra_params``)."""
+    whose params.yaml is params.yaml with profiles/tiny.yaml applied as DVC ``-S`` overrides (and
+    ``extra_params`` merged over it)."""
     dest.mkdir(parents=True, exist_ok=True)
     for rel in _tracked_files(ROOT):
         if rel.startswith(".dvc/") and not rel.endswith(("config", ".gitignore")):
@@ -34,12 +36,10 @@ def make_tiny_repo(dest: Path, extra_params: dict | None = None) -> Path:
         target = dest / rel
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / rel, target)
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    tiny = yaml.safe_load((ROOT / "tests" / "profiles" / "tiny.yaml").read_text()) or {}
-    params = deep_merge(params, tiny)
+    apply_profile(dest / "params.yaml", "tiny", ROOT)  # DVC's own -S mechanism (robot/profiles.py)
     if extra_params:
-        params = deep_merge(params, extra_params)
-    (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+        params = deep_merge(yaml.safe_load((dest / "params.yaml").read_text()), extra_params)
+        (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     (dest / "dvc.lock").unlink(missing_ok=True)
     env = pipeline_env(dest)
     git = ["git", "-c", "user.email=t@example.com", "-c", "user.name=test"]

@@ -1,5 +1,5 @@
-# Tiny profile: deep-merged over params.yaml by the end-to-end test (tests/test_pipeline_e2e.py)
-# so that `dvc repro` runs every stage in minutes. Each stage's section shrinks here.
+# Tiny profile (robot/profiles.py): the end-to-end test (tests/test_pipeline_e2e.py) applies it to
+# params.yaml as DVC `-S` overrides so that `dvc repro` runs every stage in a few minutes.
 report:
   dpi: 200
   animation: {stride: 25, max_frames: 8, width_px: 240}
@@ -12,7 +12,6 @@ train:
   fit:
     batch_size: 256
     max_epochs: 2
-    max_train_s: 30.0
 fidelity:
   n_configs: 16
   headroom:
