@@ -226,8 +226,11 @@ def stage_run(
     params = load_params() if params is None else params
     dvc_stage = os.environ.get("DVC_STAGE", stage)
     root = workdir_root()
+    # dvc.yaml of the checkout; outside one (a stage script run by hand or by a test) the
+    # project's own dvc.yaml, beside this package: the sections are a property of the code
+    dvc_root = root if (root / "dvc.yaml").is_file() else Path(__file__).resolve().parents[1]
     try:
-        declared: list[str] | None = stage_sections(dvc_stage, root)
+        declared: list[str] | None = stage_sections(dvc_stage, dvc_root)
     except (ParamsError, OSError):
         declared = None
     if declared is not None and sections is not None and list(sections) != declared:
@@ -295,3 +298,75 @@ def run_record(run: Any) -> dict[str, str]:
         "mlflow_experiment_id": run.info.experiment_id,
         "pipeline_run": run.data.tags.get("pipeline_run", ""),
     }
+
+
+def _run_ids(d: Any) -> list[str]:
+    """Every ``mlflow_run_id`` recorded in a stage's JSON output (top level or nested)."""
+    out: list[str] = []
+    if isinstance(d, dict):
+        for k, v in d.items():
+            if k == "mlflow_run_id" and isinstance(v, str) and v:
+                out.append(v)
+            else:
+                out += _run_ids(v)
+    return out
+
+
+def foreign_results(paths: Iterable[str | Path], root: Path | None = None) -> dict[str, str]:
+    """{output: where it came from} for outputs whose MLflow run is not in this store.
+
+    On a fresh clone DVC rightly reruns nothing whose committed outputs match dvc.lock (e.g.
+    ``twin_fidelity``), so their run ids point into the store of whoever committed them. The
+    report names those files with the commit that last changed them instead of a dead link.
+    """
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    root = root or workdir_root()
+    client = MlflowClient(ensure_store())
+    out: dict[str, str] = {}
+    files: list[Path] = []
+    for p in paths:
+        path = Path(p) if Path(p).is_absolute() else root / p
+        files += sorted(path.glob("*.json")) if path.is_dir() else [path]
+    for path in files:
+        if path.suffix != ".json" or not path.is_file():
+            continue
+        try:
+            ids = _run_ids(json.loads(path.read_text()))
+        except ValueError:
+            continue
+        missing = []
+        for rid in ids:
+            try:
+                client.get_run(rid)
+            except MlflowException:
+                missing.append(rid)
+        if missing:
+            rel = path.relative_to(root).as_posix() if path.is_relative_to(root) else str(path)
+            sha = subprocess.run(["git", "log", "-1", "--format=%h", "--", rel], cwd=root, capture_output=True,
+                                 text=True).stdout.strip()
+            out[rel] = (f"MLflow run {missing[0][:12]} is not in this store: committed result from "
+                        f"{'commit ' + sha if sha else 'an uncommitted copy'}")
+    return out
+
+
+def log_feature_inputs(tables: dict[str, tuple[Any, str | Path]], context: str = "training") -> None:
+    """``mlflow.log_input`` for each feature table: {name: (DataFrame, path)}; the run's Datasets
+    tab then shows each table's schema, row count and digest, and its source path."""
+    import mlflow
+
+    for name, (df, path) in tables.items():
+        ds = mlflow.data.from_pandas(df, source=(workdir_root() / path).as_uri(), name=name)
+        mlflow.log_input(ds, context=f"{context}.{name}")
+
+
+def register_model(model_uri: str, mode: str, run: Any) -> Any:
+    """Register a logged model as ``spatiocoupled-<mode>`` (a new version per training run),
+    tagged with the commit, dirty flag and pipeline run of the run that trained it."""
+    import mlflow
+
+    tags = {k: run.data.tags.get(k, "") for k in ("mlflow.source.git.commit", "git_dirty", "pipeline_run",
+                                                   "dvc_exp", "profile")}
+    tags["git_commit"] = tags.pop("mlflow.source.git.commit")  # model versions have no source tags
+    return mlflow.register_model(model_uri, f"spatiocoupled-{mode}", tags=tags)

@@ -185,8 +185,21 @@ def run_tracking_item(mode: str, params: dict[str, Any], cfg: EvaluateConfig) ->
 
 
 def run_item(mode: str, task: str, params: dict[str, Any], out_dir: Path, mlflow_on: bool) -> dict[str, Any]:
+    import contextlib
+
+    from robot.tracking import stage_run
+
     cfg = evaluate_config(params)
     label = label_of(mode, cfg)
+    inputs = [p for p in (CALIBRATION, BOUNDS, Path("models") / mode / "model.pt") if (workdir_root() / p).exists()]
+    with (stage_run("evaluate", inputs=inputs, run_name=f"evaluate-{label}-{task}", params=params,
+                    nested_tags={"controller": label, "task": task}) if mlflow_on
+          else contextlib.nullcontext(None)) as run:  # open while the item runs: real duration, FAILED on a crash
+        return _run_item(mode, task, params, out_dir, run, cfg, label)
+
+
+def _run_item(mode: str, task: str, params: dict[str, Any], out_dir: Path, run: Any, cfg: EvaluateConfig,
+              label: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     result: dict[str, Any] = {"controller": label, "mode": mode, "task": task, "observation": cfg.observation}
     if task == "tracking":
@@ -219,8 +232,8 @@ def run_item(mode: str, task: str, params: dict[str, Any], out_dir: Path, mlflow
     result["wall_s"] = time.perf_counter() - t0
     out_dir.mkdir(parents=True, exist_ok=True)
     write_parquet_atomic(out_dir / "episodes.parquet", frames)
-    if mlflow_on:
-        result["mlflow"] = log_item(label, task, params, result, frames, mode)
+    if run is not None:
+        result["mlflow"] = log_item(run, task, result, frames)
     write_json_atomic(out_dir / "metrics.json", result)
     return result
 
@@ -254,27 +267,22 @@ def _flat_numbers(d: Any, prefix: str = "") -> dict[str, float]:
     return out
 
 
-def log_item(label: str, task: str, params: dict[str, Any], result: dict[str, Any], frames: Any,
-             mode: str) -> dict[str, str]:
+def log_item(run: Any, task: str, result: dict[str, Any], frames: Any) -> dict[str, str]:
     import mlflow
     from mlflow.entities import Metric
 
-    from robot.tracking import run_record, stage_run
+    from robot.tracking import run_record
 
-    inputs = [p for p in (CALIBRATION, BOUNDS, Path("models") / mode / "model.pt") if (workdir_root() / p).exists()]
-    with stage_run("evaluate", inputs=inputs, run_name=f"evaluate-{label}-{task}", params=params,
-                   nested_tags={"controller": label, "task": task}) as run:
-        now = int(time.time() * 1000)
-        ms = [Metric(k, float(v), now, int(i)) for k, arr in _curves(task, frames).items()
-              for i, v in enumerate(arr) if np.isfinite(v)]
-        summ = _flat_numbers(result.get("summary"))
-        summ["wall_s"] = result["wall_s"]
-        ms += [Metric(k.replace("/", "_")[:250], v, now, 0) for k, v in summ.items()]
-        client = mlflow.tracking.MlflowClient()
-        for k in range(0, len(ms), 900):
-            client.log_batch(run.info.run_id, metrics=ms[k : k + 900])
-        rec = run_record(run)
-    return rec
+    now = int(time.time() * 1000)
+    ms = [Metric(k, float(v), now, int(i)) for k, arr in _curves(task, frames).items()
+          for i, v in enumerate(arr) if np.isfinite(v)]
+    summ = _flat_numbers(result.get("summary"))
+    summ["wall_s"] = result["wall_s"]
+    ms += [Metric(k.replace("/", "_")[:250], v, now, 0) for k, v in summ.items()]
+    client = mlflow.tracking.MlflowClient()
+    for k in range(0, len(ms), 900):
+        client.log_batch(run.info.run_id, metrics=ms[k : k + 900])
+    return run_record(run)
 
 
 # --------------------------------------------------------------------------- summary

@@ -25,14 +25,15 @@ from PIL import Image
 
 from robot.config import git_commit, load_params, workdir_root
 from robot.io import atomic_path, write_json_atomic
+from robot.pipeline import select_sections
 from robot.reports import figures as F
 from robot.reports import tables as T
 from robot.reports.animation import animate
 from robot.reports.config import ReportConfig, report_config
 from robot.reports.headline import headline
-from robot.pipeline import select_sections
 from robot.reports.inputs import MissingInputError, ReportInputs, load_inputs
 from robot.reports.results import Artifact, claims_frame, evaluate_claims, render_results_md, summary
+from robot.tracking import code_or_params_dirty, foreign_results
 
 
 def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[str, pd.DataFrame],
@@ -209,7 +210,7 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
         frames["claims"] = cf
         tab_paths += T.write_table(cf, T.generic_markdown(cf[["id", "verdict", "twin", "detail"]]), None,
                                    tab_dir / "claims")
-        sha, dirty = git_commit(root)
+        sha, dirty = git_commit(root)[0], code_or_params_dirty(root)
         run_id = run.info.run_id if run is not None else "not logged (report.log_mlflow: false)"
         prov = {
             "generated (UTC)": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S"),
@@ -219,6 +220,8 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
             "profile": f"`{select_sections(params, ['profile'])['profile']}` (params.yaml `profile`; docs/team.md)",
             "paper numbers": T.PAPER_TABLE_I_SOURCE,
         }
+        if run is not None:  # results whose MLflow run is not in this store say where they came from
+            prov.update({f"from elsewhere: `{k}`": v for k, v in foreign_results(inp.paths.values(), root).items()})
         meta = (inp.get("tracking") or {}).get("meta") or {}
         if meta:
             prov["evaluation"] = (f"bench `{meta.get('bench', '?')}`, controllers fed by `{meta.get('observation', '?')}` "

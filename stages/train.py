@@ -39,7 +39,7 @@ from robot.model.data import normalisation_from_stats, tensors_from_frame
 from robot.model.io import save_model
 from robot.model.spatiocoupled import SpatioCoupledNet
 from robot.model.train import FitResult, build_model, fit, history_table
-from robot.tracking import hash_path, params_hash
+from robot.tracking import hash_path, log_feature_inputs, params_hash, register_model
 
 FEATURES = Path("data/features")
 
@@ -77,14 +77,15 @@ class ExportWrapper(torch.nn.Module):
         return torch.cat(tuple(self.model(s)), -1)
 
 
-def log_model_to_mlflow(model: SpatioCoupledNet, example: np.ndarray) -> None:
+def log_model_to_mlflow(model: SpatioCoupledNet, example: np.ndarray) -> Any:
     import mlflow
     from mlflow.models import infer_signature
 
     wrapper = ExportWrapper(model).eval()
     with torch.no_grad():
         out = wrapper(torch.as_tensor(example)).numpy()
-    mlflow.pytorch.log_model(wrapper, name="model", input_example=example, signature=infer_signature(example, out))
+    return mlflow.pytorch.log_model(wrapper, name="model", input_example=example,
+                                    signature=infer_signature(example, out))
 
 
 def write_outputs(root: Path, mode: str, res: FitResult, model_dir: Path, meta: dict[str, Any],
@@ -166,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         if run is not None:
             import mlflow
 
+            log_feature_inputs({"train": (train_df, FEATURES / "train.parquet"),
+                                "val": (val_df, FEATURES / "val.parquet")})
             mlflow.log_params({"mode": mode, "n_segments": n, "n_parameters": model.n_parameters(),
                                "rows_train": len(train_t), "rows_val": len(val_t)})
 
@@ -185,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
             mlflow.set_tag("stop_reason", res.stop_reason)
             mlflow.log_dict(meta, "config.json")
             example = val_t.s[:2].numpy().astype(np.float32)
-            log_model_to_mlflow(res.model, example)
+            register_model(log_model_to_mlflow(res.model, example).model_uri, mode, mlflow.get_run(run.info.run_id))
     if resume_path.parent.exists():
         shutil.rmtree(resume_path.parent, ignore_errors=True)
         with contextlib.suppress(OSError):

@@ -85,3 +85,7 @@ def test_train_stage_logs_to_mlflow(workdir: Path) -> None:
     assert [m.step for m in hist] == list(range(1, len(hist) + 1)) and len(hist) >= 1
     assert "val_beta_x_1" in run.data.metrics and "train_global" in run.data.metrics
     assert run.outputs.model_outputs, "no logged model"
+    assert {d.dataset.name for d in run.inputs.dataset_inputs} == {"train", "val"}  # mlflow.log_input
+    (version,) = client.search_model_versions("name = 'spatiocoupled-hybrid'")
+    assert version.run_id == run.info.run_id
+    assert version.tags["git_commit"] == run.data.tags["mlflow.source.git.commit"]
