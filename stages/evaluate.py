@@ -155,16 +155,12 @@ def _tracking_job(job: tuple[str, str, int, list[int], dict[str, Any]]) -> tuple
 
 
 def tracking_jobs(mode: str, params: dict[str, Any], cfg: EvaluateConfig) -> list[tuple]:
-    """Split levels × seeds × targets into ~2 jobs per worker (each job builds one bench)."""
+    """One job per level × seed, its targets in order on one bench (a target starts from where
+    the previous one left the robot, and the bench's noise streams run on): the split never
+    depends on ``evaluate.workers``, so neither do the results."""
     tc = cfg.tracking
-    per = max(1, int(np.ceil(len(tc.levels) * tc.targets_per_level / (2 * cfg.workers))))
-    jobs = []
-    for level in tc.levels:
-        for seed, count in tc.per_seed().items():
-            idx = list(range(count))
-            for k in range(0, len(idx), per):
-                jobs.append((mode, level, int(seed), idx[k : k + per], params))
-    return jobs
+    return [(mode, level, int(seed), list(range(count)), params)
+            for level in tc.levels for seed, count in tc.per_seed().items()]
 
 
 def run_tracking_item(mode: str, params: dict[str, Any], cfg: EvaluateConfig) -> tuple[list[dict], Any]:
