@@ -55,14 +55,18 @@ def stage_sections(stage: str, root: Path | None = None) -> list[str]:
     return out
 
 
-def select_sections(params: dict[str, Any], sections: list[str]) -> dict[str, Any]:
-    """{dotted key: value} for each declared section; a key missing from params is an error."""
+def select_sections(params: dict[str, Any], sections: list[str], strict: bool = True) -> dict[str, Any]:
+    """{dotted key: value} for each declared section; a key missing from params is an error
+    (``strict``; DVC refuses to run such a stage anyway) or None (a partial params dict of a test)."""
     out: dict[str, Any] = {}
     for s in sections:
         node: Any = params
         for part in s.split("."):
             if not isinstance(node, dict) or part not in node:
-                raise ParamsError(f"params.yaml: no key {s!r} (declared in dvc.yaml)")
+                if strict:
+                    raise ParamsError(f"params.yaml: no key {s!r} (declared in dvc.yaml)")
+                node = None
+                break
             node = node[part]
         out[s] = node
     return out

@@ -236,7 +236,7 @@ def stage_run(
     if declared is not None and sections is not None and list(sections) != declared:
         raise ParamsError(f"stage {stage}: params sections {list(sections)} differ from dvc.yaml's {declared}; "
                           "drop the list: dvc.yaml is the one place that names them")
-    chosen = select_sections(params, declared if declared is not None else list(sections or ()))
+    chosen = select_sections(params, declared if declared is not None else list(sections or ()), strict=False)
     exp_name = (params.get("tracking") or {}).get("experiment", "spatiocoupled")
     exp_id = get_or_create_experiment(exp_name)
     sha, _ = git_commit(root)

@@ -25,7 +25,6 @@ from PIL import Image
 
 from robot.config import git_commit, load_params, workdir_root
 from robot.io import atomic_path, write_json_atomic
-from robot.pipeline import select_sections
 from robot.reports import figures as F
 from robot.reports import tables as T
 from robot.reports.animation import animate
@@ -217,7 +216,8 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
             "git commit": f"{sha}{' (dirty)' if dirty else ''}",
             "MLflow report run": run_id,
             "MLflow experiment": (params.get("tracking") or {}).get("experiment", "spatiocoupled"),
-            "profile": f"`{select_sections(params, ['profile'])['profile']}` (params.yaml `profile`; docs/team.md)",
+            "profile": (f"`{params['profile']}` (params.yaml `profile`; docs/team.md)" if "profile" in params
+                        else "not set (params.yaml has no `profile` key)"),
             "paper numbers": T.PAPER_TABLE_I_SOURCE,
         }
         if run is not None:  # results whose MLflow run is not in this store say where they came from

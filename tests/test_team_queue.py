@@ -152,6 +152,9 @@ def test_queue_modes_by_seeds_two_workers_land_in_parent_store(tmp_path):
     train = [r for r in runs if r.data.tags["stage"] == "train"]
     gen = [r for r in runs if r.data.tags["stage"] == "gen"]
     assert {r.data.tags["dvc_exp"] for r in train} == names
+    for name in names:  # the README / docs/team.md filter for one queued experiment
+        found = c.search_runs([exp.experiment_id], f"tags.dvc_exp = '{name}'")
+        assert {r.data.tags["stage"] for r in found} >= {"pipeline", "train"}
     assert sorted((r.data.params["toy.mode"], r.data.params["toy.seed"]) for r in train) == [
         ("beta0", "1"), ("beta0", "2"), ("learned", "1"), ("learned", "2"),
     ]
