@@ -61,6 +61,7 @@ stages:
       - robot/sim/fidelity.py
       - robot/bench/__init__.py
       - robot/bench/base.py
+      - robot/types.py
       - robot/kinematics
       - robot/config.py
       - robot/io.py
@@ -89,6 +90,7 @@ stages:
       - robot/experiments
       - robot/bench/__init__.py
       - robot/bench/base.py
+      - robot/types.py
       - robot/bench/sim.py
       - robot/sim
       - robot/session
@@ -123,6 +125,7 @@ stages:
       - robot/experiments
       - robot/bench/__init__.py
       - robot/bench/base.py
+      - robot/types.py
       - robot/bench/sim.py
       - robot/sim
       - robot/session
@@ -267,6 +270,7 @@ stages:
       - robot/vision
       - robot/bench/__init__.py
       - robot/bench/base.py
+      - robot/types.py
       - robot/config.py
       - robot/io.py
       - robot/tracking.py
@@ -292,6 +296,7 @@ stages:
       - robot/data/babbling.py
       - robot/bench/__init__.py
       - robot/bench/base.py
+      - robot/types.py
       - robot/bench/sim.py
       - robot/sim
       - robot/session
@@ -323,6 +328,7 @@ stages:
       - robot/data/schema.py
       - robot/bench/__init__.py
       - robot/bench/base.py
+      - robot/types.py
       - robot/vision
       - robot/session
       - robot/kinematics
@@ -378,6 +384,7 @@ stages:
       - robot/data/schema.py
       - robot/bench/__init__.py
       - robot/bench/base.py
+      - robot/types.py
       - robot/vision
       - robot/session
       - robot/kinematics
