@@ -129,3 +129,22 @@ def test_hash_path_changes_with_content(tmp_path: Path):
     (d / "a").write_text("2")
     assert tracking.hash_path(d) != h1
     assert tracking.hash_path(tmp_path / "none") == "missing"
+
+
+def test_foreign_results_name_outputs_whose_run_is_not_in_this_store(repo: Path):
+    import json
+    import subprocess
+
+    with tracking.stage_run("unit", sections=["robot"]) as run:
+        mine = tracking.run_record(run)
+    (repo / "reports").mkdir()
+    (repo / "reports" / "mine.json").write_text(json.dumps({"x": 1, **mine}))
+    (repo / "reports" / "theirs.json").write_text(json.dumps({"mlflow": {"mlflow_run_id": "0" * 32}}))
+    git = ["git", "-c", "user.email=t@example.com", "-c", "user.name=t"]
+    subprocess.run([*git, "init", "-q"], cwd=repo, check=True)
+    subprocess.run([*git, "add", "reports"], cwd=repo, check=True)
+    subprocess.run([*git, "commit", "-qm", "x"], cwd=repo, check=True)
+    sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=repo, capture_output=True, text=True).stdout
+    got = tracking.foreign_results(["reports"], repo)
+    assert list(got) == ["reports/theirs.json"]  # nested run ids count; resolvable ones do not
+    assert sha.strip() in got["reports/theirs.json"]
