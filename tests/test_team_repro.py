@@ -92,7 +92,10 @@ def test_rerun_identical_noop_repro_fast_and_runs_traceable(tmp_path):
     assert tr.data.tags["git_dirty"] == "false"
     assert tr.data.tags["input.data/gen.json"] == dvc_lock_md5(repo, "train", "data/gen.json")
     params = load_json_yaml(repo / "params.yaml")
-    assert tr.data.tags["params_hash"] == params_hash({"toy": params["toy"]})
+    # the sections dvc.yaml lists for the stage (toy.mode, toy.seed), nothing else
+    assert tr.data.tags["params_hash"] == params_hash({"toy.mode": params["toy"]["mode"],
+                                                       "toy.seed": params["toy"]["seed"]})
+    assert "toy.n" not in tr.data.params
     assert tr.data.params["toy.seed"] == str(params["toy"]["seed"])
     assert tr.data.metrics["loss"] == pytest.approx(second["loss"])
     assert tr.data.tags["pipeline_run"] == second["pipeline_run"]
