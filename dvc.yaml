@@ -67,11 +67,14 @@ stages:
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
+      - robot/session
+      - robot/data/sources.py
     params:
       - robot
       - sim.plant
       - difficulty
       - fidelity
+      - collect.source       # bench data: skipped (twin-only), outputs say so
     outs:
       - reports/figures/twin_fidelity.png:
           cache: false
@@ -170,11 +173,18 @@ stages:
       - reports/plots/train
       - reports/metrics/one_step.json
       - data/eval
+      - data/raw/collect.json          # provenance: the data source and its sessions
+      - data/features/summary.json     # provenance: the sessions of each split
     params:
       - report
       - tracking
       - profile
       - evaluate.controllers
+      - evaluate.bench
+      - evaluate.tracking.levels
+      - evaluate.gating.snapshots
+      - collect.source
+      - collect.bench_dir
       - camera
       - sim.camera
     outs:
@@ -253,6 +263,7 @@ stages:
       - models
     params:
       - one_step
+      - model          # the phy mode is built from it when models/phy has no file
       - train.modes
     outs:
       - reports/metrics/one_step.json:
@@ -261,11 +272,12 @@ stages:
           cache: false
 
   # Camera-to-table mapping from the board tags and rack bounds refitted from the sessions'
-  # jam/snap events (docs/vision.md). Reads the sessions of `collect` (or bench sessions).
+  # jam/snap events (docs/vision.md). Reads the sessions of `collect` (twin or bench: collect.source).
   calibrate:
     cmd: python stages/calibrate.py
     deps:
       - stages/calibrate.py
+      - robot/data/sources.py
       - robot/session
       - robot/vision
       - robot/bench/__init__.py
@@ -275,7 +287,7 @@ stages:
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
-      - data/raw
+      - ${calibrate.raw_dir}
     params:
       - calibrate
       - camera
@@ -285,18 +297,22 @@ stages:
       - data/calibration/camera.json
       - data/calibration/bounds.json
 
-  # Motor babbling on the twin → raw sessions (robot-session/1) in data/raw/<id>/ (docs/curation.md).
-  # data/raw is this stage's output (rebuilt on each run): bench sessions live in their own
-  # DVC-tracked folder and are curated with `robot curate` or by pointing the stages at it.
+  # The pipeline's raw sessions (robot-session/1) in data/raw/<id>/ (docs/curation.md, SPEC §5).
+  # collect.source twin: motor babbling on the twin. bench: the sessions `robot record` wrote into
+  # collect.bench_dir (git-tracked folder, each session DVC-tracked), validated and mirrored here,
+  # so every later stage reads data/raw whatever the source. data/raw is rebuilt on each run.
   collect:
     cmd: python stages/collect.py --no-progress
     deps:
       - stages/collect.py
       - robot/data/collect.py
+      - robot/data/sources.py
+      - robot/data/recording.py
       - robot/data/babbling.py
       - robot/bench/__init__.py
       - robot/bench/base.py
       - robot/types.py
+      - ${collect.bench_dir}
       - robot/bench/sim.py
       - robot/sim
       - robot/session
@@ -305,8 +321,13 @@ stages:
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
+      - robot/bench/serial.py
+      - robot/bench/signals.py
+      - robot/cameras
+      - robot/motors
     params:
       - collect
+      - bench.control_hz
       - robot
       - camera
       - sim
@@ -329,6 +350,8 @@ stages:
       - robot/bench/__init__.py
       - robot/bench/base.py
       - robot/types.py
+      - robot/data/funnel.py
+      - robot/data/sources.py
       - robot/vision
       - robot/session
       - robot/kinematics
@@ -345,6 +368,7 @@ stages:
       - camera
       - vision
       - difficulty
+      - collect.source
     outs:
       - data/curated
       - reports/figures/curation_funnel_sessions.png:
@@ -359,14 +383,18 @@ stages:
       - stages/features.py
       - robot/data/features.py
       - robot/data/schema.py
+      - robot/data/sources.py
       - robot/kinematics
       - robot/config.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
+      - robot/session
+      - robot/types.py
       - data/curated
     params:
       - features
+      - curate.boundary_margin_mm
       - robot
     outs:
       - data/features
@@ -392,10 +420,14 @@ stages:
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
+      - robot/data/funnel.py
+      - robot/data/sources.py
       - data/raw
       - data/curated
       - data/calibration/bounds.json
       - data/features/summary.json
+    params:
+      - collect.source       # bench data: skipped (no truth.parquet), curation.json says so
     outs:
       - reports/metrics/curation.json:
           cache: false

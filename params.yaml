@@ -136,11 +136,13 @@ sim:
 bench:
   port: auto                    # e.g. /dev/serial/by-id/usb-...; auto: probe (robot find-port)
   baud: 1000000
-  timeout_s: 0.02               # per attempt, request -> reply
+  timeout_s: 0.1                # per attempt, request -> reply; 20 ms gave 0.7-4.5 % spurious timeouts (docs/bench.md)
+  limit_margin_mm: 5.0          # the controller's own limits: rack range widened by this
+  reset_tolerance_mm: 5.0       # after a controller reset: largest servo jump that keeps the calibration
   retries: 3                    # extra attempts per request (same sequence number)
   reconnect_timeout_s: 5.0      # a dropped port must come back within this (else fault)
   watchdog_ms: 200              # firmware holds position when commands stop this long
-  control_hz: 50.0
+  control_hz: 50.0              # control rate: robot record, the robot, and collect's babbling on the twin
   home_mm: [70.0]               # home pose: one value for every rack, or 2N values
   return_speed_mm_s: 10.0       # slow return home on exit, Ctrl-C, e-stop
   calibration_file: calibration/servos.json
@@ -367,8 +369,7 @@ train:
     device: auto           # auto (CUDA when present) | cpu | cuda
 
 # One-step evaluation on the test split (stages/one_step.py): node error at t+1 per level.
-one_step:
-  difficulties: [easy, medium, extreme]
+one_step:                  # per level of robot.kinematics.difficulty.LEVELS (every level the data can hold)
   batch_size: 8192
 
 # Report (stages/report.py, robot/reports, docs/reports.md): every paper table and figure,
@@ -378,9 +379,7 @@ report:
   column_width_in: 3.5       # one IEEE column: Fig. 6, 7 and our own figures
   text_width_in: 7.16        # figure* width: Fig. 4 (as in the paper)
   font_size_pt: 7.0
-  controllers: [PHY, PURE_NN, HYBRID]
-  levels: [easy, medium, extreme]
-  gating_snapshots: [0, 120, 240, 310, 400]   # Fig. 6(a)
+  # controllers, levels and Fig. 6(a)'s snapshots: evaluate.controllers, .tracking.levels, .gating.snapshots
   obstacle_snapshots: 5      # evenly spaced snapshots in Fig. 7(a)
   tracking_example_target: 0 # which target per level Fig. 4 draws in its left column
   required: [tracking]       # missing -> error naming the file; the rest is optional (RESULTS.md says what is missing)
@@ -395,6 +394,8 @@ report:
     train_metrics: reports/metrics/train     # <mode>.json
     train_curves: reports/plots/train        # <mode>.csv, per epoch
     eval_dir: data/eval                      # <mode>/<task>/episodes.parquet
+    collect: data/raw/collect.json           # the data source and its sessions (provenance)
+    features: data/features/summary.json     # which sessions went to train / val / test (provenance)
   animation:                 # one Extreme tracking run seen by the twin's camera, target overlaid
     experiment: tracking
     controller: HYBRID
@@ -424,9 +425,10 @@ report:
 # Motor babbling on the twin (robot/data/collect.py, robot/data/babbling.py; docs/curation.md).
 # Session k: schedule seed [seed, k], twin seed seed + k, twin session_index k (E8 drift grows with k).
 collect:
+  source: twin                   # twin: babble on the twin below | bench: the sessions `robot record` wrote (SPEC §5)
+  bench_dir: data/bench_sessions # DVC-tracked bench sessions (source: bench), one folder per session
   n_sessions: 12
-  steps_per_session: 7500        # control steps per session (150 s at 50 Hz, ≈ 4500 frames)
-  control_hz: 50.0
+  steps_per_session: 7500        # control steps per session (150 s at bench.control_hz 50 Hz, ≈ 4500 frames)
   seed: 1000
   degraded_sessions: [6, 7, 8, 9, 10, 11]  # run with sim.plant.degradation on; the others with it off
   q0_mm: 70.0
@@ -494,7 +496,6 @@ features:
   val_sessions: [sim-005]        # pinned (ids that do not exist are ignored)
   test_sessions: [sim-011]       # the most degraded session: the test split sees the aged robot
   std_floor: 1.0e-6
-  balance:
-    boundary_margin_mm: 5.0
+  balance:                       # strata: difficulty x boundary (curate.boundary_margin_mm)
     power: 1.0                   # weight ∝ count(difficulty × boundary)^-power, mean 1
     max_weight: 20.0

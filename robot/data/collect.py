@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,22 +31,25 @@ from robot.kinematics import RackBounds
 class CollectConfig:
     """The ``collect`` section of params.yaml."""
 
-    n_sessions: int = 10
-    steps_per_session: int = 8000  # control steps (at the bench's control rate)
-    control_hz: float = 50.0
-    seed: int = 1000
-    degraded_sessions: list[int] = field(default_factory=list)  # session indices run with E8 drift
-    q0_mm: float = 70.0  # home pose of every rack (projected into the bounds)
-    workers: int = 0  # parallel sessions (0: all cores)
-    id_prefix: str = "sim"
+    source: str  # twin (babbling below) | bench (the sessions under bench_dir; robot.data.sources)
+    bench_dir: str  # the DVC-tracked folder `robot record` fills
+    n_sessions: int
+    steps_per_session: int  # control steps (at the bench's control rate, bench.control_hz)
+    seed: int
+    degraded_sessions: list[int]  # session indices run with E8 drift
+    q0_mm: float  # home pose of every rack (projected into the bounds)
+    workers: int  # parallel sessions (0: all cores)
+    id_prefix: str
     # "host_receipt": frames are stamped with the bench clock when the recorder receives them (what a
     # host-side capture does: capture + latency + polling); "bench": the bench's own Frame.t_capture_ns.
-    frame_stamp: str = "host_receipt"
-    babbling: BabblingConfig = field(default_factory=BabblingConfig)
+    frame_stamp: str
+    babbling: BabblingConfig
 
     def validate(self, name: str = "collect") -> None:
         from robot.config import ParamsError
+        from robot.data.sources import check_source
 
+        check_source(self.source, f"{name}.source")
         if self.n_sessions < 1 or self.steps_per_session < 10:
             raise ParamsError(f"{name}: needs n_sessions >= 1 and steps_per_session >= 10")
         bad = [k for k in self.degraded_sessions if not 0 <= k < self.n_sessions]
@@ -92,35 +95,19 @@ def record_session(
     time the recorder received it (strictly increasing), "bench" keeps ``Frame.t_capture_ns``.
     Returns the writer's counts and the wall time.
     """
+    from robot.data.recording import play_schedule
     from robot.session import SessionWriter
     from robot.types import Event
 
     t0 = time.perf_counter()
-    last_frame, last_t = -1, -1
-    truth = getattr(bench, "truth", None) if record_truth else None
     writer = SessionWriter(folder, meta, session_cfg)
     try:
         writer.write_event(Event(bench.now_ns(), "start", {"steps": int(len(q_schedule))}))
-        for step, q in enumerate(q_schedule):
-            if stop_after is not None and step >= stop_after:
-                writer.abort()
-                return {"counts": dict(writer.counts), "wall_s": time.perf_counter() - t0, "aborted": True}
-            t = int(bench.now_ns())
-            bench.send_command(q)
-            writer.write_command(t, step, q)
-            fb = bench.measured_positions()
-            if fb is not None:
-                writer.write_feedback(t, fb)
-            if truth is not None:
-                tr = truth()
-                poses = tr.get("poses") if isinstance(tr, dict) else tr
-                if poses is not None:
-                    writer.write_truth(t, step, poses)
-            bench.wait_next_step()
-            last_frame, last_t = _write_frames(writer, bench, last_frame, last_t, frame_stamp)
-            for ev in bench.pop_events():
-                writer.write_event(ev)
-        _write_frames(writer, bench, last_frame, last_t, frame_stamp)
+        done = play_schedule(bench, writer, q_schedule, truth=record_truth, frame_stamp=frame_stamp,
+                             stop_after=stop_after)
+        if done < len(q_schedule):
+            writer.abort()
+            return {"counts": dict(writer.counts), "wall_s": time.perf_counter() - t0, "aborted": True}
         writer.write_event(Event(bench.now_ns(), "stop", {}))
         writer.close()
     except BaseException:
@@ -129,26 +116,12 @@ def record_session(
     return {"counts": dict(writer.counts), "wall_s": time.perf_counter() - t0, "aborted": False}
 
 
-def _write_frames(writer: Any, bench: Any, last_frame: int, last_t: int, stamp: str) -> tuple[int, int]:
-    """Write the frames that arrived since ``last_frame``; returns the new (last index, last t_ns)."""
-    from robot.types import Frame
-
-    now = int(bench.now_ns())
-    for fr in bench.frames_since(last_frame):
-        if stamp == "host_receipt":
-            t = max(now, last_t + 1_000)  # two frames in one poll: keep t strictly increasing
-            fr = Frame(fr.image, t, fr.frame_index)
-        writer.write_frame(fr)
-        last_frame = max(last_frame, int(fr.frame_index))
-        last_t = max(last_t, int(fr.t_capture_ns))
-    return last_frame, last_t
-
-
+    from robot.data.recording import play_schedule
 def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     """Worker: generate the schedule of session k, record it under out_dir/<id>."""
     import cv2
 
-    from robot.config import camera_config, load_section, robot_config
+    from robot.config import camera_config, control_hz, load_section, robot_config
     from robot.session import SessionConfig, session_meta
 
     cv2.setNumThreads(1)
@@ -162,7 +135,8 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
                               np.full(2 * robot.n_segments, cfg.q0_mm), rng)
     check_schedule(sched, bounds, robot.rate_limit_mm)
     degraded = k in cfg.degraded_sessions
-    bench = make_sim_bench(params, k, cfg.seed + k, degraded, cfg.control_hz)
+    hz = control_hz(params)
+    bench = make_sim_bench(params, k, cfg.seed + k, degraded, hz)
     sid = session_id(cfg, k)
     policy = {
         "name": "babbling",
@@ -176,7 +150,7 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     }
     sim_meta = bench.session_metadata().get("sim") if hasattr(bench, "session_metadata") else None
     sim_meta = sim_meta or {"seed": cfg.seed + k, "session_index": k}
-    meta = session_meta(robot, camera, "sim", cfg.control_hz, policy, sim=sim_meta, session_id=sid)
+    meta = session_meta(robot, camera, "sim", hz, policy, sim=sim_meta, session_id=sid)
     meta["frame_stamp"] = cfg.frame_stamp
     scfg = load_section(SessionConfig, "session", params) if "session" in params else None
     out = Path(out_dir) / sid

@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from robot.reports.config import PAPER_CONTROLLERS
+
 VERDICTS = {"reproduced": "reproduced", "partly": "partly", "not reproduced": "not_reproduced",
             "not evaluated": "not_evaluated"}
 
@@ -30,3 +32,11 @@ def headline(tracking: dict[str, Any] | None, controllers: list[str], levels: li
             out[lv] = row
     out["claims"] = {key: int(claim_counts.get(v, 0)) for v, key in VERDICTS.items()}
     return out
+
+
+def paper_controllers(params: dict[str, Any]) -> list[str]:
+    """The labels of ``evaluate.controllers`` with spec ``paper: true`` (flat label → mode: the paper's
+    three by name), in params order: the headline's columns stay few whatever else is evaluated."""
+    node = (params.get("evaluate") or {}).get("controllers") or {}
+    return [str(k) for k, v in node.items()
+            if (v.get("paper") if isinstance(v, dict) else str(k) in PAPER_CONTROLLERS)] or list(PAPER_CONTROLLERS)
