@@ -1,0 +1,34 @@
+"""reports/metrics/headline.json: the few numbers `dvc metrics show` prints (robot/reports/headline.py)."""
+
+from __future__ import annotations
+
+import json
+
+from robot.reports.headline import headline, paper_controllers
+
+
+def _tracking() -> dict:
+    cell = {"e_mean_mm": {"mean": 1.23456789, "std": 0.5, "n": 10, "median": 1.0}, "failed": {"count": 0}}
+    levels = {lv: {c: cell for c in ("PHY", "PURE_NN", "HYBRID", "ORACLE")} for lv in ("easy", "medium", "extreme")}
+    return {**levels, "paired": {"easy": {}}, "meta": {"mlflow": {"mlflow_run_id": "abc"}}}
+
+
+def test_headline_holds_numbers_only_for_the_paper_controllers():
+    counts = {"reproduced": 4, "partly": 7, "not reproduced": 3}
+    h = headline(_tracking(), ["PHY", "PURE_NN", "HYBRID"], ["easy", "medium", "extreme"], counts)
+    assert h["easy"] == {"PHY": 1.2346, "PURE_NN": 1.2346, "HYBRID": 1.2346}  # no ORACLE column
+    assert h["claims"] == {"reproduced": 4, "partly": 7, "not_reproduced": 3, "not_evaluated": 0}
+    leaves = [v for d in h.values() for v in d.values()]
+    assert len(leaves) == 13 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in leaves)
+    assert "abc" not in json.dumps(h)
+
+
+def test_headline_leaves_out_a_level_that_did_not_run():
+    h = headline({"easy": {"PHY": {"e_mean_mm": {"mean": float("nan")}}}}, ["PHY"], ["easy", "medium"], {})
+    assert set(h) == {"claims"}
+
+
+def test_paper_controllers_from_the_registry_specs_and_flat_labels():
+    specs = {"PHY": {"paper": True}, "ORACLE": {"paper": False, "reference": True}, "HYBRID": {"paper": True}}
+    assert paper_controllers({"evaluate": {"controllers": specs}}) == ["PHY", "HYBRID"]
+    assert paper_controllers({"evaluate": {"controllers": {"PHY": "phy", "X": "x"}}}) == ["PHY"]
