@@ -222,6 +222,11 @@ vision:
   blob_merge_ratio: 1.35     # larger: several nodes merged, the chain stops there
   blob_max_chord_mm: 190.0   # chaining: longest segment chord (length offset + rack max + margin)
   blob_max_bend_rad: 4.5     # chaining: largest bend of one segment (the twin's forced bending reaches ~3.8)
+  fallback_passes: true     # a missed node tag: cv2.aruco default parameters, then CLAHE-normalised, merged in
+  clahe_clip: 2.0
+  clahe_tile: 8
+  upscale_max_px: 400000   # ROI windows up to this many pixels also get a 2x upscaled pass ...
+  upscale_below_side_px: 30.0  # ... when the tags found there are smaller than this (px side) or none
   calib_frames_per_session: 12
   calib_max_sessions: 8
   refine_intrinsics: false
@@ -435,6 +440,7 @@ collect:
   workers: 0                     # parallel sessions (0: all cores)
   id_prefix: sim
   frame_stamp: host_receipt      # frames stamped when the recorder receives them (capture + latency)
+  servo_tau_s: [0.02, 0.06]      # sim.plant.actuators.tau_s drawn uniformly per session ([]: params' value)
   babbling:
     episode_steps: [300, 900]    # length of a random-walk episode
     walk:
@@ -467,17 +473,29 @@ curate:
     blur_ratio: 0.45             # sharpness below this x session median: "blur"
     jump_mm: 10.0                # spike of (observed - command-predicted) node position: "jump"
     jump_window_frames: 9
-    min_nodes: -1                # -1: all N+1 nodes must be found
+    min_nodes: 1                 # fewer nodes seen: missing_markers; some but not all: partial (-1: all needed)
     max_local_bend_rad: 3.0      # an observed segment bend beyond this: "implausible"
   latency:
     search_ms: [0.0, 250.0]
     coarse_step_ms: 4.0
     fine_step_ms: 0.25
     reference: auto              # auto: servo feedback if recorded, else commands
-    servo_tau_ms: [0.0]          # first-order servo lags tried when the reference is the commands
+    servo_tau_range_ms: [0.0, 150.0]  # first-order servo lag τ searched (commands → motion or → feedback)
+    servo_tau_step_ms: 5.0
+    servo_delay_range_ms: [0.0, 100.0]  # servo dead time searched (feedback only: without, it is in the latency)
+    blocks: 8                    # latency re-estimated per block: their scatter says how well it is pinned down
+    max_uncertainty_frames: 1.0  # warn when the latency is not pinned down to this many frames
     max_frames: 6000
     min_motion_mm: 0.5
     trim_fraction: 0.1           # frame pairs with the largest residual left out at each lag
+  infer:                         # a node whose marker was not seen, from its neighbours + PCC (docs/curation.md)
+    enabled: true
+    position_sd_mm: 0.3          # node position noise of the vision
+    length_sd_mm: 1.0            # how far a segment's arc length may be from the commanded one
+    max_node_sd_mm: 1.0          # accepted only where the inferred node's position s.d. is below this
+    max_residual_mm: 2.0         # ... and the fit residual below this
+    min_base_frames: 10          # frames with the base seen needed to infer a missing base
+    min_length_frames: 50        # fully seen frames needed to measure the length prior's bias and s.d.
   jams:                          # from the observed arc length (l0 + (qL+qR)/2) vs the commanded one
     window_steps: 25
     min_command_mm: 1.5
@@ -499,3 +517,64 @@ features:
   balance:                       # strata: difficulty x boundary (curate.boundary_margin_mm)
     power: 1.0                   # weight ∝ count(difficulty × boundary)^-power, mean 1
     max_weight: 20.0
+
+# System identification of the twin's plant from curated sessions (robot/sysid; docs/system_id.md):
+# replay the plant on the recorded commands, least squares on the node positions.
+system_id:
+  parameters:                    # candidates (sim.plant block.field); the non-identifiable are reported and kept
+    - stiffening.gain
+    - forced_bending.gain_pos
+    - forced_bending.gain_neg
+    - forced_bending.theta0_rad
+    - friction.compliance_rad_per_mm
+    - friction.relax_s
+    - actuators.tau_s
+    - actuators.backlash_mm
+  bounds:                        # absolute search range per candidate
+    stiffening.gain: [0.0, 0.5]
+    forced_bending.gain_pos: [0.0, 30.0]
+    forced_bending.gain_neg: [0.0, 30.0]
+    forced_bending.theta0_rad: [0.05, 0.8]
+    friction.compliance_rad_per_mm: [0.0, 1.0e-4]
+    friction.relax_s: [0.005, 1.0]
+    actuators.tau_s: [0.001, 0.3]
+    actuators.backlash_mm: [0.0, 3.0]
+  model_effects: [stiffening, forced_bending, friction, actuators]  # E5 slip, E7 limits, E8 drift: not replayed
+  sessions: [sim-000, sim-001, sim-002, sim-003, sim-004, sim-005]  # the twin's healthy robot ([] = all;
+                                 # bench: [] or your ids). The degraded sessions are the monitor's business
+  holdout_sessions: [sim-005]    # held out for the before/after check (the last holdout_count if none exists)
+  holdout_count: 1
+  max_sessions: 3                # fit sessions (evenly spread): cost knob
+  max_steps_per_session: 400     # replayed steps per session: cost knob
+  window_steps: 200              # each window starts at rest at its first command
+  burn_in_steps: 20              # replayed, not scored (servo and friction states settle)
+  after_snap: offsets            # windows after a possible snap fit 2N rack offsets (nuisance); skip: drop them
+  snap_guard_steps: 15
+  max_offset_mm: 10.0            # bound of each rack offset (the twin slips 3 mm per snap)
+  min_window_valid: 40
+  diff_step: 0.02                # relative finite-difference step (the plant has quantisation, stick-slip)
+  max_nfev: 10
+  max_rel_sd: 0.25               # predicted relative sd above this at the prior: not identifiable
+  settle_steps: 5                # command unchanged this long: at rest (noise floor)
+  min_settled: 50
+  adequacy_ratio: 5.0            # held-out RMS above this x the floor: "model inadequate" (exact twin on its own data: 2.8)
+  seed: 0
+
+# Drift monitor (robot/sysid/drift.py; docs/system_id.md): each session against the training split.
+monitor:
+  pcc_max_bend_rad: 0.30         # PCC residual over steps below the forced-bending clearance
+  refit_parameters: [stiffening.gain, friction.compliance_rad_per_mm]
+  max_steps_per_session: 400     # two replay windows per session (one is too few: tested): cost knob
+  max_nfev: 12
+  abs_floor:                     # spread floors (metric units): below them a change is noise
+    pcc_residual_mm: 0.3
+    fit.stiffening.gain: 0.003   # the refits' scatter over the twin's healthy sessions (0.040-0.047)
+    fit.friction.compliance_rad_per_mm: 1.0e-6   # ditto (3.7e-6 - 5.5e-6)
+    latency_ms: 3.0
+    servo_lag_ms: 3.0
+    jam_onset_margin_mm: 0.5
+  rel_floor: 0.05                # and 5 % of the reference median
+  drifting_z: 3.0
+  retrain_z: 6.0
+  min_reference: 3
+  reference_sessions: []         # [] = the training split (data/features/summary.json); or pinned ids

@@ -9,7 +9,7 @@ and writes into ``out_dir``:
 * ``samples.parquet`` — per frame row: perception quality (markers found, reprojection error,
   sharpness) and labels (margin to the bounds, difficulty) at the capture time.
 * ``steps.parquet`` — per control step: commands, ``margins`` (min over racks), ``difficulty``,
-  ``excluded`` + ``exclude_reason`` (jam, snap, beyond_bounds), what the features stage uses.
+  ``excluded`` + ``exclude_reason`` (nonfinite, jam, snap, beyond_bounds), what the features stage uses.
 * ``curation.json`` — latency estimate (``latency_ms``), counts per reason, jams/snaps
   detected (and the bench's own jam/snap events for comparison), warnings, the run record.
 
@@ -35,27 +35,33 @@ import pandas as pd
 
 from robot.data.curation_perception import PerceptionResult, perceive_session
 from robot.data.curation_signals import (
+    InferConfig,
     JamConfig,
     LatencyConfig,
     chain_unwrap_headings,
     detect_jams,
     estimate_latency,
+    estimate_latency_and_servo,
+    fit_servo_lag,
+    infer_missing_nodes,
     interp_rows,
+    length_prior,
     observed_racks,
     runs,
+    servo_response,
     spike_mask,
 )
 from robot.data.features import interpolate_poses, node_pose_columns
 from robot.io import write_json_atomic, write_parquet_atomic
-from robot.kinematics import Geometry, RackBounds, pcc_forward
+from robot.kinematics import Geometry, RackBounds, pcc_forward, relative_local_poses, segment_bend_length
 
 log = logging.getLogger(__name__)
 
-REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "implausible", "jump",
-           "jam", "snap", "beyond_bounds")
+REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "implausible", "partial",
+           "jump", "jam", "snap", "beyond_bounds")
 PERCEPTION_REASONS = ("dropped", "gap", "unreadable", "missing_markers", "reprojection", "blur", "implausible",
-                      "jump")
-STEP_REASONS = ("jam", "snap", "beyond_bounds", "no_pose")
+                      "partial", "jump")
+STEP_REASONS = ("nonfinite", "jam", "snap", "beyond_bounds", "no_pose")
 
 
 @dataclass(frozen=True)
@@ -67,7 +73,7 @@ class GateConfig:
     blur_ratio: float = 0.45  # sharpness below this fraction of the session median: "blur"
     jump_mm: float = 10.0  # spike of the observed-minus-predicted node position beyond its running median
     jump_window_frames: int = 9  # running-median window of the spike gate (odd)
-    min_nodes: int = -1  # nodes that must be found per frame (-1: all N+1)
+    min_nodes: int = 1  # fewer nodes seen: "missing_markers"; more but not all: "partial" (-1: all N+1 needed)
     max_local_bend_rad: float = 3.0  # an observed segment bend beyond this is not a physical pose
 
 
@@ -85,6 +91,7 @@ class CurateConfig:
     gates: GateConfig = field(default_factory=GateConfig)
     latency: LatencyConfig = field(default_factory=LatencyConfig)
     jams: JamConfig = field(default_factory=JamConfig)
+    infer: InferConfig = field(default_factory=InferConfig)
 
 
 @dataclass
@@ -140,6 +147,21 @@ def _session_bounds(meta: dict[str, Any]) -> RackBounds:
 def _geometry(meta: dict[str, Any]) -> Geometry:
     r = meta["robot"]
     return Geometry(np.asarray(r["c_mm"], dtype=np.float64), float(r["length_offset_mm"]))
+
+
+def require_curatable(sess: Any) -> None:
+    """Stop with a :class:`SessionError` naming the table when a readable session holds nothing to curate."""
+    from robot.session import SessionError
+    from robot.session.format import COMMANDS, FRAMES
+
+    problems = []
+    if len(sess.commands) == 0:
+        problems.append(f"{sess.folder / COMMANDS}: no command rows (nothing to align the video with)")
+    if int((~sess.frames["dropped"].to_numpy(bool)).sum()) == 0:
+        problems.append(f"{sess.folder / FRAMES}: no received frame ({len(sess.frames)} rows, all dropped or none; "
+                        f"empty video)")
+    if problems:
+        raise SessionError("nothing to curate: " + "; ".join(problems))
 
 
 def n_workers(cfg_workers: int) -> int:
@@ -207,6 +229,7 @@ def curate_session(
     for w in warnings:
         log.warning("%s: %s", session_dir.name, w)
     meta = sess.meta
+    require_curatable(sess)
     geom = _geometry(meta)
     bounds = calibration.bounds or _session_bounds(meta)
     if calibration.bounds is None:
@@ -272,17 +295,19 @@ def _curate_arrays(
     flag(dropped & ~gap, "dropped")
     flag(gap, "gap")
     flag(~dropped & ~readable, "unreadable")
-    need = n + 1 if g.min_nodes < 0 else g.min_nodes
-    flag(found.sum(1) < need, "missing_markers")
+    # fewer than min_nodes seen: nothing worth keeping; some but not all: "partial" (flagged after the
+    # image gates, so a partial frame whose missing nodes are inferred has passed every other gate)
+    need = n + 1 if g.min_nodes < 0 else max(1, g.min_nodes)
+    n_found = found.sum(1)
+    flag(n_found < need, "missing_markers")
     flag(reproj > g.max_reprojection_px, "reprojection")
     med_sharp = float(np.nanmedian(sharp)) if np.isfinite(sharp).any() else np.nan
     if np.isfinite(med_sharp):
         flag(sharp < g.blur_ratio * med_sharp, "blur")
-    from robot.kinematics import relative_local_poses
-
     with np.errstate(invalid="ignore"):
         bend = np.abs(relative_local_poses(poses)[..., 2])
     flag(np.nan_to_num(bend, nan=0.0).max(-1) > g.max_local_bend_rad, "implausible")
+    flag(~dropped & (n_found < n + 1), "partial")
     usable = reason == ""
 
     # ---- latency: align the observed motion with the command (or feedback) stream
@@ -290,6 +315,19 @@ def _curate_arrays(
     cmd_cols = [c for c in cmd.columns if c.startswith("q_cmd_")]
     t_cmd = cmd["t_ns"].to_numpy(np.int64)
     q_cmd = cmd[cmd_cols].to_numpy(np.float64)
+    # SPEC §3: a NaN/inf command is never data. Its step is excluded (reason nonfinite); for the
+    # signal work (alignment, predicted motion) the last finite command stands in, which is what a
+    # controller that refuses a non-finite target holds.
+    cmd_bad = np.asarray(getattr(sess, "nonfinite", {}).get("commands", np.zeros(len(cmd), bool)), bool)
+    if cmd_bad.any():
+        if cmd_bad.all():
+            from robot.session import SessionError
+
+            raise SessionError(f"{sess.folder}: every commands row holds a NaN/inf value: nothing to curate")
+        good = np.flatnonzero(~cmd_bad)
+        src = good[np.clip(np.searchsorted(good, np.arange(len(cmd)), side="right") - 1, 0, good.size - 1)]
+        src = np.where(np.arange(len(cmd)) < good[0], good[0], src)
+        q_cmd = q_cmd[src]
     control_dt = 1.0 / float(sess.meta["control_hz"])
     ref = cfg.latency.reference
     fb = sess.feedback
@@ -297,30 +335,62 @@ def _curate_arrays(
     if ref == "feedback" and not use_fb:
         warnings.append("latency.reference is feedback but the session has none: using commands")
     if use_fb:
-        t_ref = fb["t_ns"].to_numpy(np.int64)
-        q_ref = fb[[c for c in fb.columns if c.startswith("q_meas_")]].to_numpy(np.float64)
+        fb_ok = ~np.asarray(getattr(sess, "nonfinite", {}).get("feedback", np.zeros(len(fb), bool)), bool)
+        t_ref = fb["t_ns"].to_numpy(np.int64)[fb_ok]
+        q_ref = fb[[c for c in fb.columns if c.startswith("q_meas_")]].to_numpy(np.float64)[fb_ok]
     else:
         t_ref, q_ref = t_cmd, q_cmd
-    lat: dict[str, Any] = {"latency_ns": None}
-    if len(t_cmd) >= 4 and usable.sum() >= 10:
-        lat = estimate_latency(t_ns, poses, usable, t_ref, q_ref, geom, cfg.latency, control_dt, not use_fb)
+    fps = float(sess.meta["camera"]["fps"])
+    servo: dict[str, Any] = {}
+    if use_fb:  # the servos' own lag, commands → feedback (no camera involved)
+        servo = fit_servo_lag(t_cmd, q_cmd, t_ref, q_ref, control_dt, cfg.latency)
+
+    def timing(mask: np.ndarray) -> dict[str, Any]:
+        if len(t_cmd) < 4 or mask.sum() < 10:
+            return {"latency_ns": None}
+        if use_fb:
+            out = estimate_latency(t_ns, poses, mask, t_ref, q_ref, geom, cfg.latency)
+            out.pop("curve", None)
+            return out
+        return estimate_latency_and_servo(t_ns, poses, mask, t_cmd, q_cmd, geom, cfg.latency, control_dt, fps)
+
+    lat = timing(usable)
+    if not use_fb and lat.get("latency_ns") is not None:
+        servo = {"servo_delay_ms": lat["servo_delay_ms"], "servo_tau_ms": lat["servo_tau_ms"],
+                 "servo_lag_ms": lat["servo_lag_ms"], "score": lat["score"]}
     latency_ns = lat.get("latency_ns")
+    servo_ok = servo.get("servo_lag_ms") is not None
+    s_delay = float(servo["servo_delay_ms"]) if servo_ok else 0.0
+    s_tau = float(servo["servo_tau_ms"]) if servo_ok else 0.0
     if latency_ns is None:
         warnings.append("latency could not be estimated (too little usable motion): assuming 0")
         latency_ns = 0
-        total_lag_ns = 0
-    else:
-        # command → observation lag (camera + servo) for the command-vs-motion checks
-        total_lag_ns = int(round(lat.get("total_lag_ms", lat["latency_ms"]) * 1e6))
-        if use_fb:  # the servo lag is not in the feedback: estimate it against the commands once
-            lat_cmd = estimate_latency(t_ns, poses, usable, t_cmd, q_cmd, geom, cfg.latency, control_dt, False)
-            if lat_cmd.get("latency_ns") is not None:
-                total_lag_ns = int(lat_cmd["latency_ns"])
+    # command → observation model: the servo response to the commands, seen latency_ns later
+    t_srv, q_srv = servo_response(t_cmd, q_cmd, control_dt, s_tau, s_delay)
+    # its low-frequency equivalent delay (for aligning observations with command steps):
+    # camera latency + servo dead time + τ + half a period of zero-order hold
+    total_lag_ns = int(round(latency_ns + (s_delay + s_tau) * 1e6 + 0.5 * control_dt * 1e9))
     t_cap = t_ns - int(latency_ns)
 
+    # ---- partial frames: infer a missing node from its neighbours + PCC where well-posed
+    q_at_frames = interp_rows(t_srv, q_srv, t_ns - int(latency_ns)) if len(t_cmd) >= 2 else None
+    inferred = np.zeros_like(found)
+    infer_counts: dict[str, Any] = {}
+    cand = reason == "partial"
+    if q_at_frames is not None and cand.any():
+        lengths = segment_bend_length(q_at_frames, geom)[1]
+        bias, l_sd, l_rec = length_prior(poses, usable, lengths, geom, cfg.infer)
+        poses, inferred, infer_counts = infer_missing_nodes(poses, found, lengths + bias, cand, cfg.infer, l_sd)
+        infer_counts = {**infer_counts, "length_prior": l_rec}
+        done = cand & np.all(np.isfinite(poses[..., :2]), axis=(1, 2))
+        with np.errstate(invalid="ignore"):
+            bend2 = np.abs(relative_local_poses(poses)[..., 2])
+        reason[done] = ""
+        flag(done & (np.nan_to_num(bend2, nan=0.0).max(-1) > g.max_local_bend_rad), "implausible")
+    usable = reason == ""
+
     # ---- implausible jumps: spike of observed minus command-predicted node positions
-    if len(t_cmd) >= 2:
-        q_at_frames = interp_rows(t_cmd, q_cmd, t_ns - total_lag_ns)
+    if q_at_frames is not None:
         pred = pcc_forward(q_at_frames, geom)
         resid = poses[:, 1:, :2] - pred[:, 1:, :2]
         flag(spike_mask(resid, usable, g.jump_window_frames, g.jump_mm), "jump")
@@ -352,11 +422,12 @@ def _curate_arrays(
     beyond = margin_min < -cfg.beyond_tol_mm
     difficulty = difficulty_labels(q_cmd, geom, bounds, params) if big_t else np.zeros(0, object)
     step_reason = np.full(big_t, "", dtype=object)
-    for mask, why in ((beyond, "beyond_bounds"), (snap, "snap"), (jam, "jam")):
+    for mask, why in ((cmd_bad, "nonfinite"), (beyond, "beyond_bounds"), (snap, "snap"), (jam, "jam")):
         step_reason[mask & (step_reason == "")] = why
     steps_df = pd.DataFrame({"step": cmd["step"].to_numpy(np.int64), "t_ns": t_cmd})
+    q_sent = cmd[cmd_cols].to_numpy(np.float64)  # as recorded: a nonfinite step keeps its NaN/inf (and is excluded)
     for j, c in enumerate(cmd_cols):
-        steps_df[c] = q_cmd[:, j]
+        steps_df[c] = q_sent[:, j]
     steps_df["margin_min_mm"] = margin_min
     steps_df["boundary"] = margin_min < cfg.boundary_margin_mm
     steps_df["difficulty"] = pd.Series(difficulty, dtype=object)
@@ -379,11 +450,16 @@ def _curate_arrays(
     # ---- second latency pass without the jammed/slipping stretches (their motion is not the
     # reference's): the estimate the poses are aligned with
     if lat.get("latency_ns") is not None and (reason != "").sum() > (~usable).sum() and kept.sum() >= 10:
-        lat2 = estimate_latency(t_ns, poses, kept, t_ref, q_ref, geom, cfg.latency, control_dt, not use_fb)
+        lat2 = timing(kept)
         if lat2.get("latency_ns") is not None:
             lat = dict(lat2, first_pass_ms=lat["latency_ms"])
             latency_ns = int(lat["latency_ns"])
             t_cap = t_ns - latency_ns
+            if not use_fb:
+                servo = {"servo_delay_ms": lat["servo_delay_ms"], "servo_tau_ms": lat["servo_tau_ms"],
+                         "servo_lag_ms": lat["servo_lag_ms"], "score": lat["score"]}
+    if lat.get("warning") and lat.get("latency_ns") is not None:
+        warnings.append(lat["warning"])
 
     poses_df = pd.DataFrame({"frame_index": frames["frame_index"].to_numpy(np.int64), "t_ns": t_ns,
                              "t_capture_ns": t_cap.astype(np.int64)})
@@ -395,6 +471,10 @@ def _curate_arrays(
     samples_df = pd.DataFrame({
         "frame_index": poses_df["frame_index"],
         "markers_found": found.sum(1).astype(np.int64),
+        "nodes_inferred": inferred.sum(1).astype(np.int64),
+        # bit k set: node k seen (found) / inferred from its neighbours
+        "found_mask": (found.astype(np.int64) << np.arange(n + 1)).sum(1),
+        "inferred_mask": (inferred.astype(np.int64) << np.arange(n + 1)).sum(1),
         "reprojection_px": reproj,
         "sharpness": sharp,
         "margin_min_mm": fr_margin,
@@ -406,13 +486,30 @@ def _curate_arrays(
         "latency_ms": None if lat.get("latency_ns") is None else float(lat["latency_ms"]),
         "latency": {k2: v for k2, v in lat.items() if k2 != "curve"},
         "latency_reference": "feedback" if use_fb else "commands",
+        # SPEC §3: the servos' own lag behind their commands, apart from the camera's latency
+        "servo_lag_ms": servo.get("servo_lag_ms"),
+        "servo": {**servo, "model": "first-order lag of zero-order-held commands + dead time",
+                  "source": "feedback" if use_fb else "commands vs poses (dead time counted in latency)"},
+        "latency_uncertainty_ms": lat.get("latency_uncertainty_ms"),
+        "latency_separable": lat.get("separable", True if use_fb and lat.get("latency_ns") is not None else None),
         "command_to_observation_lag_ms": total_lag_ns / 1e6,
         "frames": int(f),
         "frames_kept": int(kept.sum()),
+        # the funnel at node level: of the nodes of the frames that arrived, seen / inferred / known in kept frames
+        "nodes": {
+            "arrived": int((~dropped).sum() * (n + 1)),
+            "seen": int(found[~dropped].sum()),
+            "inferred": int(inferred.sum()),
+            "known_in_kept_frames": int(((found | inferred) & kept[:, None]).sum()),
+            "seen_fraction": float(found[~dropped].mean()) if (~dropped).any() else None,
+            "kept_fraction": float((found | inferred)[kept].sum() / max((~dropped).sum() * (n + 1), 1)),
+        },
+        "frames_partial_inferred": int((inferred.any(1) & kept).sum()),
+        "inference": infer_counts,
         "counts": counts,
         "perception_dropped": int(sum(counts[r] for r in PERCEPTION_REASONS)),
         "steps": int(big_t),
-        "steps_excluded": {r: int((step_reason == r).sum()) for r in ("jam", "snap", "beyond_bounds")},
+        "steps_excluded": {r: int((step_reason == r).sum()) for r in ("nonfinite", "jam", "snap", "beyond_bounds")},
         "steps_with_pose": int(ok_steps.sum()),
         "jams_detected": sum(1 for r in jam_recs if r["kind"] == "jam"),
         "snaps_detected": sum(1 for r in jam_recs if r["kind"] == "snap"),
@@ -439,4 +536,5 @@ __all__ = [
     "curate_session",
     "curation_config",
     "difficulty_labels",
+    "require_curatable",
 ]
