@@ -81,31 +81,63 @@ stages:
       - reports/metrics/twin_fidelity.json:
           cache: false
 
-  # Closed-loop evaluation on the bench (the twin by default): one item per controller × task.
-  evaluate:
-    matrix:
-      controller: [phy, pure_nn, hybrid]
-      task: [tracking, gating, obstacle]
-    cmd: python stages/evaluate.py --controller ${item.controller} --task ${item.task}
+  # The controllers of evaluate.controllers, frozen: data/controllers/<label>/spec.json plus a copy of
+  # its trained model where it has one. Each evaluate item depends on its own folder, so a changed
+  # model re-runs exactly the items that use it (DVC cannot look up a label's model in a matrix).
+  controllers:
+    cmd: python stages/evaluate.py --freeze
     deps:
-      - stages/evaluate.py
+      - stages/evaluate.py    # one script for controllers, items and summary: it imports all their code
       - robot/control
       - robot/experiments
-      - robot/bench/__init__.py
-      - robot/bench/base.py
-      - robot/types.py
-      - robot/bench/sim.py
+      - robot/bench
+      - robot/cameras
+      - robot/motors
       - robot/sim
       - robot/session
       - robot/vision
       - robot/model
       - robot/kinematics
       - robot/data/schema.py
+      - robot/data/recording.py
+      - robot/types.py
       - robot/config.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
-      - models/${item.controller}/model.pt
+      - models
+    params:
+      - evaluate.controllers
+    outs:
+      - data/controllers
+
+  # Closed-loop evaluation on evaluate.bench (sim: the twin; emulator; serial: the robot):
+  # one item per controller label × task, both from params.
+  evaluate:
+    matrix:
+      controller: ${evaluate.controllers}
+      task: ${evaluate.tasks}
+    cmd: python stages/evaluate.py --controller ${item.controller} --task ${item.task}
+    deps:
+      - stages/evaluate.py
+      - robot/control
+      - robot/experiments
+      - robot/bench
+      - robot/cameras
+      - robot/motors
+      - robot/sim
+      - robot/session
+      - robot/vision
+      - robot/model
+      - robot/kinematics
+      - robot/data/schema.py
+      - robot/data/recording.py
+      - robot/types.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
+      - data/controllers/${item.controller}
       - data/calibration/camera.json
       - data/calibration/bounds.json
     params:
@@ -116,6 +148,7 @@ stages:
       - vision
       - control
       - evaluate
+      - bench
     outs:
       - data/eval/${item.controller}/${item.task}
 
@@ -123,19 +156,20 @@ stages:
   evaluate_summary:
     cmd: python stages/evaluate.py --summary
     deps:
-      - stages/evaluate.py    # one script with the items: it imports all of their code too
+      - stages/evaluate.py    # one script for controllers, items and summary: it imports all their code
       - robot/control
       - robot/experiments
-      - robot/bench/__init__.py
-      - robot/bench/base.py
-      - robot/types.py
-      - robot/bench/sim.py
+      - robot/bench
+      - robot/cameras
+      - robot/motors
       - robot/sim
       - robot/session
       - robot/vision
       - robot/model
       - robot/kinematics
       - robot/data/schema.py
+      - robot/data/recording.py
+      - robot/types.py
       - robot/config.py
       - robot/io.py
       - robot/tracking.py

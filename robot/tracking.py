@@ -210,8 +210,8 @@ def stage_run(
 
     The params sections are dvc.yaml's list for the stage (:func:`robot.pipeline.stage_sections`):
     they are hashed into a tag and logged flattened as MLflow params. ``sections`` is only for
-    runs that are not a dvc.yaml stage (the bench CLI, tests); for a dvc.yaml stage a list that
-    differs from dvc.yaml's is an error (the lists must not drift). ``inputs`` are the stage's
+    runs that are not a dvc.yaml stage (``bench-eval``, tests): for a dvc.yaml stage it is ignored,
+    so the list DVC reruns the stage on and the list hashed into its run are one. ``inputs`` are the stage's
     input paths (hashed). Under DVC each stage run is nested in one parent run per ``dvc repro``
     (or queued experiment), found by the ``pipeline_run`` tag. Tags: ``stage`` (the dvc.yaml
     stage, e.g. ``evaluate``), ``dvc_stage`` (with the matrix item, ``evaluate@hybrid-tracking``),
@@ -233,9 +233,6 @@ def stage_run(
         declared: list[str] | None = stage_sections(dvc_stage, dvc_root)
     except (ParamsError, OSError):
         declared = None
-    if declared is not None and sections is not None and list(sections) != declared:
-        raise ParamsError(f"stage {stage}: params sections {list(sections)} differ from dvc.yaml's {declared}; "
-                          "drop the list: dvc.yaml is the one place that names them")
     chosen = select_sections(params, declared if declared is not None else list(sections or ()), strict=False)
     exp_name = (params.get("tracking") or {}).get("experiment", "spatiocoupled")
     exp_id = get_or_create_experiment(exp_name)

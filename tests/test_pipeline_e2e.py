@@ -104,6 +104,8 @@ def test_readme_mlflow_filters_find_the_runs_they_describe(repro):
     for flt in filters:
         if "<dvc_exp>" in flt:  # a plain repro has no DVC experiment: tests/test_team_queue.py checks it
             continue
+        if "'bench-eval'" in flt:  # `robot bench-eval` runs, not the pipeline's: tests/test_bench_cli.py
+            continue
         for k, v in fills.items():
             flt = flt.replace(k, v)
         assert "<" not in flt, f"README filter with an unknown placeholder: {flt}"

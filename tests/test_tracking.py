@@ -98,9 +98,9 @@ def test_sections_for_a_dvc_stage_come_from_dvc_yaml(repo: Path, monkeypatch: py
     got = MlflowClient(tracking.tracking_uri()).get_run(run.info.run_id)
     assert got.data.params == {"robot.n_segments": "2"}
     assert got.data.tags["stage"] == "unit" and got.data.tags["dvc_stage"] == "unit@one"
-    with pytest.raises(tracking.ParamsError, match="differ from dvc.yaml"):
-        with tracking.stage_run("unit", sections=["robot"]):
-            pass
+    with tracking.stage_run("unit", sections=["tracking"]) as run:  # a dvc.yaml stage: dvc.yaml's list wins
+        pass
+    assert MlflowClient(tracking.tracking_uri()).get_run(run.info.run_id).data.params == {"robot.n_segments": "2"}
 
 
 def test_git_dirty_ignores_pipeline_outputs(tmp_path: Path):

@@ -95,17 +95,17 @@ class StatsConfig:
 class EvaluateConfig:
     """``evaluate:`` — which controllers, on which bench, observed how."""
 
-    controllers: dict[str, str | None] = dataclasses.field(
-        default_factory=lambda: {"PHY": None, "PURE_NN": "pure_nn", "HYBRID": "hybrid"}
-    )  # name → trained model mode (models/<mode>/model.pt); None = PHY (no network)
+    # label → spec (robot.experiments.registry); loading params requires a non-empty mapping (validate),
+    # the empty default only serves the episode runners, which never read it
+    controllers: dict[str, Any] = dataclasses.field(default_factory=dict)
     tasks: list[str] = dataclasses.field(default_factory=lambda: ["tracking", "gating", "obstacle"])
-    bench: Literal["sim"] = "sim"  # the twin; the lab's bench runs through `robot bench-eval`
+    bench: Literal["sim", "emulator", "serial"] = "sim"  # the twin in-process | the twin behind the
+    # firmware emulator on a pty (pyserial) | the robot on the serial port (docs/bench.md)
     observation: Literal["vision", "truth"] = "vision"  # camera frames through the vision path, or the
     # twin's truth at capture time (a fast diagnostic: same latency, no detection)
     truth_noise_mm: float = 0.0  # noise added to positions in "truth" observation
     bounds: Literal["refitted", "params"] = "refitted"  # the controller enforces data/calibration/bounds.json
     # (the calibrate stage's refit from jam events) when present, else robot.bounds
-    control_hz: float = 50.0
     settle_steps: int = 25  # after ramping to the start pose, hold it this many steps
     workers: int = 2  # processes over tracking targets
     tracking: TrackingConfig = dataclasses.field(default_factory=TrackingConfig)
@@ -114,11 +114,15 @@ class EvaluateConfig:
     stats: StatsConfig = dataclasses.field(default_factory=StatsConfig)
 
     def validate(self, name: str = "evaluate") -> None:
+        from robot.experiments.evaluation import TASKS
+        from robot.experiments.registry import parse_specs
+
+        parse_specs(self.controllers, f"{name}.controllers")
         for t in self.tasks:
-            if t not in ("tracking", "gating", "obstacle"):
-                raise ParamsError(f"{name}.tasks: unknown task {t!r}")
-        if self.workers < 1 or self.control_hz <= 0:
-            raise ParamsError(f"{name}: workers >= 1 and control_hz > 0")
+            if t not in TASKS:
+                raise ParamsError(f"{name}.tasks: unknown task {t!r} (known: {', '.join(TASKS)})")
+        if self.workers < 1:
+            raise ParamsError(f"{name}.workers: at least 1")
 
 
 def evaluate_config(params: dict[str, Any] | None = None) -> EvaluateConfig:
