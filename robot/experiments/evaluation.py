@@ -566,9 +566,10 @@ def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool, out_dir: 
     cfg = evaluate_config(params)
     items = [json.loads(p.read_text()) for p in sorted(Path(eval_dir).glob("*/*/metrics.json"))]
     rows = [r for it in items if it["task"] == "tracking" for r in it.get("rows", [])]
-    tracking = summarise_tracking(rows, cfg.tracking.levels, n_boot=cfg.stats.bootstrap, seed=cfg.stats.seed)
     specs = controller_specs(params)
     order = list(specs)
+    tracking = summarise_tracking(rows, cfg.tracking.levels, n_boot=cfg.stats.bootstrap, seed=cfg.stats.seed,
+                                  order=order)
     obstacle = {it["controller"]: it["summary"] for it in items if it["task"] == "obstacle"}
     gating = {it["controller"]: it["summary"] for it in items if it["task"] == "gating"}
     walls = {f"{it['controller']}/{it['task']}": it.get("wall_s") for it in items}
