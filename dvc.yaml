@@ -232,6 +232,8 @@ stages:
       - stages/report.py
       - robot/reports
       - robot/sim               # the animation renders frames with the twin's camera
+      - robot/session
+      - robot/types.py
       - robot/config.py
       - robot/io.py
       - robot/tracking.py
