@@ -23,6 +23,12 @@ plots:
       title: "Tracking, Extreme: median e(t) over targets x seeds"
       x_label: control step
       y_label: e(t) (mm)
+  # The paper's figures as image plots: `dvc plots diff <exp-a> <exp-b>` shows them side by side.
+  - reports/figures/fig4_tracking.png
+  - reports/figures/fig6_gating.png
+  - reports/figures/fig7_obstacle.png
+  - reports/figures/twin_headroom.png
+  - reports/figures/training_curves.png
   - training_total_loss:
       title: "Training: total loss per epoch (train and validation)"
       x: epoch
@@ -49,10 +55,19 @@ stages:
     cmd: python stages/twin_fidelity.py
     deps:
       - stages/twin_fidelity.py
+      - robot/sim/__init__.py
       - robot/sim/plant.py
       - robot/sim/config.py
       - robot/sim/fidelity.py
+      - robot/bench/__init__.py
+      - robot/bench/base.py
+      - robot/types.py
       - robot/kinematics
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
+      - robot/session
       - robot/data/sources.py
     params:
       - robot
@@ -63,7 +78,6 @@ stages:
     outs:
       - reports/figures/twin_fidelity.png:
           cache: false
-    metrics:
       - reports/metrics/twin_fidelity.json:
           cache: false
 
@@ -84,6 +98,9 @@ stages:
       - robot/io.py
       - robot/tracking.py
       - robot/experiments/registry.py
+      - robot/pipeline.py
+      - robot/session
+      - robot/types.py
       - models                 # every trained model a controller of evaluate.controllers uses
     params:
       - robot
@@ -106,9 +123,25 @@ stages:
   controllers:
     cmd: python stages/evaluate.py --freeze
     deps:
-      - stages/evaluate.py
-      - robot/experiments/registry.py
-      - robot/experiments/evaluation.py
+      - stages/evaluate.py    # one script for controllers, items and summary: it imports all their code
+      - robot/control
+      - robot/experiments
+      - robot/bench
+      - robot/cameras
+      - robot/motors
+      - robot/sim
+      - robot/session
+      - robot/vision
+      - robot/model
+      - robot/kinematics
+      - robot/data/schema.py
+      - robot/data/recording.py
+      - robot/types.py
+      - robot/clock.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - models
     params:
       - evaluate.controllers
@@ -127,7 +160,21 @@ stages:
       - robot/control
       - robot/experiments
       - robot/bench
-      - robot/data/recording.py        # close_bench: the slow return home of a hardware item
+      - robot/cameras
+      - robot/motors
+      - robot/sim
+      - robot/session
+      - robot/vision
+      - robot/model
+      - robot/kinematics
+      - robot/data/schema.py
+      - robot/data/recording.py
+      - robot/types.py
+      - robot/clock.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/controllers/${item.controller}
       - data/calibration/camera.json
       - data/calibration/bounds.json
@@ -147,11 +194,29 @@ stages:
   evaluate_summary:
     cmd: python stages/evaluate.py --summary
     deps:
-      - stages/evaluate.py
+      - stages/evaluate.py    # one script for controllers, items and summary: it imports all their code
+      - robot/control
+      - robot/experiments
+      - robot/bench
+      - robot/cameras
+      - robot/motors
+      - robot/sim
+      - robot/session
+      - robot/vision
+      - robot/model
+      - robot/kinematics
+      - robot/data/schema.py
+      - robot/data/recording.py
+      - robot/types.py
+      - robot/clock.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/eval
     params:
       - evaluate
-    metrics:
+    outs:   # detail JSON: plain outputs (the DVC metrics are reports/metrics/headline.json)
       - reports/metrics/tracking.json:
           cache: false
       - reports/metrics/obstacle.json:
@@ -166,6 +231,13 @@ stages:
     deps:
       - stages/report.py
       - robot/reports
+      - robot/sim               # the animation renders frames with the twin's camera
+      - robot/session
+      - robot/types.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - reports/metrics/tracking.json
       - reports/metrics/obstacle.json
       - reports/metrics/gating.json
@@ -181,6 +253,7 @@ stages:
     params:
       - report
       - tracking
+      - profile
       - evaluate.controllers
       - evaluate.bench
       - evaluate.tracking.levels
@@ -214,8 +287,10 @@ stages:
           cache: false
       - reports/plots/report:
           cache: false
-    metrics:
       - reports/metrics/report.json:
+          cache: false
+    metrics:   # the one DVC metrics file: tens of numbers (robot/reports/headline.py, SPEC §9)
+      - reports/metrics/headline.json:
           cache: false
   # SpatioCoupledNet per gate mode (docs/model.md). Ablations: add them to train.modes.
   train:
@@ -225,9 +300,12 @@ stages:
     deps:
       - stages/train.py
       - robot/model
-      - robot/kinematics/torch_pcc.py
-      - robot/kinematics/pcc.py
+      - robot/kinematics
       - robot/data/schema.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/features
     params:
       - model
@@ -237,7 +315,6 @@ stages:
       - models/${item.mode}/model.pt
       - models/${item.mode}/config.json
       - models/${item.mode}/checkpoint.pt
-    metrics:
       - reports/metrics/train/${item.mode}.json:
           cache: false
     plots:
@@ -252,16 +329,20 @@ stages:
       - stages/one_step.py
       - robot/model
       - robot/kinematics
+      - robot/data/schema.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/features/test.parquet
       - models
     params:
       - one_step
       - model          # the phy mode is built from it when models/phy has no file
       - train.modes
-    metrics:
+    outs:
       - reports/metrics/one_step.json:
           cache: false
-    outs:
       - reports/metrics/one_step_detail.json:
           cache: false
 
@@ -274,6 +355,13 @@ stages:
       - robot/data/sources.py
       - robot/session
       - robot/vision
+      - robot/bench/__init__.py
+      - robot/bench/base.py
+      - robot/types.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - ${calibrate.raw_dir}
     params:
       - calibrate
@@ -296,10 +384,23 @@ stages:
       - robot/data/sources.py
       - robot/data/recording.py
       - robot/data/babbling.py
+      - robot/bench/__init__.py
+      - robot/bench/base.py
+      - robot/types.py
+      - robot/clock.py
       - ${collect.bench_dir}
       - robot/bench/sim.py
       - robot/sim
       - robot/session
+      - robot/kinematics
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
+      - robot/bench/serial.py
+      - robot/bench/signals.py
+      - robot/cameras
+      - robot/motors
     params:
       - collect
       - bench.control_hz
@@ -315,17 +416,25 @@ stages:
   curate:
     cmd: python stages/curate.py --no-progress
     deps:
-      - stages/curate.py
+      - stages/curate.py       # one script with curate_validate: it imports that code too
       - robot/data/curation.py
       - robot/data/curation_signals.py
       - robot/data/curation_perception.py
+      - robot/data/curation_validate.py
       - robot/data/features.py
+      - robot/data/schema.py
+      - robot/bench/__init__.py
+      - robot/bench/base.py
+      - robot/types.py
       - robot/config.py
       - robot/data/funnel.py
       - robot/data/sources.py
       - robot/vision
       - robot/session
       - robot/kinematics
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/raw
       - data/calibration/camera.json
       - data/calibration/bounds.json
@@ -340,7 +449,6 @@ stages:
       - data/curated
       - reports/figures/curation_funnel_sessions.png:
           cache: false
-    metrics:
       - reports/metrics/curation_funnel.json:
           cache: false
 
@@ -353,6 +461,12 @@ stages:
       - robot/data/schema.py
       - robot/data/sources.py
       - robot/kinematics
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
+      - robot/session
+      - robot/types.py
       - data/curated
     params:
       - features
@@ -366,8 +480,23 @@ stages:
     cmd: python stages/curate.py --validate
     deps:
       - stages/curate.py
-      - robot/data/curation_validate.py
       - robot/data/curation.py
+      - robot/data/curation_signals.py
+      - robot/data/curation_perception.py
+      - robot/data/curation_validate.py
+      - robot/data/features.py
+      - robot/data/schema.py
+      - robot/bench/__init__.py
+      - robot/bench/base.py
+      - robot/types.py
+      - robot/vision
+      - robot/session
+      - robot/kinematics
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
+      - robot/data/funnel.py
       - robot/data/sources.py
       - data/raw
       - data/curated
@@ -375,7 +504,7 @@ stages:
       - data/features/summary.json
     params:
       - collect.source       # bench data: skipped (no truth.parquet), curation.json says so
-    metrics:
+    outs:
       - reports/metrics/curation.json:
           cache: false
 
@@ -391,6 +520,14 @@ stages:
       - robot/sim/config.py
       - robot/data/features.py
       - robot/kinematics
+      - robot/sim/__init__.py
+      - robot/data/babbling.py
+      - robot/data/schema.py
+      - robot/types.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/curated
     params:
       - system_id
@@ -414,6 +551,14 @@ stages:
       - robot/sim/config.py
       - robot/data/features.py
       - robot/kinematics
+      - robot/sim/__init__.py
+      - robot/data/babbling.py
+      - robot/data/schema.py
+      - robot/types.py
+      - robot/config.py
+      - robot/io.py
+      - robot/tracking.py
+      - robot/pipeline.py
       - data/curated
       - data/features/summary.json
     params:

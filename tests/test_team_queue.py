@@ -152,6 +152,9 @@ def test_queue_modes_by_seeds_two_workers_land_in_parent_store(tmp_path):
     train = [r for r in runs if r.data.tags["stage"] == "train"]
     gen = [r for r in runs if r.data.tags["stage"] == "gen"]
     assert {r.data.tags["dvc_exp"] for r in train} == names
+    for name in names:  # the README / docs/team.md filter for one queued experiment
+        found = c.search_runs([exp.experiment_id], f"tags.dvc_exp = '{name}'")
+        assert {r.data.tags["stage"] for r in found} >= {"pipeline", "train"}
     assert sorted((r.data.params["toy.mode"], r.data.params["toy.seed"]) for r in train) == [
         ("beta0", "1"), ("beta0", "2"), ("learned", "1"), ("learned", "2"),
     ]
@@ -159,7 +162,7 @@ def test_queue_modes_by_seeds_two_workers_land_in_parent_store(tmp_path):
     assert 2 <= len(gen) <= 4 and {r.data.params["toy.seed"] for r in gen} == {"1", "2"}
     assert all(r.info.status == "FINISHED" for r in runs)
     head = run(["git", "rev-parse", "HEAD"], repo, env).stdout.strip()
-    assert {r.data.tags["git_commit"] for r in runs} == {head}  # the queue's baseline commit
+    assert {r.data.tags["mlflow.source.git.commit"] for r in runs} == {head}  # the queue's baseline commit
     exps_dir = (repo / ".dvc" / "tmp" / "exps").resolve()
     artifacts = (repo.resolve() / "mlartifacts").as_uri()
     for r in train:

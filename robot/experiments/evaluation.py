@@ -224,16 +224,12 @@ def _tracking_job(job: tuple[ControllerSpec, str, int, list[int], dict[str, Any]
 
 
 def tracking_jobs(item: Item) -> list[tuple]:
-    """Split levels × seeds × targets into ~2 jobs per worker (each job builds one bench)."""
-    tc, cfg = item.cfg.tracking, item.cfg
-    per = max(1, int(np.ceil(len(tc.levels) * tc.targets_per_level / (2 * cfg.workers))))
-    jobs = []
-    for level in tc.levels:
-        for seed, count in tc.per_seed().items():
-            idx = list(range(count))
-            for k in range(0, len(idx), per):
-                jobs.append((item.spec, level, int(seed), idx[k : k + per], item.params, item.model_path))
-    return jobs
+    """One job per level × seed, its targets in order on one bench (a target starts from where
+    the previous one left the robot, and the bench's noise streams run on): the split never
+    depends on ``evaluate.workers``, so neither do the results."""
+    tc = item.cfg.tracking
+    return [(item.spec, level, int(seed), list(range(count)), item.params, item.model_path)
+            for level in tc.levels for seed, count in tc.per_seed().items()]
 
 
 def run_tracking_task(item: Item) -> TaskOutput:

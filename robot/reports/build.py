@@ -28,12 +28,12 @@ from robot.reports import figures as F
 from robot.reports import tables as T
 from robot.reports.animation import animate
 from robot.reports.config import ReportConfig, report_config
+from robot.reports.headline import headline, paper_controllers
 from robot.reports.inputs import ReportInputs, load_inputs
 from robot.reports.results import Artifact, claims_frame, evaluate_claims, render_results_md, summary
+from robot.tracking import code_or_params_dirty, foreign_results
 
 # params sections this stage reads (hashed into the run's tags): dvc.yaml's list for the stage
-SECTIONS = ["report", "tracking", "evaluate.controllers", "evaluate.bench", "evaluate.tracking.levels",
-            "evaluate.gating.snapshots", "collect.source", "collect.bench_dir", "camera", "sim.camera"]
 
 
 def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[str, pd.DataFrame],
@@ -287,16 +287,20 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
         frames["claims"] = cf
         tab_paths += T.write_table(cf, T.generic_markdown(cf[["id", "verdict", "twin", "detail"]]), None,
                                    tab_dir / "claims")
-        sha, dirty = git_commit(root)
+        sha, dirty = git_commit(root)[0], code_or_params_dirty(root)
         run_id = run.info.run_id if run is not None else "not logged (report.log_mlflow: false)"
         prov = {
             "generated (UTC)": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S"),
             "git commit": f"{sha}{' (dirty)' if dirty else ''}",
             "MLflow report run": run_id,
             "MLflow experiment": (params.get("tracking") or {}).get("experiment", "spatiocoupled"),
+            "profile": (f"`{params['profile']}` (params.yaml `profile`; docs/team.md)" if "profile" in params
+                        else "not set (params.yaml has no `profile` key)"),
             "paper numbers": T.PAPER_TABLE_I_SOURCE,
             **setting.rows,
         }
+        if run is not None:  # results whose MLflow run is not in this store say where they came from
+            prov.update({f"from elsewhere: `{k}`": v for k, v in foreign_results(inp.paths.values(), root).items()})
         notes = [a.caption for a in arts if a.key == "animation" and "unavailable" in a.caption]
         md = render_results_md(claims, arts, mds, {k: str(Path(v).relative_to(root)) if str(v).startswith(str(root))
                                                    else v for k, v in inp.missing.items()}, prov, notes,
@@ -336,6 +340,8 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
         else:
             record["mlflow_run_id"] = None
         write_json_atomic(rep / "metrics" / "report.json", record)
+        write_json_atomic(rep / "metrics" / "headline.json",
+                          headline(inp.get("tracking"), paper_controllers(params), cfg.levels, counts))
         return record
 
     if not log_mlflow:
@@ -343,5 +349,5 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
     from robot.tracking import stage_run
 
     inputs = [p.relative_to(root) for p in inp.paths.values() if p.exists() and p.is_relative_to(root)]
-    with stage_run("report", sections=SECTIONS, inputs=inputs, params=params) as run:
+    with stage_run("report", inputs=inputs, params=params) as run:
         return body(run)
