@@ -68,3 +68,14 @@ def pipeline_env(repo: Path) -> dict[str, str]:
 @pytest.fixture
 def tiny_repo(tmp_path: Path) -> Path:
     return make_tiny_repo(tmp_path / "repo")
+
+
+@pytest.fixture(autouse=True)
+def _restore_denormals():
+    """Building a controller turns on torch's flush-to-zero for the control loop's process
+    (robot.experiments.registry.build_controller). That is process-global FP state: put it back
+    after each test, so later tests (hypothesis draws subnormal floats) see IEEE arithmetic."""
+    yield
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_flush_denormal(False)
