@@ -9,6 +9,7 @@ commands (20 000 commands in all).
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -19,6 +20,8 @@ from robot.control.controller import ShapeController
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
 from robot.model.config import ModelConfig
 from robot.model.spatiocoupled import ModelOutput, SpatioCoupledNet
+
+pytestmark = pytest.mark.slow  # 10k hypothesis examples (20k commands): minutes
 
 torch.set_num_threads(1)
 RC = robot_config()

@@ -41,6 +41,7 @@ print(run_record(run)["mlflow_run_id"])
 """
 
 
+@pytest.mark.slow
 def test_fresh_sqlite_store_survives_concurrent_first_use(tmp_path):
     root = tmp_path / "repo"
     root.mkdir()

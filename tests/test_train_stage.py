@@ -72,6 +72,7 @@ def test_train_and_one_step_stages_without_mlflow(workdir: Path) -> None:
         assert all(v is None or v > 0 for v in res[label].values())
 
 
+@pytest.mark.slow
 def test_train_stage_logs_to_mlflow(workdir: Path) -> None:
     import train
     from mlflow.tracking import MlflowClient
