@@ -19,7 +19,6 @@ median ≤ 2× PHY's in the same run.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from collections.abc import Callable
@@ -31,7 +30,7 @@ import torch
 from robot.config import load_params, robot_config, workdir_root
 from robot.control.config import ControlConfig, control_config
 from robot.control.controller import ShapeController, StepDiagnostics
-from robot.control.jnet import NetEval, NetJacobian, chain_positions, compare_methods, segment_features
+from robot.control.jnet import NetJacobian, chain_positions, compare_methods, segment_features
 from robot.control.safety import fill_poses, jacobian_ok
 from robot.kinematics import (
     Geometry,
@@ -52,16 +51,8 @@ STEPS = 2000  # timed steps per controller
 WARMUP = 50
 BLOCK = 50  # consecutive steps of one controller before the next one's (one controller runs in a loop)
 
-# label → (trained mode or None, Jacobian kind, fusion)
-CONTROLLERS: dict[str, tuple[str | None, str, str]] = {
-    "PHY": (None, "one_step", "paper"),
-    "PURE_NN": ("pure_nn", "one_step", "paper"),
-    "HYBRID": ("hybrid", "one_step", "paper"),
-    "PURE_NN-SS": ("pure_nn", "steady", "output"),
-    "HYBRID-SS": ("hybrid", "steady", "output"),
-}
-STEADY_SCHEME, STEADY_EPS_MM = "central", 0.5  # the steady kind's defaults (issue 12) when emulated
-_DQ_HIST, _DQ_CMD = slice(2, 4), slice(7, 9)
+# The controllers timed: every one of evaluate.controllers except the twin-only references
+# (ORACLE needs the plant, which a robot's control loop never has).
 
 
 def _model(mode: str, n: int, params: dict[str, Any]) -> tuple[Any, str]:
@@ -76,55 +67,21 @@ def _model(mode: str, n: int, params: dict[str, Any]) -> tuple[Any, str]:
     return SpatioCoupledNet(model_config(params), n, mode).eval(), "untrained"
 
 
-class _EmulatedSteady(NetJacobian):
-    """The steady-state FD rows (issue 12) for a checkout whose robot/control lacks ``kind``."""
+def _controllers(params: dict[str, Any]) -> dict[str, Any]:
+    """label → ControllerSpec of the deployable controllers, in params order."""
+    from robot.experiments.registry import controller_specs
 
-    def _fd(self, s0: np.ndarray, x_loc: np.ndarray, base: np.ndarray, *_: Any) -> NetEval:
-        n, eps = s0.shape[0], STEADY_EPS_MM
-        m = 2 * n
-        central = STEADY_SCHEME == "central"
-        rows = 1 + (2 * m if central else m)
-        s = np.repeat(s0[None], rows, 0)
-        idx = np.arange(m)
-        for cols in (_DQ_CMD, _DQ_HIST):
-            dq = s[:, :, cols].reshape(rows, m)
-            dq[1 + idx, idx] += eps
-            if central:
-                dq[1 + m + idx, idx] -= eps
-            s[:, :, cols] = dq.reshape(rows, n, 2)
-        with torch.inference_mode():
-            out_hyb, out_net, _nom, out_beta = self._forward(torch.from_numpy(s).to(self.dtype))
-        dx_net, dx_hyb = out_net.to(torch.float64).numpy(), out_hyb.to(torch.float64).numpy()
-        p = chain_positions(np.concatenate([dx_net, dx_hyb], 0) + x_loc[None], base)
-        p_net, p_hyb = p[:rows], p[rows:]
-        if central:
-            j_net = (p_net[1 : 1 + m] - p_net[1 + m :]).T / (2 * eps)
-            j_out = (p_hyb[1 : 1 + m] - p_hyb[1 + m :]).T / (2 * eps)
-        else:
-            j_net, j_out = (p_net[1:] - p_net[0]).T / eps, (p_hyb[1:] - p_hyb[0]).T / eps
-        return NetEval(j_net, j_out, out_beta.to(torch.float64).numpy()[0], dx_net[0], dx_hyb[0])
+    return {k: s for k, s in controller_specs(params).items() if not s.reference}
 
 
-def _controller(label: str, rc: Any, cc: ControlConfig, params: dict[str, Any], n: int) -> tuple[ShapeController, Any, dict]:
-    """(controller, model, info) of a label: through robot/control's ``controller_for`` (issue 12)
-    when it exists, else the steady-state rows emulated here."""
-    mode, kind, fusion = CONTROLLERS[label]
-    model, src = _model(mode, n, params) if mode else (None, "none")
-    info: dict[str, Any] = {"model": src, "kind": kind, "fusion": fusion}
-    try:
-        from robot.control.controller import controller_for  # type: ignore[attr-defined]
-    except ImportError:
-        controller_for = None
-    if controller_for is not None:
-        ctrl = controller_for("phy" if model is None else "net", label, rc, cc, 1e9 / STEP_NS, model=model,
-                              kind=kind, fusion=fusion)
-        return ctrl, model, info | {"steady_rows_emulated": False}
-    cfg = dataclasses.replace(cc, fusion=fusion) if hasattr(cc, "fusion") else cc
-    ctrl = ShapeController(rc, cfg, model, label, control_hz=1e9 / STEP_NS)
-    emulated = kind == "steady"
-    if emulated and ctrl.jnet is not None:
-        ctrl.jnet = _EmulatedSteady(model, cfg.jnet)
-    return ctrl, model, info | {"steady_rows_emulated": emulated}
+def _controller(spec: Any, rc: Any, cc: ControlConfig, params: dict[str, Any], n: int) -> tuple[ShapeController, Any, dict]:
+    """(controller, model, info) of one spec, built as the evaluation builds it (``controller_for``)."""
+    from robot.control.controller import controller_for
+
+    model, src = _model(spec.model, n, params) if spec.model else (None, "none")
+    ctrl = controller_for(spec.jacobian, spec.label, rc, cc, 1e9 / STEP_NS, model=model, kind=spec.kind,
+                          fusion=spec.fusion)
+    return ctrl, model, {"model": src, "jacobian": spec.jacobian, "kind": spec.kind, "fusion": spec.fusion}
 
 
 def _net_jacobian(ctrl: ShapeController) -> NetJacobian | None:
@@ -265,7 +222,7 @@ def run() -> dict:
         "target_ratio_to_phy": TARGET_RATIO_TO_PHY,
         "timing": f"controllers stepped in turn, {BLOCK} steps each; wall clock (perf_counter) and thread CPU time (thread_time)",
     }
-    ctrls = {label: _controller(label, rc, cc, params, n) for label in CONTROLLERS}
+    ctrls = {label: _controller(spec, rc, cc, params, n) for label, spec in _controllers(params).items()}
     k = {label: 0 for label in ctrls}
 
     def step(label: str) -> None:
