@@ -1,5 +1,7 @@
 # Every knob of the pipeline. One section per stage (or shared concept) so that an
 # unrelated edit does not rerun a stage. Units: mm, rad, s. Loaded through robot/config.py.
+# Order: shared concepts (robot, camera, vision, difficulty, tracking), the benches (twin,
+# robot), then the pipeline's stages in pipeline order (dvc.yaml).
 
 # Geometry and the bounds the controller enforces (SPEC §2; the authors' published robot).
 robot:
@@ -49,6 +51,47 @@ camera:
   obstacle_family: APRILTAG_25h9
   obstacle_tag_id: 0
   latency_ms: 70.0
+
+# Marker detection and camera-to-table mapping (robot/vision, docs/vision.md).
+vision:
+  corner_refine: edges     # edges (sub-pixel border lines, measured best) | contour | subpix | none | apriltag
+  subpix_window_px: 3
+  adaptive_win_min: 13     # one adaptive-threshold scale: ~3x faster than OpenCV's default three
+  adaptive_win_max: 13
+  adaptive_win_step: 10
+  min_perimeter_rate: 0.04
+  max_perimeter_rate: 0.5
+  node_tag_height_mm: 0.0  # marker heights above the table plane
+  obstacle_tag_height_mm: 0.0
+  board_tag_height_mm: 0.0
+  blob_gray_threshold: 200
+  blob_hsv_lo: [18, 80, 80]
+  blob_hsv_hi: [40, 255, 255]
+  blob_min_area_px: 12
+  blob_max_area_px: 4000
+  blob_min_fill: 0.55        # area / bounding box (a disc: 0.785): rejects rings and tag quiet zones
+  blob_max_aspect: 1.8
+  blob_min_area_ratio: 0.4   # smaller than this x the N+1 largest blobs' median: not a node
+  blob_merge_ratio: 1.35     # larger: several nodes merged, the chain stops there
+  blob_max_chord_mm: 190.0   # chaining: longest segment chord (length offset + rack max + margin)
+  blob_max_bend_rad: 4.5     # chaining: largest bend of one segment (the twin's forced bending reaches ~3.8)
+  fallback_passes: true     # a missed node tag: cv2.aruco default parameters, then CLAHE-normalised, merged in
+  clahe_clip: 2.0
+  clahe_tile: 8
+  upscale_max_px: 400000   # ROI windows up to this many pixels also get a 2x upscaled pass ...
+  upscale_below_side_px: 30.0  # ... when the tags found there are smaller than this (px side) or none
+  calib_frames_per_session: 12
+  calib_max_sessions: 8
+  refine_intrinsics: false
+
+# Difficulty levels of configurations (robot/kinematics/difficulty.py, docs/twin.md): shared by
+# the twin's fidelity report, the tracking targets and curation.
+difficulty:
+  easy_max_bend_rad: 0.30
+  easy_min_margin_mm: 15.0
+  extreme_min_bend_rad: 0.65
+  extreme_max_margin_mm: 5.0
+  max_batches: 200
 
 # MLflow experiment that every stage logs to (URI: MLFLOW_TRACKING_URI, else <repo>/mlflow.db).
 tracking:
@@ -170,15 +213,6 @@ bench:
       physics_hz: 100.0
       name: robot-emu
 
-# Difficulty levels of configurations (robot/kinematics/difficulty.py, docs/twin.md): shared by
-# the twin's fidelity report, the tracking targets and curation.
-difficulty:
-  easy_max_bend_rad: 0.30
-  easy_min_margin_mm: 15.0
-  extreme_min_bend_rad: 0.65
-  extreme_max_margin_mm: 5.0
-  max_batches: 200
-
 # Twin fidelity report (stages/twin_fidelity.py): PCC vs plant per difficulty, and headroom.
 fidelity:
   seed: 7
@@ -192,14 +226,40 @@ fidelity:
     steady_window: 50
     fail_threshold_mm: 2.0
 
-# Jacobian audit (stages/jacobian_audit.py, robot/experiments/audit.py; twin only): every controller of
-# evaluate.controllers against the plant's oracle Jacobian (fidelity.fd_step_mm) at states of each level.
-jacobian_audit:
-  seed: 11
-  n_states: 200            # per level
-  hist_mm: 0.0             # Δq_hist uniform in ±hist_mm per rack at each state (0: at rest, as a converging loop)
-  model_less_steps: 20     # random moves MODEL_LESS observes before its J is read at the state
-  model_less_step_mm: 0.5  # std of each move per rack
+# Motor babbling on the twin (robot/data/collect.py, robot/data/babbling.py; docs/curation.md).
+# Session k: schedule seed [seed, k], twin seed seed + k, twin session_index k (E8 drift grows with k).
+collect:
+  source: twin                   # twin: babble on the twin below | bench: the sessions `robot record` wrote (SPEC §5)
+  bench_dir: data/bench_sessions # DVC-tracked bench sessions (source: bench), one folder per session
+  n_sessions: 12
+  steps_per_session: 7500        # control steps per session (150 s at bench.control_hz 50 Hz, ≈ 4500 frames)
+  seed: 1000
+  degraded_sessions: [6, 7, 8, 9, 10, 11]  # run with sim.plant.degradation on; the others with it off
+  q0_mm: 70.0
+  workers: 0                     # parallel sessions (0: all cores)
+  id_prefix: sim
+  frame_stamp: host_receipt      # frames stamped when the recorder receives them (capture + latency)
+  servo_tau_s: [0.02, 0.06]      # sim.plant.actuators.tau_s drawn uniformly per session ([]: params' value)
+  babbling:
+    episode_steps: [300, 900]    # length of a random-walk episode
+    walk:
+      speed_mm: [0.1, 1.5]       # per-step speed, drawn per leg (varied step sizes)
+      dwell_steps: [0, 40]       # pause after each leg
+      local_fraction: 0.5        # legs to a nearby goal; the rest to a uniform feasible goal
+      local_radius_mm: 25.0
+      max_leg_steps: 400
+      min_segment_mean_mm: 40.0  # goals keep (qL+qR)/2 >= this per segment: 40 mm node tags would overlap
+      dither_mm: 0.4             # ±uniform per rack on every walk step: decorrelates Δq_cmd from Δq_hist (issue 12)
+      easy_fraction: 0.2         # legs to an Easy goal (|θ_i| <= easy_bend_rad on every segment)
+      easy_bend_rad: 0.3         # = difficulty.easy_max_bend_rad
+      flip_fraction: 0.15        # legs that reverse one segment's bend (cross the forced-bending sign flip)
+    probe:                       # boundary probing: the ONLY commands past the controller's f_min/f_max
+      fraction: 0.5              # share of episodes that probe (one segment's left rack, others hold)
+      overshoot_mm: [1.0, 9.0]   # commanded past the bound (clipped to the rack range, rate-limited)
+      speed_mm: 0.3              # per-step push speed near the bound
+      hold_steps: [5, 25]
+      q_right_margin_mm: 10.0
+      approach_inside_mm: 6.0
 
 # Raw session recording (robot/session, docs/session-format.md): one writer for twin and bench.
 session:
@@ -207,38 +267,6 @@ session:
   jpeg_quality: 80         # measured: same pose accuracy as q95 at 1/3 the size (docs/vision.md)
   flush_interval_s: 1.0    # streams flushed + fsynced at least this often (wall and recorded time)
   fsync: true
-
-# Marker detection and camera-to-table mapping (robot/vision, docs/vision.md).
-vision:
-  corner_refine: edges     # edges (sub-pixel border lines, measured best) | contour | subpix | none | apriltag
-  subpix_window_px: 3
-  adaptive_win_min: 13     # one adaptive-threshold scale: ~3x faster than OpenCV's default three
-  adaptive_win_max: 13
-  adaptive_win_step: 10
-  min_perimeter_rate: 0.04
-  max_perimeter_rate: 0.5
-  node_tag_height_mm: 0.0  # marker heights above the table plane
-  obstacle_tag_height_mm: 0.0
-  board_tag_height_mm: 0.0
-  blob_gray_threshold: 200
-  blob_hsv_lo: [18, 80, 80]
-  blob_hsv_hi: [40, 255, 255]
-  blob_min_area_px: 12
-  blob_max_area_px: 4000
-  blob_min_fill: 0.55        # area / bounding box (a disc: 0.785): rejects rings and tag quiet zones
-  blob_max_aspect: 1.8
-  blob_min_area_ratio: 0.4   # smaller than this x the N+1 largest blobs' median: not a node
-  blob_merge_ratio: 1.35     # larger: several nodes merged, the chain stops there
-  blob_max_chord_mm: 190.0   # chaining: longest segment chord (length offset + rack max + margin)
-  blob_max_bend_rad: 4.5     # chaining: largest bend of one segment (the twin's forced bending reaches ~3.8)
-  fallback_passes: true     # a missed node tag: cv2.aruco default parameters, then CLAHE-normalised, merged in
-  clahe_clip: 2.0
-  clahe_tile: 8
-  upscale_max_px: 400000   # ROI windows up to this many pixels also get a 2x upscaled pass ...
-  upscale_below_side_px: 30.0  # ... when the tags found there are smaller than this (px side) or none
-  calib_frames_per_session: 12
-  calib_max_sessions: 8
-  refine_intrinsics: false
 
 # Calibrate stage (stages/calibrate.py): camera-to-table mapping + rack bounds refitted from jams.
 calibrate:
@@ -251,6 +279,104 @@ calibrate:
   bounds_recent_sessions: 0    # 0: all sessions; k: only the last k (a degrading robot)
   bounds_outlier_mad: 4.0      # drop points further than this many MADs from the first fit
   bounds_drop_after_snap: true # a snap slips rack vs servo for the rest of the session: ignore later points
+
+# Boundary-aware curation (robot/data/curation*.py; docs/curation.md). Never reads truth.parquet.
+curate:
+  workers: 0                     # decode + detect processes (0: all cores)
+  chunk_frames: 500
+  roi_margin_px: 80              # node tags searched near the previous frame's first (full frame fallback)
+  boundary_margin_mm: 5.0        # "boundary" label: smallest rack margin below this
+  beyond_tol_mm: 0.05
+  use_bench_events: true         # also exclude steps around the bench's jam/snap events
+  event_pad_steps: 10
+  gates:
+    gap_frames: 3                # >= this many consecutive dropped slots: "gap"
+    max_reprojection_px: 1.5
+    blur_ratio: 0.45             # sharpness below this x session median: "blur"
+    jump_mm: 10.0                # spike of (observed - command-predicted) node position: "jump"
+    jump_window_frames: 9
+    min_nodes: 1                 # fewer nodes seen: missing_markers; some but not all: partial (-1: all needed)
+    max_local_bend_rad: 3.0      # an observed segment bend beyond this: "implausible"
+  latency:
+    search_ms: [0.0, 250.0]
+    coarse_step_ms: 4.0
+    fine_step_ms: 0.25
+    reference: auto              # auto: servo feedback if recorded, else commands
+    servo_tau_range_ms: [0.0, 150.0]  # first-order servo lag τ searched (commands → motion or → feedback)
+    servo_tau_step_ms: 5.0
+    servo_delay_range_ms: [0.0, 100.0]  # servo dead time searched (feedback only: without, it is in the latency)
+    blocks: 8                    # latency re-estimated per block: their scatter says how well it is pinned down
+    max_uncertainty_frames: 1.0  # warn when the latency is not pinned down to this many frames
+    max_frames: 6000
+    min_motion_mm: 0.5
+    trim_fraction: 0.1           # frame pairs with the largest residual left out at each lag
+  infer:                         # a node whose marker was not seen, from its neighbours + PCC (docs/curation.md)
+    enabled: true
+    position_sd_mm: 0.3          # node position noise of the vision
+    length_sd_mm: 1.0            # how far a segment's arc length may be from the commanded one
+    max_node_sd_mm: 1.0          # accepted only where the inferred node's position s.d. is below this
+    max_residual_mm: 2.0         # ... and the fit residual below this
+    min_base_frames: 10          # frames with the base seen needed to infer a missing base
+    min_length_frames: 50        # fully seen frames needed to measure the length prior's bias and s.d.
+  jams:                          # from the observed arc length (l0 + (qL+qR)/2) vs the commanded one
+    window_steps: 25
+    min_command_mm: 1.5
+    ratio: 0.35                  # observed / commanded length change below this: jam
+    snap_mm: 1.0                 # unexplained one-step length change above this: snap
+    near_bound_mm: 8.0           # only segments with a rack this close to (or past) a bound are judged
+    pad_steps: 10
+    min_steps: 3
+
+# Feature tables (robot/data/features.py; docs/features.md).
+features:
+  max_interp_gap_s: 0.08         # kept frames bracketing a control step at most this far apart
+  val_fraction: 0.1
+  test_fraction: 0.1
+  split_seed: 0
+  val_sessions: [sim-005]        # pinned (ids that do not exist are ignored)
+  test_sessions: [sim-011]       # the most degraded session: the test split sees the aged robot
+  std_floor: 1.0e-6
+  balance:                       # strata: difficulty x boundary (curate.boundary_margin_mm)
+    power: 1.0                   # weight ∝ count(difficulty × boundary)^-power, mean 1
+    max_weight: 20.0
+
+# SpatioCoupledNet sizes (robot/model, docs/model.md; paper §III-A). N comes from the data.
+model:
+  expert_hidden: 128       # h^(i)
+  expert_blocks: 2         # residual blocks per expert
+  gru_hidden: 128          # per direction: H^(i) = 256, z^(i) = 128 + 256 + 6 = 390
+  head_hidden: 128         # prediction head and gate head
+  gate_prior: 0.95         # β at initialisation (toward the PCC prior)
+
+# Training (stages/train.py, one DVC matrix item per mode; paper §III-B).
+train:
+  # Paper modes. Ablations (docs/model.md): residual, scalar_gate, no_gru, uni_gru, no_fk_loss.
+  modes: [phy, hybrid, pure_nn]
+  loss:
+    delta: 1.0             # Huber δ (raw units: mm, rad)
+    w_x: 1.0
+    w_y: 1.0
+    w_theta: 1000.0        # w_θ ≫ w_x, w_y
+    w_global_xy: 1.0       # L_global on node positions
+    w_global_theta: 0.0    # and on node headings
+    lambda_local: 1.0      # L_total = L_global + λ L_local
+  fit:
+    seed: 0
+    batch_size: 4096
+    lr: 0.002
+    weight_decay: 0.0001
+    max_epochs: 60
+    patience: 8
+    min_delta: 0.001       # relative val improvement that resets patience
+    grad_clip: 1.0
+    warn_train_s: 270.0    # wall-clock guard per mode: warns, never stops (epochs / early stopping decide)
+    threads: 1
+    amp: true              # bf16 autocast of the training forward where the hardware has it
+    device: auto           # auto (CUDA when present) | cpu | cuda
+
+# One-step evaluation on the test split (stages/one_step.py): node error at t+1 per level.
+one_step:                  # per level of robot.kinematics.difficulty.LEVELS (every level the data can hold)
+  batch_size: 8192
 
 # Closed-loop shape controller (robot/control, docs/control.md; paper §III-C, SPEC §7).
 control:
@@ -311,6 +437,15 @@ control:
     tip_gain: 1.0
     samples_per_segment: 4
     min_clearance_mm: 1.0
+
+# Jacobian audit (stages/jacobian_audit.py, robot/experiments/audit.py; twin only): every controller of
+# evaluate.controllers against the plant's oracle Jacobian (fidelity.fd_step_mm) at states of each level.
+jacobian_audit:
+  seed: 11
+  n_states: 200            # per level
+  hist_mm: 0.0             # Δq_hist uniform in ±hist_mm per rack at each state (0: at rest, as a converging loop)
+  model_less_steps: 20     # random moves MODEL_LESS observes before its J is read at the state
+  model_less_step_mm: 0.5  # std of each move per rack
 
 # Evaluation (stages/evaluate.py, docs/experiments.md; paper §IV, SPEC §6): controllers × tasks.
 evaluate:
@@ -374,44 +509,6 @@ evaluate:
     seed: 0
     level: 0.95
 
-# SpatioCoupledNet sizes (robot/model, docs/model.md; paper §III-A). N comes from the data.
-model:
-  expert_hidden: 128       # h^(i)
-  expert_blocks: 2         # residual blocks per expert
-  gru_hidden: 128          # per direction: H^(i) = 256, z^(i) = 128 + 256 + 6 = 390
-  head_hidden: 128         # prediction head and gate head
-  gate_prior: 0.95         # β at initialisation (toward the PCC prior)
-
-# Training (stages/train.py, one DVC matrix item per mode; paper §III-B).
-train:
-  # Paper modes. Ablations (docs/model.md): residual, scalar_gate, no_gru, uni_gru, no_fk_loss.
-  modes: [phy, hybrid, pure_nn]
-  loss:
-    delta: 1.0             # Huber δ (raw units: mm, rad)
-    w_x: 1.0
-    w_y: 1.0
-    w_theta: 1000.0        # w_θ ≫ w_x, w_y
-    w_global_xy: 1.0       # L_global on node positions
-    w_global_theta: 0.0    # and on node headings
-    lambda_local: 1.0      # L_total = L_global + λ L_local
-  fit:
-    seed: 0
-    batch_size: 4096
-    lr: 0.002
-    weight_decay: 0.0001
-    max_epochs: 60
-    patience: 8
-    min_delta: 0.001       # relative val improvement that resets patience
-    grad_clip: 1.0
-    warn_train_s: 270.0    # wall-clock guard per mode: warns, never stops (epochs / early stopping decide)
-    threads: 1
-    amp: true              # bf16 autocast of the training forward where the hardware has it
-    device: auto           # auto (CUDA when present) | cpu | cuda
-
-# One-step evaluation on the test split (stages/one_step.py): node error at t+1 per level.
-one_step:                  # per level of robot.kinematics.difficulty.LEVELS (every level the data can hold)
-  batch_size: 8192
-
 # Report (stages/report.py, robot/reports, docs/reports.md): every paper table and figure,
 # RESULTS.md with a verdict per claim of the paper, one MLflow run. Input paths are under `inputs`.
 report:
@@ -461,101 +558,6 @@ report:
     final_tip_error_mm: 5.0
     headroom_margin_mm: 1.0
   log_mlflow: true
-
-# Motor babbling on the twin (robot/data/collect.py, robot/data/babbling.py; docs/curation.md).
-# Session k: schedule seed [seed, k], twin seed seed + k, twin session_index k (E8 drift grows with k).
-collect:
-  source: twin                   # twin: babble on the twin below | bench: the sessions `robot record` wrote (SPEC §5)
-  bench_dir: data/bench_sessions # DVC-tracked bench sessions (source: bench), one folder per session
-  n_sessions: 12
-  steps_per_session: 7500        # control steps per session (150 s at bench.control_hz 50 Hz, ≈ 4500 frames)
-  seed: 1000
-  degraded_sessions: [6, 7, 8, 9, 10, 11]  # run with sim.plant.degradation on; the others with it off
-  q0_mm: 70.0
-  workers: 0                     # parallel sessions (0: all cores)
-  id_prefix: sim
-  frame_stamp: host_receipt      # frames stamped when the recorder receives them (capture + latency)
-  servo_tau_s: [0.02, 0.06]      # sim.plant.actuators.tau_s drawn uniformly per session ([]: params' value)
-  babbling:
-    episode_steps: [300, 900]    # length of a random-walk episode
-    walk:
-      speed_mm: [0.1, 1.5]       # per-step speed, drawn per leg (varied step sizes)
-      dwell_steps: [0, 40]       # pause after each leg
-      local_fraction: 0.5        # legs to a nearby goal; the rest to a uniform feasible goal
-      local_radius_mm: 25.0
-      max_leg_steps: 400
-      min_segment_mean_mm: 40.0  # goals keep (qL+qR)/2 >= this per segment: 40 mm node tags would overlap
-      dither_mm: 0.4             # ±uniform per rack on every walk step: decorrelates Δq_cmd from Δq_hist (issue 12)
-      easy_fraction: 0.2         # legs to an Easy goal (|θ_i| <= easy_bend_rad on every segment)
-      easy_bend_rad: 0.3         # = difficulty.easy_max_bend_rad
-      flip_fraction: 0.15        # legs that reverse one segment's bend (cross the forced-bending sign flip)
-    probe:                       # boundary probing: the ONLY commands past the controller's f_min/f_max
-      fraction: 0.5              # share of episodes that probe (one segment's left rack, others hold)
-      overshoot_mm: [1.0, 9.0]   # commanded past the bound (clipped to the rack range, rate-limited)
-      speed_mm: 0.3              # per-step push speed near the bound
-      hold_steps: [5, 25]
-      q_right_margin_mm: 10.0
-      approach_inside_mm: 6.0
-
-# Boundary-aware curation (robot/data/curation*.py; docs/curation.md). Never reads truth.parquet.
-curate:
-  workers: 0                     # decode + detect processes (0: all cores)
-  chunk_frames: 500
-  roi_margin_px: 80              # node tags searched near the previous frame's first (full frame fallback)
-  boundary_margin_mm: 5.0        # "boundary" label: smallest rack margin below this
-  beyond_tol_mm: 0.05
-  use_bench_events: true         # also exclude steps around the bench's jam/snap events
-  event_pad_steps: 10
-  gates:
-    gap_frames: 3                # >= this many consecutive dropped slots: "gap"
-    max_reprojection_px: 1.5
-    blur_ratio: 0.45             # sharpness below this x session median: "blur"
-    jump_mm: 10.0                # spike of (observed - command-predicted) node position: "jump"
-    jump_window_frames: 9
-    min_nodes: 1                 # fewer nodes seen: missing_markers; some but not all: partial (-1: all needed)
-    max_local_bend_rad: 3.0      # an observed segment bend beyond this: "implausible"
-  latency:
-    search_ms: [0.0, 250.0]
-    coarse_step_ms: 4.0
-    fine_step_ms: 0.25
-    reference: auto              # auto: servo feedback if recorded, else commands
-    servo_tau_range_ms: [0.0, 150.0]  # first-order servo lag τ searched (commands → motion or → feedback)
-    servo_tau_step_ms: 5.0
-    servo_delay_range_ms: [0.0, 100.0]  # servo dead time searched (feedback only: without, it is in the latency)
-    blocks: 8                    # latency re-estimated per block: their scatter says how well it is pinned down
-    max_uncertainty_frames: 1.0  # warn when the latency is not pinned down to this many frames
-    max_frames: 6000
-    min_motion_mm: 0.5
-    trim_fraction: 0.1           # frame pairs with the largest residual left out at each lag
-  infer:                         # a node whose marker was not seen, from its neighbours + PCC (docs/curation.md)
-    enabled: true
-    position_sd_mm: 0.3          # node position noise of the vision
-    length_sd_mm: 1.0            # how far a segment's arc length may be from the commanded one
-    max_node_sd_mm: 1.0          # accepted only where the inferred node's position s.d. is below this
-    max_residual_mm: 2.0         # ... and the fit residual below this
-    min_base_frames: 10          # frames with the base seen needed to infer a missing base
-    min_length_frames: 50        # fully seen frames needed to measure the length prior's bias and s.d.
-  jams:                          # from the observed arc length (l0 + (qL+qR)/2) vs the commanded one
-    window_steps: 25
-    min_command_mm: 1.5
-    ratio: 0.35                  # observed / commanded length change below this: jam
-    snap_mm: 1.0                 # unexplained one-step length change above this: snap
-    near_bound_mm: 8.0           # only segments with a rack this close to (or past) a bound are judged
-    pad_steps: 10
-    min_steps: 3
-
-# Feature tables (robot/data/features.py; docs/features.md).
-features:
-  max_interp_gap_s: 0.08         # kept frames bracketing a control step at most this far apart
-  val_fraction: 0.1
-  test_fraction: 0.1
-  split_seed: 0
-  val_sessions: [sim-005]        # pinned (ids that do not exist are ignored)
-  test_sessions: [sim-011]       # the most degraded session: the test split sees the aged robot
-  std_floor: 1.0e-6
-  balance:                       # strata: difficulty x boundary (curate.boundary_margin_mm)
-    power: 1.0                   # weight ∝ count(difficulty × boundary)^-power, mean 1
-    max_weight: 20.0
 
 # System identification of the twin's plant from curated sessions (robot/sysid; docs/system_id.md):
 # replay the plant on the recorded commands, least squares on the node positions.
