@@ -249,7 +249,10 @@ collect:
       local_radius_mm: 25.0
       max_leg_steps: 400
       min_segment_mean_mm: 40.0  # goals keep (qL+qR)/2 >= this per segment: 40 mm node tags would overlap
-      dither_mm: 0.4             # ±uniform per rack on every walk step: decorrelates Δq_cmd from Δq_hist (issue 12)
+      dither_mm: 0.0             # ±uniform per rack on every walk step: decorrelates Δq_cmd from Δq_hist (issue 12).
+                                 # Off by default: measured at 0.4 mm, the camera-latency estimate of curation went
+                                 # 0.6 -> 2.06 frames off (frame-to-frame alignment), and the models' Jacobian scale fell
+                                 # to 0.5 of the oracle's (docs/curation.md, docs/control.md)
       easy_fraction: 0.2         # legs to an Easy goal (|θ_i| <= easy_bend_rad on every segment)
       easy_bend_rad: 0.3         # = difficulty.easy_max_bend_rad
       flip_fraction: 0.15        # legs that reverse one segment's bend (cross the forced-bending sign flip)
@@ -474,7 +477,7 @@ evaluate:
     start_q_mm: 70.0
     levels: [easy, medium, extreme]
     seeds: [0, 1, 2]
-    targets_per_level: 10  # spread over the seeds (4, 3, 3)
+    targets_per_level: 20  # per level, spread over the seeds (7, 7, 6): >= 20 paired runs per level (SPEC §6)
     steps: 400
     steady_window: 50
     t95_frac: 0.05
