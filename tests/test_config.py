@@ -70,4 +70,5 @@ def test_missing_section_and_bad_file(tmp_path, params):
 
 def test_every_section_is_a_mapping():
     data = yaml.safe_load((ROOT / "params.yaml").read_text())
+    assert isinstance(data.pop("profile"), str)  # the one scalar: which run profile made these params
     assert all(isinstance(v, dict) for v in data.values())

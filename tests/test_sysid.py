@@ -32,7 +32,10 @@ from robot.sysid.fit import (
 PARAMS = load_params()
 ROBOT = robot_config(PARAMS)
 PRIOR = plant_config(PARAMS)
-BABBLING = from_dict(BabblingConfig, PARAMS["collect"]["babbling"], "collect.babbling")
+# Plain random walks and probes: the fit is tested on the motion it was designed for, whatever the
+# pipeline's babbling tuning (dither, Easy and bend-reversal legs) is today.
+_WALK = {**PARAMS["collect"]["babbling"]["walk"], "dither_mm": 0.0, "easy_fraction": 0.0, "flip_fraction": 0.0}
+BABBLING = from_dict(BabblingConfig, {**PARAMS["collect"]["babbling"], "walk": _WALK}, "collect.babbling")
 DT = 1.0 / PARAMS["bench"]["control_hz"]
 NOISE_MM = 0.2
 # the twin as the recordings' robot: E5 slip on (unmodelled noise), E7 limits and E8 drift off

@@ -16,7 +16,10 @@ from robot.sysid.fit import SysIdConfig
 PARAMS = load_params()
 ROBOT = robot_config(PARAMS)
 PRIOR = plant_config(PARAMS)
-BABBLING = from_dict(BabblingConfig, PARAMS["collect"]["babbling"], "collect.babbling")
+# Plain random walks and probes: the fit is tested on the motion it was designed for, whatever the
+# pipeline's babbling tuning (dither, Easy and bend-reversal legs) is today.
+_WALK = {**PARAMS["collect"]["babbling"]["walk"], "dither_mm": 0.0, "easy_fraction": 0.0, "flip_fraction": 0.0}
+BABBLING = from_dict(BabblingConfig, {**PARAMS["collect"]["babbling"], "walk": _WALK}, "collect.babbling")
 DT = 1.0 / PARAMS["bench"]["control_hz"]
 
 
@@ -116,7 +119,7 @@ def test_pipeline_functions_run_on_curated_folders(tmp_path):
     from robot.config import deep_merge
     from robot.sysid.pipeline import exp_args, plant_yaml_text, read_sessions, run_monitor, run_system_id
 
-    tiny = yaml.safe_load((__import__("pathlib").Path(__file__).parent / "profiles" / "tiny.yaml").read_text())
+    tiny = yaml.safe_load((__import__("pathlib").Path(__file__).parents[1] / "profiles" / "tiny.yaml").read_text())
     params = deep_merge(PARAMS, {k: tiny[k] for k in ("system_id", "monitor")})
     truth = PRIOR.only("stiffening", "forced_bending", "friction", "actuators", "limits")
     for k in range(3):
