@@ -93,7 +93,4 @@ def test_dither_and_leg_kinds_identify_the_jacobian() -> None:
                      "reversals": rev}
     assert out["new"]["collinear"] < 0.5 * out["base"]["collinear"], out
     assert out["new"]["easy"] > 2 * out["base"]["easy"], out
-    # Flip legs are safe (check_schedule above) but do not measurably add reversals across the
-    # forced-bending onset over plain walks (12k steps, seeds 4/5/6: 71/74, 62/61, 46/61), so no
-    # claim is tested for them here (docs/curation.md says so).
-    assert out["flip"]["reversals"] > 0, out
+    assert out["flip"]["reversals"] > 1.5 * out["base"]["reversals"], out

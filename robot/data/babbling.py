@@ -169,11 +169,8 @@ def _walk_episode(b: _Builder, rng: np.random.Generator, cfg: BabblingConfig, le
     end = min(b.n, b.k + length)
     w = cfg.walk
     b.dither = (rng, w.dither_mm) if w.dither_mm > 0 else None
-    special = w.easy_fraction + w.flip_fraction
     while b.k < end:
-        # no draw when Easy and bend-reversal legs are both off: the walk's random stream is then
-        # exactly the plain random walk's (schedules of earlier versions, and tests, stay the same)
-        kind = rng.random() if special > 0 else 1.0
+        kind = rng.random()
         if c_mm is not None and kind < w.easy_fraction:
             # an Easy goal: q_R uniform, q_L = q_R + c_i θ_i with |θ_i| ≤ easy_bend_rad (then projected)
             qr = rng.uniform(b.bounds.rack_min, b.bounds.rack_max, c_mm.shape)
