@@ -241,6 +241,8 @@ stages:
       - reports/metrics/tracking.json
       - reports/metrics/obstacle.json
       - reports/metrics/gating.json
+      - reports/metrics/jacobian_audit.json
+      - reports/figures/jacobian_audit.png
       - reports/metrics/twin_fidelity.json
       - reports/metrics/curation.json
       - reports/metrics/curation_funnel.json

@@ -536,6 +536,7 @@ report:
     eval_dir: data/eval                      # <label>/<task>/episodes.parquet
     collect: data/raw/collect.json           # the data source and its sessions (provenance)
     features: data/features/summary.json     # which sessions went to train / val / test (provenance)
+    jacobian_audit: reports/metrics/jacobian_audit.json   # every controller's Jacobian vs the oracle (twin only)
   animation:                 # one Extreme tracking run seen by the twin's camera, target overlaid
     experiment: tracking
     controller: HYBRID

@@ -34,7 +34,8 @@ REPORT: dict = {
                "curation": "reports/metrics/curation.json", "funnel": "reports/metrics/curation_funnel.json",
                "one_step": "reports/metrics/one_step.json", "train_metrics": "reports/metrics/train",
                "train_curves": "reports/plots/train", "eval_dir": "data/eval", "collect": "data/raw/collect.json",
-               "features": "data/features/summary.json"},
+               "features": "data/features/summary.json",
+               "jacobian_audit": "reports/metrics/jacobian_audit.json"},
     "animation": {"experiment": "tracking", "controller": "HYBRID", "level": "extreme", "target": 0, "seed": None,
                   "stride": 4, "max_frames": 90, "fps": 12.0, "clean": True, "width_px": 480, "format": "gif"},
     "claims": {"alpha": 0.05, "magnitude_fraction": 0.5, "gate_high": 0.8, "gate_low": 0.5,
@@ -421,3 +422,20 @@ def test_folded_report_keys_are_an_error() -> None:
     with pytest.raises(ParamsError, match="report.levels: not a report key any more, the report reads "
                                           "evaluate.tracking.levels"):
         report_config(params(report={"levels": ["easy"]}))
+
+
+def test_variants_table_compares_our_controllers_with_phy_and_the_oracle():
+    """Beyond the paper: each of our controllers against PHY (paired difference, Holm p) and its Jacobian audit."""
+    cell = {"e_mean_mm": {"mean": 2.0, "median": 1.5}, "never_converged": {"count": 1, "n": 20}}
+    tracking = {"extreme": {"PHY": {"e_mean_mm": {"mean": 8.0, "median": 3.0}, "never_converged": {"count": 6, "n": 20}},
+                            "HYBRID": cell, "HYBRID-SS": cell, "ORACLE": cell},
+                "paired": {"extreme": {"HYBRID-SS_vs_PHY": {"e_mean_mm": {"mean_diff": -6.0, "p_holm": 0.01}}}}}
+    audit = {"extreme": {"HYBRID-SS": {"cosine_mean": 0.93, "scale_mean": 0.95}}}
+    from robot.reports.tables import variants_table
+
+    vt = variants_table(tracking, audit, ["PHY", "HYBRID", "HYBRID-SS", "ORACLE"], ["extreme"],
+                        ("PHY", "PURE_NN", "HYBRID"), ["ORACLE"])
+    assert list(vt["controller"]) == ["PHY", "HYBRID-SS", "ORACLE (reference)"]  # the paper's learned ones left out
+    ss = vt.iloc[1]
+    assert ss["ratio to PHY"] == pytest.approx(0.25) and ss["Δ vs PHY (mm)"] == -6.0 and ss["p (Holm)"] == 0.01
+    assert ss["J cosine vs oracle"] == 0.93 and np.isnan(vt.iloc[2]["J cosine vs oracle"])

@@ -27,7 +27,7 @@ from robot.io import atomic_path, write_json_atomic
 from robot.reports import figures as F
 from robot.reports import tables as T
 from robot.reports.animation import animate
-from robot.reports.config import ReportConfig, report_config
+from robot.reports.config import PAPER_CONTROLLERS, ReportConfig, report_config
 from robot.reports.headline import headline, paper_controllers
 from robot.reports.inputs import ReportInputs, load_inputs
 from robot.reports.results import Artifact, claims_frame, evaluate_claims, render_results_md, summary
@@ -60,6 +60,16 @@ def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[s
                                                            "tab:twin_tracking_extra"), out / "tracking_extra")
             frames["tracking_extra"], mds["tracking_extra"] = ex, ("Tracking — beyond the paper (median, time to "
                                                                   "1 mm, failures)", md)
+    if tr and any(c not in PAPER_CONTROLLERS for c in cfg.controllers):
+        vt = T.variants_table(tr, inp.get("jacobian_audit"), cfg.controllers, levels, PAPER_CONTROLLERS,
+                              cfg.references)
+        if not vt.empty:
+            md = T.generic_markdown(vt)
+            paths += T.write_table(vt, md, None, out / "variants")
+            frames["variants"], mds["variants"] = vt, (
+                "Beyond the paper — our controllers vs the paper's PHY (same trained models; -SS: steady-state "
+                "Jacobian with output fusion; MODEL_LESS: online Jacobian, no training; ORACLE: the twin plant's "
+                "own Jacobian, a reference)", md)
     ab = T.ablation_table(inp.get("one_step"), tr, levels)
     if not ab.empty:
         md = T.ablation_markdown(ab, levels)
@@ -159,13 +169,17 @@ def make_figures(inp: ReportInputs, cfg: ReportConfig, out: Path, ablation: pd.D
 
 
 # Figures other stages put in reports/figures (never written or removed by this stage).
-EXTERNAL_INPUT = {"twin_fidelity.png": "twin_fidelity", "curation_funnel_sessions.png": "funnel"}  # its metrics
+EXTERNAL_INPUT = {"twin_fidelity.png": "twin_fidelity", "curation_funnel_sessions.png": "funnel",
+                  "jacobian_audit.png": "jacobian_audit"}  # its metrics
 EXTERNAL_FIGURES: list[tuple[str, str, str]] = [
     ("twin_fidelity.png", "Twin fidelity (twin_fidelity stage)",
      "Made by `stages/twin_fidelity.py`: static PCC-vs-plant error and the closed-loop e(t) with J_phy and the "
      "oracle Jacobian per level."),
     ("curation_funnel_sessions.png", "Curation funnel per session (curate stage)",
      "Made by `stages/curate.py`: frames kept and dropped per reason, per session."),
+    ("jacobian_audit.png", "Jacobian audit (jacobian_audit stage)",
+     "Made by `stages/jacobian_audit.py`: per level, each controller's Jacobian column cosine against the twin "
+     "plant's oracle over the audited states (reports/metrics/jacobian_audit.json has scale and relative error)."),
 ]
 
 

@@ -14,7 +14,7 @@ FOLDED = {"controllers": "evaluate.controllers", "levels": "evaluate.tracking.le
           "gating_snapshots": "evaluate.gating.snapshots"}
 
 INPUT_KEYS = ("tracking", "obstacle", "gating", "twin_fidelity", "curation", "funnel", "one_step", "train_metrics",
-              "train_curves", "eval_dir", "collect", "features")  # report.inputs must name each
+              "train_curves", "eval_dir", "collect", "features", "jacobian_audit")  # report.inputs must name each
 
 
 @dataclasses.dataclass(frozen=True)

@@ -159,6 +159,33 @@ def extra_tracking_metrics(tracking: dict[str, Any], controllers: list[str], lev
     return pd.DataFrame(rows, columns=["level", "controller", "metric", "mean", "std", "n"])
 
 
+def variants_table(tracking: dict[str, Any], audit: dict[str, Any] | None, controllers: list[str],
+                   levels: list[str], paper: tuple[str, ...], references: list[str] | tuple[str, ...] = (),
+                   baseline: str = "PHY") -> pd.DataFrame:
+    """What our controllers beyond the paper change, per level, against ``baseline`` (the paper's PHY):
+    e_mean mean and median, failures, the paired difference and its Holm-adjusted p, and how their
+    Jacobian compares with the twin's oracle (the jacobian_audit stage; NaN when it did not run)."""
+    rows = []
+    for lv in tracking_levels(tracking, levels):
+        base = (tracking[lv].get(baseline) or {}).get("e_mean_mm") or {}
+        for c in [c for c in controllers if c in tracking[lv] and (c not in paper or c == baseline)]:
+            cell = tracking[lv][c]
+            e = cell.get("e_mean_mm") or {}
+            nc = cell.get("never_converged") or {}
+            pair = (((tracking.get("paired") or {}).get(lv) or {}).get(f"{c}_vs_{baseline}") or {}).get("e_mean_mm") or {}
+            au = ((audit or {}).get(lv) or {}).get(c) or {}
+            mean, b = _num(e.get("mean")), _num(base.get("mean"))
+            rows.append({"level": lv, "controller": mark_reference(c, references),
+                         "e_mean mean (mm)": mean, "e_mean median (mm)": _num(e.get("median")),
+                         "never converged": f"{nc.get('count')}/{nc.get('n')}" if nc else "—",
+                         f"Δ vs {baseline} (mm)": _num(pair.get("mean_diff")) if c != baseline else math.nan,
+                         f"ratio to {baseline}": mean / b if c != baseline and b > 0 else math.nan,
+                         "p (Holm)": _num(pair.get("p_holm")) if c != baseline else math.nan,
+                         "J cosine vs oracle": _num(au.get("cosine_mean")),
+                         "J scale vs oracle": _num(au.get("scale_mean"))})
+    return pd.DataFrame(rows)
+
+
 def _best(values: dict[str, float]) -> set[str]:
     finite = {k: v for k, v in values.items() if np.isfinite(v)}
     if not finite:
