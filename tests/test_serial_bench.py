@@ -19,6 +19,7 @@ from robot.motors.calibration import CalibrationError, ServoCalibration, calibra
 from robot.motors.emulator import FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import SerialLink
+from tests.fixtures.emulator_rig import EmulatorRig
 
 PARAMS = load_params()
 ROBOT = robot_config(PARAMS)
@@ -51,16 +52,8 @@ def _bench(tmp_path: Path, cam: Camera | None = None, time_scale: float = 4.0, *
     if cam is not None:
         cam.clock = clock
 
-    class Rig:  # what SerialBench needs of a rig: stop() (truth comes from a plant rig only)
-        emulator = emu
-
-        def stop(self) -> None:
-            emu.stop()
-
-        def sim_metadata(self) -> dict:
-            return {}
-
-    bench = SerialBench(ROBOT, cfg, ctrl, ServoCalibration.load(tmp_path / "cal.json", NR), cam, clock, Rig())
+    bench = SerialBench(ROBOT, cfg, ctrl, ServoCalibration.load(tmp_path / "cal.json", NR), cam, clock,
+                        EmulatorRig(emu))
     bench.emu = emu  # type: ignore[attr-defined]
     return bench
 

@@ -29,6 +29,7 @@ from robot.motors.calibration import ServoCalibration, calibrate_at_reference
 from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, SerialConfig, SerialLink
+from tests.fixtures.emulator_rig import EmulatorRig
 
 PARAMS = load_params()
 ROBOT = robot_config(PARAMS)
@@ -65,16 +66,8 @@ def _bench(tmp_path: Path, time_scale: float = 8.0, fw: FirmwareConfig | None = 
     cal = calibrate_at_reference(ctrl, CFG.counts_per_mm, CFG.reference_mm)
     cal.save(tmp_path / "cal.json")
 
-    class Rig:
-        emulator = emu
-
-        def stop(self) -> None:
-            emu.stop()
-
-        def sim_metadata(self) -> dict:
-            return {}
-
-    bench = SerialBench(ROBOT, cfg, ctrl, ServoCalibration.load(tmp_path / "cal.json", NR), cam, clock, Rig())
+    bench = SerialBench(ROBOT, cfg, ctrl, ServoCalibration.load(tmp_path / "cal.json", NR), cam, clock,
+                        EmulatorRig(emu))
     bench.emu = emu  # type: ignore[attr-defined]
     return bench
 
