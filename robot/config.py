@@ -10,6 +10,7 @@ bounds, the camera) are declared here.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import os
 import subprocess
 import types
@@ -86,6 +87,19 @@ def load_params(path: str | Path | None = None) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ParamsError(f"{path}: top level must be a mapping of sections")
     return data
+
+
+def load_checked(path: str | Path | None = None) -> dict[str, Any]:
+    """Read params.yaml and validate the whole tree (``robot.params.load_root``) before a stage reads its
+    own sections: a bad knob anywhere fails every stage with its dotted name.
+
+    The root model imports every section's dataclass, so it sits near the top of the layers; it is
+    reached here by name. Validation only rejects, it never changes what a stage computes, so a
+    stage's DVC deps need not list every section module (docs/architecture.md, "Params").
+    """
+    params = load_params(path)
+    importlib.import_module("robot.params").load_root(params)
+    return params
 
 
 def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:

@@ -13,6 +13,7 @@ each stage writes its run id into its outputs (:func:`run_record`).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import hashlib
 import json
@@ -22,11 +23,26 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from robot.config import ParamsError, git_commit, load_params, repo_root, workdir_root
+from robot.config import ParamsError, git_commit, load_params, load_section, repo_root, workdir_root
 from robot.io import write_json_atomic  # noqa: F401  (re-exported for stages)
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("DO_NOT_TRACK", "true")
+
+
+@dataclasses.dataclass(frozen=True)
+class MlflowConfig:
+    """``tracking:`` of params.yaml: the MLflow experiment every stage logs to."""
+
+    experiment: str
+
+    def validate(self, name: str = "tracking") -> None:
+        if not self.experiment:
+            raise ParamsError(f"{name}.experiment: a non-empty experiment name")
+
+
+def mlflow_config(params: dict[str, Any] | None = None) -> MlflowConfig:
+    return load_section(MlflowConfig, "tracking", params)
 
 _HASH_CHUNK = 1 << 20
 

@@ -10,24 +10,15 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
-from robot.config import camera_config, load_params, load_section, robot_config, workdir_root
+from robot.config import camera_config, load_checked, load_section, robot_config, workdir_root
 from robot.data.sources import session_folders
 from robot.io import write_json_atomic
 from robot.session import read_session
-from robot.session.jams import BoundsFitConfig, fit_bounds, jam_points_from_sessions
+from robot.session.jams import CalibrateConfig, fit_bounds, jam_points_from_sessions
 from robot.tracking import run_record, stage_run
 from robot.vision import calibrate_camera, vision_config
-
-
-@dataclass(frozen=True, kw_only=True)
-class CalibrateConfig(BoundsFitConfig):
-    """``calibrate:`` section of params.yaml: where to read and write, plus the bounds fit (its own fields)."""
-
-    raw_dir: str
-    out_dir: str
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--raw", help="override calibrate.raw_dir")
     ap.add_argument("--out", help="override calibrate.out_dir")
     args = ap.parse_args(argv)
-    params = load_params()
+    params = load_checked()
     cfg = load_section(CalibrateConfig, "calibrate", params)
     root = workdir_root()
     raw = Path(args.raw) if args.raw else root / cfg.raw_dir

@@ -14,7 +14,7 @@ import shutil
 import sys
 import time
 
-from robot.config import load_params, load_section, workdir_root
+from robot.config import load_checked, load_section, workdir_root
 from robot.data.collect import CollectConfig, collect
 from robot.data.sources import SourceError, import_bench_sessions
 from robot.io import write_json_atomic
@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="data/raw", help="output folder (default data/raw)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    params = load_params()
+    params = load_checked()
     cfg = load_section(CollectConfig, "collect", params)
     root = workdir_root()
     out = root / args.out

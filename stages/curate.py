@@ -19,7 +19,7 @@ import sys
 import time
 from typing import Any
 
-from robot.config import load_params, workdir_root
+from robot.config import load_checked, workdir_root
 from robot.data.curation import REASONS, Calibration, curate_session, curation_config, n_workers
 from robot.data.curation_perception import perceive_many
 from robot.data.funnel import fig_funnel_sessions, funnel_entry, funnel_record
@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--validate", action="store_true", help="the truth-reading validation step")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    params = load_params()
+    params = load_checked()
     return run_validate(params) if args.validate else run_curate(params, not args.no_progress)
 
 

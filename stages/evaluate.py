@@ -18,7 +18,7 @@ import json
 import os
 import sys
 
-from robot.config import load_params, workdir_root
+from robot.config import load_checked, workdir_root
 from robot.experiments import evaluation as ev
 from robot.experiments.config import evaluate_config
 from robot.experiments.registry import controller_specs, spec_by_name
@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-mlflow", action="store_true")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    params = load_params()
+    params = load_checked()
     root = workdir_root()
     if args.freeze:
         index = ev.freeze_controllers(params, root / ev.CONTROLLERS_DIR, mlflow_on=not args.no_mlflow)

@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from robot.config import load_params, robot_config, workdir_root
+from robot.config import load_checked, robot_config, workdir_root
 from robot.data.features import SPLITS, build_feature_tables, features_config, read_curated
 from robot.data.sources import SourceError, require_splits
 from robot.io import write_json_atomic, write_parquet_atomic
@@ -23,7 +23,7 @@ CURATED, OUT = "data/curated", "data/features"
 
 
 def main(argv: list[str] | None = None) -> int:
-    params = load_params()
+    params = load_checked()
     cfg = features_config(params)
     root = workdir_root()
     folders = sorted(p.parent for p in (root / CURATED).glob("*/steps.parquet"))

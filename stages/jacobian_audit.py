@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from robot.config import load_params, robot_config, workdir_root
+from robot.config import load_checked, robot_config, workdir_root
 from robot.data.sources import skipped_figure, skipped_record, twin_only_skip
 from robot.experiments.audit import audit, audit_config, audit_sources, figure
 from robot.io import write_json_atomic
@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models", default=None, help="models directory (default: <repo>/models)")
     ap.add_argument("--no-mlflow", action="store_true")
     args = ap.parse_args(argv)
-    params = load_params()
+    params = load_checked()
     root = workdir_root()
     (root / FIGURE).parent.mkdir(parents=True, exist_ok=True)
     skip = twin_only_skip(params, "jacobian_audit", "compares each Jacobian with the twin plant's own, and the "

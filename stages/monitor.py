@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from robot.config import load_params, workdir_root
+from robot.config import load_checked, workdir_root
 from robot.io import write_json_atomic
 from robot.sysid.figures import drift_figure
 from robot.sysid.pipeline import read_sessions, run_monitor, train_sessions
@@ -27,7 +27,7 @@ VERDICT_CODE = {"ok": 0, "drifting": 1, "retrain": 2, "unknown": -1}
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.parse_args(argv)
-    params = load_params()
+    params = load_checked()
     root = workdir_root()
     with stage_run("monitor", sections=["monitor", "system_id", "sim", "robot", "features"],
                    inputs=[CURATED, SUMMARY], params=params) as run:

@@ -19,7 +19,7 @@ from typing import Any
 import pandas as pd
 import torch
 
-from robot.config import load_params, workdir_root
+from robot.config import load_checked, workdir_root
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS
 from robot.model.config import MODES, model_config, one_step_config, train_config
@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     root = workdir_root()
-    params = load_params()
+    params = load_checked()
     cfg, tcfg, mcfg = one_step_config(params), train_config(params), model_config(params)
     modes = [m for m in MODES if m in tcfg.modes]  # paper modes first, then ablations
     test = pd.read_parquet(root / TEST)

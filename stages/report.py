@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from robot.config import load_params, workdir_root
+from robot.config import load_checked, workdir_root
 from robot.reports.build import build_report
 from robot.reports.inputs import MissingInputError
 
@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-mlflow", action="store_true", help="do not log an MLflow run")
     args = ap.parse_args(argv)
     root = args.root or workdir_root()
-    params = load_params(root / "params.yaml")
+    params = load_checked(root / "params.yaml")
     try:
         rec = build_report(root, params, log_mlflow=False if args.no_mlflow else None)
     except (MissingInputError, ValueError) as e:  # a missing required input, an unreadable or stale one

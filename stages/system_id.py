@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from robot.config import load_params, workdir_root
+from robot.config import load_checked, workdir_root
 from robot.io import atomic_path, write_json_atomic
 from robot.sysid.figures import holdout_paths_figure
 from robot.sysid.pipeline import exp_args, plant_yaml_text, run_system_id
@@ -26,7 +26,7 @@ FIGURE = "reports/figures/system_id_holdout.png"
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.parse_args(argv)
-    params = load_params()
+    params = load_checked()
     root = workdir_root()
     with stage_run("system_id", sections=["system_id", "sim", "robot", "features"], inputs=[CURATED],
                    params=params) as run:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from robot.config import load_params, workdir_root
+from robot.config import load_checked, workdir_root
 from robot.model.run import train_mode
 
 
@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-resume", action="store_true", help="ignore a resumable checkpoint")
     ap.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     args = ap.parse_args(argv)
-    train_mode(workdir_root(), load_params(), args.mode, log_mlflow=not args.no_mlflow, resume=not args.no_resume,
+    train_mode(workdir_root(), load_checked(), args.mode, log_mlflow=not args.no_mlflow, resume=not args.no_resume,
                progress=not args.no_progress)
     return 0
 

@@ -13,7 +13,7 @@ import argparse
 import sys
 import time
 
-from robot.config import load_params, robot_config, workdir_root
+from robot.config import load_checked, robot_config, workdir_root
 from robot.data.sources import skipped_figure, skipped_record, twin_only_skip
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS, difficulty_config
@@ -29,7 +29,7 @@ FIGURE = "reports/figures/twin_fidelity.png"
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.parse_args(argv)
-    params = load_params()
+    params = load_checked()
     robot, pcfg = robot_config(params), plant_config(params)
     dcfg, fcfg = difficulty_config(params), fidelity_config(params)
     root = workdir_root()

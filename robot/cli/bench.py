@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from robot.bench.signals import stops_on_signals
-from robot.config import ParamsError, load_params, repo_root, robot_config
+from robot.config import ParamsError, load_checked, repo_root, robot_config
 
 EXIT_OK, EXIT_FAIL, EXIT_FAULT = 0, 1, 2
 
@@ -46,7 +46,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def _params(args: argparse.Namespace) -> dict[str, Any]:
-    return load_params(args.params) if getattr(args, "params", None) else load_params()
+    return load_checked(args.params) if getattr(args, "params", None) else load_checked()
 
 
 def _say(ok: bool, what: str) -> None:

@@ -28,13 +28,13 @@ def register(subparsers: Any, name: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from robot.config import ParamsError, camera_config, load_params
+    from robot.config import ParamsError, camera_config, load_checked
     from robot.data.curation import Calibration, curate_session, curation_config, require_curatable
     from robot.data.curation_perception import _camera_cfg, _vision_cfg
     from robot.session import SessionError, read_session
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
-    params = load_params()
+    params = load_checked()
     cfg = curation_config(params)
     if args.workers is not None:
         import dataclasses

@@ -41,6 +41,14 @@ class BoundsFitConfig:
     bounds_drop_after_snap: bool = True  # a snap leaves a lasting servo-vs-rack offset: later points are biased
 
 
+@dataclass(frozen=True, kw_only=True)
+class CalibrateConfig(BoundsFitConfig):
+    """``calibrate:`` section of params.yaml: where to read and write, plus the bounds fit (its own fields)."""
+
+    raw_dir: str
+    out_dir: str
+
+
 def drop_after_snap(points: pd.DataFrame) -> pd.DataFrame:
     """Keep, per (session, segment), the points up to and including the first snap.
 

@@ -1,0 +1,125 @@
+"""The root params model: the whole of ``params.yaml`` as one typed, validated object.
+
+:func:`load_root` builds every section's dataclass (the same loaders the stages use, so the
+cross-section rules hold: ``features.balance`` takes ``curate.boundary_margin_mm``, ``report`` folds
+``evaluate``), rejects an unknown top-level section, and fails with the dotted key of the first bad
+knob anywhere. Stages still read only their own sections (DVC granularity); they validate the whole
+tree first through :func:`robot.config.load_checked`, the CLI through :func:`load_root`.
+
+This module imports every section's dataclass, so it sits just below ``robot.cli`` in the layers
+(.importlinter); ``robot.config`` reaches it by name only (docs/architecture.md, "Params").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from pathlib import Path
+from typing import Any
+
+from robot.bench.serial import BenchConfig, bench_config
+from robot.config import (
+    CameraConfig,
+    ParamsError,
+    RobotConfig,
+    camera_config,
+    load_params,
+    load_section,
+    robot_config,
+)
+from robot.control.config import ControlConfig, control_config
+from robot.data.collect import CollectConfig
+from robot.data.curation import CurateConfig, curation_config
+from robot.data.features import FeaturesConfig, features_config
+from robot.experiments.audit import AuditConfig, audit_config
+from robot.experiments.config import EvaluateConfig, evaluate_config
+from robot.kinematics.difficulty import DifficultyConfig, difficulty_config
+from robot.model.config import (
+    ModelConfig,
+    OneStepConfig,
+    TrainConfig,
+    model_config,
+    one_step_config,
+    train_config,
+)
+from robot.reports.config import ReportConfig, report_config
+from robot.session.jams import CalibrateConfig
+from robot.session.writer import SessionConfig, session_config
+from robot.sim.config import SimConfig, sim_config
+from robot.sim.fidelity import FidelityConfig, fidelity_config
+from robot.sysid.drift import MonitorConfig
+from robot.sysid.fit import SysIdConfig
+from robot.sysid.pipeline import monitor_config, sysid_config
+from robot.tracking import MlflowConfig, mlflow_config
+from robot.vision.markers import VisionConfig, vision_config
+
+
+@dataclasses.dataclass(frozen=True)
+class Params:
+    """Every top-level section of params.yaml, in the file's order (shared concepts, benches, stages)."""
+
+    robot: RobotConfig
+    camera: CameraConfig
+    vision: VisionConfig
+    difficulty: DifficultyConfig
+    tracking: MlflowConfig
+    profile: str
+    sim: SimConfig
+    bench: BenchConfig
+    fidelity: FidelityConfig
+    collect: CollectConfig
+    session: SessionConfig
+    calibrate: CalibrateConfig
+    curate: CurateConfig
+    features: FeaturesConfig
+    model: ModelConfig
+    train: TrainConfig
+    one_step: OneStepConfig
+    control: ControlConfig
+    jacobian_audit: AuditConfig
+    evaluate: EvaluateConfig
+    report: ReportConfig
+    system_id: SysIdConfig
+    monitor: MonitorConfig
+
+
+# section -> its loader (the one each stage calls: cross-section rules included)
+LOADERS: dict[str, typing.Callable[[dict[str, Any]], Any]] = {
+    "robot": robot_config,
+    "camera": camera_config,
+    "vision": vision_config,
+    "difficulty": difficulty_config,
+    "tracking": mlflow_config,
+    "sim": sim_config,
+    "bench": bench_config,
+    "fidelity": fidelity_config,
+    "collect": lambda p: load_section(CollectConfig, "collect", p),
+    "session": session_config,
+    "calibrate": lambda p: load_section(CalibrateConfig, "calibrate", p),
+    "curate": curation_config,
+    "features": features_config,
+    "model": model_config,
+    "train": train_config,
+    "one_step": one_step_config,
+    "control": control_config,
+    "jacobian_audit": audit_config,
+    "evaluate": evaluate_config,
+    "report": report_config,
+    "system_id": sysid_config,
+    "monitor": monitor_config,
+}
+
+
+def load_root(params: dict[str, Any] | str | Path) -> Params:
+    """Validate the whole params tree (a dict or a params file) at once; errors name the dotted key."""
+    data = params if isinstance(params, dict) else load_params(params)
+    names = [f.name for f in dataclasses.fields(Params)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ParamsError(f"{unknown[0]}: unknown section (known: {', '.join(names)})")
+    missing = [n for n in names if n not in data]
+    if missing:
+        raise ParamsError(f"{missing[0]}: missing section")
+    if not isinstance(data["profile"], str):
+        raise ParamsError(f"profile: expected a string, got {data['profile']!r}")
+    return Params(profile=data["profile"], **{name: load(data) for name, load in LOADERS.items()})
