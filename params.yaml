@@ -168,7 +168,7 @@ sim:
     brightness_period_s: 40.0
     brightness_offset_sd: 3.0
     occlusion: true
-  bench:                 # SimBench: dropped frames, latency jitter, frame retention
+  capture:               # SimBench's capture effects: dropped frames, latency jitter, frame retention
     drop_probability: 0.01
     latency_jitter_ms: 3.0
     keep_frames_s: 2.0
@@ -199,7 +199,7 @@ bench:
     reconnect_backoff_s: 0.2
     buffer_s: 3.0
     loop_file: false
-  sim:                          # --bench sim: plant + firmware emulator on a pty + rendered camera
+  emulator:                     # --bench sim: plant + firmware emulator on a pty + rendered camera
     time_scale: 1.0             # simulated s per wall s
     seed: 0
     session_index: 0

@@ -158,7 +158,7 @@ def test_bench_eval_preflight_refuses_before_anything_moves(cal: Path, tmp_path:
     from robot.config import load_params
 
     p = load_params()
-    p["sim"]["bench"]["drop_probability"] = 0.999999
+    p["sim"]["capture"]["drop_probability"] = 0.999999
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump(p, sort_keys=False))
     rc = main(["bench-eval", "--bench", "sim", "--calibration", str(cal), "--no-mlflow", "--out",

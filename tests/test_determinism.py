@@ -47,8 +47,8 @@ def _drive(bench, steps: int) -> list[tuple]:
 
 def test_sim_bench_is_a_function_of_its_seed():
     params = load_params(ROOT / "params.yaml")
-    params["sim"]["bench"]["drop_probability"] = 0.2  # exercise dropped frames and jitter
-    params["sim"]["bench"]["latency_jitter_ms"] = 5.0
+    params["sim"]["capture"]["drop_probability"] = 0.2  # exercise dropped frames and jitter
+    params["sim"]["capture"]["latency_jitter_ms"] = 5.0
     a, b = _drive(_bench(params, 3), 40), _drive(_bench(params, 3), 40)
     assert a == b
     indices = [x[0] for x in a[:-1]]

@@ -104,7 +104,7 @@ def test_stage_item_on_the_emulator_through_the_pty(tmp_path: Path, monkeypatch:
     cal = tmp_path / "servos_sim.json"
     assert main(["calibrate-servos", "--bench", "sim", "--calibration", str(cal)]) == 0
     params = deep_merge(load_params(), {
-        "bench": {"return_speed_mm_s": 75.0, "sim": {"calibration_file": str(cal)}},
+        "bench": {"return_speed_mm_s": 75.0, "emulator": {"calibration_file": str(cal)}},
         "evaluate": {"bench": "emulator", "settle_steps": 2,
                      "tracking": {"levels": ["easy"], "seeds": [0], "targets_per_level": 1, "steps": 15,
                                   "steady_window": 5}}})

@@ -266,10 +266,10 @@ def test_robot_check_with_a_foo_port_says_so(tmp_path: Path, capsys: pytest.Capt
     ("fidelity.headroom.steady_window", 0, "fidelity.headroom.steady_window"),
     ("bench.timeout_s", 0.0, "bench"),
     ("bench.reset_tolerance_mm", 0.0, "reset_tolerance_mm > 0"),
-    ("bench.sim.time_scale", -1.0, "bench.sim"),
+    ("bench.emulator.time_scale", -1.0, "bench.emulator"),
     ("bench.camera.lost_after_s", 0.0, "bench.camera"),
-    ("bench.sim.firmware.physics_hz", 0.0, "bench.sim.firmware"),
-    ("bench.sim.firmware.faults", {"drop_rx": 1.5}, "bench.sim.firmware.faults.drop_rx"),
+    ("bench.emulator.firmware.physics_hz", 0.0, "bench.emulator.firmware"),
+    ("bench.emulator.firmware.faults", {"drop_rx": 1.5}, "bench.emulator.firmware.faults.drop_rx"),
 ])
 def test_params_out_of_range_name_the_key(key: str, value: Any, match: str) -> None:
     import copy

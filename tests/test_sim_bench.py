@@ -24,7 +24,7 @@ def cfgs():
 def make(cfgs, seed=0, drop=None, **kw) -> SimBench:
     robot, camera, sim = cfgs
     if drop is not None:
-        sim = dataclasses.replace(sim, bench=dataclasses.replace(sim.bench, drop_probability=drop))
+        sim = dataclasses.replace(sim, capture=dataclasses.replace(sim.capture, drop_probability=drop))
     return SimBench(robot, camera, sim, seed=seed, **kw)
 
 
@@ -48,8 +48,8 @@ def test_clock_frames_latency(cfgs):
     for f in seen:
         assert f.t_capture_ns == round(f.frame_index * 1e9 / camera.fps)
         lat = (avail_at[f.frame_index] - f.t_capture_ns) * 1e-6
-        assert camera.latency_ms - 4 * sim.bench.latency_jitter_ms <= lat
-        assert lat <= camera.latency_ms + 4 * sim.bench.latency_jitter_ms + 20.0  # + one control period
+        assert camera.latency_ms - 4 * sim.capture.latency_jitter_ms <= lat
+        assert lat <= camera.latency_ms + 4 * sim.capture.latency_jitter_ms + 20.0  # + one control period
         assert f.image.shape == (camera.height, camera.width)
     assert b.latest_frame().frame_index == idx[-1]
 

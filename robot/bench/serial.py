@@ -54,8 +54,8 @@ class EStop(BenchFault):
 
 
 @dataclasses.dataclass(frozen=True)
-class BenchSimConfig:
-    """``bench.sim``: the emulated rig behind ``--bench sim``."""
+class BenchEmulatorConfig:
+    """``bench.emulator``: the emulated rig behind ``--bench sim``."""
 
     time_scale: float = 1.0  # simulated seconds per wall second
     seed: int = 0
@@ -63,7 +63,7 @@ class BenchSimConfig:
     calibration_file: str = "calibration/servos_sim.json"
     firmware: FirmwareConfig = dataclasses.field(default_factory=FirmwareConfig)
 
-    def validate(self, name: str = "bench.sim") -> None:
+    def validate(self, name: str = "bench.emulator") -> None:
         from robot.config import ParamsError
 
         if not self.time_scale > 0 or self.session_index < 0:
@@ -90,7 +90,7 @@ class BenchConfig:
     limit_margin_mm: float = 5.0  # the controller's own limits: rack range widened by this
     reset_tolerance_mm: float = 5.0  # after a controller reset: largest jump of a servo reading
     camera: CameraSourceConfig = dataclasses.field(default_factory=CameraSourceConfig)
-    sim: BenchSimConfig = dataclasses.field(default_factory=BenchSimConfig)
+    emulator: BenchEmulatorConfig = dataclasses.field(default_factory=BenchEmulatorConfig)
 
     def validate(self, name: str = "bench") -> None:
         from robot.config import ParamsError
@@ -117,7 +117,7 @@ class BenchConfig:
         return v
 
     def calibration_path(self, sim: bool) -> Path:
-        p = Path(self.sim.calibration_file if sim else self.calibration_file)
+        p = Path(self.emulator.calibration_file if sim else self.calibration_file)
         return p if p.is_absolute() else repo_root() / p
 
 
@@ -527,7 +527,7 @@ class SimRig:
 
         self.robot = robot_config(params)
         self.sim = sim_config(params)
-        s = cfg.sim
+        s = cfg.emulator
         self.clock = ScaledClock(s.time_scale if time_scale is None else time_scale)
         self.plant = Plant(self.robot, self.sim.plant, s.seed, s.session_index)
         n_racks = 2 * self.robot.n_segments
@@ -542,7 +542,7 @@ class SimRig:
             cam = camera_config(params)
             renderer = CameraRenderer(cam, self.sim.camera, self.robot.n_segments, s.seed)
             self.camera = SimCamera(self.emulator, renderer, cam.fps, cam.latency_ms, self.clock,
-                                    self.sim.bench.drop_probability, self.sim.bench.latency_jitter_ms, s.seed)
+                                    self.sim.capture.drop_probability, self.sim.capture.latency_jitter_ms, s.seed)
         self.seed = s.seed
 
     @property

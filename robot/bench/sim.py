@@ -60,10 +60,10 @@ class SimBench(Bench):
         self._rng = np.random.default_rng([self.seed, self.session_index, 3])
         self._dt_ns = int(round(1e9 / self.control_hz))
         self._frame_ns = 1e9 / float(camera.fps)
-        self._first_ns = int(round(sim.bench.first_capture_ms * 1e6))
+        self._first_ns = int(round(sim.capture.first_capture_ms * 1e6))
         self._latency_ns = camera.latency_ms * 1e6
-        self._jitter_ns = sim.bench.latency_jitter_ms * 1e6
-        self._keep_ns = int(sim.bench.keep_frames_s * 1e9)
+        self._jitter_ns = sim.capture.latency_jitter_ms * 1e6
+        self._keep_ns = int(sim.capture.keep_frames_s * 1e9)
         self._t_ns = 0
         self._next_slot = 0
         self._pending: collections.deque[_Slot] = collections.deque()  # captured, not yet available
@@ -117,7 +117,7 @@ class SimBench(Bench):
             k = self._next_slot
             self._next_slot += 1
             t_cap = int(round(self._first_ns + k * self._frame_ns))
-            if self._rng.random() < self.sim.bench.drop_probability:
+            if self._rng.random() < self.sim.capture.drop_probability:
                 continue
             lat = max(0.0, self._latency_ns + self._jitter_ns * self._rng.standard_normal())
             self._pending.append(
@@ -192,7 +192,7 @@ class SimBench(Bench):
             "sim": {
                 **self.plant.params_dict(),
                 "camera": {k: getattr(self.sim.camera, k) for k in self.sim.camera.__dataclass_fields__},
-                "bench": {k: getattr(self.sim.bench, k) for k in self.sim.bench.__dataclass_fields__},
+                "capture": {k: getattr(self.sim.capture, k) for k in self.sim.capture.__dataclass_fields__},
                 "K": r.K.tolist(),
                 "dist": r.dist.tolist(),
             },

@@ -5,7 +5,7 @@ plant's true node poses at its capture slots (a tick hook on the emulator, so ca
 lie on the shared clock), and renders each frame with the twin's
 :class:`robot.sim.camera.CameraRenderer` once its capture-to-availability latency has
 passed. Frames are rendered lazily, in the thread that asks for them. Drops and latency
-jitter follow ``sim.bench`` like :class:`robot.bench.sim.SimBench`.
+jitter follow ``sim.capture`` like :class:`robot.bench.sim.SimBench`.
 """
 
 from __future__ import annotations

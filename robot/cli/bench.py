@@ -39,10 +39,10 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="serial: the robot (default); sim: the twin behind the firmware emulator on a pty")
     p.add_argument("--port", help="serial port (default: params bench.port; 'auto' probes)")
     p.add_argument("--calibration", help="servo calibration JSON (default: params bench.calibration_file; "
-                   "with --bench sim bench.sim.calibration_file)")
+                   "with --bench sim bench.emulator.calibration_file)")
     p.add_argument("--params", help="params.yaml to read (default: the project's)")
     p.add_argument("--time-scale", type=float,
-                   help="--bench sim: simulated seconds per wall second (default: params bench.sim.time_scale)")
+                   help="--bench sim: simulated seconds per wall second (default: params bench.emulator.time_scale)")
 
 
 def _params(args: argparse.Namespace) -> dict[str, Any]:
@@ -303,7 +303,7 @@ def bench_eval_params(args: argparse.Namespace, params: dict[str, Any]) -> dict[
     if args.port:
         bench["port"] = args.port
     if args.calibration:
-        bench.update({"sim": {"calibration_file": args.calibration}} if sim else {"calibration_file": args.calibration})
+        bench.update({"emulator": {"calibration_file": args.calibration}} if sim else {"calibration_file": args.calibration})
     if args.time_scale is not None:
         bench.setdefault("sim", {})["time_scale"] = args.time_scale
     if args.camera:

@@ -134,7 +134,7 @@ class FaultConfig:
     garbage_prob: float = 0.0  # random bytes written before a reply
     garbage_max: int = 32
 
-    def validate(self, name: str = "bench.sim.firmware.faults") -> None:
+    def validate(self, name: str = "bench.emulator.firmware.faults") -> None:
         from robot.config import ParamsError
 
         for k in ("drop_rx", "corrupt_rx", "drop_tx", "corrupt_tx", "late_prob", "garbage_prob"):
@@ -147,7 +147,7 @@ class FaultConfig:
 
 @dataclasses.dataclass(frozen=True)
 class FirmwareConfig:
-    """The emulated controller (params ``bench.sim.firmware``)."""
+    """The emulated controller (params ``bench.emulator.firmware``)."""
 
     counts_per_mm: float = 40.96  # true drive-train scale (the host's nominal value by default)
     offset_spread_counts: int = 2000  # true homing offsets drawn in ±spread (the host must calibrate)
@@ -159,7 +159,7 @@ class FirmwareConfig:
     name: str = "robot-emu"
     faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
 
-    def validate(self, name: str = "bench.sim.firmware") -> None:
+    def validate(self, name: str = "bench.emulator.firmware") -> None:
         from robot.config import ParamsError
 
         if not self.counts_per_mm > 0 or not self.physics_hz > 0 or self.offset_spread_counts < 0:

@@ -181,8 +181,8 @@ class SimCameraConfig:
 
 
 @dataclass(frozen=True)
-class SimBenchConfig:
-    """What SimBench adds between the plant, the renderer and the host (``sim.bench``)."""
+class SimCaptureConfig:
+    """What SimBench adds between the plant, the renderer and the host (``sim.capture``)."""
 
     drop_probability: float  # a frame that never arrives (a gap in frame_index)
     latency_jitter_ms: float  # sd of capture-to-availability latency around camera.latency_ms
@@ -196,12 +196,12 @@ class SimConfig:
 
     plant: PlantConfig
     camera: SimCameraConfig
-    bench: SimBenchConfig
+    capture: SimCaptureConfig
 
     def validate(self, name: str = "sim") -> None:
-        b = self.bench
+        b = self.capture
         if not 0.0 <= b.drop_probability < 1.0:
-            raise ParamsError(f"{name}.bench.drop_probability: must be in [0, 1)")
+            raise ParamsError(f"{name}.capture.drop_probability: must be in [0, 1)")
         if self.plant.actuators.tau_s < 0 or self.plant.actuators.rate_mm_s <= 0:
             raise ParamsError(f"{name}.plant.actuators: tau_s >= 0 and rate_mm_s > 0 required")
 
@@ -224,7 +224,7 @@ __all__ = [
     "LimitsConfig",
     "NeutralSlipConfig",
     "PlantConfig",
-    "SimBenchConfig",
+    "SimCaptureConfig",
     "SimCameraConfig",
     "SimConfig",
     "StiffeningConfig",
