@@ -212,6 +212,16 @@ bench:
       power_up_mm: 70.0           # the emulated robot powers up in the reference pose
       physics_hz: 100.0
       name: robot-emu
+      watchdog_ms: 200            # the firmware's power-up watchdog until the host sets one (the rig sets bench.watchdog_ms)
+      faults:                     # fault injection (probabilities per frame, delays in wall s): all off
+        drop_rx: 0.0              # host frame lost before the firmware sees it
+        corrupt_rx: 0.0           # one byte of a host frame flipped (the firmware NACKs BAD_CRC)
+        drop_tx: 0.0              # reply lost
+        corrupt_tx: 0.0           # one byte of a reply flipped
+        late_prob: 0.0            # reply held back by late_s
+        late_s: 0.0
+        garbage_prob: 0.0         # random bytes written before a reply
+        garbage_max: 32
 
 # Twin fidelity report (stages/twin_fidelity.py): PCC vs plant per difficulty, and headroom.
 fidelity:

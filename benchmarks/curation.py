@@ -14,12 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from robot.config import camera_config, load_params, robot_config
+from robot.config import camera_config, load_params, load_section, robot_config
 from robot.data.babbling import BabblingConfig, generate_schedule
 from robot.data.collect import make_sim_bench, record_session
 from robot.data.curation import Calibration, curate_session, curation_config, n_workers
 from robot.kinematics import RackBounds
-from robot.session import session_meta
+from robot.session import SessionConfig, session_meta
 
 TARGET_FRAMES_PER_S = 150.0
 STEPS = 7500  # one default session: 150 s of robot time, ≈ 4500 frames
@@ -42,13 +42,13 @@ def run() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "sim-bench"
         bounds = RackBounds.from_config(robot)
-        sched = generate_schedule(BabblingConfig(), bounds, robot.rate_limit_mm, STEPS,
+        sched = generate_schedule(load_section(BabblingConfig, "collect.babbling", params), bounds, robot.rate_limit_mm, STEPS,
                                   np.full(2 * robot.n_segments, 70.0), np.random.default_rng(0))
         bench = make_sim_bench(params, 0, 0, False, 50.0)
         meta = session_meta(robot, camera, "sim", 50.0, {"name": "babbling"}, sim=bench.session_metadata()["sim"],
                             session_id=folder.name)
         t0 = time.perf_counter()
-        rec = record_session(bench, folder, sched.q, meta)
+        rec = record_session(bench, folder, sched.q, meta, load_section(SessionConfig, "session", params))
         record_s = time.perf_counter() - t0
         cal = Calibration(camera=calibrate_camera([folder], camera).to_dict())
         t0, c0 = time.perf_counter(), _cpu()

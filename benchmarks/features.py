@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pandas as pd
 
-from robot.config import robot_config
-from robot.data.features import FeaturesConfig, build_feature_tables, command_columns, node_pose_columns
+from robot.config import load_params, robot_config
+from robot.data.features import build_feature_tables, command_columns, features_config, node_pose_columns
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
 
 TARGET_TRANSITIONS_PER_S = 200_000.0
@@ -41,12 +41,13 @@ def _session(geom: Geometry, bounds: RackBounds, steps: int, seed: int) -> tuple
 
 
 def run() -> dict:
-    cfg = robot_config()
+    params = load_params()
+    cfg, fcfg = robot_config(params), features_config(params)
     geom, bounds = Geometry.from_config(cfg), RackBounds.from_config(cfg)
     sessions = {f"s{k:02d}": _session(geom, bounds, 25_000, k) for k in range(10)}
-    build_feature_tables({k: sessions[k] for k in list(sessions)[:3]}, geom, FeaturesConfig())  # warm-up
+    build_feature_tables({k: sessions[k] for k in list(sessions)[:3]}, geom, fcfg)  # warm-up
     t0, c0 = time.perf_counter(), time.process_time()
-    tables, _, summary = build_feature_tables(sessions, geom, FeaturesConfig())
+    tables, _, summary = build_feature_tables(sessions, geom, fcfg)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     total = sum(summary["transitions"].values())
     return {

@@ -34,7 +34,7 @@ def _busy(stop: threading.Event) -> None:
 def _requests(cfg: object, n_racks: int, loaded: bool) -> tuple[np.ndarray, np.ndarray, dict]:
     stop = threading.Event()
     busy = threading.Thread(target=_busy, args=(stop,), daemon=True)
-    with FirmwareEmulator(n_racks, IdealServos(n_racks)) as emu:
+    with FirmwareEmulator(n_racks, IdealServos(n_racks), cfg.emulator.firmware) as emu:  # type: ignore[attr-defined]
         link = SerialLink(cfg.serial(emu.port))  # type: ignore[attr-defined]
         link.open()
         ctrl = ServoController(link, n_racks)

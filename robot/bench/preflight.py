@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from robot.config import ParamsError, camera_config, load_section
+from robot.config import camera_config, load_section
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,15 +25,10 @@ class PreflightError(RuntimeError):
 
 
 def vision_cfg(params: dict[str, Any]) -> Any:
-    """``vision:`` of params, its defaults where params has no such section (a bench-only params file)."""
+    """``vision:`` of params (every knob lives in params.yaml: no code defaults)."""
     from robot.vision.markers import VisionConfig
 
-    try:
-        return load_section(VisionConfig, "vision", params)
-    except ParamsError as e:
-        if "missing section" not in str(e):
-            raise
-        return VisionConfig()
+    return load_section(VisionConfig, "vision", params)
 
 
 def check_frame(image: np.ndarray, params: dict[str, Any]) -> list[Check]:

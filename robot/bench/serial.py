@@ -57,11 +57,11 @@ class EStop(BenchFault):
 class BenchEmulatorConfig:
     """``bench.emulator``: the emulated rig behind ``--bench sim``."""
 
-    time_scale: float = 1.0  # simulated seconds per wall second
-    seed: int = 0
-    session_index: int = 0  # the twin's degradation index (E8)
-    calibration_file: str = "calibration/servos_sim.json"
-    firmware: FirmwareConfig = dataclasses.field(default_factory=FirmwareConfig)
+    time_scale: float  # simulated seconds per wall second
+    seed: int
+    session_index: int  # the twin's degradation index (E8)
+    calibration_file: str
+    firmware: FirmwareConfig
 
     def validate(self, name: str = "bench.emulator") -> None:
         from robot.config import ParamsError
@@ -75,22 +75,22 @@ class BenchEmulatorConfig:
 class BenchConfig:
     """``bench`` in params.yaml: the serial link, the servos, the camera, safety."""
 
-    port: str = "auto"
-    baud: int = 1_000_000
-    timeout_s: float = 0.1  # per attempt; measured round trips in docs/bench.md
-    retries: int = 3
-    reconnect_timeout_s: float = 5.0
-    watchdog_ms: int = 200
-    control_hz: float = 50.0
-    home_mm: list[float] = dataclasses.field(default_factory=lambda: [70.0])  # one value or 2N
-    return_speed_mm_s: float = 10.0
-    calibration_file: str = "calibration/servos.json"
-    counts_per_mm: list[float] = dataclasses.field(default_factory=lambda: [40.96])  # one value or 2N
-    reference_mm: float = 70.0  # rack extension at the calibration reference pose
-    limit_margin_mm: float = 5.0  # the controller's own limits: rack range widened by this
-    reset_tolerance_mm: float = 5.0  # after a controller reset: largest jump of a servo reading
-    camera: CameraSourceConfig = dataclasses.field(default_factory=CameraSourceConfig)
-    emulator: BenchEmulatorConfig = dataclasses.field(default_factory=BenchEmulatorConfig)
+    port: str
+    baud: int
+    timeout_s: float  # per attempt; measured round trips in docs/bench.md
+    retries: int
+    reconnect_timeout_s: float
+    watchdog_ms: int
+    control_hz: float
+    home_mm: list[float]  # one value or 2N
+    return_speed_mm_s: float
+    calibration_file: str
+    counts_per_mm: list[float]  # one value or 2N
+    reference_mm: float  # rack extension at the calibration reference pose
+    limit_margin_mm: float  # the controller's own limits: rack range widened by this
+    reset_tolerance_mm: float  # after a controller reset: largest jump of a servo reading
+    camera: CameraSourceConfig
+    emulator: BenchEmulatorConfig
 
     def validate(self, name: str = "bench") -> None:
         from robot.config import ParamsError

@@ -26,13 +26,13 @@ from robot.clock import Clock
 class CameraSourceConfig:
     """The bench camera (params ``bench.camera``); fps/size default to the ``camera`` section."""
 
-    source: str = "0"  # device index ("0"), a video file path, or a URL (rtsp://, http://)
-    grayscale: bool = True  # store frames as (H, W) uint8
-    lost_after_s: float = 0.5  # no frame for this long: the camera is lost → the bench holds
-    abort_after_s: float = 5.0  # lost for this long: the run stops with a fault
-    reconnect_backoff_s: float = 0.2
-    buffer_s: float = 3.0
-    loop_file: bool = False  # a video file restarts at its end instead of ending
+    source: str  # device index ("0"), a video file path, or a URL (rtsp://, http://)
+    grayscale: bool  # store frames as (H, W) uint8
+    lost_after_s: float  # no frame for this long: the camera is lost → the bench holds
+    abort_after_s: float  # lost for this long: the run stops with a fault
+    reconnect_backoff_s: float
+    buffer_s: float
+    loop_file: bool  # a video file restarts at its end instead of ending
 
     def validate(self, name: str = "bench.camera") -> None:
         from robot.config import ParamsError

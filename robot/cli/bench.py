@@ -217,9 +217,8 @@ def cmd_record(args: argparse.Namespace) -> int:
         params = _params(args)
         robot = robot_config(params)
         cfg = bench_config(params)
-        bab = _section_or_default(lambda p: load_section(BabblingConfig, "collect.babbling", p), BabblingConfig,
-                                  params)
-        scfg = _section_or_default(lambda p: load_section(SessionConfig, "session", p), SessionConfig, params)
+        bab = load_section(BabblingConfig, "collect.babbling", params)
+        scfg = load_section(SessionConfig, "session", params)
         cam = camera_config(params)
         out_root = Path(args.out) if args.out else repo_root() / _bench_dir(params)
     except ParamsError as e:
@@ -264,15 +263,6 @@ def cmd_record(args: argparse.Namespace) -> int:
           f"{res.steps}/{res.of} steps, exit {res.exit_code})")
     return res.exit_code
 
-
-def _section_or_default(loader: Any, cls: type, params: dict[str, Any]) -> Any:
-    """A params section, or the dataclass defaults where params has no such section."""
-    try:
-        return loader(params)
-    except ParamsError as e:
-        if "missing section" not in str(e):
-            raise
-        return cls()
 
 
 # --------------------------------------------------------------------------- bench-eval

@@ -23,15 +23,15 @@ class JnetConfig:
     the evaluate registry overrides kind and fusion; scheme/ε are per kind.
     """
 
-    method: Literal["fd", "autodiff"] = "fd"  # forward perturbation (paper) | torch.func.jacfwd
-    kind: Literal["one_step", "steady"] = "one_step"
-    fusion: Literal["auto", "paper", "output"] = "auto"
-    eps_mm: float = 0.5  # one_step: perturbation of one Δq_cmd entry (mm)
-    scheme: Literal["forward", "central"] = "forward"  # one_step: 1 + 2N or 1 + 4N network rows
-    steady_eps_mm: float = 0.5  # steady: perturbation of one rack's Δq_cmd and Δq_hist (mm)
-    steady_scheme: Literal["forward", "central"] = "central"
-    base: Literal["zero", "last"] = "zero"  # Δq_cmd the linearisation is taken at: 0 or Δq_hist
-    jit: bool = True  # fd: run a torch.jit trace of the model for the fixed FD batch (checked, else eager)
+    method: Literal["fd", "autodiff"]  # forward perturbation (paper) | torch.func.jacfwd
+    kind: Literal["one_step", "steady"]
+    fusion: Literal["auto", "paper", "output"]
+    eps_mm: float  # one_step: perturbation of one Δq_cmd entry (mm)
+    scheme: Literal["forward", "central"]  # one_step: 1 + 2N or 1 + 4N network rows
+    steady_eps_mm: float  # steady: perturbation of one rack's Δq_cmd and Δq_hist (mm)
+    steady_scheme: Literal["forward", "central"]
+    base: Literal["zero", "last"]  # Δq_cmd the linearisation is taken at: 0 or Δq_hist
+    jit: bool  # fd: run a torch.jit trace of the model for the fixed FD batch (checked, else eager)
 
     def validate(self, name: str = "control.jnet") -> None:
         if not self.eps_mm > 0 or not self.steady_eps_mm > 0:
@@ -48,15 +48,15 @@ class ModelLessConfig:
     ``anchor: phy`` estimates only the error D of J = J_phy(q) + D (PCC plus an online
     correction), ``none`` the whole J (pure model-less)."""
 
-    update: Literal["broyden", "rls"] = "rls"
-    anchor: Literal["none", "phy"] = "phy"
-    alpha: float = 0.5  # Broyden step (0, 1]
-    delta: float = 1e-3  # Broyden regulariser of ΔqᵀΔq (mm²)
-    forgetting: float = 0.98  # RLS λ in (0, 1]
-    p0: float = 1.0  # RLS initial covariance P = p0·I (1/mm²)
-    p_max: float = 100.0  # RLS covariance trace cap per input (windup guard under poor excitation)
-    min_dq_mm: float = 0.05  # pairs with ‖Δq‖ below this carry no information: no update
-    max_dp_mm: float = 30.0  # pairs with ‖Δp‖ above this per node (a vision glitch): no update
+    update: Literal["broyden", "rls"]
+    anchor: Literal["none", "phy"]
+    alpha: float  # Broyden step (0, 1]
+    delta: float  # Broyden regulariser of ΔqᵀΔq (mm²)
+    forgetting: float  # RLS λ in (0, 1]
+    p0: float  # RLS initial covariance P = p0·I (1/mm²)
+    p_max: float  # RLS covariance trace cap per input (windup guard under poor excitation)
+    min_dq_mm: float  # pairs with ‖Δq‖ below this carry no information: no update
+    max_dp_mm: float  # pairs with ‖Δp‖ above this per node (a vision glitch): no update
 
     def validate(self, name: str = "control.model_less") -> None:
         if not 0 < self.alpha <= 1 or self.delta < 0:
@@ -71,16 +71,16 @@ class ModelLessConfig:
 class DlsConfig:
     """Adaptive damped least squares with the Gaussian node weight (paper eq. 12)."""
 
-    lambda_min: float = 0.01  # damping when J is well conditioned (mm²-scaled)
-    lambda_max: float = 0.5  # extra damping added as σ_min(W½J) → 0
-    sigma0: float = 0.1  # σ_min below which damping ramps up (Nakamura-style)
-    gauss_sigma_nodes: float = 1.0  # width of the Gaussian weight over node index
-    weight_floor: float = 0.25  # W_k = floor + (1 − floor)·exp(−(k − k*)²/2σ²)
-    gain: float = 1.0  # Δq = gain · DLS(e_step) far from the target
-    gain_near: float = 1.0  # gain when the mean node error is 0 (linear up to gain at e_gain_mm)
-    e_gain_mm: float = 5.0  # mean node error from which the full gain applies
-    smoothing: float = 0.5  # Δq = (1 − s)·Δq_DLS + s·Δq_{t−1} (first-order command smoothing, 0: off)
-    e_clip_mm: float = 3.0  # per-node error fed to DLS is clipped to this norm (a task-space speed limit)
+    lambda_min: float  # damping when J is well conditioned (mm²-scaled)
+    lambda_max: float  # extra damping added as σ_min(W½J) → 0
+    sigma0: float  # σ_min below which damping ramps up (Nakamura-style)
+    gauss_sigma_nodes: float  # width of the Gaussian weight over node index
+    weight_floor: float  # W_k = floor + (1 − floor)·exp(−(k − k*)²/2σ²)
+    gain: float  # Δq = gain · DLS(e_step) far from the target
+    gain_near: float  # gain when the mean node error is 0 (linear up to gain at e_gain_mm)
+    e_gain_mm: float  # mean node error from which the full gain applies
+    smoothing: float  # Δq = (1 − s)·Δq_DLS + s·Δq_{t−1} (first-order command smoothing, 0: off)
+    e_clip_mm: float  # per-node error fed to DLS is clipped to this norm (a task-space speed limit)
 
     def validate(self, name: str = "control.dls") -> None:
         if self.lambda_min < 0 or self.lambda_max < 0 or self.sigma0 <= 0:
@@ -100,10 +100,10 @@ class LatencyConfig:
     commands sent since the frame: q̇Δt = q_t − q_cmd(t_capture − extra_ms), which does not
     turn a reversal of q̇ into a wrong-signed prediction (docs/control.md)."""
 
-    enabled: bool = True
-    mode: Literal["history", "taylor"] = "history"  # q̇Δt as the commands sent since capture | q̇ = Δq_hist·f
-    extra_ms: float = 30.0  # servo lag: the robot at capture held the command sent this long before
-    max_ms: float = 250.0  # Δt_delay is capped here (a stale frame is a safety matter)
+    enabled: bool
+    mode: Literal["history", "taylor"]  # q̇Δt as the commands sent since capture | q̇ = Δq_hist·f
+    extra_ms: float  # servo lag: the robot at capture held the command sent this long before
+    max_ms: float  # Δt_delay is capped here (a stale frame is a safety matter)
 
     def validate(self, name: str = "control.latency") -> None:
         if self.max_ms < 0:
@@ -114,13 +114,13 @@ class LatencyConfig:
 class SafetyConfig:
     """What the controller treats as a fault, and how it reacts (hold / fall back to J_phy)."""
 
-    max_net_dx_mm: float = 50.0  # |ΔX_net| (mm or rad·100) above this is "huge": fall back to J_phy
-    max_jnet_abs: float = 100.0  # |J_net| entries above this (mm/mm): fall back to J_phy
-    cond_max: float = 1e6  # cond(J_fused) above this: fall back to J_phy (then hold)
-    stale_ms: float = 300.0  # newest frame older than this: hold (camera stream stopped)
-    max_missing_nodes: int = 1  # unseen nodes filled from PCC quietly; more: event vision_missing
-    min_seen_nodes: int = 1  # fewer of nodes 1..N seen: hold (nothing to close the loop on)
-    max_pose_jump_mm: float = 120.0  # a node moving more than this between frames: reject frame
+    max_net_dx_mm: float  # |ΔX_net| (mm or rad·100) above this is "huge": fall back to J_phy
+    max_jnet_abs: float  # |J_net| entries above this (mm/mm): fall back to J_phy
+    cond_max: float  # cond(J_fused) above this: fall back to J_phy (then hold)
+    stale_ms: float  # newest frame older than this: hold (camera stream stopped)
+    max_missing_nodes: int  # unseen nodes filled from PCC quietly; more: event vision_missing
+    min_seen_nodes: int  # fewer of nodes 1..N seen: hold (nothing to close the loop on)
+    max_pose_jump_mm: float  # a node moving more than this between frames: reject frame
 
     def validate(self, name: str = "control.safety") -> None:
         if self.stale_ms <= 0 or self.cond_max <= 1 or self.max_missing_nodes < 0 or self.min_seen_nodes < 0:
@@ -131,15 +131,15 @@ class SafetyConfig:
 class PlannerConfig:
     """APF + envelope obstacle planner (paper §IV-C): target shapes with the tip held fixed."""
 
-    d0_mm: float = 60.0  # repulsion acts where envelope clearance < d0
-    w_repulse: float = 2000.0  # weight of the repulsive potential Σ (1/d − 1/d0)² (mm²·…)
-    w_restore: float = 1.0  # weight of ½‖q − q_nominal‖² (restoring toward the straight pose)
-    iters: int = 5  # projected-gradient iterations per control step (warm started)
-    step_mm: float = 0.3  # max |Δq| per planner iteration (mm); iters × step_mm ≤ rate limit
-    lr: float = 0.2  # gradient step (per unit of potential gradient), clipped to step_mm
-    tip_gain: float = 1.0  # fraction of the tip drift corrected per iteration
-    samples_per_segment: int = 4  # envelope points per segment for the clearance
-    min_clearance_mm: float = 1.0  # distances are floored here inside the potential
+    d0_mm: float  # repulsion acts where envelope clearance < d0
+    w_repulse: float  # weight of the repulsive potential Σ (1/d − 1/d0)² (mm²·…)
+    w_restore: float  # weight of ½‖q − q_nominal‖² (restoring toward the straight pose)
+    iters: int  # projected-gradient iterations per control step (warm started)
+    step_mm: float  # max |Δq| per planner iteration (mm); iters × step_mm ≤ rate limit
+    lr: float  # gradient step (per unit of potential gradient), clipped to step_mm
+    tip_gain: float  # fraction of the tip drift corrected per iteration
+    samples_per_segment: int  # envelope points per segment for the clearance
+    min_clearance_mm: float  # distances are floored here inside the potential
 
     def validate(self, name: str = "control.planner") -> None:
         if self.d0_mm <= 0 or self.iters < 1 or self.step_mm <= 0 or self.samples_per_segment < 1:
@@ -150,15 +150,15 @@ class PlannerConfig:
 class ControlConfig:
     """``control:`` — the one controller (PHY, PURE_NN, HYBRID and ablations)."""
 
-    jnet: JnetConfig = dataclasses.field(default_factory=JnetConfig)
-    dls: DlsConfig = dataclasses.field(default_factory=DlsConfig)
-    latency: LatencyConfig = dataclasses.field(default_factory=LatencyConfig)
-    safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
-    planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
-    model_less: ModelLessConfig = dataclasses.field(default_factory=ModelLessConfig)
-    oracle_step_mm: float = 0.01  # ORACLE (twin reference): central-difference step of the plant's Jacobian
-    jphy_at: Literal["command", "vision"] = "command"  # J_phy,P at PCC(q_t) or chained on vision poses
-    threads: int = 1  # torch threads in the loop
+    jnet: JnetConfig
+    dls: DlsConfig
+    latency: LatencyConfig
+    safety: SafetyConfig
+    planner: PlannerConfig
+    model_less: ModelLessConfig
+    oracle_step_mm: float  # ORACLE (twin reference): central-difference step of the plant's Jacobian
+    jphy_at: Literal["command", "vision"]  # J_phy,P at PCC(q_t) or chained on vision poses
+    threads: int  # torch threads in the loop
 
 
 def control_config(params: dict[str, Any] | None = None) -> ControlConfig:

@@ -38,21 +38,21 @@ PHASE_NAMES = {WALK: "walk", DWELL: "dwell", PROBE: "probe"}
 class WalkConfig:
     """Random-walk legs inside the bounds."""
 
-    speed_mm: list[float] = field(default_factory=lambda: [0.1, 1.5])  # per-step speed range, per leg
-    dwell_steps: list[int] = field(default_factory=lambda: [0, 40])  # dwell after each leg
-    local_fraction: float = 0.5  # share of legs to a nearby goal (rest: uniform over the feasible set)
-    local_radius_mm: float = 25.0  # goal perturbation scale of a local leg
-    max_leg_steps: int = 400  # a leg that has not arrived by then ends anyway
+    speed_mm: list[float]  # per-step speed range, per leg
+    dwell_steps: list[int]  # dwell after each leg
+    local_fraction: float  # share of legs to a nearby goal (rest: uniform over the feasible set)
+    local_radius_mm: float  # goal perturbation scale of a local leg
+    max_leg_steps: int  # a leg that has not arrived by then ends anyway
     # goals with a segment shorter than this mean rack extension are redrawn (walks may still pass
     # through such states): with 40 mm node tags, shorter segments make neighbouring tags overlap
-    min_segment_mean_mm: float = 0.0
+    min_segment_mean_mm: float
     # Data that identify the Jacobian (issue 12): a per-step dither decorrelates Δq_cmd from Δq_hist
     # (on smooth legs they are almost equal, so a model cannot tell their effects apart), and two
     # leg kinds put more states where the controller needs the model.
-    dither_mm: float = 0.0  # uniform ±dither per rack added to every walk step (then rate-limited, bounded)
-    easy_fraction: float = 0.0  # share of legs to an Easy goal: every |θ_i| ≤ easy_bend_rad
-    easy_bend_rad: float = 0.3  # (difficulty.easy_max_bend_rad by default in params)
-    flip_fraction: float = 0.0  # share of legs that reverse the most bent proximal segment's bend (swap
+    dither_mm: float  # uniform ±dither per rack added to every walk step (then rate-limited, bounded)
+    easy_fraction: float  # share of legs to an Easy goal: every |θ_i| ≤ easy_bend_rad
+    easy_bend_rad: float  # (difficulty.easy_max_bend_rad by default in params)
+    flip_fraction: float  # share of legs that reverse the most bent proximal segment's bend (swap
     # its q_L, q_R): they cross θ_i = 0, the sign flip of the forced bending segment i imposes on i + 1
 
 
@@ -60,19 +60,19 @@ class WalkConfig:
 class ProbeConfig:
     """Boundary-probing episodes (the only commands allowed past the controller's bounds)."""
 
-    fraction: float = 0.2  # share of episodes that probe
-    overshoot_mm: list[float] = field(default_factory=lambda: [2.0, 8.0])  # past f_min/f_max, per probe
-    speed_mm: float = 0.3  # per-step approach speed near the bound
-    hold_steps: list[int] = field(default_factory=lambda: [5, 25])  # hold at the deepest point
-    q_right_margin_mm: float = 10.0  # q_R drawn in [rack_min + m, rack_max - m]
-    approach_inside_mm: float = 6.0  # start the slow push this far inside the bound
+    fraction: float  # share of episodes that probe
+    overshoot_mm: list[float]  # past f_min/f_max, per probe
+    speed_mm: float  # per-step approach speed near the bound
+    hold_steps: list[int]  # hold at the deepest point
+    q_right_margin_mm: float  # q_R drawn in [rack_min + m, rack_max - m]
+    approach_inside_mm: float  # start the slow push this far inside the bound
 
 
 @dataclass(frozen=True)
 class BabblingConfig:
-    episode_steps: list[int] = field(default_factory=lambda: [300, 900])  # walk episode length range
-    walk: WalkConfig = field(default_factory=WalkConfig)
-    probe: ProbeConfig = field(default_factory=ProbeConfig)
+    episode_steps: list[int]  # walk episode length range
+    walk: WalkConfig
+    probe: ProbeConfig
 
     def validate(self, name: str = "collect.babbling") -> None:
         from robot.config import ParamsError

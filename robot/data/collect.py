@@ -100,7 +100,7 @@ def record_session(
     folder: str | Path,
     q_schedule: np.ndarray,
     meta: dict[str, Any],
-    session_cfg: Any = None,
+    session_cfg: Any,
     record_truth: bool = True,
     stop_after: int | None = None,
     frame_stamp: str = "host_receipt",
@@ -170,7 +170,7 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     sim_meta = sim_meta or {"seed": cfg.seed + k, "session_index": k}
     meta = session_meta(robot, camera, "sim", hz, policy, sim=sim_meta, session_id=sid)
     meta["frame_stamp"] = cfg.frame_stamp
-    scfg = load_section(SessionConfig, "session", params) if "session" in params else None
+    scfg = load_section(SessionConfig, "session", params)
     out = Path(out_dir) / sid
     if out.exists():
         import shutil

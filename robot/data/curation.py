@@ -68,30 +68,30 @@ STEP_REASONS = ("nonfinite", "jam", "snap", "beyond_bounds", "no_pose")
 class GateConfig:
     """Perception quality gates (every dropped/flagged frame gets one reason)."""
 
-    gap_frames: int = 3  # a run of at least this many dropped slots is a "gap"
-    max_reprojection_px: float = 1.5  # tag corner reprojection error (homography/PnP residual)
-    blur_ratio: float = 0.45  # sharpness below this fraction of the session median: "blur"
-    jump_mm: float = 10.0  # spike of the observed-minus-predicted node position beyond its running median
-    jump_window_frames: int = 9  # running-median window of the spike gate (odd)
-    min_nodes: int = 1  # fewer nodes seen: "missing_markers"; more but not all: "partial" (-1: all N+1 needed)
-    max_local_bend_rad: float = 3.0  # an observed segment bend beyond this is not a physical pose
+    gap_frames: int  # a run of at least this many dropped slots is a "gap"
+    max_reprojection_px: float  # tag corner reprojection error (homography/PnP residual)
+    blur_ratio: float  # sharpness below this fraction of the session median: "blur"
+    jump_mm: float  # spike of the observed-minus-predicted node position beyond its running median
+    jump_window_frames: int  # running-median window of the spike gate (odd)
+    min_nodes: int  # fewer nodes seen: "missing_markers"; more but not all: "partial" (-1: all N+1 needed)
+    max_local_bend_rad: float  # an observed segment bend beyond this is not a physical pose
 
 
 @dataclass(frozen=True)
 class CurateConfig:
     """The ``curate`` section of params.yaml."""
 
-    workers: int = 0  # processes for decoding + detection (0: all cores)
-    chunk_frames: int = 500  # frames per work unit
-    roi_margin_px: int = 80  # node tags searched within this margin of the previous frame's (0: full frame)
-    boundary_margin_mm: float = 5.0  # a state this close to a bound is a "boundary" state (labels)
-    beyond_tol_mm: float = 0.05  # commands further outside the refitted bounds are "beyond_bounds"
-    use_bench_events: bool = True  # also exclude steps around the bench's own jam/snap events
-    event_pad_steps: int = 10
-    gates: GateConfig = field(default_factory=GateConfig)
-    latency: LatencyConfig = field(default_factory=LatencyConfig)
-    jams: JamConfig = field(default_factory=JamConfig)
-    infer: InferConfig = field(default_factory=InferConfig)
+    workers: int  # processes for decoding + detection (0: all cores)
+    chunk_frames: int  # frames per work unit
+    roi_margin_px: int  # node tags searched within this margin of the previous frame's (0: full frame)
+    boundary_margin_mm: float  # a state this close to a bound is a "boundary" state (labels)
+    beyond_tol_mm: float  # commands further outside the refitted bounds are "beyond_bounds"
+    use_bench_events: bool  # also exclude steps around the bench's own jam/snap events
+    event_pad_steps: int
+    gates: GateConfig
+    latency: LatencyConfig
+    jams: JamConfig
+    infer: InferConfig
 
 
 @dataclass

@@ -48,9 +48,7 @@ def _vision_cfg(params: dict[str, Any] | None) -> Any:
     from robot.config import load_section
     from robot.vision import VisionConfig
 
-    if params is not None and "vision" in params:
-        return load_section(VisionConfig, "vision", params)
-    return VisionConfig()
+    return load_section(VisionConfig, "vision", params)
 
 
 def mapping_for(meta: dict[str, Any], camera: dict[str, Any] | None, camera_cfg: Any) -> Any:

@@ -6,7 +6,7 @@ Kept apart from :mod:`robot.data.curation` so they can be tested on synthetic si
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import median_filter
@@ -19,20 +19,20 @@ from robot.kinematics import Geometry, pcc_forward, relative_local_poses
 class LatencyConfig:
     """Camera latency estimation: the lag that best aligns observed with PCC-predicted motion."""
 
-    search_ms: list[float] = field(default_factory=lambda: [0.0, 250.0])  # [lo, hi] lag range searched
-    coarse_step_ms: float = 4.0
-    fine_step_ms: float = 0.25
-    reference: str = "auto"  # "auto" (feedback if recorded, else commands), "feedback", "commands"
+    search_ms: list[float]  # [lo, hi] lag range searched
+    coarse_step_ms: float
+    fine_step_ms: float
+    reference: str  # "auto" (feedback if recorded, else commands), "feedback", "commands"
     # servo model: first-order lag τ of the zero-order-held commands plus a dead time d (SPEC §3:
     # reported as servo_lag_ms = d + τ, apart from the camera's latency)
-    servo_tau_range_ms: list[float] = field(default_factory=lambda: [0.0, 150.0])  # [lo, hi] τ searched
-    servo_tau_step_ms: float = 5.0
-    servo_delay_range_ms: list[float] = field(default_factory=lambda: [0.0, 100.0])  # d searched (feedback fit)
-    blocks: int = 8  # the session is cut into this many blocks to measure how well the latency is pinned down
-    max_uncertainty_frames: float = 1.0  # latency uncertain beyond this (frames): a warning says so
-    max_frames: int = 6000  # frames used (evenly strided) for the estimate
-    min_motion_mm: float = 0.5  # frame pairs whose predicted motion is smaller do not vote
-    trim_fraction: float = 0.1  # at each lag, the pairs with the largest residual do not vote (outliers)
+    servo_tau_range_ms: list[float]  # [lo, hi] τ searched
+    servo_tau_step_ms: float
+    servo_delay_range_ms: list[float]  # d searched (feedback fit)
+    blocks: int  # the session is cut into this many blocks to measure how well the latency is pinned down
+    max_uncertainty_frames: float  # latency uncertain beyond this (frames): a warning says so
+    max_frames: int  # frames used (evenly strided) for the estimate
+    min_motion_mm: float  # frame pairs whose predicted motion is smaller do not vote
+    trim_fraction: float  # at each lag, the pairs with the largest residual do not vote (outliers)
 
 
 def chain_unwrap_headings(poses: np.ndarray) -> np.ndarray:
@@ -207,13 +207,13 @@ class JamConfig:
     jams and snaps happen at the limits.
     """
 
-    window_steps: int = 25  # motion compared over this many control steps
-    min_command_mm: float = 1.5  # commanded change of (q_L + q_R)/2 needed to judge a window
-    ratio: float = 0.35  # observed/commanded length change below this is a jam
-    snap_mm: float = 1.0  # an unexplained one-step length change above this is a snap
-    near_bound_mm: float = 8.0  # only segments with a rack margin below this are judged
-    pad_steps: int = 10  # steps excluded around each detected jam/snap
-    min_steps: int = 3  # a jam must last this many steps
+    window_steps: int  # motion compared over this many control steps
+    min_command_mm: float  # commanded change of (q_L + q_R)/2 needed to judge a window
+    ratio: float  # observed/commanded length change below this is a jam
+    snap_mm: float  # an unexplained one-step length change above this is a snap
+    near_bound_mm: float  # only segments with a rack margin below this are judged
+    pad_steps: int  # steps excluded around each detected jam/snap
+    min_steps: int  # a jam must last this many steps
 
 
 def runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -505,13 +505,13 @@ class InferConfig:
     session's median observed base pose. A tip node, or two missing nodes in a row, stay NaN.
     """
 
-    enabled: bool = True
-    position_sd_mm: float = 0.3  # node position noise of the vision
-    length_sd_mm: float = 1.0  # how far a segment's arc length may be from the commanded one
-    max_node_sd_mm: float = 1.0
-    max_residual_mm: float = 2.0
-    min_base_frames: int = 10  # frames with the base seen needed to infer a missing base
-    min_length_frames: int = 50  # fully seen frames needed to measure the length prior's bias and s.d.
+    enabled: bool
+    position_sd_mm: float  # node position noise of the vision
+    length_sd_mm: float  # how far a segment's arc length may be from the commanded one
+    max_node_sd_mm: float
+    max_residual_mm: float
+    min_base_frames: int  # frames with the base seen needed to infer a missing base
+    min_length_frames: int  # fully seen frames needed to measure the length prior's bias and s.d.
 
 
 def _seg_xy(b: np.ndarray, length: np.ndarray) -> np.ndarray:

@@ -23,7 +23,6 @@ over rows (numpy); only sessions and segments are Python loops.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,23 +47,23 @@ SPLITS = ("train", "val", "test")
 class BalanceConfig:
     """Boundary balancing: weight ∝ count(stratum)^−power, strata = difficulty × boundary."""
 
-    boundary_margin_mm: float = 5.0  # a state with min rack margin below this is a boundary state
-    power: float = 1.0  # 1: every stratum weighs the same in total; 0: uniform weights
-    max_weight: float = 20.0  # clip before renormalising to mean 1
+    boundary_margin_mm: float  # a state with min rack margin below this is a boundary state
+    power: float  # 1: every stratum weighs the same in total; 0: uniform weights
+    max_weight: float  # clip before renormalising to mean 1
 
 
 @dataclass(frozen=True)
 class FeaturesConfig:
     """The ``features`` section of params.yaml."""
 
-    max_interp_gap_s: float = 0.08  # bracketing kept frames farther apart than this: no pose
-    val_fraction: float = 0.2
-    test_fraction: float = 0.2
-    split_seed: int = 0
-    test_sessions: list[str] = dataclasses.field(default_factory=list)  # pin sessions to test (ids)
-    val_sessions: list[str] = dataclasses.field(default_factory=list)  # pin sessions to val (ids)
-    std_floor: float = 1e-6  # normalisation std floor (constant columns, e.g. an unused rack)
-    balance: BalanceConfig = dataclasses.field(default_factory=BalanceConfig)
+    max_interp_gap_s: float  # bracketing kept frames farther apart than this: no pose
+    val_fraction: float
+    test_fraction: float
+    split_seed: int
+    test_sessions: list[str]  # pin sessions to test (ids)
+    val_sessions: list[str]  # pin sessions to val (ids)
+    std_floor: float  # normalisation std floor (constant columns, e.g. an unused rack)
+    balance: BalanceConfig
 
     def validate(self, name: str = "features") -> None:
         from robot.config import ParamsError

@@ -14,15 +14,15 @@ from robot.config import ParamsError, load_section
 
 @dataclasses.dataclass(frozen=True)
 class TrackingConfig:
-    start_q_mm: float = 70.0
-    levels: list[str] = dataclasses.field(default_factory=lambda: ["easy", "medium", "extreme"])
-    seeds: list[int] = dataclasses.field(default_factory=lambda: [0, 1, 2])
-    targets_per_level: int = 10  # per level, spread over the seeds (4, 3, 3 for 10 over 3 seeds)
-    steps: int = 400
-    steady_window: int = 50  # e_mean = mean e over the final window
-    t95_frac: float = 0.05
-    converge_mm: float = 1.0  # "time to 1 mm"
-    fail_mm: float = 5.0  # final e above this: never converged
+    start_q_mm: float
+    levels: list[str]
+    seeds: list[int]
+    targets_per_level: int  # per level, spread over the seeds (4, 3, 3 for 10 over 3 seeds)
+    steps: int
+    steady_window: int  # e_mean = mean e over the final window
+    t95_frac: float
+    converge_mm: float  # "time to 1 mm"
+    fail_mm: float  # final e above this: never converged
 
     def per_seed(self) -> dict[int, int]:
         """Targets per seed for one level: targets_per_level spread as evenly as possible."""
@@ -61,34 +61,34 @@ def _default_waypoints() -> list[Waypoint]:
 
 @dataclasses.dataclass(frozen=True)
 class GatingConfig:
-    start_q_mm: float = 10.0
-    steps: int = 400
-    seed: int = 0
-    waypoints: list[Waypoint] = dataclasses.field(default_factory=_default_waypoints)
-    snapshots: list[int] = dataclasses.field(default_factory=lambda: [0, 120, 240, 310, 400])
-    hold_steps: int = 0  # the targets move from waypoint to waypoint (0) or step at them
+    start_q_mm: float
+    steps: int
+    seed: int
+    waypoints: list[Waypoint]
+    snapshots: list[int]
+    hold_steps: int  # the targets move from waypoint to waypoint (0) or step at them
 
 
 @dataclasses.dataclass(frozen=True)
 class ObstacleConfig:
-    start_q_mm: float = 100.0
-    steps: int = 400
-    seed: int = 0
-    radius_mm: float = 40.0
-    y_mm: float = 300.0  # obstacle centre height along the straight robot
-    x_start_mm: float = -350.0  # where it enters (left) and recedes to
-    x_peak_mm: float = -40.0  # deepest intrusion (the straight envelope is at |x| ≤ c_i/2)
-    t_in: list[int] = dataclasses.field(default_factory=lambda: [20, 150])  # moving in
-    t_out: list[int] = dataclasses.field(default_factory=lambda: [230, 330])  # receding
-    samples_per_segment: int = 8  # envelope points per segment for the metric's clearance
-    tip_weight: float = 3.0  # the tip's DLS weight is multiplied by this during the task (the held tip)
+    start_q_mm: float
+    steps: int
+    seed: int
+    radius_mm: float
+    y_mm: float  # obstacle centre height along the straight robot
+    x_start_mm: float  # where it enters (left) and recedes to
+    x_peak_mm: float  # deepest intrusion (the straight envelope is at |x| ≤ c_i/2)
+    t_in: list[int]  # moving in
+    t_out: list[int]  # receding
+    samples_per_segment: int  # envelope points per segment for the metric's clearance
+    tip_weight: float  # the tip's DLS weight is multiplied by this during the task (the held tip)
 
 
 @dataclasses.dataclass(frozen=True)
 class StatsConfig:
-    bootstrap: int = 2000
-    seed: int = 0
-    level: float = 0.95
+    bootstrap: int
+    seed: int
+    level: float
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,21 +97,21 @@ class EvaluateConfig:
 
     # label → spec (robot.experiments.registry); loading params requires a non-empty mapping (validate),
     # the empty default only serves the episode runners, which never read it
-    controllers: dict[str, Any] = dataclasses.field(default_factory=dict)
-    tasks: list[str] = dataclasses.field(default_factory=lambda: ["tracking", "gating", "obstacle"])
-    bench: Literal["sim", "emulator", "serial"] = "sim"  # the twin in-process | the twin behind the
+    controllers: dict[str, Any]
+    tasks: list[str]
+    bench: Literal["sim", "emulator", "serial"]  # the twin in-process | the twin behind the
     # firmware emulator on a pty (pyserial) | the robot on the serial port (docs/bench.md)
-    observation: Literal["vision", "truth"] = "vision"  # camera frames through the vision path, or the
+    observation: Literal["vision", "truth"]  # camera frames through the vision path, or the
     # twin's truth at capture time (a fast diagnostic: same latency, no detection)
-    truth_noise_mm: float = 0.0  # noise added to positions in "truth" observation
-    bounds: Literal["refitted", "params"] = "refitted"  # the controller enforces data/calibration/bounds.json
+    truth_noise_mm: float  # noise added to positions in "truth" observation
+    bounds: Literal["refitted", "params"]  # the controller enforces data/calibration/bounds.json
     # (the calibrate stage's refit from jam events) when present, else robot.bounds
-    settle_steps: int = 25  # after ramping to the start pose, hold it this many steps
-    workers: int = 2  # processes over tracking targets
-    tracking: TrackingConfig = dataclasses.field(default_factory=TrackingConfig)
-    gating: GatingConfig = dataclasses.field(default_factory=GatingConfig)
-    obstacle: ObstacleConfig = dataclasses.field(default_factory=ObstacleConfig)
-    stats: StatsConfig = dataclasses.field(default_factory=StatsConfig)
+    settle_steps: int  # after ramping to the start pose, hold it this many steps
+    workers: int  # processes over tracking targets
+    tracking: TrackingConfig
+    gating: GatingConfig
+    obstacle: ObstacleConfig
+    stats: StatsConfig
 
     def validate(self, name: str = "evaluate") -> None:
         from robot.experiments.evaluation import TASKS

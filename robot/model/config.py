@@ -54,11 +54,11 @@ def mode_spec(mode: str) -> ModeSpec:
 class ModelConfig:
     """Sizes of SpatioCoupledNet (paper §III-A). Defaults give z ∈ R^390 and ≈ 640k parameters."""
 
-    expert_hidden: int = 128  # h^(i) width
-    expert_blocks: int = 2  # residual blocks per expert (Linear-LN-GELU-Linear + skip)
-    gru_hidden: int = 128  # per direction: H^(i) = 2 · gru_hidden (= 256)
-    head_hidden: int = 128  # hidden width of the prediction head and of the gate head
-    gate_prior: float = 0.95  # β at initialisation (toward the PCC prior), in (0, 1)
+    expert_hidden: int  # h^(i) width
+    expert_blocks: int  # residual blocks per expert (Linear-LN-GELU-Linear + skip)
+    gru_hidden: int  # per direction: H^(i) = 2 · gru_hidden (= 256)
+    head_hidden: int  # hidden width of the prediction head and of the gate head
+    gate_prior: float  # β at initialisation (toward the PCC prior), in (0, 1)
 
     def validate(self, name: str = "model") -> None:
         for k in ("expert_hidden", "gru_hidden", "head_hidden"):
@@ -74,13 +74,13 @@ class ModelConfig:
 class LossConfig:
     """L_total = L_global + λ L_local (paper §III-B); Huber δ in raw units (mm and rad alike)."""
 
-    delta: float = 1.0
-    w_x: float = 1.0
-    w_y: float = 1.0
-    w_theta: float = 1000.0  # w_θ ≫ w_x, w_y: 1 mrad ≈ 1 mm at this weight (quadratic regime: √w)
-    w_global_xy: float = 1.0  # global term on node positions
-    w_global_theta: float = 0.0  # global term on node headings (0: headings enter through positions)
-    lambda_local: float = 1.0
+    delta: float
+    w_x: float
+    w_y: float
+    w_theta: float  # w_θ ≫ w_x, w_y: 1 mrad ≈ 1 mm at this weight (quadratic regime: √w)
+    w_global_xy: float  # global term on node positions
+    w_global_theta: float  # global term on node headings (0: headings enter through positions)
+    lambda_local: float
 
     def validate(self, name: str = "train.loss") -> None:
         if self.delta <= 0:
@@ -94,19 +94,19 @@ class LossConfig:
 class FitConfig:
     """The optimisation loop."""
 
-    seed: int = 0
-    batch_size: int = 4096
-    lr: float = 2e-3
-    weight_decay: float = 1e-4
-    max_epochs: int = 60
-    patience: int = 8  # epochs without a val improvement > min_delta before stopping
-    min_delta: float = 0.0  # relative improvement that counts (e.g. 0.001 = 0.1 %)
-    grad_clip: float = 1.0  # max global grad norm (0: off)
-    warn_train_s: float = 270.0  # wall-clock guard: warns once past it, never stops (the model must not
+    seed: int
+    batch_size: int
+    lr: float
+    weight_decay: float
+    max_epochs: int
+    patience: int  # epochs without a val improvement > min_delta before stopping
+    min_delta: float  # relative improvement that counts (e.g. 0.001 = 0.1 %)
+    grad_clip: float  # max global grad norm (0: off)
+    warn_train_s: float  # wall-clock guard: warns once past it, never stops (the model must not
     # depend on machine speed; epochs and early stopping decide; 0: off)
-    threads: int = 1  # torch CPU threads
-    amp: bool = True  # bf16 autocast of the training forward where supported (CUDA; CPU with AVX512-BF16/AMX)
-    device: str = "auto"  # auto (CUDA when present) | cpu | cuda
+    threads: int  # torch CPU threads
+    amp: bool  # bf16 autocast of the training forward where supported (CUDA; CPU with AVX512-BF16/AMX)
+    device: str  # auto (CUDA when present) | cpu | cuda
 
     def validate(self, name: str = "train.fit") -> None:
         if self.batch_size < 1 or self.max_epochs < 0 or self.patience < 1 or self.threads < 1:
@@ -119,9 +119,9 @@ class FitConfig:
 class TrainConfig:
     """``train:``: which modes the DVC matrix trains, the loss and the loop."""
 
-    modes: list[str] = dataclasses.field(default_factory=lambda: list(PAPER_MODES))
-    loss: LossConfig = dataclasses.field(default_factory=LossConfig)
-    fit: FitConfig = dataclasses.field(default_factory=FitConfig)
+    modes: list[str]
+    loss: LossConfig
+    fit: FitConfig
 
     def validate(self, name: str = "train") -> None:
         for m in self.modes:

@@ -125,14 +125,14 @@ class PlantServos(ServoBackend):
 class FaultConfig:
     """Fault injection; probabilities are per frame, delays in wall seconds."""
 
-    drop_rx: float = 0.0  # host frame lost before the firmware sees it
-    corrupt_rx: float = 0.0  # one byte of a host frame flipped (the firmware NACKs BAD_CRC)
-    drop_tx: float = 0.0  # reply lost
-    corrupt_tx: float = 0.0  # one byte of a reply flipped
-    late_prob: float = 0.0  # reply held back by late_s
-    late_s: float = 0.0
-    garbage_prob: float = 0.0  # random bytes written before a reply
-    garbage_max: int = 32
+    drop_rx: float  # host frame lost before the firmware sees it
+    corrupt_rx: float  # one byte of a host frame flipped (the firmware NACKs BAD_CRC)
+    drop_tx: float  # reply lost
+    corrupt_tx: float  # one byte of a reply flipped
+    late_prob: float  # reply held back by late_s
+    late_s: float
+    garbage_prob: float  # random bytes written before a reply
+    garbage_max: int
 
     def validate(self, name: str = "bench.emulator.firmware.faults") -> None:
         from robot.config import ParamsError
@@ -149,15 +149,15 @@ class FaultConfig:
 class FirmwareConfig:
     """The emulated controller (params ``bench.emulator.firmware``)."""
 
-    counts_per_mm: float = 40.96  # true drive-train scale (the host's nominal value by default)
-    offset_spread_counts: int = 2000  # true homing offsets drawn in ±spread (the host must calibrate)
-    travel_min_mm: float = 5.0  # physical rack travel (beyond the controller's bounds)
-    travel_max_mm: float = 165.0
-    power_up_mm: float = 70.0  # pose at power-up: the calibration reference pose
-    watchdog_ms: int = 200  # default watchdog period until the host sets one
-    physics_hz: float = 50.0  # backend steps per second of device time
-    name: str = "robot-emu"
-    faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
+    counts_per_mm: float  # true drive-train scale (the host's nominal value by default)
+    offset_spread_counts: int  # true homing offsets drawn in ±spread (the host must calibrate)
+    travel_min_mm: float  # physical rack travel (beyond the controller's bounds)
+    travel_max_mm: float
+    power_up_mm: float  # pose at power-up: the calibration reference pose
+    watchdog_ms: int  # default watchdog period until the host sets one
+    physics_hz: float  # backend steps per second of device time
+    name: str
+    faults: FaultConfig
 
     def validate(self, name: str = "bench.emulator.firmware") -> None:
         from robot.config import ParamsError
@@ -200,15 +200,15 @@ class FirmwareEmulator:
     def __init__(
         self,
         n_racks: int,
-        servos: ServoBackend | None = None,
-        cfg: FirmwareConfig | None = None,
+        servos: ServoBackend,
+        cfg: FirmwareConfig,
         clock: Clock | None = None,
         seed: int = 0,
         link_dir: str | Path | None = None,
     ) -> None:
         self.n_racks = n_racks
-        self.cfg = cfg or FirmwareConfig()
-        self.servos = servos or IdealServos(n_racks)
+        self.cfg = cfg
+        self.servos = servos
         self.clock = clock or MonotonicClock()
         self.faults = self.cfg.faults
         self.stats = FirmwareStats()

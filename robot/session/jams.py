@@ -18,7 +18,7 @@ position before the limit), so the fit is biased inward by about half a step.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,13 +32,13 @@ POINT_COLUMNS = ["session", "t_ns", "kind", "segment", "q_L", "q_R", "source"]
 class BoundsFitConfig:
     """The bounds part of the ``calibrate:`` section."""
 
-    bounds_degree: int = 2
-    bounds_min_points: int = 6
-    bounds_min_span_mm: float = 40.0
-    bounds_event_kinds: list[str] = field(default_factory=lambda: ["jam", "snap"])
-    bounds_recent_sessions: int = 0
-    bounds_outlier_mad: float = 4.0
-    bounds_drop_after_snap: bool = True  # a snap leaves a lasting servo-vs-rack offset: later points are biased
+    bounds_degree: int
+    bounds_min_points: int
+    bounds_min_span_mm: float
+    bounds_event_kinds: list[str]
+    bounds_recent_sessions: int
+    bounds_outlier_mad: float
+    bounds_drop_after_snap: bool  # a snap leaves a lasting servo-vs-rack offset: later points are biased
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -147,9 +147,8 @@ def _pad(c: np.ndarray, n: int) -> np.ndarray:
 
 
 def fit_bounds(points: pd.DataFrame, prior: Any, rack_min: float, rack_max: float,
-               cfg: BoundsFitConfig | None = None) -> BoundsFit:
+               cfg: BoundsFitConfig) -> BoundsFit:
     """Refit every f_min/f_max of ``prior`` from jam points (see the module docstring)."""
-    cfg = cfg or BoundsFitConfig()
     if cfg.bounds_drop_after_snap:
         points = drop_after_snap(points)
     fmin, fmax = _coeffs(prior)

@@ -24,10 +24,10 @@ from robot.types import Event, Frame
 class SessionConfig:
     """``session:`` section of params.yaml: how sessions are recorded."""
 
-    video_codec: Literal["MJPG", "FFV1", "mp4v"] = "MJPG"  # MJPG: our crash-safe AVI writer
-    jpeg_quality: int = 80  # MJPG only (measured: q75–q95 give the same pose accuracy on the twin)
-    flush_interval_s: float = 1.0  # streams are flushed + fsynced at least this often (wall and recorded time)
-    fsync: bool = True
+    video_codec: Literal["MJPG", "FFV1", "mp4v"]  # MJPG: our crash-safe AVI writer
+    jpeg_quality: int  # MJPG only (measured: q75–q95 give the same pose accuracy on the twin)
+    flush_interval_s: float  # streams are flushed + fsynced at least this often (wall and recorded time)
+    fsync: bool
 
     def validate(self, name: str = "session") -> None:
         from robot.config import ParamsError
@@ -95,9 +95,9 @@ class SessionWriter:
     whose index is not above the last one is ignored and counted (``duplicate_frames``).
     """
 
-    def __init__(self, folder: str | Path, meta: dict[str, Any], cfg: SessionConfig | None = None) -> None:
+    def __init__(self, folder: str | Path, meta: dict[str, Any], cfg: SessionConfig) -> None:
         self.folder = Path(folder)
-        self.cfg = cfg or SessionConfig()
+        self.cfg = cfg
         if meta.get("schema") != SCHEMA:
             raise ValueError(f"meta.schema must be {SCHEMA!r}, got {meta.get('schema')!r}")
         if (self.folder / SESSION_JSON).exists():

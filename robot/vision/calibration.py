@@ -29,7 +29,7 @@ import numpy as np
 
 from robot.config import CameraConfig
 from robot.io import write_json_atomic
-from robot.vision.markers import VisionConfig, detect_tags_multi, diagonal_centre
+from robot.vision.markers import VisionConfig, detect_tags_multi, diagonal_centre, vision_config
 
 _UNDIST_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
 
@@ -293,7 +293,7 @@ def calibrate_camera(
     """
     from robot.session import read_session
 
-    vision_cfg = vision_cfg or VisionConfig()
+    vision_cfg = vision_cfg or vision_config()
     folders = sorted(Path(p) for p in session_folders)[: vision_cfg.calib_max_sessions]
     if not folders:
         raise ValueError("calibrate_camera: no session folders given")

@@ -12,7 +12,7 @@ intensity-weighted centroid; see :func:`detect_blobs`.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import cv2
@@ -25,38 +25,38 @@ class VisionConfig:
 
     # "edges": sub-pixel edge lines of the black border (robot.vision.markers.refine_quads), measured
     # best in docs/vision.md; the others are cv2.aruco's own corner refinements
-    corner_refine: Literal["edges", "subpix", "none", "contour", "apriltag"] = "edges"
-    subpix_window_px: int = 3  # half-window of cornerSubPix ("subpix" only)
-    adaptive_win_min: int = 13  # adaptive-threshold windows (px): one scale is ~3x faster than OpenCV's 3
-    adaptive_win_max: int = 13
-    adaptive_win_step: int = 10
-    min_perimeter_rate: float = 0.04  # tag perimeter / max(width, height): rejects small contours early
-    max_perimeter_rate: float = 0.5
-    node_tag_height_mm: float = 0.0  # height of the node tags/blobs above the table plane
-    obstacle_tag_height_mm: float = 0.0
-    board_tag_height_mm: float = 0.0
-    blob_gray_threshold: int = 200  # gray images: pixels above are blob candidates
-    blob_hsv_lo: list[int] = field(default_factory=lambda: [18, 80, 80])  # yellow, OpenCV HSV (H 0..180)
-    blob_hsv_hi: list[int] = field(default_factory=lambda: [40, 255, 255])
-    blob_min_area_px: int = 12
-    blob_max_area_px: int = 4000
-    blob_min_fill: float = 0.55  # area / bounding-box area (a disc: π/4): rejects rings, tag quiet zones
-    blob_max_aspect: float = 1.8  # bounding-box aspect ratio
-    blob_max_chord_mm: float = 190.0  # chaining: farthest next node (≈ length offset + rack max + margin)
-    blob_merge_ratio: float = 1.35  # a blob this many times the median area holds merged nodes: chain stops
-    blob_min_area_ratio: float = 0.4  # blobs below this × the median of the N+1 largest are not nodes
-    blob_max_bend_rad: float = 4.5  # chaining: largest bend of one segment (the twin's E3 reaches ~3.8)
+    corner_refine: Literal["edges", "subpix", "none", "contour", "apriltag"]
+    subpix_window_px: int  # half-window of cornerSubPix ("subpix" only)
+    adaptive_win_min: int  # adaptive-threshold windows (px): one scale is ~3x faster than OpenCV's 3
+    adaptive_win_max: int
+    adaptive_win_step: int
+    min_perimeter_rate: float  # tag perimeter / max(width, height): rejects small contours early
+    max_perimeter_rate: float
+    node_tag_height_mm: float  # height of the node tags/blobs above the table plane
+    obstacle_tag_height_mm: float
+    board_tag_height_mm: float
+    blob_gray_threshold: int  # gray images: pixels above are blob candidates
+    blob_hsv_lo: list[int]  # yellow, OpenCV HSV (H 0..180)
+    blob_hsv_hi: list[int]
+    blob_min_area_px: int
+    blob_max_area_px: int
+    blob_min_fill: float  # area / bounding-box area (a disc: π/4): rejects rings, tag quiet zones
+    blob_max_aspect: float  # bounding-box aspect ratio
+    blob_max_chord_mm: float  # chaining: farthest next node (≈ length offset + rack max + margin)
+    blob_merge_ratio: float  # a blob this many times the median area holds merged nodes: chain stops
+    blob_min_area_ratio: float  # blobs below this × the median of the N+1 largest are not nodes
+    blob_max_bend_rad: float  # chaining: largest bend of one segment (the twin's E3 reaches ~3.8)
     # when a fast pass misses an expected tag: passes with cv2.aruco's default parameters (three
     # adaptive-threshold windows) on the image and on a contrast-normalised (CLAHE) copy, merged in,
     # so detection never sees fewer tags than plain cv2.aruco on the same frame
-    fallback_passes: bool = True
-    clahe_clip: float = 2.0
-    clahe_tile: int = 8
-    upscale_max_px: int = 400_000  # images up to this size (ROI windows) also get a 2× upscaled pass ...
-    upscale_below_side_px: float = 30.0  # ... when the tags found there are smaller than this (or none)
-    calib_frames_per_session: int = 12  # frames sampled per session by calibrate_camera
-    calib_max_sessions: int = 8
-    refine_intrinsics: bool = False  # calibrate_camera: also refine focal length and k1 (see docs/vision.md)
+    fallback_passes: bool
+    clahe_clip: float
+    clahe_tile: int
+    upscale_max_px: int  # images up to this size (ROI windows) also get a 2× upscaled pass ...
+    upscale_below_side_px: float  # ... when the tags found there are smaller than this (or none)
+    calib_frames_per_session: int  # frames sampled per session by calibrate_camera
+    calib_max_sessions: int
+    refine_intrinsics: bool  # calibrate_camera: also refine focal length and k1 (see docs/vision.md)
 
 
 def vision_config(params: dict | None = None) -> VisionConfig:
@@ -180,7 +180,7 @@ def detect_tags(image: np.ndarray, family: str, cfg: VisionConfig | None = None,
     copy (uneven light, low contrast), then (small tags in a small window) 2× upscaled; new ids are
     merged in, the fast pass's detections kept. ``passes`` picks which of :data:`FALLBACK_PASSES` run.
     """
-    cfg = cfg or VisionConfig()
+    cfg = cfg or vision_config()
     det = _detector((family,), cfg)
     gray = _gray(image)
     refine_img = gray if cfg.corner_refine == "edges" else None
@@ -215,7 +215,7 @@ def detect_tags_multi(
     image: np.ndarray, families: list[str] | tuple[str, ...], cfg: VisionConfig | None = None
 ) -> dict[str, dict[int, TagDetection]]:
     """Several families in one pass (candidate search shared): {family: {id: TagDetection}}."""
-    cfg = cfg or VisionConfig()
+    cfg = cfg or vision_config()
     fams = tuple(dict.fromkeys(families))
     if len(fams) == 1:
         return {fams[0]: detect_tags(image, fams[0], cfg)}
@@ -241,7 +241,7 @@ class Blob:
 
 def detect_blobs(image: np.ndarray, cfg: VisionConfig | None = None) -> list[Blob]:
     """Bright (gray image) or yellow (BGR image) blobs, largest first."""
-    cfg = cfg or VisionConfig()
+    cfg = cfg or vision_config()
     if image.ndim == 3:
         hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
         mask = cv2.inRange(hsv, np.array(cfg.blob_hsv_lo, np.uint8), np.array(cfg.blob_hsv_hi, np.uint8))

@@ -25,6 +25,7 @@ from robot.vision.markers import (
     detect_blobs,
     detect_tags_multi,
     diagonal_centre,
+    vision_config,
 )
 
 
@@ -167,7 +168,7 @@ def estimate_node_poses(
     the marker, "side_px": marker size in the image}. Pass ``tags`` (node-family detections)
     to reuse a detection pass (see :func:`detect_frame`).
     """
-    vision_cfg = vision_cfg or VisionConfig()
+    vision_cfg = vision_cfg or vision_config()
     if camera_cfg.marker == "apriltag":
         if tags is None:
             tags = detect_tags_multi(image, [camera_cfg.tag_family], vision_cfg)[camera_cfg.tag_family]
@@ -204,7 +205,7 @@ def estimate_obstacle(
     tags: dict[int, TagDetection] | None = None,
 ) -> tuple[float, float] | None:
     """Centre (x_mm, y_mm) of the obstacle tag in the robot frame, or None when not seen."""
-    vision_cfg = vision_cfg or VisionConfig()
+    vision_cfg = vision_cfg or vision_config()
     if camera_cfg.obstacle_tag_id is None:  # the session has no obstacle
         return None
     if tags is None:
