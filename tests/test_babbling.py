@@ -10,6 +10,7 @@ import pytest
 from robot.config import robot_config
 from robot.data.babbling import PROBE, BabblingConfig, ProbeConfig, check_schedule, generate_schedule
 from robot.kinematics import RackBounds
+from tests.fixtures.params import section
 
 
 def _bounds(n: int) -> tuple[RackBounds, float]:
@@ -23,7 +24,7 @@ def _bounds(n: int) -> tuple[RackBounds, float]:
 @pytest.mark.parametrize("n", [5, 3])
 def test_schedule_is_safe_and_flags_probes(n: int) -> None:
     bounds, rate = _bounds(n)
-    cfg = dataclasses.replace(BabblingConfig(), probe=ProbeConfig(fraction=0.6))
+    cfg = dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=0.6))
     s = generate_schedule(cfg, bounds, rate, 3000, np.full(2 * n, 70.0), np.random.default_rng(1))
     assert s.q.shape == (3000, 2 * n)
     check_schedule(s, bounds, rate)  # rack range, rate limit, unflagged outside-bounds steps
@@ -38,7 +39,7 @@ def test_schedule_is_safe_and_flags_probes(n: int) -> None:
 
 def test_schedule_varied_steps_and_dwell() -> None:
     bounds, rate = _bounds(5)
-    s = generate_schedule(BabblingConfig(), bounds, rate, 4000, np.full(10, 70.0), np.random.default_rng(2))
+    s = generate_schedule(section(BabblingConfig, "collect.babbling"), bounds, rate, 4000, np.full(10, 70.0), np.random.default_rng(2))
     step = np.abs(np.diff(s.q, axis=0)).max(1)
     assert (step < 1e-9).mean() > 0.02  # dwell
     moving = step[step > 1e-9]
@@ -47,14 +48,14 @@ def test_schedule_varied_steps_and_dwell() -> None:
 
 def test_schedule_deterministic() -> None:
     bounds, rate = _bounds(5)
-    a = generate_schedule(BabblingConfig(), bounds, rate, 500, np.full(10, 70.0), np.random.default_rng(7))
-    b = generate_schedule(BabblingConfig(), bounds, rate, 500, np.full(10, 70.0), np.random.default_rng(7))
+    a = generate_schedule(section(BabblingConfig, "collect.babbling"), bounds, rate, 500, np.full(10, 70.0), np.random.default_rng(7))
+    b = generate_schedule(section(BabblingConfig, "collect.babbling"), bounds, rate, 500, np.full(10, 70.0), np.random.default_rng(7))
     np.testing.assert_array_equal(a.q, b.q)
 
 
 def test_check_schedule_rejects_unflagged() -> None:
     bounds, rate = _bounds(5)
-    s = generate_schedule(BabblingConfig(probe=ProbeConfig(fraction=1.0)), bounds, rate, 1500,
+    s = generate_schedule(dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=1.0)), bounds, rate, 1500,
                           np.full(10, 70.0), np.random.default_rng(3))
     assert s.beyond_bounds.any()
     s.beyond_bounds[:] = False
@@ -64,16 +65,18 @@ def test_check_schedule_rejects_unflagged() -> None:
 
 def test_dither_and_leg_kinds_identify_the_jacobian() -> None:
     """Dither decorrelates Δq_cmd from Δq_hist; Easy legs add Easy states; flip legs reverse bends. Still safe."""
-    from robot.data.babbling import WalkConfig
     from robot.kinematics import Geometry
     from robot.kinematics.difficulty import classify, difficulty_config
     from robot.kinematics.pcc import segment_bend_length
 
     bounds, rate = _bounds(5)
     geom = Geometry.from_config(robot_config())
-    base = dataclasses.replace(BabblingConfig(), probe=ProbeConfig(fraction=0.0))
-    new = dataclasses.replace(base, walk=WalkConfig(dither_mm=0.4, easy_fraction=0.3, flip_fraction=0.2))
-    flip = dataclasses.replace(base, walk=WalkConfig(flip_fraction=0.6))
+    bab = section(BabblingConfig, "collect.babbling")
+    # base: plain random walks (no dither, no Easy or flip legs, no node-overlap floor), no probing
+    plain = dataclasses.replace(bab.walk, dither_mm=0.0, easy_fraction=0.0, flip_fraction=0.0, min_segment_mean_mm=0.0)
+    base = dataclasses.replace(bab, walk=plain, probe=dataclasses.replace(bab.probe, fraction=0.0))
+    new = dataclasses.replace(base, walk=dataclasses.replace(plain, dither_mm=0.4, easy_fraction=0.3, flip_fraction=0.2))
+    flip = dataclasses.replace(base, walk=dataclasses.replace(plain, flip_fraction=0.6))
     out = {}
     for name, cfg in (("base", base), ("new", new), ("flip", flip)):
         s = generate_schedule(cfg, bounds, rate, 4000, np.full(10, 70.0), np.random.default_rng(4), geom.c_mm)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -11,7 +12,7 @@ from numpy.polynomial import polynomial as P
 
 from robot.config import camera_config, load_params, load_section, robot_config
 from robot.session.jams import (
-    BoundsFitConfig,
+    CalibrateConfig,
     bounds_rms,
     classify_points,
     drop_after_snap,
@@ -19,9 +20,11 @@ from robot.session.jams import (
     jam_points_from_events,
     twin_jam_boundary,
 )
+from tests.fixtures.params import section
 
 PARAMS = load_params()
 RC = robot_config(PARAMS)
+FIT = section(CalibrateConfig, "calibrate")
 PRIOR = {"f_min": RC.bounds.f_min, "f_max": RC.bounds.f_max}
 
 
@@ -39,7 +42,7 @@ def test_full_refit_recovers_a_shifted_curved_boundary():
         qr = rng.uniform(10, hi, 40)
         parts.append(_points(i + 1, qr, P.polyval(qr, true[i]) + rng.normal(0, 0.1, qr.size)))
     pts = pd.concat(parts, ignore_index=True)
-    fit = fit_bounds(pts, PRIOR, RC.rack_min_mm, RC.rack_max_mm)
+    fit = fit_bounds(pts, PRIOR, RC.rack_min_mm, RC.rack_max_mm, FIT)
     truth = {"f_min": RC.bounds.f_min, "f_max": [c.tolist() for c in true]}
     rng_map = fit.probed_ranges()
     assert set(rng_map) == {(i + 1, "max") for i in range(RC.n_segments)}
@@ -54,7 +57,7 @@ def test_few_points_fit_an_offset_and_outliers_are_dropped():
     ql = P.polyval(qr, RC.bounds.f_min[2]) - 1.5
     ql[2] += 8.0  # a wild point
     fit = fit_bounds(_points(3, qr, ql), PRIOR, RC.rack_min_mm, RC.rack_max_mm,
-                     BoundsFitConfig(bounds_min_points=6))
+                     dataclasses.replace(section(CalibrateConfig, "calibrate"), bounds_min_points=6))
     rec = next(f for f in fit.fits if f["segment"] == 3 and f["side"] == "min")
     assert rec["mode"] == "offset" and rec["n_outliers"] == 1
     np.testing.assert_allclose(np.array(fit.f_min[2]) - np.array(RC.bounds.f_min[2]), [-1.5, 0, 0], atol=1e-9)
@@ -64,7 +67,7 @@ def test_classification_and_rack_limit_points():
     pts = _points(1, np.array([50.0, 120.0, 150.0]),
                   np.array([P.polyval(50.0, RC.bounds.f_max[0]), P.polyval(120.0, RC.bounds.f_min[0]), 159.0]))
     assert classify_points(pts, PRIOR, RC.rack_min_mm, RC.rack_max_mm).tolist() == ["max", "min", "rack"]
-    fit = fit_bounds(pts, PRIOR, RC.rack_min_mm, RC.rack_max_mm)
+    fit = fit_bounds(pts, PRIOR, RC.rack_min_mm, RC.rack_max_mm, FIT)
     assert fit.rack_limit_points == 1
 
 
@@ -119,7 +122,7 @@ def test_refit_from_the_twins_jam_events_matches_its_hidden_boundary():
     events, offset = _probe_plant(1, np.linspace(20, 75, 10))
     assert {"jam", "snap"} <= set(events["kind"])
     pts = pd.concat([jam_points_from_events(g, s) for s, g in events.groupby("session")], ignore_index=True)
-    fit = fit_bounds(pts, PRIOR, RC.rack_min_mm, RC.rack_max_mm)
+    fit = fit_bounds(pts, PRIOR, RC.rack_min_mm, RC.rack_max_mm, FIT)
     meta = {"robot": {"bounds": PRIOR}, "sim": {"session_draw": {"jam_offset_mm": list(offset)}}}
     truth = twin_jam_boundary(meta)
     assert truth["f_max"][0][0] == pytest.approx(RC.bounds.f_max[0][0] + offset[0])
@@ -129,7 +132,7 @@ def test_refit_from_the_twins_jam_events_matches_its_hidden_boundary():
     assert bounds_rms(fit, truth, ranges) < 0.5  # issue 4 target: ≤ 2 mm
     assert bounds_rms(PRIOR, truth, ranges) > 1.0
     # keeping the points after a snap (rack slipped against its servo) is clearly worse
-    bad = fit_bounds(pts, PRIOR, RC.rack_min_mm, RC.rack_max_mm, BoundsFitConfig(bounds_drop_after_snap=False))
+    bad = fit_bounds(pts, PRIOR, RC.rack_min_mm, RC.rack_max_mm, dataclasses.replace(section(CalibrateConfig, "calibrate"), bounds_drop_after_snap=False))
     assert bounds_rms(bad, truth, ranges) > 2 * bounds_rms(fit, truth, ranges)
 
 
@@ -141,7 +144,7 @@ def test_calibrate_stage_end_to_end(tmp_path, monkeypatch):
     import sys
 
     from robot.kinematics import Geometry, pcc_forward
-    from robot.session import SessionWriter, session_meta
+    from robot.session import SessionConfig, SessionWriter, session_meta
     from robot.sim.config import SimCameraConfig
     from robot.types import Event, Frame
     from robot.vision import TableMapping
@@ -156,7 +159,7 @@ def test_calibrate_stage_end_to_end(tmp_path, monkeypatch):
     raw = tmp_path / "raw"
     for k in range(2):
         meta = session_meta(RC, cc, "sim", 50.0, "test", sim={"seed": k}, session_id=f"s{k}")
-        with SessionWriter(raw / f"s{k}", meta) as w:
+        with SessionWriter(raw / f"s{k}", meta, section(SessionConfig, "session")) as w:
             for j in range(4):
                 q = np.full(2 * RC.n_segments, 60.0 + 10 * j)
                 w.write_frame(Frame(r.render(pcc_forward(q, geom), None, j * 33_000_000), j * 33_000_000, j))

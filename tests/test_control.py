@@ -24,16 +24,17 @@ from robot.kinematics import (
 )
 from robot.model.config import ModelConfig
 from robot.model.spatiocoupled import SpatioCoupledNet
+from tests.fixtures.params import section
 
 torch.set_num_threads(1)
 RC = robot_config()
 GEOM = Geometry.from_config(RC)
 BOUNDS = RackBounds.from_config(RC)
 N = GEOM.n_segments
-SMALL = ModelConfig(expert_hidden=16, expert_blocks=1, gru_hidden=8, head_hidden=16)
+SMALL = dataclasses.replace(section(ModelConfig, "model"), expert_hidden=16, expert_blocks=1, gru_hidden=8, head_hidden=16)
 STEP_NS = 20_000_000
 # The ideal PCC plant below has no servo lag: no extra latency to compensate.
-PCC_CFG = dataclasses.replace(ControlConfig(), latency=LatencyConfig(extra_ms=0.0))
+PCC_CFG = dataclasses.replace(section(ControlConfig, "control"), latency=dataclasses.replace(section(LatencyConfig, "control.latency"), extra_ms=0.0))
 
 
 def small_net(mode: str = "hybrid", seed: int = 0, scale: float = 1.0) -> SpatioCoupledNet:
@@ -67,8 +68,8 @@ def test_phy_model_mode_equals_phy_controller() -> None:
     rng = np.random.default_rng(4)
     q_star = sample_feasible(rng, BOUNDS, 1)[0]
     target = pcc_forward(q_star, GEOM)[1:, :2]
-    a = ShapeController(RC, ControlConfig())
-    b = ShapeController(RC, ControlConfig(), small_net("phy"), "PHY-net")
+    a = ShapeController(RC, section(ControlConfig, "control"))
+    b = ShapeController(RC, section(ControlConfig, "control"), small_net("phy"), "PHY-net")
     q0 = np.full(2 * N, 70.0)
     a.reset(q0)
     b.reset(q0)
@@ -90,9 +91,9 @@ def test_jnet_fd_matches_autodiff(mode: str) -> None:
     net = small_net(mode, seed=1).double()
     rng = np.random.default_rng(5)
     states = [_state(rng) for _ in range(3)]
-    cmp = compare_methods(net, JnetConfig(eps_mm=1e-3, scheme="central"), states)
+    cmp = compare_methods(net, dataclasses.replace(section(JnetConfig, "control.jnet"), eps_mm=1e-3, scheme="central"), states)
     assert cmp["rel_dev"] < 1e-5, cmp
-    cmp32 = compare_methods(small_net(mode, seed=1), JnetConfig(eps_mm=0.5), states)
+    cmp32 = compare_methods(small_net(mode, seed=1), dataclasses.replace(section(JnetConfig, "control.jnet"), eps_mm=0.5), states)
     assert cmp32["rel_dev"] < 0.05, cmp32  # float32, paper's one-sided ε = 0.5 mm: secant ≈ tangent
 
 
@@ -101,7 +102,7 @@ def test_fusion_rules() -> None:
     rng = np.random.default_rng(6)
     q, dqh, xl, jl, base = _state(rng)
     nodes = pcc_forward(q, GEOM)
-    cfg = dataclasses.replace(ControlConfig(), jphy_at="vision", jnet=JnetConfig(eps_mm=1e-4, scheme="central"))
+    cfg = dataclasses.replace(section(ControlConfig, "control"), jphy_at="vision", jnet=dataclasses.replace(section(JnetConfig, "control.jnet"), eps_mm=1e-4, scheme="central"))
     for mode in ("pure_nn", "residual"):
         net = small_net(mode, seed=2).double()
         ctrl = ShapeController(RC, cfg, net, mode)
@@ -147,8 +148,8 @@ def test_bad_network_falls_back_to_phy(value: float) -> None:
     rng = np.random.default_rng(8)
     q_star = sample_feasible(rng, BOUNDS, 1)[0]
     target = pcc_forward(q_star, GEOM)[1:, :2]
-    ctrl = ShapeController(RC, ControlConfig(), NanNet(small_net(), value), "BAD")
-    ref = ShapeController(RC, ControlConfig())
+    ctrl = ShapeController(RC, section(ControlConfig, "control"), NanNet(small_net(), value), "BAD")
+    ref = ShapeController(RC, section(ControlConfig, "control"))
     q0 = np.full(2 * N, 70.0)
     ctrl.reset(q0)
     ref.reset(q0)
@@ -160,7 +161,7 @@ def test_bad_network_falls_back_to_phy(value: float) -> None:
 
 
 def test_camera_stop_holds_and_logs() -> None:
-    cfg = ControlConfig()
+    cfg = section(ControlConfig, "control")
     ctrl = ShapeController(RC, cfg)
     q0 = np.full(2 * N, 70.0)
     ctrl.reset(q0)
@@ -179,7 +180,7 @@ def test_camera_stop_holds_and_logs() -> None:
 
 
 def test_no_frame_yet_and_nothing_seen_hold() -> None:
-    ctrl = ShapeController(RC, ControlConfig())
+    ctrl = ShapeController(RC, section(ControlConfig, "control"))
     q0 = np.full(2 * N, 70.0)
     ctrl.reset(q0)
     target = pcc_forward(q0, GEOM)[1:, :2]
@@ -204,7 +205,7 @@ def test_missing_nodes_are_filled_and_loop_still_converges() -> None:
 
 
 def test_vision_jump_rejected_then_reaccepted() -> None:
-    ctrl = ShapeController(RC, ControlConfig())
+    ctrl = ShapeController(RC, section(ControlConfig, "control"))
     q0 = np.full(2 * N, 70.0)
     ctrl.reset(q0)
     p = pcc_forward(q0, GEOM)
@@ -225,8 +226,8 @@ def test_latency_compensation_modes() -> None:
     target = pcc_forward(q_star, GEOM)[1:, :2]
     delay = 4  # steps (80 ms)
     res = {}
-    for name, lat in (("history", LatencyConfig(extra_ms=0.0)), ("off", LatencyConfig(enabled=False))):
-        ctrl = ShapeController(RC, dataclasses.replace(ControlConfig(), latency=lat))
+    for name, lat in (("history", dataclasses.replace(section(LatencyConfig, "control.latency"), extra_ms=0.0)), ("off", dataclasses.replace(section(LatencyConfig, "control.latency"), enabled=False))):
+        ctrl = ShapeController(RC, dataclasses.replace(section(ControlConfig, "control"), latency=lat))
         ctrl.reset(np.full(2 * N, 70.0))
         hist = [ctrl.q.copy()] * (delay + 1)
         moves = []

@@ -8,6 +8,8 @@ commands (20 000 commands in all).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -20,6 +22,7 @@ from robot.control.controller import ShapeController
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
 from robot.model.config import ModelConfig
 from robot.model.spatiocoupled import ModelOutput, SpatioCoupledNet
+from tests.fixtures.params import section
 
 pytestmark = pytest.mark.slow  # 10k hypothesis examples (20k commands): minutes
 
@@ -30,7 +33,7 @@ BOUNDS = RackBounds.from_config(RC)
 N = GEOM.n_segments
 RATE = RC.rate_limit_mm
 TOL = 1e-6
-SMALL = ModelConfig(expert_hidden=8, expert_blocks=1, gru_hidden=4, head_hidden=8)
+SMALL = dataclasses.replace(section(ModelConfig, "model"), expert_hidden=8, expert_blocks=1, gru_hidden=4, head_hidden=8)
 STEP_NS = 20_000_000
 
 
@@ -127,7 +130,7 @@ def _run(ctrl: ShapeController, seed: int, vkind: str, tkind: str, start: str) -
 @settings(max_examples=7000, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=seeds, vkind=vision_kinds, tkind=target_kinds, start=st.sampled_from(["interior", "boundary"]))
 def test_phy_commands_stay_in_bounds_and_rate(seed: int, vkind: str, tkind: str, start: str) -> None:
-    _run(ShapeController(RC, ControlConfig()), seed, vkind, tkind, start)
+    _run(ShapeController(RC, section(ControlConfig, "control")), seed, vkind, tkind, start)
 
 
 @settings(max_examples=3000, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
@@ -137,4 +140,4 @@ def test_phy_commands_stay_in_bounds_and_rate(seed: int, vkind: str, tkind: str,
 def test_network_commands_stay_in_bounds_and_rate(seed: int, net: int, vkind: str, tkind: str, value: float | None,
                                                   frac: float, start: str) -> None:
     model = NETS[net] if value is None else Corrupt(NETS[net], value, frac, seed)
-    _run(ShapeController(RC, ControlConfig(), model, "NET"), seed, vkind, tkind, start)
+    _run(ShapeController(RC, section(ControlConfig, "control"), model, "NET"), seed, vkind, tkind, start)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -25,19 +26,20 @@ from robot.data.curation_signals import (
 )
 from robot.data.features import node_pose_columns
 from robot.kinematics import Geometry, RackBounds, local_poses, pcc_forward
-from robot.session import SessionError, session_meta
+from robot.session import SessionConfig, SessionError, session_meta
+from tests.fixtures.params import section
 
 
 def _record(folder: Path, steps: int, seed: int, stop_after: int | None = None) -> Path:
     params = load_params()
     robot, camera = robot_config(params), camera_config(params)
     bounds = RackBounds.from_config(robot)
-    sched = generate_schedule(BabblingConfig(probe=ProbeConfig(fraction=0.0)), bounds, robot.rate_limit_mm, steps,
+    sched = generate_schedule(dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=0.0)), bounds, robot.rate_limit_mm, steps,
                               np.full(10, 70.0), np.random.default_rng(seed))
     bench = make_sim_bench(params, 0, seed, False, 50.0)
     meta = session_meta(robot, camera, "sim", 50.0, {"name": "babbling"},
                         sim=bench.session_metadata()["sim"], session_id=folder.name)
-    record_session(bench, folder, sched.q, meta, stop_after=stop_after)
+    record_session(bench, folder, sched.q, meta, section(SessionConfig, "session"), stop_after=stop_after)
     return folder
 
 
@@ -60,7 +62,7 @@ def _hashes(folder: Path) -> dict[str, str]:
 def test_curate_session_outputs(session: Path, calibration: Calibration, tmp_path: Path) -> None:
     before = _hashes(session)
     out = tmp_path / "cur"
-    s = curate_session(session, out, CurateConfig(workers=1), calibration, load_params(), progress=False)
+    s = curate_session(session, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, load_params(), progress=False)
     assert _hashes(session) == before, "raw files must never be modified"
     po = pd.read_parquet(out / "poses.parquet")
     frames = pd.read_parquet(session / "frames.parquet")
@@ -89,7 +91,7 @@ def test_killed_session_curated_up_to_last_good_row(tmp_path: Path, calibration:
     raw = _record(tmp_path / "sim-kill", 200, 6, stop_after=120)
     assert not json.loads((raw / "session.json").read_text())["complete"]
     before = _hashes(raw)
-    s = curate_session(raw, tmp_path / "cur", CurateConfig(workers=1), calibration, load_params(), progress=False)
+    s = curate_session(raw, tmp_path / "cur", dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, load_params(), progress=False)
     assert _hashes(raw) == before
     assert not s["complete"]
     assert any("unclosed" in w for w in s["warnings"])
@@ -102,12 +104,12 @@ def test_reader_errors_name_the_file(session: Path, tmp_path: Path) -> None:
     shutil.copytree(session, bad)
     (bad / "commands.parquet").write_bytes(b"not parquet")
     with pytest.raises(SessionError, match="commands.parquet"):
-        curate_session(bad, tmp_path / "out", CurateConfig(workers=1), Calibration(), load_params(), progress=False)
+        curate_session(bad, tmp_path / "out", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), load_params(), progress=False)
     missing = tmp_path / "sim-missing"
     shutil.copytree(session, missing)
     (missing / "video.avi").unlink()
     with pytest.raises(SessionError, match="video"):
-        curate_session(missing, tmp_path / "out2", CurateConfig(workers=1), Calibration(), load_params(),
+        curate_session(missing, tmp_path / "out2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), load_params(),
                        progress=False)
     assert not (tmp_path / "out" / "poses.parquet").exists()
 
@@ -147,7 +149,7 @@ def test_estimate_latency_recovers_lag() -> None:
     from robot.data.curation_signals import interp_rows
 
     poses = pcc_forward(interp_rows(t_ref, q, t_f - lag), g) + rng.normal(0, 0.1, (len(t_f), 6, 3))
-    r = estimate_latency(t_f, poses, np.ones(len(t_f), bool), t_ref, q, g, LatencyConfig())
+    r = estimate_latency(t_f, poses, np.ones(len(t_f), bool), t_ref, q, g, section(LatencyConfig, "curate.latency"))
     assert abs(r["latency_ms"] - 83.0) < 3.0
 
 
@@ -159,9 +161,9 @@ def test_detect_jams_synthetic() -> None:
     obs[100:, 0] = obs[100, 0]  # ...but it stops moving at step 100 (jammed)
     margins = np.full((t, 2), 20.0)
     margins[90:, 0] = 2.0  # near its bound from step 90
-    jam, snap, recs = detect_jams(q, obs, np.ones(t, bool), margins, JamConfig(pad_steps=0))
+    jam, snap, recs = detect_jams(q, obs, np.ones(t, bool), margins, dataclasses.replace(section(JamConfig, "curate.jams"), pad_steps=0))
     assert jam[125:].all() and not jam[:100].any()  # within one window of the stall
     assert recs and recs[0]["kind"] == "jam" and recs[0]["segment"] == 1
     # the same stall far from any bound is not a jam
-    jam2, _, _ = detect_jams(q, obs, np.ones(t, bool), np.full((t, 2), 20.0), JamConfig(pad_steps=0))
+    jam2, _, _ = detect_jams(q, obs, np.ones(t, bool), np.full((t, 2), 20.0), dataclasses.replace(section(JamConfig, "curate.jams"), pad_steps=0))
     assert not jam2.any()

@@ -23,6 +23,7 @@ from robot.experiments.targets import TrackingTarget, gating_commands, pcc_shape
 from robot.experiments.tracking import run_tracking, summarise_tracking
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
 from robot.types import Event, Frame
+from tests.fixtures.params import section
 
 torch.set_num_threads(1)
 RC = robot_config()
@@ -91,14 +92,14 @@ class PccBench(Bench):
 
 
 # The stand-in has no servo lag: compensate the camera latency only.
-CFG = dataclasses.replace(ControlConfig(), latency=LatencyConfig(extra_ms=0.0))
+CFG = dataclasses.replace(section(ControlConfig, "control"), latency=dataclasses.replace(section(LatencyConfig, "control.latency"), extra_ms=0.0))
 
 
 def test_run_tracking_on_bench_converges_with_latency() -> None:
     rng = np.random.default_rng(0)
     qs = sample_feasible(rng, BOUNDS, 2)
     targets = [TrackingTarget("easy", 0, i, q, pcc_forward(q, GEOM)[1:, :2]) for i, q in enumerate(qs)]
-    cfg = EvaluateConfig(tracking=TrackingConfig(steps=300), settle_steps=5)
+    cfg = dataclasses.replace(section(EvaluateConfig, "evaluate"), tracking=dataclasses.replace(section(TrackingConfig, "evaluate.tracking"), steps=300), settle_steps=5)
     res = run_tracking(PccBench(), ShapeController(RC, CFG), targets, cfg, TruthObserver(N))
     assert len(res.episodes) == 2 and len(res.metrics) == 2
     for m, ep in zip(res.metrics, res.episodes, strict=True):
@@ -133,7 +134,7 @@ def test_summarise_tracking_layout() -> None:
 
 
 def test_gating_waypoints_retroflex_and_run() -> None:
-    cfg = EvaluateConfig(settle_steps=5)
+    cfg = dataclasses.replace(section(EvaluateConfig, "evaluate"), settle_steps=5)
     gc = cfg.gating
     q_traj = gating_commands(gc.waypoints, gc.steps, RC)
     assert q_traj.shape == (gc.steps + 1, 2 * N)
@@ -153,8 +154,8 @@ def test_gating_records_beta_per_segment() -> None:
     from robot.model.spatiocoupled import SpatioCoupledNet
 
     torch.manual_seed(0)
-    net = SpatioCoupledNet(ModelConfig(expert_hidden=8, expert_blocks=1, gru_hidden=4, head_hidden=8), N, "hybrid")
-    cfg = EvaluateConfig(settle_steps=2)
+    net = SpatioCoupledNet(dataclasses.replace(section(ModelConfig, "model"), expert_hidden=8, expert_blocks=1, gru_hidden=4, head_hidden=8), N, "hybrid")
+    cfg = dataclasses.replace(section(EvaluateConfig, "evaluate"), settle_steps=2)
     q_traj = gating_commands(cfg.gating.waypoints, 30, RC)
     res = run_gating(PccBench(), ShapeController(RC, CFG, net, "HYBRID"), q_traj, gating_targets(q_traj, pcc_shape(RC)),
                      cfg, TruthObserver(N))
@@ -165,7 +166,7 @@ def test_gating_records_beta_per_segment() -> None:
 
 def test_planner_keeps_tip_and_clears_obstacle() -> None:
     q0 = np.full(2 * N, 100.0)
-    pl = ObstaclePlanner(RC, PlannerConfig(), q0, 40.0)
+    pl = ObstaclePlanner(RC, section(PlannerConfig, "control.planner"), q0, 40.0)
     obstacle = (-40.0, 300.0)
     before = pl.clearance(q0[None], obstacle)
     for _ in range(200):
@@ -180,12 +181,12 @@ def test_planner_keeps_tip_and_clears_obstacle() -> None:
 
 
 def test_obstacle_path_and_run() -> None:
-    oc = ObstacleConfig(steps=240, t_in=[10, 140], t_out=[160, 230])
+    oc = dataclasses.replace(section(ObstacleConfig, "evaluate.obstacle"), steps=240, t_in=[10, 140], t_out=[160, 230])
     assert obstacle_x(0, oc) == oc.x_start_mm and obstacle_x(150, oc) == oc.x_peak_mm
     assert obstacle_x(239, oc) == oc.x_start_mm
-    cfg = EvaluateConfig(obstacle=oc, settle_steps=5)
+    cfg = dataclasses.replace(section(EvaluateConfig, "evaluate"), obstacle=oc, settle_steps=5)
     bench = PccBench()
-    res = run_obstacle(bench, ShapeController(RC, CFG), PlannerConfig(), cfg, TruthObserver(N))
+    res = run_obstacle(bench, ShapeController(RC, CFG), section(PlannerConfig, "control.planner"), cfg, TruthObserver(N))
     m = res.metrics
     for k in ("tip_error_peak_mm", "tip_error_mean_mm", "tip_error_final_mm", "min_clearance_mm", "collisions"):
         assert k in m
@@ -239,7 +240,7 @@ def test_stage_hybrid_item_loads_model_and_logs_beta(tmp_path: Path, monkeypatch
     from robot.model.spatiocoupled import SpatioCoupledNet
 
     torch.manual_seed(0)
-    save_model(SpatioCoupledNet(ModelConfig(expert_hidden=8, expert_blocks=1, gru_hidden=4, head_hidden=8), N,
+    save_model(SpatioCoupledNet(dataclasses.replace(section(ModelConfig, "model"), expert_hidden=8, expert_blocks=1, gru_hidden=4, head_hidden=8), N,
                                 "hybrid"), tmp_path / "models" / "hybrid")
     params = deep_merge(load_params(), {"evaluate": {
         "observation": "truth", "settle_steps": 2, "gating": {"steps": 30, "snapshots": [0, 15, 30]}}})

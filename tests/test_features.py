@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -11,16 +12,19 @@ import pytest
 from robot.config import robot_config
 from robot.data.babbling import BabblingConfig, generate_schedule
 from robot.data.features import (
-    FeaturesConfig,
     assign_splits,
     build_feature_tables,
     command_columns,
     feature_columns,
+    features_config,
     interpolate_poses,
     node_pose_columns,
 )
 from robot.data.schema import input_columns, local_target_columns
 from robot.kinematics import Geometry, RackBounds, local_jacobians, pcc_forward, relative_local_poses
+from tests.fixtures.params import fixture_params, section
+
+FEATURES = features_config(fixture_params())
 
 
 def _geom_bounds(n: int) -> tuple[Geometry, RackBounds, float]:
@@ -36,7 +40,7 @@ def _geom_bounds(n: int) -> tuple[Geometry, RackBounds, float]:
 def synthetic_session(n: int, steps: int, seed: int, excluded_every: int = 0) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(poses, steps) as curation writes them, for a PCC robot seen by a perfect 30 Hz camera."""
     g, b, rate = _geom_bounds(n)
-    s = generate_schedule(BabblingConfig(), b, rate, steps, np.full(2 * n, 70.0), np.random.default_rng(seed))
+    s = generate_schedule(section(BabblingConfig, "collect.babbling"), b, rate, steps, np.full(2 * n, 70.0), np.random.default_rng(seed))
     dt = 20_000_000
     t_cmd = np.arange(steps, dtype=np.int64) * dt
     st = pd.DataFrame({"step": np.arange(steps), "t_ns": t_cmd})
@@ -67,7 +71,7 @@ def synthetic_session(n: int, steps: int, seed: int, excluded_every: int = 0) ->
 def test_tables_schema_and_targets(n: int) -> None:
     g, _, _ = _geom_bounds(n)
     cur = {f"s{k}": synthetic_session(n, 900, k) for k in range(5)}
-    tables, stats, summary = build_feature_tables(cur, g, FeaturesConfig(val_fraction=0.2, test_fraction=0.2))
+    tables, stats, summary = build_feature_tables(cur, g, dataclasses.replace(FEATURES, val_fraction=0.2, test_fraction=0.2))
     for name, df in tables.items():
         assert list(df.columns) == feature_columns(n), name
         assert len(df) > 0, name
@@ -105,7 +109,7 @@ def test_excluded_steps_and_gaps_drop_transitions() -> None:
     po.loc[100:110, "kept"] = False  # a perception gap of 11 frames
     tables, _, _ = build_feature_tables({"a": (po, st), "b": synthetic_session(5, 600, 1),
                                          "c": synthetic_session(5, 600, 2)}, g,
-                                        FeaturesConfig(val_sessions=["b"], test_sessions=["c"]))
+                                        dataclasses.replace(FEATURES, val_sessions=["b"], test_sessions=["c"]))
     tr = tables["train"]
     assert set(tr["session"]) == {"a"}
     bad = set(np.flatnonzero(st["excluded"].to_numpy()))
@@ -127,7 +131,7 @@ def test_interpolation_exact_and_gap() -> None:
 
 def test_assign_splits_pins_and_fractions() -> None:
     s = [f"s{k}" for k in range(10)]
-    sp = assign_splits(s, FeaturesConfig(val_fraction=0.2, test_fraction=0.1, test_sessions=["s3"]))
+    sp = assign_splits(s, dataclasses.replace(FEATURES, val_fraction=0.2, test_fraction=0.1, test_sessions=["s3"]))
     assert sp["s3"] == "test"
     assert sum(v == "val" for v in sp.values()) == 2 and sum(v == "test" for v in sp.values()) == 1
-    assert assign_splits(s, FeaturesConfig()) == assign_splits(list(reversed(s)), FeaturesConfig())
+    assert assign_splits(s, FEATURES) == assign_splits(list(reversed(s)), FEATURES)

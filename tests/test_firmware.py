@@ -11,16 +11,17 @@ import pytest
 import serial
 
 from robot.motors import protocol as P
-from robot.motors.emulator import FirmwareEmulator, IdealServos
+from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import NackError, SerialConfig, SerialLink
+from tests.fixtures.params import section
 
 NR = 4
 
 
 @pytest.fixture
 def emu():
-    with FirmwareEmulator(NR, IdealServos(NR), seed=2) as e:
+    with FirmwareEmulator(NR, IdealServos(NR), section(FirmwareConfig, "bench.emulator.firmware"), seed=2) as e:
         yield e
 
 

@@ -10,6 +10,7 @@ from robot.kinematics import Geometry
 from robot.kinematics.difficulty import LEVELS, difficulty_config
 from robot.sim.config import plant_config
 from robot.sim.plant import Plant
+from tests.fixtures.params import section
 
 PARAMS = load_params()
 RC = robot_config(PARAMS)
@@ -28,7 +29,7 @@ class Halved(JacobianSource):
 
 def test_audit_on_a_pcc_plant_gives_cosine_one_for_phy() -> None:
     plant = Plant(RC, plant_config(PARAMS).ideal(), seed=0)
-    cc = ControlConfig()
+    cc = section(ControlConfig, "control")
     sources = {"PHY": PhySource(), "ORACLE": OracleSource(plant, 1e-3), "HALF": Halved(),
                "MODEL_LESS": ModelLessSource(cc.model_less, Geometry.from_config(RC))}
     report, extra = audit(plant, RC, difficulty_config(PARAMS), CFG, 1e-3, sources)
@@ -95,6 +96,6 @@ def test_audited_states_do_not_depend_on_the_controllers() -> None:
     geom = Geometry.from_config(RC)
     a, _ = audit(plant, RC, difficulty_config(PARAMS), CFG, 0.01, {"PHY": PhySource()})
     b, _ = audit(plant, RC, difficulty_config(PARAMS), CFG, 0.01,
-                 {"MODEL_LESS": ModelLessSource(ControlConfig().model_less, geom), "PHY": PhySource()})
+                 {"MODEL_LESS": ModelLessSource(section(ControlConfig, "control").model_less, geom), "PHY": PhySource()})
     for lv in LEVELS:
         assert a[lv]["PHY"] == b[lv]["PHY"]

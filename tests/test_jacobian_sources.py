@@ -25,6 +25,7 @@ from robot.kinematics import (
 )
 from robot.model.config import ModelConfig
 from robot.model.spatiocoupled import SpatioCoupledNet
+from tests.fixtures.params import section
 
 torch.set_num_threads(1)
 RC = robot_config()
@@ -32,7 +33,7 @@ GEOM = Geometry.from_config(RC)
 BOUNDS = RackBounds.from_config(RC)
 N = GEOM.n_segments
 ROWS = position_rows(N)
-SMALL = ModelConfig(expert_hidden=16, expert_blocks=1, gru_hidden=8, head_hidden=16)
+SMALL = dataclasses.replace(section(ModelConfig, "model"), expert_hidden=16, expert_blocks=1, gru_hidden=8, head_hidden=16)
 
 
 def small_net(mode: str, seed: int = 0) -> SpatioCoupledNet:
@@ -52,7 +53,7 @@ def test_fd_converges_to_autodiff_as_eps_shrinks(kind: str, scheme: str) -> None
     """Both kinds: the FD error against exact forward-mode autodiff falls with ε (O(ε) / O(ε²))."""
     net = small_net("hybrid", seed=1)
     st = _state(np.random.default_rng(11))
-    cfg = JnetConfig(kind=kind, scheme=scheme, steady_scheme=scheme, jit=False)
+    cfg = dataclasses.replace(section(JnetConfig, "control.jnet"), kind=kind, scheme=scheme, steady_scheme=scheme, jit=False)
     nj = NetJacobian(net, cfg)
     ref = nj.evaluate(*st, method="autodiff")
     errs = []
@@ -70,7 +71,7 @@ def test_steady_kind_is_cmd_plus_hist_derivative() -> None:
     """steady = ∂/∂Δq_cmd + ∂/∂Δq_hist of the same rack, and differs from one_step for a net that reads Δq_hist."""
     net = small_net("pure_nn", seed=2)
     st = _state(np.random.default_rng(12))
-    nj = NetJacobian(net, JnetConfig(jit=False))
+    nj = NetJacobian(net, dataclasses.replace(section(JnetConfig, "control.jnet"), jit=False))
     one = nj.evaluate(*st, method="autodiff", kind="one_step")
     steady = nj.evaluate(*st, method="autodiff", kind="steady")
     # ∂/∂Δq_hist by central FD on the input directly
@@ -97,7 +98,7 @@ def test_sources_in_the_controller() -> None:
     rng = np.random.default_rng(13)
     q, dqh, xl, jl, base = _state(rng)
     nodes = pcc_forward(q, GEOM)
-    cfg = dataclasses.replace(ControlConfig(), jphy_at="vision", jnet=JnetConfig(jit=False))
+    cfg = dataclasses.replace(section(ControlConfig, "control"), jphy_at="vision", jnet=dataclasses.replace(section(JnetConfig, "control.jnet"), jit=False))
     j_phy = global_jacobian(q, GEOM, nodes)[ROWS]
     st = JacobianState(q, q - dqh, nodes, j_phy, GEOM)
     assert np.array_equal(PhySource().jacobian(st).j, j_phy)
@@ -125,7 +126,7 @@ def test_model_less_recovers_a_linear_plant(update: str) -> None:
     m = 2 * N
     a = rng.normal(0, 1, (m, m))
     b = rng.normal(0, 10, m)
-    src = ModelLessSource(ModelLessConfig(update=update, anchor="none", forgetting=0.95, alpha=1.0), GEOM)
+    src = ModelLessSource(dataclasses.replace(section(ModelLessConfig, "control.model_less"), update=update, anchor="none", forgetting=0.95, alpha=1.0), GEOM)
     q = np.full(m, 70.0)
     src.reset(q)
     j0 = global_jacobian(q, GEOM)[ROWS]
@@ -144,7 +145,7 @@ def test_model_less_anchor_phy_learns_the_pcc_error() -> None:
     rng = np.random.default_rng(15)
     m = 2 * N
     bmat = rng.normal(0, 0.3, (m, m))
-    src = ModelLessSource(ModelLessConfig(update="rls", anchor="phy", forgetting=0.95), GEOM)
+    src = ModelLessSource(dataclasses.replace(section(ModelLessConfig, "control.model_less"), update="rls", anchor="phy", forgetting=0.95), GEOM)
     q = np.full(m, 70.0)
     src.reset(q)
     for _ in range(200):
@@ -160,7 +161,7 @@ def test_model_less_controller_converges_where_phy_is_biased() -> None:
     rng = np.random.default_rng(16)
     m = 2 * N
     bmat = rng.normal(0, 0.15, (m, m))
-    cfg = dataclasses.replace(ControlConfig(), latency=LatencyConfig(enabled=False, extra_ms=0.0))
+    cfg = dataclasses.replace(section(ControlConfig, "control"), latency=dataclasses.replace(section(LatencyConfig, "control.latency"), enabled=False, extra_ms=0.0))
 
     def plant(q: np.ndarray) -> np.ndarray:
         p = pcc_forward(q, GEOM).copy()
@@ -181,7 +182,7 @@ def test_model_less_controller_converges_where_phy_is_biased() -> None:
 
 def test_controller_for_each_source_and_errors() -> None:
     """Every spec's source builds; the oracle needs the twin's plant; unknown names are errors."""
-    cfg = ControlConfig()
+    cfg = section(ControlConfig, "control")
 
     class Bench:
         class plant:  # noqa: N801 (a stand-in twin: PCC)

@@ -22,6 +22,7 @@ from robot.data.curation_signals import (
     servo_filter,
 )
 from robot.kinematics import Geometry, RackBounds, pcc_forward
+from tests.fixtures.params import section
 
 FPS, DT = 30.0, 0.02
 FRAME_MS = 1e3 / FPS
@@ -31,7 +32,7 @@ def _commands(kind: str, steps: int, seed: int) -> np.ndarray:
     robot = robot_config()
     n2 = 2 * robot.n_segments
     if kind == "babble":
-        return generate_schedule(BabblingConfig(probe=ProbeConfig(fraction=0.0)), RackBounds.from_config(robot),
+        return generate_schedule(dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=0.0)), RackBounds.from_config(robot),
                                  robot.rate_limit_mm, steps, np.full(n2, 70.0), np.random.default_rng(seed)).q
     t = np.arange(steps) * DT  # slow smooth motion: a first-order lag looks like a pure delay
     sign = np.resize([1.0, -1.0], n2)
@@ -69,7 +70,7 @@ def _check(lat_ms: float, tau_ms: float, r: dict) -> None:
         assert r["warning"] and "not pinned down" in r["warning"]
 
 
-FAST = dataclasses.replace(LatencyConfig(), coarse_step_ms=8.0, fine_step_ms=1.0, servo_tau_step_ms=10.0)
+FAST = dataclasses.replace(section(LatencyConfig, "curate.latency"), coarse_step_ms=8.0, fine_step_ms=1.0, servo_tau_step_ms=10.0)
 
 
 @pytest.mark.parametrize("lat_ms,tau_ms", [(40.0, 100.0), (150.0, 0.0)])
@@ -93,7 +94,7 @@ def test_latency_servo_sweep() -> None:
     errs = []
     for lat in (40.0, 70.0, 110.0, 150.0):
         for tau in (0.0, 30.0, 60.0, 100.0):
-            r = _estimate(lat, tau, LatencyConfig(), seed=int(lat + tau))
+            r = _estimate(lat, tau, section(LatencyConfig, "curate.latency"), seed=int(lat + tau))
             assert r["separable"], (lat, tau, r)
             _check(lat, tau, r)
             errs.append(abs(r["latency_ms"] - lat))
@@ -108,7 +109,7 @@ def test_servo_lag_from_feedback() -> None:
     y = servo_filter(q, DT, tau_ms / 1e3)  # y[k] is reached at t_k + dt; reported d later
     t_fb = t_cmd[1:] + int(delay_ms * 1e6)
     q_fb = y[:-1] + np.random.default_rng(0).normal(0, 0.02, y[:-1].shape)
-    r = fit_servo_lag(t_cmd, q, t_fb, q_fb, DT, LatencyConfig())
+    r = fit_servo_lag(t_cmd, q, t_fb, q_fb, DT, section(LatencyConfig, "curate.latency"))
     assert abs(r["servo_tau_ms"] - tau_ms) <= 5.0 and abs(r["servo_delay_ms"] - delay_ms) <= 4.0, r
     assert r["r2"] > 0.9
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import torch
@@ -10,9 +11,10 @@ from robot.model.config import LossConfig
 from robot.model.data import tensors_from_frame
 from robot.model.loss import global_loss, local_loss, predict_global, total_loss
 from robot.model.synthetic import synthetic_features
+from tests.fixtures.params import section
 
 torch.set_num_threads(1)
-CFG = LossConfig(delta=1.0, w_x=1.0, w_y=2.0, w_theta=100.0, w_global_xy=3.0, w_global_theta=10.0, lambda_local=0.5)
+CFG = dataclasses.replace(section(LossConfig, "train.loss"), delta=1.0, w_x=1.0, w_y=2.0, w_theta=100.0, w_global_xy=3.0, w_global_theta=10.0, lambda_local=0.5)
 D = torch.float64
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,9 +15,10 @@ from robot.model.config import MODES, ModelConfig
 from robot.model.data import normalisation_from_frame
 from robot.model.spatiocoupled import SegmentGRU, SpatioCoupledNet, nominal_increment
 from robot.model.synthetic import default_geometry, synthetic_features
+from tests.fixtures.params import section
 
 torch.set_num_threads(1)
-SMALL = ModelConfig(expert_hidden=16, expert_blocks=1, gru_hidden=8, head_hidden=16, gate_prior=0.9)
+SMALL = dataclasses.replace(section(ModelConfig, "model"), expert_hidden=16, expert_blocks=1, gru_hidden=8, head_hidden=16, gate_prior=0.9)
 
 
 def random_inputs(b: int, n: int, seed: int = 0, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -41,11 +43,11 @@ def test_output_shapes_for_several_n(n: int, mode: str) -> None:
 
 
 def test_default_sizes_match_the_paper() -> None:
-    model = SpatioCoupledNet(ModelConfig(), 5, "hybrid")
+    model = SpatioCoupledNet(section(ModelConfig, "model"), 5, "hybrid")
     assert model.z_dim == 390  # z = [h (128), H (256), vec J (6)]
     assert 500_000 < model.n_parameters() < 800_000
-    assert SpatioCoupledNet(ModelConfig(), 5, "no_gru").z_dim == 134
-    assert SpatioCoupledNet(ModelConfig(), 5, "uni_gru").z_dim == 390
+    assert SpatioCoupledNet(section(ModelConfig, "model"), 5, "no_gru").z_dim == 134
+    assert SpatioCoupledNet(section(ModelConfig, "model"), 5, "uni_gru").z_dim == 390
 
 
 @pytest.mark.parametrize("mode", ["hybrid", "scalar_gate", "no_gru", "uni_gru", "no_fk_loss"])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import torch
@@ -11,13 +12,14 @@ from robot.model.data import normalisation_from_frame
 from robot.model.io import load_model, save_model
 from robot.model.spatiocoupled import SpatioCoupledNet
 from robot.model.synthetic import synthetic_features
+from tests.fixtures.params import section
 from tests.test_model import random_inputs
 
 torch.set_num_threads(1)
 
 
 def test_save_load_round_trip(tmp_path: Path) -> None:
-    cfg = ModelConfig(expert_hidden=16, expert_blocks=1, gru_hidden=8, head_hidden=16, gate_prior=0.8)
+    cfg = dataclasses.replace(section(ModelConfig, "model"), expert_hidden=16, expert_blocks=1, gru_hidden=8, head_hidden=16, gate_prior=0.8)
     torch.manual_seed(0)
     model = SpatioCoupledNet(cfg, 3, "scalar_gate")
     model.set_normalisation(*normalisation_from_frame(synthetic_features(100, 3)))

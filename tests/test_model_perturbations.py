@@ -22,9 +22,10 @@ from robot.model.config import MODES, ModelConfig
 from robot.model.data import normalisation_from_frame
 from robot.model.spatiocoupled import SpatioCoupledNet
 from robot.model.synthetic import default_geometry, synthetic_features
+from tests.fixtures.params import section
 
 torch.set_num_threads(1)
-CFG = ModelConfig(expert_hidden=32, expert_blocks=2, gru_hidden=16, head_hidden=24, gate_prior=0.9)
+CFG = dataclasses.replace(section(ModelConfig, "model"), expert_hidden=32, expert_blocks=2, gru_hidden=16, head_hidden=24, gate_prior=0.9)
 N = 5
 DQ_HIST, DQ_CMD = slice(2, 4), slice(7, 9)
 
@@ -149,7 +150,7 @@ class _PlainOnly(torch.nn.Module):
 @pytest.mark.parametrize("scheme", ["forward", "central"])
 def test_jnet_fast_path_equals_plain(mode: str, jit: bool, scheme: str) -> None:
     net = _net(mode, torch.float64)
-    cfg = dataclasses.replace(JnetConfig(), jit=jit, scheme=scheme)
+    cfg = dataclasses.replace(section(JnetConfig, "control.jnet"), jit=jit, scheme=scheme)
     fast, plain = NetJacobian(net, cfg), NetJacobian(_PlainOnly(net), cfg)
     geom = default_geometry(N)
     rng = np.random.default_rng(4)

@@ -16,6 +16,7 @@ from robot.data.curation_perception import perceive_session
 from robot.data.curation_signals import InferConfig, infer_missing_nodes
 from robot.data.features import node_pose_columns
 from robot.kinematics import Geometry, pcc_forward, segment_bend_length
+from tests.fixtures.params import section
 from tests.test_curation import _record
 
 
@@ -35,7 +36,7 @@ def test_infer_missing_nodes_synthetic() -> None:
     seen[..., :2] += rng.normal(0, 0.3, seen[..., :2].shape)
     seen[~found] = np.nan
     out, inf, counts = infer_missing_nodes(seen, found, lengths + rng.normal(0, 1.0, lengths.shape),
-                                           np.ones(300, bool), InferConfig())
+                                           np.ones(300, bool), section(InferConfig, "curate.infer"))
     assert not (inf & found).any()
     assert not inf[:, n].any(), "a tip node is never inferred (one neighbour: not posed)"
     assert not inf[:20, n - 1].any()
@@ -66,7 +67,7 @@ def test_partial_frames_kept_or_inferred(perceived, tmp_path: Path) -> None:
     perc.found[tip, n] = False  # the tip: only one neighbour
     perc.poses[tip, n] = np.nan
     out = tmp_path / "cur"
-    s = curate_session(raw, out, CurateConfig(workers=1), cal, load_params(), perception=perc, progress=False)
+    s = curate_session(raw, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, load_params(), perception=perc, progress=False)
     po = pd.read_parquet(out / "poses.parquet")
     sm = pd.read_parquet(out / "samples.parquet")
     rows = np.flatnonzero(~pd.read_parquet(raw / "frames.parquet")["dropped"].to_numpy())

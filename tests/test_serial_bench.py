@@ -16,10 +16,12 @@ from robot.clock import ScaledClock
 from robot.config import camera_config, load_params, robot_config
 from robot.data.recording import play_schedule
 from robot.motors.calibration import CalibrationError, ServoCalibration, calibrate_at_reference
-from robot.motors.emulator import FirmwareEmulator, IdealServos
+from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import SerialLink
+from robot.session import SessionConfig
 from tests.fixtures.emulator_rig import EmulatorRig
+from tests.fixtures.params import section
 
 PARAMS = load_params()
 ROBOT = robot_config(PARAMS)
@@ -42,7 +44,8 @@ class ManualCamera(Camera):
 
 def _bench(tmp_path: Path, cam: Camera | None = None, time_scale: float = 4.0, **cfg_kw) -> SerialBench:
     clock = ScaledClock(time_scale)
-    emu = FirmwareEmulator(NR, IdealServos(NR, tau_s=0.01, rate_mm_s=300.0), clock=clock, seed=5).start()
+    emu = FirmwareEmulator(NR, IdealServos(NR, tau_s=0.01, rate_mm_s=300.0), section(FirmwareConfig, "bench.emulator.firmware"),
+                           clock=clock, seed=5).start()
     cfg = dataclasses.replace(CFG, **cfg_kw)
     link = SerialLink(cfg.serial(emu.port), clock=clock)
     link.open()
@@ -96,7 +99,7 @@ def test_pulled_port_reconnects_and_session_records_gap(tmp_path: Path) -> None:
     folder = tmp_path / "s"
     timer = threading.Timer(0.3, lambda: emu.disconnect(0.25))
     try:
-        with SessionWriter(folder, meta) as w:
+        with SessionWriter(folder, meta, section(SessionConfig, "session")) as w:
             timer.start()
             assert play_schedule(bench, w, q) == steps
     finally:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 import time
@@ -17,13 +18,14 @@ from robot.motors import protocol as P
 from robot.motors.emulator import FaultConfig, FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, SerialConfig, SerialLink
+from tests.fixtures.params import section
 
 N_RACKS = 6  # any 2N works; nothing here assumes five segments
 
 
 @pytest.fixture
 def emu():
-    with FirmwareEmulator(N_RACKS, IdealServos(N_RACKS), FirmwareConfig(watchdog_ms=500), seed=1) as e:
+    with FirmwareEmulator(N_RACKS, IdealServos(N_RACKS), dataclasses.replace(section(FirmwareConfig, "bench.emulator.firmware"), watchdog_ms=500), seed=1) as e:
         yield e
 
 
@@ -46,7 +48,7 @@ def test_ping_info_state(emu: FirmwareEmulator) -> None:
 
 
 def test_corrupted_frames_rejected_and_retried(emu: FirmwareEmulator) -> None:
-    emu.set_faults(FaultConfig(corrupt_rx=0.15, corrupt_tx=0.15, drop_rx=0.05, drop_tx=0.05, garbage_prob=0.1))
+    emu.set_faults(dataclasses.replace(section(FaultConfig, "bench.emulator.firmware.faults"), corrupt_rx=0.15, corrupt_tx=0.15, drop_rx=0.05, drop_tx=0.05, garbage_prob=0.1))
     link = _link(emu.port, timeout_s=0.03, retries=8)
     ctrl = ServoController(link, N_RACKS)
     n = 300
@@ -63,7 +65,7 @@ def test_corrupted_frames_rejected_and_retried(emu: FirmwareEmulator) -> None:
 
 
 def test_late_replies_are_not_mistaken_for_newer_ones(emu: FirmwareEmulator) -> None:
-    emu.set_faults(FaultConfig(late_prob=0.2, late_s=0.06))
+    emu.set_faults(dataclasses.replace(section(FaultConfig, "bench.emulator.firmware.faults"), late_prob=0.2, late_s=0.06))
     link = _link(emu.port, timeout_s=0.04, retries=6)
     ctrl = ServoController(link, N_RACKS)
     for k in range(60):
@@ -102,7 +104,7 @@ def test_port_that_never_returns_raises_linkdown(emu: FirmwareEmulator) -> None:
 
 def test_watchdog_holds_on_silence() -> None:
     servos = IdealServos(N_RACKS, tau_s=0.0, rate_mm_s=100.0)
-    with FirmwareEmulator(N_RACKS, servos, FirmwareConfig(physics_hz=200.0)) as emu:
+    with FirmwareEmulator(N_RACKS, servos, dataclasses.replace(section(FirmwareConfig, "bench.emulator.firmware"), physics_hz=200.0)) as emu:
         ctrl = ServoController(_link(emu.port), N_RACKS)
         ctrl.set_watchdog(50)
         far = emu.true_offsets + emu.true_scale * 150.0  # 1.4 s of travel at the servo's rate
@@ -136,7 +138,7 @@ def test_scaled_clock_30s_control_rate_no_lost_command() -> None:
     """30 s of simulated time at 50 Hz (1500 commands) through pyserial, 10x faster than real time."""
     clock = ScaledClock(10.0)
     hz, seconds = 50.0, 30.0
-    with FirmwareEmulator(N_RACKS, IdealServos(N_RACKS), FirmwareConfig(watchdog_ms=500), clock, seed=3) as emu:
+    with FirmwareEmulator(N_RACKS, IdealServos(N_RACKS), dataclasses.replace(section(FirmwareConfig, "bench.emulator.firmware"), watchdog_ms=500), clock, seed=3) as emu:
         link = SerialLink(SerialConfig(port=emu.port, timeout_s=0.05, retries=5), clock=clock)
         link.open()
         ctrl = ServoController(link, N_RACKS)

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from numpy.polynomial import polynomial as npoly
 
-from robot.bench.serial import BenchConfig, BenchFault, SerialBench, bench_config
+from robot.bench.serial import BenchFault, SerialBench, bench_config
 from robot.cameras.base import Camera
 from robot.clock import ScaledClock
 from robot.config import ParamsError, camera_config, load_params, robot_config
@@ -30,6 +30,7 @@ from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, SerialConfig, SerialLink
 from tests.fixtures.emulator_rig import EmulatorRig
+from tests.fixtures.params import section
 
 PARAMS = load_params()
 ROBOT = robot_config(PARAMS)
@@ -58,7 +59,8 @@ def _bench(tmp_path: Path, time_scale: float = 8.0, fw: FirmwareConfig | None = 
     clock = ScaledClock(time_scale)
     if cam is not None:
         cam.clock = clock
-    emu = FirmwareEmulator(NR, IdealServos(NR, tau_s=0.01, rate_mm_s=300.0), fw, clock=clock, seed=5).start()
+    emu = FirmwareEmulator(NR, IdealServos(NR, tau_s=0.01, rate_mm_s=300.0),
+                           fw or section(FirmwareConfig, "bench.emulator.firmware"), clock=clock, seed=5).start()
     cfg = dataclasses.replace(CFG, **{"return_speed_mm_s": 40.0, **cfg_kw})
     link = SerialLink(cfg.serial(emu.port), clock=clock)
     link.open()
@@ -168,7 +170,7 @@ def test_no_way_home_holds_logs_a_fault_and_says_so(tmp_path: Path) -> None:
 
 
 def test_controller_reset_is_logged_and_the_setup_re_sent(tmp_path: Path) -> None:
-    fw = FirmwareConfig(watchdog_ms=1000)  # the reset controller's default differs from the host's
+    fw = dataclasses.replace(section(FirmwareConfig, "bench.emulator.firmware"), watchdog_ms=1000)  # the reset controller's default differs from the host's
     bench = _bench(tmp_path, fw=fw)
     emu = bench.emu  # type: ignore[attr-defined]
     try:
@@ -214,13 +216,13 @@ def test_controller_reset_with_lost_calibration_stops_everything(tmp_path: Path)
 
 def test_link_timeout_is_the_measured_one() -> None:
     """params bench.timeout_s is the value measured in docs/bench.md (20 ms gave spurious timeouts)."""
-    assert bench_config(PARAMS).timeout_s >= 0.1 and BenchConfig().timeout_s == SerialConfig().timeout_s == 0.1
+    assert bench_config(PARAMS).timeout_s >= 0.1 and SerialConfig().timeout_s == 0.1
 
 
 @pytest.mark.slow
 def test_ten_thousand_clean_requests_no_spurious_fault() -> None:
     n = 10_000
-    with FirmwareEmulator(NR, IdealServos(NR)) as emu:
+    with FirmwareEmulator(NR, IdealServos(NR), section(FirmwareConfig, "bench.emulator.firmware")) as emu:
         link = SerialLink(CFG.serial(emu.port))
         link.open()
         ctrl = ServoController(link, NR)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -22,6 +23,9 @@ from robot.config import camera_config, load_params, robot_config
 from robot.session import SCHEMA, SessionConfig, SessionError, SessionWriter, read_session, session_meta
 from robot.session.format import columns_for
 from robot.types import Event, Frame
+from tests.fixtures.params import section
+
+SESSION_CFG = section(SessionConfig, "session")
 
 W, H = 160, 96  # small frames keep the tests fast
 
@@ -45,6 +49,7 @@ def _image(k: int) -> np.ndarray:
 
 
 def _record(folder: Path, steps: int = 50, n: int = 3, drop: tuple[int, ...] = (7, 8), cfg=None) -> dict:
+    cfg = cfg or SESSION_CFG
     rng = np.random.default_rng(0)
     rows = {"cmd": [], "fb": [], "truth": []}
     with SessionWriter(folder, _meta(n), cfg) as w:
@@ -136,7 +141,7 @@ def test_iter_video_slicing(good):
 
 
 def test_other_codec_round_trip(tmp_path):
-    _record(tmp_path / "ffv1", steps=20, cfg=SessionConfig(video_codec="FFV1"))
+    _record(tmp_path / "ffv1", steps=20, cfg=dataclasses.replace(section(SessionConfig, "session"), video_codec="FFV1"))
     s = read_session(tmp_path / "ffv1")
     frames = list(s.iter_video())
     assert len(frames) == int((~s.frames.dropped).sum()) == 10 - 2
@@ -144,7 +149,7 @@ def test_other_codec_round_trip(tmp_path):
 
 
 def test_writer_rejects_bad_rows(tmp_path):
-    with SessionWriter(tmp_path / "x", _meta()) as w:
+    with SessionWriter(tmp_path / "x", _meta(), SESSION_CFG) as w:
         w.write_command(10, 0, np.zeros(6))
         with pytest.raises(ValueError, match="back in time"):
             w.write_command(5, 1, np.zeros(6))
@@ -156,12 +161,12 @@ def test_writer_rejects_bad_rows(tmp_path):
         w.write_frame(Frame(_image(0), 100, 0))  # duplicate slot: ignored and counted
         assert w.duplicate_frames == 1
     with pytest.raises(FileExistsError):
-        SessionWriter(tmp_path / "x", _meta())
+        SessionWriter(tmp_path / "x", _meta(), SESSION_CFG)
 
 
 def test_exception_leaves_a_readable_unclosed_session(tmp_path):
     with pytest.raises(RuntimeError):
-        with SessionWriter(tmp_path / "e", _meta()) as w:
+        with SessionWriter(tmp_path / "e", _meta(), SESSION_CFG) as w:
             for k in range(10):
                 w.write_command(k * 20_000_000, k, np.full(6, float(k)))
                 w.write_frame(Frame(_image(k), k * 20_000_000 + 1, k))
@@ -181,9 +186,9 @@ _CHILD = textwrap.dedent(
     from pathlib import Path
     from robot.types import Event, Frame
     sys.path.insert(0, {tests!r})
-    from test_session import _meta, _image
+    from test_session import _meta, _image, SESSION_CFG
     from robot.session import SessionWriter
-    w = SessionWriter(Path({folder!r}), _meta())
+    w = SessionWriter(Path({folder!r}), _meta(), SESSION_CFG)
     w.write_event(Event(0, "start", {{}}))
     k = 0
     while True:
@@ -333,7 +338,7 @@ def test_missing_column(good, tmp_path):
 
 def test_unclosed_stream_with_partial_line(tmp_path):
     folder = tmp_path / "u"
-    w = SessionWriter(folder, _meta())
+    w = SessionWriter(folder, _meta(), SESSION_CFG)
     for k in range(5):
         w.write_command(k, k, np.full(6, 1.5))
     w.flush()
@@ -346,7 +351,7 @@ def test_unclosed_stream_with_partial_line(tmp_path):
 
 
 def test_session_without_frames(tmp_path):
-    with SessionWriter(tmp_path / "nf", _meta()) as w:
+    with SessionWriter(tmp_path / "nf", _meta(), SESSION_CFG) as w:
         w.write_command(1, 0, np.zeros(6))
     s = read_session(tmp_path / "nf")
     assert s.complete and len(s.frames) == 0 and list(s.iter_video()) == []

@@ -8,6 +8,7 @@ values never become data; the unclosed-session reader skips a bad line and count
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -20,10 +21,11 @@ from robot.config import camera_config, load_params, robot_config
 from robot.data.babbling import BabblingConfig, ProbeConfig, generate_schedule
 from robot.data.collect import make_sim_bench, record_session
 from robot.data.curation import Calibration, CurateConfig, curate_session
-from robot.data.features import FeaturesConfig, session_transitions
+from robot.data.features import features_config, session_transitions
 from robot.kinematics import Geometry, RackBounds
-from robot.session import SessionError, read_session, session_meta
+from robot.session import SessionConfig, SessionError, read_session, session_meta
 from robot.session.meta import canonical_family
+from tests.fixtures.params import fixture_params, section
 
 
 def _params_same_family() -> dict:
@@ -42,12 +44,12 @@ def _params_same_family() -> dict:
 def _record(folder: Path, params: dict, steps: int, seed: int, stop_after: int | None = None) -> Path:
     robot, camera = robot_config(params), camera_config(params)
     bounds = RackBounds.from_config(robot)
-    sched = generate_schedule(BabblingConfig(probe=ProbeConfig(fraction=0.0)), bounds, robot.rate_limit_mm, steps,
+    sched = generate_schedule(dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=0.0)), bounds, robot.rate_limit_mm, steps,
                               np.full(2 * robot.n_segments, 70.0), np.random.default_rng(seed))
     bench = make_sim_bench(params, 0, seed, False, 50.0)
     meta = session_meta(robot, camera, "sim", 50.0, {"name": "babbling"},
                         sim=bench.session_metadata()["sim"], session_id=folder.name)
-    record_session(bench, folder, sched.q, meta, stop_after=stop_after)
+    record_session(bench, folder, sched.q, meta, section(SessionConfig, "session"), stop_after=stop_after)
     return folder
 
 
@@ -207,14 +209,14 @@ def test_nonfinite_commands_are_excluded_never_data(foreign: Path, tmp_path: Pat
     assert np.flatnonzero(sess.nonfinite["commands"]).tolist() == bad_rows
     cal = Calibration(camera=calibrate_camera([d], camera_config(_params_same_family())).to_dict())
     out = tmp_path / "cur"
-    s = curate_session(d, out, CurateConfig(workers=1), cal, load_params(), progress=False)
+    s = curate_session(d, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, load_params(), progress=False)
     steps = pd.read_parquet(out / "steps.parquet")
     assert steps.loc[bad_rows, "exclude_reason"].eq("nonfinite").all()
     assert s["steps_excluded"]["nonfinite"] == len(bad_rows)
     assert int((steps["exclude_reason"] == "nonfinite").sum()) == len(bad_rows)
     poses = pd.read_parquet(out / "poses.parquet")
     geom = Geometry(np.asarray(sess.meta["robot"]["c_mm"]), sess.meta["robot"]["length_offset_mm"])
-    feats = session_transitions(poses, steps, geom, FeaturesConfig(), "nan")
+    feats = session_transitions(poses, steps, geom, features_config(fixture_params()), "nan")
     num = feats.select_dtypes("number").to_numpy(np.float64)
     assert len(feats) > 0 and np.isfinite(num).all()
     assert not set(feats["step"]) & set(steps.loc[bad_rows, "step"])
@@ -222,7 +224,7 @@ def test_nonfinite_commands_are_excluded_never_data(foreign: Path, tmp_path: Pat
     c["q_cmd_4L"] = np.nan
     c.to_parquet(d / "commands.parquet")
     with pytest.raises(SessionError, match="every commands row"):
-        curate_session(d, tmp_path / "cur2", CurateConfig(workers=1), cal, load_params(), progress=False)
+        curate_session(d, tmp_path / "cur2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, load_params(), progress=False)
 
 
 def test_nonfinite_session_json_value_is_an_error(foreign: Path, tmp_path: Path) -> None:

@@ -28,6 +28,7 @@ from robot.kinematics import (
     sample_feasible,
 )
 from robot.kinematics.bounds import _project_all, _project_segment
+from tests.fixtures.params import section
 
 
 def _per_segment(prop: np.ndarray, prev: np.ndarray, bounds: RackBounds, rate: float) -> np.ndarray:
@@ -80,11 +81,11 @@ def test_controller_jphy_equals_batched_global_jacobian() -> None:
     cfg = robot_config()
     geom = Geometry.from_config(cfg)
     rows = position_rows(geom.n_segments)
-    ctrl = ShapeController(cfg, ControlConfig())
+    ctrl = ShapeController(cfg, section(ControlConfig, "control"))
     for q in sample_feasible(np.random.default_rng(2), RackBounds.from_config(cfg), 20):
         nodes = pcc_forward(q, geom)
         np.testing.assert_allclose(ctrl.jphy(q, nodes), global_jacobian(q, geom, nodes)[rows], rtol=0, atol=1e-10)
-    vis = ShapeController(cfg, dataclasses.replace(ControlConfig(), jphy_at="vision"))
+    vis = ShapeController(cfg, dataclasses.replace(section(ControlConfig, "control"), jphy_at="vision"))
     noisy = nodes + 0.5
     np.testing.assert_array_equal(vis.jphy(q, noisy), global_jacobian(q, geom, noisy)[rows])
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -11,9 +12,10 @@ from robot.model.config import FitConfig, LossConfig, ModelConfig, TrainConfig
 from robot.model.data import normalisation_from_frame, tensors_from_frame
 from robot.model.synthetic import synthetic_features
 from robot.model.train import build_model, fit
+from tests.fixtures.params import section
 
 torch.set_num_threads(1)
-SMALL = ModelConfig(expert_hidden=32, expert_blocks=1, gru_hidden=16, head_hidden=32, gate_prior=0.9)
+SMALL = dataclasses.replace(section(ModelConfig, "model"), expert_hidden=32, expert_blocks=1, gru_hidden=16, head_hidden=32, gate_prior=0.9)
 
 
 def _data(n: int = 3, m: int = 256):
@@ -24,7 +26,7 @@ def _data(n: int = 3, m: int = 256):
 def _cfg(**fit) -> TrainConfig:
     base = dict(seed=0, batch_size=64, lr=3e-3, max_epochs=4, patience=50, threads=1, device="cpu", amp=False)
     base.update(fit)
-    return TrainConfig(modes=["hybrid"], loss=LossConfig(w_theta=1000.0), fit=FitConfig(**base))
+    return dataclasses.replace(section(TrainConfig, "train"), modes=["hybrid"], loss=dataclasses.replace(section(LossConfig, "train.loss"), w_theta=1000.0), fit=dataclasses.replace(section(FitConfig, "train.fit"), **base))
 
 
 def test_tiny_overfit_loss_falls_tenfold() -> None:
