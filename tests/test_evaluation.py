@@ -114,7 +114,7 @@ def test_stage_item_on_the_emulator_through_the_pty(tmp_path: Path, monkeypatch:
         monkeypatch.setattr(mod, "workdir_root", lambda: tmp_path)
     stage = _stage()
     monkeypatch.setattr(stage, "workdir_root", lambda: tmp_path)
-    monkeypatch.setattr(stage, "load_params", lambda: params)
+    monkeypatch.setattr(stage, "load_checked", lambda: params)
     closed: list[bool] = []
     real_open = ev.open_hardware
 

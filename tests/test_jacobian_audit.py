@@ -82,7 +82,7 @@ def test_stage_skips_on_bench_data(tmp_path, monkeypatch) -> None:  # noqa: ANN0
 
     params = copy.deepcopy(PARAMS)
     params["collect"]["source"] = "bench"
-    monkeypatch.setattr(stage, "load_params", lambda: params)
+    monkeypatch.setattr(stage, "load_checked", lambda: params)
     monkeypatch.setattr(stage, "workdir_root", lambda: tmp_path)
     assert stage.main([]) == 0
     rec = json.loads((tmp_path / stage.METRICS).read_text())

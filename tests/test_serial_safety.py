@@ -29,6 +29,7 @@ from robot.motors.calibration import ServoCalibration, calibrate_at_reference
 from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, SerialConfig, SerialLink
+from robot.session import SessionConfig
 from tests.fixtures.emulator_rig import EmulatorRig
 from tests.fixtures.params import section
 
@@ -271,7 +272,7 @@ def test_robot_check_with_a_foo_port_says_so(tmp_path: Path, capsys: pytest.Capt
     ("bench.emulator.time_scale", -1.0, "bench.emulator"),
     ("bench.camera.lost_after_s", 0.0, "bench.camera"),
     ("bench.emulator.firmware.physics_hz", 0.0, "bench.emulator.firmware"),
-    ("bench.emulator.firmware.faults", {"drop_rx": 1.5}, "bench.emulator.firmware.faults.drop_rx"),
+    ("bench.emulator.firmware.faults.drop_rx", 1.5, "bench.emulator.firmware.faults.drop_rx"),
 ])
 def test_params_out_of_range_name_the_key(key: str, value: Any, match: str) -> None:
     import copy
@@ -396,7 +397,7 @@ def test_fault_matrix(fault: str, tmp_path: Path) -> None:
     folder = tmp_path / "session"
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
-        res = record_on_bench(_Inject(bench, first_out + 3, fault), folder, meta, None, q, beyond)
+        res = record_on_bench(_Inject(bench, first_out + 3, fault), folder, meta, section(SessionConfig, "session"), q, beyond)
     finally:
         bench.close(return_home=False)
     assert {s: signal.getsignal(s) for s in old} == old, "signal handlers not restored"
@@ -446,7 +447,7 @@ def test_second_signal_on_the_way_home_stops_at_once(tmp_path: Path) -> None:
     bench.hold = lambda: (state.update(stopped=True), hold())[1]  # type: ignore[method-assign]
     meta = session_meta(ROBOT, camera_config(PARAMS), "bench", CFG.control_hz, "second-signal")
     try:
-        res = record_on_bench(_Inject(bench, first_out + 3, "SIGTERM"), tmp_path / "s", meta, None, q, beyond)
+        res = record_on_bench(_Inject(bench, first_out + 3, "SIGTERM"), tmp_path / "s", meta, section(SessionConfig, "session"), q, beyond)
     finally:
         bench.close(return_home=False)
     assert (res.ended, res.home_reached, res.complete, res.exit_code) == ("signal", False, False, 2)
