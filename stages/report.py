@@ -24,8 +24,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-mlflow", action="store_true", help="do not log an MLflow run")
     args = ap.parse_args(argv)
     root = args.root or workdir_root()
-    params = load_checked(root / "params.yaml")
     try:
+        params = load_checked(root / "params.yaml")
         rec = build_report(root, params, log_mlflow=False if args.no_mlflow else None)
     except (MissingInputError, ValueError) as e:  # a missing required input, an unreadable or stale one
         print(f"error: {e}", file=sys.stderr)

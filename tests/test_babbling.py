@@ -10,11 +10,11 @@ import pytest
 from robot.config import robot_config
 from robot.data.babbling import PROBE, BabblingConfig, ProbeConfig, check_schedule, generate_schedule
 from robot.kinematics import RackBounds
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
 
 def _bounds(n: int) -> tuple[RackBounds, float]:
-    cfg = robot_config()
+    cfg = robot_config(fixture_params())
     if n != cfg.n_segments:
         b = RackBounds.from_config(cfg)
         return RackBounds(b.rack_min, b.rack_max, b.f_min[:n], b.f_max[:n]), cfg.rate_limit_mm
@@ -70,7 +70,7 @@ def test_dither_and_leg_kinds_identify_the_jacobian() -> None:
     from robot.kinematics.pcc import segment_bend_length
 
     bounds, rate = _bounds(5)
-    geom = Geometry.from_config(robot_config())
+    geom = Geometry.from_config(robot_config(fixture_params()))
     bab = section(BabblingConfig, "collect.babbling")
     # base: plain random walks (no dither, no Easy or flip legs, no node-overlap floor), no probing
     plain = dataclasses.replace(bab.walk, dither_mm=0.0, easy_fraction=0.0, flip_fraction=0.0, min_segment_mean_mm=0.0)
@@ -92,7 +92,7 @@ def test_dither_and_leg_kinds_identify_the_jacobian() -> None:
             big = np.sign(th[np.abs(th) > 0.3])
             rev += int(np.sum(np.diff(big) != 0))
         out[name] = {"collinear": float(np.mean(cos > 0.99)),
-                     "easy": float(np.mean(classify(s.q, geom, bounds, difficulty_config()) == "easy")),
+                     "easy": float(np.mean(classify(s.q, geom, bounds, difficulty_config(fixture_params())) == "easy")),
                      "reversals": rev}
     assert out["new"]["collinear"] < 0.5 * out["base"]["collinear"], out
     assert out["new"]["easy"] > 2 * out["base"]["easy"], out

@@ -15,8 +15,9 @@ from robot.kinematics import (
     project_to_bounds,
     sample_feasible,
 )
+from tests.fixtures.params import fixture_params
 
-CFG = robot_config()
+CFG = robot_config(fixture_params())
 BOUNDS = RackBounds.from_config(CFG)
 N2 = 2 * CFG.n_segments
 RATE = CFG.rate_limit_mm

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 from numpy.polynomial import polynomial as P
 
-from robot.config import camera_config, load_params, load_section, robot_config
+from robot.config import camera_config, load_section, robot_config
 from robot.session.jams import (
     CalibrateConfig,
     bounds_rms,
@@ -20,9 +20,9 @@ from robot.session.jams import (
     jam_points_from_events,
     twin_jam_boundary,
 )
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
-PARAMS = load_params()
+PARAMS = fixture_params()
 RC = robot_config(PARAMS)
 FIT = section(CalibrateConfig, "calibrate")
 PRIOR = {"f_min": RC.bounds.f_min, "f_max": RC.bounds.f_max}

@@ -6,13 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
-from robot.config import deep_merge, load_params
+from robot.config import deep_merge
 from robot.data.collect import collect
 from robot.session import read_session
+from tests.fixtures.params import fixture_params
 
 
 def test_collect_two_sessions(tmp_path: Path) -> None:
-    params = deep_merge(load_params(), {"collect": {
+    params = deep_merge(fixture_params(), {"collect": {
         "n_sessions": 2, "steps_per_session": 90, "degraded_sessions": [1], "workers": 1,
         "babbling": {"episode_steps": [30, 60]}}})
     res = collect(params, tmp_path, progress=False)

@@ -24,10 +24,10 @@ from robot.kinematics import (
 )
 from robot.model.config import ModelConfig
 from robot.model.spatiocoupled import SpatioCoupledNet
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
 torch.set_num_threads(1)
-RC = robot_config()
+RC = robot_config(fixture_params())
 GEOM = Geometry.from_config(RC)
 BOUNDS = RackBounds.from_config(RC)
 N = GEOM.n_segments

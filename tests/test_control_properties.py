@@ -22,12 +22,12 @@ from robot.control.controller import ShapeController
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
 from robot.model.config import ModelConfig
 from robot.model.spatiocoupled import ModelOutput, SpatioCoupledNet
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
 pytestmark = pytest.mark.slow  # 10k hypothesis examples (20k commands): minutes
 
 torch.set_num_threads(1)
-RC = robot_config()
+RC = robot_config(fixture_params())
 GEOM = Geometry.from_config(RC)
 BOUNDS = RackBounds.from_config(RC)
 N = GEOM.n_segments

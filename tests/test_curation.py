@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robot.config import camera_config, load_params, robot_config
+from robot.config import camera_config, robot_config
 from robot.data.babbling import BabblingConfig, ProbeConfig, generate_schedule
 from robot.data.collect import make_sim_bench, record_session
 from robot.data.curation import Calibration, CurateConfig, curate_session
@@ -27,11 +27,11 @@ from robot.data.curation_signals import (
 from robot.data.features import node_pose_columns
 from robot.kinematics import Geometry, RackBounds, local_poses, pcc_forward
 from robot.session import SessionConfig, SessionError, session_meta
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
 
 def _record(folder: Path, steps: int, seed: int, stop_after: int | None = None) -> Path:
-    params = load_params()
+    params = fixture_params()
     robot, camera = robot_config(params), camera_config(params)
     bounds = RackBounds.from_config(robot)
     sched = generate_schedule(dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=0.0)), bounds, robot.rate_limit_mm, steps,
@@ -52,7 +52,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def calibration(session: Path) -> Calibration:
     from robot.vision import calibrate_camera
 
-    return Calibration(camera=calibrate_camera([session], camera_config()).to_dict())
+    return Calibration(camera=calibrate_camera([session], camera_config(fixture_params())).to_dict())
 
 
 def _hashes(folder: Path) -> dict[str, str]:
@@ -62,11 +62,11 @@ def _hashes(folder: Path) -> dict[str, str]:
 def test_curate_session_outputs(session: Path, calibration: Calibration, tmp_path: Path) -> None:
     before = _hashes(session)
     out = tmp_path / "cur"
-    s = curate_session(session, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, load_params(), progress=False)
+    s = curate_session(session, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, fixture_params(), progress=False)
     assert _hashes(session) == before, "raw files must never be modified"
     po = pd.read_parquet(out / "poses.parquet")
     frames = pd.read_parquet(session / "frames.parquet")
-    n = robot_config().n_segments
+    n = robot_config(fixture_params()).n_segments
     assert list(po.columns) == ["frame_index", "t_ns", "t_capture_ns", *node_pose_columns(n), "kept", "reason"]
     assert len(po) == len(frames)
     np.testing.assert_array_equal(po["frame_index"], frames["frame_index"])
@@ -91,7 +91,7 @@ def test_killed_session_curated_up_to_last_good_row(tmp_path: Path, calibration:
     raw = _record(tmp_path / "sim-kill", 200, 6, stop_after=120)
     assert not json.loads((raw / "session.json").read_text())["complete"]
     before = _hashes(raw)
-    s = curate_session(raw, tmp_path / "cur", dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, load_params(), progress=False)
+    s = curate_session(raw, tmp_path / "cur", dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, fixture_params(), progress=False)
     assert _hashes(raw) == before
     assert not s["complete"]
     assert any("unclosed" in w for w in s["warnings"])
@@ -104,12 +104,12 @@ def test_reader_errors_name_the_file(session: Path, tmp_path: Path) -> None:
     shutil.copytree(session, bad)
     (bad / "commands.parquet").write_bytes(b"not parquet")
     with pytest.raises(SessionError, match="commands.parquet"):
-        curate_session(bad, tmp_path / "out", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), load_params(), progress=False)
+        curate_session(bad, tmp_path / "out", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), fixture_params(), progress=False)
     missing = tmp_path / "sim-missing"
     shutil.copytree(session, missing)
     (missing / "video.avi").unlink()
     with pytest.raises(SessionError, match="video"):
-        curate_session(missing, tmp_path / "out2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), load_params(),
+        curate_session(missing, tmp_path / "out2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), fixture_params(),
                        progress=False)
     assert not (tmp_path / "out" / "poses.parquet").exists()
 
@@ -126,7 +126,7 @@ def test_cli_curate(session: Path, tmp_path: Path) -> None:
 
 
 def test_inverse_pcc_roundtrip() -> None:
-    g = Geometry.from_config(robot_config())
+    g = Geometry.from_config(robot_config(fixture_params()))
     q = np.random.default_rng(0).uniform(20, 150, (50, 10))
     q[0, 0] = q[0, 1]  # θ = 0 exactly
     np.testing.assert_allclose(inverse_pcc(local_poses(q, g), g), q, atol=1e-6)
@@ -140,7 +140,7 @@ def test_chain_unwrap_headings() -> None:
 
 
 def test_estimate_latency_recovers_lag() -> None:
-    g = Geometry.from_config(robot_config())
+    g = Geometry.from_config(robot_config(fixture_params()))
     rng = np.random.default_rng(1)
     t_ref = np.arange(3000, dtype=np.int64) * 20_000_000
     q = 70 + np.cumsum(rng.normal(0, 0.5, (3000, 10)), 0).clip(-50, 50)

@@ -17,9 +17,10 @@ import numpy as np
 import pytest
 import yaml
 
-from robot.config import camera_config, load_params, robot_config
+from robot.config import camera_config, robot_config
 from robot.profiles import apply_profile
 from tests.conftest import ROOT
+from tests.fixtures.params import fixture_params
 
 
 def _bench(params: dict, seed: int):
@@ -46,7 +47,7 @@ def _drive(bench, steps: int) -> list[tuple]:
 
 
 def test_sim_bench_is_a_function_of_its_seed():
-    params = load_params(ROOT / "params.yaml")
+    params = fixture_params()
     params["sim"]["capture"]["drop_probability"] = 0.2  # exercise dropped frames and jitter
     params["sim"]["capture"]["latency_jitter_ms"] = 5.0
     a, b = _drive(_bench(params, 3), 40), _drive(_bench(params, 3), 40)
@@ -93,7 +94,7 @@ def test_tiny_training_twice_gives_identical_weights():
     from robot.model.train import build_model, fit
 
     torch.set_num_threads(1)
-    params = load_params(ROOT / "params.yaml")
+    params = fixture_params()
     tiny = yaml.safe_load((ROOT / "profiles/tiny.yaml").read_text())
     params["model"].update(tiny["model"])
     params["train"]["fit"].update(max_epochs=3, batch_size=128, amp=False, device="cpu")

@@ -8,12 +8,13 @@ import pytest
 from robot.config import robot_config
 from robot.kinematics import Geometry, RackBounds
 from robot.kinematics.difficulty import LEVELS, bend_and_margin, classify, difficulty_config, sample_targets
+from tests.fixtures.params import fixture_params
 
 
 @pytest.fixture(scope="module")
 def setup():
-    r = robot_config()
-    return Geometry.from_config(r), RackBounds.from_config(r), difficulty_config()
+    r = robot_config(fixture_params())
+    return Geometry.from_config(r), RackBounds.from_config(r), difficulty_config(fixture_params())
 
 
 def config(geom, bends, mean=90.0):

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from robot.bench.base import Bench
-from robot.config import deep_merge, load_params, robot_config
+from robot.config import deep_merge, robot_config
 from robot.control.config import ControlConfig, LatencyConfig, PlannerConfig
 from robot.control.controller import ShapeController
 from robot.control.planner import ObstaclePlanner
@@ -23,10 +23,10 @@ from robot.experiments.targets import TrackingTarget, gating_commands, pcc_shape
 from robot.experiments.tracking import run_tracking, summarise_tracking
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
 from robot.types import Event, Frame
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
 torch.set_num_threads(1)
-RC = robot_config()
+RC = robot_config(fixture_params())
 GEOM = Geometry.from_config(RC)
 BOUNDS = RackBounds.from_config(RC)
 N = GEOM.n_segments
@@ -211,7 +211,7 @@ def test_stage_items_and_summary_on_the_twin(tmp_path: Path, monkeypatch: pytest
     from robot.experiments.evaluation import run_item, summarise
     from robot.experiments.registry import controller_specs
 
-    params = deep_merge(load_params(), {"evaluate": {
+    params = deep_merge(fixture_params(), {"evaluate": {
         "observation": "truth", "workers": 1, "settle_steps": 2,
         "tracking": {"levels": ["easy"], "seeds": [0], "targets_per_level": 1, "steps": 40, "steady_window": 10},
         "gating": {"steps": 40, "snapshots": [0, 20, 40]},
@@ -242,7 +242,7 @@ def test_stage_hybrid_item_loads_model_and_logs_beta(tmp_path: Path, monkeypatch
     torch.manual_seed(0)
     save_model(SpatioCoupledNet(dataclasses.replace(section(ModelConfig, "model"), expert_hidden=8, expert_blocks=1, gru_hidden=4, head_hidden=8), N,
                                 "hybrid"), tmp_path / "models" / "hybrid")
-    params = deep_merge(load_params(), {"evaluate": {
+    params = deep_merge(fixture_params(), {"evaluate": {
         "observation": "truth", "settle_steps": 2, "gating": {"steps": 30, "snapshots": [0, 15, 30]}}})
     params["evaluate"]["controllers"] = {k: v for k, v in params["evaluate"]["controllers"].items()
                                          if k in ("PHY", "HYBRID")}

@@ -28,7 +28,7 @@ FEATURES = features_config(fixture_params())
 
 
 def _geom_bounds(n: int) -> tuple[Geometry, RackBounds, float]:
-    cfg = robot_config()
+    cfg = robot_config(fixture_params())
     g = Geometry.from_config(cfg)
     b = RackBounds.from_config(cfg)
     if n != cfg.n_segments:

@@ -14,7 +14,7 @@ from robot.motors import protocol as P
 from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import NackError, SerialConfig, SerialLink
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
 NR = 4
 
@@ -87,9 +87,8 @@ def test_limits_clamp_and_flag(emu: FirmwareEmulator) -> None:
 
 def test_plant_backend_moves_the_twin() -> None:
     from robot.bench.serial import SimRig, bench_config
-    from robot.config import load_params
 
-    params = load_params()
+    params = fixture_params()
     rig = SimRig(params, bench_config(params), with_camera=False)
     try:
         emu = rig.emulator

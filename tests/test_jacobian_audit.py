@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from robot.config import load_params, robot_config
+from robot.config import robot_config
 from robot.control.config import ControlConfig
 from robot.control.sources import JacobianResult, JacobianSource, ModelLessSource, OracleSource, PhySource
 from robot.experiments.audit import AuditConfig, audit, controller_entries
@@ -10,9 +10,9 @@ from robot.kinematics import Geometry
 from robot.kinematics.difficulty import LEVELS, difficulty_config
 from robot.sim.config import plant_config
 from robot.sim.plant import Plant
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
-PARAMS = load_params()
+PARAMS = fixture_params()
 RC = robot_config(PARAMS)
 CFG = AuditConfig(seed=0, n_states=6, hist_mm=0.0, model_less_steps=30, model_less_step_mm=0.5)
 

@@ -19,13 +19,14 @@ from robot.kinematics import (
     sample_feasible,
     torch_pcc,
 )
+from tests.fixtures.params import fixture_params
 
 torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
 def robot():
-    cfg = robot_config()
+    cfg = robot_config(fixture_params())
     return Geometry.from_config(cfg), RackBounds.from_config(cfg)
 
 

@@ -22,14 +22,14 @@ from robot.data.curation_signals import (
     servo_filter,
 )
 from robot.kinematics import Geometry, RackBounds, pcc_forward
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
 FPS, DT = 30.0, 0.02
 FRAME_MS = 1e3 / FPS
 
 
 def _commands(kind: str, steps: int, seed: int) -> np.ndarray:
-    robot = robot_config()
+    robot = robot_config(fixture_params())
     n2 = 2 * robot.n_segments
     if kind == "babble":
         return generate_schedule(dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=0.0)), RackBounds.from_config(robot),
@@ -42,7 +42,7 @@ def _commands(kind: str, steps: int, seed: int) -> np.ndarray:
 
 def _synth(lat_ms: float, tau_ms: float, kind: str = "babble", steps: int = 3000, seed: int = 0,
            noise_mm: float = 0.3) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    g = Geometry.from_config(robot_config())
+    g = Geometry.from_config(robot_config(fixture_params()))
     rng = np.random.default_rng(seed)
     q = _commands(kind, steps, seed)
     t_cmd = (np.arange(len(q)) * DT * 1e9).astype(np.int64)
@@ -57,7 +57,7 @@ def _synth(lat_ms: float, tau_ms: float, kind: str = "babble", steps: int = 3000
 
 def _estimate(lat_ms: float, tau_ms: float, cfg: LatencyConfig, **kw) -> dict:
     t_rec, poses, t_cmd, q = _synth(lat_ms, tau_ms, **kw)
-    g = Geometry.from_config(robot_config())
+    g = Geometry.from_config(robot_config(fixture_params()))
     return estimate_latency_and_servo(t_rec, poses, np.ones(len(t_rec), bool), t_cmd, q, g, cfg, DT, FPS)
 
 
@@ -115,11 +115,11 @@ def test_servo_lag_from_feedback() -> None:
 
 
 def test_collect_draws_servo_lag_per_session() -> None:
-    from robot.config import ParamsError, load_params, load_section
+    from robot.config import ParamsError, load_section
     from robot.data.collect import CollectConfig, session_params
     from robot.sim.config import sim_config
 
-    params = load_params()
+    params = fixture_params()
     cfg = dataclasses.replace(load_section(CollectConfig, "collect", params), servo_tau_s=[0.0, 0.1])
     taus = [sim_config(session_params(params, cfg, k)).plant.actuators.tau_s for k in range(6)]
     assert all(0.0 <= t <= 0.1 for t in taus) and len(set(taus)) == 6

@@ -10,18 +10,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robot.config import camera_config, load_params, robot_config
+from robot.config import camera_config, robot_config
 from robot.data.curation import Calibration, CurateConfig, curate_session
 from robot.data.curation_perception import perceive_session
 from robot.data.curation_signals import InferConfig, infer_missing_nodes
 from robot.data.features import node_pose_columns
 from robot.kinematics import Geometry, pcc_forward, segment_bend_length
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 from tests.test_curation import _record
 
 
 def test_infer_missing_nodes_synthetic() -> None:
-    g = Geometry.from_config(robot_config())
+    g = Geometry.from_config(robot_config(fixture_params()))
     n = g.n_segments
     rng = np.random.default_rng(0)
     q = rng.uniform(30, 150, (300, 2 * n))
@@ -51,14 +51,14 @@ def perceived(tmp_path_factory: pytest.TempPathFactory):
     raw = _record(tmp_path_factory.mktemp("raw") / "sim-p", 150, 7)
     from robot.vision import calibrate_camera
 
-    cal = Calibration(camera=calibrate_camera([raw], camera_config()).to_dict())
-    perc = perceive_session(raw, cal.camera, load_params(), 1, 500, progress=False)
+    cal = Calibration(camera=calibrate_camera([raw], camera_config(fixture_params())).to_dict())
+    perc = perceive_session(raw, cal.camera, fixture_params(), 1, 500, progress=False)
     return raw, cal, perc
 
 
 def test_partial_frames_kept_or_inferred(perceived, tmp_path: Path) -> None:
     raw, cal, perc = perceived
-    n = robot_config().n_segments
+    n = robot_config(fixture_params()).n_segments
     perc = dataclasses.replace(perc, poses=perc.poses.copy(), found=perc.found.copy())
     full = np.flatnonzero(perc.found.all(1))
     mid, tip = full[10:20], full[30:40]
@@ -67,7 +67,7 @@ def test_partial_frames_kept_or_inferred(perceived, tmp_path: Path) -> None:
     perc.found[tip, n] = False  # the tip: only one neighbour
     perc.poses[tip, n] = np.nan
     out = tmp_path / "cur"
-    s = curate_session(raw, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, load_params(), perception=perc, progress=False)
+    s = curate_session(raw, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, fixture_params(), perception=perc, progress=False)
     po = pd.read_parquet(out / "poses.parquet")
     sm = pd.read_parquet(out / "samples.parquet")
     rows = np.flatnonzero(~pd.read_parquet(raw / "frames.parquet")["dropped"].to_numpy())

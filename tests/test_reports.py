@@ -23,6 +23,7 @@ from robot.reports.results import (
     evaluate_claims,
     summary,
 )
+from tests.fixtures.params import fixture_params
 from tests.fixtures.report_inputs import tracking_metrics, write_synthetic
 
 # The test's own report params (the values of the checked-in params.yaml; the tests do not read it).
@@ -349,10 +350,11 @@ def test_cli_exits_with_the_missing_file_named(tmp_path: Path, capsys: pytest.Ca
 
     from stages.report import main
 
-    (tmp_path / "params.yaml").write_text(yaml.safe_dump(PARAMS))
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(deep_merge(fixture_params(), PARAMS)))
     assert main(["--root", str(tmp_path), "--no-mlflow"]) == 2
     assert "reports/metrics/tracking.json" in capsys.readouterr().err
-    (tmp_path / "params.yaml").write_text("report: {}\n")  # a params error names the key, same exit
+    # a params error names the key, same exit
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump({**fixture_params(), "report": {}}))
     assert main(["--root", str(tmp_path), "--no-mlflow"]) == 2
     assert "report.dpi: missing key" in capsys.readouterr().err
 

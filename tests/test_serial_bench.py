@@ -13,7 +13,7 @@ import pytest
 from robot.bench.serial import BenchFault, EStop, SerialBench, bench_config, open_bench
 from robot.cameras.base import Camera
 from robot.clock import ScaledClock
-from robot.config import camera_config, load_params, robot_config
+from robot.config import camera_config, robot_config
 from robot.data.recording import play_schedule
 from robot.motors.calibration import CalibrationError, ServoCalibration, calibrate_at_reference
 from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
@@ -21,9 +21,9 @@ from robot.motors.servo_controller import ServoController
 from robot.motors.transport import SerialLink
 from robot.session import SessionConfig
 from tests.fixtures.emulator_rig import EmulatorRig
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
-PARAMS = load_params()
+PARAMS = fixture_params()
 ROBOT = robot_config(PARAMS)
 CFG = bench_config(PARAMS)
 NR = 2 * ROBOT.n_segments

@@ -23,7 +23,7 @@ from numpy.polynomial import polynomial as npoly
 from robot.bench.serial import BenchFault, SerialBench, bench_config
 from robot.cameras.base import Camera
 from robot.clock import ScaledClock
-from robot.config import ParamsError, camera_config, load_params, robot_config
+from robot.config import ParamsError, camera_config, robot_config
 from robot.data.recording import record_on_bench
 from robot.motors.calibration import ServoCalibration, calibrate_at_reference
 from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
@@ -31,9 +31,9 @@ from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, SerialConfig, SerialLink
 from robot.session import SessionConfig
 from tests.fixtures.emulator_rig import EmulatorRig
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
-PARAMS = load_params()
+PARAMS = fixture_params()
 ROBOT = robot_config(PARAMS)
 CFG = bench_config(PARAMS)
 NR = 2 * ROBOT.n_segments

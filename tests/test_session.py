@@ -19,11 +19,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robot.config import camera_config, load_params, robot_config
+from robot.config import camera_config, robot_config
 from robot.session import SCHEMA, SessionConfig, SessionError, SessionWriter, read_session, session_meta
 from robot.session.format import columns_for
 from robot.types import Event, Frame
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
 SESSION_CFG = section(SessionConfig, "session")
 
@@ -33,7 +33,7 @@ W, H = 160, 96  # small frames keep the tests fast
 def _meta(n_segments: int = 3) -> dict:
     import dataclasses
 
-    p = load_params()
+    p = fixture_params()
     rc = robot_config(p)
     rc = dataclasses.replace(rc, n_segments=n_segments, c_mm=rc.c_mm[:n_segments],
                              bounds=dataclasses.replace(rc.bounds, f_min=rc.bounds.f_min[:n_segments],

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robot.config import camera_config, load_params, robot_config
+from robot.config import camera_config, robot_config
 from robot.data.babbling import BabblingConfig, ProbeConfig, generate_schedule
 from robot.data.collect import make_sim_bench, record_session
 from robot.data.curation import Calibration, CurateConfig, curate_session
@@ -30,7 +30,7 @@ from tests.fixtures.params import fixture_params, section
 
 def _params_same_family() -> dict:
     """The default params with the board drawn in the node family (ids clear of the node ids), no obstacle."""
-    p = copy.deepcopy(load_params())
+    p = copy.deepcopy(fixture_params())
     cam = p["camera"]
     ids = list(cam["node_tag_ids"])
     first = max(ids) + 10
@@ -209,7 +209,7 @@ def test_nonfinite_commands_are_excluded_never_data(foreign: Path, tmp_path: Pat
     assert np.flatnonzero(sess.nonfinite["commands"]).tolist() == bad_rows
     cal = Calibration(camera=calibrate_camera([d], camera_config(_params_same_family())).to_dict())
     out = tmp_path / "cur"
-    s = curate_session(d, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, load_params(), progress=False)
+    s = curate_session(d, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, fixture_params(), progress=False)
     steps = pd.read_parquet(out / "steps.parquet")
     assert steps.loc[bad_rows, "exclude_reason"].eq("nonfinite").all()
     assert s["steps_excluded"]["nonfinite"] == len(bad_rows)
@@ -224,7 +224,7 @@ def test_nonfinite_commands_are_excluded_never_data(foreign: Path, tmp_path: Pat
     c["q_cmd_4L"] = np.nan
     c.to_parquet(d / "commands.parquet")
     with pytest.raises(SessionError, match="every commands row"):
-        curate_session(d, tmp_path / "cur2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, load_params(), progress=False)
+        curate_session(d, tmp_path / "cur2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, fixture_params(), progress=False)
 
 
 def test_nonfinite_session_json_value_is_an_error(foreign: Path, tmp_path: Path) -> None:
@@ -235,7 +235,7 @@ def test_nonfinite_session_json_value_is_an_error(foreign: Path, tmp_path: Path)
 
 
 def test_unclosed_reader_skips_a_bad_line_and_counts_it(tmp_path: Path) -> None:
-    raw = _record(tmp_path / "killed", load_params(), 200, 12, stop_after=150)
+    raw = _record(tmp_path / "killed", fixture_params(), 200, 12, stop_after=150)
     stream = raw / "commands.csv"
     lines = stream.read_bytes().split(b"\n")
     total = len([ln for ln in lines[1:] if ln])

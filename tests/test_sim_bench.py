@@ -14,11 +14,12 @@ from robot.bench.sim import SimBench
 from robot.config import camera_config, robot_config
 from robot.kinematics import RackBounds
 from robot.sim.config import sim_config
+from tests.fixtures.params import fixture_params
 
 
 @pytest.fixture(scope="module")
 def cfgs():
-    return robot_config(), camera_config(), sim_config()
+    return robot_config(fixture_params()), camera_config(fixture_params()), sim_config(fixture_params())
 
 
 def make(cfgs, seed=0, drop=None, **kw) -> SimBench:

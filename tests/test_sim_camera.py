@@ -12,6 +12,7 @@ from robot.config import camera_config, robot_config
 from robot.kinematics import Geometry, pcc_forward
 from robot.sim.camera import CameraRenderer, aruco_dictionary
 from robot.sim.config import sim_config
+from tests.fixtures.params import fixture_params
 
 # The renderer places tags to ~0.03 px (black-square centroids); what scatters is cv2.aruco's corner
 # estimate on small tags: the default 40 mm tags at 1.7 m are ~3.5 px per cell and their centres
@@ -22,17 +23,17 @@ TEST_TAG_MM = 55.0
 
 @pytest.fixture(scope="module")
 def robot():
-    return robot_config()
+    return robot_config(fixture_params())
 
 
 @pytest.fixture(scope="module")
 def camera():
-    return camera_config()
+    return camera_config(fixture_params())
 
 
 @pytest.fixture(scope="module")
 def scfg():
-    return sim_config().camera
+    return sim_config(fixture_params()).camera
 
 
 def clean(cfg):

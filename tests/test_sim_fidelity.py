@@ -13,11 +13,12 @@ from robot.kinematics.difficulty import LEVELS, difficulty_config
 from robot.sim.config import plant_config
 from robot.sim.fidelity import column_cosines, evaluate, fidelity_config, has_negative_eig, oracle_jacobian
 from robot.sim.plant import Plant
+from tests.fixtures.params import fixture_params
 
 
 @pytest.fixture(scope="module")
 def setup():
-    return robot_config(), plant_config(), fidelity_config(), difficulty_config()
+    return robot_config(fixture_params()), plant_config(fixture_params()), fidelity_config(fixture_params()), difficulty_config(fixture_params())
 
 
 def test_oracle_equals_jphy_on_the_ideal_plant(setup):

@@ -11,18 +11,19 @@ from robot.config import robot_config
 from robot.kinematics import Geometry, RackBounds, pcc_forward, relative_local_poses, sample_feasible
 from robot.sim.config import plant_config
 from robot.sim.plant import Plant
+from tests.fixtures.params import fixture_params
 
 DT = 0.02
 
 
 @pytest.fixture(scope="module")
 def robot():
-    return robot_config()
+    return robot_config(fixture_params())
 
 
 @pytest.fixture(scope="module")
 def pcfg():
-    return plant_config()
+    return plant_config(fixture_params())
 
 
 def local_theta(plant: Plant) -> np.ndarray:

@@ -21,6 +21,7 @@ from robot.data.sources import (
     skipped_record,
     twin_only_skip,
 )
+from tests.fixtures.params import fixture_params
 
 
 def test_check_source_names_the_key() -> None:
@@ -67,9 +68,8 @@ def test_import_bench_sessions_names_a_broken_session(tmp_path: Path) -> None:
 
 
 def _root(tmp_path: Path, name: str) -> Path:
-    from robot.config import load_params
 
-    p = load_params()
+    p = fixture_params()
     p["collect"]["source"] = "bench"
     root = tmp_path / name
     root.mkdir()

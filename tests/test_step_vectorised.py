@@ -28,7 +28,7 @@ from robot.kinematics import (
     sample_feasible,
 )
 from robot.kinematics.bounds import _project_all, _project_segment
-from tests.fixtures.params import section
+from tests.fixtures.params import fixture_params, section
 
 
 def _per_segment(prop: np.ndarray, prev: np.ndarray, bounds: RackBounds, rate: float) -> np.ndarray:
@@ -38,7 +38,7 @@ def _per_segment(prop: np.ndarray, prev: np.ndarray, bounds: RackBounds, rate: f
 
 
 def test_projection_equals_per_segment_bitwise() -> None:
-    cfg = robot_config()
+    cfg = robot_config(fixture_params())
     bounds, rate = RackBounds.from_config(cfg), float(cfg.rate_limit_mm)
     rng = np.random.default_rng(0)
     prev = sample_feasible(rng, bounds, 400)
@@ -69,7 +69,7 @@ def test_projection_equals_per_segment_bitwise() -> None:
 
 
 def test_projection_still_raises_when_infeasible() -> None:
-    cfg = robot_config()
+    cfg = robot_config(fixture_params())
     bounds = RackBounds.from_config(cfg)
     prev = sample_feasible(np.random.default_rng(1), bounds, 1)[0]
     prev[3] = bounds.rack_max + 10.0  # q_R far outside the racks: no command within the rate limit
@@ -78,7 +78,7 @@ def test_projection_still_raises_when_infeasible() -> None:
 
 
 def test_controller_jphy_equals_batched_global_jacobian() -> None:
-    cfg = robot_config()
+    cfg = robot_config(fixture_params())
     geom = Geometry.from_config(cfg)
     rows = position_rows(geom.n_segments)
     ctrl = ShapeController(cfg, section(ControlConfig, "control"))

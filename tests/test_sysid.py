@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robot.config import ParamsError, from_dict, load_params, robot_config
+from robot.config import ParamsError, from_dict, robot_config
 from robot.data.babbling import BabblingConfig
 from robot.data.features import command_columns, node_pose_columns
 from robot.sim.config import plant_config
@@ -28,8 +28,9 @@ from robot.sysid.fit import (
     session_windows,
     split_sessions,
 )
+from tests.fixtures.params import fixture_params
 
-PARAMS = load_params()
+PARAMS = fixture_params()
 ROBOT = robot_config(PARAMS)
 PRIOR = plant_config(PARAMS)
 BABBLING = from_dict(BabblingConfig, PARAMS["collect"]["babbling"], "collect.babbling")

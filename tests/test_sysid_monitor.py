@@ -7,14 +7,15 @@ import functools
 
 import pytest
 
-from robot.config import ParamsError, from_dict, load_params, robot_config
+from robot.config import ParamsError, from_dict, robot_config
 from robot.data.babbling import BabblingConfig
 from robot.sim.config import plant_config
 from robot.sysid.data import babbling_commands, simulate_session
 from robot.sysid.drift import MonitorConfig, judge, metric_names, session_metrics
 from robot.sysid.fit import SysIdConfig
+from tests.fixtures.params import fixture_params
 
-PARAMS = load_params()
+PARAMS = fixture_params()
 ROBOT = robot_config(PARAMS)
 PRIOR = plant_config(PARAMS)
 BABBLING = from_dict(BabblingConfig, PARAMS["collect"]["babbling"], "collect.babbling")

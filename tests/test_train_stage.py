@@ -10,15 +10,17 @@ import pytest
 import torch
 import yaml
 
+from robot.config import deep_merge
 from robot.data.features import normalisation_stats
 from robot.model.io import load_model
 from robot.model.synthetic import synthetic_features
+from tests.fixtures.params import fixture_params
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "stages"))
 
-PARAMS = {
+PARAMS = deep_merge(fixture_params(), {
     "tracking": {"experiment": "test-train"},
     "model": {"expert_hidden": 16, "expert_blocks": 1, "gru_hidden": 8, "head_hidden": 16, "gate_prior": 0.95},
     "train": {
@@ -29,7 +31,7 @@ PARAMS = {
                 "device": "cpu", "amp": False},
     },
     "one_step": {"batch_size": 256},
-}
+})
 
 
 @pytest.fixture

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from robot.config import camera_config, load_params, load_section, robot_config
+from robot.config import camera_config, load_section, robot_config
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
 from robot.session import camera_matrix
 from robot.vision import (
@@ -28,8 +28,9 @@ from robot.vision import (
 )
 from robot.vision.markers import diagonal_centre, dictionary_id
 from robot.vision.poses import chain_blobs, heading_from_corners, headings_from_chords, square_corners
+from tests.fixtures.params import fixture_params
 
-P = load_params()
+P = fixture_params()
 RC, CC = robot_config(P), camera_config(P)
 VC = vision_config(P)
 
