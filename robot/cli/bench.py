@@ -295,7 +295,7 @@ def bench_eval_params(args: argparse.Namespace, params: dict[str, Any]) -> dict[
     if args.calibration:
         bench.update({"emulator": {"calibration_file": args.calibration}} if sim else {"calibration_file": args.calibration})
     if args.time_scale is not None:
-        bench.setdefault("sim", {})["time_scale"] = args.time_scale
+        bench.setdefault("emulator", {})["time_scale"] = args.time_scale
     if args.camera:
         bench["camera"] = {"source": args.camera}
     return deep_merge(params, {"evaluate": {**over, "tracking": tr, "bench": "emulator" if sim else "serial"},
