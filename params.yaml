@@ -184,6 +184,7 @@ bench:
   reset_tolerance_mm: 5.0       # after a controller reset: largest servo jump that keeps the calibration
   retries: 3                    # extra attempts per request (same sequence number)
   reconnect_timeout_s: 5.0      # a dropped port must come back within this (else fault)
+  reconnect_backoff_s: 0.05     # first wait between reopen attempts of a dropped port (doubles, <= 0.5 s)
   watchdog_ms: 200              # firmware holds position when commands stop this long
   control_hz: 50.0              # control rate: robot record, the robot, and collect's babbling on the twin
   home_mm: [70.0]               # home pose: one value for every rack, or 2N values

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import termios
 import time
@@ -10,11 +11,14 @@ import numpy as np
 import pytest
 import serial
 
+from robot.bench.serial import BenchConfig
 from robot.motors import protocol as P
 from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
-from robot.motors.transport import NackError, SerialConfig, SerialLink
+from robot.motors.transport import NackError, SerialLink
 from tests.fixtures.params import fixture_params, section
+
+LINK = section(BenchConfig, "bench").serial()  # the link settings of the test params
 
 NR = 4
 
@@ -71,7 +75,7 @@ def test_duplicate_frame_answered_from_cache_not_executed_twice(emu: FirmwareEmu
 
 
 def test_limits_clamp_and_flag(emu: FirmwareEmulator) -> None:
-    link = SerialLink(SerialConfig(port=emu.port, timeout_s=0.05))
+    link = SerialLink(dataclasses.replace(LINK, port=emu.port, timeout_s=0.05))
     link.open()
     ctrl = ServoController(link, NR)
     lo = emu.true_offsets + emu.true_scale * 20.0
@@ -93,7 +97,7 @@ def test_plant_backend_moves_the_twin() -> None:
     try:
         emu = rig.emulator
         n = emu.n_racks
-        link = SerialLink(SerialConfig(port=emu.port, timeout_s=0.05), clock=rig.clock)
+        link = SerialLink(dataclasses.replace(LINK, port=emu.port, timeout_s=0.05), clock=rig.clock)
         link.open()
         ctrl = ServoController(link, n)
         p0 = emu.node_poses()

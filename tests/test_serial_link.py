@@ -13,12 +13,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from robot.bench.serial import BenchConfig
 from robot.clock import ScaledClock
 from robot.motors import protocol as P
 from robot.motors.emulator import FaultConfig, FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
-from robot.motors.transport import LinkError, SerialConfig, SerialLink
+from robot.motors.transport import LinkError, SerialLink
 from tests.fixtures.params import section
+
+LINK = section(BenchConfig, "bench").serial()  # the link settings of the test params
 
 N_RACKS = 6  # any 2N works; nothing here assumes five segments
 
@@ -30,7 +33,7 @@ def emu():
 
 
 def _link(port: str, **kw) -> SerialLink:
-    cfg = SerialConfig(port=port, **{"timeout_s": 0.05, "retries": 5, "reconnect_timeout_s": 3.0, **kw})
+    cfg = dataclasses.replace(LINK, port=port, **{"timeout_s": 0.05, "retries": 5, "reconnect_timeout_s": 3.0, **kw})
     link = SerialLink(cfg)
     link.open()
     return link
@@ -139,7 +142,7 @@ def test_scaled_clock_30s_control_rate_no_lost_command() -> None:
     clock = ScaledClock(10.0)
     hz, seconds = 50.0, 30.0
     with FirmwareEmulator(N_RACKS, IdealServos(N_RACKS), dataclasses.replace(section(FirmwareConfig, "bench.emulator.firmware"), watchdog_ms=500), clock, seed=3) as emu:
-        link = SerialLink(SerialConfig(port=emu.port, timeout_s=0.05, retries=5), clock=clock)
+        link = SerialLink(dataclasses.replace(LINK, port=emu.port, timeout_s=0.05, retries=5), clock=clock)
         link.open()
         ctrl = ServoController(link, N_RACKS)
         period = int(1e9 / hz)
@@ -177,7 +180,7 @@ class _RawDevice:
 @pytest.fixture(scope="module")
 def raw():
     d = _RawDevice()
-    link = SerialLink(SerialConfig(port=d.port, timeout_s=0.01, retries=1, reconnect_timeout_s=0.2))
+    link = SerialLink(dataclasses.replace(LINK, port=d.port, timeout_s=0.01, retries=1, reconnect_timeout_s=0.2))
     link.open()
     yield d, link
     link.close()

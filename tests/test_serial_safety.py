@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from numpy.polynomial import polynomial as npoly
 
-from robot.bench.serial import BenchFault, SerialBench, bench_config
+from robot.bench.serial import BenchConfig, BenchFault, SerialBench, bench_config
 from robot.cameras.base import Camera
 from robot.clock import ScaledClock
 from robot.config import ParamsError, camera_config, robot_config
@@ -28,10 +28,12 @@ from robot.data.recording import record_on_bench
 from robot.motors.calibration import ServoCalibration, calibrate_at_reference
 from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
-from robot.motors.transport import LinkError, SerialConfig, SerialLink
+from robot.motors.transport import LinkError, SerialLink
 from robot.session import SessionConfig
 from tests.fixtures.emulator_rig import EmulatorRig
 from tests.fixtures.params import fixture_params, section
+
+LINK = section(BenchConfig, "bench").serial()  # the link settings of the test params
 
 PARAMS = fixture_params()
 ROBOT = robot_config(PARAMS)
@@ -216,8 +218,12 @@ def test_controller_reset_with_lost_calibration_stops_everything(tmp_path: Path)
 
 
 def test_link_timeout_is_the_measured_one() -> None:
-    """params bench.timeout_s is the value measured in docs/bench.md (20 ms gave spurious timeouts)."""
-    assert bench_config(PARAMS).timeout_s >= 0.1 and SerialConfig().timeout_s == 0.1
+    """The live params.yaml's bench.timeout_s is the value measured in docs/bench.md (20 ms gave spurious
+    timeouts), and the link uses it."""
+    from robot.config import load_params, repo_root
+
+    live = bench_config(load_params(repo_root() / "params.yaml"))
+    assert live.timeout_s >= 0.1 and live.serial().timeout_s == live.timeout_s
 
 
 @pytest.mark.slow
@@ -245,7 +251,7 @@ def test_ten_thousand_clean_requests_no_spurious_fault() -> None:
 
 
 def test_unknown_port_url_is_a_clear_link_error() -> None:
-    link = SerialLink(dataclasses.replace(SerialConfig(), port="foo://nowhere"))
+    link = SerialLink(dataclasses.replace(LINK, port="foo://nowhere"))
     with pytest.raises(LinkError, match="foo://nowhere"):
         link.open()
 

@@ -80,6 +80,7 @@ class BenchConfig:
     timeout_s: float  # per attempt; measured round trips in docs/bench.md
     retries: int
     reconnect_timeout_s: float
+    reconnect_backoff_s: float  # first wait between reopen attempts of a dropped port (doubles, <= 0.5 s)
     watchdog_ms: int
     control_hz: float
     home_mm: list[float]  # one value or 2N
@@ -106,7 +107,8 @@ class BenchConfig:
             raise ParamsError(f"{name}: limit_margin_mm >= 0 and reset_tolerance_mm > 0 required")
 
     def serial(self, port: str | None = None) -> SerialConfig:
-        return SerialConfig(port or self.port, self.baud, self.timeout_s, self.retries, self.reconnect_timeout_s)
+        return SerialConfig(port or self.port, self.baud, self.timeout_s, self.retries, self.reconnect_timeout_s,
+                            self.reconnect_backoff_s)
 
     def per_rack(self, values: list[float], n_racks: int, what: str) -> np.ndarray:
         v = np.asarray(values, dtype=np.float64)

@@ -59,12 +59,12 @@ def _name_err(err: int) -> str:
 class SerialConfig:
     """How the host talks to the servo controller (params ``bench``: port, baud, timeouts, retries)."""
 
-    port: str = "auto"  # device path or pyserial URL; "auto": probe ports (robot find-port)
-    baud: int = 1_000_000
-    timeout_s: float = 0.1  # per attempt: request written → reply decoded (docs/bench.md: measured)
-    retries: int = 3  # extra attempts per request
-    reconnect_timeout_s: float = 5.0  # give up reopening a dropped port after this long
-    reconnect_backoff_s: float = 0.05  # first wait between reopen attempts (doubles, ≤ 0.5 s)
+    port: str  # device path or pyserial URL; "auto": probe ports (robot find-port)
+    baud: int
+    timeout_s: float  # per attempt: request written → reply decoded (docs/bench.md: measured)
+    retries: int  # extra attempts per request
+    reconnect_timeout_s: float  # give up reopening a dropped port after this long
+    reconnect_backoff_s: float  # first wait between reopen attempts (doubles, ≤ 0.5 s)
 
 
 @dataclasses.dataclass
