@@ -90,9 +90,9 @@ def test_jnet_fd_matches_autodiff(mode: str) -> None:
     net = small_net(mode, seed=1).double()
     rng = np.random.default_rng(5)
     states = [_state(rng) for _ in range(3)]
-    cmp = compare_methods(net, JnetConfig(eps_mm=1e-3, scheme="central"), states)
+    cmp = compare_methods(net, JnetConfig(backend="torch", eps_mm=1e-3, scheme="central"), states)
     assert cmp["rel_dev"] < 1e-5, cmp
-    cmp32 = compare_methods(small_net(mode, seed=1), JnetConfig(eps_mm=0.5), states)
+    cmp32 = compare_methods(small_net(mode, seed=1), JnetConfig(backend="torch", eps_mm=0.5), states)
     assert cmp32["rel_dev"] < 0.05, cmp32  # float32, paper's one-sided ε = 0.5 mm: secant ≈ tangent
 
 
@@ -101,7 +101,7 @@ def test_fusion_rules() -> None:
     rng = np.random.default_rng(6)
     q, dqh, xl, jl, base = _state(rng)
     nodes = pcc_forward(q, GEOM)
-    cfg = dataclasses.replace(ControlConfig(), jphy_at="vision", jnet=JnetConfig(eps_mm=1e-4, scheme="central"))
+    cfg = dataclasses.replace(ControlConfig(), jphy_at="vision", jnet=JnetConfig(backend="torch", eps_mm=1e-4, scheme="central"))
     for mode in ("pure_nn", "residual"):
         net = small_net(mode, seed=2).double()
         ctrl = ShapeController(RC, cfg, net, mode)

@@ -52,7 +52,7 @@ def test_fd_converges_to_autodiff_as_eps_shrinks(kind: str, scheme: str) -> None
     """Both kinds: the FD error against exact forward-mode autodiff falls with ε (O(ε) / O(ε²))."""
     net = small_net("hybrid", seed=1)
     st = _state(np.random.default_rng(11))
-    cfg = JnetConfig(kind=kind, scheme=scheme, steady_scheme=scheme, jit=False)
+    cfg = JnetConfig(backend="torch", kind=kind, scheme=scheme, steady_scheme=scheme, jit=False)
     nj = NetJacobian(net, cfg)
     ref = nj.evaluate(*st, method="autodiff")
     errs = []
@@ -70,7 +70,7 @@ def test_steady_kind_is_cmd_plus_hist_derivative() -> None:
     """steady = ∂/∂Δq_cmd + ∂/∂Δq_hist of the same rack, and differs from one_step for a net that reads Δq_hist."""
     net = small_net("pure_nn", seed=2)
     st = _state(np.random.default_rng(12))
-    nj = NetJacobian(net, JnetConfig(jit=False))
+    nj = NetJacobian(net, JnetConfig(backend="torch", jit=False))
     one = nj.evaluate(*st, method="autodiff", kind="one_step")
     steady = nj.evaluate(*st, method="autodiff", kind="steady")
     # ∂/∂Δq_hist by central FD on the input directly
@@ -97,7 +97,7 @@ def test_sources_in_the_controller() -> None:
     rng = np.random.default_rng(13)
     q, dqh, xl, jl, base = _state(rng)
     nodes = pcc_forward(q, GEOM)
-    cfg = dataclasses.replace(ControlConfig(), jphy_at="vision", jnet=JnetConfig(jit=False))
+    cfg = dataclasses.replace(ControlConfig(), jphy_at="vision", jnet=JnetConfig(backend="torch", jit=False))
     j_phy = global_jacobian(q, GEOM, nodes)[ROWS]
     st = JacobianState(q, q - dqh, nodes, j_phy, GEOM)
     assert np.array_equal(PhySource().jacobian(st).j, j_phy)

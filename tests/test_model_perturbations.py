@@ -149,7 +149,7 @@ class _PlainOnly(torch.nn.Module):
 @pytest.mark.parametrize("scheme", ["forward", "central"])
 def test_jnet_fast_path_equals_plain(mode: str, jit: bool, scheme: str) -> None:
     net = _net(mode, torch.float64)
-    cfg = dataclasses.replace(JnetConfig(), jit=jit, scheme=scheme)
+    cfg = dataclasses.replace(JnetConfig(backend="torch"), jit=jit, scheme=scheme)
     fast, plain = NetJacobian(net, cfg), NetJacobian(_PlainOnly(net), cfg)
     geom = default_geometry(N)
     rng = np.random.default_rng(4)

@@ -20,9 +20,14 @@ class JnetConfig:
     perturbed rack moved together: the displacement per unit command in steady motion);
     ``fusion`` paper (B_β J_phy + (I − B_β) J_net), output (the Jacobian of the fused output
     ΔX_hybrid, ∂β/∂Δq included) or auto (output for additive models only). A controller of
-    the evaluate registry overrides kind and fusion; scheme/ε are per kind.
+    the evaluate registry overrides kind and fusion; scheme/ε are per kind. ``backend``
+    (no code default: params.yaml) runs the FD batch's network through the torch module
+    (``torch``, the reference; ``jit`` applies) or through the same network in numpy on
+    weights exported at controller build (``numpy_float32`` / ``numpy_float64``,
+    :mod:`robot.model.numpy_net`; only for SpatioCoupledNet models, else an error).
     """
 
+    backend: Literal["torch", "numpy_float32", "numpy_float64"] = dataclasses.field(kw_only=True)
     method: Literal["fd", "autodiff"] = "fd"  # forward perturbation (paper) | torch.func.jacfwd
     kind: Literal["one_step", "steady"] = "one_step"
     fusion: Literal["auto", "paper", "output"] = "auto"
@@ -150,7 +155,8 @@ class PlannerConfig:
 class ControlConfig:
     """``control:`` — the one controller (PHY, PURE_NN, HYBRID and ablations)."""
 
-    jnet: JnetConfig = dataclasses.field(default_factory=JnetConfig)
+    # tests' ControlConfig(): the torch reference (params.yaml sets control.jnet.backend explicitly)
+    jnet: JnetConfig = dataclasses.field(default_factory=lambda: JnetConfig(backend="torch"))
     dls: DlsConfig = dataclasses.field(default_factory=DlsConfig)
     latency: LatencyConfig = dataclasses.field(default_factory=LatencyConfig)
     safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)

@@ -37,6 +37,8 @@ import torch
 from robot.control.config import JnetConfig
 from robot.data.schema import build_segment_inputs
 from robot.kinematics import compose_local_poses, torch_pcc
+from robot.model.numpy_net import NumpySpatioCoupledNet
+from robot.model.spatiocoupled import SpatioCoupledNet
 
 _DQ_HIST = slice(2, 4)  # Δq_hist columns of the 15 per-segment inputs (SPEC §2 order)
 _DQ_CMD = slice(7, 9)  # Δq_cmd columns
@@ -129,6 +131,14 @@ class NetJacobian:
         self._traced_key: tuple | None = None
         self._fast: _SegmentPerturbations | None = None
         self.jit_error: str | None = None
+        self.backend = cfg.backend
+        self._np: NumpySpatioCoupledNet | None = None
+        if self.backend != "torch":  # the same network in numpy, weights exported once (speed, #18)
+            if not isinstance(model, SpatioCoupledNet):
+                raise ValueError(f"control.jnet.backend {self.backend!r} runs a SpatioCoupledNet, got "
+                                 f"{type(model).__name__}: use backend torch")
+            self._np = NumpySpatioCoupledNet.from_torch(model, np.float32 if self.backend == "numpy_float32"
+                                                        else np.float64)
 
     # ---- speed (#18): the network call of the FD batch ------------------------------------
     def _forward(self, s: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -164,6 +174,19 @@ class NetJacobian:
             if self._traced is not None and self._traced_key == key:
                 return tuple(self._traced(s))
         return tuple(fn(s))
+
+    def network(self, s: np.ndarray, seg: tuple[int, ...] | None = None) -> tuple[np.ndarray, ...]:
+        """(dx_hybrid, dx_net, dx_nom, beta) of the batch s (B, N, 15) as float64 arrays.
+
+        ``seg``: the segment each row s[1:] differs from s[0] in (the FD batch's rows each
+        perturb one rack), which the numpy backend's one-segment fast path needs; the torch
+        backend detects it (:meth:`_forward`). Backend per ``control.jnet.backend``."""
+        if self._np is not None:
+            out = (self._np.forward(s) if seg is None else self._np.forward_one_segment_batch(s, seg))
+            return tuple(np.asarray(x, dtype=np.float64) for x in out)
+        with torch.inference_mode():
+            out = self._forward(torch.from_numpy(s).to(self.dtype))
+        return tuple(x.detach().to(torch.float64).numpy() for x in out)
 
     # ------------------------------------------------------------------ public
 
@@ -203,11 +226,9 @@ class NetJacobian:
             if central:
                 dq[1 + m + idx, idx] -= eps
             s[:, :, cols] = dq.reshape(rows, n, 2)
-        with torch.inference_mode():
-            out_hyb, out_net, _nom, out_beta = self._forward(torch.from_numpy(s).to(self.dtype))
-        dx_net = out_net.detach().to(torch.float64).numpy()
-        dx_hyb = out_hyb.detach().to(torch.float64).numpy()
-        beta = out_beta.detach().to(torch.float64).numpy()[0]
+        seg = tuple(int(j) for j in idx // 2) * (2 if central else 1)  # row 1 + r moves rack r mod 2N
+        dx_hyb, dx_net, _nom, beta = self.network(s, seg)
+        beta = beta[0]
         both = np.concatenate([dx_net, dx_hyb], 0) + x_loc[None]
         with np.errstate(invalid="ignore", over="ignore"):  # a broken network is caught by the caller
             p = chain_positions(both, base)

@@ -1,0 +1,356 @@
+"""SpatioCoupledNet inference in numpy for the control loop (speed, issue 18).
+
+The controller evaluates the trained network on one tiny batch per step (the FD batch of
+J_net: 1 + 2N or 1 + 4N rows). At that size torch's per-operator dispatch costs more than the
+arithmetic, so the control loop can run the same network as a few dozen numpy calls on weights
+exported once from the torch module (:meth:`NumpySpatioCoupledNet.from_torch`), in float64 by
+default. Same structure and equations as :mod:`robot.model.spatiocoupled` (experts, GRU over
+the segment axis, dual head, the gate modes' fusion) and the same one-segment perturbation
+fast path (:meth:`SpatioCoupledNet.forward_one_segment_batch`): tests/test_numpy_net.py checks
+both against the torch module for every gate mode. Training and everything else stay in torch;
+this is inference only (no gradients). docs/control.md (the fast path) and docs/model.md.
+
+Cost per step on the default sizes (N = 5, 1 + 4N rows, one thread): see
+reports/bench/control_step.json ("network_variants_us").
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from robot.model.config import mode_spec
+from robot.model.spatiocoupled import DQ_CMD, J_PHY, _PerturbationPlan
+
+_LN_EPS = 1e-5  # torch.nn.functional.layer_norm's default eps (what the torch module uses)
+_SQRT_HALF = 1.0 / math.sqrt(2.0)
+
+
+class NumpyOutput(NamedTuple):
+    """:class:`robot.model.spatiocoupled.ModelOutput` as numpy arrays, each (B, N, 3)."""
+
+    dx_hybrid: np.ndarray
+    dx_net: np.ndarray
+    dx_nom: np.ndarray
+    beta: np.ndarray
+
+
+def nominal_increment_np(s: np.ndarray) -> np.ndarray:
+    """ΔX_nom = J_phy^(i) Δq_cmd^(i) (as :func:`robot.model.spatiocoupled.nominal_increment`): (..., N, 15) → (..., N, 3)."""
+    jac = s[..., J_PHY].reshape(*s.shape[:-1], 3, 2)
+    return (jac * s[..., None, DQ_CMD]).sum(-1)
+
+
+def _gelu(x: np.ndarray) -> np.ndarray:
+    """Exact GELU (torch's default, erf form) on a new array.
+
+    erf runs through torch's vectorised kernel on the same memory (``torch.from_numpy``, no
+    copy): scipy's erf costs ≈ 12 ns per element here, torch's ≈ 1 (the head's GELU has
+    2hh·N·(1+R) elements)."""
+    y = x * _SQRT_HALF
+    yt = torch.from_numpy(y)
+    torch.special.erf(yt, out=yt)
+    y += 1.0
+    y *= x
+    y *= 0.5
+    return y
+
+
+def _sigmoid_(x: np.ndarray) -> np.ndarray:
+    """σ(x) = (1 + tanh(x/2))/2 in place (scipy's expit is ≈ 4× slower than numpy's tanh here)."""
+    x *= 0.5
+    np.tanh(x, out=x)
+    x *= 0.5
+    x += 0.5
+    return x
+
+
+def _layer_norm(x: np.ndarray) -> np.ndarray:
+    """LayerNorm over the last axis without affine (biased variance, eps as torch)."""
+    mu = x.mean(-1, keepdims=True)
+    xc = x - mu
+    var = np.einsum("...i,...i->...", xc, xc)[..., None] / x.shape[-1]
+    xc /= np.sqrt(var + _LN_EPS)
+    return xc
+
+
+class _Plan(NamedTuple):
+    """numpy copies of :class:`robot.model.spatiocoupled._PerturbationPlan` plus the GRU's step rows."""
+
+    s_idx: np.ndarray  # (N(1+P),) the experts' inputs in the flattened batch
+    head_idx: np.ndarray  # (N(1+R),) segment k's expert variant on each output row
+    uniq_f: np.ndarray | None  # distinct base→tip states (step·rows + row) read by the head ...
+    inv_f: np.ndarray | None  # ... and the one of each output (segment, row), segment-major
+    uniq_b: np.ndarray | None  # the same for tip→base
+    inv_b: np.ndarray | None
+    p: int
+
+
+class NumpySpatioCoupledNet:
+    """A trained SpatioCoupledNet's forward in numpy (one gate mode, weights copied at build).
+
+    ``forward(s (B, N, 15))`` is the plain batched forward; ``forward_one_segment_batch(s, seg)``
+    the perturbation batch whose row 1+r differs from row 0 in segment ``seg[r]`` only. Both
+    return :class:`NumpyOutput`; inputs are raw features as for the torch module.
+    """
+
+    def __init__(self, weights: dict[str, np.ndarray], n_segments: int, mode: str, gru_dirs: int,
+                 dtype: Any = np.float64) -> None:
+        self.n_segments, self.mode, self.spec = n_segments, mode, mode_spec(mode)
+        self.dtype = np.dtype(dtype)
+        self.w = {k: np.ascontiguousarray(v, dtype=self.dtype) for k, v in weights.items()}
+        self.gru_dirs = gru_dirs  # 0: no GRU
+        self.n_blocks = sum(1 for k in self.w if k.endswith(".fc1.w") and k.startswith("blocks."))
+        self._plans: dict[tuple[int, ...], _Plan] = {}
+
+    @classmethod
+    def from_torch(cls, model: Any, dtype: Any = np.float64) -> NumpySpatioCoupledNet:
+        """Export the weights of a :class:`robot.model.spatiocoupled.SpatioCoupledNet` (once)."""
+        def a(t: Any) -> np.ndarray:
+            return t.detach().cpu().double().numpy()
+
+        ex, hd = model.experts, model.heads
+        w = {
+            "in_mean": a(model.in_mean), "in_inv_std": 1.0 / a(model.in_std), "out_scale": a(model.out_scale),
+            "fc_in.w": a(ex.fc_in.weight), "fc_in.b": a(ex.fc_in.bias),
+            "ln_in.w": a(ex.ln_in.weight), "ln_in.b": a(ex.ln_in.bias),
+            "ln_out.w": a(ex.ln_out.weight), "ln_out.b": a(ex.ln_out.bias),
+            "head.fc1.wt": a(hd.fc1.weight).T, "head.fc1.b": a(hd.fc1.bias),
+            "head.ln.w": a(hd.ln_weight), "head.ln.b": a(hd.ln_bias),
+            "head.fc2.w": a(hd.fc2_weight), "head.fc2.b": a(hd.fc2_bias),
+        }
+        for i, b in enumerate(ex.blocks):
+            for name, mod in (("fc1", b.fc1), ("ln", b.ln), ("fc2", b.fc2)):
+                w[f"blocks.{i}.{name}.w"], w[f"blocks.{i}.{name}.b"] = a(mod.weight), a(mod.bias)
+        dirs = 0
+        if model.gru is not None:
+            g = model.gru
+            dirs = g.n_dir
+            w |= {"gru.w_ih": a(g.w_ih), "gru.b_ih": a(g.b_ih), "gru.w_hh": a(g.w_hh), "gru.b_hh": a(g.b_hh)}
+        w2, hh = w["head.fc2.w"], hd.hidden  # (2, hh, 3) → block-diagonal (2hh, 6)
+        w["head.fc2.wbd"] = np.zeros((2 * hh, 6))
+        w["head.fc2.wbd"][:hh, :3], w["head.fc2.wbd"][hh:, 3:] = w2[0], w2[1]
+        w["head.fc2.bbd"] = w["head.fc2.b"].reshape(6)
+        e = ex.fc_in.weight.shape[-1]
+        wt = w["head.fc1.wt"]  # (Z, 2hh): rows [h (E) | H (D·G) | vec J (6)]
+        w["head.fc1.wt_h"], w["head.fc1.wt_j"] = wt[:e], wt[-6:]
+        w["head.fc1.wt_H"] = wt[e:-6]
+        if dirs:  # [base→tip | tip→base] halves of H (the uni GRU: one direction of width 2G)
+            gw = model.gru.hidden
+            w["head.fc1.wt_Hf"], w["head.fc1.wt_Hb"] = wt[e : e + gw], wt[e + gw : e + 2 * gw]
+        return cls(w, model.n_segments, model.mode, dirs, dtype)
+
+    # ------------------------------------------------------------------ parts
+
+    def _experts(self, x: np.ndarray) -> np.ndarray:
+        """(N, B, 15) normalised inputs → (N, B, E)."""
+        w = self.w
+        h = np.matmul(x, w["fc_in.w"])
+        h += w["fc_in.b"]
+        h = _gelu(_layer_norm(h) * w["ln_in.w"] + w["ln_in.b"])
+        for i in range(self.n_blocks):
+            p = f"blocks.{i}."
+            u = np.matmul(h, w[p + "fc1.w"])
+            u += w[p + "fc1.b"]
+            u = _gelu(_layer_norm(u) * w[p + "ln.w"] + w[p + "ln.b"])
+            v = np.matmul(u, w[p + "fc2.w"])
+            v += w[p + "fc2.b"]
+            h = h + v
+        return _layer_norm(h) * w["ln_out.w"] + w["ln_out.b"]
+
+    def _gru_cell(self, gi: np.ndarray, prev: np.ndarray | None, split: int | None = None,
+                  out: np.ndarray | None = None) -> np.ndarray:
+        """One GRU step of every direction (same equations and gate order r, z, n as nn.GRU).
+
+        gi (D, B, 3G) input projections, or with ``split`` = s (D, 1 + B − s, 3G): row 0 the
+        input of rows 0..s−1, rows 1.. those of rows s..B−1 (the perturbed batch's shared base
+        input); prev (D, B, G) or None (h_0 = 0). Returns (or writes to ``out``) h' (D, B, G)."""
+        w = self.w
+        g = w["gru.w_hh"].shape[1]
+        if prev is None:  # W_hh h_0 = 0: only the bias
+            b = gi.shape[1] if split is None else split + gi.shape[1] - 1
+            x = np.repeat(w["gru.b_hh"], b, 1)
+        else:
+            x = np.matmul(prev, w["gru.w_hh"])
+            x += w["gru.b_hh"]
+        rz, hn = x[..., : 2 * g], x[..., 2 * g :]
+        if split is None:
+            rz += gi[..., : 2 * g]
+        else:
+            rz[:, :split] += gi[:, :1, : 2 * g]
+            rz[:, split:] += gi[:, 1:, : 2 * g]
+        _sigmoid_(rz)  # reset and update gates
+        hn *= rz[..., :g]
+        if split is None:
+            hn += gi[..., 2 * g :]
+        else:
+            hn[:, :split] += gi[:, :1, 2 * g :]
+            hn[:, split:] += gi[:, 1:, 2 * g :]
+        cand = np.tanh(hn, out=hn)
+        z = rz[..., g:]
+        if out is None:
+            out = np.empty_like(cand)
+        if prev is None:  # h' = (1 − z) ⊙ n + z ⊙ h
+            np.multiply(z, cand, out=out)
+            np.subtract(cand, out, out=out)
+        else:
+            np.subtract(prev, cand, out=out)
+            out *= z
+            out += cand
+        return out
+
+    def _gru(self, h: np.ndarray) -> np.ndarray:
+        """Plain GRU over the segment axis: (N, B, E) → (N, B, D·G), features [base→tip | tip→base]."""
+        w, d = self.w, self.gru_dirs
+        n, b, e = h.shape
+        seq = np.stack([h, h[::-1]]) if d == 2 else h[None]
+        gi = np.matmul(seq.reshape(d, n * b, e), w["gru.w_ih"])
+        gi += w["gru.b_ih"]
+        gi = gi.reshape(d, n, b, -1)
+        state, outs = None, []
+        for k in range(n):
+            state = self._gru_cell(gi[:, k], state)
+            outs.append(state)
+        out = np.stack(outs, 1)  # (D, N, B, G)
+        if d == 1:
+            return out[0]
+        return np.concatenate([out[0], out[1][::-1]], -1)
+
+    def _gru_perturbed(self, h: np.ndarray, plan: _Plan) -> np.ndarray:
+        """:meth:`SegmentGRU.forward_perturbed`'s states, kept per direction and step.
+
+        h (N, 1+P, E) → (D, N, 1+NP, G): out[d, k, r] the state of big row r (step order) after
+        step k. Rows not yet perturbed at step k hold garbage except the p rows perturbed at
+        step k + 1, which get the base row's state (their recurrence starts from it); readers
+        map an unperturbed row to row 0 (:attr:`_Plan.fc_f`, ``fc_b``)."""
+        w, d = self.w, self.gru_dirs
+        n, c, e = h.shape
+        p = c - 1
+        rows = 1 + n * p
+        seq = np.stack([h, h[::-1]]) if d == 2 else h[None]  # (D, N, 1+P, E), step order
+        gi = np.matmul(seq.reshape(d, n * c, e), w["gru.w_ih"])
+        gi += w["gru.b_ih"]
+        gi = gi.reshape(d, n, c, -1)  # (D, N, 1+P, 3G): step k's base input, then its P variants'
+        g = w["gru.w_hh"].shape[1]
+        out = np.empty((d, n, rows, g), dtype=self.dtype)
+        for k in range(n):
+            a = 1 + (k + 1) * p  # active rows: the base and those perturbed at steps ≤ k
+            self._gru_cell(gi[:, k], out[:, k - 1, :a] if k else None, split=1 + k * p, out=out[:, k, :a])
+            if a < rows:  # the rows perturbed at step k + 1 start from the base row's state
+                out[:, k, a : a + p] = out[:, k, :1]
+        return out
+
+    def _heads(self, a: np.ndarray, n: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """fc1 pre-activations a (N·B, 2hh), segment-major → (raw ΔX_net, gate logits), each (B, N, 3)."""
+        w = self.w
+        hh = w["head.ln.w"].shape[-1]
+        a = _layer_norm(a.reshape(n * b, 2, hh))
+        a *= w["head.ln.w"]
+        a += w["head.ln.b"]
+        out = _gelu(a).reshape(n * b, 2 * hh) @ w["head.fc2.wbd"]  # (NB, 6): both second layers at once
+        out += w["head.fc2.bbd"]
+        out = out.reshape(n, b, 6).transpose(1, 0, 2)
+        return out[..., :3], out[..., 3:]
+
+    def _fuse(self, dx_nom: np.ndarray, pred: np.ndarray, gate_logit: np.ndarray) -> NumpyOutput:
+        dx_net = pred * self.w["out_scale"]
+        gate = self.spec.gate
+        if gate == "zero":
+            return NumpyOutput(dx_net, dx_net, dx_nom, np.zeros_like(dx_net))
+        if gate == "additive":
+            return NumpyOutput(dx_nom + dx_net, dx_net, dx_nom, np.ones_like(dx_net))
+        if gate == "scalar":
+            gate_logit = np.broadcast_to(gate_logit[..., :1], dx_net.shape)
+        beta = _sigmoid_(np.array(gate_logit))
+        return NumpyOutput(dx_net + beta * (dx_nom - dx_net), dx_net, dx_nom, beta)
+
+    # ------------------------------------------------------------------ forward
+
+    def _as_input(self, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, dtype=self.dtype)
+        if s.ndim != 3 or s.shape[1:] != (self.n_segments, self.w["in_mean"].shape[-1]):
+            raise ValueError(f"s must be (B, {self.n_segments}, {self.w['in_mean'].shape[-1]}), got {s.shape}")
+        return s
+
+    def forward(self, s: np.ndarray) -> NumpyOutput:
+        """The plain batched forward: s (B, N, 15) raw features → (B, N, 3) outputs."""
+        s = self._as_input(s)
+        dx_nom = nominal_increment_np(s)
+        if self.spec.gate == "one":  # phy: PCC exactly; the network is not run
+            return NumpyOutput(dx_nom, np.zeros_like(dx_nom), dx_nom, np.ones_like(dx_nom))
+        w = self.w
+        b, n = s.shape[:2]
+        x = ((s - w["in_mean"]) * w["in_inv_std"]).transpose(1, 0, 2)  # (N, B, 15)
+        h = self._experts(x)
+        a = h.reshape(n * b, -1) @ w["head.fc1.wt_h"]
+        a += x[..., J_PHY].reshape(n * b, -1) @ w["head.fc1.wt_j"]
+        a += w["head.fc1.b"]
+        if self.gru_dirs:
+            a += self._gru(h).reshape(n * b, -1) @ w["head.fc1.wt_H"]
+        return self._fuse(dx_nom, *self._heads(a, n, b))
+
+    def forward_one_segment_batch(self, s: np.ndarray, seg: tuple[int, ...]) -> NumpyOutput:
+        """``forward`` of a batch s (1+R, N, 15) whose row 1+r differs from row 0 in segment
+        ``seg[r]`` only (the caller's promise: other segments are read from row 0), sharing the
+        unperturbed segments' work as the torch fast path does."""
+        s = self._as_input(s)
+        if self.spec.gate == "one" or not seg:
+            return self.forward(s)
+        if len(seg) != s.shape[0] - 1 or any(not 0 <= j < self.n_segments for j in seg):
+            raise ValueError(f"seg must hold {s.shape[0] - 1} segments in [0, {self.n_segments}), got {seg}")
+        plan = self._plan(tuple(seg))
+        w, n = self.w, self.n_segments
+        s_e = s.reshape(-1, s.shape[-1])[plan.s_idx].reshape(n, 1 + plan.p, -1)  # (N, 1+P, 15)
+        b = plan.head_idx.shape[0] // n
+        nom_e = nominal_increment_np(s_e)  # (N, 1+P, 3)
+        x_e = (s_e - w["in_mean"][:, None]) * w["in_inv_std"][:, None]
+        h_e = self._experts(x_e)
+        # fc1 is linear in z = [h, H, vec J]: the h and vec J part once per segment variant
+        a_e = h_e.reshape(-1, h_e.shape[-1]) @ w["head.fc1.wt_h"]
+        a_e += x_e[..., J_PHY].reshape(-1, 6) @ w["head.fc1.wt_j"]
+        a_e += w["head.fc1.b"]
+        a = a_e[plan.head_idx]  # (N(1+R), 2hh)
+        if self.gru_dirs:
+            # fc1's H part, per direction on the distinct states only: a row perturbed at
+            # segment j has the base row's base→tip states before j and tip→base states after j
+            out = self._gru_perturbed(h_e, plan)  # (D, N, 1+NP, G)
+            g = out.shape[-1]
+            a += (out[0].reshape(-1, g)[plan.uniq_f] @ w["head.fc1.wt_Hf"])[plan.inv_f]
+            if self.gru_dirs == 2:
+                a += (out[1].reshape(-1, g)[plan.uniq_b] @ w["head.fc1.wt_Hb"])[plan.inv_b]
+        dx_nom = nom_e.reshape(-1, 3)[plan.head_idx].reshape(n, b, 3).transpose(1, 0, 2)
+        return self._fuse(dx_nom, *self._heads(a, n, b))
+
+    def _plan(self, seg: tuple[int, ...]) -> _Plan:
+        """Index arrays of one row pattern (cached): the torch plan's plus the head's GRU reads."""
+        plan = self._plans.get(seg)
+        if plan is not None:
+            return plan
+        n = self.n_segments
+        tp = _PerturbationPlan.build(seg, n)
+        p = tp.x_idx.shape[0] // n - 1
+        rows = 1 + n * p
+        gru = [None] * 4
+        if self.gru_dirs:
+            # big row (j, v) of each output row; step k of a direction has the rows perturbed at
+            # steps ≤ k active, the others equal the base row (row 0)
+            big = np.zeros(len(seg) + 1, dtype=np.int64)
+            count = [0] * n
+            for r, j in enumerate(seg):
+                big[1 + r] = 1 + j * p + count[j]
+                count[j] += 1
+            blk, var = (big - 1) // max(p, 1), (big - 1) % max(p, 1)
+            k = np.arange(n)[:, None]  # segment k of each output (segment-major)
+            row_f = np.where((big[None] == 0) | (blk[None] > k), 0, big[None])  # step k = segment k
+            step_b = n - 1 - k  # tip→base: segment k is step N−1−k; row (j, v) → 1 + (N−1−j)P + v
+            rb = np.where(big == 0, 0, 1 + (n - 1 - blk) * p + var)[None]
+            row_b = np.where((big[None] == 0) | (n - 1 - blk[None] > step_b), 0, rb)
+            uf, inf_ = np.unique((k * rows + row_f).reshape(-1), return_inverse=True)
+            ub, inb = np.unique((step_b * rows + row_b).reshape(-1), return_inverse=True)
+            gru = [uf, inf_, ub, inb]
+        plan = _Plan(tp.s_idx.numpy(), tp.head_idx.numpy(), *gru, p)
+        self._plans[seg] = plan
+        return plan
