@@ -42,7 +42,9 @@ def test_numpy_equals_torch_float64(mode: str, steady: bool, central: bool) -> N
     net = _net(mode, torch.float64)
     s = _fd_batch(_base(N, torch.float64), steady, central)
     seg = _one_segment_rows(s)
+    before = {k: v.clone() for k, v in net.state_dict().items()}
     nm = NumpySpatioCoupledNet.from_torch(net)
+    assert all(torch.equal(v, before[k]) for k, v in net.state_dict().items())  # the export copies
     with torch.no_grad():
         ref = tuple(net(s))
     for out in (nm.forward(s.numpy()), nm.forward_one_segment_batch(s.numpy(), seg)):

@@ -68,12 +68,19 @@ def _sigmoid_(x: np.ndarray) -> np.ndarray:
     return x
 
 
-def _layer_norm(x: np.ndarray) -> np.ndarray:
-    """LayerNorm over the last axis without affine (biased variance, eps as torch)."""
-    mu = x.mean(-1, keepdims=True)
+def _layer_norm(x: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    """LayerNorm over the last axis (biased variance, eps as torch) with the affine, on a new array."""
+    inv_d = 1.0 / x.shape[-1]
+    mu = np.add.reduce(x, -1, keepdims=True)
+    mu *= inv_d
     xc = x - mu
-    var = np.einsum("...i,...i->...", xc, xc)[..., None] / x.shape[-1]
-    xc /= np.sqrt(var + _LN_EPS)
+    var = np.einsum("...i,...i->...", xc, xc)[..., None]
+    var *= inv_d
+    var += _LN_EPS
+    np.sqrt(var, out=var)
+    xc /= var
+    xc *= weight
+    xc += bias
     return xc
 
 
@@ -109,8 +116,8 @@ class NumpySpatioCoupledNet:
     @classmethod
     def from_torch(cls, model: Any, dtype: Any = np.float64) -> NumpySpatioCoupledNet:
         """Export the weights of a :class:`robot.model.spatiocoupled.SpatioCoupledNet` (once)."""
-        def a(t: Any) -> np.ndarray:
-            return t.detach().cpu().double().numpy()
+        def a(t: Any) -> np.ndarray:  # a copy: never a view of the module's memory
+            return np.array(t.detach().cpu().double().numpy(), copy=True)
 
         ex, hd = model.experts, model.heads
         w = {
@@ -129,7 +136,11 @@ class NumpySpatioCoupledNet:
         if model.gru is not None:
             g = model.gru
             dirs = g.n_dir
-            w |= {"gru.w_ih": a(g.w_ih), "gru.b_ih": a(g.b_ih), "gru.w_hh": a(g.w_hh), "gru.b_hh": a(g.b_hh)}
+            gh = g.hidden
+            b_ih, b_hh, w_hh = a(g.b_ih), a(g.b_hh), a(g.w_hh)
+            b_ih[..., : 2 * gh] += b_hh[..., : 2 * gh]  # r, z: both biases add before σ
+            w |= {"gru.w_ih": a(g.w_ih), "gru.b_ih": b_ih, "gru.w_hh_rz": w_hh[..., : 2 * gh],
+                  "gru.w_hh_n": w_hh[..., 2 * gh :], "gru.b_hh_n": b_hh[..., 2 * gh :]}
         w2, hh = w["head.fc2.w"], hd.hidden  # (2, hh, 3) → block-diagonal (2hh, 6)
         w["head.fc2.wbd"] = np.zeros((2 * hh, 6))
         w["head.fc2.wbd"][:hh, :3], w["head.fc2.wbd"][hh:, 3:] = w2[0], w2[1]
@@ -150,45 +161,49 @@ class NumpySpatioCoupledNet:
         w = self.w
         h = np.matmul(x, w["fc_in.w"])
         h += w["fc_in.b"]
-        h = _gelu(_layer_norm(h) * w["ln_in.w"] + w["ln_in.b"])
+        h = _gelu(_layer_norm(h, w["ln_in.w"], w["ln_in.b"]))
         for i in range(self.n_blocks):
             p = f"blocks.{i}."
             u = np.matmul(h, w[p + "fc1.w"])
             u += w[p + "fc1.b"]
-            u = _gelu(_layer_norm(u) * w[p + "ln.w"] + w[p + "ln.b"])
+            u = _gelu(_layer_norm(u, w[p + "ln.w"], w[p + "ln.b"]))
             v = np.matmul(u, w[p + "fc2.w"])
             v += w[p + "fc2.b"]
             h = h + v
-        return _layer_norm(h) * w["ln_out.w"] + w["ln_out.b"]
+        return _layer_norm(h, w["ln_out.w"], w["ln_out.b"])
 
     def _gru_cell(self, gi: np.ndarray, prev: np.ndarray | None, split: int | None = None,
                   out: np.ndarray | None = None) -> np.ndarray:
         """One GRU step of every direction (same equations and gate order r, z, n as nn.GRU).
 
-        gi (D, B, 3G) input projections, or with ``split`` = s (D, 1 + B − s, 3G): row 0 the
-        input of rows 0..s−1, rows 1.. those of rows s..B−1 (the perturbed batch's shared base
-        input); prev (D, B, G) or None (h_0 = 0). Returns (or writes to ``out``) h' (D, B, G)."""
+        gi (D, B, 3G) input projections with b_hh's r, z part folded in (:meth:`_gru_inputs`),
+        or with ``split`` = s (D, 1 + B − s, 3G): row 0 the input of rows 0..s−1, rows 1.. those
+        of rows s..B−1 (the perturbed batch's shared base input); prev (D, B, G) or None
+        (h_0 = 0). Returns (or writes to ``out``) h' (D, B, G). The r, z and n parts of W_hh are
+        separate matmuls so that every elementwise pass runs on contiguous memory."""
         w = self.w
-        g = w["gru.w_hh"].shape[1]
-        if prev is None:  # W_hh h_0 = 0: only the bias
-            b = gi.shape[1] if split is None else split + gi.shape[1] - 1
-            x = np.repeat(w["gru.b_hh"], b, 1)
+        g = w["gru.w_hh_n"].shape[1]
+        b = gi.shape[1] if split is None else split + gi.shape[1] - 1
+        gi_rz, gi_n = gi[..., : 2 * g], gi[..., 2 * g :]
+        if prev is None:  # W_hh h_0 = 0: only the bias (the r, z part is in gi)
+            rz = np.zeros((gi.shape[0], b, 2 * g), dtype=self.dtype)
+            hn = np.repeat(w["gru.b_hh_n"], b, 1)
         else:
-            x = np.matmul(prev, w["gru.w_hh"])
-            x += w["gru.b_hh"]
-        rz, hn = x[..., : 2 * g], x[..., 2 * g :]
+            rz = np.matmul(prev, w["gru.w_hh_rz"])
+            hn = np.matmul(prev, w["gru.w_hh_n"])
+            hn += w["gru.b_hh_n"]
         if split is None:
-            rz += gi[..., : 2 * g]
+            rz += gi_rz
         else:
-            rz[:, :split] += gi[:, :1, : 2 * g]
-            rz[:, split:] += gi[:, 1:, : 2 * g]
+            rz[:, :split] += gi_rz[:, :1]
+            rz[:, split:] += gi_rz[:, 1:]
         _sigmoid_(rz)  # reset and update gates
         hn *= rz[..., :g]
         if split is None:
-            hn += gi[..., 2 * g :]
+            hn += gi_n
         else:
-            hn[:, :split] += gi[:, :1, 2 * g :]
-            hn[:, split:] += gi[:, 1:, 2 * g :]
+            hn[:, :split] += gi_n[:, :1]
+            hn[:, split:] += gi_n[:, 1:]
         cand = np.tanh(hn, out=hn)
         z = rz[..., g:]
         if out is None:
@@ -234,7 +249,7 @@ class NumpySpatioCoupledNet:
         gi = np.matmul(seq.reshape(d, n * c, e), w["gru.w_ih"])
         gi += w["gru.b_ih"]
         gi = gi.reshape(d, n, c, -1)  # (D, N, 1+P, 3G): step k's base input, then its P variants'
-        g = w["gru.w_hh"].shape[1]
+        g = w["gru.w_hh_n"].shape[1]
         out = np.empty((d, n, rows, g), dtype=self.dtype)
         for k in range(n):
             a = 1 + (k + 1) * p  # active rows: the base and those perturbed at steps ≤ k
@@ -247,9 +262,7 @@ class NumpySpatioCoupledNet:
         """fc1 pre-activations a (N·B, 2hh), segment-major → (raw ΔX_net, gate logits), each (B, N, 3)."""
         w = self.w
         hh = w["head.ln.w"].shape[-1]
-        a = _layer_norm(a.reshape(n * b, 2, hh))
-        a *= w["head.ln.w"]
-        a += w["head.ln.b"]
+        a = _layer_norm(a.reshape(n * b, 2, hh), w["head.ln.w"], w["head.ln.b"])
         out = _gelu(a).reshape(n * b, 2 * hh) @ w["head.fc2.wbd"]  # (NB, 6): both second layers at once
         out += w["head.fc2.bbd"]
         out = out.reshape(n, b, 6).transpose(1, 0, 2)
