@@ -9,10 +9,12 @@ each (warm caches, as one controller in a loop; over the run they share the mach
 wall-clock and thread CPU time are both reported (on the shared machine the scheduler's
 preemption dominates the wall-clock tail), with the load average and the niceness.
 
-Also: a breakdown of the HYBRID-SS step into its parts (each part timed alone on the inputs of
-a real step), the network call plain vs the one-segment fast path
-(``SpatioCoupledNet.forward_segment_perturbations``), eager vs jit, and the fd vs autodiff
-J_net. Models: models/<mode>/model.pt when trained, else an untrained SpatioCoupledNet of the
+Also: a breakdown of the PHY, HYBRID and HYBRID-SS steps into their parts (each part timed alone
+on the inputs of a real step; ``summary_us``: network, Jacobian extraction, DLS, projection, FK,
+safety), the FD batch through every way of running the network (torch plain vs the one-segment
+fast path, eager vs jit; the numpy backends of ``control.jnet.backend``, with their deviation from
+torch), the fd vs autodiff J_net, and the default evaluation's recorded wall time
+(reports/metrics/tracking.json). Models: models/<mode>/model.pt when trained, else an untrained SpatioCoupledNet of the
 params.yaml sizes (same cost). Targets (issue 18): HYBRID-SS median ≤ 1.5 ms, p99 ≤ 4 ms,
 median ≤ 2× PHY's in the same run.
 """
@@ -31,7 +33,7 @@ from robot.config import load_params, robot_config, workdir_root
 from robot.control.config import ControlConfig, control_config
 from robot.control.controller import ShapeController, StepDiagnostics
 from robot.control.jnet import NetJacobian, chain_positions, compare_methods, segment_features
-from robot.control.safety import fill_poses, jacobian_ok
+from robot.control.safety import fill_poses, jacobian_ok, net_output_ok
 from robot.kinematics import (
     Geometry,
     RackBounds,
@@ -98,17 +100,19 @@ def _stats(t_ns: np.ndarray, cpu_ns: np.ndarray) -> dict[str, float]:
             "cpu_p99_ms": float(np.percentile(cpu_ns, 99) / 1e6), "calls": int(t_ns.size)}
 
 
-def _time_parts(parts: dict[str, Callable[[], Any]], repeat: int = 400) -> dict[str, dict[str, float]]:
-    """Median wall and CPU µs of each part, interleaved (same load for all)."""
+def _time_parts(parts: dict[str, Callable[[], Any]], repeat: int = 400, block: int = 1) -> dict[str, dict[str, float]]:
+    """Median wall and CPU µs of each part, interleaved (same load for all) in runs of ``block``
+    calls (block > 1: each part runs warm, as in a loop, instead of after the others evicted it)."""
     for f in parts.values():
         for _ in range(20):
             f()
     t = {k: np.empty((repeat, 2)) for k in parts}
-    for r in range(repeat):
+    for r0 in range(0, repeat, block):
         for k, f in parts.items():
-            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
-            f()
-            t[k][r] = time.perf_counter_ns() - t0, time.thread_time_ns() - c0
+            for r in range(r0, min(r0 + block, repeat)):
+                t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+                f()
+                t[k][r] = time.perf_counter_ns() - t0, time.thread_time_ns() - c0
     return {k: {"wall": float(np.median(v[:, 0]) / 1e3), "cpu": float(np.median(v[:, 1]) / 1e3)} for k, v in t.items()}
 
 
@@ -135,32 +139,45 @@ def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: 
     }
     out: dict[str, Any] = {}
     nj = _net_jacobian(ctrl)
+    kind = getattr(getattr(ctrl, "source", None), "jkind", None)
     if nj is not None:
-        cap: dict[str, torch.Tensor] = {}
-        orig = nj._forward
+        cap: dict[str, Any] = {}
+        orig = nj.network
 
-        def record(s: torch.Tensor) -> tuple[torch.Tensor, ...]:
-            cap["s"] = s
-            return orig(s)
+        def record(s: np.ndarray, seg: tuple[int, ...] | None = None) -> tuple[np.ndarray, ...]:
+            cap["s"], cap["seg"] = s, seg
+            return orig(s, seg)
 
-        nj._forward = record  # type: ignore[method-assign]
-        nj.evaluate(q, dq_hist, x_loc, jloc, filled[0])
-        nj._forward = orig  # type: ignore[method-assign]
-        s = cap["s"]
+        nj.network = record  # type: ignore[method-assign]
+        ev = nj.evaluate(q, dq_hist, x_loc, jloc, filled[0], kind=kind)
+        nj.network = orig  # type: ignore[method-assign]
+        s, seg = cap["s"], cap["seg"]
         rows = s.shape[0]
         both = rng.normal(0, 1, (2 * rows, n, 3)) + x_loc[None]
+        j_use = ev.j_out if ctrl.fusion == "output" else ev.j_net
         parts |= {
-            "jnet_total_us": lambda: nj.evaluate(q, dq_hist, x_loc, jloc, filled[0]),
+            "jnet_total_us": lambda: nj.evaluate(q, dq_hist, x_loc, jloc, filled[0], kind=kind),
             "features_us": lambda: segment_features(q, dq_hist, x_loc, np.zeros(2 * n), jloc),
-            "network_us": lambda: _inference(nj._forward, s),
+            "network_us": lambda: nj.network(s, seg),
             "fk_layer_us": lambda: chain_positions(both, filled[0]),
+            "net_output_ok_us": lambda: net_output_ok(ev.dx_net, j_use, ctrl.cfg.safety),
         }
+        out["kind"], out["fusion"] = kind, ctrl.fusion
         out["network_rows"] = int(rows)
-        out["network_path"] = "fast" if hasattr(nj.model, "forward_one_segment_batch") else "plain"
-        out["jit"] = bool(nj.cfg.jit and nj.jit_error is None)
+        out["backend"] = nj.backend
+        out["jit"] = bool(nj.backend == "torch" and nj.cfg.jit and nj.jit_error is None)
         out["jit_error"] = nj.jit_error
-        out["network_variants_us"] = _network_variants(nj.model, s)
-    out["parts"] = _time_parts(parts)
+        out["network_variants_us"] = _network_variants(nj.model, s, seg)
+    p = out["parts"] = _time_parts(parts)
+    # the issue's parts: what the step spends on each (µs, wall; each part timed alone)
+    summary = {"fk_jphy": p["jphy_us"]["wall"], "dls": p["node_weights_us"]["wall"] + p["dls_us"]["wall"],
+               "projection": p["projection_us"]["wall"],
+               "safety": p["vision_fill_us"]["wall"] + p["jacobian_ok_us"]["wall"]}
+    if nj is not None:
+        summary |= {"network": p["network_us"]["wall"],
+                    "jacobian_extraction": p["jnet_total_us"]["wall"] - p["network_us"]["wall"]}
+        summary["safety"] += p["net_output_ok_us"]["wall"]
+    out["summary_us"] = summary
     return out
 
 
@@ -169,28 +186,63 @@ def _inference(fn: Callable[..., Any], *args: Any) -> Any:
         return fn(*args)
 
 
-def _network_variants(model: Any, s: torch.Tensor) -> dict[str, float]:
-    """The FD batch s through the plain forward and the fast path, eager and jit (µs, interleaved)."""
+def _network_variants(model: Any, s: np.ndarray, seg: tuple[int, ...] | None) -> dict[str, Any]:
+    """The FD batch s through every way of running the network (µs, interleaved): the torch module's
+    plain forward and one-segment fast path, eager and jit; the numpy backends (float32, float64).
+    Deviations: numpy vs the torch plain forward at the model's precision, and numpy_float64 vs
+    the torch module in float64 (the exactness of the structure)."""
+    import copy
     import warnings
 
-    from robot.control.jnet import _one_segment_rows, _SegmentPerturbations
+    from robot.control.jnet import _SegmentPerturbations
+    from robot.model.numpy_net import NumpySpatioCoupledNet
+    from robot.model.spatiocoupled import SpatioCoupledNet
 
-    seg = _one_segment_rows(s)
-    if seg is None or not hasattr(model, "forward_one_segment_batch"):
+    if seg is None or not isinstance(model, SpatioCoupledNet):
         return {}
+    st = torch.from_numpy(s).to(next(model.parameters()).dtype)
     fast = _SegmentPerturbations(model, seg)
-
+    np32 = NumpySpatioCoupledNet.from_torch(model, np.float32)
+    np64 = NumpySpatioCoupledNet.from_torch(model, np.float64)
+    m64 = copy.deepcopy(model).double().eval()
     with torch.inference_mode(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        plain_jit = torch.jit.trace(model, s, check_trace=False)
-        fast_jit = torch.jit.trace(fast, s, check_trace=False)
-        dev = max(float((a - b).abs().max()) for a, b in zip(model(s), fast(s), strict=True))
+        plain_jit = torch.jit.trace(model, st, check_trace=False)
+        fast_jit = torch.jit.trace(fast, st, check_trace=False)
+        ref = [x.double().numpy() for x in model(st)]
+        ref64 = [x.numpy() for x in m64(torch.from_numpy(s))]
         t = _time_parts({
-            "plain_eager_us": lambda: model(s), "plain_jit_us": lambda: plain_jit(s),
-            "fast_eager_us": lambda: fast(s), "fast_jit_us": lambda: fast_jit(s),
-            "one_row_eager_us": lambda: model(s[:1]),
-        })
-    return t | {"fast_vs_plain_max_abs_dev": dev}
+            "torch_plain_eager_us": lambda: model(st), "torch_plain_jit_us": lambda: plain_jit(st),
+            "torch_fast_eager_us": lambda: fast(st), "torch_fast_jit_us": lambda: fast_jit(st),
+            "numpy_float32_fast_us": lambda: np32.forward_one_segment_batch(s, seg),
+            "numpy_float64_fast_us": lambda: np64.forward_one_segment_batch(s, seg),
+            "torch_one_row_eager_us": lambda: model(st[:1]),
+        }, block=BLOCK)
+
+    def dev(out: tuple[np.ndarray, ...], r: list[np.ndarray]) -> float:
+        return max(float(np.abs(np.asarray(a, dtype=np.float64) - b).max()) for a, b in zip(out, r, strict=True))
+
+    return t | {"numpy_float32_vs_torch_max_abs_dev": dev(np32.forward_one_segment_batch(s, seg), ref),
+                "numpy_float64_vs_torch_max_abs_dev": dev(np64.forward_one_segment_batch(s, seg), ref),
+                "numpy_float64_vs_torch_float64_max_abs_dev": dev(np64.forward_one_segment_batch(s, seg), ref64)}
+
+
+def _evaluation_wall() -> dict[str, Any]:
+    """The default evaluation's recorded wall time: reports/metrics/tracking.json meta (written by
+    the evaluate_summary stage from each item's wall_s), per controller and in total."""
+    import json
+
+    path = workdir_root() / "reports" / "metrics" / "tracking.json"
+    if not path.exists():
+        return {"error": f"{path.name} not found: run the evaluation first"}
+    meta = json.loads(path.read_text()).get("meta", {})
+    walls = meta.get("wall_s") or {}
+    per: dict[str, float] = {}
+    for item, w in walls.items():
+        label = item.split("/")[0]
+        per[label] = per.get(label, 0.0) + float(w or 0.0)
+    return {"source": "reports/metrics/tracking.json meta.wall_s (the committed evaluation)",
+            "total_wall_s": meta.get("total_wall_s"), "per_controller_wall_s": per, "per_item_wall_s": walls}
 
 
 def _evaluation_steps(params: dict[str, Any]) -> int | None:
@@ -252,6 +304,7 @@ def run() -> dict:
         out[label] = _stats(t_ns[label], cpu_ns[label]) | info
         nj = _net_jacobian(ctrl)
         if nj is not None:
+            out[label]["backend"] = nj.backend
             out[label]["jit_error"] = nj.jit_error
     phy, phy_cpu = out["PHY"]["median_ms"], out["PHY"]["cpu_median_ms"]
     for label in ctrls:
@@ -272,6 +325,7 @@ def run() -> dict:
             out[label]["jnet_fd_vs_autodiff"] = compare_methods(model, cc.jnet, st, repeat=5)
         except Exception as e:  # noqa: BLE001 (a model torch.func cannot trace: report it)
             out[label]["jnet_fd_vs_autodiff"] = {"error": f"{type(e).__name__}: {e}"[:300]}
+    out["evaluation_wall"] = _evaluation_wall()
     steps = _evaluation_steps(params)
     if steps is not None:  # the controllers' share of the default evaluation (not its wall time)
         out["evaluation_control_share"] = {"steps_per_controller": steps} | {
