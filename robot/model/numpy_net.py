@@ -109,6 +109,9 @@ class NumpySpatioCoupledNet:
         self.n_segments, self.mode, self.spec = n_segments, mode, mode_spec(mode)
         self.dtype = np.dtype(dtype)
         self.w = {k: np.ascontiguousarray(v, dtype=self.dtype) for k, v in weights.items()}
+        # the matmuls run in torch's kernels on the same memory: torch's thread setting
+        # (control.threads) governs them, not the BLAS numpy was built with
+        self._tw = {k: torch.from_numpy(v) for k, v in self.w.items() if v.ndim >= 2}
         self.gru_dirs = gru_dirs  # 0: no GRU
         self.n_blocks = sum(1 for k in self.w if k.endswith(".fc1.w") and k.startswith("blocks."))
         self._plans: dict[tuple[int, ...], _Plan] = {}
@@ -156,18 +159,22 @@ class NumpySpatioCoupledNet:
 
     # ------------------------------------------------------------------ parts
 
+    def _mm(self, x: np.ndarray, name: str) -> np.ndarray:
+        """x @ weight ``name`` (batched over leading axes) as a new numpy array."""
+        return torch.matmul(torch.from_numpy(x), self._tw[name]).numpy()
+
     def _experts(self, x: np.ndarray) -> np.ndarray:
         """(N, B, 15) normalised inputs → (N, B, E)."""
         w = self.w
-        h = np.matmul(x, w["fc_in.w"])
+        h = self._mm(x, "fc_in.w")
         h += w["fc_in.b"]
         h = _gelu(_layer_norm(h, w["ln_in.w"], w["ln_in.b"]))
         for i in range(self.n_blocks):
             p = f"blocks.{i}."
-            u = np.matmul(h, w[p + "fc1.w"])
+            u = self._mm(h, p + "fc1.w")
             u += w[p + "fc1.b"]
             u = _gelu(_layer_norm(u, w[p + "ln.w"], w[p + "ln.b"]))
-            v = np.matmul(u, w[p + "fc2.w"])
+            v = self._mm(u, p + "fc2.w")
             v += w[p + "fc2.b"]
             h = h + v
         return _layer_norm(h, w["ln_out.w"], w["ln_out.b"])
@@ -189,8 +196,8 @@ class NumpySpatioCoupledNet:
             rz = np.zeros((gi.shape[0], b, 2 * g), dtype=self.dtype)
             hn = np.repeat(w["gru.b_hh_n"], b, 1)
         else:
-            rz = np.matmul(prev, w["gru.w_hh_rz"])
-            hn = np.matmul(prev, w["gru.w_hh_n"])
+            rz = self._mm(prev, "gru.w_hh_rz")
+            hn = self._mm(prev, "gru.w_hh_n")
             hn += w["gru.b_hh_n"]
         if split is None:
             rz += gi_rz
@@ -222,7 +229,7 @@ class NumpySpatioCoupledNet:
         w, d = self.w, self.gru_dirs
         n, b, e = h.shape
         seq = np.stack([h, h[::-1]]) if d == 2 else h[None]
-        gi = np.matmul(seq.reshape(d, n * b, e), w["gru.w_ih"])
+        gi = self._mm(seq.reshape(d, n * b, e), "gru.w_ih")
         gi += w["gru.b_ih"]
         gi = gi.reshape(d, n, b, -1)
         state, outs = None, []
@@ -246,7 +253,7 @@ class NumpySpatioCoupledNet:
         p = c - 1
         rows = 1 + n * p
         seq = np.stack([h, h[::-1]]) if d == 2 else h[None]  # (D, N, 1+P, E), step order
-        gi = np.matmul(seq.reshape(d, n * c, e), w["gru.w_ih"])
+        gi = self._mm(seq.reshape(d, n * c, e), "gru.w_ih")
         gi += w["gru.b_ih"]
         gi = gi.reshape(d, n, c, -1)  # (D, N, 1+P, 3G): step k's base input, then its P variants'
         g = w["gru.w_hh_n"].shape[1]
@@ -263,7 +270,7 @@ class NumpySpatioCoupledNet:
         w = self.w
         hh = w["head.ln.w"].shape[-1]
         a = _layer_norm(a.reshape(n * b, 2, hh), w["head.ln.w"], w["head.ln.b"])
-        out = _gelu(a).reshape(n * b, 2 * hh) @ w["head.fc2.wbd"]  # (NB, 6): both second layers at once
+        out = self._mm(_gelu(a).reshape(n * b, 2 * hh), "head.fc2.wbd")  # (NB, 6): both second layers at once
         out += w["head.fc2.bbd"]
         out = out.reshape(n, b, 6).transpose(1, 0, 2)
         return out[..., :3], out[..., 3:]
@@ -298,11 +305,11 @@ class NumpySpatioCoupledNet:
         b, n = s.shape[:2]
         x = ((s - w["in_mean"]) * w["in_inv_std"]).transpose(1, 0, 2)  # (N, B, 15)
         h = self._experts(x)
-        a = h.reshape(n * b, -1) @ w["head.fc1.wt_h"]
-        a += x[..., J_PHY].reshape(n * b, -1) @ w["head.fc1.wt_j"]
+        a = self._mm(h.reshape(n * b, -1), "head.fc1.wt_h")
+        a += self._mm(x[..., J_PHY].reshape(n * b, -1), "head.fc1.wt_j")
         a += w["head.fc1.b"]
         if self.gru_dirs:
-            a += self._gru(h).reshape(n * b, -1) @ w["head.fc1.wt_H"]
+            a += self._mm(self._gru(h).reshape(n * b, -1), "head.fc1.wt_H")
         return self._fuse(dx_nom, *self._heads(a, n, b))
 
     def forward_one_segment_batch(self, s: np.ndarray, seg: tuple[int, ...]) -> NumpyOutput:
@@ -322,8 +329,8 @@ class NumpySpatioCoupledNet:
         x_e = (s_e - w["in_mean"][:, None]) * w["in_inv_std"][:, None]
         h_e = self._experts(x_e)
         # fc1 is linear in z = [h, H, vec J]: the h and vec J part once per segment variant
-        a_e = h_e.reshape(-1, h_e.shape[-1]) @ w["head.fc1.wt_h"]
-        a_e += x_e[..., J_PHY].reshape(-1, 6) @ w["head.fc1.wt_j"]
+        a_e = self._mm(h_e.reshape(-1, h_e.shape[-1]), "head.fc1.wt_h")
+        a_e += self._mm(x_e[..., J_PHY].reshape(-1, 6), "head.fc1.wt_j")
         a_e += w["head.fc1.b"]
         a = a_e[plan.head_idx]  # (N(1+R), 2hh)
         if self.gru_dirs:
@@ -331,9 +338,9 @@ class NumpySpatioCoupledNet:
             # segment j has the base row's base→tip states before j and tip→base states after j
             out = self._gru_perturbed(h_e, plan)  # (D, N, 1+NP, G)
             g = out.shape[-1]
-            a += (out[0].reshape(-1, g)[plan.uniq_f] @ w["head.fc1.wt_Hf"])[plan.inv_f]
+            a += self._mm(out[0].reshape(-1, g)[plan.uniq_f], "head.fc1.wt_Hf")[plan.inv_f]
             if self.gru_dirs == 2:
-                a += (out[1].reshape(-1, g)[plan.uniq_b] @ w["head.fc1.wt_Hb"])[plan.inv_b]
+                a += self._mm(out[1].reshape(-1, g)[plan.uniq_b], "head.fc1.wt_Hb")[plan.inv_b]
         dx_nom = nom_e.reshape(-1, 3)[plan.head_idx].reshape(n, b, 3).transpose(1, 0, 2)
         return self._fuse(dx_nom, *self._heads(a, n, b))
 
