@@ -20,9 +20,14 @@ class JnetConfig:
     perturbed rack moved together: the displacement per unit command in steady motion);
     ``fusion`` paper (B_β J_phy + (I − B_β) J_net), output (the Jacobian of the fused output
     ΔX_hybrid, ∂β/∂Δq included) or auto (output for additive models only). A controller of
-    the evaluate registry overrides kind and fusion; scheme/ε are per kind.
+    the evaluate registry overrides kind and fusion; scheme/ε are per kind. ``backend``
+    (no code default: params.yaml) runs the FD batch's network through the torch module
+    (``torch``, the reference; ``jit`` applies) or through the same network in numpy on
+    weights exported at controller build (``numpy_float32`` / ``numpy_float64``,
+    :mod:`robot.model.numpy_net`; only for SpatioCoupledNet models, else an error).
     """
 
+    backend: Literal["torch", "numpy_float32", "numpy_float64"]
     method: Literal["fd", "autodiff"]  # forward perturbation (paper) | torch.func.jacfwd
     kind: Literal["one_step", "steady"]
     fusion: Literal["auto", "paper", "output"]
