@@ -51,7 +51,7 @@ class WalkConfig:
     # leg kinds put more states where the controller needs the model.
     dither_mm: float  # uniform ±dither per rack added to every walk step (then rate-limited, bounded)
     easy_fraction: float  # share of legs to an Easy goal: every |θ_i| ≤ easy_bend_rad
-    easy_bend_rad: float  # (difficulty.easy_max_bend_rad by default in params)
+    easy_bend_rad: float  # (params.yaml: the value of difficulty.easy_max_bend_rad)
     flip_fraction: float  # share of legs that reverse the most bent proximal segment's bend (swap
     # its q_L, q_R): they cross θ_i = 0, the sign flip of the forced bending segment i imposes on i + 1
 

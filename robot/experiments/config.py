@@ -95,8 +95,7 @@ class StatsConfig:
 class EvaluateConfig:
     """``evaluate:`` — which controllers, on which bench, observed how."""
 
-    # label → spec (robot.experiments.registry); loading params requires a non-empty mapping (validate),
-    # the empty default only serves the episode runners, which never read it
+    # label → spec (robot.experiments.registry); loading params requires a non-empty mapping (validate)
     controllers: dict[str, Any]
     tasks: list[str]
     bench: Literal["sim", "emulator", "serial"]  # the twin in-process | the twin behind the

@@ -149,12 +149,12 @@ class FaultConfig:
 class FirmwareConfig:
     """The emulated controller (params ``bench.emulator.firmware``)."""
 
-    counts_per_mm: float  # true drive-train scale (the host's nominal value by default)
+    counts_per_mm: float  # true drive-train scale (params: the host's nominal value)
     offset_spread_counts: int  # true homing offsets drawn in ±spread (the host must calibrate)
     travel_min_mm: float  # physical rack travel (beyond the controller's bounds)
     travel_max_mm: float
     power_up_mm: float  # pose at power-up: the calibration reference pose
-    watchdog_ms: int  # default watchdog period until the host sets one
+    watchdog_ms: int  # power-up watchdog period until the host sets one
     physics_hz: float  # backend steps per second of device time
     name: str
     faults: FaultConfig
