@@ -40,6 +40,7 @@ from robot.data.curation_signals import (
     LatencyConfig,
     chain_unwrap_headings,
     detect_jams,
+    dilate,
     estimate_latency,
     estimate_latency_and_servo,
     fit_servo_lag,
@@ -249,22 +250,74 @@ def curate_session(
     return summary
 
 
-def _curate_arrays(
-    sess: Any,
-    frames: pd.DataFrame,
-    perc: PerceptionResult,
-    geom: Geometry,
-    bounds: RackBounds,
-    cfg: CurateConfig,
-    params: dict[str, Any] | None,
-    warnings: list[str],
-) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, dict[str, Any]]:
-    n = geom.n_segments
-    g = cfg.gates
+@dataclass
+class _FrameArrays:
+    """Per frame-table row: what perception saw (NaN/False on dropped rows) and why a frame is not kept."""
+
+    t_ns: np.ndarray
+    dropped: np.ndarray
+    poses: np.ndarray  # (F, N+1, 3), headings unwrapped along the backbone
+    found: np.ndarray
+    reproj: np.ndarray
+    sharp: np.ndarray
+    readable: np.ndarray
+    reason: np.ndarray  # "" while the frame is kept, else the first reason that matched
+    inferred: np.ndarray
+
+    def flag(self, mask: np.ndarray, why: str) -> None:
+        """Give ``why`` to the frames in ``mask`` that have no reason yet (first match wins)."""
+        sel = mask & (self.reason == "")
+        self.reason[sel] = why
+
+    def usable(self) -> np.ndarray:
+        """The frames without a reason so far."""
+        return self.reason == ""
+
+
+@dataclass
+class _Commands:
+    """The command stream as the signal work uses it (alignment, predicted motion)."""
+
+    cols: list[str]
+    t: np.ndarray
+    q: np.ndarray  # a nonfinite row holds the last finite command
+    bad: np.ndarray  # the nonfinite rows (their steps are excluded)
+    control_dt: float
+
+
+@dataclass
+class _Reference:
+    """What the camera's latency is measured against: servo feedback when there is enough, else the commands."""
+
+    use_fb: bool
+    t: np.ndarray
+    q: np.ndarray
+    fps: float
+
+
+@dataclass
+class _Steps:
+    """Per control step labels: why a step is excluded, its margin and difficulty, jams/snaps found."""
+
+    reason: np.ndarray
+    margin_min: np.ndarray
+    difficulty: np.ndarray
+    has_pose: np.ndarray
+    jam_recs: list[dict[str, Any]]
+    bench_events: dict[str, int]
+
+
+def _too_bent(poses: np.ndarray, max_bend_rad: float) -> np.ndarray:
+    """Frames with an observed segment bend beyond ``max_bend_rad`` (not a physical pose); NaN bends pass."""
+    with np.errstate(invalid="ignore"):
+        bend = np.abs(relative_local_poses(poses)[..., 2])
+    return np.nan_to_num(bend, nan=0.0).max(-1) > max_bend_rad
+
+
+def _scatter_perception(frames: pd.DataFrame, perc: PerceptionResult, n: int, warnings: list[str]) -> _FrameArrays:
+    """Perception's arrays (one row per received frame, in order) scattered onto the frame-table rows."""
     f = len(frames)
     dropped = frames["dropped"].to_numpy(bool)
-    t_ns = frames["t_ns"].to_numpy(np.int64)
-    # perception arrays are per non-dropped row, in order: scatter to frame rows
     poses = np.full((f, n + 1, 3), np.nan)
     found = np.zeros((f, n + 1), bool)
     reproj = np.full(f, np.nan)
@@ -280,84 +333,110 @@ def _curate_arrays(
     reproj[rows] = perc.reproj_px[:m]
     sharp[rows] = perc.sharpness[:m]
     readable[rows] = perc.readable[:m]
-    poses = chain_unwrap_headings(poses)
+    return _FrameArrays(frames["t_ns"].to_numpy(np.int64), dropped, chain_unwrap_headings(poses), found, reproj,
+                        sharp, readable, np.full(f, "", dtype=object), np.zeros_like(found))
 
-    reason = np.full(f, "", dtype=object)
 
-    def flag(mask: np.ndarray, why: str) -> None:
-        sel = mask & (reason == "")
-        reason[sel] = why
-
-    gap = np.zeros(f, bool)
-    for a, b in runs(dropped):
+def _perception_gates(fa: _FrameArrays, g: GateConfig, n: int) -> None:
+    """Flag dropped/gap/unreadable/missing_markers/reprojection/blur/implausible/partial frames, in that order."""
+    gap = np.zeros(len(fa.dropped), bool)
+    for a, b in runs(fa.dropped):
         if b - a >= g.gap_frames:
             gap[a:b] = True
-    flag(dropped & ~gap, "dropped")
-    flag(gap, "gap")
-    flag(~dropped & ~readable, "unreadable")
+    fa.flag(fa.dropped & ~gap, "dropped")
+    fa.flag(gap, "gap")
+    fa.flag(~fa.dropped & ~fa.readable, "unreadable")
     # fewer than min_nodes seen: nothing worth keeping; some but not all: "partial" (flagged after the
     # image gates, so a partial frame whose missing nodes are inferred has passed every other gate)
     need = n + 1 if g.min_nodes < 0 else max(1, g.min_nodes)
-    n_found = found.sum(1)
-    flag(n_found < need, "missing_markers")
-    flag(reproj > g.max_reprojection_px, "reprojection")
-    med_sharp = float(np.nanmedian(sharp)) if np.isfinite(sharp).any() else np.nan
+    n_found = fa.found.sum(1)
+    fa.flag(n_found < need, "missing_markers")
+    fa.flag(fa.reproj > g.max_reprojection_px, "reprojection")
+    med_sharp = float(np.nanmedian(fa.sharp)) if np.isfinite(fa.sharp).any() else np.nan
     if np.isfinite(med_sharp):
-        flag(sharp < g.blur_ratio * med_sharp, "blur")
-    with np.errstate(invalid="ignore"):
-        bend = np.abs(relative_local_poses(poses)[..., 2])
-    flag(np.nan_to_num(bend, nan=0.0).max(-1) > g.max_local_bend_rad, "implausible")
-    flag(~dropped & (n_found < n + 1), "partial")
-    usable = reason == ""
+        fa.flag(fa.sharp < g.blur_ratio * med_sharp, "blur")
+    fa.flag(_too_bent(fa.poses, g.max_local_bend_rad), "implausible")
+    fa.flag(~fa.dropped & (n_found < n + 1), "partial")
 
-    # ---- latency: align the observed motion with the command (or feedback) stream
+
+def _read_commands(sess: Any) -> _Commands:
+    """The commands; a NaN/inf row (SPEC §3: never data, its step is excluded as nonfinite) holds the last finite one.
+
+    The held command is what a controller that refuses a non-finite target holds, so the signal
+    work (alignment, predicted motion) stays defined; the steps table keeps the values as recorded.
+    """
     cmd = sess.commands
-    cmd_cols = [c for c in cmd.columns if c.startswith("q_cmd_")]
-    t_cmd = cmd["t_ns"].to_numpy(np.int64)
-    q_cmd = cmd[cmd_cols].to_numpy(np.float64)
-    # SPEC §3: a NaN/inf command is never data. Its step is excluded (reason nonfinite); for the
-    # signal work (alignment, predicted motion) the last finite command stands in, which is what a
-    # controller that refuses a non-finite target holds.
-    cmd_bad = np.asarray(getattr(sess, "nonfinite", {}).get("commands", np.zeros(len(cmd), bool)), bool)
-    if cmd_bad.any():
-        if cmd_bad.all():
+    cols = [c for c in cmd.columns if c.startswith("q_cmd_")]
+    q_cmd = cmd[cols].to_numpy(np.float64)
+    bad = np.asarray(sess.nonfinite.get("commands", np.zeros(len(cmd), bool)), bool)
+    if bad.any():
+        if bad.all():
             from robot.session import SessionError
 
             raise SessionError(f"{sess.folder}: every commands row holds a NaN/inf value: nothing to curate")
-        good = np.flatnonzero(~cmd_bad)
+        good = np.flatnonzero(~bad)
         src = good[np.clip(np.searchsorted(good, np.arange(len(cmd)), side="right") - 1, 0, good.size - 1)]
         src = np.where(np.arange(len(cmd)) < good[0], good[0], src)
         q_cmd = q_cmd[src]
-    control_dt = 1.0 / float(sess.meta["control_hz"])
-    ref = cfg.latency.reference
+    return _Commands(cols, cmd["t_ns"].to_numpy(np.int64), q_cmd, bad, 1.0 / float(sess.meta["control_hz"]))
+
+
+def _latency_reference(sess: Any, cfg: LatencyConfig, cmds: _Commands, warnings: list[str]) -> _Reference:
+    """Feedback (finite rows) when ``latency.reference`` allows it and the session has enough, else the commands."""
+    ref = cfg.reference
     fb = sess.feedback
     use_fb = fb is not None and len(fb) > 10 and ref in ("auto", "feedback")
     if ref == "feedback" and not use_fb:
         warnings.append("latency.reference is feedback but the session has none: using commands")
-    if use_fb:
-        fb_ok = ~np.asarray(getattr(sess, "nonfinite", {}).get("feedback", np.zeros(len(fb), bool)), bool)
-        t_ref = fb["t_ns"].to_numpy(np.int64)[fb_ok]
-        q_ref = fb[[c for c in fb.columns if c.startswith("q_meas_")]].to_numpy(np.float64)[fb_ok]
-    else:
-        t_ref, q_ref = t_cmd, q_cmd
     fps = float(sess.meta["camera"]["fps"])
+    if not use_fb:
+        return _Reference(False, cmds.t, cmds.q, fps)
+    fb_ok = ~np.asarray(sess.nonfinite.get("feedback", np.zeros(len(fb), bool)), bool)
+    q_meas = fb[[c for c in fb.columns if c.startswith("q_meas_")]].to_numpy(np.float64)[fb_ok]
+    return _Reference(True, fb["t_ns"].to_numpy(np.int64)[fb_ok], q_meas, fps)
+
+
+def _estimate_timing(fa: _FrameArrays, mask: np.ndarray, cmds: _Commands, ref: _Reference, geom: Geometry,
+                     cfg: LatencyConfig) -> dict[str, Any]:
+    """One latency estimate from the frames in ``mask`` ({"latency_ns": None} with too little data).
+
+    Against feedback the lag found is the camera's alone; against the commands camera latency
+    and servo lag are estimated together.
+    """
+    if len(cmds.t) < 4 or mask.sum() < 10:
+        return {"latency_ns": None}
+    if ref.use_fb:
+        out = estimate_latency(fa.t_ns, fa.poses, mask, ref.t, ref.q, geom, cfg)
+        out.pop("curve", None)
+        return out
+    return estimate_latency_and_servo(fa.t_ns, fa.poses, mask, cmds.t, cmds.q, geom, cfg, cmds.control_dt, ref.fps)
+
+
+def _servo_of(lat: dict[str, Any]) -> dict[str, Any]:
+    """The servo part of a joint latency + servo estimate (commands as the reference)."""
+    return {"servo_delay_ms": lat["servo_delay_ms"], "servo_tau_ms": lat["servo_tau_ms"],
+            "servo_lag_ms": lat["servo_lag_ms"], "score": lat["score"]}
+
+
+def _first_latency(fa: _FrameArrays, cmds: _Commands, ref: _Reference, geom: Geometry,
+                   cfg: LatencyConfig) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Latency over the frames that passed the perception gates, and the servo lag (fitted on feedback if any)."""
     servo: dict[str, Any] = {}
-    if use_fb:  # the servos' own lag, commands → feedback (no camera involved)
-        servo = fit_servo_lag(t_cmd, q_cmd, t_ref, q_ref, control_dt, cfg.latency)
+    if ref.use_fb:  # the servos' own lag, commands → feedback (no camera involved)
+        servo = fit_servo_lag(cmds.t, cmds.q, ref.t, ref.q, cmds.control_dt, cfg)
+    lat = _estimate_timing(fa, fa.usable(), cmds, ref, geom, cfg)
+    if not ref.use_fb and lat.get("latency_ns") is not None:
+        servo = _servo_of(lat)
+    return lat, servo
 
-    def timing(mask: np.ndarray) -> dict[str, Any]:
-        if len(t_cmd) < 4 or mask.sum() < 10:
-            return {"latency_ns": None}
-        if use_fb:
-            out = estimate_latency(t_ns, poses, mask, t_ref, q_ref, geom, cfg.latency)
-            out.pop("curve", None)
-            return out
-        return estimate_latency_and_servo(t_ns, poses, mask, t_cmd, q_cmd, geom, cfg.latency, control_dt, fps)
 
-    lat = timing(usable)
-    if not use_fb and lat.get("latency_ns") is not None:
-        servo = {"servo_delay_ms": lat["servo_delay_ms"], "servo_tau_ms": lat["servo_tau_ms"],
-                 "servo_lag_ms": lat["servo_lag_ms"], "score": lat["score"]}
+def _command_model(lat: dict[str, Any], servo: dict[str, Any], cmds: _Commands, t_ns: np.ndarray,
+                   warnings: list[str]) -> tuple[int, np.ndarray | None]:
+    """Command → observation model: the total lag (ns) and the servo response at the frames' capture times.
+
+    The lag is the response's low-frequency equivalent delay, for aligning observations with
+    command steps: camera latency + servo dead time + τ + half a period of zero-order hold.
+    """
     latency_ns = lat.get("latency_ns")
     servo_ok = servo.get("servo_lag_ms") is not None
     s_delay = float(servo["servo_delay_ms"]) if servo_ok else 0.0
@@ -365,126 +444,159 @@ def _curate_arrays(
     if latency_ns is None:
         warnings.append("latency could not be estimated (too little usable motion): assuming 0")
         latency_ns = 0
-    # command → observation model: the servo response to the commands, seen latency_ns later
-    t_srv, q_srv = servo_response(t_cmd, q_cmd, control_dt, s_tau, s_delay)
-    # its low-frequency equivalent delay (for aligning observations with command steps):
-    # camera latency + servo dead time + τ + half a period of zero-order hold
-    total_lag_ns = int(round(latency_ns + (s_delay + s_tau) * 1e6 + 0.5 * control_dt * 1e9))
-    t_cap = t_ns - int(latency_ns)
+    t_srv, q_srv = servo_response(cmds.t, cmds.q, cmds.control_dt, s_tau, s_delay)
+    total_lag_ns = int(round(latency_ns + (s_delay + s_tau) * 1e6 + 0.5 * cmds.control_dt * 1e9))
+    q_at_frames = interp_rows(t_srv, q_srv, t_ns - int(latency_ns)) if len(cmds.t) >= 2 else None
+    return total_lag_ns, q_at_frames
 
-    # ---- partial frames: infer a missing node from its neighbours + PCC where well-posed
-    q_at_frames = interp_rows(t_srv, q_srv, t_ns - int(latency_ns)) if len(t_cmd) >= 2 else None
-    inferred = np.zeros_like(found)
-    infer_counts: dict[str, Any] = {}
-    cand = reason == "partial"
-    if q_at_frames is not None and cand.any():
-        lengths = segment_bend_length(q_at_frames, geom)[1]
-        bias, l_sd, l_rec = length_prior(poses, usable, lengths, geom, cfg.infer)
-        poses, inferred, infer_counts = infer_missing_nodes(poses, found, lengths + bias, cand, cfg.infer, l_sd)
-        infer_counts = {**infer_counts, "length_prior": l_rec}
-        done = cand & np.all(np.isfinite(poses[..., :2]), axis=(1, 2))
-        with np.errstate(invalid="ignore"):
-            bend2 = np.abs(relative_local_poses(poses)[..., 2])
-        reason[done] = ""
-        flag(done & (np.nan_to_num(bend2, nan=0.0).max(-1) > g.max_local_bend_rad), "implausible")
-    usable = reason == ""
 
-    # ---- implausible jumps: spike of observed minus command-predicted node positions
-    if q_at_frames is not None:
-        pred = pcc_forward(q_at_frames, geom)
-        resid = poses[:, 1:, :2] - pred[:, 1:, :2]
-        flag(spike_mask(resid, usable, g.jump_window_frames, g.jump_mm), "jump")
-    usable = reason == ""
+def _infer_partial(fa: _FrameArrays, q_at_frames: np.ndarray | None, geom: Geometry,
+                   cfg: CurateConfig) -> dict[str, Any]:
+    """Infer a partial frame's missing nodes from its neighbours + PCC where well-posed; returns the counts.
 
-    # ---- per control step: observed racks, jams/snaps, bounds margins, difficulty
+    A frame whose every node is then known is kept again, unless the inferred pose is implausible.
+    """
+    cand = fa.reason == "partial"
+    if q_at_frames is None or not cand.any():
+        return {}
+    lengths = segment_bend_length(q_at_frames, geom)[1]
+    bias, l_sd, l_rec = length_prior(fa.poses, fa.usable(), lengths, geom, cfg.infer)
+    fa.poses, fa.inferred, counts = infer_missing_nodes(fa.poses, fa.found, lengths + bias, cand, cfg.infer, l_sd)
+    done = cand & np.all(np.isfinite(fa.poses[..., :2]), axis=(1, 2))
+    fa.reason[done] = ""
+    fa.flag(done & _too_bent(fa.poses, cfg.gates.max_local_bend_rad), "implausible")
+    return {**counts, "length_prior": l_rec}
+
+
+def _jump_gate(fa: _FrameArrays, q_at_frames: np.ndarray | None, geom: Geometry, g: GateConfig) -> None:
+    """Flag "jump": a spike of observed minus command-predicted node positions."""
+    if q_at_frames is None:
+        return
+    pred = pcc_forward(q_at_frames, geom)
+    resid = fa.poses[:, 1:, :2] - pred[:, 1:, :2]
+    fa.flag(spike_mask(resid, fa.usable(), g.jump_window_frames, g.jump_mm), "jump")
+
+
+def _mark_bench_events(ev: pd.DataFrame | None, t_cmd: np.ndarray, jam: np.ndarray, snap: np.ndarray,
+                       cfg: CurateConfig) -> dict[str, int]:
+    """Count the bench's own jam/snap events and (``use_bench_events``) add their padded steps to jam/snap in place."""
     big_t = len(t_cmd)
-    ok_idx = np.flatnonzero(usable)
-    p_steps, ok_steps = interpolate_poses(t_ns[ok_idx] - total_lag_ns, poses[ok_idx], t_cmd,
-                                          int(round(3.5 / float(sess.meta["camera"]["fps"]) * 1e9)))
-    q_obs = np.where(ok_steps[:, None], observed_racks(np.nan_to_num(p_steps), geom), np.nan)
-    margins = bounds.margins(q_cmd) if big_t else np.zeros((0, 2 * n))
-    jam, snap, jam_recs = detect_jams(q_cmd, np.nan_to_num(q_obs), ok_steps, margins, cfg.jams)
-    ev = sess.events
     bench_events: dict[str, int] = {}
-    if ev is not None and len(ev):
-        for kind in ("jam", "snap"):
-            te = ev.loc[ev["kind"] == kind, "t_ns"].to_numpy(np.int64)
-            bench_events[kind] = int(te.size)
-            if cfg.use_bench_events and te.size and big_t:
-                idx = np.clip(np.searchsorted(t_cmd, te), 0, big_t - 1)
-                mark = np.zeros(big_t, bool)
-                mark[idx] = True
-                from robot.data.curation_signals import dilate
+    if ev is None or not len(ev):
+        return bench_events
+    for kind in ("jam", "snap"):
+        te = ev.loc[ev["kind"] == kind, "t_ns"].to_numpy(np.int64)
+        bench_events[kind] = int(te.size)
+        if cfg.use_bench_events and te.size and big_t:
+            idx = np.clip(np.searchsorted(t_cmd, te), 0, big_t - 1)
+            mark = np.zeros(big_t, bool)
+            mark[idx] = True
+            target = jam if kind == "jam" else snap
+            target |= dilate(mark, cfg.event_pad_steps)
+    return bench_events
 
-                target = jam if kind == "jam" else snap
-                target |= dilate(mark, cfg.event_pad_steps)
+
+def _step_labels(sess: Any, fa: _FrameArrays, cmds: _Commands, total_lag_ns: int, fps: float, geom: Geometry,
+                 bounds: RackBounds, cfg: CurateConfig, params: dict[str, Any] | None) -> _Steps:
+    """Per control step: observed racks, jams/snaps, bounds margins, difficulty and the exclusion reason."""
+    big_t = len(cmds.t)
+    ok_idx = np.flatnonzero(fa.usable())
+    p_steps, ok_steps = interpolate_poses(fa.t_ns[ok_idx] - total_lag_ns, fa.poses[ok_idx], cmds.t,
+                                          int(round(3.5 / fps * 1e9)))
+    q_obs = np.where(ok_steps[:, None], observed_racks(np.nan_to_num(p_steps), geom), np.nan)
+    margins = bounds.margins(cmds.q) if big_t else np.zeros((0, 2 * geom.n_segments))
+    jam, snap, jam_recs = detect_jams(cmds.q, np.nan_to_num(q_obs), ok_steps, margins, cfg.jams)
+    bench_events = _mark_bench_events(sess.events, cmds.t, jam, snap, cfg)
     margin_min = margins.min(-1) if big_t else np.zeros(0)
     beyond = margin_min < -cfg.beyond_tol_mm
-    difficulty = difficulty_labels(q_cmd, geom, bounds, params) if big_t else np.zeros(0, object)
+    difficulty = difficulty_labels(cmds.q, geom, bounds, params) if big_t else np.zeros(0, object)
     step_reason = np.full(big_t, "", dtype=object)
-    for mask, why in ((cmd_bad, "nonfinite"), (beyond, "beyond_bounds"), (snap, "snap"), (jam, "jam")):
+    for mask, why in ((cmds.bad, "nonfinite"), (beyond, "beyond_bounds"), (snap, "snap"), (jam, "jam")):
         step_reason[mask & (step_reason == "")] = why
-    steps_df = pd.DataFrame({"step": cmd["step"].to_numpy(np.int64), "t_ns": t_cmd})
-    q_sent = cmd[cmd_cols].to_numpy(np.float64)  # as recorded: a nonfinite step keeps its NaN/inf (and is excluded)
-    for j, c in enumerate(cmd_cols):
+    return _Steps(step_reason, margin_min, difficulty, ok_steps, jam_recs, bench_events)
+
+
+def _steps_frame(commands: pd.DataFrame, cmds: _Commands, st: _Steps, boundary_margin_mm: float) -> pd.DataFrame:
+    """steps.parquet: the commands as recorded (a nonfinite step keeps its NaN/inf, and is excluded) + labels."""
+    steps_df = pd.DataFrame({"step": commands["step"].to_numpy(np.int64), "t_ns": cmds.t})
+    q_sent = commands[cmds.cols].to_numpy(np.float64)
+    for j, c in enumerate(cmds.cols):
         steps_df[c] = q_sent[:, j]
-    steps_df["margin_min_mm"] = margin_min
-    steps_df["boundary"] = margin_min < cfg.boundary_margin_mm
-    steps_df["difficulty"] = pd.Series(difficulty, dtype=object)
-    steps_df["has_pose"] = ok_steps
-    steps_df["excluded"] = step_reason != ""
-    steps_df["exclude_reason"] = pd.Series(step_reason, dtype=object)
+    steps_df["margin_min_mm"] = st.margin_min
+    steps_df["boundary"] = st.margin_min < boundary_margin_mm
+    steps_df["difficulty"] = pd.Series(st.difficulty, dtype=object)
+    steps_df["has_pose"] = st.has_pose
+    steps_df["excluded"] = st.reason != ""
+    steps_df["exclude_reason"] = pd.Series(st.reason, dtype=object)
+    return steps_df
 
-    # ---- frames inside excluded steps carry the step's reason (after perception reasons)
-    if big_t:
-        k = np.clip(np.searchsorted(t_cmd, t_ns - total_lag_ns, side="right") - 1, 0, big_t - 1)
-        fr_step_reason = step_reason[k]
-        for why in ("jam", "snap", "beyond_bounds"):
-            flag(fr_step_reason == why, why)
-        fr_margin = margin_min[k]
-        fr_diff = difficulty[k]
-    else:
-        fr_margin = np.full(f, np.nan)
-        fr_diff = np.full(f, "", dtype=object)
-    kept = reason == ""
-    # ---- second latency pass without the jammed/slipping stretches (their motion is not the
-    # reference's): the estimate the poses are aligned with
-    if lat.get("latency_ns") is not None and (reason != "").sum() > (~usable).sum() and kept.sum() >= 10:
-        lat2 = timing(kept)
-        if lat2.get("latency_ns") is not None:
-            lat = dict(lat2, first_pass_ms=lat["latency_ms"])
-            latency_ns = int(lat["latency_ns"])
-            t_cap = t_ns - latency_ns
-            if not use_fb:
-                servo = {"servo_delay_ms": lat["servo_delay_ms"], "servo_tau_ms": lat["servo_tau_ms"],
-                         "servo_lag_ms": lat["servo_lag_ms"], "score": lat["score"]}
-    if lat.get("warning") and lat.get("latency_ns") is not None:
-        warnings.append(lat["warning"])
 
-    poses_df = pd.DataFrame({"frame_index": frames["frame_index"].to_numpy(np.int64), "t_ns": t_ns,
+def _frame_step_labels(fa: _FrameArrays, t_cmd: np.ndarray, st: _Steps,
+                       total_lag_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames inside jam/snap/beyond_bounds steps get the step's reason (after perception's); their margin, difficulty."""
+    big_t = len(t_cmd)
+    if not big_t:
+        return np.full(len(fa.t_ns), np.nan), np.full(len(fa.t_ns), "", dtype=object)
+    k = np.clip(np.searchsorted(t_cmd, fa.t_ns - total_lag_ns, side="right") - 1, 0, big_t - 1)
+    fr_step_reason = st.reason[k]
+    for why in ("jam", "snap", "beyond_bounds"):
+        fa.flag(fr_step_reason == why, why)
+    return st.margin_min[k], st.difficulty[k]
+
+
+def _second_latency_pass(fa: _FrameArrays, lat: dict[str, Any], servo: dict[str, Any], n_unusable: int,
+                         cmds: _Commands, ref: _Reference, geom: Geometry,
+                         cfg: LatencyConfig) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Latency again without the jammed/slipping stretches (their motion is not the reference's), when any were found.
+
+    ``n_unusable`` counts the frames not kept before the step reasons were applied; this is the
+    estimate the poses are aligned with.
+    """
+    kept = fa.usable()
+    if lat.get("latency_ns") is None or (fa.reason != "").sum() <= n_unusable or kept.sum() < 10:
+        return lat, servo
+    lat2 = _estimate_timing(fa, kept, cmds, ref, geom, cfg)
+    if lat2.get("latency_ns") is None:
+        return lat, servo
+    lat = dict(lat2, first_pass_ms=lat["latency_ms"])
+    return lat, (servo if ref.use_fb else _servo_of(lat))
+
+
+def _poses_frame(frames: pd.DataFrame, fa: _FrameArrays, t_cap: np.ndarray, n: int) -> pd.DataFrame:
+    """poses.parquet (SPEC §3): per frame row, times, node poses, kept and reason."""
+    poses_df = pd.DataFrame({"frame_index": frames["frame_index"].to_numpy(np.int64), "t_ns": fa.t_ns,
                              "t_capture_ns": t_cap.astype(np.int64)})
-    flat = poses.reshape(f, 3 * (n + 1))
+    flat = fa.poses.reshape(len(fa.t_ns), 3 * (n + 1))
     for j, c in enumerate(node_pose_columns(n)):
         poses_df[c] = flat[:, j]
-    poses_df["kept"] = kept
-    poses_df["reason"] = pd.Series(reason, dtype=object).astype(str)
-    samples_df = pd.DataFrame({
-        "frame_index": poses_df["frame_index"],
-        "markers_found": found.sum(1).astype(np.int64),
-        "nodes_inferred": inferred.sum(1).astype(np.int64),
+    poses_df["kept"] = fa.usable()
+    poses_df["reason"] = pd.Series(fa.reason, dtype=object).astype(str)
+    return poses_df
+
+
+def _samples_frame(frame_index: pd.Series, fa: _FrameArrays, fr_margin: np.ndarray, fr_diff: np.ndarray,
+                   boundary_margin_mm: float, n: int) -> pd.DataFrame:
+    """samples.parquet: per frame row, perception quality and the labels at the capture time."""
+    return pd.DataFrame({
+        "frame_index": frame_index,
+        "markers_found": fa.found.sum(1).astype(np.int64),
+        "nodes_inferred": fa.inferred.sum(1).astype(np.int64),
         # bit k set: node k seen (found) / inferred from its neighbours
-        "found_mask": (found.astype(np.int64) << np.arange(n + 1)).sum(1),
-        "inferred_mask": (inferred.astype(np.int64) << np.arange(n + 1)).sum(1),
-        "reprojection_px": reproj,
-        "sharpness": sharp,
+        "found_mask": (fa.found.astype(np.int64) << np.arange(n + 1)).sum(1),
+        "inferred_mask": (fa.inferred.astype(np.int64) << np.arange(n + 1)).sum(1),
+        "reprojection_px": fa.reproj,
+        "sharpness": fa.sharp,
         "margin_min_mm": fr_margin,
-        "boundary": fr_margin < cfg.boundary_margin_mm,
+        "boundary": fr_margin < boundary_margin_mm,
         "difficulty": pd.Series(fr_diff, dtype=object).astype(str),
     })
-    counts = {r: int((reason == r).sum()) for r in REASONS}
-    summary: dict[str, Any] = {
+
+
+def _latency_summary(lat: dict[str, Any], servo: dict[str, Any], use_fb: bool, total_lag_ns: int) -> dict[str, Any]:
+    """curation.json's latency and servo part."""
+    return {
         "latency_ms": None if lat.get("latency_ns") is None else float(lat["latency_ms"]),
-        "latency": {k2: v for k2, v in lat.items() if k2 != "curve"},
+        "latency": {k: v for k, v in lat.items() if k != "curve"},
         "latency_reference": "feedback" if use_fb else "commands",
         # SPEC §3: the servos' own lag behind their commands, apart from the camera's latency
         "servo_lag_ms": servo.get("servo_lag_ms"),
@@ -493,31 +605,82 @@ def _curate_arrays(
         "latency_uncertainty_ms": lat.get("latency_uncertainty_ms"),
         "latency_separable": lat.get("separable", True if use_fb and lat.get("latency_ns") is not None else None),
         "command_to_observation_lag_ms": total_lag_ns / 1e6,
-        "frames": int(f),
+    }
+
+
+def _frame_summary(fa: _FrameArrays, n: int, infer_counts: dict[str, Any]) -> dict[str, Any]:
+    """curation.json's frame part: kept frames, the node funnel, counts per reason."""
+    kept, found, inferred, arrived = fa.usable(), fa.found, fa.inferred, ~fa.dropped
+    counts = {r: int((fa.reason == r).sum()) for r in REASONS}
+    return {
+        "frames": int(len(fa.t_ns)),
         "frames_kept": int(kept.sum()),
         # the funnel at node level: of the nodes of the frames that arrived, seen / inferred / known in kept frames
         "nodes": {
-            "arrived": int((~dropped).sum() * (n + 1)),
-            "seen": int(found[~dropped].sum()),
+            "arrived": int(arrived.sum() * (n + 1)),
+            "seen": int(found[arrived].sum()),
             "inferred": int(inferred.sum()),
             "known_in_kept_frames": int(((found | inferred) & kept[:, None]).sum()),
-            "seen_fraction": float(found[~dropped].mean()) if (~dropped).any() else None,
-            "kept_fraction": float((found | inferred)[kept].sum() / max((~dropped).sum() * (n + 1), 1)),
+            "seen_fraction": float(found[arrived].mean()) if arrived.any() else None,
+            "kept_fraction": float((found | inferred)[kept].sum() / max(arrived.sum() * (n + 1), 1)),
         },
         "frames_partial_inferred": int((inferred.any(1) & kept).sum()),
         "inference": infer_counts,
         "counts": counts,
         "perception_dropped": int(sum(counts[r] for r in PERCEPTION_REASONS)),
-        "steps": int(big_t),
-        "steps_excluded": {r: int((step_reason == r).sum()) for r in ("nonfinite", "jam", "snap", "beyond_bounds")},
-        "steps_with_pose": int(ok_steps.sum()),
-        "jams_detected": sum(1 for r in jam_recs if r["kind"] == "jam"),
-        "snaps_detected": sum(1 for r in jam_recs if r["kind"] == "snap"),
-        "bench_events": bench_events,
-        "jam_records": jam_recs[:500],
-        "difficulty_counts": {str(k2): int(v) for k2, v in pd.Series(difficulty).value_counts().items()},
-        "warnings": warnings,
     }
+
+
+def _step_summary(st: _Steps) -> dict[str, Any]:
+    """curation.json's step part: excluded steps per reason, jams/snaps found and the bench's own events."""
+    return {
+        "steps": int(len(st.reason)),
+        "steps_excluded": {r: int((st.reason == r).sum()) for r in ("nonfinite", "jam", "snap", "beyond_bounds")},
+        "steps_with_pose": int(st.has_pose.sum()),
+        "jams_detected": sum(1 for r in st.jam_recs if r["kind"] == "jam"),
+        "snaps_detected": sum(1 for r in st.jam_recs if r["kind"] == "snap"),
+        "bench_events": st.bench_events,
+        "jam_records": st.jam_recs[:500],
+        "difficulty_counts": {str(k): int(v) for k, v in pd.Series(st.difficulty).value_counts().items()},
+    }
+
+
+def _curate_arrays(
+    sess: Any,
+    frames: pd.DataFrame,
+    perc: PerceptionResult,
+    geom: Geometry,
+    bounds: RackBounds,
+    cfg: CurateConfig,
+    params: dict[str, Any] | None,
+    warnings: list[str],
+) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, dict[str, Any]]:
+    """Curation of one read session's arrays, in the module doc's order: poses, samples, steps, summary.
+
+    Perception gates → latency (first pass) → partial-frame inference → jump gate → step labels
+    → step reasons on the frames → second latency pass (the one the poses are aligned with).
+    """
+    n, g = geom.n_segments, cfg.gates
+    fa = _scatter_perception(frames, perc, n, warnings)
+    _perception_gates(fa, g, n)
+    cmds = _read_commands(sess)
+    ref = _latency_reference(sess, cfg.latency, cmds, warnings)
+    lat, servo = _first_latency(fa, cmds, ref, geom, cfg.latency)
+    total_lag_ns, q_at_frames = _command_model(lat, servo, cmds, fa.t_ns, warnings)
+    infer_counts = _infer_partial(fa, q_at_frames, geom, cfg)
+    _jump_gate(fa, q_at_frames, geom, g)
+    n_unusable = int((fa.reason != "").sum())
+    st = _step_labels(sess, fa, cmds, total_lag_ns, ref.fps, geom, bounds, cfg, params)
+    steps_df = _steps_frame(sess.commands, cmds, st, cfg.boundary_margin_mm)
+    fr_margin, fr_diff = _frame_step_labels(fa, cmds.t, st, total_lag_ns)
+    lat, servo = _second_latency_pass(fa, lat, servo, n_unusable, cmds, ref, geom, cfg.latency)
+    if lat.get("warning") and lat.get("latency_ns") is not None:
+        warnings.append(lat["warning"])
+    t_cap = fa.t_ns - int(lat.get("latency_ns") or 0)
+    poses_df = _poses_frame(frames, fa, t_cap, n)
+    samples_df = _samples_frame(poses_df["frame_index"], fa, fr_margin, fr_diff, cfg.boundary_margin_mm, n)
+    summary = {**_latency_summary(lat, servo, ref.use_fb, total_lag_ns), **_frame_summary(fa, n, infer_counts),
+               **_step_summary(st), "warnings": warnings}
     return poses_df, samples_df, steps_df, summary
 
 
