@@ -135,15 +135,8 @@ def estimate_latency(
     stream use :func:`estimate_latency_and_servo`, which models the servo lag.
     Returns {"latency_ns", "latency_ms", "score", "frames_used", "curve"}.
     """
-    n_all = len(t_frames)
-    stride = max(1, n_all // max(cfg.max_frames, 2))
-    sel = np.arange(0, n_all, stride)
-    t_f = t_frames[sel].astype(np.float64)
-    pos = poses[sel, 1:, :2]
-    ok = usable[sel] & np.all(np.isfinite(pos), axis=(1, 2))
-    # a pair counts when both frames are usable and consecutive in the strided sample
-    pair_ok = ok[1:] & ok[:-1]
-    pos = np.where(np.isfinite(pos), pos, 0.0)
+    obs = _strided_frames(t_frames, poses, usable, cfg.max_frames)
+    t_f, pos, pair_ok = obs.t_f, obs.pos, obs.pair_ok
     lo, hi = cfg.search_ms
     taus = [0.0]
     best = (-np.inf, 0.0, 0.0)
@@ -373,6 +366,118 @@ def _pair_terms(t_f: np.ndarray, pos: np.ndarray, pair_ok: np.ndarray, t_pos: np
     return by(np.sum(a * b, 1)), by(np.sum(a * a, 1)), by(np.sum(b * b, 1)), by(r), int(a.shape[0])
 
 
+@dataclass
+class _Strided:
+    """The evenly strided frames a latency search scores, cut into ``n_blocks`` consecutive blocks."""
+
+    t_f: np.ndarray  # frame times (ns, float)
+    pos: np.ndarray  # observed node positions (F, N, 2), NaN → 0 (such frames do not vote)
+    pair_ok: np.ndarray  # frame pairs that vote: both usable and consecutive in the strided sample
+    block: np.ndarray  # block index of each pair
+    n_blocks: int
+
+    def terms(self, t_pos: np.ndarray, nodes: np.ndarray, lag_ms: float,
+              cfg: LatencyConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+        """:func:`_pair_terms` of these frames against predicted nodes ``lag_ms`` earlier."""
+        return _pair_terms(self.t_f, self.pos, self.pair_ok, t_pos, nodes, lag_ms * 1e6, cfg.min_motion_mm,
+                           cfg.trim_fraction, self.block, self.n_blocks)
+
+
+def _strided_frames(t_frames: np.ndarray, poses: np.ndarray, usable: np.ndarray, max_frames: int,
+                    n_blocks: int = 1) -> _Strided:
+    """At most about ``max_frames`` frames, evenly strided, with the pairs that may vote (both searches use it)."""
+    n_all = len(t_frames)
+    stride = max(1, n_all // max(max_frames, 2))
+    sel = np.arange(0, n_all, stride)
+    t_f = t_frames[sel].astype(np.float64)
+    pos = poses[sel, 1:, :2]
+    ok = usable[sel] & np.all(np.isfinite(pos), axis=(1, 2))
+    # a pair counts when both frames are usable and consecutive in the strided sample
+    pair_ok = ok[1:] & ok[:-1]
+    pos = np.where(np.isfinite(pos), pos, 0.0)
+    block = np.minimum((np.arange(len(t_f) - 1) * n_blocks) // max(len(t_f) - 1, 1), n_blocks - 1)
+    return _Strided(t_f, pos, pair_ok, block, n_blocks)
+
+
+class _ServoNodes:
+    """PCC node positions of the servo response to the commands, per τ (cached: the fine search revisits τ)."""
+
+    def __init__(self, t_cmd: np.ndarray, q_cmd: np.ndarray, control_dt_s: float, geom: Geometry) -> None:
+        self._args = (t_cmd, q_cmd, control_dt_s)
+        self._geom = geom
+        self._cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def __call__(self, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        if tau not in self._cache:
+            t_cmd, q_cmd, dt = self._args
+            t_pos, q_pos = servo_response(t_cmd, q_cmd, dt, tau)
+            self._cache[tau] = (t_pos, pcc_forward(q_pos, self._geom)[:, 1:, :2].reshape(len(t_pos), -1))
+        return self._cache[tau]
+
+
+def _coarse_grid(obs: _Strided, nodes_for: _ServoNodes, taus: np.ndarray, lags: np.ndarray,
+                 cfg: LatencyConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Score (correlation), residual and per-block score over the (τ, L) grid; and the most pairs used."""
+    nb = obs.n_blocks
+    score = np.full((len(taus), len(lags)), np.nan)
+    sse = np.full_like(score, np.nan)
+    bscore = np.full((len(taus), len(lags), nb), np.nan)
+    used = 0
+    for i, tau in enumerate(taus):
+        t_pos, nodes = nodes_for(float(tau))
+        for j, lag in enumerate(lags):
+            ab, aa, bb, rr, m = obs.terms(t_pos, nodes, lag, cfg)
+            if m < 10:
+                continue
+            used = max(used, m)
+            score[i, j] = ab.sum() / np.sqrt(aa.sum() * bb.sum())
+            sse[i, j] = rr.sum()
+            with np.errstate(invalid="ignore", divide="ignore"):
+                bscore[i, j] = ab / np.sqrt(aa * bb)
+    return score, sse, bscore, used
+
+
+def _fine_search(obs: _Strided, nodes_for: _ServoNodes, best: tuple[float, float, float], lag0: float,
+                 cfg: LatencyConfig) -> tuple[float, float, float]:
+    """Refine (score, L, τ) near the coarse optimum ``best`` (found at lag ``lag0``): L on the fine step, τ around."""
+    tau_best = best[2]
+    fine_taus = _grid(max(tau_best - cfg.servo_tau_step_ms, cfg.servo_tau_range_ms[0]),
+                      min(tau_best + cfg.servo_tau_step_ms, cfg.servo_tau_range_ms[1]),
+                      max(cfg.servo_tau_step_ms / 5, cfg.fine_step_ms))
+    for tau in fine_taus:
+        t_pos, nodes = nodes_for(float(tau))
+        for lag in _grid(max(lag0 - cfg.coarse_step_ms, cfg.search_ms[0]),
+                         min(lag0 + cfg.coarse_step_ms, cfg.search_ms[1]), cfg.fine_step_ms):
+            ab, aa, bb, _, m = obs.terms(t_pos, nodes, lag, cfg)
+            if m >= 10:
+                sc = float(ab.sum() / np.sqrt(aa.sum() * bb.sum()))
+                if sc > best[0]:
+                    best = (sc, float(lag), float(tau))
+    return best
+
+
+def _latency_uncertainty(lags: np.ndarray, sse: np.ndarray, bscore: np.ndarray,
+                         used: int) -> tuple[list[float], float, float, float]:
+    """How well L is pinned down: best L per block, their spread, the blocks' ±, the likelihood-ratio width."""
+    blk_lat = []
+    for b in range(bscore.shape[-1]):
+        sb = bscore[..., b]
+        if np.isfinite(sb).any():
+            blk_lat.append(float(lags[np.unravel_index(int(np.nanargmax(sb)), sb.shape)[1]]))
+    spread = (max(blk_lat) - min(blk_lat)) if len(blk_lat) >= 2 else float("inf")
+    # the whole-session estimate's uncertainty from the blocks' scatter (robust s.d. / √blocks, ×2 ≈ 95 %)
+    if len(blk_lat) >= 3:
+        bl = np.asarray(blk_lat)
+        block_unc = float(2.0 * 1.4826 * np.median(np.abs(bl - np.median(bl))) / np.sqrt(bl.size))
+    else:
+        block_unc = float("inf")
+    dof = max(used * 2, 1)  # x and y of each pair: roughly independent residuals
+    lr_bound = np.nanmin(sse) * (1.0 + 5.99 / dof)  # χ²₂(0.95) = 5.99: two parameters (L, τ)
+    region = np.isfinite(sse) & (sse <= lr_bound)
+    lr_width = float(lags[region.any(0)].max() - lags[region.any(0)].min()) if region.any() else float("inf")
+    return blk_lat, spread, block_unc, lr_width
+
+
 def estimate_latency_and_servo(
     t_frames: np.ndarray,
     poses: np.ndarray,
@@ -397,85 +502,23 @@ def estimate_latency_and_servo(
     Returns latency_ns/latency_ms, servo_tau_ms, servo_lag_ms, score, latency_uncertainty_ms,
     block_latency_ms, separable, warning (None or text), frames_used.
     """
-    n_all = len(t_frames)
-    stride = max(1, n_all // max(cfg.max_frames, 2))
-    sel = np.arange(0, n_all, stride)
-    t_f = t_frames[sel].astype(np.float64)
-    pos = poses[sel, 1:, :2]
-    ok = usable[sel] & np.all(np.isfinite(pos), axis=(1, 2))
-    pair_ok = ok[1:] & ok[:-1]
-    pos = np.where(np.isfinite(pos), pos, 0.0)
     nb = max(1, int(cfg.blocks))
-    block = np.minimum((np.arange(len(t_f) - 1) * nb) // max(len(t_f) - 1, 1), nb - 1)
-    none = {"latency_ns": None, "latency_ms": None, "servo_tau_ms": None, "servo_lag_ms": None, "score": None,
-            "latency_uncertainty_ms": None, "block_latency_ms": [], "separable": False,
-            "warning": "too little usable motion to estimate the latency", "frames_used": int(pair_ok.sum())}
+    obs = _strided_frames(t_frames, poses, usable, cfg.max_frames, nb)
     lags = _grid(*cfg.search_ms, cfg.coarse_step_ms)
     taus = _grid(*cfg.servo_tau_range_ms, cfg.servo_tau_step_ms)
-    score = np.full((len(taus), len(lags)), np.nan)
-    sse = np.full_like(score, np.nan)
-    bscore = np.full((len(taus), len(lags), nb), np.nan)
-    used = 0
-    node_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-
-    def nodes_for(tau: float) -> tuple[np.ndarray, np.ndarray]:
-        if tau not in node_cache:
-            t_pos, q_pos = servo_response(t_cmd, q_cmd, control_dt_s, tau)
-            node_cache[tau] = (t_pos, pcc_forward(q_pos, geom)[:, 1:, :2].reshape(len(t_pos), -1))
-        return node_cache[tau]
-
-    for i, tau in enumerate(taus):
-        t_pos, nodes = nodes_for(float(tau))
-        for j, lag in enumerate(lags):
-            ab, aa, bb, rr, m = _pair_terms(t_f, pos, pair_ok, t_pos, nodes, lag * 1e6, cfg.min_motion_mm,
-                                            cfg.trim_fraction, block, nb)
-            if m < 10:
-                continue
-            used = max(used, m)
-            score[i, j] = ab.sum() / np.sqrt(aa.sum() * bb.sum())
-            sse[i, j] = rr.sum()
-            with np.errstate(invalid="ignore", divide="ignore"):
-                bscore[i, j] = ab / np.sqrt(aa * bb)
+    nodes_for = _ServoNodes(t_cmd, q_cmd, control_dt_s, geom)
+    score, sse, bscore, used = _coarse_grid(obs, nodes_for, taus, lags, cfg)
     if not np.isfinite(score).any():
-        return none
+        return {"latency_ns": None, "latency_ms": None, "servo_tau_ms": None, "servo_lag_ms": None, "score": None,
+                "latency_uncertainty_ms": None, "block_latency_ms": [], "separable": False,
+                "warning": "too little usable motion to estimate the latency", "frames_used": int(obs.pair_ok.sum())}
     i, j = np.unravel_index(int(np.nanargmax(score)), score.shape)
-    tau_best = float(taus[i])
     # fine search of L (and τ around the best) near the coarse optimum
-    best = (float(score[i, j]), float(lags[j]), tau_best)
-    fine_taus = _grid(max(tau_best - cfg.servo_tau_step_ms, cfg.servo_tau_range_ms[0]),
-                      min(tau_best + cfg.servo_tau_step_ms, cfg.servo_tau_range_ms[1]),
-                      max(cfg.servo_tau_step_ms / 5, cfg.fine_step_ms))
-    for tau in fine_taus:
-        t_pos, nodes = nodes_for(float(tau))
-        for lag in _grid(max(lags[j] - cfg.coarse_step_ms, cfg.search_ms[0]),
-                         min(lags[j] + cfg.coarse_step_ms, cfg.search_ms[1]), cfg.fine_step_ms):
-            ab, aa, bb, _, m = _pair_terms(t_f, pos, pair_ok, t_pos, nodes, lag * 1e6, cfg.min_motion_mm,
-                                           cfg.trim_fraction, block, nb)
-            if m >= 10:
-                sc = float(ab.sum() / np.sqrt(aa.sum() * bb.sum()))
-                if sc > best[0]:
-                    best = (sc, float(lag), float(tau))
-    sc, lag_ms, tau_ms = best
-    # how well is L pinned down? (a) best L per block, (b) likelihood-ratio region of the residual
-    blk_lat = []
-    for b in range(nb):
-        sb = bscore[..., b]
-        if np.isfinite(sb).any():
-            blk_lat.append(float(lags[np.unravel_index(int(np.nanargmax(sb)), sb.shape)[1]]))
-    spread = (max(blk_lat) - min(blk_lat)) if len(blk_lat) >= 2 else float("inf")
-    # the whole-session estimate's uncertainty from the blocks' scatter (robust s.d. / √blocks, ×2 ≈ 95 %)
-    if len(blk_lat) >= 3:
-        bl = np.asarray(blk_lat)
-        block_unc = float(2.0 * 1.4826 * np.median(np.abs(bl - np.median(bl))) / np.sqrt(bl.size))
-    else:
-        block_unc = float("inf")
-    dof = max(used * 2, 1)  # x and y of each pair: roughly independent residuals
-    lr_bound = np.nanmin(sse) * (1.0 + 5.99 / dof)  # χ²₂(0.95) = 5.99: two parameters (L, τ)
-    region = np.isfinite(sse) & (sse <= lr_bound)
-    lr_width = float(lags[region.any(0)].max() - lags[region.any(0)].min()) if region.any() else float("inf")
+    sc, lag_ms, tau_ms = _fine_search(obs, nodes_for, (float(score[i, j]), float(lags[j]), float(taus[i])),
+                                      lags[j], cfg)
+    blk_lat, spread, block_unc, lr_width = _latency_uncertainty(lags, sse, bscore, used)
     unc = max(block_unc, lr_width)
-    frame_ms = 1e3 / fps
-    separable = unc <= cfg.max_uncertainty_frames * frame_ms
+    separable = unc <= cfg.max_uncertainty_frames * (1e3 / fps)
     warning = None
     if not separable:
         warning = (f"latency not pinned down to {cfg.max_uncertainty_frames:g} frame by this session's motion: "
@@ -486,7 +529,7 @@ def estimate_latency_and_servo(
     return {"latency_ns": int(round(lag_ms * 1e6)), "latency_ms": lag_ms, "servo_tau_ms": tau_ms,
             "servo_delay_ms": 0.0, "servo_lag_ms": tau_ms, "score": sc, "latency_uncertainty_ms": unc,
             "block_latency_ms": blk_lat, "lr_width_ms": lr_width, "separable": bool(separable), "warning": warning,
-            "frames_used": int(pair_ok.sum())}
+            "frames_used": int(obs.pair_ok.sum())}
 
 
 # --------------------------------------------------------------------------- partial frames
