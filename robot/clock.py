@@ -8,7 +8,9 @@ firmware, simulated camera) still agrees on one timeline.
 
 from __future__ import annotations
 
+import threading
 import time
+from collections.abc import Callable
 
 
 class Clock:
@@ -47,3 +49,31 @@ class ScaledClock(Clock):
 
     def now_ns(self) -> int:
         return int((time.monotonic_ns() - self._t0) * self.time_scale)
+
+
+class LoopThread:
+    """A daemon thread that runs ``body`` once; ``body`` loops while :attr:`running` is true.
+
+    The one start/stop of the background loops (the OpenCV camera's capture, the firmware
+    emulator's physics + serial loop): :meth:`stop` clears the flag and waits at most ``join_s``
+    wall seconds, so a loop blocked in I/O cannot hang the caller (being a daemon, it ends with
+    the process). ``body`` may clear :attr:`running` itself to end the loop.
+    """
+
+    def __init__(self, body: Callable[[], None], name: str, join_s: float = 2.0) -> None:
+        self._body = body
+        self.name = name
+        self.join_s = join_s
+        self.running = False
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self.running = True
+        self._thread = threading.Thread(target=self._body, name=self.name, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self.running = False
+        if self._thread is not None:
+            self._thread.join(timeout=self.join_s)
+            self._thread = None

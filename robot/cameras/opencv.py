@@ -11,7 +11,6 @@ ends (then the camera counts as lost).
 from __future__ import annotations
 
 import dataclasses
-import threading
 import time
 from pathlib import Path
 
@@ -19,7 +18,7 @@ import cv2
 import numpy as np
 
 from robot.cameras.base import Camera
-from robot.clock import Clock
+from robot.clock import Clock, LoopThread
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,8 +75,7 @@ class OpenCVCamera(Camera):
         self.is_file = isinstance(self.source, str) and Path(self.source).exists()
         self.ended = False
         self._cap: cv2.VideoCapture | None = None
-        self._thread: threading.Thread | None = None
-        self._running = False
+        self._worker = LoopThread(self._run, "camera-capture")
 
     def _open(self) -> cv2.VideoCapture | None:
         cap = cv2.VideoCapture(self.source)
@@ -97,16 +95,11 @@ class OpenCVCamera(Camera):
         self._cap = self._open()
         if self._cap is None:
             raise RuntimeError(f"camera {self.source!r}: OpenCV cannot open it")
-        self._running = True
-        self._thread = threading.Thread(target=self._run, name="camera-capture", daemon=True)
-        self._thread.start()
+        self._worker.start()
         return self
 
     def stop(self) -> None:
-        self._running = False
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        self._worker.stop()
         if self._cap is not None:
             self._cap.release()
             self._cap = None
@@ -121,7 +114,7 @@ class OpenCVCamera(Camera):
         t_next = self.clock.now_ns()
         lost_at: int | None = None
         backoff = self.backoff_s
-        while self._running:
+        while self._worker.running:
             cap = self._cap
             if cap is None:
                 time.sleep(backoff)
@@ -143,7 +136,7 @@ class OpenCVCamera(Camera):
                         continue
                     self.ended = True
                     self._event("fault", reason="video file ended")
-                    self._running = False
+                    self._worker.running = False
                     break
                 if lost_at is None:
                     lost_at = t

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from robot.clock import Clock, MonotonicClock
+from robot.clock import Clock, LoopThread, MonotonicClock
 from robot.motors import protocol as P
 
 # --------------------------------------------------------------------------- servo backends
@@ -225,8 +225,7 @@ class FirmwareEmulator:
         self._parser = P.FrameParser()
         self._late: list[tuple[float, int, bytes]] = []  # (wall due, tiebreak, bytes)
         self._late_n = 0
-        self._thread: threading.Thread | None = None
-        self._running = False
+        self._worker = LoopThread(self._run, "firmware-emulator")
         self._hooks: list[TickHook] = []
         self._last_rx = 0.0
         self.events: list[Any] = []  # backend (plant) events, for the sim bench and tests
@@ -254,17 +253,12 @@ class FirmwareEmulator:
 
     def start(self) -> FirmwareEmulator:
         self._open_pty()
-        self._running = True
         self._next_tick = self.clock.now_ns() + self._dt_ns
-        self._thread = threading.Thread(target=self._run, name="firmware-emulator", daemon=True)
-        self._thread.start()
+        self._worker.start()
         return self
 
     def stop(self) -> None:
-        self._running = False
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        self._worker.stop()
         self._close_pty()
         if self._tmp is not None:
             self._tmp.cleanup()
@@ -313,7 +307,7 @@ class FirmwareEmulator:
 
         def back() -> None:
             time.sleep(down_s)
-            if self._running:
+            if self._worker.running:
                 self._open_pty()
 
         if block:
@@ -384,7 +378,7 @@ class FirmwareEmulator:
     # ---------------------------------------------------------------- main loop
 
     def _run(self) -> None:
-        while self._running:
+        while self._worker.running:
             now = self.clock.now_ns()
             if now >= self._next_tick:
                 with self._lock:
