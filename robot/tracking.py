@@ -279,6 +279,11 @@ def stage_run(
         MlflowClient(tracking_uri()).set_terminated(parent, status="FINISHED")
 
 
+def optional_stage_run(enabled: bool, stage: str, **kwargs: Any) -> contextlib.AbstractContextManager[Any]:
+    """:func:`stage_run` when ``enabled``, else a context yielding None (``--no-mlflow``, ``log_mlflow: false``)."""
+    return stage_run(stage, **kwargs) if enabled else contextlib.nullcontext(None)
+
+
 def flatten(d: Any, prefix: str = "") -> dict[str, str]:
     """Nested params → {"a.b.c": "value"} with values truncated to MLflow's param limit."""
     out: dict[str, str] = {}

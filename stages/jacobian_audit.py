@@ -15,14 +15,14 @@ import time
 from pathlib import Path
 
 from robot.config import load_params, robot_config, workdir_root
-from robot.data.sources import skipped_figure, skipped_record, twin_only_skip
+from robot.data.sources import twin_only_skip, write_skipped
 from robot.experiments.audit import audit, audit_config, audit_sources, figure
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS, difficulty_config
 from robot.sim.config import plant_config
 from robot.sim.fidelity import fidelity_config
 from robot.sim.plant import Plant
-from robot.tracking import flatten, run_record, stage_run
+from robot.tracking import flatten, optional_stage_run, run_record
 
 METRICS = "reports/metrics/jacobian_audit.json"
 FIGURE = "reports/figures/jacobian_audit.png"
@@ -40,15 +40,15 @@ def main(argv: list[str] | None = None) -> int:
     skip = twin_only_skip(params, "jacobian_audit", "compares each Jacobian with the twin plant's own, and the "
                                                      "real robot has no oracle Jacobian")
     if skip:
-        write_json_atomic(root / METRICS, skipped_record(skip))
-        skipped_figure("Jacobian audit", skip, root / FIGURE)
+        write_skipped(skip, root / METRICS, "Jacobian audit", root / FIGURE)
         print(f"jacobian_audit: {skip}", file=sys.stderr)
         return 0
     robot, cfg = robot_config(params), audit_config(params)
     models = Path(args.models) if args.models else root / "models"
     t0 = time.perf_counter()
 
-    def run() -> dict:
+    with optional_stage_run(not args.no_mlflow, "jacobian_audit", sections=SECTIONS, inputs=[models],
+                            params=params) as r:
         plant = Plant(robot, plant_config(params), seed=cfg.seed, session_index=0)
         sources = audit_sources(params, plant, models)
         report, extra = audit(plant, robot, difficulty_config(params), cfg, fidelity_config(params).fd_step_mm,
@@ -56,15 +56,9 @@ def main(argv: list[str] | None = None) -> int:
         figure(report, extra, str(root / FIGURE))
         report["meta"] = {"elapsed_s": time.perf_counter() - t0,
                           "reference": [k for k, s in sources.items() if s.reference]}
-        return report
-
-    if args.no_mlflow:
-        report = run()
-    else:
-        with stage_run("jacobian_audit", sections=SECTIONS, inputs=[models], params=params) as r:
+        if r is not None:
             import mlflow
 
-            report = run()
             report["meta"]["mlflow"] = run_record(r)
             flat = flatten({lv: report[lv] for lv in LEVELS})
             mlflow.log_metrics({k.replace("/", "_")[:250]: float(v) for k, v in flat.items()

@@ -12,9 +12,7 @@ Writes reports/metrics/one_step.json as {"PHY"|"PURE_NN"|"HYBRID"|<ABLATION>: {"
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
-from typing import Any
 
 import pandas as pd
 import torch
@@ -24,6 +22,7 @@ from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS
 from robot.model.config import MODES, model_config, one_step_config, train_config
 from robot.model.one_step import TEST, evaluate_modes
+from robot.tracking import optional_stage_run
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,14 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg, tcfg, mcfg = one_step_config(params), train_config(params), model_config(params)
     modes = [m for m in MODES if m in tcfg.modes]  # paper modes first, then ablations
     test = pd.read_parquet(root / TEST)
-    if args.no_mlflow:
-        ctx: Any = contextlib.nullcontext(None)
-    else:
-        from robot.tracking import stage_run
-
-        ctx = stage_run("one_step", inputs=[TEST, "models"],
-                        params=params)
-    with ctx as run:
+    with optional_stage_run(not args.no_mlflow, "one_step", inputs=[TEST, "models"], params=params) as run:
         summary, rows = evaluate_modes(test, modes, list(LEVELS), root, mcfg, cfg.batch_size)
         record: dict[str, str] = {}
         if run is not None:

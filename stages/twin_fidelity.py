@@ -14,7 +14,7 @@ import sys
 import time
 
 from robot.config import load_params, robot_config, workdir_root
-from robot.data.sources import skipped_figure, skipped_record, twin_only_skip
+from robot.data.sources import twin_only_skip, write_skipped
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS, difficulty_config
 from robot.sim.config import plant_config
@@ -36,8 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     skip = twin_only_skip(params, "twin_fidelity", "measures the twin against PCC, and the twin is not what "
                                                     "the data came from")
     if skip:
-        write_json_atomic(root / METRICS, skipped_record(skip))
-        skipped_figure("Twin fidelity", skip, root / FIGURE)
+        write_skipped(skip, root / METRICS, "Twin fidelity", root / FIGURE)
         print(f"twin_fidelity: {skip}", file=sys.stderr)
         return 0
     with stage_run("twin_fidelity", params=params) as run:

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from robot.config import ParamsError
+from robot.io import write_json_atomic
 
 SOURCES = ("twin", "bench")
 SKIPPED_PREFIX = "skipped: bench data"
@@ -99,6 +100,12 @@ def twin_only_skip(params: dict[str, Any], stage: str, why: str) -> str | None:
 def skipped_record(message: str) -> dict[str, Any]:
     """What a skipped stage writes into its metrics file (DVC needs its outs; the report reads the reason)."""
     return {"skipped": message}
+
+
+def write_skipped(message: str, metrics: str | Path, title: str, figure: str | Path) -> None:
+    """A twin-only stage's outs on bench data: its metrics file and its figure both say why it was skipped."""
+    write_json_atomic(metrics, skipped_record(message))
+    skipped_figure(title, message, figure)
 
 
 def skipped_reason(metrics: Any) -> str | None:
