@@ -31,7 +31,7 @@ from robot.reports.config import PAPER_CONTROLLERS, ReportConfig, report_config
 from robot.reports.headline import headline, paper_controllers
 from robot.reports.inputs import ReportInputs, load_inputs
 from robot.reports.results import Artifact, claims_frame, evaluate_claims, render_results_md, summary
-from robot.tracking import code_or_params_dirty, foreign_results
+from robot.tracking import code_or_params_dirty, foreign_results, optional_stage_run
 
 # params sections this stage reads (hashed into the run's tags): dvc.yaml's list for the stage
 
@@ -272,6 +272,72 @@ def provenance(inp: ReportInputs, params: dict[str, Any]) -> Setting:
     return Setting(rows, tags, page)
 
 
+@dataclasses.dataclass
+class _Written:
+    """What the report wrote before RESULTS.md: tables (frames, markdown, paths), figures, claims."""
+
+    frames: dict[str, pd.DataFrame]
+    mds: dict[str, tuple[str, str]]
+    tab_paths: list[Path]
+    arts: list[Artifact]
+    claims: list[Any]
+
+
+def _write_outputs(inp: ReportInputs, cfg: ReportConfig, params: dict[str, Any], tab_dir: Path, fig_dir: Path,
+                   plot_dir: Path) -> _Written:
+    """Every table and figure, the tracking curves for ``dvc plots``, and the claims table."""
+    frames, mds, tab_paths = make_tables(inp, cfg, tab_dir)
+    arts = make_figures(inp, cfg, fig_dir, frames.get("ablation"), params)
+    curves = F.tracking_curves(inp, cfg)
+    for lv, df in curves.items():
+        with atomic_path(plot_dir / f"tracking_e_t_{lv}.csv") as tmp:
+            df.to_csv(tmp, index=False)
+    claims = evaluate_claims(inp, cfg)
+    cf = claims_frame(claims)
+    frames["claims"] = cf
+    tab_paths += T.write_table(cf, T.generic_markdown(cf[["id", "verdict", "twin", "detail"]]), None,
+                               tab_dir / "claims")
+    return _Written(frames, mds, tab_paths, arts, claims)
+
+
+def _provenance_rows(root: Path, params: dict[str, Any], run: Any, setting: Setting,
+                     inp: ReportInputs) -> dict[str, str]:
+    """RESULTS.md's provenance table: when, which commit, which MLflow run, profile, data source and bench."""
+    sha, dirty = git_commit(root)[0], code_or_params_dirty(root)
+    run_id = run.info.run_id if run is not None else "not logged (report.log_mlflow: false)"
+    prov = {
+        "generated (UTC)": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S"),
+        "git commit": f"{sha}{' (dirty)' if dirty else ''}",
+        "MLflow report run": run_id,
+        "MLflow experiment": (params.get("tracking") or {}).get("experiment", "spatiocoupled"),
+        "profile": (f"`{params['profile']}` (params.yaml `profile`; docs/team.md)" if "profile" in params
+                    else "not set (params.yaml has no `profile` key)"),
+        "paper numbers": T.PAPER_TABLE_I_SOURCE,
+        **setting.rows,
+    }
+    if run is not None:  # results whose MLflow run is not in this store say where they came from
+        prov.update({f"from elsewhere: `{k}`": v for k, v in foreign_results(inp.paths.values(), root).items()})
+    return prov
+
+
+def _log_report_run(w: _Written, record: dict[str, Any], rep: Path, plot_dir: Path, setting: Setting) -> None:
+    """Every table (also as an MLflow table), figure, curve and RESULTS.md into the open MLflow run."""
+    import mlflow
+
+    for name, df in w.frames.items():
+        mlflow.log_table(data=df.astype(object).where(df.notna(), None), artifact_file=f"tables/{name}.json")
+    for p in w.tab_paths:
+        mlflow.log_artifact(str(p), artifact_path="tables")
+    for a in w.arts:
+        if a.path:
+            mlflow.log_artifact(str(rep / a.path), artifact_path="figures")
+    for p in sorted(plot_dir.glob("*.csv")):
+        mlflow.log_artifact(str(p), artifact_path="plots")
+    mlflow.log_artifact(str(rep / "RESULTS.md"))
+    mlflow.log_metrics({k: float(v) for k, v in record.items() if k.startswith("claims_")})
+    mlflow.set_tags({f"claim.{c.id}": c.verdict for c in w.claims} | setting.tags)
+
+
 def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = None) -> dict[str, Any]:
     """Run the whole report below ``root``; returns what went into reports/metrics/report.json."""
     root = Path(root)
@@ -286,82 +352,38 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
     fig_dir.mkdir(parents=True, exist_ok=True)  # shared with other stages: remove only our own files
     for name in own_figures(cfg):
         (fig_dir / name).unlink(missing_ok=True)
-
     setting = provenance(inp, params)
-
-    def body(run: Any) -> dict[str, Any]:
-        frames, mds, tab_paths = make_tables(inp, cfg, tab_dir)
-        arts = make_figures(inp, cfg, fig_dir, frames.get("ablation"), params)
-        curves = F.tracking_curves(inp, cfg)
-        for lv, df in curves.items():
-            with atomic_path(plot_dir / f"tracking_e_t_{lv}.csv") as tmp:
-                df.to_csv(tmp, index=False)
-        claims = evaluate_claims(inp, cfg)
-        cf = claims_frame(claims)
-        frames["claims"] = cf
-        tab_paths += T.write_table(cf, T.generic_markdown(cf[["id", "verdict", "twin", "detail"]]), None,
-                                   tab_dir / "claims")
-        sha, dirty = git_commit(root)[0], code_or_params_dirty(root)
-        run_id = run.info.run_id if run is not None else "not logged (report.log_mlflow: false)"
-        prov = {
-            "generated (UTC)": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S"),
-            "git commit": f"{sha}{' (dirty)' if dirty else ''}",
-            "MLflow report run": run_id,
-            "MLflow experiment": (params.get("tracking") or {}).get("experiment", "spatiocoupled"),
-            "profile": (f"`{params['profile']}` (params.yaml `profile`; docs/team.md)" if "profile" in params
-                        else "not set (params.yaml has no `profile` key)"),
-            "paper numbers": T.PAPER_TABLE_I_SOURCE,
-            **setting.rows,
-        }
-        if run is not None:  # results whose MLflow run is not in this store say where they came from
-            prov.update({f"from elsewhere: `{k}`": v for k, v in foreign_results(inp.paths.values(), root).items()})
-        notes = [a.caption for a in arts if a.key == "animation" and "unavailable" in a.caption]
-        md = render_results_md(claims, arts, mds, {k: str(Path(v).relative_to(root)) if str(v).startswith(str(root))
-                                                   else v for k, v in inp.missing.items()}, prov, notes,
+    inputs = [p.relative_to(root) for p in inp.paths.values() if p.exists() and p.is_relative_to(root)]
+    with optional_stage_run(log_mlflow, "report", inputs=inputs, params=params) as run:
+        w = _write_outputs(inp, cfg, params, tab_dir, fig_dir, plot_dir)
+        prov = _provenance_rows(root, params, run, setting, inp)
+        notes = [a.caption for a in w.arts if a.key == "animation" and "unavailable" in a.caption]
+        md = render_results_md(w.claims, w.arts, w.mds, {k: str(Path(v).relative_to(root))
+                                                         if str(v).startswith(str(root)) else v
+                                                         for k, v in inp.missing.items()}, prov, notes,
                                setting=setting.page)
         with atomic_path(rep / "RESULTS.md") as tmp:
             tmp.write_text(md)
-        counts = summary(claims)
+        counts = summary(w.claims)
         record: dict[str, Any] = {
-            "claims": {c.id: c.verdict for c in claims},
+            "claims": {c.id: c.verdict for c in w.claims},
             "claims_reproduced": counts["reproduced"],
             "claims_partly": counts["partly"],
             "claims_not_reproduced": counts["not reproduced"],
             "claims_not_evaluated": counts["not evaluated"],
-            "figures": {a.key: a.path for a in arts},
+            "figures": {a.key: a.path for a in w.arts},
             "missing_inputs": sorted(inp.missing),
             "data_source": setting.tags["data_source"],
             "evaluate_bench": setting.tags["evaluate_bench"],
         }
         if run is not None:
-            import mlflow
-
             from robot.tracking import run_record
 
             record.update(run_record(run))
-            for name, df in frames.items():
-                mlflow.log_table(data=df.astype(object).where(df.notna(), None), artifact_file=f"tables/{name}.json")
-            for p in tab_paths:
-                mlflow.log_artifact(str(p), artifact_path="tables")
-            for a in arts:
-                if a.path:
-                    mlflow.log_artifact(str(rep / a.path), artifact_path="figures")
-            for p in sorted(plot_dir.glob("*.csv")):
-                mlflow.log_artifact(str(p), artifact_path="plots")
-            mlflow.log_artifact(str(rep / "RESULTS.md"))
-            mlflow.log_metrics({k: float(v) for k, v in record.items() if k.startswith("claims_")})
-            mlflow.set_tags({f"claim.{c.id}": c.verdict for c in claims} | setting.tags)
+            _log_report_run(w, record, rep, plot_dir, setting)
         else:
             record["mlflow_run_id"] = None
         write_json_atomic(rep / "metrics" / "report.json", record)
         write_json_atomic(rep / "metrics" / "headline.json",
                           headline(inp.get("tracking"), paper_controllers(params), cfg.levels, counts))
         return record
-
-    if not log_mlflow:
-        return body(None)
-    from robot.tracking import stage_run
-
-    inputs = [p.relative_to(root) for p in inp.paths.values() if p.exists() and p.is_relative_to(root)]
-    with stage_run("report", inputs=inputs, params=params) as run:
-        return body(run)

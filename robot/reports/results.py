@@ -386,23 +386,8 @@ def _cell_text(s: str) -> str:
     return str(s).replace("|", "\\|").replace("\n", " ")
 
 
-def render_results_md(
-    claims: list[Claim],
-    figures: list[Artifact],
-    tables: dict[str, tuple[str, str]],  # key -> (title, markdown)
-    missing: dict[str, str],
-    provenance: dict[str, str],
-    extra_notes: list[str] | None = None,
-    setting: dict[str, str] | None = None,
-) -> str:
-    """The generated results page: verdict per claim with numbers, then every figure and table.
-
-    ``setting`` (robot.reports.build.provenance): the page title, the name of the column of this run's
-    numbers, and whether the run is the twin reproduction (``on_twin``); default: the twin."""
-    s = summary(claims)
-    setting = setting or {}
-    on_twin = setting.get("on_twin", "true") == "true"
-    col = setting.get("column", "Twin")
+def _header_lines(provenance: dict[str, str], setting: dict[str, str], on_twin: bool) -> list[str]:
+    """The page title, what the numbers are (twin or not, never the paper's robot) and the provenance table."""
     who = ("These are results of the built-in digital twin, not of the paper's robot." if on_twin else
            "This run is not the twin reproduction: see the data source and evaluation rows below. Its verdicts "
            "say how the paper's claims fare on this run's numbers; twin-only inputs are skipped (named below).")
@@ -419,7 +404,13 @@ def render_results_md(
     ]
     for k, v in provenance.items():
         lines.append(f"| {k} | {_cell_text(v)} |")
-    lines += [
+    return lines
+
+
+def _claim_lines(claims: list[Claim], col: str, on_twin: bool) -> list[str]:
+    """The claims table, the twin's premises apart (ids starting with P), and what the verdicts mean."""
+    s = summary(claims)
+    lines = [
         "",
         "## Claims of the paper",
         "",
@@ -444,14 +435,12 @@ def render_results_md(
     lines += ["", f"Verdicts: *reproduced* — the claim holds {'on the twin' if on_twin else 'on this run'} by the criterion shown (thresholds in "
               "`params.yaml` → `report.claims`); *partly* — the direction holds but not everywhere, not "
               "significantly, or not by the claimed margin; *not evaluated* — an input is missing (named).", ""]
-    if missing:
-        lines += ["## Inputs not found or skipped", "", "These optional inputs were absent (or their twin-only "
-                  "stage skipped on bench data), so what depends on them is marked *not evaluated* or left out:", ""]
-        lines += [f"- `{k}`: `{v}`" for k, v in missing.items()]
-        lines.append("")
-    for n in extra_notes or []:
-        lines += [f"> {n}", ""]
-    lines += ["## Figures", ""]
+    return lines
+
+
+def _figure_lines(figures: list[Artifact]) -> list[str]:
+    """Every figure (image, link, or why it was not generated) with its caption."""
+    lines = ["## Figures", ""]
     for f in figures:
         lines.append(f"### {f.title}")
         lines.append("")
@@ -465,6 +454,33 @@ def render_results_md(
         else:
             lines.append(f"*Not generated:* {f.reason}")
         lines.append("")
+    return lines
+
+
+def render_results_md(
+    claims: list[Claim],
+    figures: list[Artifact],
+    tables: dict[str, tuple[str, str]],  # key -> (title, markdown)
+    missing: dict[str, str],
+    provenance: dict[str, str],
+    extra_notes: list[str] | None = None,
+    setting: dict[str, str] | None = None,
+) -> str:
+    """The generated results page: verdict per claim with numbers, then every figure and table.
+
+    ``setting`` (robot.reports.build.provenance): the page title, the name of the column of this run's
+    numbers, and whether the run is the twin reproduction (``on_twin``); default: the twin."""
+    setting = setting or {}
+    on_twin = setting.get("on_twin", "true") == "true"
+    lines = _header_lines(provenance, setting, on_twin) + _claim_lines(claims, setting.get("column", "Twin"), on_twin)
+    if missing:
+        lines += ["## Inputs not found or skipped", "", "These optional inputs were absent (or their twin-only "
+                  "stage skipped on bench data), so what depends on them is marked *not evaluated* or left out:", ""]
+        lines += [f"- `{k}`: `{v}`" for k, v in missing.items()]
+        lines.append("")
+    for n in extra_notes or []:
+        lines += [f"> {n}", ""]
+    lines += _figure_lines(figures)
     lines += ["## Tables", ""]
     for _key, (title, md) in tables.items():
         lines += [f"### {title}", "", md.rstrip(), ""]
