@@ -195,6 +195,29 @@ def _parent_run(exp_id: str, prun: str, tags: dict[str, str]) -> str:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+def _run_tags(root: Path, dvc_stage: str, params: dict[str, Any], chosen: dict[str, Any], prun: str,
+              inputs: Iterable[str | Path], nested_tags: dict[str, str] | None) -> dict[str, str]:
+    """The tags of a stage's run (see :func:`stage_run`): stage, commit, dirty flag, params and input hashes."""
+    sha, _ = git_commit(root)
+    tags = {
+        "stage": dvc_stage.split("@", 1)[0],
+        "dvc_stage": dvc_stage,
+        "git_dirty": str(code_or_params_dirty(root)).lower(),
+        "params_hash": params_hash(chosen),
+        "pipeline_run": prun,
+        "dvc_exp": os.environ.get("DVC_EXP_NAME", ""),
+        "profile": str(params.get("profile", "")),
+        "mlflow.source.git.commit": sha,
+        # where the data came from and where it is evaluated (SPEC §5), on every run
+        "data_source": str((params.get("collect") or {}).get("source", "")),
+        "evaluate_bench": str((params.get("evaluate") or {}).get("bench", "")),
+    }
+    for p in inputs:
+        tags[f"input.{Path(p).as_posix()}"] = hash_path(root / p)
+    tags.update(nested_tags or {})
+    return tags
+
+
 @contextlib.contextmanager
 def stage_run(
     stage: str,
@@ -236,24 +259,8 @@ def stage_run(
     chosen = select_sections(params, declared if declared is not None else list(sections or ()), strict=False)
     exp_name = (params.get("tracking") or {}).get("experiment", "spatiocoupled")
     exp_id = get_or_create_experiment(exp_name)
-    sha, _ = git_commit(root)
     prun = pipeline_run_id()
-    tags = {
-        "stage": dvc_stage.split("@", 1)[0],
-        "dvc_stage": dvc_stage,
-        "git_dirty": str(code_or_params_dirty(root)).lower(),
-        "params_hash": params_hash(chosen),
-        "pipeline_run": prun,
-        "dvc_exp": os.environ.get("DVC_EXP_NAME", ""),
-        "profile": str(params.get("profile", "")),
-        "mlflow.source.git.commit": sha,
-        # where the data came from and where it is evaluated (SPEC §5), on every run
-        "data_source": str((params.get("collect") or {}).get("source", "")),
-        "evaluate_bench": str((params.get("evaluate") or {}).get("bench", "")),
-    }
-    for p in inputs:
-        tags[f"input.{Path(p).as_posix()}"] = hash_path(root / p)
-    tags.update(nested_tags or {})
+    tags = _run_tags(root, dvc_stage, params, chosen, prun, inputs, nested_tags)
     parent = None
     if in_pipeline():
         parent = _parent_run(exp_id, prun, {k: tags[k] for k in ("pipeline_run", "dvc_exp", "profile",

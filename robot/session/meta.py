@@ -178,20 +178,8 @@ class _Checker:
         return [self.number(x, f"{key}[{i}]", positive=positive) for i, x in enumerate(v)]
 
 
-def validate_meta(meta: dict[str, Any], path: Any, error: type[Exception] = ValueError) -> dict[str, Any]:
-    """Check every required session.json field (SPEC §3) and fill the optional ones from the session.
-
-    Returns a normalised copy (the file is never rewritten): tag families in one spelling
-    (:func:`canonical_family`), ``camera.board_family``/``obstacle_family`` defaulting to
-    ``camera.tag_family``, ``camera.board_tag_size_mm`` to ``camera.tag_size_mm``,
-    ``camera.obstacle_tag_id`` null when there is no obstacle, board keys as strings. Any
-    missing, non-numeric, non-finite or inconsistent field raises ``error`` naming the file and
-    the dotted key. Never reads this project's params.yaml: sessions come from other recorders.
-    """
-    import copy
-
-    ck = _Checker(path, error)
-    m = copy.deepcopy(meta)
+def _check_top(m: dict[str, Any], ck: _Checker) -> None:
+    """The top-level fields: schema, id, source, complete, software, control_hz."""
     for k in ("schema", "id", "created", "source", "robot", "camera", "control_hz", "policy", "software",
               "complete"):
         ck.get(m, k)
@@ -210,6 +198,9 @@ def validate_meta(meta: dict[str, Any], path: Any, error: type[Exception] = Valu
         ck.get(sw, k, "software.")
     m["control_hz"] = ck.number(m["control_hz"], "control_hz", positive=True)
 
+
+def _check_robot(m: dict[str, Any], ck: _Checker) -> int:
+    """The robot block (geometry, rack range, bounds per segment); returns n_segments."""
     r = m["robot"]
     if not isinstance(r, dict):
         raise ck.fail("robot", "must be an object")
@@ -236,7 +227,11 @@ def validate_meta(meta: dict[str, Any], path: Any, error: type[Exception] = Valu
         for i, c in enumerate(b[side]):
             if not c:
                 raise ck.fail(f"robot.bounds.{side}[{i}]", "is empty (needs at least the constant term)")
+    return n
 
+
+def _check_camera_optics(m: dict[str, Any], ck: _Checker) -> None:
+    """The camera block: an object with every required key; frame size, rate, intrinsics, distortion."""
     c = m["camera"]
     if not isinstance(c, dict):
         raise ck.fail("camera", "must be an object")
@@ -255,6 +250,10 @@ def validate_meta(meta: dict[str, Any], path: Any, error: type[Exception] = Valu
     c["dist"] = ck.numbers(c["dist"], "camera.dist")
     if len(c["dist"]) not in (4, 5, 8, 12, 14):
         raise ck.fail("camera.dist", f"has {len(c['dist'])} coefficients (OpenCV takes 4, 5, 8, 12 or 14)")
+
+
+def _check_camera_tags(c: dict[str, Any], ck: _Checker, n: int, path: Any, error: type[Exception]) -> None:
+    """The camera block's markers: tag families and sizes, node ids (one per node), board, obstacle, latency."""
     if c["marker"] not in ("apriltag", "blob"):
         raise ck.fail("camera.marker", f"= {c['marker']!r} must be 'apriltag' or 'blob'")
     try:
@@ -289,6 +288,26 @@ def validate_meta(meta: dict[str, Any], path: Any, error: type[Exception] = Valu
         c["obstacle_tag_id"] = ck.integer(c["obstacle_tag_id"], "camera.obstacle_tag_id", minimum=0)
     if c.get("latency_ms") is not None:
         c["latency_ms"] = ck.number(c["latency_ms"], "camera.latency_ms", nonneg=True)
+
+
+def validate_meta(meta: dict[str, Any], path: Any, error: type[Exception] = ValueError) -> dict[str, Any]:
+    """Check every required session.json field (SPEC §3) and fill the optional ones from the session.
+
+    Returns a normalised copy (the file is never rewritten): tag families in one spelling
+    (:func:`canonical_family`), ``camera.board_family``/``obstacle_family`` defaulting to
+    ``camera.tag_family``, ``camera.board_tag_size_mm`` to ``camera.tag_size_mm``,
+    ``camera.obstacle_tag_id`` null when there is no obstacle, board keys as strings. Any
+    missing, non-numeric, non-finite or inconsistent field raises ``error`` naming the file and
+    the dotted key. Never reads this project's params.yaml: sessions come from other recorders.
+    """
+    import copy
+
+    ck = _Checker(path, error)
+    m = copy.deepcopy(meta)
+    _check_top(m, ck)
+    n = _check_robot(m, ck)
+    _check_camera_optics(m, ck)
+    _check_camera_tags(m["camera"], ck, n, path, error)
     return m
 
 

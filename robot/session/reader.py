@@ -236,24 +236,27 @@ def _validate_table(df: pd.DataFrame, columns: list[str], path: Path, strict_tim
         else:
             df[c] = s.astype(np.float64)
     t = df["t_ns"].to_numpy()
-    d = np.diff(t)
-    bad = np.flatnonzero(d <= 0 if strict_time else d < 0)
-    if bad.size:
-        r = int(bad[0]) + 1
+    r = _first_out_of_order(t, strict_time)
+    if r is not None:
         raise _fail(f"{path}: row {r} field 't_ns' = {t[r]} is out of order (previous row {t[r - 1]})")
     if "frame_index" in df:
         fi = df["frame_index"].to_numpy()
-        bad = np.flatnonzero(np.diff(fi) <= 0)
-        if bad.size:
-            r = int(bad[0]) + 1
+        r = _first_out_of_order(fi, strict=True)
+        if r is not None:
             raise _fail(f"{path}: row {r} field 'frame_index' = {fi[r]} does not increase (previous {fi[r - 1]})")
     if "step" in df:
         st = df["step"].to_numpy()
-        bad = np.flatnonzero(np.diff(st) < 0)
-        if bad.size:
-            r = int(bad[0]) + 1
+        r = _first_out_of_order(st, strict=False)
+        if r is not None:
             raise _fail(f"{path}: row {r} field 'step' = {st[r]} goes backwards")
     return df
+
+
+def _first_out_of_order(v: np.ndarray, strict: bool) -> int | None:
+    """The first row whose value is below (``strict``: not above) the previous row's, else None."""
+    d = np.diff(v)
+    bad = np.flatnonzero(d <= 0 if strict else d < 0)
+    return int(bad[0]) + 1 if bad.size else None
 
 
 def _read_events(path: Path, complete: bool, warnings: list[str]) -> pd.DataFrame:
@@ -287,9 +290,8 @@ def _read_events(path: Path, complete: bool, warnings: list[str]) -> pd.DataFram
     df = pd.DataFrame(rows, columns=["t_ns", "kind", "details"])
     df["t_ns"] = df["t_ns"].astype(np.int64)
     t = df["t_ns"].to_numpy()
-    bad = np.flatnonzero(np.diff(t) < 0)
-    if bad.size:
-        r = int(bad[0]) + 1
+    r = _first_out_of_order(t, strict=False)
+    if r is not None:
         raise _fail(f"{path}: line {r + 1} field 't_ns' = {t[r]} is out of order (previous {t[r - 1]})")
     return df
 
@@ -319,18 +321,11 @@ def _count_cv_frames(path: Path, complete: bool = True, warnings: list[str] | No
     return n
 
 
-def read_session(folder: str | Path) -> Session:
-    """Read and validate one session folder; raise :class:`SessionError` naming file, row and field.
+def _read_tables(folder: Path, n: int, complete: bool, warnings: list[str]) -> dict[str, pd.DataFrame | None]:
+    """The four tables, validated: Parquet of a closed session, the JSONL streams of an unclosed one.
 
-    A closed session (``complete: true``) must be exactly consistent. An unclosed one (a crash,
-    or a recording in progress) is read from its streams up to the last good row; the frame
-    table is cut to the frames the video actually holds, and ``warnings`` says what was lost.
+    feedback and truth may be absent (None); frames and commands may not.
     """
-    folder = Path(folder)
-    meta = _load_meta(folder)
-    n = int(meta["robot"]["n_segments"])
-    complete = bool(meta["complete"])
-    warnings: list[str] = []
     tables: dict[str, pd.DataFrame | None] = {}
     for table in ("frames", "commands", "feedback", "truth"):
         cols = columns_for(table, n)
@@ -354,6 +349,11 @@ def read_session(folder: str | Path) -> Session:
             else:
                 raise _fail(f"{stream}: missing file (unclosed session without its {table} stream)")
         tables[table] = _validate_table(df, cols, pth, strict_time=(table == "frames"))
+    return tables
+
+
+def _nonfinite_rows(tables: dict[str, pd.DataFrame | None], warnings: list[str]) -> dict[str, np.ndarray]:
+    """Per table, the rows holding a NaN/inf float (SPEC §3: never data), each table with one warning."""
     nonfinite: dict[str, np.ndarray] = {}
     for table, df in tables.items():
         if df is None:
@@ -368,66 +368,102 @@ def read_session(folder: str | Path) -> Session:
             where = ", ".join(str(r) for r in rows[:5]) + (" …" if rows.size > 5 else "")
             warnings.append(f"{table}: {rows.size} row(s) hold NaN/inf values (rows {where}): never used as data "
                             f"(reason nonfinite)")
+    return nonfinite
+
+
+def _scan_video(video: Path, complete: bool,
+                warnings: list[str]) -> tuple[int, np.ndarray | None, np.ndarray | None]:
+    """Frames in the video, and (MJPEG AVI) each frame's offset and size for random access."""
+    if video.suffix != ".avi":
+        return _count_cv_frames(video, complete, warnings), None, None
+    try:
+        scan = scan_avi(video)
+    except AviError as e:
+        raise _fail(f"{video}: unreadable video ({e})") from e
+    if scan.handler.upper() != "MJPG":
+        return _count_cv_frames(video, complete, warnings), None, None
+    offsets, sizes = scan.offsets, scan.sizes
+    n_video = len(offsets)
+    if complete and (scan.truncated or not scan.finalised):
+        raise _fail(f"{video}: truncated video (readable frames: {n_video}, finalised: {scan.finalised})")
+    if n_video:  # catch garbage in place of JPEGs early (first and last frame)
+        with open(video, "rb") as f:
+            for j in {0, n_video - 1}:
+                if read_jpeg_frame(f, int(offsets[j]), int(sizes[j])) is None:
+                    if complete or j == 0:
+                        raise _fail(f"{video}: frame {j} is not a decodable JPEG (corrupt video)")
+                    n_video -= 1
+                    warnings.append(f"{video.name}: last frame undecodable, dropped")
+    return n_video, offsets, sizes
+
+
+def _match_frames_to_video(folder: Path, frames: pd.DataFrame, video: Path | None, n_video: int, complete: bool,
+                           offsets: np.ndarray | None, sizes: np.ndarray | None, warnings: list[str]
+                           ) -> tuple[pd.DataFrame, np.ndarray | None, np.ndarray | None]:
+    """A closed session's frame table must match its video; an unclosed one's is cut to the shorter."""
+    n_rows = int((~frames["dropped"]).sum())
+    if n_video == n_rows:
+        return frames, offsets, sizes
+    if complete:
+        longer = "longer" if n_rows > n_video else "shorter"
+        raise _fail(f"{folder / PARQUET['frames']}: frame table is {longer} than the video: {n_rows} "
+                    f"non-dropped rows vs {n_video} frames in {video.name if video else 'video'}")
+    if n_video < n_rows:
+        pos = np.flatnonzero(~frames["dropped"].to_numpy())
+        cut_at = int(pos[n_video]) if n_video < len(pos) else len(frames)
+        warnings.append(f"frames: cut the frame table to the {n_video} frames the video holds "
+                        f"({len(frames) - cut_at} rows lost)")
+        return frames.iloc[:cut_at].reset_index(drop=True), offsets, sizes
+    warnings.append(f"{video.name if video else 'video'}: {n_video - n_rows} frames beyond the frame table "
+                    f"ignored")
+    if offsets is not None:
+        offsets, sizes = offsets[:n_rows], sizes[:n_rows]
+    return frames, offsets, sizes
+
+
+def _unclosed_summary(frames: pd.DataFrame, tables: dict[str, pd.DataFrame | None], warnings: list[str]) -> str:
+    """The first warning of an unclosed session: what was read, up to when, and which rows were lost."""
+    tcut = int(frames["t_ns"].iloc[-1]) if len(frames) else None
+    last = max((int(df["t_ns"].iloc[-1]) for df in tables.values() if df is not None and len(df)), default=None)
+    skipped = [w for w in warnings if "malformed line" in w or "frames beyond" in w or "rows lost" in w]
+    loss = ("; rows skipped or cut: " + "; ".join(skipped)) if skipped else ""
+    return (f"unclosed session: read {len(frames)} frame rows and "
+            f"{len(tables['commands'])} command rows (last t_ns {last}, last frame t_ns {tcut}); "
+            f"whatever the recorder had not flushed before it stopped is missing{loss}")
+
+
+def read_session(folder: str | Path) -> Session:
+    """Read and validate one session folder; raise :class:`SessionError` naming file, row and field.
+
+    A closed session (``complete: true``) must be exactly consistent. An unclosed one (a crash,
+    or a recording in progress) is read from its streams up to the last good row; the frame
+    table is cut to the frames the video actually holds, and ``warnings`` says what was lost.
+    """
+    folder = Path(folder)
+    meta = _load_meta(folder)
+    n = int(meta["robot"]["n_segments"])
+    complete = bool(meta["complete"])
+    warnings: list[str] = []
+    tables = _read_tables(folder, n, complete, warnings)
+    nonfinite = _nonfinite_rows(tables, warnings)
     if meta.get("source") == "sim" and complete and tables["truth"] is None:
         warnings.append("sim session without truth.parquet")
     events = _read_events(folder / EVENTS, complete, warnings)
     frames = tables["frames"]
     assert frames is not None
     n_rows = int((~frames["dropped"]).sum())
-
     video = _find_video(folder, meta)
     offsets = sizes = None
     if video is None:
         if n_rows > 0:
             raise _fail(f"{folder}: missing video file (one of {', '.join(VIDEO_NAMES)}) for {n_rows} frame rows")
         n_video = 0
-    elif video.suffix == ".avi":
-        try:
-            scan = scan_avi(video)
-        except AviError as e:
-            raise _fail(f"{video}: unreadable video ({e})") from e
-        if scan.handler.upper() == "MJPG":
-            offsets, sizes = scan.offsets, scan.sizes
-            n_video = len(offsets)
-            if complete and (scan.truncated or not scan.finalised):
-                raise _fail(f"{video}: truncated video (readable frames: {n_video}, finalised: {scan.finalised})")
-            if n_video:  # catch garbage in place of JPEGs early (first and last frame)
-                with open(video, "rb") as f:
-                    for j in {0, n_video - 1}:
-                        if read_jpeg_frame(f, int(offsets[j]), int(sizes[j])) is None:
-                            if complete or j == 0:
-                                raise _fail(f"{video}: frame {j} is not a decodable JPEG (corrupt video)")
-                            n_video -= 1
-                            warnings.append(f"{video.name}: last frame undecodable, dropped")
-        else:
-            n_video = _count_cv_frames(video, complete, warnings)
     else:
-        n_video = _count_cv_frames(video, complete, warnings)
-
-    if n_video != n_rows:
-        if complete:
-            longer = "longer" if n_rows > n_video else "shorter"
-            raise _fail(f"{folder / PARQUET['frames']}: frame table is {longer} than the video: {n_rows} "
-                        f"non-dropped rows vs {n_video} frames in {video.name if video else 'video'}")
-        if n_video < n_rows:
-            pos = np.flatnonzero(~frames["dropped"].to_numpy())
-            cut_at = int(pos[n_video]) if n_video < len(pos) else len(frames)
-            warnings.append(f"frames: cut the frame table to the {n_video} frames the video holds "
-                            f"({len(frames) - cut_at} rows lost)")
-            frames = frames.iloc[:cut_at].reset_index(drop=True)
-        else:
-            warnings.append(f"{video.name if video else 'video'}: {n_video - n_rows} frames beyond the frame table "
-                            f"ignored")
-            if offsets is not None:
-                offsets, sizes = offsets[:n_rows], sizes[:n_rows]
+        n_video, offsets, sizes = _scan_video(video, complete, warnings)
+    frames, offsets, sizes = _match_frames_to_video(folder, frames, video, n_video, complete, offsets, sizes,
+                                                    warnings)
     if not complete:
-        tcut = int(frames["t_ns"].iloc[-1]) if len(frames) else None
-        last = max((int(df["t_ns"].iloc[-1]) for df in tables.values() if df is not None and len(df)), default=None)
-        skipped = [w for w in warnings if "malformed line" in w or "frames beyond" in w or "rows lost" in w]
-        loss = ("; rows skipped or cut: " + "; ".join(skipped)) if skipped else ""
-        warnings.insert(0, f"unclosed session: read {len(frames)} frame rows and "
-                           f"{len(tables['commands'])} command rows (last t_ns {last}, last frame t_ns {tcut}); "
-                           f"whatever the recorder had not flushed before it stopped is missing{loss}")
+        warnings.insert(0, _unclosed_summary(frames, tables, warnings))
     if "frames" in nonfinite:  # frames has no float column today; keep the mask aligned if one appears
         nonfinite["frames"] = nonfinite["frames"][: len(frames)]
     return Session(folder, meta, frames, tables["commands"], tables["feedback"], events,

@@ -476,12 +476,8 @@ def split_sessions(ids: list[str], cfg: SysIdConfig) -> tuple[list[str], list[st
     return fit, hold, warnings
 
 
-def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeries], cfg: SysIdConfig,
-              fit_ids: list[str], holdout_ids: list[str], progress: Any = None) -> FitResult:
-    """Identify ``cfg.parameters`` of ``prior`` from the fit sessions; check them on the held-out ones."""
-    t0 = time.perf_counter()
-    log = progress or (lambda *_: None)
-    model = model_config(prior, cfg.model_effects)
+def _fit_names(cfg: SysIdConfig, model: PlantConfig) -> tuple[list[str], dict[str, dict[str, Any]]]:
+    """The parameters to fit, and those skipped because their block is disabled in the prior."""
     names = []
     skipped: dict[str, dict[str, Any]] = {}
     for n in cfg.parameters:
@@ -492,6 +488,86 @@ def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeri
             skipped[n] = {"reason": f"sim.plant.{block} is disabled in the prior"}
             continue
         names.append(n)
+    return names, skipped
+
+
+def _solve(prob: Problem, x_prior: np.ndarray, kept: list[str], cfg: SysIdConfig,
+           log: Any) -> tuple[np.ndarray, dict[str, dict[str, float]], dict[str, Any]]:
+    """Least squares from the prior: the estimate, each parameter's value and sd, and the optimizer's record.
+
+    The Gauss-Newton sd is inflated by the residual's correlation time (neighbouring samples are
+    not independent); a parameter is well determined when its relative sd is small and it is not at a bound.
+    """
+    lo, hi = prob.bounds_for(cfg.bounds)
+    res = prob.solve(x_prior, lo, hi, cfg.diff_step, cfg.max_nfev, cfg.max_offset_mm)
+    x_hat = res.x
+    opt: dict[str, Any] = {"nfev": int(res.nfev), "status": int(res.status), "message": str(res.message)}
+    jac = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
+    m, p = res.fun.size, prob.size
+    s2 = 2.0 * float(res.cost) / max(m - p, 1)
+    try:
+        cov = s2 * np.linalg.inv(jac.T @ jac)[: len(kept), : len(kept)]
+    except np.linalg.LinAlgError:
+        cov = np.full((len(kept), len(kept)), np.inf)
+    inflate = correlation_time(prob, res.fun)
+    sd_gn = np.sqrt(np.abs(np.diag(cov))) * prob.scale
+    sd_abs = sd_gn * np.sqrt(inflate)
+    opt["correlation_time_steps"] = inflate
+    vals = prob.values(x_hat)
+    corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)) + 1e-300)
+    fitted: dict[str, dict[str, float]] = {}
+    for j, n in enumerate(kept):
+        at_bound = bool(np.isclose(x_hat[j], lo[j], atol=1e-6) or np.isclose(x_hat[j], hi[j], atol=1e-6))
+        fitted[n] = {"value": vals[n], "prior": float(prob.p0[j]), "sd": float(sd_abs[j]),
+                     "sd_gn": float(sd_gn[j]), "rel_sd": float(sd_abs[j] / max(abs(vals[n]), 1e-300)),
+                     "at_bound": at_bound}
+        # the prior's prediction can be optimistic: say so when the solution's sd is not small
+        fitted[n]["well_determined"] = bool(fitted[n]["rel_sd"] <= cfg.max_rel_sd and not at_bound)
+    opt["correlation"] = {n: {k: float(corr[a, b]) for b, k in enumerate(kept)} for a, n in enumerate(kept)}
+    if prob.n_offsets:
+        off = x_hat[len(kept) :]
+        opt["rack_offsets_mm"] = {"windows": prob.n_offsets, "rms": float(np.sqrt(np.mean(off**2))),
+                                  "max_abs": float(np.abs(off).max())}
+    log(f"system_id: fitted {', '.join(f'{n}={v:.4g}' for n, v in vals.items())} ({res.nfev} evaluations)")
+    return x_hat, fitted, opt
+
+
+def _holdout_check(hprob: Problem, holdout_ids: list[str], n_windows: int, x_hat: np.ndarray, n_kept: int,
+                   cfg: SysIdConfig) -> tuple[dict[str, Any], np.ndarray]:
+    """Prior vs fitted prediction error on the held-out windows (their rack offsets re-estimated for each)."""
+    hold: dict[str, Any] = {"sessions": holdout_ids, "windows": n_windows}
+    x_hold = np.zeros(0)
+    if n_windows:
+        # the held-out windows' own rack offsets are session state: re-estimated for either plant
+        hx_prior = fit_offsets(hprob, np.zeros(n_kept), cfg)
+        x_hold = fit_offsets(hprob, x_hat[:n_kept], cfg)
+        hold["windows_with_offsets"] = hprob.n_offsets
+        hold["prior"] = prediction_error(hprob, hx_prior)
+        hold["fitted"] = prediction_error(hprob, x_hold)
+        hold["error_ratio"] = hold["fitted"]["node_error_mean_mm"] / max(hold["prior"]["node_error_mean_mm"], 1e-12)
+        hold["x_prior"] = hx_prior
+    return hold, x_hold
+
+
+def _identifiability(jac0: np.ndarray, names: list[str], sigma: float) -> dict[str, Any]:
+    """The identifiability record at the prior: noise level, singular values, sensitivities, predicted sds."""
+    return {
+        "sigma_mm": sigma,
+        "singular_values_plant": ([float(v) for v in np.linalg.svd(jac0[:, : len(names)], compute_uv=False)]
+                                  if names else []),
+        "sensitivity_mm": {n: float(np.linalg.norm(jac0[:, j]) / np.sqrt(max(jac0.shape[0], 1)))
+                           for j, n in enumerate(names)},
+        "predicted_rel_sd": dict(zip(names, map(float, predicted_rel_sd(jac0, sigma, len(names))))),
+    }
+
+
+def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeries], cfg: SysIdConfig,
+              fit_ids: list[str], holdout_ids: list[str], progress: Any = None) -> FitResult:
+    """Identify ``cfg.parameters`` of ``prior`` from the fit sessions; check them on the held-out ones."""
+    t0 = time.perf_counter()
+    log = progress or (lambda *_: None)
+    model = model_config(prior, cfg.model_effects)
+    names, skipped = _fit_names(cfg, model)
     fit_w = [w for s in fit_ids for w in session_windows(series[s], cfg)]
     hold_w = [w for s in holdout_ids for w in session_windows(series[s], cfg)]
     if not fit_w:
@@ -515,51 +591,12 @@ def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeri
     x_hat = x_prior
     opt: dict[str, Any] = {"nfev": 0, "status": None, "message": "nothing identifiable"}
     if kept:
-        lo, hi = prob.bounds_for(cfg.bounds)
-        res = prob.solve(x_prior, lo, hi, cfg.diff_step, cfg.max_nfev, cfg.max_offset_mm)
-        x_hat = res.x
-        opt = {"nfev": int(res.nfev), "status": int(res.status), "message": str(res.message)}
-        jac = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
-        m, p = res.fun.size, prob.size
-        s2 = 2.0 * float(res.cost) / max(m - p, 1)
-        try:
-            cov = s2 * np.linalg.inv(jac.T @ jac)[: len(kept), : len(kept)]
-        except np.linalg.LinAlgError:
-            cov = np.full((len(kept), len(kept)), np.inf)
-        inflate = correlation_time(prob, res.fun)
-        sd_gn = np.sqrt(np.abs(np.diag(cov))) * prob.scale
-        sd_abs = sd_gn * np.sqrt(inflate)
-        opt["correlation_time_steps"] = inflate
-        vals = prob.values(x_hat)
-        corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)) + 1e-300)
-        for j, n in enumerate(kept):
-            at_bound = bool(np.isclose(x_hat[j], lo[j], atol=1e-6) or np.isclose(x_hat[j], hi[j], atol=1e-6))
-            fitted[n] = {"value": vals[n], "prior": float(prob.p0[j]), "sd": float(sd_abs[j]),
-                         "sd_gn": float(sd_gn[j]), "rel_sd": float(sd_abs[j] / max(abs(vals[n]), 1e-300)),
-                         "at_bound": at_bound}
-            # the prior's prediction can be optimistic: say so when the solution's sd is not small
-            fitted[n]["well_determined"] = bool(fitted[n]["rel_sd"] <= cfg.max_rel_sd and not at_bound)
-        opt["correlation"] = {n: {k: float(corr[a, b]) for b, k in enumerate(kept)} for a, n in enumerate(kept)}
-        if prob.n_offsets:
-            off = x_hat[len(kept) :]
-            opt["rack_offsets_mm"] = {"windows": prob.n_offsets, "rms": float(np.sqrt(np.mean(off**2))),
-                                      "max_abs": float(np.abs(off).max())}
-        log(f"system_id: fitted {', '.join(f'{n}={v:.4g}' for n, v in vals.items())} ({res.nfev} evaluations)")
+        x_hat, fitted, opt = _solve(prob, x_prior, kept, cfg, log)
     values = {n: d["value"] for n, d in fitted.items()}
     plant = set_params(prior, values)
     train_err = {"prior": prediction_error(prob, x_prior), "fitted": prediction_error(prob, x_hat)}
-    hold: dict[str, Any] = {"sessions": holdout_ids, "windows": len(hold_w)}
     hprob = Problem(robot, model, kept, series, hold_w, cfg.seed)
-    x_hold = np.zeros(0)
-    if hold_w:
-        # the held-out windows' own rack offsets are session state: re-estimated for either plant
-        hx_prior = fit_offsets(hprob, np.zeros(len(kept)), cfg)
-        x_hold = fit_offsets(hprob, x_hat[: len(kept)], cfg)
-        hold["windows_with_offsets"] = hprob.n_offsets
-        hold["prior"] = prediction_error(hprob, hx_prior)
-        hold["fitted"] = prediction_error(hprob, x_hold)
-        hold["error_ratio"] = hold["fitted"]["node_error_mean_mm"] / max(hold["prior"]["node_error_mean_mm"], 1e-12)
-        hold["x_prior"] = hx_prior
+    hold, x_hold = _holdout_check(hprob, holdout_ids, len(hold_w), x_hat, len(kept), cfg)
     ref = hold.get("fitted", train_err["fitted"])
     adequate: bool | None = None
     if floor is not None and np.isfinite(ref["rms_mm"]):
@@ -574,14 +611,7 @@ def fit_plant(robot: RobotConfig, prior: PlantConfig, series: dict[str, StepSeri
         "fit_windows": len(fit_w),
         "fit_samples": int(r0.size // 2),
         "model_effects": [e for e in cfg.model_effects if getattr(model, e).enabled],
-        "identifiability": {
-            "sigma_mm": sigma,
-            "singular_values_plant": ([float(v) for v in np.linalg.svd(jac0[:, : len(names)], compute_uv=False)]
-                                      if names else []),
-            "sensitivity_mm": {n: float(np.linalg.norm(jac0[:, j]) / np.sqrt(max(jac0.shape[0], 1)))
-                               for j, n in enumerate(names)},
-            "predicted_rel_sd": dict(zip(names, map(float, predicted_rel_sd(jac0, sigma, len(names))))),
-        },
+        "identifiability": _identifiability(jac0, names, sigma),
         "optimizer": opt,
         "wall_s": time.perf_counter() - t0,
     }
