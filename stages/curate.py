@@ -23,7 +23,7 @@ from robot.config import load_params, workdir_root
 from robot.data.curation import REASONS, Calibration, curate_session, curation_config, n_workers
 from robot.data.curation_perception import perceive_many
 from robot.data.funnel import fig_funnel_sessions, funnel_entry, funnel_record
-from robot.data.sources import session_folders, skipped_record, source_of, twin_only_skip
+from robot.data.sources import session_folders, skip_twin_only, source_of
 from robot.io import write_json_atomic
 from robot.tracking import run_record, stage_run
 
@@ -71,11 +71,8 @@ def run_validate(params: dict[str, Any]) -> int:
     from robot.data.curation_validate import aggregate, validate_session
 
     root = workdir_root()
-    skip = twin_only_skip(params, "curate_validate", "compares curation with the twin's true poses, "
-                          "which the pipeline does not take from bench sessions")
-    if skip:
-        write_json_atomic(root / METRICS_JSON, skipped_record(skip))
-        print(f"curate_validate: {skip}", file=sys.stderr)
+    if skip_twin_only(params, "curate_validate", "compares curation with the twin's true poses, which the pipeline "
+                      "does not take from bench sessions", root / METRICS_JSON):
         return 0
     folders = session_folders(root / RAW)
     calibration = Calibration.load(root / CALIB)

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from robot.config import load_params, robot_config, workdir_root
-from robot.data.sources import twin_only_skip, write_skipped
+from robot.data.sources import skip_twin_only
 from robot.experiments.audit import audit, audit_config, audit_sources, figure
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS, difficulty_config
@@ -37,11 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     params = load_params()
     root = workdir_root()
     (root / FIGURE).parent.mkdir(parents=True, exist_ok=True)
-    skip = twin_only_skip(params, "jacobian_audit", "compares each Jacobian with the twin plant's own, and the "
-                                                     "real robot has no oracle Jacobian")
-    if skip:
-        write_skipped(skip, root / METRICS, "Jacobian audit", root / FIGURE)
-        print(f"jacobian_audit: {skip}", file=sys.stderr)
+    if skip_twin_only(params, "jacobian_audit", "compares each Jacobian with the twin plant's own, and the real "
+                      "robot has no oracle Jacobian", root / METRICS, ("Jacobian audit", root / FIGURE)):
         return 0
     robot, cfg = robot_config(params), audit_config(params)
     models = Path(args.models) if args.models else root / "models"

@@ -14,7 +14,7 @@ import sys
 import time
 
 from robot.config import load_params, robot_config, workdir_root
-from robot.data.sources import twin_only_skip, write_skipped
+from robot.data.sources import skip_twin_only
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS, difficulty_config
 from robot.sim.config import plant_config
@@ -33,11 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     robot, pcfg = robot_config(params), plant_config(params)
     dcfg, fcfg = difficulty_config(params), fidelity_config(params)
     root = workdir_root()
-    skip = twin_only_skip(params, "twin_fidelity", "measures the twin against PCC, and the twin is not what "
-                                                    "the data came from")
-    if skip:
-        write_skipped(skip, root / METRICS, "Twin fidelity", root / FIGURE)
-        print(f"twin_fidelity: {skip}", file=sys.stderr)
+    if skip_twin_only(params, "twin_fidelity", "measures the twin against PCC, and the twin is not what the data "
+                      "came from", root / METRICS, ("Twin fidelity", root / FIGURE)):
         return 0
     with stage_run("twin_fidelity", params=params) as run:
         import mlflow

@@ -102,10 +102,23 @@ def skipped_record(message: str) -> dict[str, Any]:
     return {"skipped": message}
 
 
-def write_skipped(message: str, metrics: str | Path, title: str, figure: str | Path) -> None:
-    """A twin-only stage's outs on bench data: its metrics file and its figure both say why it was skipped."""
-    write_json_atomic(metrics, skipped_record(message))
-    skipped_figure(title, message, figure)
+def skip_twin_only(params: dict[str, Any], stage: str, why: str, metrics: str | Path,
+                   figure: tuple[str, str | Path] | None = None) -> bool:
+    """On bench data, write a twin-only stage's outs as skipped and say why on stderr; True when skipped.
+
+    ``why``: what the stage needs of the twin (:func:`twin_only_skip`); ``metrics`` gets
+    :func:`skipped_record`, ``figure`` (title, path), if the stage draws one, :func:`skipped_figure`.
+    """
+    import sys
+
+    skip = twin_only_skip(params, stage, why)
+    if not skip:
+        return False
+    write_json_atomic(metrics, skipped_record(skip))
+    if figure is not None:
+        skipped_figure(figure[0], skip, figure[1])
+    print(f"{stage}: {skip}", file=sys.stderr)
+    return True
 
 
 def skipped_reason(metrics: Any) -> str | None:
