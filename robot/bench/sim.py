@@ -166,10 +166,6 @@ class SimBench(Bench):
         ev, self._events = self._events, []
         return ev
 
-    def log_event(self, kind: str, **details: Any) -> None:
-        """Append an event (e.g. ``note``) on the bench clock."""
-        self._events.append(Event(self._t_ns, kind, dict(details)))
-
     def truth(self) -> np.ndarray:
         """Current true node poses (N+1, 3): validation and truth.parquet only."""
         return self.plant.node_poses()

@@ -145,10 +145,6 @@ class SerialLink:
                     pass
                 self._ser = None
 
-    @property
-    def is_open(self) -> bool:
-        return self._ser is not None
-
     def _reconnect(self, reason: str) -> None:
         """Reopen the port after a failure; emit ``gap`` when it is back, raise LinkDown if not."""
         t_lost = self.clock.now_ns()
