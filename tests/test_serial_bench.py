@@ -20,24 +20,12 @@ from robot.motors.emulator import FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import SerialLink
 from tests.fixtures.emulator_rig import EmulatorRig
+from tests.fixtures.manual_camera import ManualCamera
 
 PARAMS = load_params()
 ROBOT = robot_config(PARAMS)
 CFG = bench_config(PARAMS)
 NR = 2 * ROBOT.n_segments
-
-
-class ManualCamera(Camera):
-    """A camera the test feeds by hand (the Camera contract, no device)."""
-
-    def start(self) -> ManualCamera:
-        return self
-
-    def stop(self) -> None:
-        pass
-
-    def shoot(self) -> None:
-        self._publish(np.zeros((4, 4), np.uint8), self.clock.now_ns())
 
 
 def _bench(tmp_path: Path, cam: Camera | None = None, time_scale: float = 4.0, **cfg_kw) -> SerialBench:

@@ -30,26 +30,14 @@ from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, SerialConfig, SerialLink
 from tests.fixtures.emulator_rig import EmulatorRig
+from tests.fixtures.manual_camera import ManualCamera
 
 PARAMS = load_params()
 ROBOT = robot_config(PARAMS)
 CFG = bench_config(PARAMS)
 NR = 2 * ROBOT.n_segments
+CAM = camera_config(PARAMS)  # the manual camera's frames are of the params' size
 PAST_MM = 9.0  # how far a boundary probe may sit past a coupling bound (issue 17, finding 1)
-
-
-class ManualCamera(Camera):
-    """A camera the test feeds by hand (the Camera contract, no device): frames of the params' size."""
-
-    def start(self) -> ManualCamera:
-        return self
-
-    def stop(self) -> None:
-        pass
-
-    def shoot(self) -> None:
-        cam = camera_config(PARAMS)
-        self._publish(np.zeros((cam.height, cam.width), np.uint8), self.clock.now_ns())
 
 
 def _bench(tmp_path: Path, time_scale: float = 8.0, fw: FirmwareConfig | None = None,
@@ -90,6 +78,14 @@ def _probe_schedule(home: np.ndarray, hold_out: int = 30) -> tuple[np.ndarray, n
     return q, beyond, first_out
 
 
+def _drive_past_the_bound(bench: SerialBench) -> None:
+    """Play :func:`_probe_schedule` from home: the robot ends PAST_MM past segment 1's f_max."""
+    q, beyond, _ = _probe_schedule(bench.home)
+    for qk, bk in zip(q, beyond):
+        bench.send_command(qk, beyond_bounds=bool(bk))
+        bench.wait_next_step()
+
+
 def _events(folder: Path) -> list[dict]:
     return [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines()]
 
@@ -105,10 +101,7 @@ def test_stop_past_a_coupling_bound_goes_back_inside_then_home(tmp_path: Path) -
     transmit = bench._transmit
     bench._transmit = lambda q: (sent.append(np.array(q)), transmit(q))[1]  # type: ignore[method-assign]
     try:
-        q, beyond, _ = _probe_schedule(bench.home)
-        for qk, bk in zip(q, beyond):
-            bench.send_command(qk, beyond_bounds=bool(bk))
-            bench.wait_next_step()
+        _drive_past_the_bound(bench)
         out = bench.last_command
         assert not bench.bounds.is_feasible(out), "the probe did not get past the bound"
         assert -bench.bounds.margins(out).min() > PAST_MM - 0.5
@@ -133,10 +126,7 @@ def test_start_outside_the_bounds_takes_the_nearest_way_in(tmp_path: Path) -> No
     bench = _bench(tmp_path)
     emu = bench.emu  # type: ignore[attr-defined]
     try:
-        q, beyond, _ = _probe_schedule(bench.home)
-        for qk, bk in zip(q, beyond):
-            bench.send_command(qk, beyond_bounds=bool(bk))
-            bench.wait_next_step()
+        _drive_past_the_bound(bench)
         bench._path = []  # as after a reconnect: no history  # noqa: SLF001
         bench.close()
         assert np.allclose(emu.target_mm, bench.home, atol=0.05) and bench.home_reached is True
@@ -151,10 +141,7 @@ def test_no_way_home_holds_logs_a_fault_and_says_so(tmp_path: Path) -> None:
     bench = _bench(tmp_path, reconnect_timeout_s=0.3)
     emu = bench.emu  # type: ignore[attr-defined]
     try:
-        q, beyond, _ = _probe_schedule(bench.home)
-        for qk, bk in zip(q, beyond):
-            bench.send_command(qk, beyond_bounds=bool(bk))
-            bench.wait_next_step()
+        _drive_past_the_bound(bench)
         emu.disconnect(30.0)
         bench.close()
         assert bench.home_reached is False
@@ -387,7 +374,7 @@ def test_fault_matrix(fault: str, tmp_path: Path) -> None:
 
     ended, complete, home, code = MATRIX[fault]
     lost = dataclasses.replace(CFG.camera, lost_after_s=0.1, abort_after_s=0.3)
-    bench = _bench(tmp_path, reconnect_timeout_s=0.3, cam=ManualCamera(fps=CFG.control_hz), camera=lost)
+    bench = _bench(tmp_path, reconnect_timeout_s=0.3, cam=ManualCamera(CFG.control_hz, shape=(CAM.height, CAM.width)), camera=lost)
     emu = bench.emu  # type: ignore[attr-defined]
     q, beyond, first_out = _probe_schedule(bench.home)
     meta = session_meta(ROBOT, camera_config(PARAMS), "bench", CFG.control_hz, "fault-matrix")
