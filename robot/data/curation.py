@@ -117,32 +117,14 @@ class Calibration:
             cam = json.loads((folder / "camera.json").read_text())
             src["camera"] = str(folder / "camera.json")
         if (folder / "bounds.json").exists():
-            bounds = bounds_from_json(json.loads((folder / "bounds.json").read_text()))
+            bounds = RackBounds.from_mapping(json.loads((folder / "bounds.json").read_text()), str(folder / "bounds.json"))
             src["bounds"] = str(folder / "bounds.json")
         return cls(cam, bounds, src)
 
 
-def bounds_from_json(d: dict[str, Any]) -> RackBounds:
-    """RackBounds from a bounds JSON: {rack_min_mm, rack_max_mm, f_min, f_max} (optionally under "bounds")."""
-    b = d.get("bounds", d)
-    f_min = b["f_min"]
-    f_max = b["f_max"]
-    return RackBounds(
-        float(d.get("rack_min_mm", b.get("rack_min_mm", 10.0))),
-        float(d.get("rack_max_mm", b.get("rack_max_mm", 160.0))),
-        tuple(np.asarray(c, dtype=np.float64) for c in f_min),
-        tuple(np.asarray(c, dtype=np.float64) for c in f_max),
-    )
-
-
 def _session_bounds(meta: dict[str, Any]) -> RackBounds:
-    r = meta["robot"]
-    return RackBounds(
-        float(r["rack_min_mm"]),
-        float(r["rack_max_mm"]),
-        tuple(np.asarray(c, dtype=np.float64) for c in r["bounds"]["f_min"]),
-        tuple(np.asarray(c, dtype=np.float64) for c in r["bounds"]["f_max"]),
-    )
+    """The bounds recorded in session.json (its ``robot`` block)."""
+    return RackBounds.from_mapping(meta["robot"], "session.json robot")
 
 
 def _geometry(meta: dict[str, Any]) -> Geometry:
@@ -695,7 +677,6 @@ __all__ = [
     "CurateConfig",
     "GateConfig",
     "REASONS",
-    "bounds_from_json",
     "curate_session",
     "curation_config",
     "difficulty_labels",
