@@ -612,6 +612,32 @@ def length_prior(poses: np.ndarray, full: np.ndarray, lengths_cmd: np.ndarray, g
                       "frames": int(full.sum())}
 
 
+def _gauss_newton_middle(p: np.ndarray, args: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Solve (b1, L1, L2) of a middle node per frame: Gauss–Newton, numerical Jacobian; (p, residual, jac)."""
+    for _ in range(12):  # Gauss–Newton, numerical Jacobian (3 unknowns)
+        r0, jac = _infer_resid_jac(p, *args)
+        jtj = np.einsum("fri,frj->fij", jac, jac) + 1e-12 * np.eye(3)
+        step = np.linalg.solve(jtj, -np.einsum("fri,fr->fi", jac, r0)[..., None])[..., 0]
+        p = p + step
+        if np.abs(step).max() < 1e-9:
+            break
+    r, jac = _infer_resid_jac(p, *args)
+    return p, r, jac
+
+
+def _middle_node_sd(p: np.ndarray, jac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The inferred node's local xy and its position s.d. (largest axis), propagated from the fit's covariance."""
+    with np.errstate(invalid="ignore"):
+        cov = np.linalg.pinv(np.einsum("fri,frj->fij", jac, jac))
+        g = np.empty((p.shape[0], 2, 2))  # ∂(node k local xy)/∂(b1, L1)
+        base_xy = _seg_xy(p[:, 0], p[:, 1])
+        g[:, :, 0] = (_seg_xy(p[:, 0] + 1e-6, p[:, 1]) - base_xy) / 1e-6
+        g[:, :, 1] = (_seg_xy(p[:, 0], p[:, 1] + 1e-4) - base_xy) / 1e-4
+        cn = np.einsum("fij,fjk,flk->fil", g, cov[:, :2, :2], g)
+        sd = np.sqrt(np.maximum(np.linalg.eigvalsh(cn)[:, -1], 0.0))
+    return base_xy, sd
+
+
 def infer_missing_nodes(poses: np.ndarray, found: np.ndarray, lengths_cmd: np.ndarray, candidates: np.ndarray,
                         cfg: InferConfig, length_sd: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Fill missing nodes where well-posed: (poses (F, N+1, 3) copy, inferred (F, N+1) bool, counts).
@@ -652,23 +678,8 @@ def infer_missing_nodes(poses: np.ndarray, found: np.ndarray, lengths_cmd: np.nd
         w = np.concatenate([np.full((idx.size, 2), 1 / cfg.position_sd_mm),
                             np.full((idx.size, 1), 1 / sd_l[k - 1]), np.full((idx.size, 1), 1 / sd_l[k])], 1)
 
-        args = (phi, rel, l1c, l2c, w)
-        for _ in range(12):  # Gauss–Newton, numerical Jacobian (3 unknowns)
-            r0, jac = _infer_resid_jac(p, *args)
-            jtj = np.einsum("fri,frj->fij", jac, jac) + 1e-12 * np.eye(3)
-            step = np.linalg.solve(jtj, -np.einsum("fri,fr->fi", jac, r0)[..., None])[..., 0]
-            p = p + step
-            if np.abs(step).max() < 1e-9:
-                break
-        r, jac = _infer_resid_jac(p, *args)
-        with np.errstate(invalid="ignore"):
-            cov = np.linalg.pinv(np.einsum("fri,frj->fij", jac, jac))
-            g = np.empty((idx.size, 2, 2))  # ∂(node k local xy)/∂(b1, L1)
-            base_xy = _seg_xy(p[:, 0], p[:, 1])
-            g[:, :, 0] = (_seg_xy(p[:, 0] + 1e-6, p[:, 1]) - base_xy) / 1e-6
-            g[:, :, 1] = (_seg_xy(p[:, 0], p[:, 1] + 1e-4) - base_xy) / 1e-4
-            cn = np.einsum("fij,fjk,flk->fil", g, cov[:, :2, :2], g)
-            sd = np.sqrt(np.maximum(np.linalg.eigvalsh(cn)[:, -1], 0.0))
+        p, r, jac = _gauss_newton_middle(p, (phi, rel, l1c, l2c, w))
+        base_xy, sd = _middle_node_sd(p, jac)
         res_mm = np.linalg.norm(r[:, :2], axis=1) * cfg.position_sd_mm
         good = np.isfinite(sd) & (sd <= cfg.max_node_sd_mm) & (res_mm <= cfg.max_residual_mm)
         counts["rejected_sd"] += int((~(np.isfinite(sd) & (sd <= cfg.max_node_sd_mm))).sum())
