@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from robot.config import ParamsError
+from robot.io import write_json_atomic
 
 SOURCES = ("twin", "bench")
 SKIPPED_PREFIX = "skipped: bench data"
@@ -99,6 +100,25 @@ def twin_only_skip(params: dict[str, Any], stage: str, why: str) -> str | None:
 def skipped_record(message: str) -> dict[str, Any]:
     """What a skipped stage writes into its metrics file (DVC needs its outs; the report reads the reason)."""
     return {"skipped": message}
+
+
+def skip_twin_only(params: dict[str, Any], stage: str, why: str, metrics: str | Path,
+                   figure: tuple[str, str | Path] | None = None) -> bool:
+    """On bench data, write a twin-only stage's outs as skipped and say why on stderr; True when skipped.
+
+    ``why``: what the stage needs of the twin (:func:`twin_only_skip`); ``metrics`` gets
+    :func:`skipped_record`, ``figure`` (title, path), if the stage draws one, :func:`skipped_figure`.
+    """
+    import sys
+
+    skip = twin_only_skip(params, stage, why)
+    if not skip:
+        return False
+    write_json_atomic(metrics, skipped_record(skip))
+    if figure is not None:
+        skipped_figure(figure[0], skip, figure[1])
+    print(f"{stage}: {skip}", file=sys.stderr)
+    return True
 
 
 def skipped_reason(metrics: Any) -> str | None:
