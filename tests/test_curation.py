@@ -167,3 +167,16 @@ def test_detect_jams_synthetic() -> None:
     # the same stall far from any bound is not a jam
     jam2, _, _ = detect_jams(q, obs, np.ones(t, bool), np.full((t, 2), 20.0), dataclasses.replace(section(JamConfig, "curate.jams"), pad_steps=0))
     assert not jam2.any()
+
+
+def test_true_frame_times_read_the_capture_phase_under_either_key():
+    """session.json keeps SimBench's capture effects under sim.capture (sim.bench before issue 13's rename)."""
+    from robot.data.curation_validate import true_frame_pose_times
+
+    meta = {"camera": {"fps": 30.0}, "control_hz": 50.0}
+    idx = np.arange(4)
+    new = true_frame_pose_times({**meta, "sim": {"capture": {"first_capture_ms": 7.0}}}, idx)
+    old = true_frame_pose_times({**meta, "sim": {"bench": {"first_capture_ms": 7.0}}}, idx)
+    zero = true_frame_pose_times({**meta, "sim": {"capture": {"first_capture_ms": 0.0}}}, idx)
+    np.testing.assert_array_equal(new, old)
+    assert new[0] == 20_000_000 and zero[0] == 0  # 7 ms phase: the first frame's pose is the 20 ms tick's

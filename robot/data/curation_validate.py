@@ -33,7 +33,8 @@ TAG_CLEARANCE = 1.25  # node tags closer than 1.25 tag sizes (centre to centre) 
 def true_frame_pose_times(meta: dict[str, Any], frame_index: np.ndarray) -> np.ndarray:
     """Bench time (ns) of the pose shown in each frame: the control tick at/after its capture slot."""
     sim = meta.get("sim", {})
-    first_ms = float(sim.get("bench", {}).get("first_capture_ms", 0.0))
+    # sim.capture in session.json (sim.bench in sessions recorded before the rename, issue 13)
+    first_ms = float(sim.get("capture", sim.get("bench", {})).get("first_capture_ms", 0.0))
     fps = float(meta["camera"]["fps"])
     dt_ns = int(round(1e9 / float(meta["control_hz"])))
     t_cap = np.round(first_ms * 1e6 + frame_index.astype(np.float64) * (1e9 / fps)).astype(np.int64)
