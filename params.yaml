@@ -168,7 +168,7 @@ sim:
     brightness_period_s: 40.0
     brightness_offset_sd: 3.0
     occlusion: true
-  bench:                 # SimBench: dropped frames, latency jitter, frame retention
+  capture:               # SimBench's capture effects: dropped frames, latency jitter, frame retention
     drop_probability: 0.01
     latency_jitter_ms: 3.0
     keep_frames_s: 2.0
@@ -184,6 +184,7 @@ bench:
   reset_tolerance_mm: 5.0       # after a controller reset: largest servo jump that keeps the calibration
   retries: 3                    # extra attempts per request (same sequence number)
   reconnect_timeout_s: 5.0      # a dropped port must come back within this (else fault)
+  reconnect_backoff_s: 0.05     # first wait between reopen attempts of a dropped port (doubles, <= 0.5 s)
   watchdog_ms: 200              # firmware holds position when commands stop this long
   control_hz: 50.0              # control rate: robot record, the robot, and collect's babbling on the twin
   home_mm: [70.0]               # home pose: one value for every rack, or 2N values
@@ -199,7 +200,7 @@ bench:
     reconnect_backoff_s: 0.2
     buffer_s: 3.0
     loop_file: false
-  sim:                          # --bench sim: plant + firmware emulator on a pty + rendered camera
+  emulator:                     # --bench sim: plant + firmware emulator on a pty + rendered camera
     time_scale: 1.0             # simulated s per wall s
     seed: 0
     session_index: 0
@@ -212,6 +213,16 @@ bench:
       power_up_mm: 70.0           # the emulated robot powers up in the reference pose
       physics_hz: 100.0
       name: robot-emu
+      watchdog_ms: 200            # the firmware's power-up watchdog until the host sets one (the rig sets bench.watchdog_ms)
+      faults:                     # fault injection (probabilities per frame, delays in wall s): all off
+        drop_rx: 0.0              # host frame lost before the firmware sees it
+        corrupt_rx: 0.0           # one byte of a host frame flipped (the firmware NACKs BAD_CRC)
+        drop_tx: 0.0              # reply lost
+        corrupt_tx: 0.0           # one byte of a reply flipped
+        late_prob: 0.0            # reply held back by late_s
+        late_s: 0.0
+        garbage_prob: 0.0         # random bytes written before a reply
+        garbage_max: 32
 
 # Twin fidelity report (stages/twin_fidelity.py): PCC vs plant per difficulty, and headroom.
 fidelity:

@@ -104,7 +104,7 @@ def test_stage_item_on_the_emulator_through_the_pty(tmp_path: Path, monkeypatch:
     cal = tmp_path / "servos_sim.json"
     assert main(["calibrate-servos", "--bench", "sim", "--calibration", str(cal)]) == 0
     params = deep_merge(load_params(), {
-        "bench": {"return_speed_mm_s": 75.0, "sim": {"calibration_file": str(cal)}},
+        "bench": {"return_speed_mm_s": 75.0, "emulator": {"calibration_file": str(cal)}},
         "evaluate": {"bench": "emulator", "settle_steps": 2,
                      "tracking": {"levels": ["easy"], "seeds": [0], "targets_per_level": 1, "steps": 15,
                                   "steady_window": 5}}})
@@ -114,7 +114,7 @@ def test_stage_item_on_the_emulator_through_the_pty(tmp_path: Path, monkeypatch:
         monkeypatch.setattr(mod, "workdir_root", lambda: tmp_path)
     stage = _stage()
     monkeypatch.setattr(stage, "workdir_root", lambda: tmp_path)
-    monkeypatch.setattr(stage, "load_params", lambda: params)
+    monkeypatch.setattr(stage, "load_checked", lambda: params)
     closed: list[bool] = []
     real_open = ev.open_hardware
 

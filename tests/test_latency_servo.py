@@ -22,16 +22,17 @@ from robot.data.curation_signals import (
     servo_filter,
 )
 from robot.kinematics import Geometry, RackBounds, pcc_forward
+from tests.fixtures.params import fixture_params, section
 
 FPS, DT = 30.0, 0.02
 FRAME_MS = 1e3 / FPS
 
 
 def _commands(kind: str, steps: int, seed: int) -> np.ndarray:
-    robot = robot_config()
+    robot = robot_config(fixture_params())
     n2 = 2 * robot.n_segments
     if kind == "babble":
-        return generate_schedule(BabblingConfig(probe=ProbeConfig(fraction=0.0)), RackBounds.from_config(robot),
+        return generate_schedule(dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=0.0)), RackBounds.from_config(robot),
                                  robot.rate_limit_mm, steps, np.full(n2, 70.0), np.random.default_rng(seed)).q
     t = np.arange(steps) * DT  # slow smooth motion: a first-order lag looks like a pure delay
     sign = np.resize([1.0, -1.0], n2)
@@ -41,7 +42,7 @@ def _commands(kind: str, steps: int, seed: int) -> np.ndarray:
 
 def _synth(lat_ms: float, tau_ms: float, kind: str = "babble", steps: int = 3000, seed: int = 0,
            noise_mm: float = 0.3) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    g = Geometry.from_config(robot_config())
+    g = Geometry.from_config(robot_config(fixture_params()))
     rng = np.random.default_rng(seed)
     q = _commands(kind, steps, seed)
     t_cmd = (np.arange(len(q)) * DT * 1e9).astype(np.int64)
@@ -56,7 +57,7 @@ def _synth(lat_ms: float, tau_ms: float, kind: str = "babble", steps: int = 3000
 
 def _estimate(lat_ms: float, tau_ms: float, cfg: LatencyConfig, **kw) -> dict:
     t_rec, poses, t_cmd, q = _synth(lat_ms, tau_ms, **kw)
-    g = Geometry.from_config(robot_config())
+    g = Geometry.from_config(robot_config(fixture_params()))
     return estimate_latency_and_servo(t_rec, poses, np.ones(len(t_rec), bool), t_cmd, q, g, cfg, DT, FPS)
 
 
@@ -69,7 +70,7 @@ def _check(lat_ms: float, tau_ms: float, r: dict) -> None:
         assert r["warning"] and "not pinned down" in r["warning"]
 
 
-FAST = dataclasses.replace(LatencyConfig(), coarse_step_ms=8.0, fine_step_ms=1.0, servo_tau_step_ms=10.0)
+FAST = dataclasses.replace(section(LatencyConfig, "curate.latency"), coarse_step_ms=8.0, fine_step_ms=1.0, servo_tau_step_ms=10.0)
 
 
 @pytest.mark.parametrize("lat_ms,tau_ms", [(40.0, 100.0), (150.0, 0.0)])
@@ -93,7 +94,7 @@ def test_latency_servo_sweep() -> None:
     errs = []
     for lat in (40.0, 70.0, 110.0, 150.0):
         for tau in (0.0, 30.0, 60.0, 100.0):
-            r = _estimate(lat, tau, LatencyConfig(), seed=int(lat + tau))
+            r = _estimate(lat, tau, section(LatencyConfig, "curate.latency"), seed=int(lat + tau))
             assert r["separable"], (lat, tau, r)
             _check(lat, tau, r)
             errs.append(abs(r["latency_ms"] - lat))
@@ -108,17 +109,17 @@ def test_servo_lag_from_feedback() -> None:
     y = servo_filter(q, DT, tau_ms / 1e3)  # y[k] is reached at t_k + dt; reported d later
     t_fb = t_cmd[1:] + int(delay_ms * 1e6)
     q_fb = y[:-1] + np.random.default_rng(0).normal(0, 0.02, y[:-1].shape)
-    r = fit_servo_lag(t_cmd, q, t_fb, q_fb, DT, LatencyConfig())
+    r = fit_servo_lag(t_cmd, q, t_fb, q_fb, DT, section(LatencyConfig, "curate.latency"))
     assert abs(r["servo_tau_ms"] - tau_ms) <= 5.0 and abs(r["servo_delay_ms"] - delay_ms) <= 4.0, r
     assert r["r2"] > 0.9
 
 
 def test_collect_draws_servo_lag_per_session() -> None:
-    from robot.config import ParamsError, load_params, load_section
+    from robot.config import ParamsError, load_section
     from robot.data.collect import CollectConfig, session_params
     from robot.sim.config import sim_config
 
-    params = load_params()
+    params = fixture_params()
     cfg = dataclasses.replace(load_section(CollectConfig, "collect", params), servo_tau_s=[0.0, 0.1])
     taus = [sim_config(session_params(params, cfg, k)).plant.actuators.tau_s for k in range(6)]
     assert all(0.0 <= t <= 0.1 for t in taus) and len(set(taus)) == 6

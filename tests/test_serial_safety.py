@@ -23,16 +23,20 @@ from numpy.polynomial import polynomial as npoly
 from robot.bench.serial import BenchConfig, BenchFault, SerialBench, bench_config
 from robot.cameras.base import Camera
 from robot.clock import ScaledClock
-from robot.config import ParamsError, camera_config, load_params, robot_config
+from robot.config import ParamsError, camera_config, robot_config
 from robot.data.recording import record_on_bench
 from robot.motors.calibration import ServoCalibration, calibrate_at_reference
 from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
-from robot.motors.transport import LinkError, SerialConfig, SerialLink
+from robot.motors.transport import LinkError, SerialLink
+from robot.session import SessionConfig
 from tests.fixtures.emulator_rig import EmulatorRig
 from tests.fixtures.manual_camera import ManualCamera
+from tests.fixtures.params import fixture_params, section
 
-PARAMS = load_params()
+LINK = section(BenchConfig, "bench").serial()  # the link settings of the test params
+
+PARAMS = fixture_params()
 ROBOT = robot_config(PARAMS)
 CFG = bench_config(PARAMS)
 NR = 2 * ROBOT.n_segments
@@ -46,7 +50,8 @@ def _bench(tmp_path: Path, time_scale: float = 8.0, fw: FirmwareConfig | None = 
     clock = ScaledClock(time_scale)
     if cam is not None:
         cam.clock = clock
-    emu = FirmwareEmulator(NR, IdealServos(NR, tau_s=0.01, rate_mm_s=300.0), fw, clock=clock, seed=5).start()
+    emu = FirmwareEmulator(NR, IdealServos(NR, tau_s=0.01, rate_mm_s=300.0),
+                           fw or section(FirmwareConfig, "bench.emulator.firmware"), clock=clock, seed=5).start()
     cfg = dataclasses.replace(CFG, **{"return_speed_mm_s": 40.0, **cfg_kw})
     link = SerialLink(cfg.serial(emu.port), clock=clock)
     link.open()
@@ -155,7 +160,7 @@ def test_no_way_home_holds_logs_a_fault_and_says_so(tmp_path: Path) -> None:
 
 
 def test_controller_reset_is_logged_and_the_setup_re_sent(tmp_path: Path) -> None:
-    fw = FirmwareConfig(watchdog_ms=1000)  # the reset controller's default differs from the host's
+    fw = dataclasses.replace(section(FirmwareConfig, "bench.emulator.firmware"), watchdog_ms=1000)  # the reset controller's default differs from the host's
     bench = _bench(tmp_path, fw=fw)
     emu = bench.emu  # type: ignore[attr-defined]
     try:
@@ -200,14 +205,18 @@ def test_controller_reset_with_lost_calibration_stops_everything(tmp_path: Path)
 
 
 def test_link_timeout_is_the_measured_one() -> None:
-    """params bench.timeout_s is the value measured in docs/bench.md (20 ms gave spurious timeouts)."""
-    assert bench_config(PARAMS).timeout_s >= 0.1 and BenchConfig().timeout_s == SerialConfig().timeout_s == 0.1
+    """The live params.yaml's bench.timeout_s is the value measured in docs/bench.md (20 ms gave spurious
+    timeouts), and the link uses it."""
+    from robot.config import load_params, repo_root
+
+    live = bench_config(load_params(repo_root() / "params.yaml"))
+    assert live.timeout_s >= 0.1 and live.serial().timeout_s == live.timeout_s
 
 
 @pytest.mark.slow
 def test_ten_thousand_clean_requests_no_spurious_fault() -> None:
     n = 10_000
-    with FirmwareEmulator(NR, IdealServos(NR)) as emu:
+    with FirmwareEmulator(NR, IdealServos(NR), section(FirmwareConfig, "bench.emulator.firmware")) as emu:
         link = SerialLink(CFG.serial(emu.port))
         link.open()
         ctrl = ServoController(link, NR)
@@ -229,7 +238,7 @@ def test_ten_thousand_clean_requests_no_spurious_fault() -> None:
 
 
 def test_unknown_port_url_is_a_clear_link_error() -> None:
-    link = SerialLink(dataclasses.replace(SerialConfig(), port="foo://nowhere"))
+    link = SerialLink(dataclasses.replace(LINK, port="foo://nowhere"))
     with pytest.raises(LinkError, match="foo://nowhere"):
         link.open()
 
@@ -253,10 +262,10 @@ def test_robot_check_with_a_foo_port_says_so(tmp_path: Path, capsys: pytest.Capt
     ("fidelity.headroom.steady_window", 0, "fidelity.headroom.steady_window"),
     ("bench.timeout_s", 0.0, "bench"),
     ("bench.reset_tolerance_mm", 0.0, "reset_tolerance_mm > 0"),
-    ("bench.sim.time_scale", -1.0, "bench.sim"),
+    ("bench.emulator.time_scale", -1.0, "bench.emulator"),
     ("bench.camera.lost_after_s", 0.0, "bench.camera"),
-    ("bench.sim.firmware.physics_hz", 0.0, "bench.sim.firmware"),
-    ("bench.sim.firmware.faults", {"drop_rx": 1.5}, "bench.sim.firmware.faults.drop_rx"),
+    ("bench.emulator.firmware.physics_hz", 0.0, "bench.emulator.firmware"),
+    ("bench.emulator.firmware.faults.drop_rx", 1.5, "bench.emulator.firmware.faults.drop_rx"),
 ])
 def test_params_out_of_range_name_the_key(key: str, value: Any, match: str) -> None:
     import copy
@@ -381,7 +390,7 @@ def test_fault_matrix(fault: str, tmp_path: Path) -> None:
     folder = tmp_path / "session"
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
-        res = record_on_bench(_Inject(bench, first_out + 3, fault), folder, meta, None, q, beyond)
+        res = record_on_bench(_Inject(bench, first_out + 3, fault), folder, meta, section(SessionConfig, "session"), q, beyond)
     finally:
         bench.close(return_home=False)
     assert {s: signal.getsignal(s) for s in old} == old, "signal handlers not restored"
@@ -431,7 +440,7 @@ def test_second_signal_on_the_way_home_stops_at_once(tmp_path: Path) -> None:
     bench.hold = lambda: (state.update(stopped=True), hold())[1]  # type: ignore[method-assign]
     meta = session_meta(ROBOT, camera_config(PARAMS), "bench", CFG.control_hz, "second-signal")
     try:
-        res = record_on_bench(_Inject(bench, first_out + 3, "SIGTERM"), tmp_path / "s", meta, None, q, beyond)
+        res = record_on_bench(_Inject(bench, first_out + 3, "SIGTERM"), tmp_path / "s", meta, section(SessionConfig, "session"), q, beyond)
     finally:
         bench.close(return_home=False)
     assert (res.ended, res.home_reached, res.complete, res.exit_code) == ("signal", False, False, 2)

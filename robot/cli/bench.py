@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from robot.bench.signals import stops_on_signals
-from robot.config import ParamsError, load_params, repo_root, robot_config
+from robot.config import ParamsError, load_checked, repo_root, robot_config
 
 EXIT_OK, EXIT_FAIL, EXIT_FAULT = 0, 1, 2
 
@@ -39,14 +39,14 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="serial: the robot (default); sim: the twin behind the firmware emulator on a pty")
     p.add_argument("--port", help="serial port (default: params bench.port; 'auto' probes)")
     p.add_argument("--calibration", help="servo calibration JSON (default: params bench.calibration_file; "
-                   "with --bench sim bench.sim.calibration_file)")
+                   "with --bench sim bench.emulator.calibration_file)")
     p.add_argument("--params", help="params.yaml to read (default: the project's)")
     p.add_argument("--time-scale", type=float,
-                   help="--bench sim: simulated seconds per wall second (default: params bench.sim.time_scale)")
+                   help="--bench sim: simulated seconds per wall second (default: params bench.emulator.time_scale)")
 
 
 def _params(args: argparse.Namespace) -> dict[str, Any]:
-    return load_params(args.params) if getattr(args, "params", None) else load_params()
+    return load_checked(args.params) if getattr(args, "params", None) else load_checked()
 
 
 def _say(ok: bool, what: str) -> None:
@@ -217,9 +217,8 @@ def cmd_record(args: argparse.Namespace) -> int:
         params = _params(args)
         robot = robot_config(params)
         cfg = bench_config(params)
-        bab = _section_or_default(lambda p: load_section(BabblingConfig, "collect.babbling", p), BabblingConfig,
-                                  params)
-        scfg = _section_or_default(lambda p: load_section(SessionConfig, "session", p), SessionConfig, params)
+        bab = load_section(BabblingConfig, "collect.babbling", params)
+        scfg = load_section(SessionConfig, "session", params)
         cam = camera_config(params)
         out_root = Path(args.out) if args.out else repo_root() / _bench_dir(params)
     except ParamsError as e:
@@ -265,15 +264,6 @@ def cmd_record(args: argparse.Namespace) -> int:
     return res.exit_code
 
 
-def _section_or_default(loader: Any, cls: type, params: dict[str, Any]) -> Any:
-    """A params section, or the dataclass defaults where params has no such section."""
-    try:
-        return loader(params)
-    except ParamsError as e:
-        if "missing section" not in str(e):
-            raise
-        return cls()
-
 
 # --------------------------------------------------------------------------- bench-eval
 
@@ -303,9 +293,9 @@ def bench_eval_params(args: argparse.Namespace, params: dict[str, Any]) -> dict[
     if args.port:
         bench["port"] = args.port
     if args.calibration:
-        bench.update({"sim": {"calibration_file": args.calibration}} if sim else {"calibration_file": args.calibration})
+        bench.update({"emulator": {"calibration_file": args.calibration}} if sim else {"calibration_file": args.calibration})
     if args.time_scale is not None:
-        bench.setdefault("sim", {})["time_scale"] = args.time_scale
+        bench.setdefault("emulator", {})["time_scale"] = args.time_scale
     if args.camera:
         bench["camera"] = {"source": args.camera}
     return deep_merge(params, {"evaluate": {**over, "tracking": tr, "bench": "emulator" if sim else "serial"},
