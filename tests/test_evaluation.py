@@ -163,3 +163,29 @@ def test_typo_in_tasks_exits_2_before_loading_torch() -> None:
                          capture_output=True, text=True, env={**os.environ}, timeout=60)
     assert res.returncode == 2 and "unknown task 'trackin'" in res.stderr
     assert res.stderr.strip().endswith("False")  # nothing heavy was imported, let alone a bench opened
+
+
+def test_twin_only_controller_is_skipped_on_a_hardware_bench_and_listed(tmp_path: Path,
+                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """ORACLE (the twin plant's Jacobian) on `evaluate.bench: emulator`: the item never opens the bench,
+    writes metrics.json saying skipped and why (the DVC out exists), and the summary lists it."""
+    import robot.experiments.evaluation as ev
+    from robot.experiments.registry import twin_only
+
+    def no_bench(*a: Any, **k: Any) -> Any:
+        raise AssertionError("a skipped item must not open the bench")
+
+    monkeypatch.setattr(ev, "open_hardware", no_bench)
+    params = deep_merge(load_params(), {"evaluate": {"bench": "emulator", "tracking": {"levels": ["easy"]}}})
+    specs = controller_specs(params)
+    oracle = next(s for s in specs.values() if twin_only(s))
+    assert [s.label for s in specs.values() if twin_only(s)] == [oracle.label]  # ORACLE only
+    res = ev.run_item(oracle, "tracking", params, tmp_path / "eval" / oracle.label / "tracking", mlflow_on=False)
+    why = "needs the twin's plant (evaluate.bench=emulator)"
+    assert res["skipped"].startswith(why) and res["bench"] == "emulator"
+    on_disk = json.loads((tmp_path / "eval" / oracle.label / "tracking" / "metrics.json").read_text())
+    assert on_disk["skipped"] == res["skipped"] and "rows" not in on_disk
+    out = ev.summarise(tmp_path / "eval", params, mlflow_on=False, out_dir=tmp_path / "metrics")
+    assert out["tracking"]["meta"]["skipped"] == {f"{oracle.label}/tracking": res["skipped"]}
+    assert out["tracking"]["meta"]["bench"] == "emulator"
+    assert ev.skip_reason(oracle, ev.evaluate_config(deep_merge(params, {"evaluate": {"bench": "sim"}}))) is None

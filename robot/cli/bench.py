@@ -392,6 +392,7 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
                                    stage="bench-eval", hardware=hw, model_path=paths[spec.label],
                                    progress=bar.episode_step)
                 index["items"].append({"controller": spec.label, "task": task, "summary": res.get("summary"),
+                                       **({"skipped": res["skipped"]} if res.get("skipped") else {}),
                                        **res.get("mlflow", {})})
         write_json_atomic(out_dir / "bench_eval.json", index)
     except KeyboardInterrupt:

@@ -35,7 +35,7 @@ import numpy as np
 
 from robot.config import ParamsError, RobotConfig, camera_config, control_hz, robot_config, workdir_root
 from robot.experiments.config import EvaluateConfig, evaluate_config
-from robot.experiments.registry import ControllerSpec, build_controller, controller_specs
+from robot.experiments.registry import ControllerSpec, build_controller, controller_specs, twin_only
 from robot.io import write_json_atomic, write_parquet_atomic
 
 if TYPE_CHECKING:  # the episode loop imports robot.control (torch): loaded when an item runs
@@ -417,6 +417,36 @@ def _log_item(run: Any, task: str, frames: Any, summary: Any, wall_s: float) -> 
         client.log_batch(run.info.run_id, metrics=ms[k : k + 900])
 
 
+def skip_reason(spec: ControllerSpec, cfg: EvaluateConfig) -> str | None:
+    """Why ``spec`` cannot run on ``evaluate.bench`` (a twin-only controller on a hardware bench), or None."""
+    why = twin_only(spec)
+    if why is None or cfg.bench not in HARDWARE:
+        return None
+    return f"needs the twin's plant (evaluate.bench={cfg.bench}): {why}"
+
+
+def skip_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: Path, why: str, *,
+              mlflow_on: bool, stage: str) -> dict[str, Any]:
+    """An item that cannot run here: ``out_dir/metrics.json`` says ``skipped`` and why (the DVC out
+    exists, the summary and RESULTS.md list it), no episodes; its MLflow run is tagged ``skipped``."""
+    cfg = evaluate_config(params)
+    result: dict[str, Any] = {"controller": spec.label, "spec": dataclasses.asdict(spec), "mode": spec.model,
+                              "task": task, "bench": cfg.bench, "observation": cfg.observation,
+                              "skipped": why, "wall_s": 0.0}
+    tags = {**item_tags(spec, task, cfg, stage, None, None), "skipped": why}
+    with _item_run(mlflow_on, stage, SECTIONS, [], f"{stage}-{spec.label}-{task}", params, tags) as run:
+        if run is not None:
+            from robot.tracking import run_record
+
+            result["mlflow"] = run_record(run)
+    print(f"evaluate: {spec.label} × {task} skipped: {why}", file=sys.stderr)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "episodes.parquet").unlink(missing_ok=True)  # a rerun on another bench: no stale episodes
+    write_json_atomic(out_dir / "metrics.json", result)
+    return result
+
+
 def run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: Path, *, mlflow_on: bool = True,
              stage: str = "evaluate", hardware: Hardware | None = None, model_path: Path | None = None,
              progress: Progress | None = None) -> dict[str, Any]:
@@ -432,6 +462,9 @@ def run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: P
     if cfg.bench in HARDWARE and cfg.observation != "vision":
         raise ParamsError(f"evaluate.observation: {cfg.observation!r} needs the in-process twin "
                           f"(evaluate.bench: sim); a hardware bench is observed by its camera")
+    why = skip_reason(spec, cfg)
+    if why is not None:
+        return skip_item(spec, task, params, out_dir, why, mlflow_on=mlflow_on, stage=stage)
     model_path = spec.model_path() if model_path is None else model_path
     inputs = item_inputs(spec, model_path)
     sections = SECTIONS + (["bench"] if cfg.bench in HARDWARE else [])
@@ -564,7 +597,9 @@ def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool, out_dir: 
     from robot.experiments.tracking import summarise_tracking
 
     cfg = evaluate_config(params)
-    items = [json.loads(p.read_text()) for p in sorted(Path(eval_dir).glob("*/*/metrics.json"))]
+    every = [json.loads(p.read_text()) for p in sorted(Path(eval_dir).glob("*/*/metrics.json"))]
+    items = [it for it in every if not it.get("skipped")]
+    skipped = {f"{it['controller']}/{it['task']}": it["skipped"] for it in every if it.get("skipped")}
     rows = [r for it in items if it["task"] == "tracking" for r in it.get("rows", [])]
     specs = controller_specs(params)
     order = list(specs)
@@ -575,9 +610,9 @@ def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool, out_dir: 
     walls = {f"{it['controller']}/{it['task']}": it.get("wall_s") for it in items}
     obstacle = {k: obstacle[k] for k in [*order, *sorted(set(obstacle) - set(order))] if k in obstacle}
     gating = {k: gating[k] for k in [*order, *sorted(set(gating) - set(order))] if k in gating}
-    benches = sorted({str(it.get("bench", cfg.bench)) for it in items})
+    benches = sorted({str(it.get("bench", cfg.bench)) for it in every})
     meta = {"observation": cfg.observation, "bench": benches[0] if len(benches) == 1 else benches,
-            "wall_s": walls, "total_wall_s": float(sum(v for v in walls.values() if v)),
+            "wall_s": walls, "total_wall_s": float(sum(v for v in walls.values() if v)), "skipped": skipped,
             "models": {it["controller"]: md5 for it in items for p, md5 in (it.get("inputs") or {}).items()
                        if p.endswith("model.pt")}}
     tracking["meta"] = meta

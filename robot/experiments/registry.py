@@ -124,12 +124,13 @@ def _source_builder(needs_model: bool = False, needs_twin: bool = False) -> Call
         from robot.control.controller import controller_for
 
         if needs_twin and getattr(bench, "plant", None) is None:
-            raise ParamsError(f"evaluate.controllers.{spec.label}.jacobian: {spec.jacobian!r} is the twin "
-                              "plant's own Jacobian; it runs on the twin only (evaluate.bench: sim)")
+            raise ParamsError(f"evaluate.controllers.{spec.label}.jacobian: {twin_only(spec)}; "
+                              "it runs on the twin only (evaluate.bench: sim)")
         model = _model_for(spec, model_path) if needs_model else None
         return controller_for(spec.jacobian, spec.label, robot, cc, hz, bench=bench, model=model,
                               kind=spec.kind, fusion=spec.fusion)
 
+    build.needs_twin = needs_twin  # type: ignore[attr-defined]  # read by twin_only()
     return build
 
 
@@ -140,6 +141,18 @@ JACOBIANS: dict[str, Callable[..., ShapeController]] = {
     "oracle": _source_builder(needs_twin=True),  # the twin plant's own (a reference)
     "model_less": _source_builder(),  # an online estimate from observed motion, no training
 }
+
+
+
+def twin_only(spec: ControllerSpec) -> str | None:
+    """Why ``spec`` runs on the in-process twin only (``evaluate.bench: sim``), or None: its Jacobian
+    source reads the twin's plant, which a hardware bench does not have (the evaluation skips it
+    there and says so, robot/experiments/evaluation.py)."""
+    builder = JACOBIANS.get(spec.jacobian)
+    if builder is None or not getattr(builder, "needs_twin", False):
+        return None
+    return f"{spec.jacobian!r} is the twin plant's own Jacobian"
+
 
 _FIELDS = tuple(f.name for f in dataclasses.fields(ControllerSpec) if f.name != "label")
 

@@ -264,6 +264,9 @@ def provenance(inp: ReportInputs, params: dict[str, Any]) -> Setting:
     if bench == "sim":
         ev += "; errors are measured on the twin's true node poses"
     rows = {"data source": data, "feature splits (sessions)": splits, "evaluation": ev}
+    skipped = meta.get("skipped") or {}
+    if skipped:  # items that cannot run on this bench (evaluate.py skip_item): listed, not dropped
+        rows["skipped evaluate items"] = "; ".join(f"{k}: {v}" for k, v in skipped.items())
     tags = {"data_source": source, "evaluate_bench": bench, "sessions": ",".join(sessions)[:5000]}
     on_twin = source == "twin" and bench == "sim"
     page = {"title": "Results on the digital twin" if on_twin else
