@@ -3,14 +3,19 @@
 Checks every stage's declared outputs exist, every stage logged an MLflow run tagged with its
 stage name, nested in one parent run per `dvc repro`, on a clean commit (`git_dirty` false), the
 README's MLflow filters find the runs they describe, `dvc metrics show` fits a terminal, and a
-second `dvc repro` reruns nothing.
+second `dvc repro` reruns nothing. Then, on the same repo, the hardware evaluation as a DVC
+experiment: `dvc exp run -S evaluate.bench=emulator` (short evaluation on the command line) runs
+every evaluate item through the firmware emulator on a pty and pyserial, ORACLE skipped with its
+reason; `dvc exp show` and `dvc plots diff` compare it with the twin run (README's commands).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import re
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -150,3 +155,67 @@ def test_second_repro_reruns_nothing(repro):
     assert res.returncode == 0
     assert "Running stage" not in res.stdout, res.stdout
     print(f"no-op dvc repro: {time.perf_counter() - t0:.1f} s")
+
+
+# The short hardware evaluation of README "Evaluate on the bench": every item, tiny episodes.
+EMULATOR_EXP = ["-S", "evaluate.bench=emulator", "-S", "evaluate.tracking.levels=[easy]",
+                "-S", "evaluate.tracking.steps=15", "-S", "evaluate.tracking.steady_window=5",
+                "-S", "evaluate.settle_steps=2", "-S", "bench.return_speed_mm_s=75"]
+
+
+@pytest.fixture(scope="module")
+def emulator_exp(repro) -> tuple[Path, float]:
+    """After the twin repro (test_second_repro_reruns_nothing runs first in file order): servo
+    calibration of the emulated robot, then the evaluate items as a DVC experiment on the emulator."""
+    repo, _ = repro
+    cal = subprocess.run([sys.executable, "-m", "robot.cli", "calibrate-servos", "--bench", "sim"], cwd=repo,
+                         env=pipeline_env(repo), capture_output=True, text=True, timeout=120)
+    assert cal.returncode == 0, cal.stderr[-3000:]
+    t0 = time.perf_counter()
+    res = _dvc(repo, "exp", "run", "-n", "emulator", *EMULATOR_EXP)
+    wall = time.perf_counter() - t0
+    assert res.returncode == 0, f"dvc exp run failed:\n{res.stdout[-6000:]}\n{res.stderr[-6000:]}"
+    return repo, wall
+
+
+def test_exp_run_on_the_emulator_writes_the_same_metrics_files(emulator_exp):
+    from dvc.repo import Repo
+
+    repo, wall = emulator_exp
+    print(f"dvc exp run -S evaluate.bench=emulator: {wall:.1f} s")
+    with Repo(str(repo)) as r:
+        items = [s for s in r.index.stages if s.name.startswith("evaluate@")]
+        missing = [(s.addressing, str(o)) for s in r.index.stages for o in s.outs if not Path(o.fs_path).exists()]
+    assert items and not missing, f"declared outputs missing: {missing}"
+    ran, skipped = {}, {}
+    for s in items:
+        m = json.loads((Path(s.outs[0].fs_path) / "metrics.json").read_text())
+        assert m["bench"] == "emulator", s.name
+        if m.get("skipped"):
+            skipped[m["controller"]] = m["skipped"]
+        else:
+            assert m["link"]["requests"] > 0, s.name  # through pyserial to the emulator's firmware
+            ran[f"{m['controller']}/{m['task']}"] = m
+    assert set(skipped) == {"ORACLE"}, skipped
+    assert all(w.startswith("needs the twin's plant (evaluate.bench=emulator)") for w in skipped.values())
+    assert len(ran) == len(items) - len(skipped) * 3 and len(ran) >= 3
+    rows = [r for m in ran.values() for r in m.get("rows", [])]
+    assert rows and all(math.isfinite(r["vision_e_mean_mm"]) for r in rows), rows  # the camera's measure
+    print("emulator tracking e_mean / vision_e_mean (mm):", [(r.get("e_mean_mm"), r["vision_e_mean_mm"]) for r in rows])
+    tracking = json.loads((repo / "reports/metrics/tracking.json").read_text())
+    assert tracking["meta"]["bench"] == "emulator"
+    assert set(tracking["meta"]["skipped"]) == {f"ORACLE/{t}" for t in ("tracking", "gating", "obstacle")}
+    for name in ("obstacle.json", "gating.json", "headline.json"):
+        assert json.loads((repo / "reports/metrics" / name).read_text()), name
+    results = (repo / "reports/RESULTS.md").read_text()
+    assert "`evaluate.bench: emulator`" in results and "ORACLE/tracking: needs the twin's plant" in results
+
+
+def test_exp_show_and_plots_diff_compare_the_emulator_with_the_twin(emulator_exp):
+    """README's comparison commands, as written there."""
+    repo, _ = emulator_exp
+    show = _dvc(repo, "exp", "show", "--no-pager", "--md")
+    assert show.returncode == 0 and "emulator" in show.stdout and "sim" in show.stdout, show.stdout + show.stderr
+    diff = _dvc(repo, "plots", "diff", "HEAD", "emulator", "-o", "dvc_plots")
+    assert diff.returncode == 0, diff.stdout + diff.stderr
+    assert (repo / "dvc_plots/index.html").exists()
