@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -11,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robot.config import camera_config, load_params, robot_config
+from robot.config import camera_config, robot_config
 from robot.data.babbling import BabblingConfig, ProbeConfig, generate_schedule
 from robot.data.collect import make_sim_bench, record_session
 from robot.data.curation import Calibration, CurateConfig, curate_session
@@ -25,19 +26,20 @@ from robot.data.curation_signals import (
 )
 from robot.data.features import node_pose_columns
 from robot.kinematics import Geometry, RackBounds, local_poses, pcc_forward
-from robot.session import SessionError, session_meta
+from robot.session import SessionConfig, SessionError, session_meta
+from tests.fixtures.params import fixture_params, section
 
 
 def _record(folder: Path, steps: int, seed: int, stop_after: int | None = None) -> Path:
-    params = load_params()
+    params = fixture_params()
     robot, camera = robot_config(params), camera_config(params)
     bounds = RackBounds.from_config(robot)
-    sched = generate_schedule(BabblingConfig(probe=ProbeConfig(fraction=0.0)), bounds, robot.rate_limit_mm, steps,
+    sched = generate_schedule(dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=0.0)), bounds, robot.rate_limit_mm, steps,
                               np.full(10, 70.0), np.random.default_rng(seed))
     bench = make_sim_bench(params, 0, seed, False, 50.0)
     meta = session_meta(robot, camera, "sim", 50.0, {"name": "babbling"},
                         sim=bench.session_metadata()["sim"], session_id=folder.name)
-    record_session(bench, folder, sched.q, meta, stop_after=stop_after)
+    record_session(bench, folder, sched.q, meta, section(SessionConfig, "session"), stop_after=stop_after)
     return folder
 
 
@@ -50,7 +52,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def calibration(session: Path) -> Calibration:
     from robot.vision import calibrate_camera
 
-    return Calibration(camera=calibrate_camera([session], camera_config()).to_dict())
+    return Calibration(camera=calibrate_camera([session], camera_config(fixture_params())).to_dict())
 
 
 def _hashes(folder: Path) -> dict[str, str]:
@@ -60,11 +62,11 @@ def _hashes(folder: Path) -> dict[str, str]:
 def test_curate_session_outputs(session: Path, calibration: Calibration, tmp_path: Path) -> None:
     before = _hashes(session)
     out = tmp_path / "cur"
-    s = curate_session(session, out, CurateConfig(workers=1), calibration, load_params(), progress=False)
+    s = curate_session(session, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, fixture_params(), progress=False)
     assert _hashes(session) == before, "raw files must never be modified"
     po = pd.read_parquet(out / "poses.parquet")
     frames = pd.read_parquet(session / "frames.parquet")
-    n = robot_config().n_segments
+    n = robot_config(fixture_params()).n_segments
     assert list(po.columns) == ["frame_index", "t_ns", "t_capture_ns", *node_pose_columns(n), "kept", "reason"]
     assert len(po) == len(frames)
     np.testing.assert_array_equal(po["frame_index"], frames["frame_index"])
@@ -89,7 +91,7 @@ def test_killed_session_curated_up_to_last_good_row(tmp_path: Path, calibration:
     raw = _record(tmp_path / "sim-kill", 200, 6, stop_after=120)
     assert not json.loads((raw / "session.json").read_text())["complete"]
     before = _hashes(raw)
-    s = curate_session(raw, tmp_path / "cur", CurateConfig(workers=1), calibration, load_params(), progress=False)
+    s = curate_session(raw, tmp_path / "cur", dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, fixture_params(), progress=False)
     assert _hashes(raw) == before
     assert not s["complete"]
     assert any("unclosed" in w for w in s["warnings"])
@@ -102,12 +104,12 @@ def test_reader_errors_name_the_file(session: Path, tmp_path: Path) -> None:
     shutil.copytree(session, bad)
     (bad / "commands.parquet").write_bytes(b"not parquet")
     with pytest.raises(SessionError, match="commands.parquet"):
-        curate_session(bad, tmp_path / "out", CurateConfig(workers=1), Calibration(), load_params(), progress=False)
+        curate_session(bad, tmp_path / "out", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), fixture_params(), progress=False)
     missing = tmp_path / "sim-missing"
     shutil.copytree(session, missing)
     (missing / "video.avi").unlink()
     with pytest.raises(SessionError, match="video"):
-        curate_session(missing, tmp_path / "out2", CurateConfig(workers=1), Calibration(), load_params(),
+        curate_session(missing, tmp_path / "out2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), fixture_params(),
                        progress=False)
     assert not (tmp_path / "out" / "poses.parquet").exists()
 
@@ -124,7 +126,7 @@ def test_cli_curate(session: Path, tmp_path: Path) -> None:
 
 
 def test_inverse_pcc_roundtrip() -> None:
-    g = Geometry.from_config(robot_config())
+    g = Geometry.from_config(robot_config(fixture_params()))
     q = np.random.default_rng(0).uniform(20, 150, (50, 10))
     q[0, 0] = q[0, 1]  # θ = 0 exactly
     np.testing.assert_allclose(inverse_pcc(local_poses(q, g), g), q, atol=1e-6)
@@ -138,7 +140,7 @@ def test_chain_unwrap_headings() -> None:
 
 
 def test_estimate_latency_recovers_lag() -> None:
-    g = Geometry.from_config(robot_config())
+    g = Geometry.from_config(robot_config(fixture_params()))
     rng = np.random.default_rng(1)
     t_ref = np.arange(3000, dtype=np.int64) * 20_000_000
     q = 70 + np.cumsum(rng.normal(0, 0.5, (3000, 10)), 0).clip(-50, 50)
@@ -147,7 +149,7 @@ def test_estimate_latency_recovers_lag() -> None:
     from robot.data.curation_signals import interp_rows
 
     poses = pcc_forward(interp_rows(t_ref, q, t_f - lag), g) + rng.normal(0, 0.1, (len(t_f), 6, 3))
-    r = estimate_latency(t_f, poses, np.ones(len(t_f), bool), t_ref, q, g, LatencyConfig())
+    r = estimate_latency(t_f, poses, np.ones(len(t_f), bool), t_ref, q, g, section(LatencyConfig, "curate.latency"))
     assert abs(r["latency_ms"] - 83.0) < 3.0
 
 
@@ -159,9 +161,22 @@ def test_detect_jams_synthetic() -> None:
     obs[100:, 0] = obs[100, 0]  # ...but it stops moving at step 100 (jammed)
     margins = np.full((t, 2), 20.0)
     margins[90:, 0] = 2.0  # near its bound from step 90
-    jam, snap, recs = detect_jams(q, obs, np.ones(t, bool), margins, JamConfig(pad_steps=0))
+    jam, snap, recs = detect_jams(q, obs, np.ones(t, bool), margins, dataclasses.replace(section(JamConfig, "curate.jams"), pad_steps=0))
     assert jam[125:].all() and not jam[:100].any()  # within one window of the stall
     assert recs and recs[0]["kind"] == "jam" and recs[0]["segment"] == 1
     # the same stall far from any bound is not a jam
-    jam2, _, _ = detect_jams(q, obs, np.ones(t, bool), np.full((t, 2), 20.0), JamConfig(pad_steps=0))
+    jam2, _, _ = detect_jams(q, obs, np.ones(t, bool), np.full((t, 2), 20.0), dataclasses.replace(section(JamConfig, "curate.jams"), pad_steps=0))
     assert not jam2.any()
+
+
+def test_true_frame_times_read_the_capture_phase_under_either_key():
+    """session.json keeps SimBench's capture effects under sim.capture (sim.bench before issue 13's rename)."""
+    from robot.data.curation_validate import true_frame_pose_times
+
+    meta = {"camera": {"fps": 30.0}, "control_hz": 50.0}
+    idx = np.arange(4)
+    new = true_frame_pose_times({**meta, "sim": {"capture": {"first_capture_ms": 7.0}}}, idx)
+    old = true_frame_pose_times({**meta, "sim": {"bench": {"first_capture_ms": 7.0}}}, idx)
+    zero = true_frame_pose_times({**meta, "sim": {"capture": {"first_capture_ms": 0.0}}}, idx)
+    np.testing.assert_array_equal(new, old)
+    assert new[0] == 20_000_000 and zero[0] == 0  # 7 ms phase: the first frame's pose is the 20 ms tick's

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from robot.config import load_params, robot_config
+from robot.config import robot_config
 from robot.control.config import ControlConfig
 from robot.control.sources import JacobianResult, JacobianSource, ModelLessSource, OracleSource, PhySource
 from robot.experiments.audit import AuditConfig, audit, controller_entries
@@ -10,8 +10,9 @@ from robot.kinematics import Geometry
 from robot.kinematics.difficulty import LEVELS, difficulty_config
 from robot.sim.config import plant_config
 from robot.sim.plant import Plant
+from tests.fixtures.params import fixture_params, section
 
-PARAMS = load_params()
+PARAMS = fixture_params()
 RC = robot_config(PARAMS)
 CFG = AuditConfig(seed=0, n_states=6, hist_mm=0.0, model_less_steps=30, model_less_step_mm=0.5)
 
@@ -28,7 +29,7 @@ class Halved(JacobianSource):
 
 def test_audit_on_a_pcc_plant_gives_cosine_one_for_phy() -> None:
     plant = Plant(RC, plant_config(PARAMS).ideal(), seed=0)
-    cc = ControlConfig()
+    cc = section(ControlConfig, "control")
     sources = {"PHY": PhySource(), "ORACLE": OracleSource(plant, 1e-3), "HALF": Halved(),
                "MODEL_LESS": ModelLessSource(cc.model_less, Geometry.from_config(RC))}
     report, extra = audit(plant, RC, difficulty_config(PARAMS), CFG, 1e-3, sources)
@@ -81,7 +82,7 @@ def test_stage_skips_on_bench_data(tmp_path, monkeypatch) -> None:  # noqa: ANN0
 
     params = copy.deepcopy(PARAMS)
     params["collect"]["source"] = "bench"
-    monkeypatch.setattr(stage, "load_params", lambda: params)
+    monkeypatch.setattr(stage, "load_checked", lambda: params)
     monkeypatch.setattr(stage, "workdir_root", lambda: tmp_path)
     assert stage.main([]) == 0
     rec = json.loads((tmp_path / stage.METRICS).read_text())
@@ -95,6 +96,6 @@ def test_audited_states_do_not_depend_on_the_controllers() -> None:
     geom = Geometry.from_config(RC)
     a, _ = audit(plant, RC, difficulty_config(PARAMS), CFG, 0.01, {"PHY": PhySource()})
     b, _ = audit(plant, RC, difficulty_config(PARAMS), CFG, 0.01,
-                 {"MODEL_LESS": ModelLessSource(ControlConfig().model_less, geom), "PHY": PhySource()})
+                 {"MODEL_LESS": ModelLessSource(section(ControlConfig, "control").model_less, geom), "PHY": PhySource()})
     for lv in LEVELS:
         assert a[lv]["PHY"] == b[lv]["PHY"]

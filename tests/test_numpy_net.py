@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from robot.config import ParamsError, load_params
+from robot.config import ParamsError
 from robot.control.config import ControlConfig, JnetConfig, control_config
 from robot.control.controller import ShapeController
 from robot.control.jnet import NetJacobian, _one_segment_rows
@@ -25,7 +25,10 @@ from robot.kinematics import Geometry, RackBounds, pcc, sample_feasible
 from robot.model.config import MODES
 from robot.model.numpy_net import NumpySpatioCoupledNet
 from robot.model.synthetic import default_geometry
+from tests.fixtures.params import fixture_params, section
 from tests.test_model_perturbations import N, _base, _fd_batch, _net, _PlainOnly
+
+JNET = section(JnetConfig, "control.jnet")
 
 torch.set_num_threads(1)
 
@@ -95,7 +98,7 @@ def _state(seed: int = 4) -> tuple[np.ndarray, ...]:
 @pytest.mark.parametrize("kind", ["one_step", "steady"])
 @pytest.mark.parametrize("scheme", ["forward", "central"])
 def test_jnet_numpy_backend_equals_torch(mode: str, kind: str, scheme: str) -> None:
-    cfg = JnetConfig(backend="torch", kind=kind, scheme=scheme, steady_scheme=scheme, jit=False)
+    cfg = dataclasses.replace(JNET, backend="torch", kind=kind, scheme=scheme, steady_scheme=scheme, jit=False)
     for dtype, backend, tol in ((torch.float64, "numpy_float64", 1e-9), (torch.float32, "numpy_float32", 1e-4)):
         net = _net(mode, dtype)
         ref = NetJacobian(_PlainOnly(net), cfg).evaluate(*_state())  # the plain torch forward
@@ -108,7 +111,7 @@ def test_jnet_numpy_backend_equals_torch(mode: str, kind: str, scheme: str) -> N
 def test_controller_steps_the_same_on_both_backends() -> None:
     from robot.config import robot_config
 
-    params = load_params()
+    params = fixture_params()
     rc = robot_config(params)
     cc = control_config(params)
     geom, bounds = Geometry.from_config(rc), RackBounds.from_config(rc)
@@ -129,7 +132,7 @@ def test_controller_steps_the_same_on_both_backends() -> None:
 
 
 def test_backend_is_required_and_checked() -> None:
-    params = load_params()
+    params = fixture_params()
     bad = {**params, "control": {**params["control"], "jnet": {**params["control"]["jnet"], "backend": "jax"}}}
     with pytest.raises(ParamsError, match="control.jnet.backend"):
         control_config(bad)
@@ -138,6 +141,7 @@ def test_backend_is_required_and_checked() -> None:
         control_config({**params, "control": {**params["control"], "jnet": missing}})
     with pytest.raises(TypeError):
         JnetConfig()  # no code default
-    assert ControlConfig().jnet.backend == "torch"
+    with pytest.raises(TypeError):
+        ControlConfig()  # nor for the whole section
     with pytest.raises(ValueError, match="runs a SpatioCoupledNet"):
-        NetJacobian(_PlainOnly(_net("hybrid", torch.float64)), JnetConfig(backend="numpy_float64"))
+        NetJacobian(_PlainOnly(_net("hybrid", torch.float64)), dataclasses.replace(JNET, backend="numpy_float64"))

@@ -54,16 +54,16 @@ class EStop(BenchFault):
 
 
 @dataclasses.dataclass(frozen=True)
-class BenchSimConfig:
-    """``bench.sim``: the emulated rig behind ``--bench sim``."""
+class BenchEmulatorConfig:
+    """``bench.emulator``: the emulated rig behind ``--bench sim``."""
 
-    time_scale: float = 1.0  # simulated seconds per wall second
-    seed: int = 0
-    session_index: int = 0  # the twin's degradation index (E8)
-    calibration_file: str = "calibration/servos_sim.json"
-    firmware: FirmwareConfig = dataclasses.field(default_factory=FirmwareConfig)
+    time_scale: float  # simulated seconds per wall second
+    seed: int
+    session_index: int  # the twin's degradation index (E8)
+    calibration_file: str
+    firmware: FirmwareConfig
 
-    def validate(self, name: str = "bench.sim") -> None:
+    def validate(self, name: str = "bench.emulator") -> None:
         from robot.config import ParamsError
 
         if not self.time_scale > 0 or self.session_index < 0:
@@ -75,22 +75,23 @@ class BenchSimConfig:
 class BenchConfig:
     """``bench`` in params.yaml: the serial link, the servos, the camera, safety."""
 
-    port: str = "auto"
-    baud: int = 1_000_000
-    timeout_s: float = 0.1  # per attempt; measured round trips in docs/bench.md
-    retries: int = 3
-    reconnect_timeout_s: float = 5.0
-    watchdog_ms: int = 200
-    control_hz: float = 50.0
-    home_mm: list[float] = dataclasses.field(default_factory=lambda: [70.0])  # one value or 2N
-    return_speed_mm_s: float = 10.0
-    calibration_file: str = "calibration/servos.json"
-    counts_per_mm: list[float] = dataclasses.field(default_factory=lambda: [40.96])  # one value or 2N
-    reference_mm: float = 70.0  # rack extension at the calibration reference pose
-    limit_margin_mm: float = 5.0  # the controller's own limits: rack range widened by this
-    reset_tolerance_mm: float = 5.0  # after a controller reset: largest jump of a servo reading
-    camera: CameraSourceConfig = dataclasses.field(default_factory=CameraSourceConfig)
-    sim: BenchSimConfig = dataclasses.field(default_factory=BenchSimConfig)
+    port: str
+    baud: int
+    timeout_s: float  # per attempt; measured round trips in docs/bench.md
+    retries: int
+    reconnect_timeout_s: float
+    reconnect_backoff_s: float  # first wait between reopen attempts of a dropped port (doubles, <= 0.5 s)
+    watchdog_ms: int
+    control_hz: float
+    home_mm: list[float]  # one value or 2N
+    return_speed_mm_s: float
+    calibration_file: str
+    counts_per_mm: list[float]  # one value or 2N
+    reference_mm: float  # rack extension at the calibration reference pose
+    limit_margin_mm: float  # the controller's own limits: rack range widened by this
+    reset_tolerance_mm: float  # after a controller reset: largest jump of a servo reading
+    camera: CameraSourceConfig
+    emulator: BenchEmulatorConfig
 
     def validate(self, name: str = "bench") -> None:
         from robot.config import ParamsError
@@ -106,7 +107,8 @@ class BenchConfig:
             raise ParamsError(f"{name}: limit_margin_mm >= 0 and reset_tolerance_mm > 0 required")
 
     def serial(self, port: str | None = None) -> SerialConfig:
-        return SerialConfig(port or self.port, self.baud, self.timeout_s, self.retries, self.reconnect_timeout_s)
+        return SerialConfig(port or self.port, self.baud, self.timeout_s, self.retries, self.reconnect_timeout_s,
+                            self.reconnect_backoff_s)
 
     def per_rack(self, values: list[float], n_racks: int, what: str) -> np.ndarray:
         v = np.asarray(values, dtype=np.float64)
@@ -117,7 +119,7 @@ class BenchConfig:
         return v
 
     def calibration_path(self, sim: bool) -> Path:
-        p = Path(self.sim.calibration_file if sim else self.calibration_file)
+        p = Path(self.emulator.calibration_file if sim else self.calibration_file)
         return p if p.is_absolute() else repo_root() / p
 
 
@@ -527,7 +529,7 @@ class SimRig:
 
         self.robot = robot_config(params)
         self.sim = sim_config(params)
-        s = cfg.sim
+        s = cfg.emulator
         self.clock = ScaledClock(s.time_scale if time_scale is None else time_scale)
         self.plant = Plant(self.robot, self.sim.plant, s.seed, s.session_index)
         n_racks = 2 * self.robot.n_segments
@@ -542,7 +544,7 @@ class SimRig:
             cam = camera_config(params)
             renderer = CameraRenderer(cam, self.sim.camera, self.robot.n_segments, s.seed)
             self.camera = SimCamera(self.emulator, renderer, cam.fps, cam.latency_ms, self.clock,
-                                    self.sim.bench.drop_probability, self.sim.bench.latency_jitter_ms, s.seed)
+                                    self.sim.capture.drop_probability, self.sim.capture.latency_jitter_ms, s.seed)
         self.seed = s.seed
 
     @property
