@@ -180,6 +180,8 @@ def test_twin_only_controller_is_skipped_on_a_hardware_bench_and_listed(tmp_path
     specs = controller_specs(params)
     oracle = next(s for s in specs.values() if twin_only(s))
     assert [s.label for s in specs.values() if twin_only(s)] == [oracle.label]  # ORACLE only
+    params["evaluate"]["controllers"] = {oracle.label: params["evaluate"]["controllers"][oracle.label]}
+    params["evaluate"]["tasks"] = ["tracking"]  # the summary reads this matrix: ORACLE × tracking
     res = ev.run_item(oracle, "tracking", params, tmp_path / "eval" / oracle.label / "tracking", mlflow_on=False)
     why = "needs the twin's plant (evaluate.bench=emulator)"
     assert res["skipped"].startswith(why) and res["bench"] == "emulator"

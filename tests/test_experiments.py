@@ -4,6 +4,7 @@ waypoint trajectory, the planner, the JSON summaries, and one short run on the t
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -216,18 +217,28 @@ def test_stage_items_and_summary_on_the_twin(tmp_path: Path, monkeypatch: pytest
         "tracking": {"levels": ["easy"], "seeds": [0], "targets_per_level": 1, "steps": 40, "steady_window": 10},
         "gating": {"steps": 40, "snapshots": [0, 20, 40]},
         "obstacle": {"steps": 40, "t_in": [5, 15], "t_out": [25, 35]}}})
+    params["evaluate"]["controllers"] = {"PHY": params["evaluate"]["controllers"]["PHY"]}  # the matrix: PHY × 3
     _root(monkeypatch, tmp_path)
     spec = controller_specs(params)["PHY"]
     for task in ("tracking", "gating", "obstacle"):
         r = run_item(spec, task, params, tmp_path / "data/eval/PHY" / task, mlflow_on=False)
         assert (tmp_path / "data/eval/PHY" / task / "episodes.parquet").exists()
         assert r["controller"] == "PHY" and r["bench"] == "sim" and r["spec"]["model"] is None
+    # an earlier run's item outside today's matrix (another controller, another bench) is not mixed in
+    stale = tmp_path / "data/eval/OLD/tracking"
+    stale.mkdir(parents=True)
+    (stale / "metrics.json").write_text(json.dumps({"controller": "OLD", "task": "tracking", "bench": "serial",
+                                                    "rows": [{"level": "easy", "e_mean_mm": 99.0}]}))
     out = summarise(tmp_path / "data/eval", params, mlflow_on=False, out_dir=tmp_path / "reports/metrics")
+    assert out["tracking"]["meta"]["ignored"] == ["OLD/tracking"] and "OLD" not in out["tracking"]["easy"]
     assert out["tracking"]["easy"]["PHY"]["e_mean_mm"]["n"] == 1
     assert out["tracking"]["meta"]["bench"] == "sim"
     assert "tip_error_peak_mm" in out["obstacle"]["controllers"]["PHY"]
     for f in ("tracking", "obstacle", "gating"):
         assert (tmp_path / "reports/metrics" / f"{f}.json").exists()
+    (tmp_path / "data/eval/PHY/gating/metrics.json").unlink()  # an item of the matrix that did not run
+    with pytest.raises(FileNotFoundError, match=r"PHY/gating/metrics.json: missing; the DVC stage evaluate@PHY-gating"):
+        summarise(tmp_path / "data/eval", params, mlflow_on=False, out_dir=tmp_path / "reports/metrics")
 
 
 def test_stage_hybrid_item_loads_model_and_logs_beta(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -590,14 +590,35 @@ def frozen_model(label: str, spec: ControllerSpec) -> Path | None:
 # --------------------------------------------------------------------------- the summary
 
 
+def _matrix_items(eval_dir: Path, labels: list[str], tasks: list[str]) -> tuple[list[dict[str, Any]], list[str]]:
+    """The items' metrics.json of ``labels`` × ``tasks`` under ``eval_dir``, and the other item folders there."""
+    want = {(label, task) for label in labels for task in tasks}
+    items = []
+    for label in labels:
+        for task in tasks:
+            path = eval_dir / label / task / "metrics.json"
+            if not path.exists():
+                raise FileNotFoundError(f"{path}: missing; the DVC stage evaluate@{label}-{task} writes it")
+            items.append(json.loads(path.read_text()))
+    ignored = sorted(f"{p.parent.parent.name}/{p.parent.name}" for p in eval_dir.glob("*/*/metrics.json")
+                     if (p.parent.parent.name, p.parent.name) not in want)
+    if ignored:
+        print(f"evaluate_summary: not in the current matrix, ignored: {', '.join(ignored)}")
+    return items, ignored
+
+
 def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool, out_dir: Path | None = None,
               stage: str = "evaluate_summary") -> dict[str, Any]:
-    """tracking / obstacle / gating JSON (``out_dir``, default reports/metrics) from every item under
-    ``eval_dir`` (``<label>/<task>/metrics.json``), controllers in params order, then any others."""
+    """tracking / obstacle / gating JSON (``out_dir``, default reports/metrics) from the items of the
+    current matrix (``evaluate.controllers`` × ``evaluate.tasks``) under ``eval_dir``
+    (``<label>/<task>/metrics.json``), controllers in params order.
+
+    Only the matrix is read: folders an earlier run left there (another controller set or task list, another
+    bench) are listed in ``meta.ignored``, never mixed in; a missing item is an error naming its file."""
     from robot.experiments.tracking import summarise_tracking
 
     cfg = evaluate_config(params)
-    every = [json.loads(p.read_text()) for p in sorted(Path(eval_dir).glob("*/*/metrics.json"))]
+    every, ignored = _matrix_items(Path(eval_dir), list(controller_specs(params)), cfg.tasks)
     items = [it for it in every if not it.get("skipped")]
     skipped = {f"{it['controller']}/{it['task']}": it["skipped"] for it in every if it.get("skipped")}
     rows = [r for it in items if it["task"] == "tracking" for r in it.get("rows", [])]
@@ -613,6 +634,7 @@ def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool, out_dir: 
     benches = sorted({str(it.get("bench", cfg.bench)) for it in every})
     meta = {"observation": cfg.observation, "bench": benches[0] if len(benches) == 1 else benches,
             "wall_s": walls, "total_wall_s": float(sum(v for v in walls.values() if v)), "skipped": skipped,
+            "ignored": ignored,
             "models": {it["controller"]: md5 for it in items for p, md5 in (it.get("inputs") or {}).items()
                        if p.endswith("model.pt")}}
     tracking["meta"] = meta
