@@ -265,7 +265,7 @@ collect:
                                  # 0.6 -> 2.06 frames off (frame-to-frame alignment), and the models' Jacobian scale fell
                                  # to 0.5 of the oracle's (docs/curation.md, docs/control.md)
       easy_fraction: 0.2         # legs to an Easy goal (|θ_i| <= easy_bend_rad on every segment)
-      easy_bend_rad: 0.3         # = difficulty.easy_max_bend_rad
+      easy_bend_rad: 0.3         # the Easy legs' bend range: ≤ difficulty.easy_max_bend_rad (checked), equal by choice
       flip_fraction: 0.15        # legs that reverse one segment's bend (cross the forced-bending sign flip)
     probe:                       # boundary probing: the ONLY commands past the controller's f_min/f_max
       fraction: 0.5              # share of episodes that probe (one segment's left rack, others hold)

@@ -122,4 +122,14 @@ def load_root(params: dict[str, Any] | str | Path) -> Params:
         raise ParamsError(f"{missing[0]}: missing section")
     if not isinstance(data["profile"], str):
         raise ParamsError(f"profile: expected a string, got {data['profile']!r}")
-    return Params(profile=data["profile"], **{name: load(data) for name, load in LOADERS.items()})
+    root = Params(profile=data["profile"], **{name: load(data) for name, load in LOADERS.items()})
+    _check_across_sections(root)
+    return root
+
+
+def _check_across_sections(p: Params) -> None:
+    """Rules between sections that no one section's loader can see."""
+    easy = p.collect.babbling.walk.easy_bend_rad
+    if easy > p.difficulty.easy_max_bend_rad:
+        raise ParamsError(f"collect.babbling.walk.easy_bend_rad: {easy} is above difficulty.easy_max_bend_rad "
+                          f"({p.difficulty.easy_max_bend_rad}): the babbling's Easy legs would leave the Easy level")

@@ -89,6 +89,13 @@ def test_an_out_of_range_knob_names_its_key(key: str, value: Any):
         load_root(_set(copy.deepcopy(LIVE), key, value))
 
 
+def test_babbling_easy_legs_stay_inside_the_easy_level():
+    params = _set(copy.deepcopy(LIVE), "collect.babbling.walk.easy_bend_rad",
+                  LIVE["difficulty"]["easy_max_bend_rad"] + 0.05)
+    with pytest.raises(ParamsError, match=r"^collect[.]babbling[.]walk[.]easy_bend_rad: .* difficulty[.]easy_max_bend_rad"):
+        load_root(params)
+
+
 def test_unknown_and_missing_sections_and_keys_are_errors():
     with pytest.raises(ParamsError, match=r"^trainn: unknown section"):
         load_root({**LIVE, "trainn": {}})
