@@ -79,3 +79,14 @@ def _restore_denormals():
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_flush_denormal(False)
+
+
+# Longest first: scripts/test.sh runs the suite on pytest-xdist workers with `--dist loadfile` (one file
+# per worker at a time). The tiny-profile `dvc repro` + bench experiment of this file is the suite's
+# critical path (≈ 2/3 of its serial time): collected first, one worker starts on it at once while the
+# other workers share every other file. Order within the file (its module fixtures' sequence) is kept.
+LONGEST_FIRST = ("test_pipeline_e2e.py",)
+
+
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
+    items.sort(key=lambda item: item.path.name not in LONGEST_FIRST)  # stable: only moves those files up

@@ -9,8 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import median_filter
-from scipy.signal import lfilter
 
 from robot.kinematics import Geometry, pcc_forward, relative_local_poses
 
@@ -82,6 +80,8 @@ def servo_filter(q: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
     """First-order lag of a (T, D) command stream sampled every dt_s (tau 0: unchanged)."""
     if tau_s <= 0:
         return q
+    from scipy.signal import lfilter  # here, not at the top: every stage's params check imports this module
+
     a = np.exp(-dt_s / tau_s)
     return lfilter([1 - a], [1, -a], q - q[0], axis=0) + q[0]
 
@@ -184,6 +184,8 @@ def spike_mask(residual: np.ndarray, usable: np.ndarray, window: int, threshold_
     out = np.zeros(f, bool)
     if idx.size < 3:
         return out
+    from scipy.ndimage import median_filter  # lazily, as lfilter in servo_filter
+
     med = median_filter(flat[idx], size=(max(3, window | 1), 1), mode="nearest")
     dev = np.linalg.norm((flat[idx] - med).reshape(idx.size, -1, 2), axis=-1).max(-1)
     out[idx] = dev > threshold_mm

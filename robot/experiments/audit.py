@@ -27,15 +27,17 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from robot.config import ParamsError, RobotConfig, load_section
-from robot.control.sources import JacobianSource, JacobianState
 from robot.kinematics import Geometry, RackBounds, global_jacobian, position_rows, project_to_bounds
 from robot.kinematics.difficulty import LEVELS, DifficultyConfig, sample_targets
 from robot.sim.fidelity import column_cosines, has_negative_eig, oracle_jacobian
+
+if TYPE_CHECKING:  # the sources import torch: loaded where used (robot/params.py imports AuditConfig)
+    from robot.control.sources import JacobianSource
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,8 @@ def audit(
     sources: dict[str, JacobianSource],
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """({level: {label: block}}, per-state cosines for the figure) for the given sources."""
+    from robot.control.sources import JacobianState
+
     geom, bounds = Geometry.from_config(robot), RackBounds.from_config(robot)
     rows = position_rows(geom.n_segments)
     rng = np.random.default_rng(cfg.seed)

@@ -2,11 +2,28 @@
 
 Public API: :class:`SpatioCoupledNet`, :class:`ModelOutput`, :func:`load_model`,
 :func:`save_model`, :class:`ModelConfig`, :data:`MODES`.
+
+The torch-backed names load on first use (PEP 562): ``robot.model.config`` alone, which every stage's
+params check imports (robot/params.py), must not pull in torch.
 """
 
+from typing import Any
+
 from robot.model.config import MODES, ModelConfig, mode_spec
-from robot.model.io import load_model, save_model
-from robot.model.spatiocoupled import ModelOutput, SpatioCoupledNet, nominal_increment
 
 __all__ = ["MODES", "ModelConfig", "ModelOutput", "SpatioCoupledNet", "load_model", "mode_spec",
            "nominal_increment", "save_model"]
+_IO_NAMES = ("load_model", "save_model")
+_NET_NAMES = ("ModelOutput", "SpatioCoupledNet", "nominal_increment")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _IO_NAMES:
+        from robot.model import io
+
+        return getattr(io, name)
+    if name in _NET_NAMES:
+        from robot.model import spatiocoupled
+
+        return getattr(spatiocoupled, name)
+    raise AttributeError(f"module 'robot.model' has no attribute {name!r}")
