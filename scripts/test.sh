@@ -11,5 +11,6 @@ export MLFLOW_DISABLE_TELEMETRY=true DO_NOT_TRACK=true
 # The layering of the house (docs/architecture.md): .importlinter at the top level.
 .venv/bin/lint-imports --no-logo
 # Two xdist workers, one test file each at a time (module fixtures stay in one process); the e2e pipeline
-# file is collected first (tests/conftest.py) so it overlaps everything else. PYTEST_WORKERS=0: serial.
-.venv/bin/python -m pytest -q -n "${PYTEST_WORKERS:-2}" --dist loadfile "$@"
+# file is collected first (tests/conftest.py) and kept first (xdist would otherwise start the files with
+# the most tests first) so it overlaps everything else. PYTEST_WORKERS=0: serial.
+.venv/bin/python -m pytest -q -n "${PYTEST_WORKERS:-2}" --dist loadfile --no-loadscope-reorder "$@"
