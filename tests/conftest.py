@@ -82,11 +82,12 @@ def _restore_denormals():
 
 
 # Longest first: scripts/test.sh runs the suite on pytest-xdist workers with `--dist loadfile` (one file
-# per worker at a time). The tiny-profile `dvc repro` + bench experiment of this file is the suite's
-# critical path (≈ 2/3 of its serial time): collected first, one worker starts on it at once while the
-# other workers share every other file. Order within the file (its module fixtures' sequence) is kept.
-LONGEST_FIRST = ("test_pipeline_e2e.py",)
+# per worker at a time). The two end-to-end files (the bench experiment ≈ 10 min, the twin repro ≈ 5 min
+# here) are the suite's critical path: collected first, longest first, so each starts at once on its own
+# worker while the rest share every other file. Order within a file (its module fixtures' sequence) is kept.
+LONGEST_FIRST = ("test_pipeline_bench_e2e.py", "test_pipeline_e2e.py")
 
 
 def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
-    items.sort(key=lambda item: item.path.name not in LONGEST_FIRST)  # stable: only moves those files up
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: only moves those files up
