@@ -64,7 +64,8 @@ def emulator_exp(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, float,
     print(f"robot calibrate-servos + 3 x robot record --bench sim: {time.perf_counter() - t0:.1f} s")
     started = time.time()
     t0 = time.perf_counter()
-    res = _dvc(repo, "exp", "run", "-n", "emulator", "-S", "collect.source=bench", *EMULATOR_EXP)
+    # ≈ 10 min on a quiet 2-core machine; 15 min ran out with a default `dvc repro` beside it
+    res = _dvc(repo, "exp", "run", "-n", "emulator", "-S", "collect.source=bench", *EMULATOR_EXP, timeout=2400)
     wall = time.perf_counter() - t0
     assert res.returncode == 0, f"dvc exp run failed:\n{res.stdout[-6000:]}\n{res.stderr[-6000:]}"
     return repo, wall, started, ids
