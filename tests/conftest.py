@@ -82,7 +82,7 @@ def _restore_denormals():
 
 
 # Longest first: scripts/test.sh runs the suite on pytest-xdist workers with `--dist loadfile` (one file
-# per worker at a time). The two end-to-end files (the bench experiment ≈ 10 min, the twin repro ≈ 5 min
+# per worker at a time). The two end-to-end files (the bench experiment ≈ 8 min, the twin repro ≈ 5 min
 # here) are the suite's critical path: collected first, longest first, so each starts at once on its own
 # worker while the rest share every other file. Order within a file (its module fixtures' sequence) is kept.
 LONGEST_FIRST = ("test_pipeline_bench_e2e.py", "test_pipeline_e2e.py")
