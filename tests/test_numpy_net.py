@@ -26,7 +26,7 @@ from robot.model.config import MODES
 from robot.model.numpy_net import NumpySpatioCoupledNet
 from robot.model.synthetic import default_geometry
 from tests.fixtures.params import fixture_params, section
-from tests.test_model_perturbations import N, _base, _fd_batch, _net, _PlainOnly
+from tests.test_model_perturbations import N, _base, _fd_batch, _max_dev, _net, _PlainOnly
 
 JNET = section(JnetConfig, "control.jnet")
 
@@ -34,8 +34,8 @@ torch.set_num_threads(1)
 
 
 def _dev(ref: tuple[torch.Tensor, ...], out: tuple[np.ndarray, ...]) -> tuple[float, float]:
-    dev = max(float(np.abs(r.double().numpy() - o).max()) for r, o in zip(ref, out, strict=True))
-    return dev, max(float(r.abs().max()) for r in ref)
+    """(max |torch − numpy|, max |torch|), compared in float64: the perturbation tests' measure."""
+    return _max_dev(tuple(r.double() for r in ref), tuple(torch.from_numpy(np.asarray(o, np.float64)) for o in out))
 
 
 @pytest.mark.parametrize("mode", MODES)
