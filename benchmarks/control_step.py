@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from robot.config import load_params, robot_config, workdir_root
 from robot.control.config import ControlConfig, control_config
@@ -168,6 +170,7 @@ def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: 
         out["jit"] = bool(nj.backend == "torch" and nj.cfg.jit and nj.jit_error is None)
         out["jit_error"] = nj.jit_error
         out["network_variants_us"] = _network_variants(nj.model, s, seg)
+        out["arithmetic_floor"] = _network_floors(nj.model, s, seg)
     p = out["parts"] = _time_parts(parts)
     # the issue's parts: what the step spends on each (µs, wall; each part timed alone)
     summary = {"fk_jphy": p["jphy_us"]["wall"], "dls": p["node_weights_us"]["wall"] + p["dls_us"]["wall"],
@@ -179,6 +182,16 @@ def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: 
         summary["safety"] += p["net_output_ok_us"]["wall"]
     out["summary_us"] = summary
     return out
+
+
+def _torch_network_call(model: Any, s: np.ndarray, seg: tuple[int, ...] | None) -> Callable[[], Any]:
+    """The torch module's eager call on the FD batch s: the one-segment fast path where the rows
+    allow it (what ``NetJacobian`` traces), else the plain forward."""
+    from robot.control.jnet import _SegmentPerturbations
+
+    st = torch.from_numpy(s).to(next(model.parameters()).dtype)
+    fn = _SegmentPerturbations(model, seg) if seg is not None and hasattr(model, "forward_one_segment_batch") else model
+    return lambda: fn(st)
 
 
 def _inference(fn: Callable[..., Any], *args: Any) -> Any:
@@ -225,6 +238,123 @@ def _network_variants(model: Any, s: np.ndarray, seg: tuple[int, ...] | None) ->
     return t | {"numpy_float32_vs_torch_max_abs_dev": dev(np32.forward_one_segment_batch(s, seg), ref),
                 "numpy_float64_vs_torch_max_abs_dev": dev(np64.forward_one_segment_batch(s, seg), ref),
                 "numpy_float64_vs_torch_float64_max_abs_dev": dev(np64.forward_one_segment_batch(s, seg), ref64)}
+
+
+_MATMUL_OPS = ("mm", "addmm", "bmm", "baddbmm", "matmul", "linear")  # inference mode keeps matmul, linear whole
+_TRANSCENDENTAL_OPS = ("tanh", "sigmoid", "gelu", "erf")
+
+
+def _matmul_shape(name: str, args: tuple) -> tuple[int, int, int, int]:
+    """(batch, m, k, n) of one matmul-family call: (b·)m×k times (b·)k×n."""
+    if name == "linear":  # x (..., k) · W (n, k)ᵀ
+        x, w = args[0], args[1]
+        return 1, int(np.prod(x.shape[:-1], dtype=np.int64)), int(x.shape[-1]), int(w.shape[0])
+    a, w = (args[1], args[2]) if name in ("addmm", "baddbmm") else (args[0], args[1])
+    sa = (1,) * max(0, 2 - a.dim()) + tuple(a.shape)  # a vector is one row
+    sw = tuple(w.shape) + (1,) * max(0, 2 - w.dim())  # a vector is one column
+    batch = int(np.prod(torch.broadcast_shapes(sa[:-2], sw[:-2]), dtype=np.int64))
+    return batch, int(sa[-2]), int(sa[-1]), int(sw[-1])
+
+
+class _OpRecorder(TorchDispatchMode):
+    """The matmuls (their (batch, m, k, n)) and the transcendental elements a forward runs."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.matmuls: list[tuple[int, int, int, int]] = []
+        self.transcendental: dict[str, int] = dict.fromkeys(_TRANSCENDENTAL_OPS, 0)
+
+    def __torch_dispatch__(self, func: Any, types: Any, args: tuple = (), kwargs: dict | None = None) -> Any:
+        name = func.overloadpacket.__name__
+        if name in _MATMUL_OPS:
+            self.matmuls.append(_matmul_shape(name, args))
+        elif name in self.transcendental:
+            self.transcendental[name] += int(args[0].numel())
+        return func(*args, **(kwargs or {}))
+
+    @property
+    def flops(self) -> int:
+        return int(sum(2 * b * m * k * n for b, m, k, n in self.matmuls))
+
+
+def record_ops(fn: Callable[[], Any]) -> _OpRecorder:
+    """Run ``fn`` once (inference mode) under an :class:`_OpRecorder` and return the recorder."""
+    rec = _OpRecorder()
+    with torch.inference_mode(), rec:
+        fn()
+    return rec
+
+
+def _best_matmul_us(shape: tuple[int, int, int, int], repeat: int) -> float:
+    """Median µs of one float32 matmul of this shape alone, warm, in the faster of torch and numpy."""
+    b, m, k, n = shape
+    g = torch.Generator().manual_seed(0)
+    x, w = torch.randn(b, m, k, generator=g), torch.randn(b, k, n, generator=g)
+    if b == 1:
+        x, w = x[0], w[0]
+    xn, wn = x.numpy(), w.numpy()
+    t = _time_parts({"torch": lambda: torch.matmul(x, w), "numpy": lambda: np.matmul(xn, wn)}, repeat=repeat)
+    return min(v["cpu"] for v in t.values())
+
+
+def arithmetic_floor(fn: Callable[[], Any], transcendentals_of: Callable[[], Any] | None = None,
+                     repeat: int = 200) -> dict[str, Any]:
+    """What the network call ``fn`` cannot go below on this machine: its matmuls and transcendental
+    elements (recorded as it runs; ``transcendentals_of``, a torch call of the same equations, counts
+    the latter when ``fn`` computes them outside torch), each distinct matmul shape timed alone (warm,
+    the faster of torch and numpy: weights hot in cache, no other operation), the transcendentals as
+    one torch call per function over all their elements, and the same FLOPs at this machine's
+    large-matrix rate (a 512³ float32 matmul, a rate these small shapes do not reach). CPU µs, one
+    thread."""
+    rec = record_ops(fn)
+    elements = {k: v for k, v in record_ops(transcendentals_of or fn).transcendental.items() if v}
+    shapes: dict[tuple[int, int, int, int], int] = {}
+    for sh in rec.matmuls:
+        shapes[sh] = shapes.get(sh, 0) + 1
+    matmul_us = sum(c * _best_matmul_us(sh, repeat) for sh, c in shapes.items())
+    big = _best_matmul_us((1, 512, 512, 512), max(10, repeat // 20))
+    peak_gflops = 2 * 512**3 / big / 1e3
+    funcs = {"tanh": torch.tanh, "sigmoid": torch.sigmoid, "gelu": F.gelu, "erf": torch.special.erf}
+    tensors = {k: torch.randn(v) for k, v in elements.items()}
+    t = _time_parts({k: (lambda f=funcs[k], x=tensors[k]: f(x)) for k in elements}, repeat=repeat)
+    trans_us = sum(v["cpu"] for v in t.values())
+    return {
+        "matmul_calls": len(rec.matmuls), "distinct_matmul_shapes": len(shapes), "flops": rec.flops,
+        "matmul_alone_us": matmul_us, "large_matrix_gflops": peak_gflops,
+        "flops_at_large_matrix_rate_us": rec.flops / peak_gflops / 1e3,
+        "transcendental_elements": elements, "transcendental_alone_us": trans_us,
+        "network_floor_us": matmul_us + trans_us,
+    }
+
+
+def _network_floors(model: Any, s: np.ndarray, seg: tuple[int, ...] | None, repeat: int = 200) -> dict[str, Any]:
+    """:func:`arithmetic_floor` of the FD batch through the torch fast path and, for a
+    SpatioCoupledNet, the numpy one (fewer FLOPs: the heads read each GRU direction only where it
+    differs from the base row's); ``lowest`` names the lower."""
+    from robot.model.numpy_net import NumpySpatioCoupledNet
+    from robot.model.spatiocoupled import SpatioCoupledNet
+
+    torch_call = _torch_network_call(model, s, seg)
+    out = {"torch": arithmetic_floor(torch_call, repeat=repeat)}
+    if seg is not None and isinstance(model, SpatioCoupledNet):
+        np32 = NumpySpatioCoupledNet.from_torch(model, np.float32)
+        out["numpy_float32"] = arithmetic_floor(lambda: np32.forward_one_segment_batch(s, seg),
+                                                transcendentals_of=torch_call, repeat=repeat)
+    out["lowest"] = min(out, key=lambda k: out[k]["network_floor_us"])
+    return out
+
+
+def floor_verdict(floors: dict[str, Any], phy_median_ms: float) -> dict[str, Any]:
+    """The step can be no faster than PHY's whole step plus the network's lowest floor (the rest
+    of the J_net extraction and fusion counted as free): its ratio to PHY and whether the targets fit."""
+    floor = floors[floors["lowest"]]
+    step = phy_median_ms + floor["network_floor_us"] / 1e3
+    at_rate = phy_median_ms + floor["flops_at_large_matrix_rate_us"] / 1e3
+    return {"of": floors["lowest"], "phy_cpu_median_ms": phy_median_ms, "floor_step_ms": step, "floor_ratio_to_phy": step / phy_median_ms,
+            "floor_step_at_large_matrix_rate_ms": at_rate,
+            "floor_ratio_at_large_matrix_rate": at_rate / phy_median_ms,
+            "median_target_reachable": bool(step <= TARGET_MEDIAN_MS),
+            "ratio_target_reachable": bool(step / phy_median_ms <= TARGET_RATIO_TO_PHY)}
 
 
 def _evaluation_wall() -> dict[str, Any]:
@@ -314,6 +444,9 @@ def run() -> dict:
     q, tgt = states[3], targets[3]
     out["breakdown"] = {label: _breakdown(ctrls[label][0], geom, bounds, float(rc.rate_limit_mm), q, tgt, rng)
                         for label in ("PHY", "HYBRID", "HYBRID-SS")}
+    for b in out["breakdown"].values():
+        if "arithmetic_floor" in b:  # the network's floor on this machine against this run's PHY step
+            b["arithmetic_floor"]["verdict"] = floor_verdict(b["arithmetic_floor"], out["PHY"]["cpu_median_ms"])
     for label in ("PURE_NN", "HYBRID"):
         model = ctrls[label][1]
         st = []
