@@ -52,20 +52,23 @@ def emulator_exp(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, float,
 
     def robot(*args: str) -> None:
         res = subprocess.run([sys.executable, "-m", "robot.cli", *args], cwd=repo, env=env, capture_output=True,
-                             text=True, timeout=120)
+                             text=True, timeout=600)
         assert res.returncode == 0, f"robot {' '.join(args)}:\n{res.stdout[-2000:]}\n{res.stderr[-3000:]}"
 
     t0 = time.perf_counter()
     robot("calibrate-servos", "--bench", "sim")
-    for seed in ("1", "2", "3"):  # the fewest that give train/val/test splits (features refuses fewer)
+    # the fewest that give train/val/test splits (features refuses fewer); real time: a slower CPU cannot
+    # render the camera at 4× (docs/bench.md: most frames dropped, no train transitions left)
+    for seed in ("1", "2", "3"):
         robot("record", "--bench", "sim", "--duration", "3", "--policy", "walk", "--seed", seed,
-              "--time-scale", "4", "--out", "data/bench_sessions", "--no-progress")
+              "--time-scale", "1", "--out", "data/bench_sessions", "--no-progress")
     ids = sorted(d.name for d in (repo / "data/bench_sessions").iterdir() if (d / "session.json").exists())
     print(f"robot calibrate-servos + 3 x robot record --bench sim: {time.perf_counter() - t0:.1f} s")
     started = time.time()
     t0 = time.perf_counter()
-    # ≈ 10 min on a quiet 2-core machine; 15 min ran out with a default `dvc repro` beside it
-    res = _dvc(repo, "exp", "run", "-n", "emulator", "-S", "collect.source=bench", *EMULATOR_EXP, timeout=2400)
+    # ≈ 10 min on a quiet 2-core machine; 15 min ran out with a default `dvc repro` beside it; slower CPUs
+    # of the same kind take ≈ 3× longer (2026-12-19): a generous limit against a hang, never a speed check
+    res = _dvc(repo, "exp", "run", "-n", "emulator", "-S", "collect.source=bench", *EMULATOR_EXP, timeout=3600)
     wall = time.perf_counter() - t0
     assert res.returncode == 0, f"dvc exp run failed:\n{res.stdout[-6000:]}\n{res.stderr[-6000:]}"
     return repo, wall, started, ids

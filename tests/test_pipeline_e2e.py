@@ -32,7 +32,9 @@ def _dvc(repo: Path, *args: str, timeout: float = 900) -> subprocess.CompletedPr
 def repro(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, float]:
     repo = make_tiny_repo(tmp_path_factory.mktemp("e2e") / "repo")
     t0 = time.perf_counter()
-    res = _dvc(repo, "repro")
+    # ≈ 5 min on the 2-core machine of 2026-12-15; > 15 min on the slower AMD EPYC one of 2026-12-19
+    # beside the other xdist worker: a generous limit (a hang still ends), never a speed check
+    res = _dvc(repo, "repro", timeout=3600)
     wall = time.perf_counter() - t0
     assert res.returncode == 0, f"dvc repro failed:\n{res.stdout[-6000:]}\n{res.stderr[-6000:]}"
     return repo, wall

@@ -91,7 +91,7 @@ def test_bench_source_pipeline(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     bench = root / "data" / "bench_sessions"
     for seed in (1, 2, 3):
         assert cli(["record", "--bench", "sim", "--calibration", str(cal), "--duration", "3", "--policy", "walk",
-                    "--seed", str(seed), "--time-scale", "4", "--out", str(bench),
+                    "--seed", str(seed), "--time-scale", "1", "--out", str(bench),
                     "--params", str(root / "params.yaml")]) == 0
     (bench / "README.md").write_text("the git-tracked note: not a session")
     before = {p: p.stat().st_mtime_ns for p in bench.rglob("*") if p.is_file()}
