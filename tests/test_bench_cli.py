@@ -56,7 +56,7 @@ def test_check_without_calibration_says_so(tmp_path: Path, capsys: pytest.Captur
     assert "calibrate-servos" in capsys.readouterr().out
 
 
-def test_record_sim(cal: Path, params: str, tmp_path: Path) -> None:
+def test_record_sim(cal: Path, params: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     import yaml
 
     from robot.session import read_session
@@ -69,6 +69,7 @@ def test_record_sim(cal: Path, params: str, tmp_path: Path) -> None:
     rc = main(["record", "--bench", "sim", "--calibration", str(cal), "--duration", "1.5", "--policy", "walk",
                "--time-scale", "1", "--out", str(tmp_path / "sessions"), "--params", params])
     assert rc == 0
+    assert "camera: " in capsys.readouterr().out  # the summary line after the session line
     (folder,) = [d for d in (tmp_path / "sessions").iterdir() if d.is_dir()]
     s = read_session(folder)
     assert s.meta["complete"] and s.meta["source"] == "sim" and s.meta["bench"]["firmware"].startswith("robot-emu")
@@ -78,6 +79,20 @@ def test_record_sim(cal: Path, params: str, tmp_path: Path) -> None:
     assert (~frames["dropped"]).sum() >= 10
     kinds = [json.loads(x)["kind"] for x in (folder / "events.jsonl").read_text().splitlines()]
     assert kinds[0] == "start" and "stop" in kinds
+
+
+def test_camera_summary_names_drops_and_hints_only_above_real_time(tmp_path: Path) -> None:
+    from robot.cli.bench import camera_summary
+
+    (tmp_path / "session.json").write_text(json.dumps({"counts": {"frames": 749, "dropped": 2537}}))
+    gap = {"kind": "gap", "details": {"what": "camera", "duration_s": 1.2}}
+    other = {"kind": "gap", "details": {"what": "feedback"}}
+    (tmp_path / "events.jsonl").write_text("\n".join(json.dumps(e) for e in (gap, gap, other)) + "\n")
+    fast = camera_summary(tmp_path, 4.0)
+    assert fast.startswith("camera: 749 frames, 2537 dropped, 2 gap(s)") and "--time-scale 4" in fast
+    assert "time-scale" not in camera_summary(tmp_path, 1.0)  # real time: the counts, no hint
+    (tmp_path / "session.json").write_text(json.dumps({"counts": {"frames": 90, "dropped": 0}}))
+    assert camera_summary(tmp_path, 4.0) == "camera: 90 frames, 0 dropped, 2 gap(s)"
 
 
 def test_bench_eval_sim(cal: Path, params: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

@@ -11,6 +11,7 @@ Every command that moves the robot goes through :class:`robot.bench.serial.Seria
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -261,7 +262,25 @@ def cmd_record(args: argparse.Namespace) -> int:
               f"{folder / 'events.jsonl'}); move it by hand before the next run", file=sys.stderr)
     print(f"session {folder} ({'complete' if res.complete else 'incomplete: ' + res.ended}, "
           f"{res.steps}/{res.of} steps, exit {res.exit_code})")
+    if (folder / "session.json").exists():
+        scale = (args.time_scale if args.time_scale is not None else params["bench"]["emulator"]["time_scale"]
+                 ) if args.bench == "sim" else 1.0
+        print(camera_summary(folder, scale))
     return res.exit_code
+
+
+def camera_summary(folder: Path, time_scale: float) -> str:
+    """The camera's share of a recorded session: frames kept, dropped, camera gaps; with a hint when
+    frames were dropped faster than real time (a machine that cannot render the emulated camera at
+    ``--time-scale`` drops them and curation keeps little: docs/bench.md)."""
+    counts = json.loads((folder / "session.json").read_text())["counts"]
+    events = [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines() if x.strip()]
+    gaps = sum(1 for e in events if e["kind"] == "gap" and e["details"].get("what") == "camera")
+    line = f"camera: {counts['frames']} frames, {counts['dropped']} dropped, {gaps} gap(s)"
+    if counts["dropped"] and time_scale > 1:
+        line += (f"; frames were dropped at --time-scale {time_scale:g}: this machine may not keep up "
+                 "faster than real time (record at --time-scale 1)")
+    return line
 
 
 
