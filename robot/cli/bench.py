@@ -262,7 +262,7 @@ def cmd_record(args: argparse.Namespace) -> int:
               f"{folder / 'events.jsonl'}); move it by hand before the next run", file=sys.stderr)
     print(f"session {folder} ({'complete' if res.complete else 'incomplete: ' + res.ended}, "
           f"{res.steps}/{res.of} steps, exit {res.exit_code})")
-    if (folder / "session.json").exists():
+    if res.complete:  # the counts are written when a session completes
         scale = (args.time_scale if args.time_scale is not None else params["bench"]["emulator"]["time_scale"]
                  ) if args.bench == "sim" else 1.0
         print(camera_summary(folder, scale))
@@ -270,7 +270,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def camera_summary(folder: Path, time_scale: float) -> str:
-    """The camera's share of a recorded session: frames kept, dropped, camera gaps; with a hint when
+    """The camera's share of a complete session: frames kept, dropped, camera gaps; with a hint when
     frames were dropped faster than real time (a machine that cannot render the emulated camera at
     ``--time-scale`` drops them and curation keeps little: docs/bench.md)."""
     counts = json.loads((folder / "session.json").read_text())["counts"]
