@@ -34,16 +34,21 @@ def time_call(fn: Callable[[], Any], repeat: int, warmup: int = 10) -> dict[str,
     }
 
 
-def cpu_model() -> str:
-    """The CPU's model name (Linux /proc/cpuinfo), else what platform knows: timings of one kind of
-    machine differ several-fold between the CPUs it lands on."""
+def _cpuinfo(key: str) -> str | None:
+    """The first ``key`` line of Linux /proc/cpuinfo (None elsewhere)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
+            if line.startswith(key):
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return None
+
+
+def cpu_model() -> str:
+    """The CPU's model name, else what platform knows: timings of one kind of machine differ
+    several-fold between the CPUs it lands on."""
+    return _cpuinfo("model name") or platform.processor() or platform.machine()
 
 
 def machine() -> dict[str, Any]:
@@ -57,7 +62,7 @@ def machine() -> dict[str, Any]:
         "host": platform.node(),
         "cpu": platform.processor() or platform.machine(),
         "cpu_model": cpu_model(),
-        "cpu_mhz": _cpu_mhz(),
+        "cpu_mhz": float(mhz) if (mhz := _cpuinfo("cpu MHz")) else None,
         "bf16_native": bf16,  # what train.fit.amp needs on a CPU (robot.model.train.amp_enabled)
         "cores": os.cpu_count(),
         "python": platform.python_version(),
@@ -65,16 +70,6 @@ def machine() -> dict[str, Any]:
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
     }
-
-
-def _cpu_mhz() -> float | None:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("cpu MHz"):
-                return float(line.split(":", 1)[1])
-    except (OSError, ValueError):
-        pass
-    return None
 
 
 def write_record(name: str, figures: dict[str, Any]) -> Path:

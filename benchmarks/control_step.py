@@ -13,7 +13,9 @@ Also: a breakdown of the PHY, HYBRID and HYBRID-SS steps into their parts (each 
 on the inputs of a real step; ``summary_us``: network, Jacobian extraction, DLS, projection, FK,
 safety), the FD batch through every way of running the network (torch plain vs the one-segment
 fast path, eager vs jit; the numpy backends of ``control.jnet.backend``, with their deviation from
-torch), the fd vs autodiff J_net, and the default evaluation's recorded wall time
+torch), the network's arithmetic floor on this machine (``arithmetic_floor``: its recorded matmuls
+and transcendentals timed alone, and whether the targets fit above PHY's step), the fd vs autodiff
+J_net, and the default evaluation's recorded wall time
 (reports/metrics/tracking.json). Models: models/<mode>/model.pt when trained, else an untrained SpatioCoupledNet of the
 params.yaml sizes (same cost). Targets (issue 18): HYBRID-SS median ≤ 1.5 ms, p99 ≤ 4 ms,
 median ≤ 2× PHY's in the same run.
