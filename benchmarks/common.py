@@ -52,18 +52,20 @@ def cpu_model() -> str:
 
 
 def machine() -> dict[str, Any]:
+    import types
+
     import torch
 
-    try:
-        bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):
-        bf16 = False
+    from robot.model.train import amp_enabled
+
+    # training's own rule: would train.fit.amp: true autocast to bf16 on this CPU
+    bf16 = amp_enabled(types.SimpleNamespace(amp=True), torch.device("cpu"))  # type: ignore[arg-type]
     return {
         "host": platform.node(),
         "cpu": platform.processor() or platform.machine(),
         "cpu_model": cpu_model(),
         "cpu_mhz": float(mhz) if (mhz := _cpuinfo("cpu MHz")) else None,
-        "bf16_native": bf16,  # what train.fit.amp needs on a CPU (robot.model.train.amp_enabled)
+        "bf16_native": bf16,
         "cores": os.cpu_count(),
         "python": platform.python_version(),
         "numpy": np.__version__,

@@ -84,15 +84,22 @@ def test_record_sim(cal: Path, params: str, tmp_path: Path, capsys: pytest.Captu
 def test_camera_summary_names_drops_and_hints_only_above_real_time(tmp_path: Path) -> None:
     from robot.cli.bench import camera_summary
 
-    (tmp_path / "session.json").write_text(json.dumps({"counts": {"frames": 749, "dropped": 2537}}))
+    def write(counts: dict, sim: dict | None) -> None:
+        meta = {"counts": counts} | ({"sim": sim} if sim is not None else {})
+        (tmp_path / "session.json").write_text(json.dumps(meta))
+
     gap = {"kind": "gap", "details": {"what": "camera", "duration_s": 1.2}}
     other = {"kind": "gap", "details": {"what": "feedback"}}
     (tmp_path / "events.jsonl").write_text("\n".join(json.dumps(e) for e in (gap, gap, other)) + "\n")
-    fast = camera_summary(tmp_path, 4.0)
+    write({"frames": 749, "dropped": 2537}, {"emulator": True, "time_scale": 4.0})
+    fast = camera_summary(tmp_path)
     assert fast.startswith("camera: 749 frames, 2537 dropped, 2 gap(s)") and "--time-scale 4" in fast
-    assert "time-scale" not in camera_summary(tmp_path, 1.0)  # real time: the counts, no hint
-    (tmp_path / "session.json").write_text(json.dumps({"counts": {"frames": 90, "dropped": 0}}))
-    assert camera_summary(tmp_path, 4.0) == "camera: 90 frames, 0 dropped, 2 gap(s)"
+    write({"frames": 749, "dropped": 2537}, {"emulator": True, "time_scale": 1.0})
+    assert "time-scale" not in camera_summary(tmp_path)  # real time: the counts, no hint
+    write({"frames": 749, "dropped": 2537}, None)  # the robot (no sim section): real time
+    assert "time-scale" not in camera_summary(tmp_path)
+    write({"frames": 90, "dropped": 0}, {"emulator": True, "time_scale": 4.0})
+    assert camera_summary(tmp_path) == "camera: 90 frames, 0 dropped, 2 gap(s)"
 
 
 def test_bench_eval_sim(cal: Path, params: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

@@ -263,17 +263,18 @@ def cmd_record(args: argparse.Namespace) -> int:
     print(f"session {folder} ({'complete' if res.complete else 'incomplete: ' + res.ended}, "
           f"{res.steps}/{res.of} steps, exit {res.exit_code})")
     if res.complete:  # the counts are written when a session completes
-        scale = (args.time_scale if args.time_scale is not None else params["bench"]["emulator"]["time_scale"]
-                 ) if args.bench == "sim" else 1.0
-        print(camera_summary(folder, scale))
+        print(camera_summary(folder))
     return res.exit_code
 
 
-def camera_summary(folder: Path, time_scale: float) -> str:
+def camera_summary(folder: Path) -> str:
     """The camera's share of a complete session: frames kept, dropped, camera gaps; with a hint when
     frames were dropped faster than real time (a machine that cannot render the emulated camera at
-    ``--time-scale`` drops them and curation keeps little: docs/bench.md)."""
-    counts = json.loads((folder / "session.json").read_text())["counts"]
+    ``--time-scale`` drops them and curation keeps little: docs/bench.md). The time scale is the
+    session's own ``sim.time_scale``; a session without ``sim`` is the robot, in real time."""
+    meta = json.loads((folder / "session.json").read_text())
+    counts = meta["counts"]
+    time_scale = float(meta["sim"]["time_scale"]) if "sim" in meta else 1.0
     events = [json.loads(x) for x in (folder / "events.jsonl").read_text().splitlines() if x.strip()]
     gaps = sum(1 for e in events if e["kind"] == "gap" and e["details"].get("what") == "camera")
     line = f"camera: {counts['frames']} frames, {counts['dropped']} dropped, {gaps} gap(s)"
