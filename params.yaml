@@ -707,6 +707,7 @@ seeds:
   tasks: [tracking, gating, obstacle]   # per seed (gating and obstacle feed HYBRID's claims C9-C14)
   out_dir: data/seeds            # per-seed models, items and summaries (git- and DVC-ignored)
   summary: reports/metrics/seeds.json
+  train_workers: 0               # trainings at once (each single-threaded in its own process; 0: all cores)
   bootstrap: 2000                # two-way (seeds x targets) bootstrap resamples
   seed: 0
   level: 0.95

@@ -128,6 +128,10 @@ def test_seeds_params_are_checked():
     with pytest.raises(ParamsError, match=r"^seeds\.train_seeds: at least 3"):
         seeds_config(p)
     p = fixture_params()
+    p["seeds"]["train_workers"] = -1
+    with pytest.raises(ParamsError, match=r"^seeds\.train_workers: 0 \(all cores\) or a positive count, got -1"):
+        seeds_config(p)
+    p = fixture_params()
     p["seeds"]["tasks"] = ["tracking", "juggling"]
     with pytest.raises(ParamsError, match=r"^seeds\.tasks: 'juggling' is not in evaluate\.tasks"):
         plan_study(p)

@@ -16,6 +16,7 @@ class SeedsConfig:
     tasks: list[str]  # evaluate tasks run per seed (a subset of evaluate.tasks; tracking is required)
     out_dir: str  # models, items and per-seed summaries of the study (git- and DVC-ignored)
     summary: str  # the summary JSON (reports/metrics/seeds.json)
+    train_workers: int  # trainings run at once, each one thread in its own process (0: all cores)
     bootstrap: int  # resamples of the two-way (seeds × targets) bootstrap
     seed: int  # its random stream
     level: float  # two-sided confidence level of its intervals
@@ -25,6 +26,8 @@ class SeedsConfig:
             raise ParamsError(f"{name}.train_seeds: at least 3 distinct seeds, got {self.train_seeds}")
         if "tracking" not in self.tasks:
             raise ParamsError(f"{name}.tasks: must include tracking (the summary's cells), got {self.tasks}")
+        if self.train_workers < 0:
+            raise ParamsError(f"{name}.train_workers: 0 (all cores) or a positive count, got {self.train_workers}")
         if self.bootstrap < 100:
             raise ParamsError(f"{name}.bootstrap: at least 100 resamples, got {self.bootstrap}")
         if not 0.5 < self.level < 1.0:

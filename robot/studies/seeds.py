@@ -101,32 +101,34 @@ def _trained_already(root: Path, params: dict[str, Any], mode: str, dest: Path) 
     return json.loads(cfg_path.read_text()).get("fingerprint") == fp
 
 
-def train_seed(root: Path, params: dict[str, Any], plan: StudyPlan, seed: int, out: Path,
-               mlflow_on: bool) -> dict[str, Any]:
-    """Every mode of the plan trained with ``seed``; returns mode → its training metrics."""
-    p, dest = seed_params(params, seed), seed_dir(out, seed)
-    res = {}
-    for mode in plan.modes:
-        if not _trained_already(root, p, mode, dest):
-            print(f"seeds: train@{mode}, seed {seed}", file=sys.stderr, flush=True)
-            _in_own_process(_train_unit, (root, p, mode, dest, mlflow_on, seed))
-        res[mode] = json.loads((dest / "reports" / "metrics" / "train" / f"{mode}.json").read_text())
-    return res
+def train_seed(root: Path, params: dict[str, Any], plan: StudyPlan, seed: int, out: Path) -> dict[str, Any]:
+    """Mode → the training metrics of ``seed`` (every mode of the plan must have been trained)."""
+    dest = seed_dir(out, seed)
+    return {mode: json.loads((dest / "reports" / "metrics" / "train" / f"{mode}.json").read_text())
+            for mode in plan.modes}
+
+
+def train_study(root: Path, params: dict[str, Any], plan: StudyPlan, out: Path, mlflow_on: bool,
+                workers: int) -> dict[int, dict[str, Any]]:
+    """Every (seed, mode) of the plan not yet trained, ``workers`` at a time, each in its own spawned
+    process (so the results do not depend on ``workers``); returns seed → mode → training metrics."""
+    todo = [(root, seed_params(params, s), mode, seed_dir(out, s), mlflow_on, s)
+            for s in plan.seeds for mode in plan.modes
+            if not _trained_already(root, seed_params(params, s), mode, seed_dir(out, s))]
+    for unit in todo:
+        print(f"seeds: train@{unit[2]}, seed {unit[5]}", file=sys.stderr, flush=True)
+    if todo:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(min(workers, len(todo)), maxtasksperchild=1) as pool:
+            pool.map(_train_unit, todo, chunksize=1)
+    return {s: train_seed(root, params, plan, s, out) for s in plan.seeds}
 
 
 def _train_unit(args: tuple[Path, dict[str, Any], str, Path, bool, int]) -> None:
     root, params, mode, dest, mlflow_on, seed = args
     train_mode(root, params, mode, log_mlflow=mlflow_on, resume=True, progress=False, out_root=dest,
                tags={"study": "seeds", "train_seed": str(seed)})
-
-
-def _in_own_process(fn: Any, args: tuple[Any, ...]) -> None:
-    """``fn(args)`` in a fresh (spawned) process, as a DVC stage runs: training sets process-wide
-    torch state (threads, kernels) that must not leak into the next unit or into the evaluations."""
-    import multiprocessing as mp
-
-    with mp.get_context("spawn").Pool(1, maxtasksperchild=1) as pool:
-        pool.apply(fn, (args,))
 
 
 def _item_fingerprint(params: dict[str, Any], spec: ControllerSpec, task: str, model_path: Path | None) -> str:
@@ -210,7 +212,7 @@ def run_study(root: Path, params: dict[str, Any], mlflow_on: bool = True) -> dic
     plan = plan_study(params)
     out = root / cfg.out_dir
     t0 = time.perf_counter()
-    trainings = {s: train_seed(root, params, plan, s, out, mlflow_on) for s in plan.seeds}
+    trainings = train_study(root, params, plan, out, mlflow_on, cfg.train_workers or os.cpu_count() or 1)
     evaluate_study(params, plan, out, mlflow_on)
     per_seed = {s: summarise_seed(root, params, plan, out, s) for s in plan.seeds}
     rows = {s: _tracking_rows(seed_dir(out, s) / "eval", plan) for s in plan.seeds}
