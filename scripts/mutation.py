@@ -23,27 +23,35 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "reports" / "bench" / "mutation.json"
+# per module, the survivors read as equivalent: {"<mutant key>": "why it cannot change behaviour"}
+EQUIVALENT = ROOT / "scripts" / "mutation_equivalent"
 
 # name → (file mutated, fast tests that cover it). The controller and its solver last (issue 32).
 MODULES: dict[str, tuple[str, list[str]]] = {
     "headline": ("robot/reports/headline.py", ["tests/test_headline.py"]),
     "stats": ("robot/experiments/stats.py", ["tests/test_stats.py", "tests/test_metrics.py", "tests/test_outcomes.py"]),
-    "metrics": ("robot/experiments/metrics.py", ["tests/test_metrics.py", "tests/test_outcomes.py"]),
-    "pcc": ("robot/kinematics/pcc.py", ["tests/test_kinematics.py"]),
-    "bounds": ("robot/kinematics/bounds.py", ["tests/test_bounds.py", "tests/test_kinematics.py"]),
-    "protocol": ("robot/motors/protocol.py", ["tests/test_protocol.py", "tests/test_firmware.py"]),
-    "tables": ("robot/reports/tables.py", ["tests/test_reports.py", "tests/test_bench_tables.py"]),
-    "results": ("robot/reports/results.py", ["tests/test_reports.py"]),
+    "metrics": ("robot/experiments/metrics.py", ["tests/test_metrics.py", "tests/test_outcomes.py",
+                                                 "tests/test_metrics_edges.py"]),
+    "pcc": ("robot/kinematics/pcc.py", ["tests/test_kinematics.py", "tests/test_kinematics_edges.py"]),
+    "bounds": ("robot/kinematics/bounds.py", ["tests/test_bounds.py", "tests/test_kinematics.py",
+                                              "tests/test_kinematics_edges.py"]),
+    "protocol": ("robot/motors/protocol.py", ["tests/test_protocol.py", "tests/test_firmware.py",
+                                              "tests/test_protocol_edges.py"]),
+    "tables": ("robot/reports/tables.py", ["tests/test_reports.py", "tests/test_bench_tables.py",
+                                          "tests/test_reports_edges.py"]),
+    "results": ("robot/reports/results.py", ["tests/test_reports.py", "tests/test_reports_edges.py"]),
     "curation_signals": ("robot/data/curation_signals.py",  # the pure-function tests (no recorded session)
                          [*(f"tests/test_curation.py::{t}" for t in (
                              "test_inverse_pcc_roundtrip", "test_chain_unwrap_headings",
                              "test_estimate_latency_recovers_lag", "test_detect_jams_synthetic",
                              "test_true_frame_times_read_the_capture_phase_under_either_key")),
                           "tests/test_partial_frames.py::test_infer_missing_nodes_synthetic",
-                          "tests/test_latency_servo.py", "-m", "not slow"]),
-    "reader": ("robot/session/reader.py", ["tests/test_session.py", "tests/test_session_input.py"]),
-    "solver": ("robot/control/solver.py", ["tests/test_solver.py"]),
-    "controller": ("robot/control/controller.py", ["tests/test_control.py", "tests/test_solver.py"]),
+                          "tests/test_latency_servo.py", "tests/test_curation_signals_edges.py", "-m", "not slow"]),
+    "reader": ("robot/session/reader.py", ["tests/test_session.py", "tests/test_session_input.py",
+                                          "tests/test_session_reader_edges.py"]),
+    "solver": ("robot/control/solver.py", ["tests/test_solver.py", "tests/test_control_edges.py"]),
+    "controller": ("robot/control/controller.py", ["tests/test_control.py", "tests/test_solver.py",
+                                                  "tests/test_control_edges.py"]),
 }
 # what the tests read besides robot/ and tests/ (mutmut copies those two)
 ALSO_COPY = ["params.yaml", "dvc.yaml", "profiles", "stages", "benchmarks", "README.md", "docs", ".importlinter"]
@@ -95,6 +103,29 @@ def _outcome(work: Path, path: str) -> dict:
     return {"counts": counts, "total": sum(counts.values()), "survivors": survivors}
 
 
+def classify(name: str, rec: dict) -> dict:
+    """``rec`` with its survivors split by ``scripts/mutation_equivalent/<name>.json`` into equivalent
+    (each with its reason) and not, and the share of the non-equivalent mutants that were killed.
+    A listed key that is no longer a survivor is an error: the list must follow the code."""
+    path = EQUIVALENT / f"{name}.json"
+    why = json.loads(path.read_text()) if path.exists() else {}
+    alive = {s["mutant"] for s in rec["survivors"]}
+    stale = sorted(set(why) - alive)
+    if stale:
+        raise ValueError(f"{path}: {len(stale)} listed mutant(s) did not survive the last run "
+                         f"(e.g. {stale[0]}): remove them or rerun the module")
+    for s in rec["survivors"]:
+        s["equivalent"] = why.get(s["mutant"])
+    counts = rec["counts"]
+    caught = counts.get("killed", 0) + counts.get("timeout", 0)  # a mutant that hangs the tests is caught
+    open_ = sum(1 for s in rec["survivors"] if s["equivalent"] is None)
+    unreached = counts.get("no_tests", 0)  # no listed test calls the function: not killed, not equivalent
+    rec["equivalent"] = len(alive) - open_
+    rec["survived_not_equivalent"] = open_
+    rec["non_equivalent_killed_pct"] = round(100.0 * caught / max(caught + open_ + unreached, 1), 1)
+    return rec
+
+
 def run_module(name: str, work_root: Path, children: int, timeout_multiplier: float) -> dict:
     path, tests = MODULES[name]
     work = work_root / name
@@ -111,8 +142,10 @@ def run_module(name: str, work_root: Path, children: int, timeout_multiplier: fl
                              cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT)
     if not (work / "mutants" / f"{path}.meta").exists():
         raise RuntimeError(f"{name}: mutmut produced no results (rc {res.returncode}); see {work / 'mutmut.log'}")
-    rec = {"module": path, "tests": tests, "wall_s": round(time.monotonic() - t0, 1), **_outcome(work, path)}
-    print(f"{name}: {rec['counts']} in {rec['wall_s']:.0f} s", flush=True)
+    rec = classify(name, {"module": path, "tests": tests, "wall_s": round(time.monotonic() - t0, 1),
+                          **_outcome(work, path)})
+    print(f"{name}: {rec['counts']} in {rec['wall_s']:.0f} s; {rec['survived_not_equivalent']} survivors "
+          f"not read as equivalent; {rec['non_equivalent_killed_pct']} % of the rest killed", flush=True)
     return rec
 
 
@@ -125,6 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout-multiplier", type=float, default=10.0, help="mutmut's: a mutant's CPU limit "
                     "is (clean tests' time + 1 s) × this × 2")
     ap.add_argument("--list", action="store_true")
+    ap.add_argument("--classify", action="store_true", help="no run: reclassify the last run's survivors "
+                    "of the named modules (default: all in the summary) against scripts/mutation_equivalent/")
     args = ap.parse_args(argv)
     if args.list:
         for name, (path, tests) in MODULES.items():
@@ -134,6 +169,14 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown module(s) {unknown}; known: {', '.join(MODULES)}")
     report = json.loads(REPORT.read_text()) if REPORT.exists() else {"tool": "mutmut", "modules": {}}
+    if args.classify:
+        for name in args.names or list(report["modules"]):
+            rec = classify(name, report["modules"][name])
+            print(f"{name}: {rec['equivalent']} equivalent, {rec['survived_not_equivalent']} open, "
+                  f"{rec['counts'].get('no_tests', 0)} unreached; "
+                  f"{rec['non_equivalent_killed_pct']} % of the non-equivalent killed")
+        REPORT.write_text(json.dumps(report, indent=2) + "\n")
+        return 0
     for name in args.names or list(MODULES):
         report["modules"][name] = run_module(name, args.work, args.children, args.timeout_multiplier)
         REPORT.parent.mkdir(parents=True, exist_ok=True)
