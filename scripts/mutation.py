@@ -34,7 +34,7 @@ MODULES: dict[str, tuple[str, list[str]]] = {
                                                  "tests/test_metrics_edges.py"]),
     "pcc": ("robot/kinematics/pcc.py", ["tests/test_kinematics.py", "tests/test_kinematics_edges.py"]),
     "bounds": ("robot/kinematics/bounds.py", ["tests/test_bounds.py", "tests/test_kinematics.py",
-                                              "tests/test_kinematics_edges.py"]),
+                                              "tests/test_bounds_edges.py"]),
     "protocol": ("robot/motors/protocol.py", ["tests/test_protocol.py", "tests/test_firmware.py",
                                               "tests/test_protocol_edges.py"]),
     "tables": ("robot/reports/tables.py", ["tests/test_reports.py", "tests/test_bench_tables.py",

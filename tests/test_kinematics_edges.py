@@ -1,2 +1,2 @@
-"""Edge cases and exact values of robot/kinematics/pcc.py and robot/kinematics/bounds.py that its main tests left open:
+"""Edge cases and exact values of robot/kinematics/pcc.py that its main tests left open:
 each test here kills mutants that survived them (scripts/mutation.sh; docs/mutation.md)."""

@@ -1,0 +1,2 @@
+"""Edge cases and exact values of robot/kinematics/bounds.py that its main tests left open:
+each test here kills mutants that survived them (scripts/mutation.sh; docs/mutation.md)."""
