@@ -708,6 +708,8 @@ seeds:
   out_dir: data/seeds            # per-seed models, items and summaries (git- and DVC-ignored)
   summary: reports/metrics/seeds.json
   train_workers: 0               # trainings at once (each single-threaded in its own process; 0: all cores)
+  rerun_rel: 0.01                # a rerun of the default seed agrees when each e_mean mean is within 1 %
+  rerun_abs_mm: 0.05             # ... or 0.05 mm (issue 25; robot/studies/rerun.py)
   bootstrap: 2000                # two-way (seeds x targets) bootstrap resamples
   seed: 0
   level: 0.95

@@ -96,6 +96,18 @@ def _best_lines(summary: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _rerun_lines(summary: dict[str, Any]) -> list[str]:
+    r = summary.get("default_seed_rerun")
+    if not r:
+        return []
+    off = [f"{x['level']} {x['controller']} {x['first']:.2f} → {x['second']:.2f}" for x in r["rows"] if not x["within"]]
+    return ["", f"Rerun of the default seed ({r['seed']}) against the committed `{r['committed']}` (training and "
+            f"evaluation again from the same feature tables, `python -m robot.studies.rerun`): {r['n_within']} of "
+            f"{r['n_cells']} cells of {r['metric']} within {r['rel']:.0%} or {r['abs_mm']} mm, {r['n_identical']} "
+            f"identical, largest difference {_n(r['max_abs_diff_mm'], '.3g')} mm"
+            + (f"; outside: {'; '.join(off)}." if off else ".")]
+
+
 def render_seeds_section(summary: dict[str, Any]) -> list[str]:
     """The section's markdown lines from a seeds.json dict."""
     m = summary["meta"]
@@ -109,7 +121,7 @@ def render_seeds_section(summary: dict[str, Any]) -> list[str]:
             + f". Metric {m['metric']}; tests: {m['bootstrap']} resamples of a two-way bootstrap over seeds and "
             f"targets ({m['level']:.0%} intervals), Holm-adjusted per level.", ""]
     return [*head, *_cell_lines(summary), "", *_test_lines(summary), "", *_claim_lines(summary), "",
-            *_best_lines(summary)]
+            *_best_lines(summary), *_rerun_lines(summary)]
 
 
 def seeds_section(path: Path, features_md5: str | None = None) -> list[str]:

@@ -211,3 +211,74 @@ def test_feature_tables_md5_ignores_the_run_records(tmp_path: Path):
     assert feature_tables_md5(tmp_path) == h
     (tmp_path / "train.parquet").write_bytes(b"other")
     assert feature_tables_md5(tmp_path) != h
+
+
+# --------------------------------------------------------------------------- a rerun of one commit
+
+
+def _tracking(values: dict[tuple[str, str], float]) -> dict:
+    out: dict = {"paired": {"easy": {}}, "meta": {"wall_s": {}}}
+    for (lv, label), v in values.items():
+        out.setdefault(lv, {})[label] = {"e_mean_mm": {"mean": v, "median": v - 0.1, "n": 20}}
+    return out
+
+
+def test_rerun_agrees_within_one_percent_or_five_hundredths_of_a_mm():
+    from robot.studies.rerun import compare_tracking, render
+
+    first = _tracking({("easy", "PHY"): 1.04, ("easy", "HYBRID"): 1.18, ("extreme", "PHY"): 10.19,
+                       ("extreme", "HYBRID"): 5.76})
+    # easy PHY identical; easy HYBRID +0.049 mm (over 1 % of 1.18, under 0.05 mm); extreme PHY +0.10 mm
+    # (under 1 % of 10.19); extreme HYBRID +0.07 mm (over both): only the last disagrees
+    second = _tracking({("easy", "PHY"): 1.04, ("easy", "HYBRID"): 1.229, ("extreme", "PHY"): 10.29,
+                        ("extreme", "HYBRID"): 5.83})
+    res = compare_tracking(first, second, rel=0.01, abs_mm=0.05)
+    by = {(r["level"], r["controller"]): r for r in res["rows"]}
+    assert {k: r["within"] for k, r in by.items()} == {("easy", "PHY"): True, ("easy", "HYBRID"): True,
+                                                     ("extreme", "PHY"): True, ("extreme", "HYBRID"): False}
+    assert by[("easy", "PHY")]["identical"] and not by[("extreme", "PHY")]["identical"]
+    assert res["n_cells"] == 4 and res["n_within"] == 3 and res["n_identical"] == 1 and not res["within"]
+    assert res["max_abs_diff_mm"] == pytest.approx(0.10)
+    assert "| extreme | HYBRID | 5.7600 | 5.8300 | +0.0700 | **no** |" in render(res)
+    only = compare_tracking(first, second, rel=0.01, abs_mm=0.05, controllers=["PHY"])
+    assert only["within"] and only["n_cells"] == 2
+
+
+def test_rerun_missing_cell_disagrees_and_bad_tolerance_is_an_error():
+    from robot.studies.rerun import compare_tracking
+
+    first = _tracking({("easy", "PHY"): 1.0, ("easy", "ORACLE"): 0.9})
+    res = compare_tracking(first, _tracking({("easy", "PHY"): 1.0}), rel=0.01, abs_mm=0.05)
+    assert [(r["controller"], r["within"]) for r in res["rows"]] == [("ORACLE", False), ("PHY", True)]
+    with pytest.raises(ValueError, match="tolerances must be >= 0"):
+        compare_tracking(first, first, rel=-0.01, abs_mm=0.05)
+
+
+def test_rerun_command_exits_1_on_a_disagreement(tmp_path: Path):
+    """The command docs/model.md gives for comparing a rerun with the committed metrics."""
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps(_tracking({("extreme", "HYBRID"): 5.76})))
+    b.write_text(json.dumps(_tracking({("extreme", "HYBRID"): 5.76})))
+    cmd = [sys.executable, "-m", "robot.studies.rerun", str(a), str(b), "--rel", "0.01", "--abs-mm", "0.05"]
+    same = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert same.returncode == 0 and "1 of 1 cells within (1 identical)" in same.stdout
+    b.write_text(json.dumps(_tracking({("extreme", "HYBRID"): 6.0})))
+    off = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert off.returncode == 1 and "**no**" in off.stdout
+    missing = subprocess.run([*cmd[:3], str(tmp_path / "absent.json"), str(b)], capture_output=True, text=True,
+                             timeout=120)
+    assert missing.returncode == 2 and "absent.json: no such file" in missing.stderr
+
+
+def test_seeds_section_states_the_default_seed_rerun():
+    from robot.studies.rerun import compare_tracking
+
+    summ = _summary()
+    first = _tracking({("extreme", "PHY"): 6.0, ("extreme", "HYBRID"): 5.0})
+    summ["default_seed_rerun"] = {"committed": "reports/metrics/tracking.json", "seed": 0,
+                                  **compare_tracking(first, _tracking({("extreme", "PHY"): 6.0,
+                                                                       ("extreme", "HYBRID"): 5.5}), 0.01, 0.05)}
+    text = "\n".join(render_seeds_section(summ))
+    assert "Rerun of the default seed (0) against the committed `reports/metrics/tracking.json`" in text
+    assert "1 of 2 cells of e_mean_mm.mean within 1% or 0.05 mm, 1 identical" in text
+    assert "outside: extreme HYBRID 5.00 → 5.50." in text

@@ -17,6 +17,8 @@ class SeedsConfig:
     out_dir: str  # models, items and per-seed summaries of the study (git- and DVC-ignored)
     summary: str  # the summary JSON (reports/metrics/seeds.json)
     train_workers: int  # trainings run at once, each one thread in its own process (0: all cores)
+    rerun_rel: float  # a rerun's e_mean mean agrees within this share of the committed value ...
+    rerun_abs_mm: float  # ... or within this many mm (robot/studies/rerun.py)
     bootstrap: int  # resamples of the two-way (seeds × targets) bootstrap
     seed: int  # its random stream
     level: float  # two-sided confidence level of its intervals
@@ -28,6 +30,8 @@ class SeedsConfig:
             raise ParamsError(f"{name}.tasks: must include tracking (the summary's cells), got {self.tasks}")
         if self.train_workers < 0:
             raise ParamsError(f"{name}.train_workers: 0 (all cores) or a positive count, got {self.train_workers}")
+        if self.rerun_rel < 0 or self.rerun_abs_mm < 0:
+            raise ParamsError(f"{name}.rerun_rel / {name}.rerun_abs_mm: >= 0, got {self.rerun_rel}, {self.rerun_abs_mm}")
         if self.bootstrap < 100:
             raise ParamsError(f"{name}.bootstrap: at least 100 resamples, got {self.bootstrap}")
         if not 0.5 < self.level < 1.0:

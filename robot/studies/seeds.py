@@ -220,8 +220,24 @@ def run_study(root: Path, params: dict[str, Any], mlflow_on: bool = True) -> dic
     summary["meta"].update(wall_s=round(time.perf_counter() - t0, 1),
                            features_md5=feature_tables_md5(root / FEATURES),
                            estimate=estimate_cost(root, plan))
+    summary["default_seed_rerun"] = default_seed_rerun(root, params, plan, per_seed, cfg)
     write_json_atomic(root / cfg.summary, summary)
     return summary
+
+
+def default_seed_rerun(root: Path, params: dict[str, Any], plan: StudyPlan, per_seed: dict[int, dict[str, Any]],
+                       cfg: SeedsConfig) -> dict[str, Any] | None:
+    """The study's run of ``train.fit.seed`` against the committed tracking.json (``report.inputs``):
+    training and evaluation rerun from the same feature tables, so on one machine every cell should
+    agree (issue 25). None when the default seed is not among the study's seeds."""
+    from robot.studies.rerun import compare_tracking
+
+    committed = root / params["report"]["inputs"]["tracking"]
+    if plan.default_seed not in per_seed or not committed.is_file():
+        return None
+    res = compare_tracking(json.loads(committed.read_text()), per_seed[plan.default_seed]["tracking"],
+                           cfg.rerun_rel, cfg.rerun_abs_mm)
+    return {"committed": committed.relative_to(root).as_posix(), "seed": plan.default_seed, **res}
 
 
 def _tracking_rows(eval_dir: Path, plan: StudyPlan) -> list[dict[str, Any]]:
