@@ -55,15 +55,21 @@ def _cell_lines(summary: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _p_boot(p: Any, n_boot: int) -> str:
+    """A bootstrap p of 0 means no resample crossed zero: below the resolution 1 / resamples, not 0."""
+    return f"< {1 / n_boot:.2g}" if p == 0 else _p(p)
+
+
 def _test_lines(summary: dict[str, Any]) -> list[str]:
+    n_boot = int(summary["meta"]["bootstrap"])
     lines = ["| level | A vs B | mean A − B (mm) [CI] | p (two-way bootstrap) | p Holm | per-seed mean A − B |",
              "|---|---|---|---|---|---|"]
     for lv, by in summary["tests"].items():
         for name, t in by.items():
             per = ", ".join(f"{s}: {_n(v, '+.2f')}" for s, v in t["per_seed_mean_diff"].items())
             lines.append(f"| {lv} | {name.replace('_vs_', ' vs ')} | {_n(t['mean_diff'], '+.2f')} "
-                         f"[{_n(t['ci_low'], '+.2f')}, {_n(t['ci_high'], '+.2f')}] | {_p(t['p_value'])} | "
-                         f"{_p(t.get('p_holm'))} | {per} |")
+                         f"[{_n(t['ci_low'], '+.2f')}, {_n(t['ci_high'], '+.2f')}] | {_p_boot(t['p_value'], n_boot)} | "
+                         f"{_p_boot(t.get('p_holm'), n_boot)} | {per} |")
     return lines
 
 
@@ -116,7 +122,7 @@ def render_seeds_section(summary: dict[str, Any]) -> list[str]:
             f"Made by `{RECIPE}` (docs/experiments.md, \"Seeds\"): each trained mode ({', '.join(m['modes'])}) "
             f"trained once per seed; {', '.join(m['learned'])} evaluated with each seed's models; "
             f"{', '.join(m['fixed'])} (no trained model) evaluated once. Wall time "
-            f"{_n((m.get('wall_s') or math.nan) / 3600, '.1f')} h"
+            f"{_n((m.get('wall_s_total') or m.get('wall_s') or math.nan) / 3600, '.1f')} h"
             + (f" (estimated beforehand from the default run's stage times: {est / 3600:.1f} h)" if est else "")
             + f". Metric {m['metric']}; tests: {m['bootstrap']} resamples of a two-way bootstrap over seeds and "
             f"targets ({m['level']:.0%} intervals), Holm-adjusted per level.", ""]

@@ -104,6 +104,9 @@ def test_results_section_renders_every_part(tmp_path: Path):
     assert "| extreme | HYBRID |" in text and "(seed-independent)" in text
     assert "HYBRID vs PHY" in text and "| C1 | partly |" in text
     assert "holds for every seed: **no: differs at seed 2**" in text
+    summ["tests"]["extreme"]["HYBRID_vs_PHY"].update(p_value=0.0, p_holm=0.0)  # no resample crossed zero
+    row = next(ln for ln in render_seeds_section(summ) if ln.startswith("| extreme | HYBRID vs PHY |"))
+    assert row.count(" < 0.0033 ") == 2  # 300 resamples: p below 1/300, not "0"
     path = tmp_path / "seeds.json"
     assert "Not run" in "\n".join(seeds_section(path))
     path.write_text(json.dumps(summ))
@@ -282,3 +285,20 @@ def test_seeds_section_states_the_default_seed_rerun():
     assert "Rerun of the default seed (0) against the committed `reports/metrics/tracking.json`" in text
     assert "1 of 2 cells of e_mean_mm.mean within 1% or 0.05 mm, 1 identical" in text
     assert "outside: extreme HYBRID 5.00 → 5.50." in text
+
+
+def test_a_resummarised_study_keeps_the_time_its_units_took(tmp_path: Path):
+    """A rerun of the recipe that finds every unit done takes seconds; the summary still states the
+    hours the units took (the earlier summary's total on the same feature tables), not those seconds."""
+    from robot.studies.seeds import _earlier_wall_s
+
+    path = tmp_path / "seeds.json"
+    assert _earlier_wall_s(path, "abc") == 0.0
+    path.write_text(json.dumps({"meta": {"features_md5": "abc", "wall_s": 4141.0}}))
+    assert _earlier_wall_s(path, "abc") == 4141.0  # a summary from before wall_s_total existed
+    path.write_text(json.dumps({"meta": {"features_md5": "abc", "wall_s": 32.0, "wall_s_total": 4173.0}}))
+    assert _earlier_wall_s(path, "abc") == 4173.0
+    assert _earlier_wall_s(path, "other tables") == 0.0  # made on other features: its time is not this study's
+    summ = _summary()
+    summ["meta"].update(wall_s=36.0, wall_s_total=7200.0)
+    assert "Wall time 2.0 h" in "\n".join(render_seeds_section(summ))

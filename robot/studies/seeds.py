@@ -217,12 +217,23 @@ def run_study(root: Path, params: dict[str, Any], mlflow_on: bool = True) -> dic
     per_seed = {s: summarise_seed(root, params, plan, out, s) for s in plan.seeds}
     rows = {s: _tracking_rows(seed_dir(out, s) / "eval", plan) for s in plan.seeds}
     summary = study_summary(plan, cfg, params, rows, per_seed, trainings)
-    summary["meta"].update(wall_s=round(time.perf_counter() - t0, 1),
-                           features_md5=feature_tables_md5(root / FEATURES),
-                           estimate=estimate_cost(root, plan))
+    md5, wall = feature_tables_md5(root / FEATURES), round(time.perf_counter() - t0, 1)
+    summary["meta"].update(wall_s=wall, wall_s_total=round(wall + _earlier_wall_s(root / cfg.summary, md5), 1),
+                           features_md5=md5, estimate=estimate_cost(root, plan))
     summary["default_seed_rerun"] = default_seed_rerun(root, params, plan, per_seed, cfg)
     write_json_atomic(root / cfg.summary, summary)
     return summary
+
+
+def _earlier_wall_s(path: Path, features_md5: str) -> float:
+    """The wall time the study's earlier sessions on the same feature tables spent (a resumed or
+    re-summarised study keeps the time its units took): the last summary's ``wall_s_total``."""
+    if not path.is_file():
+        return 0.0
+    meta = json.loads(path.read_text()).get("meta", {})
+    if meta.get("features_md5") != features_md5:
+        return 0.0
+    return float(meta.get("wall_s_total", meta.get("wall_s", 0.0)))
 
 
 def default_seed_rerun(root: Path, params: dict[str, Any], plan: StudyPlan, per_seed: dict[int, dict[str, Any]],
