@@ -8,20 +8,22 @@
 # it stage by stage (reports/bench/profile_quick.json; README "How long, how big").
 collect:
   n_sessions: 6
-  steps_per_session: 1200
+  steps_per_session: 1000
   degraded_sessions: [3, 4, 5]
 features:
   val_sessions: [sim-002]
   test_sessions: [sim-005]
 train:
   fit:
-    max_epochs: 6
-    patience: 3
+    max_epochs: 4
+    patience: 2
 fidelity:
   n_configs: 40
   headroom:
     n_targets: 4
     steps: 200
+  ladder:                  # one Extreme target through every rung (the stage, not its statistics)
+    targets_per_level: 1
 jacobian_audit:
   n_states: 50
 system_id:                 # half the replay (two windows of 100 steps per session), two fit sessions
@@ -37,9 +39,9 @@ evaluate:
   settle_steps: 10
   tracking:
     seeds: [0]
-    targets_per_level: 3
-    steps: 150
-    steady_window: 40
+    targets_per_level: 2
+    steps: 120
+    steady_window: 30
   gating:                  # the default's schedule at half the steps (waypoints and snapshots scaled with it)
     steps: 200
     snapshots: [0, 60, 120, 155, 200]
