@@ -155,8 +155,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("names", nargs="*", help=f"modules (default: all of {', '.join(MODULES)})")
     ap.add_argument("--work", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "robot-mutation")
     ap.add_argument("--children", type=int, default=2, help="mutants tested in parallel")
-    ap.add_argument("--timeout-multiplier", type=float, default=10.0, help="mutmut's: a mutant's CPU limit "
-                    "is (clean tests' time + 1 s) × this × 2")
+    ap.add_argument("--timeout-multiplier", type=float, default=30.0, help="mutmut's: a mutant's CPU limit "
+                    "is (clean tests' time + 1 s) × this × 2, its wall limit half that. 30, not mutmut's 10: on a "
+                    "loaded machine (or at nice 19 beside other work) 10 turned two thirds of the mutants into "
+                    "spurious timeouts, which count as caught")
     ap.add_argument("--list", action="store_true")
     ap.add_argument("--classify", action="store_true", help="no run: reclassify the last run's survivors "
                     "of the named modules (default: all in the summary) against scripts/mutation_equivalent/")
