@@ -49,8 +49,12 @@ def test_a_listed_mutant_that_no_longer_survives_is_an_error(tmp_path, monkeypat
 
 
 def test_the_committed_lists_match_the_committed_summary(monkeypatch):
-    """Every key in scripts/mutation_equivalent/ is a survivor of reports/bench/mutation.json."""
+    """Every key in scripts/mutation_equivalent/ is a survivor of reports/bench/mutation.json (a list
+    written before its module's first complete run waits for that run: it cannot be checked yet)."""
     mod = _mutation(monkeypatch, ROOT / "scripts" / "mutation_equivalent")
     report = json.loads((ROOT / "reports" / "bench" / "mutation.json").read_text())
-    for path in sorted((ROOT / "scripts" / "mutation_equivalent").glob("*.json")):
-        mod.classify(path.stem, report["modules"][path.stem])
+    lists = sorted((ROOT / "scripts" / "mutation_equivalent").glob("*.json"))
+    assert lists and any(p.stem in report["modules"] for p in lists)
+    for path in lists:
+        if path.stem in report["modules"]:
+            mod.classify(path.stem, report["modules"][path.stem])
