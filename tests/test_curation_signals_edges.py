@@ -310,3 +310,229 @@ def test_detect_jams_shortest_sessions() -> None:
                                 dataclasses.replace(JC, min_steps=1))
     np.testing.assert_array_equal(jam, [0, 0, 0, 0, 1])
     assert recs5[0]["onset"] == 2
+
+
+# --------------------------------------------------------------------------- latency: the pieces
+
+G1 = Geometry(np.array([15.0]), 8.0)  # one segment: cheap PCC for the latency searches
+
+
+def test_strided_frames_exact() -> None:
+    """Stride n // max(max_frames, 2) (at least 1), pairs only between usable finite frames, NaN → 0,
+    pairs cut into consecutive blocks."""
+    t = np.arange(10, dtype=np.int64) * 100
+    poses = np.zeros((10, 3, 3))
+    poses[:, :, 0] = np.arange(10)[:, None] + 0.1 * np.arange(3)[None]
+    poses[:, :, 1] = -np.arange(10)[:, None] - 0.01 * np.arange(3)[None]
+    poses[8, 1, 1] = np.nan
+    usable = np.ones(10, bool)
+    usable[6] = False
+    s = cs._strided_frames(t, poses, usable, 4, 3)
+    assert s.t_f.dtype == np.float64
+    np.testing.assert_array_equal(s.t_f, [0, 200, 400, 600, 800])
+    assert s.pos.shape == (5, 2, 2)
+    np.testing.assert_array_equal(s.pos[1], [[2.1, -2.01], [2.2, -2.02]])
+    np.testing.assert_array_equal(s.pos[4], [[8.1, 0.0], [8.2, -8.02]])
+    np.testing.assert_array_equal(s.pair_ok, [True, True, False, False])
+    np.testing.assert_array_equal(s.block, [0, 0, 1, 2])
+    assert s.n_blocks == 3
+    np.testing.assert_array_equal(cs._strided_frames(t, poses, usable, 1).t_f, [0, 500])
+    few = cs._strided_frames(t, poses, usable, 100)
+    np.testing.assert_array_equal(few.t_f, t)
+    np.testing.assert_array_equal(few.block, np.zeros(9))
+
+
+def _pair_case() -> dict:
+    """13 frame pairs of a one-node track: pair 4 not usable, pair 7 below min_motion (|(1, 1)|), pair 2
+    exactly at it (|(3, 4)| = 5: moves); observed steps = predicted + distinct errors; 3 blocks."""
+    steps = np.array([[6, 1], [0, 7], [3, 4], [-8, 2], [5, 5], [9, -1], [-2, -6], [1, 1], [7, 3], [0, -9],
+                      [-6, 4], [8, 8], [-5, -5]], dtype=np.float64)
+    err = np.array([[0.5, 0], [0, -1], [1, 1], [0.25, 0], [3, 3], [0, 0.5], [-1, 0], [0, 0], [2, -2],
+                    [0.75, 0], [0, 0.125], [-3, 4], [1.5, 0]])
+    nodes = np.vstack([[10.0, 20.0], [10.0, 20.0] + np.cumsum(steps, 0)])  # (14, 2)
+    pos = np.vstack([[11.0, 19.0], [11.0, 19.0] + np.cumsum(steps + err, 0)])[:, None, :]
+    pair_ok = np.ones(13, bool)
+    pair_ok[4] = False
+    block = np.array([0] * 5 + [1] * 5 + [2] * 3)
+    t_f = np.arange(14) * 1e7
+    return {"t_f": t_f, "pos": pos, "pair_ok": pair_ok, "t_pos": t_f - 3e6, "nodes": nodes, "block": block,
+            "steps": steps, "err": err}
+
+
+def _expected_terms(c: dict, drop_largest: bool) -> tuple[np.ndarray, ...]:
+    use = [j for j in range(13) if c["pair_ok"][j] and np.hypot(*c["steps"][j]) >= 5.0]
+    r = {j: float(np.sum(c["err"][j] ** 2)) for j in use}
+    if drop_largest:
+        use.remove(max(use, key=r.get))
+    out = np.zeros((4, 3))
+    for j in use:
+        a, b = c["steps"][j] + c["err"][j], c["steps"][j]
+        out[:, c["block"][j]] += [a @ b, a @ a, b @ b, r[j]]
+    return out[0], out[1], out[2], out[3], len(use)
+
+
+def test_pair_terms_exact_sums_per_block() -> None:
+    """Sums of a·b, a·a, b·b, |a − b|² per block over the usable moving pairs, the predicted track read
+    lag_ns earlier; with trim 0.1 of 11 pairs the largest residual is left out. Catches a changed motion
+    test (≥), lag sign, block binning, trim quantile and any swapped sum."""
+    c = _pair_case()
+    args = (c["t_f"], c["pos"], c["pair_ok"], c["t_pos"], c["nodes"], 3e6, 5.0)
+    for trim, drop in ((0.0, False), (0.1, True)):
+        got = cs._pair_terms(*args, trim, c["block"], 3)
+        want = _expected_terms(c, drop)
+        for g, w in zip(got[:4], want[:4]):
+            np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12)
+        assert got[4] == want[4]
+    cfg = _lat_cfg(min_motion_mm=5.0, trim_fraction=0.1)
+    s = cs._Strided(c["t_f"], c["pos"], c["pair_ok"], c["block"], 3)
+    got = s.terms(c["t_pos"], c["nodes"], 3.0, cfg)
+    np.testing.assert_allclose(got[0], _expected_terms(c, True)[0], rtol=1e-12)
+    assert got[4] == 10
+
+
+def test_pair_terms_needs_ten_moving_pairs() -> None:
+    """Ten moving pairs vote; nine give zeros and a count of 0."""
+    c = _pair_case()
+    ok = c["pair_ok"].copy()
+    ok[0] = False  # 10 moving pairs left
+    got = cs._pair_terms(c["t_f"], c["pos"], ok, c["t_pos"], c["nodes"], 3e6, 5.0, 0.0, c["block"], 3)
+    assert got[4] == 10 and got[1].sum() > 0
+    ok[1] = False  # 9
+    got = cs._pair_terms(c["t_f"], c["pos"], ok, c["t_pos"], c["nodes"], 3e6, 5.0, 0.0, c["block"], 3)
+    assert got[4] == 0
+    for z in got[:4]:
+        np.testing.assert_array_equal(z, np.zeros(3))
+
+
+def test_latency_uncertainty_exact() -> None:
+    """Best lag per block (an all-NaN block skipped), their spread, 2·1.4826·MAD/√n, and the lag width of
+    the residual region within (1 + 5.99/(2·used)) of the best: 40 → bound 40.2 with used = 599, so 40.19
+    is in, 40.22 and 40.3 out. Catches a changed χ² value, degrees of freedom, MAD scale, comparison."""
+    lags = np.array([0.0, 10.0, 20.0, 30.0, 40.0])
+    sse = np.array([[40.3, 40.1, 45.0, 80.0, np.nan], [90.0, 41.0, 40.0, 40.19, 40.22]])
+    bscore = np.full((2, 5, 5), np.nan)
+    bscore[0, 1, 0] = 0.9  # block 0 → 10
+    bscore[1, 2, 1], bscore[0, 2, 1] = 0.8, 0.7  # block 1 → 20
+    bscore[1, 1, 2], bscore[1, 4, 2] = 0.95, 0.5  # block 2 → 10
+    bscore[0, 3, 3] = 0.6  # block 3 → 30; block 4 all NaN
+    blk, spread, unc, width = cs._latency_uncertainty(lags, sse, bscore, 599)
+    assert blk == [10.0, 20.0, 10.0, 30.0]
+    assert spread == 20.0
+    assert unc == pytest.approx(2 * 1.4826 * 5.0 / 2.0, rel=1e-12)
+    assert width == 20.0
+    one = cs._latency_uncertainty(lags, sse, bscore[..., :1], 599)
+    assert one[0] == [10.0] and one[1] == float("inf") and one[2] == float("inf")
+    two = cs._latency_uncertainty(lags, sse, bscore[..., :2], 599)
+    assert two[1] == 10.0 and two[2] == float("inf")
+    three = cs._latency_uncertainty(lags, sse, bscore[..., :3], 599)
+    assert three[2] == pytest.approx(2 * 1.4826 * 0.0, abs=1e-15) and three[1] == 10.0
+    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+        none = cs._latency_uncertainty(lags, np.full_like(sse, np.nan), bscore, 0)
+    assert none[3] == float("inf")
+
+
+def _lat_cfg(**kw) -> LatencyConfig:
+    base = dict(search_ms=[0.0, 60.0], coarse_step_ms=10.0, fine_step_ms=1.0, reference="commands",
+                servo_tau_range_ms=[0.0, 40.0], servo_tau_step_ms=10.0, servo_delay_range_ms=[0.0, 50.0], blocks=4,
+                max_uncertainty_frames=100.0, max_frames=1000, min_motion_mm=0.05, trim_fraction=0.1)
+    return LatencyConfig(**{**base, **kw})
+
+
+def _servo_session(lat_ms: float, tau_ms: float, seed: int = 0) -> tuple[np.ndarray, ...]:
+    """Frames showing the servo response (τ) to random-walk commands, stamped lat_ms late, noise-free:
+    the estimator's own model reproduces them exactly at (lat_ms, τ), so the optimum is exact."""
+    rng = np.random.default_rng(seed)
+    q = 70 + np.cumsum(rng.normal(0, 0.8, (400, 2)), 0)
+    t_cmd = np.arange(400, dtype=np.int64) * 20_000_000
+    t_pos, q_pos = servo_response(t_cmd, q, 0.02, tau_ms)
+    nodes = pcc_forward(q_pos, G1)[:, 1:, :2].reshape(400, -1)
+    t_f = np.arange(3e8, 7.5e9, 1e9 / 30).astype(np.int64)
+    poses = np.zeros((len(t_f), 2, 3))
+    poses[:, 1, :2] = interp_rows(t_pos, nodes, t_f - lat_ms * 1e6)
+    return t_f, poses, t_cmd, q
+
+
+def test_servo_nodes_cached_per_tau() -> None:
+    """PCC nodes of the servo response, flattened per time; the same τ is served from the cache."""
+    _, _, t_cmd, q = _servo_session(30.0, 10.0)
+    nodes_for = cs._ServoNodes(t_cmd, q, 0.02, G1)
+    t_pos, nodes = nodes_for(20.0)
+    tt, qq = servo_response(t_cmd, q, 0.02, 20.0)
+    np.testing.assert_array_equal(t_pos, tt)
+    np.testing.assert_allclose(nodes, pcc_forward(qq, G1)[:, 1, :2], rtol=1e-14)
+    again = nodes_for(20.0)
+    assert again[0] is t_pos and again[1] is nodes
+    assert nodes_for(10.0)[1] is not nodes
+
+
+def test_latency_and_servo_exact_optimum() -> None:
+    """Noise-free frames 37 ms late behind a 20 ms servo lag: exactly (37, 20), score 1; servo dead time 0
+    (in L here), servo_lag = τ; frames_used counts the voting pairs (frame 10 unusable: two fewer); the
+    uncertainty is the larger of the blocks' ± (2·1.4826·MAD/√n of block_latency_ms) and lr_width."""
+    t_f, poses, t_cmd, q = _servo_session(37.0, 20.0)
+    usable = np.ones(len(t_f), bool)
+    usable[10] = False
+    r = cs.estimate_latency_and_servo(t_f, poses, usable, t_cmd, q, G1, _lat_cfg(), 0.02, 1000.0)
+    assert r["latency_ms"] == 37.0 and r["latency_ns"] == 37_000_000
+    assert r["servo_tau_ms"] == 20.0 and r["servo_lag_ms"] == 20.0 and r["servo_delay_ms"] == 0.0
+    assert r["score"] == pytest.approx(1.0, abs=1e-12)
+    assert r["frames_used"] == len(t_f) - 3
+    bl = np.asarray(r["block_latency_ms"])
+    assert len(bl) == 4
+    block_unc = 2 * 1.4826 * np.median(np.abs(bl - np.median(bl))) / 2.0
+    assert r["latency_uncertainty_ms"] == pytest.approx(max(block_unc, r["lr_width_ms"]), rel=1e-12)
+    assert r["separable"] is True and r["warning"] is None
+    # separable when the uncertainty is at most max_uncertainty_frames frames (here 1 ms each), inclusive
+    unc = r["latency_uncertainty_ms"]
+    assert np.isfinite(unc)
+    at = cs.estimate_latency_and_servo(t_f, poses, usable, t_cmd, q, G1, _lat_cfg(max_uncertainty_frames=unc),
+                                       0.02, 1000.0)
+    assert at["separable"] is True
+    below = _lat_cfg(max_uncertainty_frames=float(np.nextafter(unc, -np.inf)))
+    assert cs.estimate_latency_and_servo(t_f, poses, usable, t_cmd, q, G1, below, 0.02, 1000.0)["separable"] is False
+
+
+def test_latency_and_servo_one_block_warns_exactly() -> None:
+    """One block: no scatter to measure, so the uncertainty is infinite and the warning says what it saw."""
+    t_f, poses, t_cmd, q = _servo_session(37.0, 20.0)
+    r = cs.estimate_latency_and_servo(t_f, poses, np.ones(len(t_f), bool), t_cmd, q, G1, _lat_cfg(blocks=1),
+                                      0.02, 30.0)
+    assert r["latency_ms"] == 37.0 and r["servo_tau_ms"] == 20.0
+    assert r["separable"] is False and r["latency_uncertainty_ms"] == float("inf")
+    assert len(r["block_latency_ms"]) == 1
+    assert r["warning"] == (
+        "latency not pinned down to 100 frame by this session's motion: estimates across 1 blocks span inf ms "
+        f"(±inf ms on the whole) and the residual allows {r['lr_width_ms']:.0f} ms of latency traded against "
+        "servo lag (best 37.0 ms latency + 20 ms servo lag); record feedback.parquet or motion with speed "
+        "changes to separate them")
+    r0 = cs.estimate_latency_and_servo(t_f, poses, np.ones(len(t_f), bool), t_cmd, q, G1, _lat_cfg(blocks=0),
+                                       0.02, 30.0)
+    assert r0["latency_ms"] == 37.0 and len(r0["block_latency_ms"]) == 1  # blocks 0 is read as 1
+
+
+def test_latency_and_servo_zero_lag_and_ranges_kept() -> None:
+    """τ = 0 is found as 0 (the fine τ grid does not go below the range: τ < 0 filters like 0 and would
+    tie); a truth beyond the searched ranges is clamped into them, not found outside."""
+    t_f, poses, t_cmd, q = _servo_session(12.0, 0.0, seed=1)
+    r = cs.estimate_latency_and_servo(t_f, poses, np.ones(len(t_f), bool), t_cmd, q, G1, _lat_cfg(), 0.02, 30.0)
+    assert r["latency_ms"] == 12.0 and r["servo_tau_ms"] == 0.0
+    t_f, poses, t_cmd, q = _servo_session(66.0, 47.0, seed=2)
+    r = cs.estimate_latency_and_servo(t_f, poses, np.ones(len(t_f), bool), t_cmd, q, G1, _lat_cfg(), 0.02, 30.0)
+    assert 0.0 <= r["latency_ms"] <= 60.0 and 0.0 <= r["servo_tau_ms"] <= 40.0
+    t_f, poses, t_cmd, q = _servo_session(-5.0, 0.0, seed=3)
+    r = cs.estimate_latency_and_servo(t_f, poses, np.ones(len(t_f), bool), t_cmd, q, G1, _lat_cfg(), 0.02, 30.0)
+    assert r["latency_ms"] >= 0.0
+
+
+def test_latency_and_servo_without_motion() -> None:
+    """Commands static but for one 3 mm step: fewer than ten frame pairs move at any (L, τ), nothing votes,
+    and the answer says so (every field). (With no moving pair at all _pair_terms raises instead: reported.)"""
+    t_f, poses, t_cmd, q = _servo_session(37.0, 20.0)
+    q = np.full_like(q, 70.0)
+    q[200:, 0] = 73.0
+    t_pos, q_pos = servo_response(t_cmd, q, 0.02, 20.0)
+    poses[:, 1, :2] = interp_rows(t_pos, pcc_forward(q_pos, G1)[:, 1, :2], t_f - 37e6)
+    r = cs.estimate_latency_and_servo(t_f, poses, np.ones(len(t_f), bool), t_cmd, q, G1, _lat_cfg(), 0.02, 30.0)
+    assert r == {"latency_ns": None, "latency_ms": None, "servo_tau_ms": None, "servo_lag_ms": None, "score": None,
+                 "latency_uncertainty_ms": None, "block_latency_ms": [], "separable": False,
+                 "warning": "too little usable motion to estimate the latency", "frames_used": len(t_f) - 1}
