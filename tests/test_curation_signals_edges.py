@@ -24,7 +24,7 @@ from robot.data.curation_signals import (
     servo_response,
     spike_mask,
 )
-from robot.kinematics import Geometry, pcc_forward
+from robot.kinematics import Geometry, pcc_forward, segment_bend_length
 
 # two segments of distinct widths and a non-zero length offset: a swapped index or a dropped l0 shows
 G2 = Geometry(np.array([12.0, 20.0]), 5.0)
@@ -536,3 +536,333 @@ def test_latency_and_servo_without_motion() -> None:
     assert r == {"latency_ns": None, "latency_ms": None, "servo_tau_ms": None, "servo_lag_ms": None, "score": None,
                  "latency_uncertainty_ms": None, "block_latency_ms": [], "separable": False,
                  "warning": "too little usable motion to estimate the latency", "frames_used": len(t_f) - 1}
+
+
+# --------------------------------------------------------------------------- latency against servo feedback
+
+
+def test_alignment_score_exact() -> None:
+    """Straight (θ = 0) segment: the node moves by exactly (0, Δq), so the moving pairs are known: 10 of 14
+    (pair 3 unusable, |Δq| = 1 < 2 three times, Δq = 2 at the threshold counts). The score is the
+    normalised correlation of observed and predicted steps; trim 0.1 leaves out the one outlier;
+    nine moving pairs give NaN. Catches a changed lag sign, motion test, count floor, trim and formula."""
+    dq = np.array([2, -3, 1, 4, 5, -2, 1, 3, -4, 2, 6, -1, 3, 2], dtype=np.float64)
+    q1 = np.concatenate([[60.0], 60.0 + np.cumsum(dq), [99.0]])  # 16 reference samples
+    q_ref = np.stack([q1, q1], 1)
+    t_ref = np.arange(16) * 1e7
+    t_frames = t_ref[:15] + 3e6
+    err = np.zeros((14, 2))
+    err[:, 0] = [0.5, 0, 0, 0, -0.25, 0, 0, 0.125, 0, 0, 0, 0, 0, 0]
+    err[:, 1] = [0, 0.5, 0, 0, 0, 0.25, 0, 0, -0.5, 0, 0, 0, 0, 0]
+    err[10] = [3.0, -4.0]  # the outlier
+    pos = np.vstack([[0.0, 68.0], [0.0, 68.0] + np.cumsum(np.stack([np.zeros(14), dq], 1) + err, 0)])[:, None, :]
+    ok = np.ones(14, bool)
+    ok[3] = False
+    use = ok & (np.abs(dq) >= 2.0)
+    assert use.sum() == 10
+    a = np.stack([np.zeros(14), dq], 1)[use] + err[use]
+    b = np.stack([np.zeros(14), dq], 1)[use]
+    want = np.sum(a * b) / np.sqrt(np.sum(a * a) * np.sum(b * b))
+    got = cs._alignment_score(t_frames, pos, ok, t_ref, q_ref, G1, 3e6, 2.0)
+    assert got == pytest.approx(want, rel=1e-12) and want < 0.99
+    keep = use.copy()
+    keep[10] = False  # the outlier: the only residual above the 0.9 quantile of the ten
+    a2 = np.stack([np.zeros(14), dq], 1)[keep] + err[keep]
+    b2 = np.stack([np.zeros(14), dq], 1)[keep]
+    want2 = np.sum(a2 * b2) / np.sqrt(np.sum(a2 * a2) * np.sum(b2 * b2))
+    assert cs._alignment_score(t_frames, pos, ok, t_ref, q_ref, G1, 3e6, 2.0, 0.1) == pytest.approx(want2, rel=1e-12)
+    assert want2 > want + 0.1
+    ok[0] = False
+    assert np.isnan(cs._alignment_score(t_frames, pos, ok, t_ref, q_ref, G1, 3e6, 2.0))
+
+
+def _feedback_session(lat_ms: float, static: bool = False) -> tuple[np.ndarray, ...]:
+    """Frames showing the racks reported at t_ref, stamped lat_ms late, noise-free (exact at lat_ms)."""
+    rng = np.random.default_rng(5)
+    t_ref = np.arange(300, dtype=np.int64) * 10_000_000
+    q = np.full((300, 2), 70.0) if static else 70 + np.cumsum(rng.normal(0, 0.7, (300, 2)), 0)
+    t_f = t_ref[5:290] + int(lat_ms * 1e6)
+    poses = pcc_forward(q[5:290], G1)
+    return t_f, poses, t_ref, q
+
+
+def test_estimate_latency_exact_and_curve() -> None:
+    """The lag is found exactly (on the fine grid around the best coarse lag, also at either end of the
+    coarse grid); the curve is (τ = 0, lag, score) at every coarse lag, each the alignment score there."""
+    cfg = _lat_cfg(search_ms=[0.0, 40.0], trim_fraction=0.0)
+    for lat in (23.0, 3.0, 38.0):
+        t_f, poses, t_ref, q = _feedback_session(lat)
+        r = cs.estimate_latency(t_f, poses, np.ones(len(t_f), bool), t_ref, q, G1, cfg)
+        assert r["latency_ms"] == lat and r["latency_ns"] == int(lat * 1e6), (lat, r["latency_ms"])
+        assert r["score"] == pytest.approx(1.0, abs=1e-12)
+        assert r["frames_used"] == len(t_f) - 1
+    assert [c[:2] for c in r["curve"]] == [[0.0, 0.0], [0.0, 10.0], [0.0, 20.0], [0.0, 30.0], [0.0, 40.0]]
+    s = cs._strided_frames(t_f, poses, np.ones(len(t_f), bool), cfg.max_frames)
+    for _, lag, sc in r["curve"]:
+        assert sc == cs._alignment_score(s.t_f, s.pos, s.pair_ok, t_ref, q, G1, lag * 1e6, 0.05, 0.0)
+    assert max(c[2] for c in r["curve"]) < 0.9999
+
+
+def test_estimate_latency_trims_and_reports_no_motion() -> None:
+    """With trim the outlier pairs do not vote (the curve shows the trimmed score); static racks: no lag,
+    the curve still listed."""
+    t_f, poses, t_ref, q = _feedback_session(23.0)
+    cfg = _lat_cfg(search_ms=[0.0, 40.0], trim_fraction=0.2)
+    r = cs.estimate_latency(t_f, poses, np.ones(len(t_f), bool), t_ref, q, G1, cfg)
+    assert r["latency_ms"] == 23.0
+    s = cs._strided_frames(t_f, poses, np.ones(len(t_f), bool), cfg.max_frames)
+    assert r["curve"][1][2] == cs._alignment_score(s.t_f, s.pos, s.pair_ok, t_ref, q, G1, 10e6, 0.05, 0.2)
+    t_f, poses, t_ref, q = _feedback_session(23.0, static=True)
+    r = cs.estimate_latency(t_f, poses, np.ones(len(t_f), bool), t_ref, q, G1, cfg)
+    assert {k: r[k] for k in ("latency_ns", "latency_ms", "score", "frames_used")} == {
+        "latency_ns": None, "latency_ms": None, "score": None, "frames_used": len(t_f) - 1}
+    assert len(r["curve"]) == 5 and all(np.isnan(c[2]) for c in r["curve"])
+
+
+def _fb(delay_ms: float, tau_ms: float, n_fb: int = 245, noise: float = 0.0) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(7)
+    q = 70 + np.cumsum(rng.normal(0, 0.7, (300, 2)), 0)
+    t_cmd = np.arange(300, dtype=np.int64) * 20_000_000
+    t_pos, q_pos = servo_response(t_cmd, q, 0.02, tau_ms)
+    t_fb = t_cmd[5:5 + n_fb] + 3_000_000
+    q_fb = interp_rows(t_pos, q_pos, t_fb - delay_ms * 1e6) + np.array([0.3, -0.4])
+    q_fb = q_fb + rng.normal(0, noise, q_fb.shape) if noise else q_fb
+    return t_cmd, q, t_fb, q_fb
+
+
+FB_CFG = _lat_cfg(servo_tau_range_ms=[0.0, 30.0], servo_delay_range_ms=[0.0, 50.0])
+
+
+def test_fit_servo_lag_exact() -> None:
+    """Feedback = the servo model at d = 23 ms, τ = 10 ms plus a static offset (0.3, −0.4): d on the fine grid,
+    τ, d + τ, r2 = 1 (differences), rms of the positions = the offset's √((0.09 + 0.16)/2)."""
+    t_cmd, q, t_fb, q_fb = _fb(23.0, 10.0)
+    r = cs.fit_servo_lag(t_cmd, q, t_fb, q_fb, 0.02, FB_CFG)
+    assert (r["servo_delay_ms"], r["servo_tau_ms"], r["servo_lag_ms"]) == (23.0, 10.0, 33.0)
+    assert r["r2"] == pytest.approx(1.0, abs=1e-12)
+    assert r["rms_mm"] == pytest.approx(np.sqrt(0.125), rel=1e-9)
+    t_cmd, q, t_fb, q_fb = _fb(7.0, 30.0)  # near the range's start: the fine grid is clipped at 0
+    r = cs.fit_servo_lag(t_cmd, q, t_fb, q_fb, 0.02, FB_CFG)
+    assert (r["servo_delay_ms"], r["servo_tau_ms"]) == (7.0, 30.0)
+    t_cmd, q, t_fb, q_fb = _fb(48.0, 0.0)
+    r = cs.fit_servo_lag(t_cmd, q, t_fb, q_fb, 0.02, FB_CFG)
+    assert (r["servo_delay_ms"], r["servo_tau_ms"]) == (48.0, 0.0)
+
+
+def test_fit_servo_lag_r2_with_noise() -> None:
+    """r2 = 1 − SSE/SST of the feedback's first differences at the fitted (d, τ) (SST about their mean)."""
+    t_cmd, q, t_fb, q_fb = _fb(23.0, 10.0, noise=0.002)
+    r = cs.fit_servo_lag(t_cmd, q, t_fb, q_fb, 0.02, FB_CFG)
+    assert (r["servo_delay_ms"], r["servo_tau_ms"]) == (23.0, 10.0)
+    t_pos, q_pos = servo_response(t_cmd, q, 0.02, 10.0)
+    pred = interp_rows(t_pos, q_pos, t_fb - 23e6)
+    d_obs = np.diff(q_fb, axis=0)
+    want = 1 - np.sum((np.diff(pred, axis=0) - d_obs) ** 2) / np.sum((d_obs - d_obs.mean(0)) ** 2)
+    assert r["r2"] == pytest.approx(want, rel=1e-12) and want < 1 - 1e-9
+    assert r["rms_mm"] == pytest.approx(np.sqrt(np.mean((pred - q_fb) ** 2)), rel=1e-12)
+
+
+def test_fit_servo_lag_static_feedback_and_too_few() -> None:
+    """Feedback that never moves: SST 0 is read as 1, so r2 = 1 − SSE. Ten finite reports and ten commands
+    are enough, nine (or a NaN row among ten) are not."""
+    t_cmd, q, t_fb, q_fb = _fb(23.0, 10.0)
+    still = np.full_like(q_fb, 50.0)
+    r = cs.fit_servo_lag(t_cmd, q, t_fb, still, 0.02, FB_CFG)
+    t_pos, q_pos = servo_response(t_cmd, q, 0.02, r["servo_tau_ms"])
+    sse = np.sum(np.diff(interp_rows(t_pos, q_pos, t_fb - r["servo_delay_ms"] * 1e6), axis=0) ** 2)
+    assert r["r2"] == pytest.approx(1.0 - sse, rel=1e-12) and sse > 1.0
+    none = {"servo_delay_ms": None, "servo_tau_ms": None, "servo_lag_ms": None, "r2": None, "rms_mm": None}
+    assert cs.fit_servo_lag(t_cmd, q, t_fb[:10], q_fb[:10], 0.02, FB_CFG)["servo_delay_ms"] is not None
+    assert cs.fit_servo_lag(t_cmd, q, t_fb[:9], q_fb[:9], 0.02, FB_CFG) == none
+    nan = q_fb[:10].copy()
+    nan[4, 1] = np.nan
+    assert cs.fit_servo_lag(t_cmd, q, t_fb[:10], nan, 0.02, FB_CFG) == none
+    assert cs.fit_servo_lag(t_cmd[:10], q[:10], t_fb[:10], q_fb[:10], 0.02, FB_CFG)["r2"] is not None
+    assert cs.fit_servo_lag(t_cmd[:9], q[:9], t_fb[:10], q_fb[:10], 0.02, FB_CFG) == none
+
+
+# --------------------------------------------------------------------------- partial frames
+
+G3 = Geometry(np.array([12.0, 20.0, 16.0]), 5.0)
+UNIT = Geometry(np.array([1.0, 1.0]), 0.0)  # θ = qL − qR, L = (qL + qR)/2: a chain of given bends and lengths
+
+
+def _chain_xy(bends: list[float], lengths: list[float]) -> np.ndarray:
+    """End of a PCC chain of the given bends and arc lengths, by the kinematics module (not curation)."""
+    q = np.concatenate([[ln + b / 2, ln - b / 2] for b, ln in zip(bends, lengths)])
+    return pcc_forward(q, Geometry(np.ones(len(bends)), 0.0))[-1, :2]
+
+
+def test_seg_xy_and_two_segment_xy_exact() -> None:
+    """One arc's end L·((1 − cos b)/b, sin b/b) (straight: (0, L)); two arcs with bends b1 and φ − b1."""
+    b, length = np.array([0.6, 0.0, -1.2]), np.array([50.0, 40.0, 30.0])
+    want = np.stack([length * (1 - np.cos(b)) / np.where(b == 0, 1, b), length * np.sinc(b / np.pi)], -1)
+    np.testing.assert_allclose(cs._seg_xy(b, length), want, rtol=1e-12, atol=1e-12)
+    p = np.array([[0.4, 50.0, 60.0], [-0.3, 45.0, 35.0]])
+    phi = np.array([1.0, 0.5])
+    got = cs._two_segment_xy(p, phi)
+    np.testing.assert_allclose(got[0], _chain_xy([0.4, 0.6], [50.0, 60.0]), rtol=1e-12)
+    np.testing.assert_allclose(got[1], _chain_xy([-0.3, 0.8], [45.0, 35.0]), rtol=1e-12)
+
+
+def test_infer_resid_jac_exact() -> None:
+    """Residuals (xy − rel, L1 − L1c, L2 − L2c), each column weighted, and their Jacobian in (b1, L1, L2)."""
+    p = np.array([[0.4, 50.0, 60.0]])
+    phi = np.array([1.0])
+    rel = np.array([[3.0, 100.0]])
+    w = np.array([[2.0, 3.0, 0.5, 0.25]])
+    r, jac = cs._infer_resid_jac(p, phi, rel, np.array([48.0]), np.array([61.0]), w)
+    xy = _chain_xy([0.4, 0.6], [50.0, 60.0])
+    np.testing.assert_allclose(r[0], [(xy[0] - 3.0) * 2.0, (xy[1] - 100.0) * 3.0, 2.0 * 0.5, -1.0 * 0.25],
+                               rtol=1e-12)
+
+    def xy_of(b1: float, l1: float, l2: float) -> np.ndarray:
+        return _chain_xy([b1, 1.0 - b1], [l1, l2])
+
+    h = 1e-6
+    num = np.stack([(xy_of(0.4 + h, 50, 60) - xy_of(0.4 - h, 50, 60)) / (2 * h),
+                    (xy_of(0.4, 50 + h, 60) - xy_of(0.4, 50 - h, 60)) / (2 * h),
+                    (xy_of(0.4, 50, 60 + h) - xy_of(0.4, 50, 60 - h)) / (2 * h)], -1) * np.array([[2.0], [3.0]])
+    np.testing.assert_allclose(jac[0, :2], num, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(jac[0, 2:], [[0.0, 0.5, 0.0], [0.0, 0.0, 0.25]], atol=1e-9)
+
+
+def test_gauss_newton_middle_converges() -> None:
+    """From the proportional start, the fit reaches the exact (b1, L1, L2) of consistent data per frame, at
+    any weight scale (the damping is negligible: a node 1000 mm-sd fit converges as well)."""
+    truth = np.array([[0.45, 52.0, 58.0], [-0.2, 40.0, 47.0]])
+    phi = np.array([1.1, 0.3])
+    rel = np.stack([_chain_xy([b, f - b], [la, lb]) for (b, la, lb), f in zip(truth, phi)])
+    l1c, l2c = truth[:, 1].copy(), truth[:, 2].copy()
+    p0 = np.stack([phi * l1c / (l1c + l2c), l1c, l2c], -1)
+    for sd in (0.3, 1000.0):
+        w = np.tile([1 / sd, 1 / sd, 1.0 / sd, 1.0 / sd], (2, 1))
+        p, r, jac = cs._gauss_newton_middle(p0.copy(), (phi, rel, l1c, l2c, w))
+        np.testing.assert_allclose(p, truth, atol=1e-8)
+        assert np.abs(r).max() < 1e-8 and jac.shape == (2, 4, 3)
+
+
+def test_middle_node_sd_exact() -> None:
+    """The node's local xy and √(largest eigenvalue) of G C Gᵀ, C = (JᵀJ)⁻¹ (first two parameters),
+    G the analytic ∂(arc end)/∂(b1, L1)."""
+    p = np.array([[0.5, 40.0, 55.0]])
+    jac = np.array([[[2.0, 0.3, 0.1], [0.4, 1.5, -0.2], [0.0, 3.0, 0.0], [0.1, 0.0, 2.5]]])
+    xy, sd = cs._middle_node_sd(p, jac)
+    b, length = 0.5, 40.0
+    np.testing.assert_allclose(xy[0], [length * (1 - np.cos(b)) / b, length * np.sin(b) / b], rtol=1e-12)
+    da = (b * np.sin(b) - (1 - np.cos(b))) / b**2
+    db = (b * np.cos(b) - np.sin(b)) / b**2
+    g = np.array([[length * da, (1 - np.cos(b)) / b], [length * db, np.sin(b) / b]])
+    c = np.linalg.inv(jac[0].T @ jac[0])[:2, :2]
+    cn = g @ c @ g.T
+    lam = np.trace(cn) / 2 + np.sqrt(np.trace(cn) ** 2 / 4 - np.linalg.det(cn))
+    assert sd[0] == pytest.approx(np.sqrt(lam), rel=1e-5)
+
+
+def _partial_case() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Eight frames of a 3-segment chain (bends below 1.3 rad); frame 0: node 2 unseen (middle); 1: the base;
+    2: the tip; 3: nodes 1 and 2 (two in a row); 4: node 1 but not a candidate; 5: node 1 'found' but NaN;
+    6, 7 full. Frames 2, 3, 4, 6, 7 have their base moved (no inference there uses it): its median shows.
+    Returns (seen, found, candidates, truth, true arc lengths)."""
+    rng = np.random.default_rng(11)
+    mean = rng.uniform(50, 100, (8, 3, 1))
+    half = rng.uniform(-7, 7, (8, 3, 1))
+    q = np.concatenate([mean + half, mean - half], -1).reshape(8, 6)
+    truth = pcc_forward(q, G3)
+    for f in (2, 3, 4, 6, 7):
+        truth[f, 0] = [0.1 * f, -0.2 * f, 0.01 * f]
+    found = np.ones((8, 4), bool)
+    for f, k in ((0, 2), (1, 0), (2, 3), (3, 1), (3, 2), (4, 1)):
+        found[f, k] = False
+    seen = truth.copy()
+    seen[~found] = np.nan
+    seen[5, 1] = np.nan
+    cand = np.ones(8, bool)
+    cand[4] = False
+    return seen, found, cand, truth, segment_bend_length(q, G3)[1]
+
+
+INF = InferConfig(enabled=True, position_sd_mm=0.3, length_sd_mm=1.0, max_node_sd_mm=100.0, max_residual_mm=100.0,
+                  min_base_frames=7, min_length_frames=5)
+
+
+def test_infer_missing_nodes_exact_counts() -> None:
+    """Consistent lengths: the middle node comes back exactly (θ too); the base is the median of the seen
+    bases (7 seen = min_base_frames: enough); a tip and two in a row are not posed; a non-candidate is not
+    touched; a 'found' node that is NaN is treated as missing."""
+    seen, found, cand, truth, lengths = _partial_case()
+    out, inf, counts = cs.infer_missing_nodes(seen, found, lengths, cand, INF)
+    np.testing.assert_array_equal(np.argwhere(inf), [[0, 2], [1, 0], [5, 1]])
+    np.testing.assert_allclose(out[0, 2], truth[0, 2], atol=1e-6)
+    np.testing.assert_allclose(out[5, 1], truth[5, 1], atol=1e-6)
+    np.testing.assert_allclose(out[1, 0], np.median(truth[[0, 2, 3, 4, 5, 6, 7], 0], axis=0))
+    assert counts == {"base": 1, "middle": 2, "rejected_sd": 0, "rejected_residual": 0, "not_posed": 2}
+    assert np.isnan(out[2, 3]).all() and np.isnan(out[3, 1:3]).all() and np.isnan(out[4, 1]).all()
+    assert np.isnan(seen[0, 2]).all()  # the input is not written
+    _, inf6, c6 = cs.infer_missing_nodes(seen, found, lengths, cand, dataclasses.replace(INF, min_base_frames=8))
+    assert c6["base"] == 0 and not inf6[:, 0].any() and c6["not_posed"] == 3
+
+
+def test_infer_missing_nodes_rejects_and_disabled() -> None:
+    """A node s.d. above max_node_sd or a residual above max_residual is not inferred (counted apart); a
+    disabled config or no candidate returns an untouched copy and zero counts."""
+    seen, found, cand, truth, lengths = _partial_case()
+    _, inf, c = cs.infer_missing_nodes(seen, found, lengths, cand, dataclasses.replace(INF, max_node_sd_mm=1e-6))
+    assert c["middle"] == 0 and c["rejected_sd"] == 2 and c["rejected_residual"] == 0 and not inf[:, 1:].any()
+    off = lengths + 3.0  # the commanded lengths disagree with the neighbours: a residual
+    _, inf, c = cs.infer_missing_nodes(seen, found, off, cand, dataclasses.replace(INF, max_residual_mm=1e-3))
+    assert c["middle"] == 0 and c["rejected_residual"] == 2 and c["rejected_sd"] == 0
+    _, inf, c = cs.infer_missing_nodes(seen, found, off, cand, INF)
+    assert c["middle"] == 2
+    zero = {"base": 0, "middle": 0, "rejected_sd": 0, "rejected_residual": 0, "not_posed": 0}
+    for cfg, cnd in ((dataclasses.replace(INF, enabled=False), cand), (INF, np.zeros(8, bool))):
+        out, inf, c = cs.infer_missing_nodes(seen, found, lengths, cnd, cfg)
+        assert c == zero and not inf.any() and out is not seen
+        np.testing.assert_array_equal(out, seen)
+
+
+def test_infer_missing_nodes_weighted_fit() -> None:
+    """Commanded lengths off by (+2, −1.5) with per-segment s.d. (0.5, 2.0, 1.0): the node is the weighted
+    least-squares answer of positions (s.d. 0.3) and both lengths, solved here by scipy for comparison."""
+    from scipy.optimize import least_squares
+
+    seen, found, cand, truth, lengths = _partial_case()
+    lengths[0, 1] += 2.0
+    lengths[0, 2] -= 1.5
+    sd = np.array([0.5, 2.0, 1.0])
+    out, inf, c = cs.infer_missing_nodes(seen, found, lengths, cand, INF, sd)
+    pa, pb = truth[0, 1], truth[0, 3]
+    ca, sa = np.cos(pa[2]), np.sin(pa[2])
+    d = pb[:2] - pa[:2]
+    rel = np.array([ca * d[0] - sa * d[1], sa * d[0] + ca * d[1]])  # pb in pa's frame (R(θ)ᵀ of pcc's R)
+    phi = pb[2] - pa[2]
+
+    def f(x: np.ndarray) -> np.ndarray:
+        xy = _chain_xy([x[0], phi - x[0]], [x[1], x[2]])
+        return np.concatenate([(xy - rel) / 0.3, [(x[1] - lengths[0, 1]) / 2.0, (x[2] - lengths[0, 2]) / 1.0]])
+
+    sol = least_squares(f, [phi / 2, lengths[0, 1], lengths[0, 2]], xtol=1e-14, ftol=1e-14, gtol=1e-14).x
+    loc = _chain_xy([sol[0]], [sol[1]])
+    world = pa[:2] + np.array([ca * loc[0] + sa * loc[1], -sa * loc[0] + ca * loc[1]])
+    np.testing.assert_allclose(out[0, 2, :2], world, atol=1e-6)
+    assert out[0, 2, 2] == pytest.approx(pa[2] + sol[0], abs=1e-8)
+    assert np.linalg.norm(out[0, 2, :2] - truth[0, 2, :2]) > 0.05  # the lengths pulled it off the truth
+
+
+def test_length_prior_exact() -> None:
+    """Bias = median of observed − commanded arc length over the full frames only; s.d. = max(floor,
+    1.4826·MAD); too few full frames: no bias, the floor; the record rounded to 3 decimals."""
+    rng = np.random.default_rng(2)
+    q = 70 + rng.uniform(-8, 8, (6, 6))
+    poses = pcc_forward(q, G3)
+    true_len = segment_bend_length(q, G3)[1]
+    d = np.array([[1, -1, 0.5], [2, -1, 0.0], [4, -1, 0.25], [3, -1, 2.0], [100, 100, 100], [10, -1, -3.0]])
+    full = np.array([True, True, True, True, False, True])
+    bias, sd, rec = cs.length_prior(poses, full, true_len - d, G3, INF)
+    np.testing.assert_allclose(bias, [3.0, -1.0, 0.25], atol=1e-9)
+    np.testing.assert_allclose(sd, [1.4826, 1.0, 1.0], atol=1e-9)
+    assert rec == {"length_bias_mm": [3.0, -1.0, 0.25], "length_sd_mm": [1.483, 1.0, 1.0], "frames": 5}
+    bias, sd, rec = cs.length_prior(poses, full, true_len - d, G3, dataclasses.replace(INF, min_length_frames=6))
+    np.testing.assert_array_equal(bias, np.zeros(3))
+    np.testing.assert_array_equal(sd, np.ones(3))
+    assert rec == {"length_bias_mm": [0.0, 0.0, 0.0], "length_sd_mm": [1.0, 1.0, 1.0], "frames": 5}
