@@ -55,6 +55,13 @@ def test_chain_unwrap_wraps_the_first_heading_and_keeps_xy() -> None:
     tau = 2 * np.pi
     np.testing.assert_allclose(out[0, :, 2], [4.0 - tau, 4.5 - tau, -1.5], atol=1e-12)
     np.testing.assert_allclose(out[1, :, 2], [-3.5 + tau, 0.2, 0.9], atol=1e-12)
+    # one chain without a frame axis, and two frame axes: the chain is the last-but-one axis
+    np.testing.assert_allclose(chain_unwrap_headings(p[0])[:, 2], out[0, :, 2], atol=1e-12)
+    np.testing.assert_allclose(chain_unwrap_headings(p[:, None])[:, 0, :, 2], out[..., 2], atol=1e-12)
+    # integer input: a float64 copy (headings are not truncated)
+    ints = chain_unwrap_headings(np.array([[0, 0, 4], [1, 1, 5]]))
+    assert ints.dtype == np.float64
+    np.testing.assert_allclose(ints[:, 2], [4 - tau, 5 - tau], atol=1e-12)
 
 
 def test_chain_unwrap_half_turn_and_nan() -> None:
@@ -81,6 +88,12 @@ def test_inverse_pcc_exact_racks() -> None:
                        [85 - 9e-4, 85 + 9e-4, 35 + 30.0, 35 - 30.0]])
     assert q.shape == (3, 4)
     np.testing.assert_allclose(q, expect, rtol=1e-13, atol=1e-11)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a straight segment divides by no zero (the sine is only taken where used)
+        np.testing.assert_allclose(inverse_pcc(np.array([_x_loc(0.0, 30.0), _x_loc(0.5, 20.0)]), G2),
+                                   [25.0, 25.0, 15.0 + 5.0, 15.0 - 5.0], rtol=1e-13)
 
 
 def test_observed_racks_from_node_poses() -> None:
@@ -166,6 +179,7 @@ def test_dilate_exact() -> None:
     empty = np.zeros(5, bool)
     e = dilate(empty, 3)
     assert not e.any() and e is not empty
+    np.testing.assert_array_equal(dilate(m, -1), m)  # a negative pad is no pad (not an erosion)
 
 
 def _res(x: list[float], y: list[float] | None = None) -> np.ndarray:
@@ -262,7 +276,7 @@ def test_detect_jams_near_bound_strict_and_obs_ok() -> None:
 
 
 def test_detect_jams_short_run_dropped_and_snap_record() -> None:
-    """Segment 2, commanded −0.5 mm/step, observed +3 mm off for one step: a snap at steps 6 and 7 (one-step
+    """Segment 2, commanded −0.5 mm/step (mean of two racks that differ), observed +3 mm off for one step: a snap at steps 6 and 7 (one-step
     change 3 beyond the command), the rack nearest its bound at the snap's start (R, index 3, from step 6);
     the one-step 'jam' the jump makes at step 6 is shorter than min_steps and dropped. Segment 1 jumps by
     exactly snap_mm (not a snap: strict) and is never commanded (no jam)."""
@@ -270,7 +284,8 @@ def test_detect_jams_short_run_dropped_and_snap_record() -> None:
     i = np.arange(t, dtype=np.float64)
     q = np.zeros((t, 4))
     q[:, 0:2] = 60.0
-    q[:, 2] = q[:, 3] = 80 - 0.5 * i
+    q[:, 2] = 80 - 0.5 * i + 0.8 * i  # segment 2 bends as it shortens: its racks differ, their mean is 80 − 0.5 i
+    q[:, 3] = 80 - 0.5 * i - 0.8 * i
     obs = q.copy()
     obs[6, 2:] += 3.0
     obs[9:, 0:2] += 2.0
@@ -294,6 +309,45 @@ def test_detect_jams_short_run_dropped_and_snap_record() -> None:
     assert not snap_ok.any() and recs_ok == []
     _, snap_pad, _ = detect_jams(q, obs, np.ones(t, bool), margins, dataclasses.replace(cfg, pad_steps=1))
     np.testing.assert_array_equal(np.flatnonzero(snap_pad), [5, 6, 7, 8])
+
+
+def test_detect_jams_every_run_and_segment() -> None:
+    """Segment 1 of 2 (window 2, ratio 0.6): a one-step stall at step 5 (windows 5 and 6 lag: a run shorter
+    than min_steps 3, dropped) and a long stall from step 11 (recorded): the runs after a dropped one are still read, and segment 1's events
+    reach the masks although segment 2 has none. A two-step snap of segment 1 likewise."""
+    t = 20
+    i = np.arange(t, dtype=np.float64)
+    q = np.zeros((t, 4))
+    q[:, 0] = q[:, 1] = 50 + i
+    q[:, 2:] = 70.0
+    s_obs = np.array([50, 51, 52, 53, 54, 54, 55, 56, 57, 58, 59] + [59] * 9, dtype=np.float64)
+    obs = q.copy()
+    obs[:, 0] = obs[:, 1] = s_obs
+    margins = np.tile([1.0, 1.5, 20.0, 20.0], (t, 1))
+    cfg = JamConfig(window_steps=2, min_command_mm=1.0, ratio=0.6, snap_mm=2.0, near_bound_mm=3.0, pad_steps=0,
+                    min_steps=3)
+    jam, snap, recs = detect_jams(q, obs, np.ones(t, bool), margins, cfg)
+    np.testing.assert_array_equal(np.flatnonzero(jam), np.arange(11, 20))
+    assert not snap.any()
+    assert [(r["kind"], r["segment"], r["rack"], r["start"], r["stop"], r["onset"]) for r in recs] == [
+        ("jam", 1, 0, 11, 20, 10)]
+    q2 = np.full((2, 4), 50.0)
+    obs2 = q2.copy()
+    obs2[1, 0:2] += 3.0
+    _, snap2, recs2 = detect_jams(q2, obs2, np.ones(2, bool), np.tile([1.0, 1.5, 20.0, 20.0], (2, 1)), cfg)
+    np.testing.assert_array_equal(snap2, [False, True])
+    assert [(r["kind"], r["segment"]) for r in recs2] == [("snap", 1)]
+
+
+def test_detect_jams_min_command_zero() -> None:
+    """min_command 0 judges still windows too: a rack that is not commanded cannot lag its command (the
+    observed change along sign(0) is 0, not ±∞), so a drifting observation is no jam."""
+    q = np.full((6, 2), 50.0)
+    obs = q - np.arange(6)[:, None] * 0.5
+    cfg = dataclasses.replace(JC, window_steps=2, min_command_mm=0.0, min_steps=1)
+    with np.errstate(all="ignore"):
+        jam, snap, recs = detect_jams(q, obs, np.ones(6, bool), np.ones((6, 2)), cfg)
+    assert not jam.any() and not snap.any() and recs == []
 
 
 def test_detect_jams_shortest_sessions() -> None:
@@ -698,6 +752,9 @@ def test_seg_xy_and_two_segment_xy_exact() -> None:
     b, length = np.array([0.6, 0.0, -1.2]), np.array([50.0, 40.0, 30.0])
     want = np.stack([length * (1 - np.cos(b)) / np.where(b == 0, 1, b), length * np.sinc(b / np.pi)], -1)
     np.testing.assert_allclose(cs._seg_xy(b, length), want, rtol=1e-12, atol=1e-12)
+    grid = cs._seg_xy(np.stack([b, -b]), np.stack([length, length + 1]))  # (2, 3) in: xy on the last axis
+    assert grid.shape == (2, 3, 2)
+    np.testing.assert_allclose(grid[0], want, rtol=1e-12, atol=1e-12)
     p = np.array([[0.4, 50.0, 60.0], [-0.3, 45.0, 35.0]])
     phi = np.array([1.0, 0.5])
     got = cs._two_segment_xy(p, phi)
