@@ -923,3 +923,49 @@ def test_length_prior_exact() -> None:
     np.testing.assert_array_equal(bias, np.zeros(3))
     np.testing.assert_array_equal(sd, np.ones(3))
     assert rec == {"length_bias_mm": [0.0, 0.0, 0.0], "length_sd_mm": [1.0, 1.0, 1.0], "frames": 5}
+
+
+def test_alignment_score_motion_is_the_xy_norm() -> None:
+    """At θ = π/2 the node moves by ΔL·(2/π)(1, 1): |step| = 0.90 for ΔL = ±1 but each component 0.64, so with
+    min_motion 0.8 all 12 pairs move (score 1 on exact observations). Catches the norm taken over the wrong
+    axis (a component, or the node axis)."""
+    dl = np.array([1, -1, 1, 1, -1, 1, 1, 1, -1, -1, 1, 1], dtype=np.float64)
+    m = np.concatenate([[60.0], 60.0 + np.cumsum(dl), [90.0]])
+    half = 15.0 * np.pi / 4  # θ = (qL − qR)/c = π/2
+    q_ref = np.stack([m + half, m - half], 1)
+    t_ref = np.arange(14) * 1e7
+    pred = pcc_forward(q_ref[:13], G1)[:, 1:, :2]
+    assert np.allclose(np.abs(np.diff(pred, axis=0)), 2 / np.pi * 1.0)
+    ok = np.ones(12, bool)
+    got = cs._alignment_score(t_ref[:13] + 3e6, pred, ok, t_ref, q_ref, G1, 3e6, 0.8)
+    assert got == pytest.approx(1.0, abs=1e-12)
+
+
+def test_coarse_grid_exact_cells() -> None:
+    """Per (τ, L) cell: correlation, residual sum and per-block correlation of the voting pairs (an empty
+    block is NaN, without a warning); a lag where fewer than ten pairs move is NaN and the next lag is still
+    scored; ten pairs left after the trim are enough; `used` is the most pairs any cell used."""
+    import warnings
+
+    c = _pair_case()
+    obs = cs._Strided(c["t_f"], c["pos"], c["pair_ok"], c["block"], 4)
+
+    def nodes_for(tau: float) -> tuple[np.ndarray, np.ndarray]:
+        return c["t_pos"], c["nodes"]
+
+    cfg = _lat_cfg(min_motion_mm=5.0, trim_fraction=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        score, sse, bscore, used = cs._coarse_grid(obs, nodes_for, np.array([0.0]), np.array([103.0, 3.0]), cfg)
+    ab, aa, bb, rr, m = _expected_terms(c, True)
+    assert m == 10 and used == 10
+    assert np.isnan(score[0, 0]) and np.isnan(sse[0, 0]) and np.isnan(bscore[0, 0]).all()
+    assert score[0, 1] == pytest.approx(ab.sum() / np.sqrt(aa.sum() * bb.sum()), rel=1e-12)
+    assert sse[0, 1] == pytest.approx(rr.sum(), rel=1e-12)
+    np.testing.assert_allclose(bscore[0, 1, :3], ab / np.sqrt(aa * bb), rtol=1e-12)
+    assert np.isnan(bscore[0, 1, 3])
+    few = _pair_case()
+    few["pair_ok"][:6] = False  # six moving pairs: nothing votes, nothing used
+    obs_few = cs._Strided(few["t_f"], few["pos"], few["pair_ok"], few["block"], 4)
+    score, _, _, used = cs._coarse_grid(obs_few, nodes_for, np.array([0.0]), np.array([3.0]), cfg)
+    assert np.isnan(score).all() and used == 0
