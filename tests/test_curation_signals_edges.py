@@ -210,6 +210,17 @@ def test_spike_mask_window_is_made_odd() -> None:
     np.testing.assert_array_equal(np.flatnonzero(spike_mask(r3, np.ones(10, bool), 6, 1.0)), [3, 4, 5])
 
 
+def test_spike_mask_ends_and_columns() -> None:
+    """The running median repeats the end frame (mode 'nearest': frame 0 of 0, 6, 6, … is not a spike with a
+    5-frame window) and runs per column (a steady x offset with y = 0 is no spike); the mask is boolean."""
+    r = _res([0, 6, 6, 0, 0, 0, 0])
+    got = spike_mask(r, np.ones(7, bool), 5, 1.0)
+    assert got.dtype == bool
+    np.testing.assert_array_equal(np.flatnonzero(got), [1, 2])
+    assert not spike_mask(_res([10.0] * 6, [0.0] * 6), np.ones(6, bool), 3, 1.0).any()
+    assert spike_mask(_res([1.0, 2.0]), np.ones(2, bool), 3, 1.0).dtype == bool
+
+
 def test_spike_mask_skips_unusable_and_nan_frames() -> None:
     """Unusable and non-finite frames are neither flagged nor part of the running median: with frame 3 out,
     frame 2's 5 stands alone among its usable neighbours (0, 0) and is flagged."""
@@ -444,6 +455,18 @@ def test_pair_terms_exact_sums_per_block() -> None:
     assert got[4] == 10
 
 
+def test_pair_terms_two_nodes() -> None:
+    """Two nodes (the second a copy of the first): every sum doubles, the pairs voting are the same."""
+    c = _pair_case()
+    pos2 = np.concatenate([c["pos"], c["pos"]], 1)
+    nodes2 = np.concatenate([c["nodes"], c["nodes"]], 1)
+    got = cs._pair_terms(c["t_f"], pos2, c["pair_ok"], c["t_pos"], nodes2, 3e6, 5.0, 0.1, c["block"], 3)
+    want = _expected_terms(c, True)
+    for g, w in zip(got[:4], want[:4]):
+        np.testing.assert_allclose(g, 2 * w, rtol=1e-12, atol=1e-12)
+    assert got[4] == want[4]
+
+
 def test_pair_terms_needs_ten_moving_pairs() -> None:
     """Ten moving pairs vote; nine give zeros and a count of 0."""
     c = _pair_case()
@@ -474,6 +497,9 @@ def test_latency_uncertainty_exact() -> None:
     assert spread == 20.0
     assert unc == pytest.approx(2 * 1.4826 * 5.0 / 2.0, rel=1e-12)
     assert width == 20.0
+    exact = sse.copy()
+    exact[1, 2] = 0.0  # a noise-free optimum: the bound is 0 and the region is that cell (inclusive)
+    assert cs._latency_uncertainty(lags, exact, bscore, 599)[3] == 0.0
     one = cs._latency_uncertainty(lags, sse, bscore[..., :1], 599)
     assert one[0] == [10.0] and one[1] == float("inf") and one[2] == float("inf")
     two = cs._latency_uncertainty(lags, sse, bscore[..., :2], 599)
@@ -492,7 +518,7 @@ def _lat_cfg(**kw) -> LatencyConfig:
     return LatencyConfig(**{**base, **kw})
 
 
-def _servo_session(lat_ms: float, tau_ms: float, seed: int = 0) -> tuple[np.ndarray, ...]:
+def _servo_session(lat_ms: float, tau_ms: float, seed: int = 0, noise: float = 0.0) -> tuple[np.ndarray, ...]:
     """Frames showing the servo response (τ) to random-walk commands, stamped lat_ms late, noise-free:
     the estimator's own model reproduces them exactly at (lat_ms, τ), so the optimum is exact."""
     rng = np.random.default_rng(seed)
@@ -503,6 +529,8 @@ def _servo_session(lat_ms: float, tau_ms: float, seed: int = 0) -> tuple[np.ndar
     t_f = np.arange(3e8, 7.5e9, 1e9 / 30).astype(np.int64)
     poses = np.zeros((len(t_f), 2, 3))
     poses[:, 1, :2] = interp_rows(t_pos, nodes, t_f - lat_ms * 1e6)
+    if noise:
+        poses[:, 1, :2] += rng.normal(0, noise, poses[:, 1, :2].shape)
     return t_f, poses, t_cmd, q
 
 
@@ -536,6 +564,7 @@ def test_latency_and_servo_exact_optimum() -> None:
     block_unc = 2 * 1.4826 * np.median(np.abs(bl - np.median(bl))) / 2.0
     assert r["latency_uncertainty_ms"] == pytest.approx(max(block_unc, r["lr_width_ms"]), rel=1e-12)
     assert r["separable"] is True and r["warning"] is None
+    assert all(b % 10.0 == 0.0 for b in bl)  # block estimates are read on the coarse lag grid
     # separable when the uncertainty is at most max_uncertainty_frames frames (here 1 ms each), inclusive
     unc = r["latency_uncertainty_ms"]
     assert np.isfinite(unc)
@@ -814,6 +843,14 @@ def test_middle_node_sd_exact() -> None:
     cn = g @ c @ g.T
     lam = np.trace(cn) / 2 + np.sqrt(np.trace(cn) ** 2 / 4 - np.linalg.det(cn))
     assert sd[0] == pytest.approx(np.sqrt(lam), rel=1e-5)
+    _, sd20 = cs._middle_node_sd(p, 20 * jac)  # 20× the information: 1/20 the s.d. (below 1 mm, not floored)
+    assert sd20[0] == pytest.approx(np.sqrt(lam) / 20, rel=1e-5) and sd20[0] < 1.0
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a diverged fit (infinite bend) gives NaN quietly: it is rejected later
+        _, sd_inf = cs._middle_node_sd(np.array([[np.inf, 40.0, 55.0]]), jac)
+    assert np.isnan(sd_inf[0])
 
 
 def _partial_case() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -879,14 +916,14 @@ def test_infer_missing_nodes_rejects_and_disabled() -> None:
 
 
 def test_infer_missing_nodes_weighted_fit() -> None:
-    """Commanded lengths off by (+2, −1.5) with per-segment s.d. (0.5, 2.0, 1.0): the node is the weighted
+    """Commanded lengths off by (+2, −1.5) with per-segment s.d. (0.5, 2.0, 2.5): the node is the weighted
     least-squares answer of positions (s.d. 0.3) and both lengths, solved here by scipy for comparison."""
     from scipy.optimize import least_squares
 
     seen, found, cand, truth, lengths = _partial_case()
     lengths[0, 1] += 2.0
     lengths[0, 2] -= 1.5
-    sd = np.array([0.5, 2.0, 1.0])
+    sd = np.array([0.5, 2.0, 2.5])
     out, inf, c = cs.infer_missing_nodes(seen, found, lengths, cand, INF, sd)
     pa, pb = truth[0, 1], truth[0, 3]
     ca, sa = np.cos(pa[2]), np.sin(pa[2])
@@ -896,7 +933,7 @@ def test_infer_missing_nodes_weighted_fit() -> None:
 
     def f(x: np.ndarray) -> np.ndarray:
         xy = _chain_xy([x[0], phi - x[0]], [x[1], x[2]])
-        return np.concatenate([(xy - rel) / 0.3, [(x[1] - lengths[0, 1]) / 2.0, (x[2] - lengths[0, 2]) / 1.0]])
+        return np.concatenate([(xy - rel) / 0.3, [(x[1] - lengths[0, 1]) / 2.0, (x[2] - lengths[0, 2]) / 2.5]])
 
     sol = least_squares(f, [phi / 2, lengths[0, 1], lengths[0, 2]], xtol=1e-14, ftol=1e-14, gtol=1e-14).x
     loc = _chain_xy([sol[0]], [sol[1]])
@@ -904,6 +941,62 @@ def test_infer_missing_nodes_weighted_fit() -> None:
     np.testing.assert_allclose(out[0, 2, :2], world, atol=1e-6)
     assert out[0, 2, 2] == pytest.approx(pa[2] + sol[0], abs=1e-8)
     assert np.linalg.norm(out[0, 2, :2] - truth[0, 2, :2]) > 0.05  # the lengths pulled it off the truth
+    # the residual gate reads the position misfit alone, in mm, and is inclusive: at exactly that misfit
+    # (and at exactly the node's s.d.) the node is kept, just below it is rejected as a residual
+    res = float(np.linalg.norm(_chain_xy([sol[0], phi - sol[0]], [sol[1], sol[2]]) - rel))
+    assert res > 1e-3
+    _, inf_ok, c_ok = cs.infer_missing_nodes(seen, found, lengths, cand, dataclasses.replace(INF, max_residual_mm=res * 1.001), sd)
+    assert inf_ok[0, 2] and c_ok["rejected_residual"] == 0
+    _, inf_no, c_no = cs.infer_missing_nodes(seen, found, lengths, cand, dataclasses.replace(INF, max_residual_mm=res * 0.999), sd)
+    assert not inf_no[0, 2] and c_no["rejected_residual"] == 1 and c_no["rejected_sd"] == 0
+
+
+def test_infer_missing_nodes_gates_are_inclusive() -> None:
+    """At exactly the node's s.d. and exactly its residual the node is kept; a hair below either, it is
+    rejected and counted under that gate. The gate values are those of the fit's own steps on this frame."""
+    from robot.kinematics import rotation
+
+    seen, found, cand, truth, lengths = _partial_case()
+    lengths[0, 1] += 2.0
+    sdl = np.array([0.5, 2.0, 2.5])
+    pa, pb = seen[[0], 1], seen[[0], 3]
+    rel = np.einsum("fji,fj->fi", rotation(pa[:, 2]), pb[:, :2] - pa[:, :2])
+    phi = pb[:, 2] - pa[:, 2]
+    l1c, l2c = lengths[[0], 1], lengths[[0], 2]
+    p0 = np.stack([phi * l1c / np.maximum(l1c + l2c, 1e-9), l1c, l2c], -1)
+    w = np.concatenate([np.full((1, 2), 1 / 0.3), np.full((1, 1), 1 / sdl[1]), np.full((1, 1), 1 / sdl[2])], 1)
+    p, r, jac = cs._gauss_newton_middle(p0, (phi, rel, l1c, l2c, w))
+    sd = float(cs._middle_node_sd(p, jac)[1][0])
+    res = float(np.linalg.norm(r[:, :2], axis=1)[0] * 0.3)
+    at = dataclasses.replace(INF, max_node_sd_mm=sd, max_residual_mm=res)
+    _, inf, c = cs.infer_missing_nodes(seen, found, lengths, cand, at, sdl)
+    assert inf[0, 2] and c["rejected_sd"] == 0 and c["rejected_residual"] == 0
+    below_res = dataclasses.replace(at, max_residual_mm=float(np.nextafter(res, -np.inf)))
+    _, inf, c = cs.infer_missing_nodes(seen, found, lengths, cand, below_res, sdl)
+    assert not inf[0, 2] and c["rejected_residual"] == 1 and c["rejected_sd"] == 0
+    below_sd = dataclasses.replace(at, max_node_sd_mm=float(np.nextafter(sd, -np.inf)))
+    _, inf, c = cs.infer_missing_nodes(seen, found, lengths, cand, below_sd, sdl)
+    assert not inf[0, 2] and c["rejected_sd"] >= 1 and c["rejected_residual"] == 0
+
+
+def test_infer_missing_nodes_two_frames_one_node() -> None:
+    """Two frames miss node 2 (and no frame node 1): both are fitted, each on its own residual (frame 6's
+    lengths disagree: rejected at 1e-3 mm, frame 0 kept); float32 poses come back as float64."""
+    seen, found, cand, truth, lengths = _partial_case()
+    found = np.ones_like(found)
+    found[[0, 6], 2] = False
+    seen = truth.copy()
+    seen[~found] = np.nan
+    out, inf, c = cs.infer_missing_nodes(seen, found, lengths, np.ones(8, bool), INF)
+    np.testing.assert_array_equal(np.argwhere(inf), [[0, 2], [6, 2]])
+    np.testing.assert_allclose(out[[0, 6], 2], truth[[0, 6], 2], atol=1e-6)
+    off = lengths.copy()
+    off[6, 1:] += 3.0
+    _, inf, c = cs.infer_missing_nodes(seen, found, off, np.ones(8, bool), dataclasses.replace(INF, max_residual_mm=1e-3))
+    np.testing.assert_array_equal(np.argwhere(inf), [[0, 2]])
+    assert c["rejected_residual"] == 1
+    out32, _, _ = cs.infer_missing_nodes(seen.astype(np.float32), found, lengths, np.ones(8, bool), INF)
+    assert out32.dtype == np.float64
 
 
 def test_length_prior_exact() -> None:
@@ -913,12 +1006,12 @@ def test_length_prior_exact() -> None:
     q = 70 + rng.uniform(-8, 8, (6, 6))
     poses = pcc_forward(q, G3)
     true_len = segment_bend_length(q, G3)[1]
-    d = np.array([[1, -1, 0.5], [2, -1, 0.0], [4, -1, 0.25], [3, -1, 2.0], [100, 100, 100], [10, -1, -3.0]])
+    d = np.array([[1, -1, 0.5], [2, -1, 0.0], [4, -1, 0.12345], [3, -1, 2.0], [100, 100, 100], [10, -1, -3.0]])
     full = np.array([True, True, True, True, False, True])
     bias, sd, rec = cs.length_prior(poses, full, true_len - d, G3, INF)
-    np.testing.assert_allclose(bias, [3.0, -1.0, 0.25], atol=1e-9)
+    np.testing.assert_allclose(bias, [3.0, -1.0, 0.12345], atol=1e-9)
     np.testing.assert_allclose(sd, [1.4826, 1.0, 1.0], atol=1e-9)
-    assert rec == {"length_bias_mm": [3.0, -1.0, 0.25], "length_sd_mm": [1.483, 1.0, 1.0], "frames": 5}
+    assert rec == {"length_bias_mm": [3.0, -1.0, 0.123], "length_sd_mm": [1.483, 1.0, 1.0], "frames": 5}
     bias, sd, rec = cs.length_prior(poses, full, true_len - d, G3, dataclasses.replace(INF, min_length_frames=6))
     np.testing.assert_array_equal(bias, np.zeros(3))
     np.testing.assert_array_equal(sd, np.ones(3))
@@ -969,3 +1062,103 @@ def test_coarse_grid_exact_cells() -> None:
     obs_few = cs._Strided(few["t_f"], few["pos"], few["pair_ok"], few["block"], 4)
     score, _, _, used = cs._coarse_grid(obs_few, nodes_for, np.array([0.0]), np.array([3.0]), cfg)
     assert np.isnan(score).all() and used == 0
+
+
+def test_fine_search_exact_cell_and_ties() -> None:
+    """A fine cell with exactly ten voting pairs counts and replaces a worse best; one that only ties the
+    best does not (the coarse optimum stands)."""
+    c = _pair_case()
+    obs = cs._Strided(c["t_f"], c["pos"], c["pair_ok"], c["block"], 3)
+
+    def nodes_for(tau: float) -> tuple[np.ndarray, np.ndarray]:
+        return c["t_pos"], c["nodes"]
+
+    cfg = _lat_cfg(search_ms=[3.0, 3.0], servo_tau_range_ms=[0.0, 0.0], min_motion_mm=5.0, trim_fraction=0.1)
+    ab, aa, bb, _, m = _expected_terms(c, True)
+    want = ab.sum() / np.sqrt(aa.sum() * bb.sum())
+    assert m == 10
+    got = cs._fine_search(obs, nodes_for, (-1.0, 9.0, 7.0), 3.0, cfg)
+    assert got[1:] == (3.0, 0.0) and got[0] == pytest.approx(want, rel=1e-12)
+    tie = (float(got[0]), 9.0, 7.0)
+    assert cs._fine_search(obs, nodes_for, tie, 3.0, cfg) == tie
+
+
+def test_latency_and_servo_fine_step_below_one_ms() -> None:
+    """The fine lag step is the configured one (0.5 ms here, not 1): 36.5 ms is found exactly."""
+    t_f, poses, t_cmd, q = _servo_session(36.5, 20.0)
+    r = cs.estimate_latency_and_servo(t_f, poses, np.ones(len(t_f), bool), t_cmd, q, G1,
+                                      _lat_cfg(fine_step_ms=0.5), 0.02, 30.0)
+    assert r["latency_ms"] == 36.5 and r["servo_tau_ms"] == 20.0
+
+
+def test_latency_and_servo_separable_threshold_in_frames() -> None:
+    """Separable when the uncertainty is at most max_uncertainty_frames × the frame period (8 ms at 125 fps),
+    inclusive: exactly at it yes, a hair below no (noisy frames: the blocks scatter, the uncertainty is > 0)."""
+    t_f, poses, t_cmd, q = _servo_session(37.0, 20.0, seed=4, noise=3.0)
+    ok = np.ones(len(t_f), bool)
+    r = cs.estimate_latency_and_servo(t_f, poses, ok, t_cmd, q, G1, _lat_cfg(), 0.02, 125.0)
+    unc = r["latency_uncertainty_ms"]
+    assert 0.0 < unc < np.inf
+    at = _lat_cfg(max_uncertainty_frames=unc / 8.0)
+    assert cs.estimate_latency_and_servo(t_f, poses, ok, t_cmd, q, G1, at, 0.02, 125.0)["separable"] is True
+    below = _lat_cfg(max_uncertainty_frames=float(np.nextafter(unc / 8.0, -np.inf)))
+    assert cs.estimate_latency_and_servo(t_f, poses, ok, t_cmd, q, G1, below, 0.02, 125.0)["separable"] is False
+
+
+def test_estimate_latency_grid_ends_steps_and_votes() -> None:
+    """Feedback reference: a truth at the top of the range (the fine grid includes its end), beyond it
+    (clamped), on a 0.5 ms fine step; a 1 ms coarse step lists each lag once; unusable frames with a bad
+    pose do not vote; trim drops an outlier so the best score is exact; anti-correlated motion still gives
+    its best (negative) score."""
+    cfg = _lat_cfg(search_ms=[0.0, 40.0], trim_fraction=0.0)
+    ok = None
+    for lat, want, c in ((40.0, 40.0, cfg), (41.0, 40.0, cfg), (22.5, 22.5, dataclasses.replace(cfg, fine_step_ms=0.5))):
+        t_f, poses, t_ref, q = _feedback_session(lat)
+        ok = np.ones(len(t_f), bool)
+        assert cs.estimate_latency(t_f, poses, ok, t_ref, q, G1, c)["latency_ms"] == want, lat
+    t_f, poses, t_ref, q = _feedback_session(3.0)
+    r = cs.estimate_latency(t_f, poses, ok, t_ref, q, G1, dataclasses.replace(cfg, search_ms=[0.0, 5.0],
+                                                                               coarse_step_ms=1.0))
+    assert [c[1] for c in r["curve"]] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0] and r["latency_ms"] == 3.0
+    bad = poses.copy()
+    bad[[50, 120], 1, :2] += 40.0  # two bad poses, flagged unusable
+    ok = np.ones(len(t_f), bool)
+    ok[[50, 120]] = False
+    r = cs.estimate_latency(t_f, bad, ok, t_ref, q, G1, cfg)
+    assert r["latency_ms"] == 3.0 and r["score"] == pytest.approx(1.0, abs=1e-12)
+    assert r["frames_used"] == len(t_f) - 1 - 4
+    r = cs.estimate_latency(t_f, bad, np.ones(len(t_f), bool), t_ref, q, G1, dataclasses.replace(cfg, trim_fraction=0.05))
+    assert r["latency_ms"] == 3.0 and r["score"] == pytest.approx(1.0, abs=1e-12)
+    mirrored = poses.copy()
+    mirrored[:, 1, :2] = -mirrored[:, 1, :2]
+    near = dataclasses.replace(cfg, search_ms=[0.0, 10.0], coarse_step_ms=5.0)  # every lag anti-correlated
+    r = cs.estimate_latency(t_f, mirrored, np.ones(len(t_f), bool), t_ref, q, G1, near)
+    assert r["latency_ms"] is not None and r["score"] < 0
+    assert max(c[2] for c in r["curve"]) <= r["score"]
+
+
+def test_fit_servo_lag_fine_step_and_ties() -> None:
+    """The delay's fine step is the configured one (23.5 ms on a 0.5 ms step); with nothing moving every
+    (d, τ) ties and the first grid point stands (d and τ at their ranges' starts)."""
+    t_cmd, q, t_fb, q_fb = _fb(23.5, 10.0)
+    r = cs.fit_servo_lag(t_cmd, q, t_fb, q_fb, 0.02, dataclasses.replace(FB_CFG, fine_step_ms=0.5))
+    assert (r["servo_delay_ms"], r["servo_tau_ms"]) == (23.5, 10.0)
+    still = cs.fit_servo_lag(t_cmd, np.full_like(q, 60.0), t_fb, np.full_like(q_fb, 60.0), 0.02,
+                             dataclasses.replace(FB_CFG, servo_delay_range_ms=[5.0, 50.0], servo_tau_range_ms=[3.0, 30.0]))
+    assert (still["servo_delay_ms"], still["servo_tau_ms"], still["r2"]) == (5.0, 3.0, 1.0)
+
+
+def test_infer_missing_nodes_strong_bend_start() -> None:
+    """A first segment bent 2.8 rad and a second 0.2: from the bend split in proportion to the lengths the
+    fit reaches the true node (a start near b1 = 0 converges to a wrong, folded answer)."""
+    g = Geometry(np.array([10.0, 10.0, 10.0]), 0.0)
+    q = np.array([[30 + 14.0, 30 - 14.0, 90 + 1.0, 90 - 1.0, 50.0, 50.0]])  # bends 2.8, 0.2, 0
+    truth = pcc_forward(q, g)
+    found = np.ones((1, 4), bool)
+    found[0, 2] = False
+    seen = truth.copy()
+    seen[0, 2] = np.nan
+    lengths = segment_bend_length(q, g)[1]
+    out, inf, c = cs.infer_missing_nodes(seen, found, lengths, np.ones(1, bool), INF)
+    assert inf[0, 2] and c["middle"] == 1
+    np.testing.assert_allclose(out[0, 2], truth[0, 2], atol=1e-6)
