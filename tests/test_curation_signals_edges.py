@@ -141,7 +141,7 @@ def test_servo_response_times_and_positions() -> None:
     q = np.array([[1.0], [3.0], [3.0]])
     tt, qq = servo_response(t, q, 0.02, 50.0, 7.0)
     assert tt.dtype == np.float64
-    np.testing.assert_allclose(tt, [27e6, 47e6, 67e6])
+    np.testing.assert_allclose(tt, [27e6, 47e6, 67e6], rtol=1e-13)  # seconds → ns exactly (×1e9)
     a = np.exp(-0.4)
     np.testing.assert_allclose(qq[:, 0], [1.0, 1 + 2 * (1 - a), 1 + 2 * (1 - a * a)], rtol=1e-12)
     tt0, qq0 = servo_response(t, q, 0.02, 0.0)
@@ -549,11 +549,13 @@ def test_servo_nodes_cached_per_tau() -> None:
 
 def test_latency_and_servo_exact_optimum() -> None:
     """Noise-free frames 37 ms late behind a 20 ms servo lag: exactly (37, 20), score 1; servo dead time 0
-    (in L here), servo_lag = τ; frames_used counts the voting pairs (frame 10 unusable: two fewer); the
+    (in L here), servo_lag = τ; frames_used counts the voting pairs (frame 10 unusable, its pose bad: two
+    fewer, and they do not vote); the
     uncertainty is the larger of the blocks' ± (2·1.4826·MAD/√n of block_latency_ms) and lr_width."""
     t_f, poses, t_cmd, q = _servo_session(37.0, 20.0)
     usable = np.ones(len(t_f), bool)
     usable[10] = False
+    poses[10, 1, :2] += 25.0  # a bad pose, flagged: it must not vote
     r = cs.estimate_latency_and_servo(t_f, poses, usable, t_cmd, q, G1, _lat_cfg(), 0.02, 1000.0)
     assert r["latency_ms"] == 37.0 and r["latency_ns"] == 37_000_000
     assert r["servo_tau_ms"] == 20.0 and r["servo_lag_ms"] == 20.0 and r["servo_delay_ms"] == 0.0
