@@ -229,6 +229,9 @@ def test_spike_mask_skips_unusable_and_nan_frames() -> None:
     u[3] = False
     r[6, 0, 1] = np.nan
     np.testing.assert_array_equal(np.flatnonzero(spike_mask(r, u, 3, 1.0)), [2])
+    r2 = _res([0, 0, 5, 0, 5, 0, 0])
+    r2[3, 0, 1] = np.nan  # usable but not finite: left out, so the two 5s are neighbours (a plateau, no spike)
+    assert not spike_mask(r2, np.ones(7, bool), 3, 1.0).any()
 
 
 def test_spike_mask_needs_three_frames_and_takes_the_worst_node() -> None:
@@ -828,6 +831,25 @@ def test_gauss_newton_middle_converges() -> None:
         p, r, jac = cs._gauss_newton_middle(p0.copy(), (phi, rel, l1c, l2c, w))
         np.testing.assert_allclose(p, truth, atol=1e-8)
         assert np.abs(r).max() < 1e-8 and jac.shape == (2, 4, 3)
+
+
+def test_gauss_newton_middle_stops_after_twelve_steps(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A fit that never converges (NaN start) takes 12 Gauss–Newton steps and one final evaluation: 13
+    residual/Jacobian evaluations, not more."""
+    calls = []
+    real = cs._infer_resid_jac
+
+    def counting(*a):
+        calls.append(1)
+        return real(*a)
+
+    monkeypatch.setattr(cs, "_infer_resid_jac", counting)
+    phi, rel = np.array([1.0]), np.array([[30.0, 90.0]])
+    l1c, l2c = np.array([50.0]), np.array([60.0])
+    w = np.ones((1, 4))
+    with np.errstate(all="ignore"):
+        p, _, _ = cs._gauss_newton_middle(np.full((1, 3), np.nan), (phi, rel, l1c, l2c, w))
+    assert len(calls) == 13 and np.isnan(p).all()
 
 
 def test_middle_node_sd_exact() -> None:
