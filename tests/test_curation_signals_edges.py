@@ -1151,6 +1151,8 @@ def test_estimate_latency_grid_ends_steps_and_votes() -> None:
     r = cs.estimate_latency(t_f, bad, ok, t_ref, q, G1, cfg)
     assert r["latency_ms"] == 3.0 and r["score"] == pytest.approx(1.0, abs=1e-12)
     assert r["frames_used"] == len(t_f) - 1 - 4
+    s = cs._strided_frames(t_f, bad, ok, cfg.max_frames)  # the coarse curve too leaves them out
+    assert r["curve"][2][2] == cs._alignment_score(s.t_f, s.pos, s.pair_ok, t_ref, q, G1, 20e6, 0.05, 0.0)
     r = cs.estimate_latency(t_f, bad, np.ones(len(t_f), bool), t_ref, q, G1, dataclasses.replace(cfg, trim_fraction=0.05))
     assert r["latency_ms"] == 3.0 and r["score"] == pytest.approx(1.0, abs=1e-12)
     mirrored = poses.copy()
@@ -1186,3 +1188,22 @@ def test_infer_missing_nodes_strong_bend_start() -> None:
     out, inf, c = cs.infer_missing_nodes(seen, found, lengths, np.ones(1, bool), INF)
     assert inf[0, 2] and c["middle"] == 1
     np.testing.assert_allclose(out[0, 2], truth[0, 2], atol=1e-6)
+
+
+def test_estimate_latency_fine_search_stays_beside_the_coarse_best() -> None:
+    """Frames stamped at two lags (the first share at l1, the rest at l2): the coarse best is 30 ms (exact
+    for its share) and the fine search looks only between its coarse neighbours, so the other share's
+    higher fine peak two coarse steps away (12 ms below, 48 ms above) is not taken."""
+    from robot.data.curation_signals import estimate_latency
+
+    rng = np.random.default_rng(5)
+    t_ref = np.arange(300, dtype=np.int64) * 10_000_000
+    q = 70 + np.cumsum(rng.normal(0, 0.7, (300, 2)), 0)
+    cfg = _lat_cfg(search_ms=[0.0, 60.0], trim_fraction=0.0)
+    for l1, l2, frac in ((12.0, 30.0, 0.6), (30.0, 48.0, 0.5)):
+        n = 285
+        lat = np.where(np.arange(n) < int(frac * n), l1, l2) * 1e6
+        t_f = (t_ref[5:290] + lat).astype(np.int64)
+        poses = pcc_forward(interp_rows(t_ref, q, t_f - lat), G1)
+        r = estimate_latency(t_f, poses, np.ones(n, bool), t_ref, q, G1, cfg)
+        assert r["latency_ms"] == 30.0, (l1, l2, r["latency_ms"])
