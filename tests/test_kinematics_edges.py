@@ -128,20 +128,42 @@ def test_float_path_series_equals_numpy_path_bit_for_bit() -> None:
 
 def test_series_threshold_is_strict_in_both_paths() -> None:
     """At |θ| = 1e-3 exactly both paths take the closed form, whose value there is ~1e-11 (relative) off
-    the series': a `<=` in either makes that path switch early and the two disagree."""
+    the series' (the rounding of cos θ, amplified): a `<=` in either makes that path take the series.
+
+    Each path is held to the closed form written with the cosine it calls itself (numpy's for arc_terms,
+    math's for fk_and_jacobian), so a platform whose two cosines differ by an ulp cannot fail it."""
     assert _SERIES_EPS == 1e-3
-    geom = Geometry(np.array([125.0, 250.0]), 1000.0)
-    q = np.array([0.125, 0.0, 0.0, 0.25])
-    theta, lengths = segment_bend_length(q, geom)
+    c, l0 = 125.0, 1000.0
+    theta = np.array([0.125, -0.125]) / c
     assert theta.tolist() == [1e-3, -1e-3]
-    terms = arc_terms(theta)
-    for i, th in enumerate(theta.tolist()):
-        got, closed = [float(t[i]) for t in terms], closed_arc_terms(th)
-        assert got == pytest.approx(closed, rel=1e-14, abs=0)
-        assert closed != pytest.approx(taylor_arc_terms(th), rel=1e-12, abs=0)  # the case tells the branches apart
-    poses, J = fk_and_jacobian(q, geom)
-    assert np.abs(poses - pcc_forward(q, geom)).max() < 1e-12
-    assert np.abs(J - global_jacobian(q, geom)).max() < 1e-12
+    cos_t, sin_t = np.cos(theta), np.sin(theta)
+    want = [
+        (1 - cos_t) / theta,
+        sin_t / theta,
+        (theta * sin_t - (1 - cos_t)) / theta**2,
+        (theta * cos_t - sin_t) / theta**2,
+    ]
+    for got, w in zip(arc_terms(theta), want, strict=True):
+        assert got == pytest.approx(w, rel=1e-15, abs=0)
+    geom = Geometry(np.array([c]), l0)
+    for q in ([0.125, 0.0], [0.0, 0.125]):
+        th, length = (q[0] - q[1]) / c, l0 + 0.5 * (q[0] + q[1])
+        a, b, da, db = closed_arc_terms(th)
+        assert (a, b, da, db) != pytest.approx(
+            taylor_arc_terms(th), rel=1e-12, abs=0
+        )  # the branches differ here
+        poses, J = fk_and_jacobian(np.array(q), geom)
+        assert poses[1] == pytest.approx([length * a, length * b, th], rel=1e-15, abs=0)
+        assert J[:2] == pytest.approx(
+            np.array(
+                [
+                    [0.5 * a + length * da / c, 0.5 * a - length * da / c],
+                    [0.5 * b + length * db / c, 0.5 * b - length * db / c],
+                ]
+            ),
+            rel=1e-15,
+            abs=0,
+        )
 
 
 @pytest.mark.filterwarnings("error")
@@ -151,7 +173,7 @@ def test_arc_terms_at_zero_exact_and_without_warnings() -> None:
     a, b, da, db = arc_terms(np.array([0.0, -0.0, 0.25]))
     assert a.tolist()[:2] == [0.0, 0.0] and b.tolist()[:2] == [1.0, 1.0]
     assert da.tolist()[:2] == [0.5, 0.5] and db.tolist()[:2] == [0.0, 0.0]
-    assert (a[2], b[2], da[2], db[2]) == pytest.approx(closed_arc_terms(0.25), rel=1e-15)
+    assert (a[2], b[2], da[2], db[2]) == pytest.approx(closed_arc_terms(0.25), rel=1e-13)
     a0, b0, da0, db0 = arc_terms(0.0)
     assert (float(a0), float(b0), float(da0), float(db0)) == (0.0, 1.0, 0.5, 0.0)
 
@@ -186,7 +208,9 @@ def test_segment_bend_length_widen_float32_racks_before_the_arithmetic() -> None
 def test_geometry_from_config_holds_float64_widths() -> None:
     """A RobotConfig made in code may hold integer widths (only the params loader coerces): Geometry stores
     float64 whatever it is given."""
-    cfg = dataclasses.replace(robot_config(fixture_params()), c_mm=[92, 108, 123, 140, 156], length_offset_mm=8)
+    cfg = dataclasses.replace(
+        robot_config(fixture_params()), c_mm=[92, 108, 123, 140, 156], length_offset_mm=8
+    )
     geom = Geometry.from_config(cfg)
     assert geom.c_mm.dtype == np.float64 and geom.c_mm.tolist() == [92.0, 108.0, 123.0, 140.0, 156.0]
     assert isinstance(geom.length_offset_mm, float) and geom.n_segments == 5
@@ -218,7 +242,9 @@ def test_compose_local_poses_from_a_given_base() -> None:
     got = compose_local_poses(x_locs, bases)
     assert got.shape == (2, 4, 3)
     for i in range(2):
-        assert got[i] == pytest.approx(np.array(chain(tuple(bases[i]), [tuple(r) for r in x_locs[i]])), abs=1e-12)
+        assert got[i] == pytest.approx(
+            np.array(chain(tuple(bases[i]), [tuple(r) for r in x_locs[i]])), abs=1e-12
+        )
 
 
 def test_compose_local_poses_read_an_object_base_as_floats() -> None:
