@@ -180,7 +180,10 @@ def main(argv: list[str] | None = None) -> int:
         REPORT.write_text(json.dumps(report, indent=2) + "\n")
         return 0
     for name in args.names or list(MODULES):
-        report["modules"][name] = run_module(name, args.work, args.children, args.timeout_multiplier)
+        rec = run_module(name, args.work, args.children, args.timeout_multiplier)
+        # read again before writing: modules run side by side each add their own entry
+        report = json.loads(REPORT.read_text()) if REPORT.exists() else {"tool": "mutmut", "modules": {}}
+        report["modules"][name] = rec
         REPORT.parent.mkdir(parents=True, exist_ok=True)
         REPORT.write_text(json.dumps(report, indent=2) + "\n")
     return 0
