@@ -68,6 +68,16 @@ def test_fallback_scan_returns_the_nearest_grid_point_to_the_proposal():
     np.testing.assert_array_equal(out, [41.0, 40.0, 49.59375, 19.796875])
 
 
+def test_fallback_of_a_middle_segment_writes_only_its_own_two_entries():
+    """Three segments, the middle one (BANDS' segment 2, the case above) in the fallback: its
+    result goes to entries 2 and 3 only (kills ``out[2 * i : 3 * i + 2]``, invisible with two
+    segments, where the slice ends at the array's end anyway)."""
+    three = rb(0.0, 100.0, [[-5.0, 1.0], [-10.0, 2.0], [-5.0, 1.0]], [[5.0, 1.0], [10.0, 2.0], [5.0, 1.0]])
+    prev = np.array([41.0, 40.0, 30.0, 20.0, 61.0, 60.0])
+    out = project_command(np.array([47.0, 40.5, 30.0, 21.0, 61.0, 60.0]), prev, three, 1.0)
+    np.testing.assert_array_equal(out, [42.0, 40.5, 30.40625, 20.203125, 61.0, 60.0])
+
+
 def test_fallback_scan_keeps_a_candidate_whose_q_l_interval_is_a_single_point():
     """Proposal (40, 21) from (30, 20): q_L is clipped to 31 on every feasible candidate, so the
     nearest is the largest feasible c = 20.5, where [2c − 10, 31] is the single point 31
