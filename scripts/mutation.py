@@ -126,6 +126,20 @@ def classify(name: str, rec: dict) -> dict:
     return rec
 
 
+def table(report: dict) -> str:
+    """Markdown: per module in MODULES order, the last run's counts, equivalents and kill share."""
+    rows = ["| module | mutants | killed (+ timeout) | survived | of which equivalent | no test reaches | "
+            "non-equivalent killed | run time |", "|---|---|---|---|---|---|---|---|"]
+    for name in [n for n in MODULES if n in report["modules"]]:
+        rec = classify(name, dict(report["modules"][name]))
+        c = rec["counts"]
+        rows.append(f"| `{rec['module']}` | {rec['total']} | {c.get('killed', 0)} (+ {c.get('timeout', 0)}) | "
+                    f"{c.get('survived', 0)} | {rec['equivalent']} | {c.get('no_tests', 0)} | "
+                    f"{rec['non_equivalent_killed_pct']} % | {rec['wall_s'] / 60:.0f} min |")
+    rows += [f"| `{MODULES[n][0]}` | not run to the end yet | | | | | | |" for n in MODULES if n not in report["modules"]]
+    return "\n".join(rows)
+
+
 def run_module(name: str, work_root: Path, children: int, timeout_multiplier: float) -> dict:
     path, tests = MODULES[name]
     work = work_root / name
@@ -160,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
                     "loaded machine (or at nice 19 beside other work) 10 turned two thirds of the mutants into "
                     "spurious timeouts, which count as caught")
     ap.add_argument("--list", action="store_true")
+    ap.add_argument("--table", action="store_true", help="no run: the summary as docs/mutation.md's Markdown table")
     ap.add_argument("--classify", action="store_true", help="no run: reclassify the last run's survivors "
                     "of the named modules (default: all in the summary) against scripts/mutation_equivalent/")
     args = ap.parse_args(argv)
@@ -171,6 +186,9 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown module(s) {unknown}; known: {', '.join(MODULES)}")
     report = json.loads(REPORT.read_text()) if REPORT.exists() else {"tool": "mutmut", "modules": {}}
+    if args.table:
+        print(table(report))
+        return 0
     if args.classify:
         for name in args.names or list(report["modules"]):
             rec = classify(name, report["modules"][name])

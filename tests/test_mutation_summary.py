@@ -58,3 +58,13 @@ def test_the_committed_lists_match_the_committed_summary(monkeypatch):
     for path in lists:
         if path.stem in report["modules"]:
             mod.classify(path.stem, report["modules"][path.stem])
+
+
+def test_table_rows_per_module_and_the_modules_not_run(tmp_path, monkeypatch):
+    mod = _mutation(monkeypatch, tmp_path)
+    monkeypatch.setattr(mod, "MODULES", {"toy": ("robot/toy.py", []), "later": ("robot/later.py", [])})
+    (tmp_path / "toy.json").write_text(json.dumps({"m.x_f__mutmut_1": "same NaN"}))
+    rec = {**_rec(), "module": "robot/toy.py", "total": 90, "wall_s": 600.0}
+    lines = mod.table({"modules": {"toy": rec}}).splitlines()
+    assert lines[2] == f"| `robot/toy.py` | 90 | 80 (+ 2) | 3 | 1 | 5 | {round(100 * 82 / 89, 1)} % | 10 min |"
+    assert lines[3].startswith("| `robot/later.py` | not run to the end yet |")
