@@ -118,6 +118,10 @@ def test_load_meta_names_each_problem(tmp_path: Path) -> None:
     p.write_text(json.dumps(meta))
     assert _err(R._load_meta, d) == f"{p}: field 'schema' is None, this reader knows 'robot-session/1'"
     meta = _meta(1)
+    meta["camera"]["fps"] = 0  # validate_meta's own errors name this file too
+    p.write_text(json.dumps(meta))
+    assert _err(R._load_meta, d).startswith(f"{p}: ")
+    meta = _meta(1)
     p.write_text(json.dumps(meta))
     got = R._load_meta(d)
     assert got["camera"]["board_family"] == "APRILTAG_16h5" and got["camera"]["obstacle_family"] == "APRILTAG_25h9"
@@ -239,6 +243,13 @@ def test_check_columns_message(tmp_path: Path) -> None:
     R._check_columns([*CMD, "note", "q_cmd_2l", "x_a", "q_cmd_2LR"], CMD, p)  # none of them motor/pose columns
 
 
+def test_unreadable_parquet_names_the_error(tmp_path: Path) -> None:
+    """A Parquet file pyarrow cannot read: the message names the file and the error's type."""
+    p = tmp_path / "commands.parquet"
+    p.write_bytes(b"PAR1 not really")
+    assert _err(R._read_parquet, p).startswith(f"{p}: unreadable Parquet (ArrowInvalid: ")
+
+
 # ----------------------------------------------------------------------------- table validation
 
 
@@ -305,7 +316,8 @@ def test_bool_column(tmp_path: Path) -> None:
     value (or a null) is named with the count (catches each spelling dropped, upper(), ``|`` for ``&``,
     the wrong row, the count of the good rows)."""
     p = tmp_path / "f.parquet"
-    assert R._bool_column(pd.Series([True, False]), "dropped", p).tolist() == [True, False]
+    kept = R._bool_column(pd.Series([True, False]), "dropped", p)
+    assert kept.dtype == bool and kept.tolist() == [True, False]
     s = pd.Series(["True", " false ", "1", "0", "1.0", "0.0", "TRUE", "FALSE"])
     assert R._bool_column(s, "dropped", p).tolist() == [True, False, True, False, True, False, True, False]
     assert R._bool_column(pd.Series([1.0, 0.0, 1.0]), "dropped", p).tolist() == [True, False, True]
@@ -364,6 +376,7 @@ def test_read_events_exact(tmp_path: Path) -> None:
     assert _err(R._read_events, missing, True, []) == f"{missing}: missing file"
     empty = R._read_events(missing, False, w)
     assert list(empty.columns) == ["t_ns", "kind", "details"] and len(empty) == 0 and w == []
+    assert empty["t_ns"].dtype == np.int64  # an empty table keeps the int column type
 
 
 def test_read_events_bad_lines(tmp_path: Path) -> None:
@@ -543,6 +556,11 @@ def test_unclosed_summary_exact() -> None:
     tables = {"frames": empty, "commands": pd.DataFrame({"t_ns": [5, 9]}), "feedback": None, "truth": None}
     assert R._unclosed_summary(empty, tables, ["nothing lost"]) == (
         "unclosed session: read 0 frame rows and 2 command rows (last t_ns 9, last frame t_ns None); whatever the "
+        "recorder had not flushed before it stopped is missing")
+    tables = {"frames": empty, "commands": pd.DataFrame({"t_ns": pd.Series([], dtype=np.int64)}), "feedback": None,
+              "truth": None}
+    assert R._unclosed_summary(empty, tables, []) == (
+        "unclosed session: read 0 frame rows and 0 command rows (last t_ns None, last frame t_ns None); whatever the "
         "recorder had not flushed before it stopped is missing")
 
 
