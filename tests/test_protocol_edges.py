@@ -128,6 +128,10 @@ def test_resync_drops_an_incomplete_head_and_decodes_what_hides_behind() -> None
     assert p.resync() == [P.Packet(10, 0x01, b"abc"), P.Packet(11, 0x13, b"\x14\x00")]
     assert (p.pending, p.garbage_bytes, p.frames, p.crc_errors) == (0, 6, 2, 0)
     assert p.resync() == [] and p.garbage_bytes == 6
+    r = P.FrameParser()  # two stuck heads: resync's frames come from two rescans, all of them kept
+    assert r.feed(stuck + a + stuck + b) == []
+    assert r.resync() == [P.Packet(10, 0x01, b"abc"), P.Packet(11, 0x13, b"\x14\x00")]  # catches out = for out +=
+    assert (r.pending, r.garbage_bytes, r.frames) == (0, 12, 2)
     q = P.FrameParser()  # trailing bytes that are no frame: all garbage, buffer empty
     assert q.feed(b"\x33" + stuck[:5]) == []
     assert (q.garbage_bytes, q.pending) == (1, 5)
