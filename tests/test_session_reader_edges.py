@@ -212,7 +212,7 @@ def test_read_stream_header_errors(tmp_path: Path) -> None:
     p = tmp_path / "commands.csv"
     p.write_bytes(b"t_ns,step,q_cmd_1L,q_cmd_1R")
     assert _err(R._read_stream, p, CMD, []) == f"{p}: no complete header line"
-    p.write_bytes(b"\n1,2,3,4\n")
+    p.write_bytes(b"\n1,2,3,4")  # the only newline at byte 0: an empty header line (catches ``<= 0``, ``< 1``)
     assert _err(R._read_stream, p, CMD, []) == (f"{p}: header [''] does not match the expected columns "
                                                 f"['t_ns', 'step', 'q_cmd_1L', 'q_cmd_1R']")
     p.write_bytes(b"t_ns,st\xffep,q_cmd_1L,q_cmd_1R\n")
