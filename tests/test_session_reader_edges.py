@@ -762,3 +762,81 @@ def test_iter_video_opencv_empty_selection_reads_nothing(tmp_path: Path) -> None
     s = R.Session(tmp_path, {}, frames, frames, None, frames, None, True, [], one)
     assert list(s.iter_video(start=5)) == []
     assert [i for i, _ in s.iter_video(stop=1)] == [0]
+
+
+# ----------------------------------------------------------------------------- what the first edge tests left open
+
+
+def test_scan_video_passes_complete_and_warnings_to_opencv_counting(tmp_path: Path) -> None:
+    """A video OpenCV cannot open, not an MJPEG AVI (another container, or an AVI of another codec): a closed
+    session's is an error, an unclosed one's is no frames and a warning (catches complete or warnings
+    not passed on, or passed as None)."""
+    junk = tmp_path / "video.mp4"
+    junk.write_bytes(b"\x00garbage" * 100)
+    other = tmp_path / "other.avi"  # an MJPEG AVI relabelled as codec ZZZZ: scanned, then handed to OpenCV
+    other.write_bytes(_avi(tmp_path / "src.avi", 2).read_bytes().replace(b"MJPG", b"ZZZZ"))
+    for v in (junk, other):
+        assert _err(R._scan_video, v, True, []) == f"{v}: unreadable video (OpenCV cannot open it)"
+        w: list[str] = []
+        assert R._scan_video(v, False, w) == (0, None, None)
+        assert w == [f"{v.name}: unclosed {v.suffix} video is unreadable (only MJPG .avi survives a crash); "
+                     f"no frames"]
+
+
+def test_load_meta_checks_families_for_apriltag_markers_without_a_board(tmp_path: Path) -> None:
+    """AprilTag markers alone (empty board) still need known families (catches the marker test changed)."""
+    d = tmp_path / "d"
+    d.mkdir()
+    meta = _meta(1)
+    meta["camera"]["board"], meta["camera"]["tag_family"] = {}, "5X5_77"
+    (d / "session.json").write_text(json.dumps(meta))
+    assert "field 'camera.tag_family' = '5X5_77' is not a tag family OpenCV knows" in _err(R._load_meta, d)
+
+
+def test_validate_table_passes_path_column_and_order_on(tmp_path: Path) -> None:
+    """The messages of the column and boolean checks name this table's file and field; a bool column that
+    comes before others does not stop their casts; a float32 column's fractional int is shown as float64
+    (catches the path or field passed as None, the column names lost, break for continue, the float64
+    conversion of the int check dropped)."""
+    p = tmp_path / "frames.parquet"
+    v = R._validate_table
+    df = pd.DataFrame({"frame_index": [0, 1], "t_ns": [1, 2], "dropped": [False, True], "x_1": [0.5, 0.5]})
+    assert _err(v, df, FRAMES, p, True).startswith(f"{p}: column 'x_1' is beyond robot.n_segments")
+    df = pd.DataFrame({"frame_index": [0, 1], "t_ns": [1, 2], "dropped": ["no", "yes"]})
+    assert _err(v, df, FRAMES, p, True) == (f"{p}: row 0 field 'dropped' = 'no' is not a boolean (true/false or "
+                                            f"1/0; 2 such rows)")
+    df = pd.DataFrame({"dropped": [True, False], "t_ns": [1.0, 2.0]})
+    out = v(df, ["dropped", "t_ns"], p, True)
+    assert out["t_ns"].dtype == np.int64 and out["dropped"].tolist() == [True, False]
+    df = pd.DataFrame({"t_ns": [1, 2, 3], "step": np.array([0.0, 1.0, 2.5], np.float32),
+                       "q_cmd_1L": [1.0] * 3, "q_cmd_1R": [2.0] * 3})
+    assert _err(v, df, CMD, p, True) == f"{p}: row 2 field 'step' = {np.float64(2.5)!r} is not an integer"
+
+
+def test_read_session_passes_complete_and_warnings_on(tmp_path: Path) -> None:
+    """read_session hands complete and its warnings list to each reader: a closed session's truncated events
+    or unfinalised video is an error, an unclosed one's partial event line and NaN rows are warnings
+    (catches complete or warnings passed as None)."""
+    d = _session(tmp_path / "ev", events=b'{"t_ns": 5, "kind": "start"}\n{"t_ns": 7, "ki')
+    assert _err(read_session, d) == f"{d / 'events.jsonl'}: line 2 is not terminated (file truncated?)"
+    d = _session(tmp_path / "vid", n_video=None)
+    _avi(d / "video.avi", 3, close=False)
+    assert _err(read_session, d) == f"{d / 'video.avi'}: truncated video (readable frames: 3, finalised: False)"
+    t = _tables()
+    t["commands"].loc[1, "q_cmd_1R"] = np.inf  # the CSV says inf (a NaN would be an empty, malformed field)
+    d = _session(tmp_path / "u", complete=False, tables=t, events=b'{"t_ns": 5, "kind": "start"}\n{"t_')
+    s = read_session(d)
+    assert s.warnings[1:] == ["commands: 1 row(s) hold NaN/inf values (rows 1): never used as data (reason nonfinite)",
+                              "events.jsonl: dropped a partial trailing line"]
+    assert s.nonfinite["commands"].tolist() == [False, True, False] and s.events["kind"].tolist() == ["start"]
+
+
+def test_read_session_frame_table_against_the_video(tmp_path: Path) -> None:
+    """A closed session whose table has more received rows than the video is an error naming frames.parquet and
+    the video; an unclosed one is cut with a warning (catches folder, video or complete passed as None)."""
+    d = _session(tmp_path / "c", n_video=2)
+    assert _err(read_session, d) == (f"{d / 'frames.parquet'}: frame table is longer than the video: 3 non-dropped "
+                                     f"rows vs 2 frames in video.avi")
+    d = _session(tmp_path / "u", n_video=4, complete=False)
+    s = read_session(d)
+    assert "video.avi: 1 frames beyond the frame table ignored" in s.warnings and len(s._offsets) == 3
