@@ -8,8 +8,10 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
+from robot.reports import tables as T
 from robot.reports.inputs import ReportInputs, empty_trajectories
 from robot.reports.results import (
     NOT_EVALUATED,
@@ -572,3 +574,438 @@ def test_results_page_off_the_twin() -> None:
     assert md == "\n".join(want) + "\n"
     twin = render_results_md(claims, [], {}, {}, {}, setting={"on_twin": "true", "column": "Twin"})
     assert twin.startswith("# Results on the digital twin\n\n> **These are results of the built-in digital twin")
+
+
+# --------------------------------------------------------------------------- tables: cells and formatting
+
+
+def _rec(df: pd.DataFrame) -> list[dict]:
+    """A frame's rows as dicts, NaN as None (so two NaNs compare equal)."""
+    return [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()}
+            for r in df.to_dict("records")]
+
+
+def test_numbers_and_cells() -> None:
+    """_num: anything float() rejects is NaN; stat: a cell's (mean, std, n), a bare number its mean only."""
+    assert T._num("2.5") == 2.5 and T._num(3) == 3.0
+    assert all(math.isnan(T._num(x)) for x in (None, "abc", [1.0]))  # TypeError and ValueError both
+    assert T.stat({"mean": "1", "std": 2, "n": 3}) == (1.0, 2.0, 3.0)
+    m, s, n = T.stat(4)
+    assert m == 4.0 and math.isnan(s) and math.isnan(n)
+    assert all(math.isnan(x) for x in T.stat({}))
+
+
+def test_fmt_digits_and_paper_values() -> None:
+    """fmt: whole numbers from |100| up when at most 2 digits were asked (more are kept), the std with the
+    mean's digits, '—' for NaN/inf; fmt_paper prints as the paper does; _digits per metric."""
+    assert [T.fmt(math.nan), T.fmt(math.inf), T.fmt(1.2345), T.fmt(1.2345, 0.5), T.fmt(100.0, 2.4),
+            T.fmt(-100.4), T.fmt(99.99), T.fmt(150.0, math.nan, 3), T.fmt(12.3456, 1.0, 3), T.fmt(5.0, 1.0, 0),
+            T.fmt(1.0, math.inf)] == \
+        ["—", "—", "1.23", "1.23 ± 0.50", "100 ± 2", "-100", "99.99", "150.000", "12.346 ± 1.000", "5 ± 1", "1.00"]
+    assert [T.fmt_paper(x) for x in (26.76, 311, 0.095, 2078.0, math.nan)] == ["26.76", "311", "0.095", "2078", "—"]
+    assert [T._digits(m) for m in ("chatter_mm", "t95_steps", "e_mean_mm", "cost_mm")] == [3, 0, 2, 2]
+
+
+def test_levels_and_names() -> None:
+    """is_level needs a controller mapping with e_mean_mm; tracking_levels: the wanted order first, other
+    levels sorted after, never "paired"/"meta"; references marked; split_pair only for one clean A_vs_B."""
+    assert T.is_level({"PHY": 3, "H": {"e_mean_mm": {}}}) and not T.is_level({"PHY": {"t95_steps": 1}})
+    assert not any(T.is_level(x) for x in ([], None, {}, {"e_mean_mm": 1}))
+    lv = {"PHY": {"e_mean_mm": 1.0}}
+    tr = {"paired": {"x": 1}, "zeta": lv, "alpha": lv, "medium": lv, "meta": {}, "easy": lv}
+    assert T.tracking_levels(tr, ["easy", "medium", "extreme"]) == ["easy", "medium", "alpha", "zeta"]
+    assert T.mark_reference("ORACLE", ["ORACLE"]) == "ORACLE (reference)" and T.mark_reference("PHY", ("O",)) == "PHY"
+    assert T.split_pair("HYBRID-SS_vs_PHY") == ("HYBRID-SS", "PHY")
+    assert [T.split_pair(s) for s in ("A_vs_B_vs_C", "_vs_B", "A_vs_", "x/A_vs_B", "AB")] == [("", "")] * 5
+    assert T._tex_escape("a_b 5%") == "a\\_b 5\\%"
+
+
+def test_best_keeps_ties_and_skips_nan() -> None:
+    assert T._best({"a": 1.0, "b": 1.0, "c": 2.0, "d": math.nan}) == {"a", "b"}
+    assert T._best({"a": math.nan}) == set() and T._best({}) == set()
+    tr = {"easy": {"A": {"e_mean_mm": 2.0, "cost_mm": 1.0}, "B": {"e_mean_mm": {"mean": 1.0}, "cost_mm": 5.0},
+                   "C": {"e_mean_mm": {"mean": None}}}}
+    assert T.best_of(tr, "easy", ["A", "B", "C"]) == "B" and T.best_of(tr, "easy", ["A", "B"], "cost_mm") == "A"
+    assert T.best_of(tr, "easy", ["C"]) is None and T.best_of(tr, "medium", ["A"]) is None
+
+
+def test_outcome_text() -> None:
+    r = {"outcome_converged": 14.0, "outcome_stalled_at_limits": 2.0, "outcome_stalled_elsewhere": 1.0,
+         "outcome_diverged": 3.0}
+    assert T.outcome_text(r) == "conv. 14 / at limits 2 / stalled 1 / div. 3"
+    assert T.outcome_text({**r, "outcome_diverged": math.nan}) == "—" and T.outcome_text({}) == "—"
+
+
+# --------------------------------------------------------------------------- tables: Table I
+
+T1_TRACKING = {
+    "extreme": {"PHY": {"e_mean_mm": {"mean": 26.0, "std": 2.5, "n": 12, "median": 25.0},
+                        "t95_steps": {"mean": 300.0, "std": 10.0, "n": 11}, "chatter_mm": 0.02,
+                        "outcomes": {"converged": 9, "stalled_at_limits": 1, "stalled_elsewhere": 0, "diverged": 2,
+                                     "n": 12}},
+                "ORACLE_J": {"e_mean_mm": {"mean": 1.5, "std": 0.5, "n": 10}}},
+    "easy": {"HYBRID": {"e_mean_mm": {"mean": 0.5, "std": 0.1, "n": 12},
+                        "cost_mm": {"mean": 380.0, "std": 20.0, "n": 12, "median": "x"}}},
+    "paired": {"extreme": {"HYBRID_vs_PHY": {"e_mean_mm": {"p_value": 0.1}}}},
+}
+T1_CTRLS = ["HYBRID", "PHY", "ORACLE_J", "PURE_NN"]
+
+
+def _t1_row(level: str, ctrl: str, cells: dict, paper: tuple, outcomes: tuple = (None,) * 5) -> dict:
+    row: dict = {"level": level, "controller": ctrl}
+    for m, pv in zip(T.TABLE_I_METRICS, paper):
+        mean, std, n, med = cells.get(m, (None, None, None, None))
+        row.update({f"{m}_mean": mean, f"{m}_std": std, f"{m}_n": n, f"{m}_median": med, f"paper_{m}": pv})
+    row.update(dict(zip([f"outcome_{k}" for k in (*T.OUTCOME_LABELS, "n")], outcomes)))
+    return row
+
+
+def test_table1_rows_exact() -> None:
+    """Table I: levels in order, the given controllers that ran (in that order), each metric's mean/std/n/median
+    (a bare number is a mean only, a median that is not a number NaN) beside the paper's value of that level and
+    controller (none for a reference or a level the paper lacks), the outcome counts; references marked."""
+    df = T.table1(T1_TRACKING, T1_CTRLS, ["easy", "medium", "extreme"], ["ORACLE_J"])
+    assert _rec(df) == [
+        _t1_row("easy", "HYBRID", {"e_mean_mm": (0.5, 0.1, 12.0, None), "cost_mm": (380.0, 20.0, 12.0, None)},
+                (0.74, 47, 0.154, 371.6)),
+        _t1_row("extreme", "PHY", {"e_mean_mm": (26.0, 2.5, 12.0, 25.0), "t95_steps": (300.0, 10.0, 11.0, None),
+                                   "chatter_mm": (0.02, None, None, None)},
+                (26.76, 311, 0.017, 3285.1), (9.0, 1.0, 0.0, 2.0, 12.0)),
+        _t1_row("extreme", "ORACLE_J (reference)", {"e_mean_mm": (1.5, 0.5, 10.0, None)}, (None,) * 4),
+    ]
+    assert list(df.columns)[2:7] == ["e_mean_mm_mean", "e_mean_mm_std", "e_mean_mm_n", "e_mean_mm_median",
+                                     "paper_e_mean_mm"]
+    assert list(df.columns)[-5:] == ["outcome_converged", "outcome_stalled_at_limits", "outcome_stalled_elsewhere",
+                                     "outcome_diverged", "outcome_n"]
+    hard = T.table1({"hard": {"PHY": {"e_mean_mm": 3.0}}}, ["PHY"], ["easy"])
+    assert hard.level.tolist() == ["hard"] and math.isnan(hard.paper_e_mean_mm[0])
+
+
+T1_MD = [
+    "| Config. | Controller | e_mean (mm) twin | e_mean paper | T95 (steps) twin | T95 paper | Chatter. (mm) twin | "
+    "Chatter. paper | Cost (mm) twin | Cost paper | e_mean median (mm) | outcomes of the runs |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    "| Easy | HYBRID | **0.50 ± 0.10** | **0.74** | — | **47** | — | **0.154** | **380 ± 20** | **371.6** | — | — |",
+    "| Extreme | PHY | 26.00 ± 2.50 | **26.76** | **300 ± 10** | **311** | **0.020** | **0.017** | — | **3285.1** | 25.00 | "
+    "conv. 9 / at limits 1 / stalled 0 / div. 2 |",
+    "| Extreme | ORACLE_J (reference) | **1.50 ± 0.50** | — | — | — | — | — | — | — | — | — |",
+    "",
+    "Twin: mean ± std over targets × seeds (n = 10, 12 runs per cell). Paper: Song et al., Table I "
+    "(tab:tracking_metrics), Sec. IV-A — real robot, single values. Bold: lowest in its configuration, within each "
+    "source. Outcomes: runs converged / stalled at rack limits / stalled elsewhere / diverged "
+    "(evaluate.tracking.outcome; one row per run in tracking_runs.csv).",
+]
+
+
+def test_table1_markdown_exact() -> None:
+    """Every cell: digits per metric (T95 whole, chatter 3, ≥ 100 whole), bold per level and source (the
+    lowest twin value, the lowest paper value, none for NaN), median, outcomes, the n of the cells."""
+    df = T.table1(T1_TRACKING, T1_CTRLS, ["easy", "medium", "extreme"], ["ORACLE_J"])
+    assert T.table1_markdown(df) == "\n".join(T1_MD) + "\n"
+    bare = T.table1_markdown(T.table1({"easy": {"PHY": {"e_mean_mm": 2.0}}}, ["PHY"], ["easy"]))
+    assert "(n = ? runs per cell)" in bare
+    assert T.table1_markdown(pd.DataFrame()) == \
+        "No tracking results in `tracking.json` (no level has a controller with e_mean_mm).\n"
+
+
+def test_table1_latex_exact() -> None:
+    df = T.table1(T1_TRACKING, T1_CTRLS, ["easy", "medium", "extreme"], ["ORACLE_J"])
+    want = [
+        r"\begin{table*}[htbp]", r"\centering",
+        r"\caption{Tracking performance on the digital twin (mean $\pm$ std over targets and seeds) beside the paper's "
+        r"Table~I (real robot). Bold: lowest per configuration within each source.}",
+        r"\label{tab:twin_tracking}", r"\setlength{\tabcolsep}{4pt}", r"\begin{tabular}{@{}llcccccccc@{}}", r"\toprule",
+        r"\textbf{Config.} & \textbf{Controller} & \multicolumn{2}{c}{\textbf{e\_mean} (mm) $\downarrow$} & "
+        r"\multicolumn{2}{c}{\textbf{T95} (steps) $\downarrow$} & \multicolumn{2}{c}{\textbf{Chatter.} (mm) "
+        r"$\downarrow$} & \multicolumn{2}{c}{\textbf{Cost} (mm) $\downarrow$} \\",
+        r" & & twin & paper & twin & paper & twin & paper & twin & paper \\ \midrule",
+        r"\multirow{1}{*}{\textbf{Easy}} & HYBRID & \textbf{0.50 $\pm$ 0.10} & \textbf{0.74} & — & \textbf{47} & — & "
+        r"\textbf{0.154} & \textbf{380 $\pm$ 20} & \textbf{371.6} \\",
+        r"\midrule",
+        r"\multirow{2}{*}{\textbf{Extreme}} & PHY & 26.00 $\pm$ 2.50 & \textbf{26.76} & \textbf{300 $\pm$ 10} & "
+        r"\textbf{311} & \textbf{0.020} & \textbf{0.017} & — & \textbf{3285.1} \\",
+        r" & ORACLE\_J (reference) & \textbf{1.50 $\pm$ 0.50} & — & — & — & — & — & — & — \\",
+        r"\bottomrule", r"\end{tabular}", r"\end{table*}",
+    ]
+    assert T.table1_latex(df) == "\n".join(want) + "\n"
+    assert T.table1_latex(pd.DataFrame()) == "% no tracking results\n"
+
+
+# --------------------------------------------------------------------------- tables: paired tests
+
+PAIRED = {
+    "Easy": {"HYBRID_vs_PHY": {"e_mean_mm": {"p_value": 0.0123, "p_holm": 0.0456, "mean_diff": -1.23456,
+                                             "ci_low": -2.0, "ci_high": -0.5, "a_better_frac": 0.75, "n": 12,
+                                             "test": "Wilcoxon", "significant": True, "ci": {"lo": 1.0}}}},
+    "medium": {"t95_steps": {"PURE_NN_vs_PHY": {"p": 0.2, "method": "t-test"}},
+               "HYBRID_vs_PURE_NN": {"cost_mm": {"p": {"holm": 0.5}, "pvalue": 0.04, "p_val": 0.9}}},
+    "extreme": {"block1": {"HYBRID_vs_PHY": {"angle_deg": {"p_val": 0.7}}}, "PHY_vs_HYBRID": {"failed": {"p": 0.3}},
+                "note": "not a record"},
+}
+
+
+def test_paired_table_reads_any_nesting() -> None:
+    """Level (any case), metric (Table I keys, *_mm/_steps/_deg, failed) and comparison from the path in any order;
+    the p key by priority, never a mapping; numeric fields (not booleans) kept; test or method named; a
+    comparison with a path in it names no pair; no Holm p anywhere → a NaN column; not a mapping → empty."""
+    pt = T.paired_table(PAIRED, ["easy", "medium", "extreme"], ["PHY", "PURE_NN", "HYBRID"])
+    base = {"p_holm": None, "mean_diff": None, "ci_low": None, "ci_high": None, "a_better_frac": None, "n": None,
+            "test": None, "p_val": None}
+    assert _rec(pt) == [
+        {**base, "level": "easy", "comparison": "HYBRID_vs_PHY", "metric": "e_mean_mm", "a": "HYBRID", "b": "PHY",
+         "p_value": 0.0123, "p_holm": 0.0456, "mean_diff": -1.23456, "ci_low": -2.0, "ci_high": -0.5,
+         "a_better_frac": 0.75, "n": 12.0, "test": "Wilcoxon"},
+        {**base, "level": "medium", "comparison": "PURE_NN_vs_PHY", "metric": "t95_steps", "a": "PURE_NN", "b": "PHY",
+         "p_value": 0.2, "test": "t-test"},
+        {**base, "level": "medium", "comparison": "HYBRID_vs_PURE_NN", "metric": "cost_mm", "a": "HYBRID",
+         "b": "PURE_NN", "p_value": 0.04, "p_val": 0.9},
+        {**base, "level": "extreme", "comparison": "block1/HYBRID_vs_PHY", "metric": "angle_deg", "a": "", "b": "",
+         "p_value": 0.7},
+        {**base, "level": "extreme", "comparison": "PHY_vs_HYBRID", "metric": "failed", "a": "PHY", "b": "HYBRID",
+         "p_value": 0.3},
+    ]
+    assert list(pt.columns[:6]) == ["level", "comparison", "metric", "a", "b", "p_value"]
+    no_holm = T.paired_table({"easy": {"A_vs_B": {"e_mean_mm": {"p": 0.1}}}}, ["easy"], [])
+    assert "p_holm" in no_holm and math.isnan(no_holm.p_holm[0])
+    for empty in (None, [1, 2], {"easy": {"A_vs_B": 3}}):
+        e = T.paired_table(empty, ["easy"], [])
+        assert e.empty and list(e.columns) == ["level", "comparison", "a", "b", "metric", "p_value", "p_holm"]
+
+
+def test_paired_record_orients_and_refuses_duplicates() -> None:
+    """Stored B_vs_A: differences flip sign, A's share of wins is unknown (NaN), p and n as stored; the same pair
+    twice (Easy and easy) is an error naming it; an empty table gives NaNs."""
+    rec = {"p_value": 0.01, "p_holm": 0.02, "mean_diff": 2.0, "median_diff": 1.0, "a_better_frac": 0.75, "n": 10}
+    pt = T.paired_table({"easy": {"PHY_vs_HYBRID": {"cost_mm": rec}}}, ["easy"], [])
+    got = T.paired_record(pt, "easy", "HYBRID", "PHY", "cost_mm")
+    assert _rec(pd.DataFrame([got])) == [{"p_holm": 0.02, "p_value": 0.01, "mean_diff": -2.0, "median_diff": -1.0,
+                                          "a_better_frac": None, "n": 10.0}]
+    assert T.paired_record(pt, "easy", "PHY", "HYBRID", "cost_mm") == {
+        "p_holm": 0.02, "p_value": 0.01, "mean_diff": 2.0, "median_diff": 1.0, "a_better_frac": 0.75, "n": 10.0}
+    assert math.isnan(T.paired_lookup(pt, "easy", "PHY", "HYBRID", "e_mean_mm"))
+    dup = T.paired_table({"easy": {"PHY_vs_HYBRID": {"cost_mm": rec}}, "Easy": {"PHY_vs_HYBRID": {"cost_mm": rec}}},
+                         ["easy"], [])
+    with pytest.raises(ValueError, match="^paired tests: 2 records for HYBRID vs PHY, cost_mm, easy$"):
+        T.paired_record(dup, "easy", "HYBRID", "PHY", "cost_mm")
+    empty = T.paired_record(T.paired_table(None, [], []), "easy", "A", "B", "cost_mm")
+    assert list(empty) == ["p_holm", "p_value", "mean_diff", "median_diff", "a_better_frac", "n"]
+    assert all(math.isnan(v) for v in empty.values())
+
+
+PT_SMALL = {"easy": {"HYBRID_vs_PHY": {"e_mean_mm": {"p_value": 0.0123, "p_holm": 0.0456, "mean_diff": -1.23456,
+                                                     "ci_low": -2.0, "ci_high": -0.5, "a_better_frac": 0.75, "n": 12,
+                                                     "test": "Wilcoxon"}}},
+            "medium": {"PURE_NN_vs_PHY": {"cost_mm": {"p_value": 0.5}}}}
+
+
+def test_paired_markdown_and_latex_exact() -> None:
+    """Each cell of the paired table (Δ with its CI, A's wins in %, raw and Holm p, '—' where unknown) and the
+    note naming the test; the LaTeX twin with escapes and '--'."""
+    pt = T.paired_table(PT_SMALL, ["easy", "medium"], [])
+    md = [
+        "| level | comparison | metric | n | Δ mean (95 % CI) | A better | p | p (Holm) |",
+        "|---|---|---|---|---|---|---|---|",
+        "| easy | HYBRID_vs_PHY | e_mean_mm | 12 | -1.23 [-2, -0.5] | 75 % | 0.0123 | 0.0456 |",
+        "| medium | PURE_NN_vs_PHY | cost_mm | — | — | — | 0.5 | — |",
+        "\nComparison A_vs_B: Δ = A − B on the same targets (negative: A lower); CI: bootstrap; p: two-sided Wilcoxon "
+        "signed-rank test; p (Holm): adjusted within its family, every pair of controllers at that level on that "
+        "metric (the p the claims and verdicts use).",
+    ]
+    assert T.paired_markdown(pt) == "\n".join(md) + "\n"
+    tex = [
+        r"\begin{table}[htbp]", r"\centering",
+        r"\caption{Paired tests of every controller pair A\_vs\_B on the twin ($\Delta$ = A $-$ B; p Holm-adjusted over "
+        r"the pairs of a level and metric).}",
+        r"\label{tab:twin_paired}", r"\begin{tabular}{@{}lllrrrrr@{}}", r"\toprule",
+        r"level & comparison & metric & n & $\Delta$ mean (95 \% CI) & A better & p & p (Holm) \\ \midrule",
+        r"easy & HYBRID\_vs\_PHY & e\_mean\_mm & 12 & -1.23 [-2, -0.5] & 75 \% & 0.0123 & 0.0456 \\",
+        r"medium & PURE\_NN\_vs\_PHY & cost\_mm & -- & -- & -- & 0.5 & -- \\",
+        r"\bottomrule", r"\end{tabular}", r"\end{table}",
+    ]
+    assert T.paired_latex(pt) == "\n".join(tex) + "\n"
+    untyped = T.paired_table({"easy": {"A_vs_B": {"e_mean_mm": {"p": 0.1}}}}, ["easy"], [])
+    assert "p: two-sided paired signed-rank test;" in T.paired_markdown(untyped)
+    assert "| easy | A_vs_B | e_mean_mm | — | — | — | 0.1 | — |" in T.paired_markdown(untyped)
+    no_ci = T.paired_table({"easy": {"A_vs_B": {"e_mean_mm": {"p": 0.1, "mean_diff": 0.25, "ci_low": -1.0}}}},
+                           ["easy"], [])
+    assert "| easy | A_vs_B | e_mean_mm | — | +0.25 | — | 0.1 | — |" in T.paired_markdown(no_ci)  # half a CI: none
+    empty = T.paired_table(None, [], [])
+    assert T.paired_markdown(empty) == "No paired tests found in `tracking.json` (`paired`).\n"
+    assert T.paired_latex(empty) == "% no paired tests\n"
+
+
+# --------------------------------------------------------------------------- tables: beyond Table I
+
+EXTRA_TRACKING = {
+    "easy": {
+        "PHY": {"e_mean_mm": {"mean": 2.0, "std": 0.5, "n": 12, "median": 1.75}, "t95_steps": {"mean": 20.0, "n": 12},
+                "t_1mm_steps": {"mean": 40.0, "std": 4.0, "n": 10}, "never_converged": {"count": 3, "n": 12},
+                "reached_1mm": {"mean": 6.0, "count": 6, "n": 12}, "outcomes": {"converged": 9, "n": 12},
+                "vision": {"e_mean_mm": {"mean": 2.5, "std": 0.25, "n": 12}, "failed": {"count": 1, "n": 12},
+                           "inner": {"x_mm": 1.0}},
+                "note": "x", "failed": 0.25},
+        "ZETA": {"jerk": 1.5, "cost_mm": {"mean": 5.0, "median": "bad"}},
+        "ALPHA": {"e_mean_mm": {"mean": 1.0, "median": 0.9}},
+        "HYBRID": 5.0,
+    },
+    "paired": {"easy": {}},
+}
+
+
+def _x(ctrl: str, metric: str, mean: float, std: float | None = None, n: float | None = None) -> dict:
+    return {"level": "easy", "controller": ctrl, "metric": metric, "mean": mean, "std": std, "n": n}
+
+
+def test_extra_tracking_metrics_flattens_every_cell() -> None:
+    """Beyond Table I: the given controllers first then the others sorted (references marked, non-mappings
+    skipped); Table I metrics only as their median; count records as means; nested groups prefixed; outcomes
+    and non-numbers left out."""
+    ex = T.extra_tracking_metrics(EXTRA_TRACKING, ["HYBRID", "PHY"], ["easy", "medium"], ["ALPHA"])
+    assert _rec(ex) == [
+        _x("PHY", "e_mean_mm median", 1.75, None, 12.0), _x("PHY", "t_1mm_steps", 40.0, 4.0, 10.0),
+        _x("PHY", "never_converged", 3.0, None, 12.0), _x("PHY", "reached_1mm", 6.0, None, 12.0),
+        _x("PHY", "vision.e_mean_mm", 2.5, 0.25, 12.0), _x("PHY", "vision.failed", 1.0, None, 12.0),
+        _x("PHY", "vision.inner.x_mm", 1.0), _x("PHY", "failed", 0.25),
+        _x("ALPHA (reference)", "e_mean_mm median", 0.9), _x("ZETA", "jerk", 1.5),
+    ]
+    empty = T.extra_tracking_metrics({}, ["PHY"], ["easy"])
+    assert empty.empty and list(empty.columns) == ["level", "controller", "metric", "mean", "std", "n"]
+
+
+def test_extra_markdown_exact() -> None:
+    """Pivoted per (level, controller) in order, vision.* left out, counts and *_steps whole, '—' where a
+    controller lacks the metric."""
+    ex = T.extra_tracking_metrics(EXTRA_TRACKING, ["HYBRID", "PHY"], ["easy", "medium"], ["ALPHA"])
+    want = [
+        "| Config. | Controller | e_mean_mm median | t_1mm_steps | never_converged | reached_1mm | failed | jerk |",
+        "|---|---|---|---|---|---|---|---|",
+        "| Easy | PHY | 1.75 | 40 ± 4 | 3 | 6 | 0.25 | — |",
+        "| Easy | ALPHA (reference) | 0.90 | — | — | — | — | — |",
+        "| Easy | ZETA | — | — | — | — | — | 1.50 |",
+        "\nmean ± std over targets × seeds; `never_converged`/`reached_1mm`: counts; `… median`: median over targets. "
+        "Metrics from the controller's own vision estimate are in `tracking_extra.csv` (`vision.*`).",
+    ]
+    assert T.extra_markdown(ex) == "\n".join(want) + "\n"
+    assert T.extra_markdown(T.extra_tracking_metrics({}, [], [])) == "No further tracking metrics.\n"
+
+
+def test_variants_table_baseline_row_and_zero_baseline() -> None:
+    """The baseline's own row has no Δ, ratio or p (even with a record named after it); a zero baseline mean gives
+    no ratio (not a division error); no never_converged → '—'; no audit → NaN; the paper's learned ones out."""
+    tr = {"easy": {"PHY": {"e_mean_mm": {"mean": 0.0, "median": 0.0}},
+                   "HYBRID-SS": {"e_mean_mm": {"mean": 2.0, "median": 1.0}, "never_converged": {"count": 2, "n": 10}}},
+          "medium": {"PHY": {"e_mean_mm": {"mean": 4.0, "median": 3.0}, "never_converged": {"count": 1, "n": 10}},
+                     "HYBRID-SS": {"e_mean_mm": {"mean": 3.0}}, "PURE_NN": {"e_mean_mm": {"mean": 1.0}}},
+          "paired": {"medium": {"HYBRID-SS_vs_PHY": {"e_mean_mm": {"mean_diff": -1.0, "p_holm": 0.04}},
+                                "PHY_vs_PHY": {"e_mean_mm": {"mean_diff": 9.0, "p_holm": 0.9}}}}}
+    vt = T.variants_table(tr, None, ["PHY", "PURE_NN", "HYBRID-SS"], ["easy", "medium"], ("PHY", "PURE_NN", "HYBRID"))
+
+    def row(lv: str, c: str, mean: float, med: float | None, nc: str, d: float | None = None,
+            ratio: float | None = None, p: float | None = None) -> dict:
+        return {"level": lv, "controller": c, "e_mean mean (mm)": mean, "e_mean median (mm)": med, "never converged": nc,
+                "Δ vs PHY (mm)": d, "ratio to PHY": ratio, "p (Holm)": p, "J cosine vs oracle": None,
+                "J scale vs oracle": None}
+
+    assert _rec(vt) == [row("easy", "PHY", 0.0, 0.0, "—"), row("easy", "HYBRID-SS", 2.0, 1.0, "2/10"),
+                        row("medium", "PHY", 4.0, 3.0, "1/10"), row("medium", "HYBRID-SS", 3.0, None, "—", -1.0, 0.75, 0.04)]
+
+
+def test_trained_vs_model_less_lines_exact() -> None:
+    """Each level's sentence in full; a tie does not beat; p == α is not significant; no paired record → 'no paired
+    test'; a level without one of the groups is not compared, naming which."""
+    roles = {"NN": "trained", "ML": "model-less", "PHY": "analytical"}
+
+    def cell(m: float) -> dict:
+        return {"e_mean_mm": {"mean": m, "median": m / 2}}
+
+    tr = {"easy": {"NN": cell(1.0), "ML": cell(2.0), "PHY": cell(9.0)},
+          "medium": {"NN": cell(3.0), "ML": cell(3.0)},
+          "extreme": {"NN": cell(1.0), "ML": cell(1.5)},
+          "hard": {"ML": cell(1.0), "PHY": cell(2.0)},
+          "huge": {"NN": cell(1.0)}}
+    tr["paired"] = {"easy": {"ML_vs_NN": {"e_mean_mm": {"p_value": 0.01, "p_holm": 0.05, "mean_diff": 1.0, "n": 20}}},
+                    "medium": {"NN_vs_ML": {"e_mean_mm": {"p_value": 0.001, "p_holm": 0.002, "mean_diff": 0.0, "n": 20}}}}
+    levels = ["easy", "medium", "extreme", "hard", "huge"]
+    pt = T.paired_table(tr["paired"], levels, list(roles))
+    vs = T.trained_vs_model_less(tr, pt, roles, levels, 0.05)
+    assert list(vs.line) == [
+        "Easy: the best trained controller, NN (1.00 mm, median 0.50), is lower than (not significantly) the best "
+        "model-less one, ML (2.00 mm, median 1.00): paired Δ -1.00 mm over 20 targets, Holm p = 0.05 (α = 0.05).",
+        "Medium: the best trained controller, NN (3.00 mm, median 1.50), does not beat the best model-less one, ML "
+        "(3.00 mm, median 1.50): paired Δ +0.00 mm over 20 targets, Holm p = 0.002 (α = 0.05).",
+        "Extreme: the best trained controller, NN (1.00 mm, median 0.50), is lower than (not significantly) the best "
+        "model-less one, ML (1.50 mm, median 0.75): paired Δ +nan mm over nan targets, no paired test (α = 0.05).",
+        "Hard: no trained controller ran.", "Huge: no model-less controller ran.",
+    ]
+    assert list(vs.verdict) == ["lower, not significantly", "does not beat", "lower, not significantly",
+                                "not compared", "not compared"]
+    assert list(vs.trained) == ["NN", "NN", "NN", "", "NN"] and list(vs.model_less) == ["ML", "ML", "ML", "ML", ""]
+    e = vs.iloc[0]
+    assert (e.trained_mean, e.trained_median, e.model_less_mean, e.model_less_median, e.mean_diff, e.n, e.p_holm) == \
+        (1.0, 0.5, 2.0, 1.0, -1.0, 20.0, 0.05)
+    beats = T.trained_vs_model_less(tr, pt, roles, ["easy"], 0.06)
+    assert beats.verdict[0] == "beats" and " beats the best model-less one" in beats.line[0]
+
+
+def test_ablation_table_and_markdown_exact() -> None:
+    """Modes from one_step then from each tracking level (mappings only, never "paired"); one-step per level
+    (cell or number), closed-loop mean and std; the Markdown with 3 digits for one-step, '—' where not run."""
+    one = {"HYBRID": {"easy": 0.3, "medium": {"mean": 0.9}}, "NO_GRU": 5.0, "paired": {"easy": 1.0}}
+    tr = {"easy": {"HYBRID": {"e_mean_mm": {"mean": 1.0, "std": 0.2}}, "PHY": {"e_mean_mm": {"mean": 2.0, "std": 0.4}},
+                   "NOTE": "text"},
+          "paired": {"easy": {"HYBRID_vs_PHY": {"e_mean_mm": {"p": 0.1}}}}, "meta": {"observation": "vision"}}
+    df = T.ablation_table(one, tr, ["easy", "medium"])
+
+    def row(mode: str, os_e: float | None, cl_e: float | None, sd_e: float | None, os_m: float | None) -> dict:
+        return {"mode": mode, "one_step_easy_mm": os_e, "closed_loop_easy_e_mean_mm": cl_e,
+                "closed_loop_easy_e_mean_std": sd_e, "one_step_medium_mm": os_m, "closed_loop_medium_e_mean_mm": None,
+                "closed_loop_medium_e_mean_std": None}
+
+    assert _rec(df) == [row("HYBRID", 0.3, 1.0, 0.2, 0.9), row("NO_GRU", None, None, None, None),
+                        row("PHY", None, 2.0, 0.4, None)]
+    want = ["| Mode | one-step easy (mm) | one-step medium (mm) | closed-loop e_mean easy (mm) | "
+            "closed-loop e_mean medium (mm) |", "|---|---|---|---|---|",
+            "| HYBRID | 0.300 | 0.900 | 1.00 ± 0.20 | — |", "| NO_GRU | — | — | — | — |", "| PHY | — | — | 2.00 ± 0.40 | — |",
+            "\n— : not run (that mode was not trained or not evaluated closed-loop)."]
+    assert T.ablation_markdown(df, ["easy", "medium"]) == "\n".join(want) + "\n"
+    assert list(T.ablation_table(None, tr, ["easy"])["mode"]) == ["HYBRID", "PHY"]
+    assert list(T.ablation_table(one, None, ["easy"])["mode"]) == ["HYBRID", "NO_GRU"]
+    assert T.ablation_markdown(pd.DataFrame(), ["easy"]) == "No ablation data.\n"
+
+
+def test_generic_tables_exact() -> None:
+    df = pd.DataFrame({"metric": ["a_b", "c%"], "value": [1.23456, math.nan], "count": [3, 4]})
+    assert T.generic_markdown(df) == "| metric | value | count |\n|---|---|---|\n| a_b | 1.23 | 3 |\n| c% | — | 4 |\n"
+    want = [r"\begin{table}[htbp]", r"\centering", r"\caption{Cap}", r"\label{tab:x}", r"\begin{tabular}{@{}lrr@{}}",
+            r"\toprule", r"metric & value & count \\ \midrule", r"a\_b & 1.23 & 3 \\", r"c\% & -- & 4 \\",
+            r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    assert T.generic_latex(df, "Cap", "tab:x") == "\n".join(want) + "\n"
+    assert T.generic_latex(pd.DataFrame(), "Cap", "tab:x") == "% tab:x: no data\n"
+    assert T.generic_markdown(pd.DataFrame()) == "No data.\n"
+
+
+def test_twin_fidelity_and_curation_tables_exact() -> None:
+    fid = {"easy": {"node_error_mean_mm": 1.5, "node_error_p95_mm": 3.0, "jacobian_cosine_mean": 0.95},
+           "headroom": {"easy": {"phy": {"e_mean_mm": 2.0, "failed": 0.1}, "oracle": {"e_mean_mm": 1.0, "failed": 0.0},
+                                 "negative_eig_fraction": 0.05},
+                        "extreme": {"phy": None, "oracle": {"e_mean_mm": 4.0}}}}
+    keys = ["node_error_mean_mm", "node_error_p95_mm", "jacobian_cosine_mean", "phy_e_mean_mm", "oracle_e_mean_mm",
+            "phy_failed", "oracle_failed", "negative_eig_fraction"]
+    assert _rec(T.twin_fidelity_table(fid, ["easy", "extreme"])) == [
+        {"level": "easy", **dict(zip(keys, (1.5, 3.0, 0.95, 2.0, 1.0, 0.1, 0.0, 0.05)))},
+        {"level": "extreme", **dict(zip(keys, (None, None, None, None, 4.0, None, None, None)))}]
+    assert _rec(T.twin_fidelity_table(None, ["medium"])) == [{"level": "medium", **dict.fromkeys(keys)}]
+    cur = {"kept": 90, "flag": True, "name": "x", "splits": {"train": 10, "val": 2.5, "ok": False, "s": "y"}, "ratio": 0.5}
+    assert _rec(T.curation_table(cur)) == [{"metric": "kept", "value": 90.0}, {"metric": "splits.train", "value": 10.0},
+                                           {"metric": "splits.val", "value": 2.5}, {"metric": "ratio", "value": 0.5}]
+    empty = T.curation_table(None)
+    assert empty.empty and list(empty.columns) == ["metric", "value"]
+
+
+def test_write_table_writes_each_file(tmp_path: Path) -> None:
+    df = pd.DataFrame({"a": [1, 2]})
+    assert T.write_table(df, "md text", "tex text", tmp_path / "t") == [tmp_path / f"t.{s}" for s in ("csv", "md", "tex")]
+    assert (tmp_path / "t.csv").read_text() == "a\n1\n2\n" and (tmp_path / "t.md").read_text() == "md text"
+    assert (tmp_path / "t.tex").read_text() == "tex text"
+    assert T.write_table(df, "md", None, tmp_path / "u") == [tmp_path / "u.csv", tmp_path / "u.md"]
+    assert not (tmp_path / "u.tex").exists()
