@@ -100,6 +100,7 @@ def test_prose_numbers_and_p_values() -> None:
 
 def test_combine_names_where_exactly() -> None:
     """The full `where` text of each outcome (its main test only checks the end of it)."""
+    assert _combine([]) == (NOT_EVALUATED, "")
     parts = [Part("a", REPRODUCED), Part("b", PARTLY), Part("c", PARTLY)]
     assert _combine(parts) == (PARTLY, "direction holds everywhere; not significant (or short of the margin) in b, c")
     assert _combine([*parts, Part("d", NOT_REPRODUCED), Part("e", NOT_REPRODUCED)]) == \
@@ -107,6 +108,7 @@ def test_combine_names_where_exactly() -> None:
 
 
 def test_cell_text_escapes_pipes_and_newlines() -> None:
+    """A pipe would split a Markdown cell, a newline end the row."""
     assert _cell_text("a | b\nc") == "a \\| b c" and _cell_text(3) == "3"
 
 
@@ -485,6 +487,7 @@ def test_evaluate_claims_fills_every_field_of_a_verdict() -> None:
 
 
 def test_summary_counts_each_verdict_without_the_premise() -> None:
+    """Each verdict its own count (a swapped key shows); the premise (id P…) counts for none."""
     claims = [Claim("C1", "s", "t", "p", verdict=REPRODUCED), Claim("C2", "s", "t", "p", verdict=PARTLY),
               Claim("C3", "s", "t", "p", verdict=NOT_REPRODUCED), Claim("C4", "s", "t", "p", verdict=NOT_REPRODUCED),
               Claim("P1", "s", "t", "p", verdict=REPRODUCED)]
@@ -621,6 +624,8 @@ def test_levels_and_names() -> None:
 
 
 def test_best_keeps_ties_and_skips_nan() -> None:
+    """_best: every tied lowest (all bold), NaN never; best_of: the lowest finite mean of the metric asked, None
+    when no label has one or the level is absent."""
     assert T._best({"a": 1.0, "b": 1.0, "c": 2.0, "d": math.nan}) == {"a", "b"}
     assert T._best({"a": math.nan}) == set() and T._best({}) == set()
     tr = {"easy": {"A": {"e_mean_mm": 2.0, "cost_mm": 1.0}, "B": {"e_mean_mm": {"mean": 1.0}, "cost_mm": 5.0},
@@ -630,6 +635,7 @@ def test_best_keeps_ties_and_skips_nan() -> None:
 
 
 def test_outcome_text() -> None:
+    """Each outcome count under its own label in order; any count missing → '—' (not a partial text)."""
     r = {"outcome_converged": 14.0, "outcome_stalled_at_limits": 2.0, "outcome_stalled_elsewhere": 1.0,
          "outcome_diverged": 3.0}
     assert T.outcome_text(r) == "conv. 14 / at limits 2 / stalled 1 / div. 3"
@@ -704,11 +710,18 @@ def test_table1_markdown_exact() -> None:
     assert T.table1_markdown(df) == "\n".join(T1_MD) + "\n"
     bare = T.table1_markdown(T.table1({"easy": {"PHY": {"e_mean_mm": 2.0}}}, ["PHY"], ["easy"]))
     assert "(n = ? runs per cell)" in bare
+    # levels stay in the order given (not sorted), a frame without the median and outcome columns shows '—'
+    rev = T.table1(T1_TRACKING, T1_CTRLS, ["extreme", "easy"], ["ORACLE_J"])
+    assert T.table1_markdown(rev).splitlines()[2:5] == [T1_MD[3], T1_MD[4], T1_MD[2]]
+    old = rev.drop(columns=["e_mean_mm_median", *[c for c in rev.columns if c.startswith("outcome_")]])
+    assert T.table1_markdown(old).splitlines()[2].endswith(" | **3285.1** | — | — |")
     assert T.table1_markdown(pd.DataFrame()) == \
         "No tracking results in `tracking.json` (no level has a controller with e_mean_mm).\n"
 
 
 def test_table1_latex_exact() -> None:
+    """The booktabs table line by line: header per metric, one multirow per level, bold as in Markdown, a
+    midrule between levels and a bottomrule after the last, escaped names."""
     df = T.table1(T1_TRACKING, T1_CTRLS, ["easy", "medium", "extreme"], ["ORACLE_J"])
     want = [
         r"\begin{table*}[htbp]", r"\centering",
@@ -728,6 +741,8 @@ def test_table1_latex_exact() -> None:
         r"\bottomrule", r"\end{tabular}", r"\end{table*}",
     ]
     assert T.table1_latex(df) == "\n".join(want) + "\n"
+    rev = T.table1_latex(T.table1(T1_TRACKING, T1_CTRLS, ["extreme", "easy"], ["ORACLE_J"])).splitlines()
+    assert rev[9:14] == [want[11], want[12], want[10], want[9], r"\bottomrule"]  # levels in the order given
     assert T.table1_latex(pd.DataFrame()) == "% no tracking results\n"
 
 
@@ -829,6 +844,9 @@ def test_paired_markdown_and_latex_exact() -> None:
     no_ci = T.paired_table({"easy": {"A_vs_B": {"e_mean_mm": {"p": 0.1, "mean_diff": 0.25, "ci_low": -1.0}}}},
                            ["easy"], [])
     assert "| easy | A_vs_B | e_mean_mm | — | +0.25 | — | 0.1 | — |" in T.paired_markdown(no_ci)  # half a CI: none
+    bare = pd.DataFrame([{"n": 3}])  # a table of another origin: only n; every other cell unknown
+    assert T.paired_markdown(bare).splitlines()[2] == "|  |  |  | 3 | — | — | — | — |"
+    assert "p: two-sided paired signed-rank test;" in T.paired_markdown(bare)
     empty = T.paired_table(None, [], [])
     assert T.paired_markdown(empty) == "No paired tests found in `tracking.json` (`paired`).\n"
     assert T.paired_latex(empty) == "% no paired tests\n"
@@ -974,6 +992,8 @@ def test_ablation_table_and_markdown_exact() -> None:
 
 
 def test_generic_tables_exact() -> None:
+    """Floats with 3 significant digits ('—'/'--' for NaN), other values as text, LaTeX escapes, one right-aligned
+    column per value column; the empty messages."""
     df = pd.DataFrame({"metric": ["a_b", "c%"], "value": [1.23456, math.nan], "count": [3, 4]})
     assert T.generic_markdown(df) == "| metric | value | count |\n|---|---|---|\n| a_b | 1.23 | 3 |\n| c% | — | 4 |\n"
     want = [r"\begin{table}[htbp]", r"\centering", r"\caption{Cap}", r"\label{tab:x}", r"\begin{tabular}{@{}lrr@{}}",
@@ -985,6 +1005,8 @@ def test_generic_tables_exact() -> None:
 
 
 def test_twin_fidelity_and_curation_tables_exact() -> None:
+    """Twin fidelity: each field from its own place (static per level, headroom per level and controller), NaN
+    where absent, whatever is missing; curation: numbers only (not booleans or text), one level of nesting."""
     fid = {"easy": {"node_error_mean_mm": 1.5, "node_error_p95_mm": 3.0, "jacobian_cosine_mean": 0.95},
            "headroom": {"easy": {"phy": {"e_mean_mm": 2.0, "failed": 0.1}, "oracle": {"e_mean_mm": 1.0, "failed": 0.0},
                                  "negative_eig_fraction": 0.05},
@@ -995,6 +1017,8 @@ def test_twin_fidelity_and_curation_tables_exact() -> None:
         {"level": "easy", **dict(zip(keys, (1.5, 3.0, 0.95, 2.0, 1.0, 0.1, 0.0, 0.05)))},
         {"level": "extreme", **dict(zip(keys, (None, None, None, None, 4.0, None, None, None)))}]
     assert _rec(T.twin_fidelity_table(None, ["medium"])) == [{"level": "medium", **dict.fromkeys(keys)}]
+    static = T.twin_fidelity_table({"easy": {"node_error_mean_mm": 2.0}}, ["easy"])  # no headroom at all
+    assert _rec(static) == [{"level": "easy", **dict.fromkeys(keys), "node_error_mean_mm": 2.0}]
     cur = {"kept": 90, "flag": True, "name": "x", "splits": {"train": 10, "val": 2.5, "ok": False, "s": "y"}, "ratio": 0.5}
     assert _rec(T.curation_table(cur)) == [{"metric": "kept", "value": 90.0}, {"metric": "splits.train", "value": 10.0},
                                            {"metric": "splits.val", "value": 2.5}, {"metric": "ratio", "value": 0.5}]
@@ -1003,6 +1027,7 @@ def test_twin_fidelity_and_curation_tables_exact() -> None:
 
 
 def test_write_table_writes_each_file(tmp_path: Path) -> None:
+    """CSV without the index, Markdown and LaTeX as given, in that order; no LaTeX → no .tex file."""
     df = pd.DataFrame({"a": [1, 2]})
     assert T.write_table(df, "md text", "tex text", tmp_path / "t") == [tmp_path / f"t.{s}" for s in ("csv", "md", "tex")]
     assert (tmp_path / "t.csv").read_text() == "a\n1\n2\n" and (tmp_path / "t.md").read_text() == "md text"
