@@ -28,6 +28,7 @@ from robot.reports.results import (
     _lower,
     _Missing,
     _p,
+    _paper,
     claims_frame,
     evaluate_claims,
     render_results_md,
@@ -198,6 +199,22 @@ def test_up_to_claim_without_any_reduction() -> None:
         "up to -inf % (); easy: nan % (p n/a); medium: nan % (p n/a); extreme: nan % (p n/a)"
 
 
+def test_up_to_claim_boundaries() -> None:
+    """A baseline below 1 still gives a ratio (b > 0, not b > 1); a 0.5 % best is a reduction (best > 0, not > 1);
+    a best reduction exactly at the margin (75.5 % with magnitude 1) is enough: reproduced when significant,
+    "not significant" (not "< the margin") when not."""
+    tr = {"easy": _lv(PHY={"e_mean_mm": 0.8}, HYBRID={"e_mean_mm": 0.4}),
+          "paired": {"easy": {"HYBRID_vs_PHY": {"e_mean_mm": _ph(0.01)}}}}
+    assert _check(tracking=tr).error_reduction_vs_phy()[:2] == (REPRODUCED, "up to 50.0 % (easy); easy: 50.0 % (Holm p=0.01)")
+    tr = {"easy": _lv(PHY={"e_mean_mm": 2.0}, HYBRID={"e_mean_mm": 1.99})}
+    assert _check(tracking=tr).error_reduction_vs_phy()[::3] == (PARTLY, "easy: 0.5 % < the margin")
+    whole = dataclasses.replace(RCFG, claims=dataclasses.replace(CLAIMS, magnitude_fraction=1.0))
+    for p, want in ((0.01, (REPRODUCED, "")), (0.2, (PARTLY, "extreme: 75.5 %, not significant"))):
+        tr = {"extreme": _lv(PHY={"e_mean_mm": 100.0}, HYBRID={"e_mean_mm": 24.5}),
+              "paired": {"extreme": {"HYBRID_vs_PHY": {"e_mean_mm": _ph(p)}}}}
+        assert ClaimChecker(_inp(tracking=tr), whole).error_reduction_vs_phy()[::3] == want
+
+
 def test_convergence_claim_reads_t95_against_pure_nn() -> None:
     """C3: T95 against PURE_NN with the paper's 20.5 % (→ 12.3 %); the pair is looked up on t95_steps."""
     levels = ("easy", "medium", "extreme")
@@ -308,6 +325,9 @@ def test_phy_fastest_easy_tie_is_partly() -> None:
     assert _check(tracking=tr(20.0, 47.0, 30.0, 0.01, 0.049)).phy_fastest_easy()[::3] == (REPRODUCED, "")
     assert _check(tracking=tr(50.0, 47.0, 60.0, 0.01, 0.01)).phy_fastest_easy()[::3] == (
         NOT_REPRODUCED, "fails in easy (PHY vs PURE_NN, Holm p=0.01)")
+    two = tr(20.0, 47.0, 30.0, 0.01, 0.01)
+    del two["easy"]["PURE_NN"]  # PHY and one other are enough
+    assert _check(tracking=two).phy_fastest_easy()[:2] == (REPRODUCED, "easy T95: PHY 20, HYBRID 30")
     assert _missing(_check(tracking={"medium": tr(1, 2, 3, 0.1, 0.1)["medium"]}).phy_fastest_easy) == \
         "`tracking.json` has none of the levels ['easy']"
     msg = "`tracking.json` easy needs PHY and another of the paper's controllers"
@@ -477,6 +497,15 @@ def test_evaluate_claims_without_inputs_names_each_missing_file() -> None:
     df = claims_frame(claims)
     assert list(df.columns) == ["id", "source", "statement", "paper", "twin", "verdict", "detail", "where"]
     assert list(df.id) == [i for i, _ in want] and df.loc[13, "source"] == "Sec. IV-C"
+    assert (df.loc[7, "statement"], df.loc[7, "paper"]) == ("In Easy configurations PHY converges fastest.",
+                                                            "T95 PHY 23 vs 47, 47")
+    assert df.loc[3, "paper"] == "medium HYBRID 101; medium PURE_NN 127; extreme HYBRID 222; extreme PURE_NN 230"
+
+
+def test_paper_numbers_quoted_from_table_i() -> None:
+    """_paper: the paper's value of each (level, controller, metric) as printed, joined by '; '."""
+    assert _paper([("medium", "HYBRID", "t95_steps"), ("extreme", "PURE_NN", "cost_mm"), ("easy", "PHY", "chatter_mm")]) \
+        == "medium HYBRID 101; extreme PURE_NN 3831.1; easy PHY 0.095"
 
 
 def test_evaluate_claims_fills_every_field_of_a_verdict() -> None:
@@ -515,13 +544,14 @@ def test_results_page_in_full() -> None:
     without caption) and the tables. Any dropped, reordered or altered line shows."""
     claims = [Claim("C1", "Abstract", "HYBRID | best", "0.74 mm", twin="easy: 0.5\nmm", verdict=PARTLY, detail="crit",
                     where="medium (HYBRID vs PHY)"),
+              Claim("P1", "SPEC §4", "Premise", "—", twin="PHY 2.00", verdict=REPRODUCED, detail="margin"),
               Claim("C2", "Sec. IV", "Second", "75.5 %", verdict=NOT_EVALUATED, detail="missing input: x"),
-              Claim("P1", "SPEC §4", "Premise", "—", twin="PHY 2.00", verdict=REPRODUCED, detail="margin")]
+              Claim("P2", "SPEC §4", "Second premise", "—", detail="missing input: y")]  # premises anywhere
     figures = [Artifact("fig4", "Fig. 4", "figures/fig4.png", caption="Tracking."),
                Artifact("anim", "Animation", "figures/a.gif"),
                Artifact("csv", "Table link", "tables/x.csv", caption="CSV."),
                Artifact("fig7", "Fig. 7", None, reason="no obstacle run")]
-    md = render_results_md(claims, figures, {"t1": ("Table I", "| a |\n|---|\n\n")},
+    md = render_results_md(claims, figures, {"t1": ("Table I", "| a |\n|---|\n\n"), "t2": ("Paired", "x\n")},
                            {"obstacle": "reports/metrics/obstacle.json"}, {"Data": "twin | seed 0", "Commit": "abc"},
                            extra_notes=["Note one."], findings={"Beyond the paper": ["HYBRID-SS | 0.25"]},
                            sections=["## Studies", "", "text", ""])
@@ -537,6 +567,7 @@ def test_results_page_in_full() -> None:
         "", "### Premise of the twin (not a claim of the paper)", "",
         "| # | Statement | Twin | Verdict | Criterion |", "|---|---|---|---|---|",
         "| P1 | Premise (SPEC §4) | PHY 2.00 | ✅ reproduced | margin |",
+        "| P2 | Second premise (SPEC §4) | — | ⚪ not evaluated | missing input: y |",
         "", _verdicts_line("on the twin"), "",
         "## Beyond the paper", "", "- HYBRID-SS \\| 0.25", "",
         "## Studies", "", "text", "",
@@ -550,7 +581,7 @@ def test_results_page_in_full() -> None:
         "### Animation", "", "![Animation](figures/a.gif)", "",
         "### Table link", "", "[Table link](tables/x.csv)", "", "CSV.", "",
         "### Fig. 7", "", "*Not generated:* no obstacle run", "",
-        "## Tables", "", "### Table I", "", "| a |", "|---|",
+        "## Tables", "", "### Table I", "", "| a |", "|---|", "", "### Paired", "", "x",
     ]
     assert md == "\n".join(want) + "\n"
 
