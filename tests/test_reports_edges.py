@@ -782,17 +782,20 @@ def test_table1_latex_exact() -> None:
 PAIRED = {
     "Easy": {"HYBRID_vs_PHY": {"e_mean_mm": {"p_value": 0.0123, "p_holm": 0.0456, "mean_diff": -1.23456,
                                              "ci_low": -2.0, "ci_high": -0.5, "a_better_frac": 0.75, "n": 12,
-                                             "test": "Wilcoxon", "significant": True, "ci": {"lo": 1.0}}}},
+                                             "test": "Wilcoxon", "alternative": "two-sided", "significant": True,
+                                             "ci": {"lo": 1.0}}}},
     "medium": {"t95_steps": {"PURE_NN_vs_PHY": {"p": 0.2, "method": "t-test"}},
                "HYBRID_vs_PURE_NN": {"cost_mm": {"p": {"holm": 0.5}, "pvalue": 0.04, "p_val": 0.9}}},
     "extreme": {"block1": {"HYBRID_vs_PHY": {"angle_deg": {"p_val": 0.7}}}, "PHY_vs_HYBRID": {"failed": {"p": 0.3}},
                 "note": "not a record"},
+    "HYBRID_vs_PURE_NN": {"p": 0.6},  # neither level nor metric in its path
 }
 
 
 def test_paired_table_reads_any_nesting() -> None:
     """Level (any case), metric (Table I keys, *_mm/_steps/_deg, failed) and comparison from the path in any order;
-    the p key by priority, never a mapping; numeric fields (not booleans) kept; test or method named; a
+    the p key by priority, never a mapping; numeric fields (not booleans) kept; test or method named (no other
+    text field); a
     comparison with a path in it names no pair; no Holm p anywhere → a NaN column; not a mapping → empty."""
     pt = T.paired_table(PAIRED, ["easy", "medium", "extreme"], ["PHY", "PURE_NN", "HYBRID"])
     base = {"p_holm": None, "mean_diff": None, "ci_low": None, "ci_high": None, "a_better_frac": None, "n": None,
@@ -809,6 +812,8 @@ def test_paired_table_reads_any_nesting() -> None:
          "p_value": 0.7},
         {**base, "level": "extreme", "comparison": "PHY_vs_HYBRID", "metric": "failed", "a": "PHY", "b": "HYBRID",
          "p_value": 0.3},
+        {**base, "level": "", "comparison": "HYBRID_vs_PURE_NN", "metric": "", "a": "HYBRID", "b": "PURE_NN",
+         "p_value": 0.6},
     ]
     assert list(pt.columns[:6]) == ["level", "comparison", "metric", "a", "b", "p_value"]
     no_holm = T.paired_table({"easy": {"A_vs_B": {"e_mean_mm": {"p": 0.1}}}}, ["easy"], [])
@@ -821,13 +826,14 @@ def test_paired_table_reads_any_nesting() -> None:
 def test_paired_record_orients_and_refuses_duplicates() -> None:
     """Stored B_vs_A: differences flip sign, A's share of wins is unknown (NaN), p and n as stored; the same pair
     twice (Easy and easy) is an error naming it; an empty table gives NaNs."""
-    rec = {"p_value": 0.01, "p_holm": 0.02, "mean_diff": 2.0, "median_diff": 1.0, "a_better_frac": 0.75, "n": 10}
+    rec = {"p_value": 0.01, "p_holm": 0.02, "mean_diff": 2.0, "median_diff": 0.5, "a_better_frac": 0.75, "n": 10}
     pt = T.paired_table({"easy": {"PHY_vs_HYBRID": {"cost_mm": rec}}}, ["easy"], [])
     got = T.paired_record(pt, "easy", "HYBRID", "PHY", "cost_mm")
-    assert _rec(pd.DataFrame([got])) == [{"p_holm": 0.02, "p_value": 0.01, "mean_diff": -2.0, "median_diff": -1.0,
+    assert _rec(pd.DataFrame([got])) == [{"p_holm": 0.02, "p_value": 0.01, "mean_diff": -2.0, "median_diff": -0.5,
                                           "a_better_frac": None, "n": 10.0}]
+    assert math.isnan(got["a_better_frac"])  # NaN, not None
     assert T.paired_record(pt, "easy", "PHY", "HYBRID", "cost_mm") == {
-        "p_holm": 0.02, "p_value": 0.01, "mean_diff": 2.0, "median_diff": 1.0, "a_better_frac": 0.75, "n": 10.0}
+        "p_holm": 0.02, "p_value": 0.01, "mean_diff": 2.0, "median_diff": 0.5, "a_better_frac": 0.75, "n": 10.0}
     assert math.isnan(T.paired_lookup(pt, "easy", "PHY", "HYBRID", "e_mean_mm"))
     dup = T.paired_table({"easy": {"PHY_vs_HYBRID": {"cost_mm": rec}}, "Easy": {"PHY_vs_HYBRID": {"cost_mm": rec}}},
                          ["easy"], [])
@@ -871,6 +877,7 @@ def test_paired_markdown_and_latex_exact() -> None:
     assert T.paired_latex(pt) == "\n".join(tex) + "\n"
     untyped = T.paired_table({"easy": {"A_vs_B": {"e_mean_mm": {"p": 0.1}}}}, ["easy"], [])
     assert "p: two-sided paired signed-rank test;" in T.paired_markdown(untyped)
+    assert T.paired_latex(untyped).splitlines()[6:8] == [tex[6], r"easy & A\_vs\_B & e\_mean\_mm & -- & -- & -- & 0.1 & -- \\"]
     assert "| easy | A_vs_B | e_mean_mm | — | — | — | 0.1 | — |" in T.paired_markdown(untyped)
     no_ci = T.paired_table({"easy": {"A_vs_B": {"e_mean_mm": {"p": 0.1, "mean_diff": 0.25, "ci_low": -1.0}}}},
                            ["easy"], [])
@@ -889,7 +896,7 @@ EXTRA_TRACKING = {
     "easy": {
         "PHY": {"e_mean_mm": {"mean": 2.0, "std": 0.5, "n": 12, "median": 1.75}, "t95_steps": {"mean": 20.0, "n": 12},
                 "t_1mm_steps": {"mean": 40.0, "std": 4.0, "n": 10}, "never_converged": {"count": 3, "n": 12},
-                "reached_1mm": {"mean": 6.0, "count": 6, "n": 12}, "outcomes": {"converged": 9, "n": 12},
+                "reached_1mm": {"mean": 2.0, "count": 6, "n": 12}, "outcomes": {"converged": 9, "n": 12},
                 "vision": {"e_mean_mm": {"mean": 2.5, "std": 0.25, "n": 12}, "failed": {"count": 1, "n": 12},
                            "inner": {"x_mm": 1.0}},
                 "note": "x", "failed": 0.25},
@@ -907,12 +914,13 @@ def _x(ctrl: str, metric: str, mean: float, std: float | None = None, n: float |
 
 def test_extra_tracking_metrics_flattens_every_cell() -> None:
     """Beyond Table I: the given controllers first then the others sorted (references marked, non-mappings
-    skipped); Table I metrics only as their median; count records as means; nested groups prefixed; outcomes
+    skipped); Table I metrics only as their median; count records as means (a cell with a mean is no count
+    record); nested groups prefixed; outcomes
     and non-numbers left out."""
     ex = T.extra_tracking_metrics(EXTRA_TRACKING, ["HYBRID", "PHY"], ["easy", "medium"], ["ALPHA"])
     assert _rec(ex) == [
         _x("PHY", "e_mean_mm median", 1.75, None, 12.0), _x("PHY", "t_1mm_steps", 40.0, 4.0, 10.0),
-        _x("PHY", "never_converged", 3.0, None, 12.0), _x("PHY", "reached_1mm", 6.0, None, 12.0),
+        _x("PHY", "never_converged", 3.0, None, 12.0), _x("PHY", "reached_1mm", 2.0, None, 12.0),
         _x("PHY", "vision.e_mean_mm", 2.5, 0.25, 12.0), _x("PHY", "vision.failed", 1.0, None, 12.0),
         _x("PHY", "vision.inner.x_mm", 1.0), _x("PHY", "failed", 0.25),
         _x("ALPHA (reference)", "e_mean_mm median", 0.9), _x("ZETA", "jerk", 1.5),
@@ -928,7 +936,7 @@ def test_extra_markdown_exact() -> None:
     want = [
         "| Config. | Controller | e_mean_mm median | t_1mm_steps | never_converged | reached_1mm | failed | jerk |",
         "|---|---|---|---|---|---|---|---|",
-        "| Easy | PHY | 1.75 | 40 ± 4 | 3 | 6 | 0.25 | — |",
+        "| Easy | PHY | 1.75 | 40 ± 4 | 3 | 2 | 0.25 | — |",
         "| Easy | ALPHA (reference) | 0.90 | — | — | — | — | — |",
         "| Easy | ZETA | — | — | — | — | — | 1.50 |",
         "\nmean ± std over targets × seeds; `never_converged`/`reached_1mm`: counts; `… median`: median over targets. "
@@ -940,23 +948,31 @@ def test_extra_markdown_exact() -> None:
 
 def test_variants_table_baseline_row_and_zero_baseline() -> None:
     """The baseline's own row has no Δ, ratio or p (even with a record named after it); a zero baseline mean gives
-    no ratio (not a division error); no never_converged → '—'; no audit → NaN; the paper's learned ones out."""
+    no ratio (not a division error), one below 1 does; no never_converged → '—'; the audit of that level and
+    controller, NaN without; the paper's learned ones out."""
     tr = {"easy": {"PHY": {"e_mean_mm": {"mean": 0.0, "median": 0.0}},
                    "HYBRID-SS": {"e_mean_mm": {"mean": 2.0, "median": 1.0}, "never_converged": {"count": 2, "n": 10}}},
           "medium": {"PHY": {"e_mean_mm": {"mean": 4.0, "median": 3.0}, "never_converged": {"count": 1, "n": 10}},
                      "HYBRID-SS": {"e_mean_mm": {"mean": 3.0}}, "PURE_NN": {"e_mean_mm": {"mean": 1.0}}},
           "paired": {"medium": {"HYBRID-SS_vs_PHY": {"e_mean_mm": {"mean_diff": -1.0, "p_holm": 0.04}},
-                                "PHY_vs_PHY": {"e_mean_mm": {"mean_diff": 9.0, "p_holm": 0.9}}}}}
-    vt = T.variants_table(tr, None, ["PHY", "PURE_NN", "HYBRID-SS"], ["easy", "medium"], ("PHY", "PURE_NN", "HYBRID"))
+                                "PHY_vs_PHY": {"e_mean_mm": {"mean_diff": 9.0, "p_holm": 0.9}}}},
+          "extreme": {"PHY": {"e_mean_mm": {"mean": 0.5}}, "HYBRID-SS": {"e_mean_mm": {"mean": 0.25}}}}
+    audit = {"medium": {"HYBRID-SS": {"cosine_mean": 0.9, "scale_mean": 1.1}},
+             "easy": {"PHY": {"cosine_mean": 0.5, "scale_mean": 0.25}}}
+    vt = T.variants_table(tr, audit, ["PHY", "PURE_NN", "HYBRID-SS"], ["easy", "medium", "extreme"],
+                          ("PHY", "PURE_NN", "HYBRID"))
 
     def row(lv: str, c: str, mean: float, med: float | None, nc: str, d: float | None = None,
-            ratio: float | None = None, p: float | None = None) -> dict:
+            ratio: float | None = None, p: float | None = None, cos: float | None = None,
+            scale: float | None = None) -> dict:
         return {"level": lv, "controller": c, "e_mean mean (mm)": mean, "e_mean median (mm)": med, "never converged": nc,
-                "Δ vs PHY (mm)": d, "ratio to PHY": ratio, "p (Holm)": p, "J cosine vs oracle": None,
-                "J scale vs oracle": None}
+                "Δ vs PHY (mm)": d, "ratio to PHY": ratio, "p (Holm)": p, "J cosine vs oracle": cos,
+                "J scale vs oracle": scale}
 
-    assert _rec(vt) == [row("easy", "PHY", 0.0, 0.0, "—"), row("easy", "HYBRID-SS", 2.0, 1.0, "2/10"),
-                        row("medium", "PHY", 4.0, 3.0, "1/10"), row("medium", "HYBRID-SS", 3.0, None, "—", -1.0, 0.75, 0.04)]
+    assert _rec(vt) == [row("easy", "PHY", 0.0, 0.0, "—", cos=0.5, scale=0.25), row("easy", "HYBRID-SS", 2.0, 1.0, "2/10"),
+                        row("medium", "PHY", 4.0, 3.0, "1/10"),
+                        row("medium", "HYBRID-SS", 3.0, None, "—", -1.0, 0.75, 0.04, 0.9, 1.1),
+                        row("extreme", "PHY", 0.5, None, "—"), row("extreme", "HYBRID-SS", 0.25, None, "—", ratio=0.5)]
 
 
 def test_trained_vs_model_less_lines_exact() -> None:
@@ -988,6 +1004,7 @@ def test_trained_vs_model_less_lines_exact() -> None:
     ]
     assert list(vs.verdict) == ["lower, not significantly", "does not beat", "lower, not significantly",
                                 "not compared", "not compared"]
+    assert list(vs.level) == levels
     assert list(vs.trained) == ["NN", "NN", "NN", "", "NN"] and list(vs.model_less) == ["ML", "ML", "ML", "ML", ""]
     e = vs.iloc[0]
     assert (e.trained_mean, e.trained_median, e.model_less_mean, e.model_less_median, e.mean_diff, e.n, e.p_holm) == \
@@ -1058,10 +1075,12 @@ def test_twin_fidelity_and_curation_tables_exact() -> None:
 
 
 def test_write_table_writes_each_file(tmp_path: Path) -> None:
-    """CSV without the index, Markdown and LaTeX as given, in that order; no LaTeX → no .tex file."""
+    """CSV without the index, Markdown and LaTeX as given, in that order; either text None → no such file (the
+    other still written)."""
     df = pd.DataFrame({"a": [1, 2]})
     assert T.write_table(df, "md text", "tex text", tmp_path / "t") == [tmp_path / f"t.{s}" for s in ("csv", "md", "tex")]
     assert (tmp_path / "t.csv").read_text() == "a\n1\n2\n" and (tmp_path / "t.md").read_text() == "md text"
     assert (tmp_path / "t.tex").read_text() == "tex text"
     assert T.write_table(df, "md", None, tmp_path / "u") == [tmp_path / "u.csv", tmp_path / "u.md"]
     assert not (tmp_path / "u.tex").exists()
+    assert T.write_table(df, None, "tex", tmp_path / "v") == [tmp_path / "v.csv", tmp_path / "v.tex"]
