@@ -54,7 +54,8 @@ MODULES: dict[str, tuple[str, list[str]]] = {
                                                   "tests/test_control_edges.py"]),
 }
 # what the tests read besides robot/ and tests/ (mutmut copies those two)
-ALSO_COPY = ["params.yaml", "dvc.yaml", "profiles", "stages", "benchmarks", "README.md", "docs", ".importlinter"]
+ALSO_COPY = ["params.yaml", "dvc.yaml", "profiles", "stages", "benchmarks", "README.md", "docs", ".importlinter",
+             "reports/bench"]  # test_bench_tables reads the benchmark records
 STATUS = {1: "killed", 3: "killed", 0: "survived", 5: "no_tests", 33: "no_tests", 36: "timeout",
           -24: "timeout", 24: "timeout", 152: "timeout", 255: "timeout", 37: "killed", -11: "crashed",
           -9: "crashed", None: "not_checked"}
