@@ -3,11 +3,30 @@ each test here kills mutants that survived them (scripts/mutation.sh; docs/mutat
 
 from __future__ import annotations
 
+import dataclasses
+import time
+
 import numpy as np
 import pytest
 
+from robot.config import robot_config
+from robot.control.config import ControlConfig
+from robot.control.controller import ShapeController, StepDiagnostics, controller_for
+from robot.control.safety import fill_poses
 from robot.control.solver import _INF, StepSolver, dls_step
-from robot.kinematics import RackBounds
+from robot.control.sources import JacobianResult, JacobianSource, JacobianState, PhySource
+from robot.kinematics import (
+    Geometry,
+    RackBounds,
+    fk_and_jacobian,
+    local_poses,
+    pcc_forward,
+    position_rows,
+    project_command,
+    segment_bend_length,
+)
+from robot.types import Event
+from tests.fixtures.params import fixture_params, section
 
 # ---------------------------------------------------------------- the step solver
 
@@ -203,3 +222,339 @@ def test_qp_reads_a_float32_command_as_float64() -> None:
     want = StepSolver("qp", bounds, RATE_E).solve(np.eye(4), e, np.ones(4), 0.25, q32.astype(np.float64)).dq
     np.testing.assert_array_equal(got, want)
     assert got[3] == 159.9 - 159.0
+
+
+# ---------------------------------------------------------------- the controller
+
+RC = robot_config(fixture_params())
+GEOM = Geometry.from_config(RC)
+BOUNDS = RackBounds.from_config(RC)
+N = GEOM.n_segments
+RATE = float(RC.rate_limit_mm)
+MS = 1_000_000  # ns per ms
+CC = section(ControlConfig, "control")
+# a feasible, bent command (the five segments bent by different amounts) and a previous one 0.4 mm per rack away
+Q0 = np.array([60.0, 50.0, 75.0, 70.0, 40.0, 44.0, 90.0, 96.0, 55.0, 52.0])
+Q_PREV = Q0 - np.array([0.4, -0.3, 0.2, 0.1, -0.4, 0.3, 0.25, -0.15, 0.35, -0.2])
+# target offsets per node (mm): node 3 the worst (norm 5), nodes 1 and 4 above the 3 mm clip, the mean under 5
+OFFSETS = np.array([[3.2, -2.4], [0.5, 0.7], [-3.0, 4.0], [1.2, -3.1], [-0.6, -0.2]])
+
+
+def cfg_with(cfg: ControlConfig = CC, *, kind: str = "dls", trust: bool = False, latency: bool = False,
+             **dls: float) -> ControlConfig:
+    """The fixture's control config with the solver kind, the trust region, latency and DLS knobs set."""
+    return dataclasses.replace(
+        cfg, solver=dataclasses.replace(cfg.solver, kind=kind, trust=dataclasses.replace(cfg.solver.trust, enabled=trust)),
+        latency=dataclasses.replace(cfg.latency, enabled=latency), dls=dataclasses.replace(cfg.dls, **dls))
+
+
+class Recorder(JacobianSource):
+    """A source that records what the controller tells it and returns a fixed J (or J_phy when None)."""
+
+    def __init__(self, j: np.ndarray | None = None, *, phy: bool = False, fault: bool = False,
+                 beta: np.ndarray | None = None) -> None:
+        self.j, self.is_phy, self.fault, self.beta = j, phy, fault, beta
+        self.observed: list[tuple[np.ndarray, np.ndarray]] = []
+        self.resets: list[np.ndarray] = []
+        self.states: list[JacobianState] = []
+
+    def reset(self, q0: np.ndarray) -> None:
+        self.resets.append(np.array(q0))
+
+    def observe(self, positions: np.ndarray, q_ref: np.ndarray) -> None:
+        self.observed.append((np.array(positions), np.array(q_ref)))
+
+    def jacobian(self, st: JacobianState) -> JacobianResult:
+        self.states.append(st)
+        return JacobianResult(st.j_phy if self.j is None else self.j, self.beta, self.fault)
+
+
+def by_hand_step(cfg: ControlConfig, q: np.ndarray, q_prev: np.ndarray, p: np.ndarray, target: np.ndarray,
+                 j: np.ndarray) -> dict:
+    """One step of paper §III-C written out: the clipped error, the gain ramp, the smoothing, the Gaussian
+    node weight, the adaptive damping and the closed-form DLS step (what ``dls`` proposes)."""
+    c = cfg.dls
+    e = target - p.reshape(N, 2)
+    en = np.hypot(e[:, 0], e[:, 1])
+    k = int(np.argmax(en))
+    e_step = (e * np.minimum(1.0, c.e_clip_mm / en)[:, None]).reshape(-1)
+    gain = c.gain_near + (c.gain - c.gain_near) * min(1.0, en.mean() / c.e_gain_mm)
+    a, b = (1.0 - c.smoothing) * gain, c.smoothing * (q - q_prev)
+    g = np.exp(-0.5 * ((np.arange(N) - k) / c.gauss_sigma_nodes) ** 2)
+    w = np.repeat(c.weight_floor + (1.0 - c.weight_floor) * g, 2)
+    smin = np.linalg.svd(np.sqrt(w)[:, None] * j, compute_uv=False).min()
+    lam = c.lambda_min + (c.lambda_max * (1.0 - smin / c.sigma0) ** 2 if smin < c.sigma0 else 0.0)
+    jtw = j.T * w
+    dq = np.linalg.solve(jtw @ j + lam * np.eye(2 * N), jtw @ e_step)
+    sv = np.linalg.svd(j, compute_uv=False)
+    return {"e": e, "en": en, "k": k, "e_step": e_step, "a": a, "b": b, "w": w, "lam": lam, "dq": dq,
+            "cond": sv.max() / sv.min(), "prop": q + a * dq + b}
+
+
+def frame(q: np.ndarray) -> np.ndarray:
+    """The vision poses (N+1, 3) of an ideal PCC robot at q (node 0 the base)."""
+    return pcc_forward(q, GEOM)
+
+
+def j_phy(q: np.ndarray) -> np.ndarray:
+    return fk_and_jacobian(q, GEOM)[1][position_rows(N)]
+
+
+@pytest.mark.parametrize("kind", ["dls", "qp"])
+def test_one_phy_step_by_hand(kind: str) -> None:
+    """One PHY step, every number by hand (by_hand_step): the error clipped per node at e_clip_mm, the
+    gain ramp gain_near → gain over e_gain_mm (here 0.4 + 0.6·ē/5), a = (1 − s)·gain, b = s·(q − q_prev),
+    the Gaussian weight peaked at the worst node with its floor, λ = λ_min + λ_max(1 − σ_min/σ0)² (σ_min
+    < σ0 here), and the diagnostics (cond of J, λ, worst node 1-based, mean error, frame age, solver, trust
+    radius = the rate with the trust region off, no events). Catches nearly any slip in ``_step``'s
+    arithmetic or in ``node_weights`` / ``weights_and_damping``; the QP (nothing active) gives the same."""
+    cfg = cfg_with(kind=kind, gain_near=0.4)
+    p = frame(Q0)
+    target = p[1:, :2] + OFFSETS
+    h = by_hand_step(cfg, Q0, Q_PREV, p[1:, :2].reshape(-1), target, j_phy(Q0))
+    assert h["k"] == 2 and 1 < h["en"].mean() < 5 and h["lam"] > cfg.dls.lambda_min  # the regimes this test means
+    ctrl = ShapeController(RC, cfg)
+    ctrl.reset(Q0, Q_PREV)
+    out = ctrl.step(p, 10 * MS, 14 * MS, target)
+    np.testing.assert_allclose(out.q_cmd, h["prop"], rtol=0, atol=1e-9)
+    d = out.diag
+    assert (d.mode, d.worst_node, d.solver, d.safety_net, d.n_at_limit, d.events) == ("normal", 3, kind, False, 0, [])
+    assert d.frame_age_ms == 4.0 and d.trust_mm == RATE and np.isnan(d.rho) and d.beta is None
+    assert d.net_change_mm < 1e-9
+    np.testing.assert_allclose([d.lam, d.cond, d.e_vision_mm], [h["lam"], h["cond"], h["en"].mean()], rtol=1e-9)
+    np.testing.assert_array_equal(d.jacobian, j_phy(Q0))
+    np.testing.assert_array_equal(ctrl.q, out.q_cmd)  # the state moves on: q ← q_cmd, q_prev ← q
+    np.testing.assert_array_equal(ctrl.q_prev, Q0)
+    out.q_cmd[0] += 1.0  # the output is a copy: the controller's state is not the caller's array
+    assert ctrl.q[0] != out.q_cmd[0]
+
+
+def test_gain_is_full_beyond_e_gain_and_damping_minimal_when_well_conditioned() -> None:
+    """Far from the target (ē > e_gain_mm) the gain is ``gain`` itself, not more (the ramp is capped at 1);
+    with a well-conditioned J (σ_min(W½J) ≥ σ0) λ = λ_min exactly. A fixed J from a source (not J_phy) is
+    the one used."""
+    jf = np.diag(np.linspace(1.0, 2.0, 2 * N)) + 0.1 * np.eye(2 * N, k=1)
+    cfg = cfg_with(gain_near=0.4, gain=0.9, e_gain_mm=2.0)
+    p = frame(Q0)
+    target = p[1:, :2] + OFFSETS
+    h = by_hand_step(cfg, Q0, Q_PREV, p[1:, :2].reshape(-1), target, jf)
+    assert h["en"].mean() > 2.0 and h["lam"] == cfg.dls.lambda_min
+    assert h["a"] == 0.5 * 0.9
+    ctrl = ShapeController(RC, cfg, source=Recorder(jf))
+    ctrl.reset(Q0, Q_PREV)
+    out = ctrl.step(p, 0, 0, target)
+    np.testing.assert_allclose(out.q_cmd, h["prop"], rtol=0, atol=1e-9)
+    assert out.diag.lam == cfg.dls.lambda_min
+    np.testing.assert_array_equal(out.diag.jacobian, jf)
+
+
+def test_node_weights_and_damping_exact() -> None:
+    """The Gaussian node weight (floor 0.25, σ = 1 node) at two peaks, times ``node_gain``; the damping at
+    σ_min above and below σ0 = 0.1 (J = diag, so σ_min is read off); ``dls`` is their DLS step."""
+    ctrl = ShapeController(RC, CC)
+    g = np.exp(-0.5 * (np.arange(N) - 1.0) ** 2)
+    np.testing.assert_allclose(ctrl.node_weights(1), 0.25 + 0.75 * g, rtol=1e-14)
+    np.testing.assert_allclose(ctrl.node_weights(4), 0.25 + 0.75 * np.exp(-0.5 * (np.arange(N) - 4.0) ** 2), rtol=1e-14)
+    ctrl.node_gain = np.array([1.0, 2.0, 1.0, 0.5, 3.0])
+    np.testing.assert_allclose(ctrl.node_weights(1), (0.25 + 0.75 * g) * ctrl.node_gain, rtol=1e-14)
+    ctrl.node_gain = np.ones(N)
+    # J = diag(σ): σ_min(W½J) = min √w_i σ_i; node 1's rows the worst-weighted at peak 4: w = 0.25 + 0.75e⁻⁸
+    sig = np.array([0.09, 0.5, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    d = StepDiagnostics()
+    w, lam = ctrl.weights_and_damping(np.diag(sig), 4, d)
+    smin = np.sqrt(0.25 + 0.75 * np.exp(-8.0)) * 0.09
+    np.testing.assert_allclose(w, np.repeat(ctrl.node_weights(4), 2), rtol=1e-14)
+    np.testing.assert_allclose(lam, 0.01 + 0.5 * (1.0 - smin / 0.1) ** 2, rtol=1e-12)
+    assert d.lam == lam
+    w, lam = ctrl.weights_and_damping(np.diag(sig * 10.0), 4)  # σ_min > σ0: λ_min
+    assert lam == 0.01
+    e = np.linspace(-1.0, 1.0, 2 * N)
+    w, lam = ctrl.weights_and_damping(np.diag(sig), 4)
+    want = np.linalg.solve(np.diag(w * sig * sig + lam), w * sig * e)
+    np.testing.assert_allclose(ctrl.dls(np.diag(sig), e, 4, d), want, rtol=1e-12)
+
+
+def test_a_hold_step_reports_the_defaults() -> None:
+    """No frame yet: hold, q_cmd = q, and every diagnostic the step did not reach at its default
+    (NaN cond / λ / error / age / trust / ρ, worst node −1, no solver, no net, no J) — what the runner
+    records on a hold step; n_at_limit counts the held command (rack 2 at 10 mm: at rack_min)."""
+    ctrl = ShapeController(RC, CC, name="H")
+    q0 = Q0.copy()
+    q0[1] = 10.0
+    ctrl.reset(q0)
+    out = ctrl.step(None, None, 7 * MS, frame(Q0)[1:, :2])
+    d = out.diag
+    np.testing.assert_array_equal(out.q_cmd, q0)
+    assert (d.mode, d.worst_node, d.solver, d.safety_net, d.net_change_mm, d.n_at_limit) == ("hold", -1, "", False, 0.0, 1)
+    assert all(np.isnan([d.cond, d.lam, d.e_vision_mm, d.frame_age_ms, d.trust_mm, d.rho]))
+    assert d.beta is None and d.jacobian is None
+    assert d.events == [Event(7 * MS, "hold", {"reason": "no_fresh_frame", "detail": "", "controller": "H"})]
+    assert StepDiagnostics().compute_ms == 0.0 and StepDiagnostics().events == []
+
+
+def test_compute_ms_is_the_step_time_in_ms(monkeypatch: pytest.MonkeyPatch) -> None:
+    """compute_ms = (end − start of the step) in ms, read from perf_counter (stubbed: no wall clock)."""
+    ticks = iter([100.0])
+    monkeypatch.setattr(time, "perf_counter", lambda: next(ticks, 100.25))
+    ctrl = ShapeController(RC, CC)
+    ctrl.reset(Q0)
+    assert ctrl.step(None, None, 0, frame(Q0)[1:, :2]).diag.compute_ms == 250.0
+
+
+def test_step_errors_hold_with_the_reason() -> None:
+    """An exception inside the step never escapes: a command more than a step outside the rack range
+    (the safety net cannot reach the range: InfeasibleCommandError) holds with reason ``infeasible``; a
+    target of the wrong size (a ValueError) with reason ``error`` and the exception named."""
+    ctrl = ShapeController(RC, cfg_with(kind="qp"), name="E")
+    q_out = Q0.copy()
+    q_out[3] = 170.0  # rack 4 10 mm above rack_max
+    ctrl.reset(q_out)
+    out = ctrl.step(frame(Q0), 0, 0, frame(Q0)[1:, :2])
+    np.testing.assert_array_equal(out.q_cmd, q_out)
+    (ev,) = out.diag.events
+    assert (out.diag.mode, ev.t_ns, ev.kind, ev.details["reason"], ev.details["controller"]) == ("hold", 0, "hold", "infeasible", "E")
+    assert ev.details["detail"].startswith("segment 2: previous q_R = 170.000 mm")
+    ctrl.reset(Q0)
+    out = ctrl.step(frame(Q0), 0, 3 * MS, np.zeros(2 * N + 1))
+    (ev,) = out.diag.events
+    assert (out.diag.mode, ev.t_ns, ev.details["reason"]) == ("hold", 3 * MS, "error")
+    assert ev.details["detail"].startswith("ValueError: cannot reshape")
+    np.testing.assert_array_equal(out.q_cmd, Q0)
+
+
+def test_bad_target_and_too_few_seen_nodes_hold() -> None:
+    """A non-finite target holds (``bad_target``); fewer than min_seen_nodes seen holds (``vision_missing``),
+    exactly min_seen_nodes seen does not."""
+    cfg = dataclasses.replace(CC, safety=dataclasses.replace(CC.safety, min_seen_nodes=3))
+    ctrl = ShapeController(RC, cfg, name="M")
+    ctrl.reset(Q0)
+    target = frame(Q0)[1:, :2] + 1.0
+    bad = target.copy()
+    bad[2, 1] = np.nan
+    out = ctrl.step(frame(Q0), 0, 0, bad)
+    assert out.diag.mode == "hold" and out.diag.events[-1].details["reason"] == "bad_target"
+    p = frame(Q0)
+    p[[1, 2], :] = np.nan  # 3 of 5 seen: enough
+    assert ctrl.step(p, MS, MS, target).diag.mode == "normal"
+    p[3, :] = np.nan  # 2 of 5 seen
+    out = ctrl.step(p, 2 * MS, 2 * MS, target)
+    assert out.diag.mode == "hold" and out.diag.events[-1] == Event(2 * MS, "hold", {"reason": "vision_missing",
+                                                                                  "detail": "", "controller": "M"})
+
+
+def hand_poses(dx: float = 0.0) -> np.ndarray:
+    """Hand-made node poses (N+1, 3) on an integer grid (so that a shift of 120 mm is exact), node 3
+    shifted by dx in x."""
+    p = np.array([[0.0, 0.0, 0.0], [0.0, 100.0, 0.0], [8.0, 200.0, 0.1], [24.0, 296.0, 0.2], [48.0, 390.0, 0.3],
+                  [80.0, 480.0, 0.4]])
+    p[3, 0] += dx
+    return p
+
+
+def test_vision_jump_threshold_and_candidate() -> None:
+    """A node moving exactly max_pose_jump_mm (120) is accepted, more is rejected (event vision_jump, the
+    last good frame kept); a second frame agreeing with the rejected one is believed, one that jumps from
+    it too is rejected again. Jumps are judged on the nodes seen in both frames only."""
+    src = Recorder(phy=True)
+    ctrl = ShapeController(RC, CC, name="J", source=src)
+    ctrl.reset(Q0)
+    tgt = hand_poses()[1:, :2]
+    ctrl.step(hand_poses(), 0, 0, tgt)
+    out = ctrl.step(hand_poses(120.0), 20 * MS, 20 * MS, tgt)  # exactly the limit: accepted
+    assert [e.kind for e in out.diag.events] == [] and len(src.observed) == 2
+    out = ctrl.step(hand_poses(240.5), 40 * MS, 40 * MS, tgt)  # 120.5 from the last accepted: rejected
+    assert out.diag.events[0] == Event(40 * MS, "vision_jump", {"controller": "J"}) and len(src.observed) == 2
+    assert out.diag.frame_age_ms == 20.0  # the last accepted frame (t = 20 ms) is still the one used
+    out = ctrl.step(hand_poses(0.0), 60 * MS, 60 * MS, tgt)  # 120 from the last good one, 240.5 from the candidate
+    assert out.diag.events == []  # accepted: it does not jump from the last accepted frame
+    out = ctrl.step(hand_poses(200.0), 80 * MS, 80 * MS, tgt)
+    assert out.diag.events[0].kind == "vision_jump"
+    out = ctrl.step(hand_poses(330.0), 100 * MS, 100 * MS, tgt)  # 130 from the candidate (200): rejected again
+    assert out.diag.events[0].kind == "vision_jump" and out.diag.frame_age_ms == 40.0
+    out = ctrl.step(hand_poses(330.0), 120 * MS, 120 * MS, tgt)  # agrees with the candidate (330): believed
+    assert "vision_jump" not in [e.kind for e in out.diag.events] and out.diag.frame_age_ms == 0.0
+    p = hand_poses(1000.0)
+    p[3, :2] = np.nan  # the jumping node unseen in the new frame: no common node moved
+    out = ctrl.step(p, 140 * MS, 140 * MS, tgt)
+    assert "vision_jump" not in [e.kind for e in out.diag.events]
+    blind = np.full((N + 1, 3), np.nan)
+    out = ctrl.step(blind, 160 * MS, 160 * MS, tgt)  # nothing seen in common at all: not a jump (accepted, then a hold)
+    assert [(e.kind, e.details["reason"]) for e in out.diag.events] == [("hold", "vision_missing")]
+    assert ctrl.step(hand_poses(), 180 * MS, 180 * MS, tgt).diag.events == []
+
+
+def test_frame_order_freshness_and_what_the_source_observes() -> None:
+    """A frame older than the last accepted is ignored; one with the same capture time replaces the poses
+    but is not fresh (the source does not observe it again); a newer one is observed with its positions
+    (nodes 1..N, x, y) and the command it reflects (latency model). reset tells the source q0."""
+    src = Recorder(phy=True)
+    ctrl = ShapeController(RC, cfg_with(CC, latency=False), source=src, control_hz=50.0)  # P = P_vision
+    ctrl.reset(Q0, Q_PREV)
+    np.testing.assert_array_equal(src.resets[-1], Q0)
+    tgt = frame(Q0)[1:, :2]
+    p0 = frame(Q0)
+    out = ctrl.step(p0, 100 * MS, 110 * MS, tgt)
+    assert out.diag.frame_age_ms == 10.0 and len(src.observed) == 1
+    np.testing.assert_array_equal(src.observed[0][0], p0[1:, :2].reshape(-1))
+    np.testing.assert_array_equal(src.observed[0][1], Q0)  # before any command: the start command
+    out = ctrl.step(frame(Q0 + 0.1), 90 * MS, 130 * MS, tgt)  # older: ignored, age from t = 100 ms
+    assert out.diag.frame_age_ms == 30.0 and len(src.observed) == 1
+    out = ctrl.step(frame(Q0 + 0.2), 100 * MS, 140 * MS, tgt)  # same capture time: used, not observed
+    assert out.diag.frame_age_ms == 40.0 and len(src.observed) == 1
+    np.testing.assert_allclose(out.diag.e_vision_mm, np.linalg.norm(frame(Q0 + 0.2)[1:, :2] - tgt, axis=1).mean(),
+                               rtol=1e-12)
+    out = ctrl.step(frame(Q0), 165 * MS, 170 * MS, tgt)  # newer: observed; it shows the command of t ≤ 165 − 30 − 20
+    assert len(src.observed) == 2
+    (t1, q1), (t2, q2) = list(ctrl._history)[:2]
+    assert (t1, t2) == (110 * MS, 130 * MS) and not np.array_equal(q1, q2)
+    np.testing.assert_array_equal(src.observed[1][1], q1)  # the one sent at 110 ms
+
+
+def test_stale_camera_threshold_and_events() -> None:
+    """A frame exactly stale_ms (300) old is still used; older holds, with camera_stale once (its age),
+    and camera_resumed (its age) when a fresh frame comes."""
+    ctrl = ShapeController(RC, CC, name="S")
+    ctrl.reset(Q0)
+    tgt = frame(Q0)[1:, :2]
+    ctrl.step(frame(Q0), 0, 0, tgt)
+    out = ctrl.step(None, None, 300 * MS, tgt)
+    assert out.diag.mode == "normal" and out.diag.frame_age_ms == 300.0
+    out = ctrl.step(None, None, 301 * MS, tgt)
+    assert out.diag.events == [Event(301 * MS, "camera_stale", {"age_ms": 301.0, "controller": "S"}),
+                               Event(301 * MS, "hold", {"reason": "no_fresh_frame", "detail": "", "controller": "S"})]
+    out = ctrl.step(frame(ctrl.q), 320 * MS, 325 * MS, tgt)
+    assert out.diag.events == [Event(325 * MS, "camera_resumed", {"age_ms": 5.0, "controller": "S"})]
+    assert out.diag.mode == "normal"
+
+
+def test_missing_node_events_and_bridge_fill() -> None:
+    """More than max_missing_nodes (1) unseen: event vision_missing (with the count) once, and
+    vision_recovered (count 0) when back; exactly one unseen is quiet. The unseen node is filled by
+    the bridge between its seen neighbours with the arc lengths of the command the frame reflects
+    (``fill: bridge``), or by the PCC chain at the current command (``fill: pcc``)."""
+    ctrl = ShapeController(RC, CC, name="V")
+    ctrl.reset(Q0)
+    tgt = frame(Q0)[1:, :2] + 0.5
+    p = frame(Q0)
+    p[2] = np.nan
+    assert ctrl.step(p, 0, 0, tgt).diag.events == []
+    p[4] = np.nan
+    assert ctrl.step(p, MS, MS, tgt).diag.events == [Event(MS, "vision_missing", {"missing": 2, "controller": "V"})]
+    assert ctrl.step(p, 2 * MS, 2 * MS, tgt).diag.events == []
+    out = ctrl.step(frame(Q0), 3 * MS, 3 * MS, tgt)
+    assert out.diag.events == [Event(3 * MS, "vision_recovered", {"missing": 0, "controller": "V"})]
+
+    shown = Q0 + np.tile([3.0, -3.0], N)  # the robot bends more than the command says
+    p = frame(shown)
+    p[2] = np.nan
+    for fill in ("bridge", "pcc"):
+        cfg = dataclasses.replace(CC, safety=dataclasses.replace(CC.safety, fill=fill))
+        ctrl = ShapeController(RC, cfg)
+        ctrl.reset(Q0)
+        lengths = segment_bend_length(Q0, GEOM)[1] if fill == "bridge" else None
+        filled, missing = fill_poses(p, local_poses(Q0, GEOM), lengths)
+        assert missing == 1
+        out = ctrl.step(p, 0, 0, tgt)
+        np.testing.assert_allclose(out.diag.e_vision_mm, np.linalg.norm(filled[1:, :2] - tgt, axis=1).mean(), rtol=1e-12)
+    assert np.abs(fill_poses(p, local_poses(Q0, GEOM), segment_bend_length(Q0, GEOM)[1])[0][2, :2]
+                  - fill_poses(p, local_poses(Q0, GEOM))[0][2, :2]).max() > 0.1  # the two fills differ here
