@@ -558,3 +558,109 @@ def test_missing_node_events_and_bridge_fill() -> None:
         np.testing.assert_allclose(out.diag.e_vision_mm, np.linalg.norm(filled[1:, :2] - tgt, axis=1).mean(), rtol=1e-12)
     assert np.abs(fill_poses(p, local_poses(Q0, GEOM), segment_bend_length(Q0, GEOM)[1])[0][2, :2]
                   - fill_poses(p, local_poses(Q0, GEOM))[0][2, :2]).max() > 0.1  # the two fills differ here
+
+
+def lat_cfg(mode: str, max_ms: float = 250.0) -> ControlConfig:
+    return dataclasses.replace(cfg_with(CC, latency=True), latency=dataclasses.replace(
+        CC.latency, mode=mode, extra_ms=30.0, max_ms=max_ms))
+
+
+@pytest.mark.parametrize(("max_ms", "factor"), [(250.0, 3.5), (50.0, 2.5)])
+def test_taylor_latency_compensation_exact(max_ms: float, factor: float) -> None:
+    """``taylor``: P = P_vision + J (q − q_prev)·f·Δt with Δt = frame age (40 ms) + extra (30 ms), capped
+    at max_ms: f·Δt = 50 Hz × 70 ms = 3.5, or 2.5 under a 50 ms cap."""
+    ctrl = ShapeController(RC, lat_cfg("taylor", max_ms), control_hz=50.0)
+    ctrl.reset(Q0, Q_PREV)
+    p = frame(Q0)
+    target = p[1:, :2] + OFFSETS
+    out = ctrl.step(p, 100 * MS, 140 * MS, target)
+    p_comp = p[1:, :2].reshape(-1) + j_phy(Q0) @ ((Q0 - Q_PREV) * factor)
+    want = np.linalg.norm(target - p_comp.reshape(N, 2), axis=1).mean()
+    np.testing.assert_allclose(out.diag.e_vision_mm, want, rtol=1e-12)
+
+
+def test_taylor_latency_of_a_frame_from_the_future_is_the_extra_only() -> None:
+    """A capture time after the step time (clock skew): the frame age counts as 0, not negative."""
+    ctrl = ShapeController(RC, lat_cfg("taylor"), control_hz=25.0)
+    ctrl.reset(Q0, Q_PREV)
+    p = frame(Q0)
+    target = p[1:, :2] + OFFSETS
+    out = ctrl.step(p, 110 * MS, 100 * MS, target)
+    p_comp = p[1:, :2].reshape(-1) + j_phy(Q0) @ ((Q0 - Q_PREV) * 25.0 * 0.030)
+    np.testing.assert_allclose(out.diag.e_vision_mm, np.linalg.norm(target - p_comp.reshape(N, 2), axis=1).mean(),
+                               rtol=1e-12)
+
+
+def moving_history(ctrl: ShapeController, steps: int) -> list[np.ndarray]:
+    """Steps at t = 0, 20, 40, … ms with a far target (every command moves); returns the commands sent."""
+    ctrl.reset(Q0, Q_PREV)
+    target = frame(Q0 + np.tile([20.0, -20.0], N))[1:, :2]
+    sent = []
+    for k in range(steps):
+        sent.append(ctrl.step(frame(ctrl.q), k * 20 * MS, k * 20 * MS, target).q_cmd)
+    assert all(np.abs(x - y).max() > 0.01 for x, y in zip(sent, sent[1:], strict=False))
+    return sent
+
+
+def test_command_history_boundaries() -> None:
+    """command_reflected(t) = the newest command sent at or before t − extra − 1/f (+1 ns of rounding
+    slack), the start command before any; motion_since_frame (history mode) = q − that command at the
+    frame's age + extra, capped at max_ms; a second reset starts a new history at its own q0."""
+    ctrl = ShapeController(RC, lat_cfg("history", max_ms=60.0), control_hz=50.0)
+    c = moving_history(ctrl, 5)  # sent at 0, 20, 40, 60, 80 ms
+    np.testing.assert_array_equal(ctrl.command_reflected(90 * MS), c[2])  # t_ref = 40 ms: the one sent at 40
+    np.testing.assert_array_equal(ctrl.command_reflected(90 * MS - 1), c[2])  # 1 ns early: still (slack)
+    np.testing.assert_array_equal(ctrl.command_reflected(90 * MS - 2), c[1])
+    np.testing.assert_array_equal(ctrl.command_reflected(50 * MS), c[0])
+    np.testing.assert_array_equal(ctrl.command_reflected(50 * MS - 2), Q0)  # before every command: the start
+    # the last frame was captured at 80 ms; at 100 ms its age is 20 + 30 = 50 ms: t_ref = 100 − 50 − 20 = 30 ms
+    np.testing.assert_array_equal(ctrl.motion_since_frame(100 * MS), c[4] - c[1])
+    # at 130 ms the age 50 + 30 = 80 ms is capped at 60: t_ref = 130 − 60 − 20 = 50 ms
+    np.testing.assert_array_equal(ctrl.motion_since_frame(130 * MS), c[4] - c[2])
+    q1 = Q0 + 0.5
+    ctrl.reset(q1)
+    np.testing.assert_array_equal(ctrl.command_reflected(10**12), q1)  # history cleared, the new start
+    np.testing.assert_array_equal(ctrl.q_prev, q1)  # no q_prev given: Δq_hist = 0
+
+
+def test_command_history_keeps_the_last_64_commands() -> None:
+    """The history holds 64 commands (1.28 s at 50 Hz, beyond any latency cap): after 70 steps a time
+    before the 7th command reads the start command; the 7th is still there."""
+    ctrl = ShapeController(RC, lat_cfg("history"), control_hz=50.0)
+    c = moving_history(ctrl, 70)
+    np.testing.assert_array_equal(ctrl.command_reflected(6 * 20 * MS + 50 * MS), c[6])
+    np.testing.assert_array_equal(ctrl.command_reflected(5 * 20 * MS + 50 * MS), Q0)
+
+
+def test_history_latency_in_the_step() -> None:
+    """In the step, history mode compensates by J (q − command reflected at capture − extra): the mean
+    error equals the hand value with the frame 20 ms old (t_ref = 100 − 50 − 20 = 30 ms: the command of 20 ms)."""
+    ctrl = ShapeController(RC, lat_cfg("history"), control_hz=50.0)
+    c = moving_history(ctrl, 5)
+    p = frame(Q0)
+    target = p[1:, :2] + OFFSETS
+    out = ctrl.step(p, 80 * MS, 100 * MS, target)
+    p_comp = p[1:, :2].reshape(-1) + j_phy(c[4]) @ (c[4] - c[1])
+    np.testing.assert_allclose(out.diag.e_vision_mm, np.linalg.norm(target - p_comp.reshape(N, 2), axis=1).mean(),
+                               rtol=1e-12)
+
+
+def test_reset_validates_and_clears_the_episode() -> None:
+    """reset refuses a wrong-sized or non-finite q0 (naming the count); it forgets the last frame (the next
+    step without one holds), the missing-node state (no vision_recovered on a clean first frame) and the
+    source's state (reset(q0) on the source)."""
+    src = Recorder(phy=True)
+    ctrl = ShapeController(RC, CC, source=src, name="R")
+    for bad in (np.zeros(2 * N - 1), np.r_[np.zeros(2 * N - 1), np.inf]):
+        with pytest.raises(ValueError, match=r"q0 must be 10 finite values"):
+            ctrl.reset(bad)
+    ctrl.reset(list(Q0), list(Q_PREV))  # lists are taken
+    np.testing.assert_array_equal(ctrl.q_prev, Q_PREV)
+    p = frame(Q0)
+    p[[2, 4]] = np.nan
+    tgt = frame(Q0)[1:, :2]
+    assert [e.kind for e in ctrl.step(p, 0, 0, tgt).diag.events] == ["vision_missing"]
+    ctrl.reset(Q0)
+    assert len(src.resets) == 2
+    assert ctrl.step(None, None, MS, tgt).diag.events[0].details["reason"] == "no_fresh_frame"
+    assert ctrl.step(frame(Q0), 2 * MS, 2 * MS, tgt).diag.events == []  # not "vision_recovered": a new episode
