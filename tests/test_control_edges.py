@@ -664,3 +664,177 @@ def test_reset_validates_and_clears_the_episode() -> None:
     assert len(src.resets) == 2
     assert ctrl.step(None, None, MS, tgt).diag.events[0].details["reason"] == "no_fresh_frame"
     assert ctrl.step(frame(Q0), 2 * MS, 2 * MS, tgt).diag.events == []  # not "vision_recovered": a new episode
+
+
+def test_net_fault_and_singular_jacobian_fall_back_to_jphy() -> None:
+    """A non-PHY source: its J is used as is (and it is given q, q_prev, the filled poses, J_phy, the
+    geometry); a fault → J_phy with mode fallback_phy and event net_invalid (β still reported); a singular
+    J (cond = ∞ > cond_max) → event jacobian_singular with its cond, then J_phy (cond of J_phy reported)."""
+    p = frame(Q0)
+    target = p[1:, :2] + OFFSETS
+    cfg = cfg_with(gain_near=0.4)
+    jf = j_phy(Q0) + 0.05 * np.eye(2 * N)
+    beta = np.full((N, 3), 0.3)
+    for src, j_used, mode, kinds in (
+        (Recorder(jf, beta=beta), jf, "normal", []),
+        (Recorder(jf, fault=True, beta=beta), j_phy(Q0), "fallback_phy", ["net_invalid"]),
+        (Recorder(np.zeros((2 * N, 2 * N))), j_phy(Q0), "fallback_phy", ["jacobian_singular"]),
+        (Recorder(np.full((2 * N, 2 * N), np.nan)), j_phy(Q0), "fallback_phy", ["jacobian_singular"]),
+    ):
+        ctrl = ShapeController(RC, cfg, name="F", source=src)
+        ctrl.reset(Q0, Q_PREV)
+        out = ctrl.step(p, 0, 0, target)
+        d = out.diag
+        assert (d.mode, [e.kind for e in d.events]) == (mode, kinds)
+        np.testing.assert_array_equal(d.jacobian, j_used)
+        h = by_hand_step(cfg, Q0, Q_PREV, p[1:, :2].reshape(-1), target, j_used)
+        np.testing.assert_allclose(out.q_cmd, h["prop"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(d.cond, h["cond"], rtol=1e-9)
+        st = src.states[0]
+        np.testing.assert_array_equal(st.q, Q0)
+        np.testing.assert_array_equal(st.q_prev, Q_PREV)
+        np.testing.assert_array_equal(st.poses, p)
+        np.testing.assert_array_equal(st.j_phy, j_phy(Q0))
+        assert st.geom is ctrl.geom
+        if kinds == ["net_invalid"]:
+            assert d.events[0] == Event(0, "net_invalid", {"controller": "F"}) and d.beta is beta
+        if kinds == ["jacobian_singular"]:
+            assert d.events[0] == Event(0, "jacobian_singular", {"cond": float("inf"), "controller": "F"})
+
+
+def test_a_non_finite_step_holds() -> None:
+    """A finite, well-conditioned but huge J (1e200·(I + ½·1): JᵀWJ overflows to ∞ − ∞) gives a non-finite
+    step: hold (dq_nonfinite), q kept."""
+    ctrl = ShapeController(RC, cfg_with(), name="X", source=Recorder(1e200 * (np.eye(2 * N) + 0.5)))
+    ctrl.reset(Q0)
+    with np.errstate(all="ignore"):
+        out = ctrl.step(frame(Q0), 0, 0, frame(Q0)[1:, :2] + 1.0)
+    np.testing.assert_array_equal(out.q_cmd, Q0)
+    assert out.diag.events == [Event(0, "hold", {"reason": "dq_nonfinite", "detail": "", "controller": "X"})]
+    assert out.diag.solver == "dls"
+
+
+class FakeTrust:
+    """Stands in for the trust region: records what it is shown, returns a fixed ρ and radius."""
+
+    def __init__(self, radius: float, retreat: np.ndarray | None = None) -> None:
+        self.radius, self.retreat, self.seen = radius, retreat, []
+
+    def reset(self) -> None:
+        self.seen.append("reset")
+
+    def observe(self, p: np.ndarray, q_ref: np.ndarray, j: np.ndarray, target: np.ndarray) -> float:
+        self.seen.append((np.array(p), np.array(q_ref), np.array(j), np.array(target)))
+        return 0.42
+
+    def step_limit(self) -> float:
+        return self.radius
+
+
+@pytest.mark.parametrize("kind", ["dls", "qp"])
+def test_trust_radius_bounds_the_step_and_sees_each_fresh_frame(kind: str) -> None:
+    """The trust region is shown each fresh frame once (its node positions, the command it reflects, the
+    step's J, the target) and its ρ is reported; its radius (0.2 mm) is the limit the solver gets."""
+    cfg = cfg_with(kind=kind, gain_near=0.4)
+    ctrl = ShapeController(RC, cfg)
+    ctrl.trust = FakeTrust(0.2)
+    ctrl.reset(Q0, Q_PREV)
+    p = frame(Q0)
+    target = p[1:, :2] + OFFSETS
+    out = ctrl.step(p, 0, 0, target)
+    assert out.diag.rho == 0.42 and out.diag.trust_mm == 0.2 and out.diag.solver == kind
+    assert ctrl.trust.seen[0] == "reset"
+    pos, q_ref, j, tgt = ctrl.trust.seen[1]
+    np.testing.assert_array_equal(pos, p[1:, :2].reshape(-1))
+    np.testing.assert_array_equal(q_ref, Q0)
+    np.testing.assert_array_equal(j, j_phy(Q0))
+    np.testing.assert_array_equal(tgt, target)
+    h = by_hand_step(cfg, Q0, Q_PREV, p[1:, :2].reshape(-1), target, j_phy(Q0))
+    want = StepSolver(kind, BOUNDS, RATE).solve(j_phy(Q0), h["e_step"], h["w"], h["lam"], Q0, h["a"], h["b"], 0.2)
+    np.testing.assert_allclose(out.q_cmd, project_command(Q0 + h["a"] * want.dq + h["b"], Q0, BOUNDS, RATE),
+                               rtol=0, atol=1e-9)
+    if kind == "qp":  # the QP bounds the whole proposed step a·Δq + b; the DLS scales a·Δq to the radius
+        assert np.abs(out.q_cmd - Q0).max() <= 0.2 + 1e-9
+    else:
+        np.testing.assert_allclose(np.abs(out.q_cmd - Q0 - h["b"]).max(), 0.2, rtol=1e-12)
+    out = ctrl.step(p, 0, 20 * MS, target)  # the same frame again: not fresh, not shown, ρ not evaluated
+    assert len(ctrl.trust.seen) == 2 and np.isnan(out.diag.rho)
+
+
+def test_trust_hold_returns_to_the_retreat_rate_limited() -> None:
+    """Radius 0 (the trust region holds): no solve (solver ``trust_hold``); the command goes back toward
+    ``retreat`` at most a rate step per rack, or stays where it is when there is none."""
+    ctrl = ShapeController(RC, cfg_with(kind="qp"))
+    ctrl.reset(Q0, Q_PREV)
+    ctrl.trust = FakeTrust(0.0)
+    p = frame(Q0)
+    target = p[1:, :2] + OFFSETS
+    out = ctrl.step(p, 0, 0, target)
+    assert (out.diag.solver, out.diag.trust_mm, out.diag.mode) == ("trust_hold", 0.0, "normal")
+    np.testing.assert_array_equal(out.q_cmd, Q0)
+    back = Q0 + np.array([0.5, 0.4, 3.0, 2.5, -0.5, -0.4, 0.3, 0.2, -4.0, -3.0])
+    ctrl.trust.retreat = back
+    out = ctrl.step(frame(ctrl.q), 20 * MS, 20 * MS, target)
+    np.testing.assert_allclose(out.q_cmd, project_command(back, Q0, BOUNDS, RATE), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out.q_cmd[[0, 1, 4, 5]], back[[0, 1, 4, 5]], rtol=0, atol=1e-12)  # within a step
+    assert np.abs(out.q_cmd - Q0).max() <= RATE + 1e-12 and out.q_cmd[2] == Q0[2] + RATE
+
+
+def test_construction_of_model_and_source() -> None:
+    """A JacobianSource passed as the model is taken as the source; a model and a source together are an
+    error; nothing is PHY (paper fusion, no network); the rate limit and control rate are read."""
+    src = Recorder()
+    ctrl = ShapeController(RC, CC, src, name="S", control_hz=25.0)
+    assert ctrl.source is src and ctrl.model is None and ctrl.jnet is None and ctrl.name == "S"
+    assert ctrl.control_hz == 25.0 and ctrl.rate == RATE and ctrl.n == N
+    with pytest.raises(ValueError, match="give a model or a Jacobian source, not both"):
+        ShapeController(RC, CC, object(), source=src)
+    phy = ShapeController(RC, CC)
+    assert isinstance(phy.source, PhySource) and phy.fusion == "paper" and phy.model is None
+    assert phy.solver.kind == "qp" and phy.solver.rate == RATE and phy.trust.rate == RATE
+    np.testing.assert_array_equal(phy.node_gain, np.ones(N))
+    model = FakeModel("additive")
+    net = ShapeController(RC, CC, model)
+    assert net.model is model and net.jnet is not None and net.fusion == "output" and net.source.jkind == "one_step"
+
+
+class FakeModel:
+    """Enough of a model for a NetSource to be built (its gate decides the fusion)."""
+
+    def __init__(self, gate: str) -> None:
+        self.spec = type("Spec", (), {"gate": gate})()
+
+
+class FakeBench:
+    plant = type("Plant", (), {"static_poses": staticmethod(lambda *a: None)})()
+
+
+def test_controller_for_passes_every_spec_field() -> None:
+    """controller_for: the source of the spec (phy, a network with kind/fusion overrides, the oracle with
+    the bench's plant), the name and the control rate."""
+    c = controller_for("phy", "P", RC, CC, 25.0)
+    assert isinstance(c.source, PhySource) and c.name == "P" and c.control_hz == 25.0
+    model = FakeModel("additive")
+    c = controller_for("net", "N", RC, CC, model=model, kind="steady", fusion="paper")
+    assert (c.source.jkind, c.fusion, c.model, c.name, c.control_hz) == ("steady", "paper", model, "N", 50.0)
+    c = controller_for("net", "N2", RC, CC, model=model)
+    assert (c.source.jkind, c.fusion) == ("one_step", "output")
+    c = controller_for("oracle", "O", RC, CC, bench=FakeBench())
+    assert c.source.plant is FakeBench.plant and c.source.step_mm == CC.oracle_step_mm
+    with pytest.raises(ValueError, match="needs the twin bench"):
+        controller_for("oracle", "O", RC, CC)
+
+
+def test_jphy_on_the_vision_poses() -> None:
+    """``jphy_at: vision``: J_phy chained on the (filled) vision poses, not PCC's own poses at q."""
+    from robot.kinematics import global_jacobian
+
+    cfg = dataclasses.replace(cfg_with(), jphy_at="vision")
+    shown = frame(Q0 + np.tile([2.0, -2.0], N))  # the robot bent more than the command
+    ctrl = ShapeController(RC, cfg)
+    ctrl.reset(Q0)
+    out = ctrl.step(shown, 0, 0, shown[1:, :2] + 1.0)
+    want = global_jacobian(Q0, GEOM, shown)[position_rows(N)]
+    np.testing.assert_array_equal(out.diag.jacobian, want)
+    assert np.abs(want - j_phy(Q0)).max() > 0.01
+    np.testing.assert_allclose(ctrl.jphy(Q0, frame(Q0)), j_phy(Q0), rtol=0, atol=1e-12)  # on PCC's poses: equal
