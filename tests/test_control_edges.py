@@ -838,3 +838,23 @@ def test_jphy_on_the_vision_poses() -> None:
     np.testing.assert_array_equal(out.diag.jacobian, want)
     assert np.abs(want - j_phy(Q0)).max() > 0.01
     np.testing.assert_allclose(ctrl.jphy(Q0, frame(Q0)), j_phy(Q0), rtol=0, atol=1e-12)  # on PCC's poses: equal
+
+
+def test_qp_cold_starts_daqp_every_step() -> None:
+    """Each solve starts DAQP from an empty working set (``sense`` zeroed: DAQP's warm-start marks): the
+    step is DAQP's cold-start solution of this step's QP bit for bit, whatever was solved before (a warm
+    start from another set ends at the same optimum only to ~1e-11)."""
+    import daqp
+
+    s = StepSolver("qp", B2, RATE_E)
+    j = np.array([[1.0, 0.2, 0.0, 0.0], [0.1, 1.0, 0.0, 0.3], [0.0, 0.0, 1.5, 0.1], [0.2, 0.0, 0.0, 0.8]])
+    w, lam, a, b = np.array([0.4, 0.6, 0.8, 1.0]), 0.05, 0.7, np.array([0.1, -0.2, 0.05, 0.3])
+    s.solve(np.eye(4), -E_QP, np.ones(4), 0.25, Q_QP)  # another problem first
+    for e in (E_QP, np.array([-6.0, 8.0, 5.0, -3.0])):
+        sol = s.solve(j, e, w, lam, Q_QP, a, b)
+        lo, hi, rows, row_lo, row_hi = (x.copy() for x in StepSolver("qp", B2, RATE_E).constraints(Q_QP, a, b))
+        jtw = j.T * w
+        x, _, flag, info = daqp.solve(jtw @ j + lam * np.eye(4), -(jtw @ e), rows, np.r_[hi, row_hi], np.r_[lo, row_lo],
+                                      np.zeros(8, dtype=np.int32))
+        assert flag == 1 and sol.status == "qp" and sol.n_active == np.count_nonzero(info["lam"]) >= 2
+        np.testing.assert_array_equal(sol.dq, x)
