@@ -47,7 +47,7 @@ def f_max2(x: float) -> float:
 
 def test_unknown_solver_kind_is_refused_by_name() -> None:
     """A typo in control.solver.kind is an error naming it (not a silent default, not a bare ValueError)."""
-    with pytest.raises(ValueError, match=r"unknown step solver 'lm' \(qp \| dls\)"):
+    with pytest.raises(ValueError, match=r"^unknown step solver 'lm' \(qp \| dls\)$"):
         StepSolver("lm", B2, RATE_E)  # type: ignore[arg-type]
 
 
@@ -137,7 +137,7 @@ def test_constraints_exact_values() -> None:
 @pytest.mark.parametrize("a", [0.0, -0.5, float("nan")])
 def test_constraints_refuse_a_non_positive_step_scale(a: float) -> None:
     """a = (1 − smoothing)·gain must be > 0 (the bounds are divided by it): 0, negative and NaN are errors."""
-    with pytest.raises(ValueError, match="must be positive"):
+    with pytest.raises(ValueError, match=r"^the step scale a = \(1 − smoothing\)·gain must be positive, got "):
         StepSolver("qp", B2, RATE_E).constraints(np.full(4, 70.0), a, np.zeros(4))
 
 
@@ -371,7 +371,13 @@ def test_node_weights_and_damping_exact() -> None:
     e = np.linspace(-1.0, 1.0, 2 * N)
     w, lam = ctrl.weights_and_damping(np.diag(sig), 4)
     want = np.linalg.solve(np.diag(w * sig * sig + lam), w * sig * e)
-    np.testing.assert_allclose(ctrl.dls(np.diag(sig), e, 4, d), want, rtol=1e-12)
+    d2 = StepDiagnostics()
+    np.testing.assert_allclose(ctrl.dls(np.diag(sig), e, 4, d2), want, rtol=1e-12)
+    assert d2.lam == lam  # dls reports its damping too
+    wide = ShapeController(RC, dataclasses.replace(CC, dls=dataclasses.replace(CC.dls, gauss_sigma_nodes=1.5,
+                                                                                weight_floor=0.1)))
+    np.testing.assert_allclose(wide.node_weights(3), 0.1 + 0.9 * np.exp(-0.5 * ((np.arange(N) - 3.0) / 1.5) ** 2),
+                               rtol=1e-14)
 
 
 def test_a_hold_step_reports_the_defaults() -> None:
@@ -503,11 +509,18 @@ def test_frame_order_freshness_and_what_the_source_observes() -> None:
     assert out.diag.frame_age_ms == 40.0 and len(src.observed) == 1
     np.testing.assert_allclose(out.diag.e_vision_mm, np.linalg.norm(frame(Q0 + 0.2)[1:, :2] - tgt, axis=1).mean(),
                                rtol=1e-12)
+    out = ctrl.step(frame(Q0 + 0.3), None, 150 * MS, tgt)  # poses without a capture time: ignored
+    assert out.diag.frame_age_ms == 50.0 and len(src.observed) == 1
+    out = ctrl.step(None, 160 * MS, 160 * MS, tgt)  # a capture time without poses: ignored
+    assert out.diag.frame_age_ms == 60.0 and len(src.observed) == 1
     out = ctrl.step(frame(Q0), 165 * MS, 170 * MS, tgt)  # newer: observed; it shows the command of t ≤ 165 − 30 − 20
     assert len(src.observed) == 2
     (t1, q1), (t2, q2) = list(ctrl._history)[:2]
     assert (t1, t2) == (110 * MS, 130 * MS) and not np.array_equal(q1, q2)
     np.testing.assert_array_equal(src.observed[1][1], q1)  # the one sent at 110 ms
+    ctrl.step(frame(Q0).astype(np.float32), 180 * MS, 180 * MS, tgt)  # a float32 camera: the source learns float64
+    assert src.observed[2][0].dtype == np.float64
+    np.testing.assert_array_equal(src.observed[2][0], frame(Q0).astype(np.float32)[1:, :2].reshape(-1))
 
 
 def test_stale_camera_threshold_and_events() -> None:
@@ -525,6 +538,10 @@ def test_stale_camera_threshold_and_events() -> None:
     out = ctrl.step(frame(ctrl.q), 320 * MS, 325 * MS, tgt)
     assert out.diag.events == [Event(325 * MS, "camera_resumed", {"age_ms": 5.0, "controller": "S"})]
     assert out.diag.mode == "normal"
+    assert ctrl.step(frame(ctrl.q), 340 * MS, 345 * MS, tgt).diag.events == []  # resumed once
+    out = ctrl.step(None, None, 700 * MS, tgt)  # stale again: logged again (once per outage)
+    assert [e.kind for e in out.diag.events] == ["camera_stale", "hold"]
+    assert [e.kind for e in ctrl.step(None, None, 720 * MS, tgt).diag.events] == ["hold"]
 
 
 def test_missing_node_events_and_bridge_fill() -> None:
@@ -617,6 +634,9 @@ def test_command_history_boundaries() -> None:
     np.testing.assert_array_equal(ctrl.motion_since_frame(100 * MS), c[4] - c[1])
     # at 130 ms the age 50 + 30 = 80 ms is capped at 60: t_ref = 130 − 60 − 20 = 50 ms
     np.testing.assert_array_equal(ctrl.motion_since_frame(130 * MS), c[4] - c[2])
+    # at 120 ms − 1 ns (capped): t_ref = 40 ms − 1 ns, the command of 40 ms by the 1 ns slack; 2 ns: the one before
+    np.testing.assert_array_equal(ctrl.motion_since_frame(120 * MS - 1), c[4] - c[2])
+    np.testing.assert_array_equal(ctrl.motion_since_frame(120 * MS - 2), c[4] - c[1])
     q1 = Q0 + 0.5
     ctrl.reset(q1)
     np.testing.assert_array_equal(ctrl.command_reflected(10**12), q1)  # history cleared, the new start
@@ -652,7 +672,7 @@ def test_reset_validates_and_clears_the_episode() -> None:
     src = Recorder(phy=True)
     ctrl = ShapeController(RC, CC, source=src, name="R")
     for bad in (np.zeros(2 * N - 1), np.r_[np.zeros(2 * N - 1), np.inf]):
-        with pytest.raises(ValueError, match=r"q0 must be 10 finite values"):
+        with pytest.raises(ValueError, match=r"^q0 must be 10 finite values$"):
             ctrl.reset(bad)
     ctrl.reset(list(Q0), list(Q_PREV))  # lists are taken
     np.testing.assert_array_equal(ctrl.q_prev, Q_PREV)
@@ -759,6 +779,8 @@ def test_trust_radius_bounds_the_step_and_sees_each_fresh_frame(kind: str) -> No
         np.testing.assert_allclose(np.abs(out.q_cmd - Q0 - h["b"]).max(), 0.2, rtol=1e-12)
     out = ctrl.step(p, 0, 20 * MS, target)  # the same frame again: not fresh, not shown, ρ not evaluated
     assert len(ctrl.trust.seen) == 2 and np.isnan(out.diag.rho)
+    out = ctrl.step(None, None, 40 * MS, target)  # no frame at all: not shown either
+    assert len(ctrl.trust.seen) == 2 and np.isnan(out.diag.rho)
 
 
 def test_trust_hold_returns_to_the_retreat_rate_limited() -> None:
@@ -787,10 +809,13 @@ def test_construction_of_model_and_source() -> None:
     ctrl = ShapeController(RC, CC, src, name="S", control_hz=25.0)
     assert ctrl.source is src and ctrl.model is None and ctrl.jnet is None and ctrl.name == "S"
     assert ctrl.control_hz == 25.0 and ctrl.rate == RATE and ctrl.n == N
-    with pytest.raises(ValueError, match="give a model or a Jacobian source, not both"):
+    with pytest.raises(ValueError, match=r"^give a model or a Jacobian source, not both$"):
         ShapeController(RC, CC, object(), source=src)
     phy = ShapeController(RC, CC)
     assert isinstance(phy.source, PhySource) and phy.fusion == "paper" and phy.model is None
+    assert phy.name == "PHY" and phy.control_hz == 50.0  # the defaults
+    np.testing.assert_array_equal(phy.q, np.zeros(2 * N))  # before any reset: the zero command
+    np.testing.assert_array_equal(phy.q_prev, np.zeros(2 * N))
     assert phy.solver.kind == "qp" and phy.solver.rate == RATE and phy.trust.rate == RATE
     np.testing.assert_array_equal(phy.node_gain, np.ones(N))
     model = FakeModel("additive")
@@ -858,3 +883,109 @@ def test_qp_cold_starts_daqp_every_step() -> None:
                                       np.zeros(8, dtype=np.int32))
         assert flag == 1 and sol.status == "qp" and sol.n_active == np.count_nonzero(info["lam"]) >= 2
         np.testing.assert_array_equal(sol.dq, x)
+
+
+def test_a_controller_used_before_any_reset() -> None:
+    """Without reset the controller starts at the zero command with no frame, no stale camera and no
+    missing nodes: its first frame raises no camera_resumed / vision_recovered, the start command is 0;
+    (q = 0 is out of the rack range: the step holds, ``infeasible``)."""
+    ctrl = ShapeController(RC, CC, name="U")
+    np.testing.assert_array_equal(ctrl.command_reflected(0), np.zeros(2 * N))
+    out = ctrl.step(frame(Q0), 0, 0, frame(Q0)[1:, :2])
+    assert [(e.kind, e.details.get("reason")) for e in out.diag.events] == [("hold", "infeasible")]
+    np.testing.assert_array_equal(out.q_cmd, np.zeros(2 * N))
+
+
+def test_reset_flattens_and_converts_to_float64() -> None:
+    """reset takes q0 / q_prev of any shape with 2N entries (flattened) and stores float64 (an int
+    command does not make an int state)."""
+    ctrl = ShapeController(RC, CC)
+    ctrl.reset(Q0.reshape(N, 2), Q_PREV.reshape(N, 2))
+    np.testing.assert_array_equal(ctrl.q, Q0)
+    np.testing.assert_array_equal(ctrl.q_prev, Q_PREV)
+    ctrl.reset([60, 50, 75, 70, 40, 44, 90, 96, 55, 52], [60, 50, 75, 70, 40, 44, 90, 96, 55, 51])
+    assert ctrl.q.dtype == np.float64 and ctrl.q_prev.dtype == np.float64
+    np.testing.assert_array_equal(ctrl.q_prev - ctrl.q, [0.0] * 9 + [-1.0])
+
+
+def test_jumps_are_judged_on_positions_seen_in_both_frames() -> None:
+    """Node 4 jumps 130 mm while another node is unseen (position or only its heading) in the new or the
+    last frame: still a jump (the unseen node neither hides it nor counts). Two nodes moving 100 mm each:
+    not a jump (the limit is per node, not on the whole frame)."""
+    tgt = hand_poses()[1:, :2]
+
+    def second_frame(last: np.ndarray, new: np.ndarray) -> list[str]:
+        ctrl = ShapeController(RC, CC)
+        ctrl.reset(Q0)
+        ctrl.step(last, 0, 0, tgt)
+        return [e.kind for e in ctrl.step(new, 20 * MS, 20 * MS, tgt).diag.events]
+
+    jumped = hand_poses()
+    jumped[4, 0] += 130.0
+    for col in (slice(0, 3), slice(2, 3)):  # node 2 unseen, or seen without its heading
+        for which in ("new", "last"):
+            last, new = hand_poses(), jumped.copy()
+            (new if which == "new" else last)[2, col] = np.nan
+            assert "vision_jump" in second_frame(last, new), (col, which)
+    both = hand_poses()
+    both[[2, 4], 0] += 100.0
+    assert "vision_jump" not in second_frame(hand_poses(), both)
+
+
+def test_jacobians_default_event_time_and_phy_singular_and_nonfinite() -> None:
+    """``jacobians`` called on its own stamps net_invalid at t = 0. A PHY controller whose J_phy fails the
+    condition test (cond_max 1.5 here) logs jacobian_singular and goes on with J_phy (there is nothing
+    to fall back to); a non-finite J_phy (vision poses at ±1e308: the chain overflows) holds."""
+    ctrl = ShapeController(RC, CC, name="D", source=Recorder(fault=True))
+    ctrl.reset(Q0)
+    d = StepDiagnostics()
+    ctrl.jacobians(frame(Q0), d)
+    assert d.events == [Event(0, "net_invalid", {"controller": "D"})] and d.mode == "fallback_phy"
+
+    cfg = dataclasses.replace(cfg_with(gain_near=0.4), safety=dataclasses.replace(CC.safety, cond_max=1.5))
+    ctrl = ShapeController(RC, cfg, name="P")
+    ctrl.reset(Q0, Q_PREV)
+    p = frame(Q0)
+    target = p[1:, :2] + OFFSETS
+    out = ctrl.step(p, 0, 0, target)
+    h = by_hand_step(cfg, Q0, Q_PREV, p[1:, :2].reshape(-1), target, j_phy(Q0))
+    assert out.diag.mode == "normal"
+    assert out.diag.events == [Event(0, "jacobian_singular", {"cond": out.diag.cond, "controller": "P"})]
+    np.testing.assert_allclose(out.diag.cond, h["cond"], rtol=1e-9)
+    np.testing.assert_allclose(out.q_cmd, h["prop"], rtol=0, atol=1e-9)
+
+    cfg = dataclasses.replace(CC, jphy_at="vision")
+    ctrl = ShapeController(RC, cfg, name="P")
+    ctrl.reset(Q0)
+    huge = frame(Q0)
+    huge[1:, 0] = [1e308, -1e308, 1e308, -1e308, 1e308]
+    with np.errstate(all="ignore"):
+        out = ctrl.step(huge, 0, 0, frame(Q0)[1:, :2])
+    assert [e.kind for e in out.diag.events] == ["jacobian_singular", "hold"]
+    assert out.diag.events[1] == Event(0, "hold", {"reason": "jacobian_nonfinite", "detail": "", "controller": "P"})
+    np.testing.assert_array_equal(out.q_cmd, Q0)
+
+
+def test_singular_net_jacobian_falls_back_to_jphy_on_the_vision_poses() -> None:
+    """With ``jphy_at: vision`` the fallback J_phy is chained on the (filled) vision poses too."""
+    from robot.kinematics import global_jacobian
+
+    shown = frame(Q0 + np.tile([2.0, -2.0], N))
+    ctrl = ShapeController(RC, dataclasses.replace(cfg_with(), jphy_at="vision"), source=Recorder(np.zeros((2 * N, 2 * N))))
+    ctrl.reset(Q0)
+    out = ctrl.step(shown, 0, 0, shown[1:, :2] + 1.0)
+    assert out.diag.mode == "fallback_phy"
+    np.testing.assert_array_equal(out.diag.jacobian, global_jacobian(Q0, GEOM, shown)[position_rows(N)])
+
+
+def test_error_clip_below_one_mm() -> None:
+    """e_clip_mm = 0.5: every node's error is cut to 0.5 mm, those under 1 mm too (the 1e-12 floor of the
+    norm only guards a zero error)."""
+    cfg = cfg_with(gain_near=0.4, e_clip_mm=0.5)
+    p = frame(Q0)
+    target = p[1:, :2] + OFFSETS
+    h = by_hand_step(cfg, Q0, Q_PREV, p[1:, :2].reshape(-1), target, j_phy(Q0))
+    assert h["en"].min() < 1.0
+    ctrl = ShapeController(RC, cfg)
+    ctrl.reset(Q0, Q_PREV)
+    np.testing.assert_allclose(ctrl.step(p, 0, 0, target).q_cmd, h["prop"], rtol=0, atol=1e-9)
