@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from robot.config import robot_config
-from robot.control.config import ControlConfig
+from robot.control.config import ControlConfig, control_config
 from robot.control.controller import ShapeController, StepDiagnostics, controller_for
 from robot.control.safety import fill_poses
 from robot.control.solver import _INF, StepSolver, dls_step
@@ -844,6 +844,8 @@ def test_controller_for_passes_every_spec_field() -> None:
     assert (c.source.jkind, c.fusion, c.model, c.name, c.control_hz) == ("steady", "paper", model, "N", 50.0)
     c = controller_for("net", "N2", RC, CC, model=model)
     assert (c.source.jkind, c.fusion) == ("one_step", "output")
+    c = controller_for("model_less", "M", RC, control_config(fixture_params()))
+    assert c.source.geom.n_segments == N and c.source.m == 2 * N  # the robot's geometry reaches the source
     c = controller_for("oracle", "O", RC, CC, bench=FakeBench())
     assert c.source.plant is FakeBench.plant and c.source.step_mm == CC.oracle_step_mm
     with pytest.raises(ValueError, match="needs the twin bench"):
@@ -909,9 +911,9 @@ def test_reset_flattens_and_converts_to_float64() -> None:
 
 
 def test_jumps_are_judged_on_positions_seen_in_both_frames() -> None:
-    """Node 4 jumps 130 mm while another node is unseen (position or only its heading) in the new or the
-    last frame: still a jump (the unseen node neither hides it nor counts). Two nodes moving 100 mm each:
-    not a jump (the limit is per node, not on the whole frame)."""
+    """Node 4 jumps 130 mm while another node is unseen in the new or the last frame: still a jump (the
+    unseen node neither hides it nor counts); node 4's own heading unseen: still judged on its position.
+    Two nodes moving 100 mm each: not a jump (the limit is per node, not on the whole frame)."""
     tgt = hand_poses()[1:, :2]
 
     def second_frame(last: np.ndarray, new: np.ndarray) -> list[str]:
@@ -922,11 +924,11 @@ def test_jumps_are_judged_on_positions_seen_in_both_frames() -> None:
 
     jumped = hand_poses()
     jumped[4, 0] += 130.0
-    for col in (slice(0, 3), slice(2, 3)):  # node 2 unseen, or seen without its heading
+    for node, col in ((2, slice(0, 3)), (4, slice(2, 3))):  # node 2 unseen, or node 4 without its heading
         for which in ("new", "last"):
             last, new = hand_poses(), jumped.copy()
-            (new if which == "new" else last)[2, col] = np.nan
-            assert "vision_jump" in second_frame(last, new), (col, which)
+            (new if which == "new" else last)[node, col] = np.nan
+            assert "vision_jump" in second_frame(last, new), (node, which)
     both = hand_poses()
     both[[2, 4], 0] += 100.0
     assert "vision_jump" not in second_frame(hand_poses(), both)
