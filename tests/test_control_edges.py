@@ -703,7 +703,7 @@ def test_net_fault_and_singular_jacobian_fall_back_to_jphy() -> None:
     ):
         ctrl = ShapeController(RC, cfg, name="F", source=src)
         ctrl.reset(Q0, Q_PREV)
-        out = ctrl.step(p, 0, 0, target)
+        out = ctrl.step(p, 5 * MS, 5 * MS, target)
         d = out.diag
         assert (d.mode, [e.kind for e in d.events]) == (mode, kinds)
         np.testing.assert_array_equal(d.jacobian, j_used)
@@ -717,9 +717,9 @@ def test_net_fault_and_singular_jacobian_fall_back_to_jphy() -> None:
         np.testing.assert_array_equal(st.j_phy, j_phy(Q0))
         assert st.geom is ctrl.geom
         if kinds == ["net_invalid"]:
-            assert d.events[0] == Event(0, "net_invalid", {"controller": "F"}) and d.beta is beta
+            assert d.events[0] == Event(5 * MS, "net_invalid", {"controller": "F"}) and d.beta is beta
         if kinds == ["jacobian_singular"]:
-            assert d.events[0] == Event(0, "jacobian_singular", {"cond": float("inf"), "controller": "F"})
+            assert d.events[0] == Event(5 * MS, "jacobian_singular", {"cond": float("inf"), "controller": "F"})
 
 
 def test_a_non_finite_step_holds() -> None:
