@@ -101,7 +101,7 @@ def _trained_already(root: Path, params: dict[str, Any], mode: str, dest: Path) 
     return json.loads(cfg_path.read_text()).get("fingerprint") == fp
 
 
-def train_seed(root: Path, params: dict[str, Any], plan: StudyPlan, seed: int, out: Path) -> dict[str, Any]:
+def training_metrics(plan: StudyPlan, seed: int, out: Path) -> dict[str, Any]:
     """Mode → the training metrics of ``seed`` (every mode of the plan must have been trained)."""
     dest = seed_dir(out, seed)
     return {mode: json.loads((dest / "reports" / "metrics" / "train" / f"{mode}.json").read_text())
@@ -112,9 +112,9 @@ def train_study(root: Path, params: dict[str, Any], plan: StudyPlan, out: Path, 
                 workers: int) -> dict[int, dict[str, Any]]:
     """Every (seed, mode) of the plan not yet trained, ``workers`` at a time, each in its own spawned
     process (so the results do not depend on ``workers``); returns seed → mode → training metrics."""
-    todo = [(root, seed_params(params, s), mode, seed_dir(out, s), mlflow_on, s)
-            for s in plan.seeds for mode in plan.modes
-            if not _trained_already(root, seed_params(params, s), mode, seed_dir(out, s))]
+    units = [(root, seed_params(params, s), mode, seed_dir(out, s), mlflow_on, s) for s in plan.seeds
+             for mode in plan.modes]
+    todo = [u for u in units if not _trained_already(u[0], u[1], u[2], u[3])]
     for unit in todo:
         print(f"seeds: train@{unit[2]}, seed {unit[5]}", file=sys.stderr, flush=True)
     if todo:
@@ -122,7 +122,7 @@ def train_study(root: Path, params: dict[str, Any], plan: StudyPlan, out: Path, 
 
         with mp.get_context("spawn").Pool(min(workers, len(todo)), maxtasksperchild=1) as pool:
             pool.map(_train_unit, todo, chunksize=1)
-    return {s: train_seed(root, params, plan, s, out) for s in plan.seeds}
+    return {s: training_metrics(plan, s, out) for s in plan.seeds}
 
 
 def _train_unit(args: tuple[Path, dict[str, Any], str, Path, bool, int]) -> None:
