@@ -9,3 +9,5 @@ export PATH="$PWD/.venv/bin:$PATH" VIRTUAL_ENV="$PWD/.venv"
 # Create the MLflow store once, serially, before stages may open it in parallel.
 .venv/bin/python -c "from robot.tracking import ensure_store; ensure_store()"
 .venv/bin/dvc repro "$@"
+# DVC keeps lock entries of stages dvc.yaml lost (a renamed matrix item); each later stage re-parses them
+.venv/bin/python scripts/prune_lock.py

@@ -112,3 +112,34 @@ def test_editing_the_plant_makes_dvc_status_list_every_stage_that_runs_it(tmp_pa
     expected = evaluate_items | {"twin_fidelity", "collect", "report"}
     assert expected <= changed, f"not listed as changed: {sorted(expected - changed)}"
     assert "train@hybrid" not in changed and "features" not in changed  # they never run the plant
+
+
+def _prune_lock_script():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("prune_lock", ROOT / "scripts" / "prune_lock.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_committed_dvc_lock_holds_no_entry_of_a_stage_dvc_yaml_lost():
+    """Renamed matrix items once left 9 dead evaluate entries (82 KB) that every stage re-parsed."""
+    assert _prune_lock_script().stale_entries(ROOT) == []
+
+
+def test_prune_lock_drops_only_the_stale_entries(tmp_path):
+    subprocess.run([str(VENV_BIN / "dvc"), "init", "--no-scm", "-q"], cwd=tmp_path, check=True)
+    dvc = {"stages": {"a": {"cmd": "echo a"}, "m": {"matrix": {"x": [1, 2]}, "cmd": "echo ${item.x}"}}}
+    (tmp_path / "dvc.yaml").write_text(yaml.safe_dump(dvc))
+    lock = ("schema: '2.0'\nstages:\n  a:\n    cmd: echo a\n  old:\n    cmd: echo old\n"
+            "  m@1:\n    cmd: echo 1\n  m@3:\n    cmd: echo 3\n  m@2:\n    cmd: echo 2\n")
+    (tmp_path / "dvc.lock").write_text(lock)
+    mod = _prune_lock_script()
+    assert mod.stale_entries(tmp_path) == ["old", "m@3"]
+    assert mod.main(["--check", "--root", str(tmp_path)]) == 1
+    assert (tmp_path / "dvc.lock").read_text() == lock  # --check changes nothing
+    assert mod.prune(tmp_path) == ["old", "m@3"]
+    kept = (tmp_path / "dvc.lock").read_text()
+    assert kept == "schema: '2.0'\nstages:\n  a:\n    cmd: echo a\n  m@1:\n    cmd: echo 1\n  m@2:\n    cmd: echo 2\n"
+    assert mod.main(["--check", "--root", str(tmp_path)]) == 0
