@@ -287,6 +287,29 @@ def test_validate_table_names_the_first_bad_row(tmp_path: Path) -> None:
     assert _err(v, df, CMD, p, True) == f"{p}: row 3 field 'step' = {np.float64(3.5)!r} is not an integer"
 
 
+def test_validate_table_names_a_null_of_a_nullable_dtype(tmp_path: Path) -> None:
+    """pandas' nullable dtypes (Int64, Float64, boolean) keep through Parquet: a null there is named like a
+    NaN, as SessionError (the bug: ``astype(np.int64)`` raised a bare "cannot convert NA to integer")."""
+    p = tmp_path / "c.parquet"
+    df = pd.DataFrame({"t_ns": pd.array([10, 20, None, 40], dtype="Int64"), "step": [0, 1, 2, 3],
+                       "q_cmd_1L": [1.0] * 4, "q_cmd_1R": [2.0] * 4})
+    df.to_parquet(p, index=False)
+    back = R._read_parquet(p)
+    assert str(back["t_ns"].dtype) == "Int64"  # what a session written from nullable columns reads back as
+    assert _err(R._validate_table, back, CMD, p, True) == f"{p}: row 2 field 't_ns' is NaN/null/inf (1 such rows)"
+    df = df.assign(t_ns=[10, 20, 30, 40], step=pd.array([0.0, None, None, 3.0], dtype="Float64"))
+    assert _err(R._validate_table, df, CMD, p, True) == f"{p}: row 1 field 'step' is NaN/null/inf (2 such rows)"
+    ok = df.assign(step=pd.array([0, 1, 2, 3], dtype="Int64"), q_cmd_1L=pd.array([1.0, None, 2.0, 3.0], dtype="Float64"))
+    out = R._validate_table(ok, CMD, p, True)
+    assert [str(out[c].dtype) for c in CMD] == ["int64", "int64", "float64", "float64"]
+    assert out["q_cmd_1L"].isna().tolist() == [False, True, False, False]  # a float column may hold NaN
+    f = pd.DataFrame({"frame_index": [0, 1, 2], "t_ns": [1, 2, 3],
+                      "dropped": pd.array([True, None, False], dtype="boolean")})
+    assert "row 1 field 'dropped' = <NA> is not a boolean" in _err(R._validate_table, f, FRAMES, p, True)
+    f["dropped"] = pd.array([True, False, False], dtype="boolean")
+    assert R._validate_table(f, FRAMES, p, True)["dropped"].tolist() == [True, False, False]
+
+
 def test_validate_table_clock_and_counters(tmp_path: Path) -> None:
     """t_ns going back or (strict) repeating, frame_index or step not increasing: the row, its value and the
     previous one (catches t[r + 1], t[r - 2], the repeat test inverted, strict lost; fi/st the same)."""

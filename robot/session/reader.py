@@ -231,11 +231,16 @@ def _validate_table(df: pd.DataFrame, columns: list[str], path: Path, strict_tim
                             f"({bad.size} such rows)")
             s = num
         if c in INT_COLUMNS:
-            v = s.to_numpy(dtype=np.float64) if not pd.api.types.is_integer_dtype(s) else None
-            if v is not None:
+            # pandas' nullable dtypes (Int64, Float64, boolean: what pyarrow gives a column with nulls) hold pd.NA
+            if pd.api.types.is_integer_dtype(s):
+                badi = np.flatnonzero(s.isna().to_numpy())
+                v = None
+            else:
+                v = s.to_numpy(dtype=np.float64, na_value=np.nan)
                 badi = np.flatnonzero(~np.isfinite(v))
-                if badi.size:
-                    raise _fail(f"{path}: row {int(badi[0])} field {c!r} is NaN/null/inf ({badi.size} such rows)")
+            if badi.size:
+                raise _fail(f"{path}: row {int(badi[0])} field {c!r} is NaN/null/inf ({badi.size} such rows)")
+            if v is not None:
                 badi = np.flatnonzero(v != np.round(v))
                 if badi.size:
                     raise _fail(f"{path}: row {int(badi[0])} field {c!r} = {v[badi[0]]!r} is not an integer")
@@ -263,7 +268,7 @@ def _validate_table(df: pd.DataFrame, columns: list[str], path: Path, strict_tim
 
 def _bool_column(s: pd.Series, c: str, path: Path) -> pd.Series:
     """A bool column: booleans, 0/1 or the strings true/false; anything else ("yes", null) names its row."""
-    if pd.api.types.is_bool_dtype(s):
+    if pd.api.types.is_bool_dtype(s) and not s.isna().any():  # a nullable boolean's NA is named below
         return s.astype(bool)
     text = s.astype(str).str.strip().str.lower()
     ok = text.isin(["true", "false", "1", "0", "1.0", "0.0"]).to_numpy() & s.notna().to_numpy()
