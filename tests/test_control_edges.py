@@ -608,6 +608,20 @@ def test_taylor_latency_of_a_frame_from_the_future_is_the_extra_only() -> None:
                                rtol=1e-12)
 
 
+def test_a_frame_captured_at_time_zero_ages_like_any_other() -> None:
+    """The twin's clock starts each episode at 0, so its first frame is captured at t = 0 ns: 40 ms later the
+    frame is 40 ms old (+ 30 extra). The bug: ``self._last_t_ns or t_ns`` read the 0 as "no frame" and gave
+    age 0 + extra, so the first steps of every episode under-compensated the latency."""
+    ctrl = ShapeController(RC, lat_cfg("taylor"), control_hz=50.0)
+    ctrl.reset(Q0, Q_PREV)
+    p = frame(Q0)
+    ctrl.step(p, 0, 0, p[1:, :2] + OFFSETS)
+    np.testing.assert_allclose(ctrl.motion_since_frame(40 * MS), (ctrl.q - ctrl.q_prev) * 50.0 * 0.070, rtol=1e-12)
+    fresh = ShapeController(RC, lat_cfg("taylor"), control_hz=50.0)
+    fresh.reset(Q0, Q_PREV)  # no frame yet: the age is the extra latency alone
+    np.testing.assert_allclose(fresh.motion_since_frame(40 * MS), (Q0 - Q_PREV) * 50.0 * 0.030, rtol=1e-12)
+
+
 def moving_history(ctrl: ShapeController, steps: int) -> list[np.ndarray]:
     """Steps at t = 0, 20, 40, … ms with a far target (every command moves); returns the commands sent."""
     ctrl.reset(Q0, Q_PREV)

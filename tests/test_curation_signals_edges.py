@@ -484,6 +484,16 @@ def test_pair_terms_needs_ten_moving_pairs() -> None:
         np.testing.assert_array_equal(z, np.zeros(3))
 
 
+def test_pair_terms_without_any_moving_pair() -> None:
+    """No pair moves (every predicted step below min_motion): zeros and a count of 0, as for nine (the bug:
+    reshape(0, -1) of the empty selection raised ValueError before the count was looked at)."""
+    c = _pair_case()
+    got = cs._pair_terms(c["t_f"], c["pos"], c["pair_ok"], c["t_pos"], c["nodes"], 3e6, 1e9, 0.0, c["block"], 3)
+    assert got[4] == 0
+    for z in got[:4]:
+        np.testing.assert_array_equal(z, np.zeros(3))
+
+
 def test_latency_uncertainty_exact() -> None:
     """Best lag per block (an all-NaN block skipped), their spread, 2·1.4826·MAD/√n, and the lag width of
     the residual region within (1 + 5.99/(2·used)) of the best: 40 → bound 40.2 with used = 599, so 40.19
@@ -614,7 +624,8 @@ def test_latency_and_servo_zero_lag_and_ranges_kept() -> None:
 
 def test_latency_and_servo_without_motion() -> None:
     """Commands static but for one 3 mm step: fewer than ten frame pairs move at any (L, τ), nothing votes,
-    and the answer says so (every field). (With no moving pair at all _pair_terms raises instead: reported.)"""
+    and the answer says so (every field); with the commands fully static (no moving pair at all) the same
+    answer (the bug: _pair_terms reshaped its empty selection to (0, -1) and raised ValueError)."""
     t_f, poses, t_cmd, q = _servo_session(37.0, 20.0)
     q = np.full_like(q, 70.0)
     q[200:, 0] = 73.0
@@ -624,6 +635,11 @@ def test_latency_and_servo_without_motion() -> None:
     assert r == {"latency_ns": None, "latency_ms": None, "servo_tau_ms": None, "servo_lag_ms": None, "score": None,
                  "latency_uncertainty_ms": None, "block_latency_ms": [], "separable": False,
                  "warning": "too little usable motion to estimate the latency", "frames_used": len(t_f) - 1}
+    q_static = np.full_like(q, 70.0)
+    t_pos, q_pos = servo_response(t_cmd, q_static, 0.02, 20.0)
+    poses[:, 1, :2] = interp_rows(t_pos, pcc_forward(q_pos, G1)[:, 1, :2], t_f - 37e6)
+    assert cs.estimate_latency_and_servo(t_f, poses, np.ones(len(t_f), bool), t_cmd, q_static, G1, _lat_cfg(),
+                                         0.02, 30.0) == r
 
 
 # --------------------------------------------------------------------------- latency against servo feedback

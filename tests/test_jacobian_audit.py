@@ -175,3 +175,15 @@ def test_visited_audit_reads_the_j_each_step_used(tmp_path) -> None:  # noqa: AN
     wrong_seed, _ = audit_visited(lambda s: Plant(RC, plant_config(PARAMS), seed=s + 1, session_index=0), RC, 0.01,
                                   {"ORACLE": recs["ORACLE"]}, ["extreme"])
     assert wrong_seed["extreme"]["ORACLE"]["rel_error_mean"] > 1e-6  # the audit uses the episode's own twin
+
+
+def test_visited_record_refuses_an_episode_without_its_target_fields() -> None:
+    """An episode whose meta lacks key/level/seed/target is an error naming the fields (the bug: ``.get``
+    defaults recorded it as key "", level "", seed 0, target 0, which the audit would pair with a real target)."""
+    qs = np.zeros((21, 4))
+    jac = np.ones((21, 4, 4))
+    ep = SimpleNamespace(q_cmd=qs, jacobian=jac, meta={"key": "extreme-s7-000", "level": "extreme"})
+    with pytest.raises(ValueError, match=r"lacks \['seed', 'target'\].*meta has \['key', 'level'\]"):
+        visited_record([ep], 10)
+    rec = visited_record([_episode(qs, jac, 7, "extreme-s7-000")], 10)
+    assert rec["seed"].tolist() == [7, 7] and rec["step"].tolist() == [10, 20]

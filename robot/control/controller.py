@@ -302,7 +302,8 @@ class ShapeController:
     def motion_since_frame(self, t_ns: int) -> np.ndarray:
         """q̇ Δt_delay: the command motion the current frame cannot show yet (2N,)."""
         lat = self.cfg.latency
-        age_ms = min(max(t_ns - (self._last_t_ns or t_ns), 0) / 1e6 + lat.extra_ms, lat.max_ms)
+        last = t_ns if self._last_t_ns is None else self._last_t_ns  # a frame captured at t = 0 is one too
+        age_ms = min(max(t_ns - last, 0) / 1e6 + lat.extra_ms, lat.max_ms)
         if lat.mode == "taylor":
             return (self.q - self.q_prev) * self.control_hz * (age_ms / 1e3)
         # a command sent at t reaches the plant over the next control period: the frame shows

@@ -351,12 +351,12 @@ def _pair_terms(t_f: np.ndarray, pos: np.ndarray, pair_ok: np.ndarray, t_pos: np
     d_obs = np.diff(pos, axis=0)[pair_ok]
     blk = block[pair_ok]
     moving = np.linalg.norm(d_pred, axis=-1).max(-1) >= min_motion
+    if int(moving.sum()) < 10:  # before the reshape: none moving (a static command) cannot reshape to (0, -1)
+        z = np.zeros(n_blocks)
+        return z, z, z, z, 0
     a = d_obs[moving].reshape(int(moving.sum()), -1)
     b = d_pred[moving].reshape(a.shape)
     blk = blk[moving]
-    if a.shape[0] < 10:
-        z = np.zeros(n_blocks)
-        return z, z, z, z, 0
     r = np.sum((a - b) ** 2, axis=1)
     if trim > 0:
         keep = r <= np.quantile(r, 1.0 - trim)

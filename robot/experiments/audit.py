@@ -215,13 +215,17 @@ def visited_record(episodes: list[Any], stride: int) -> dict[str, np.ndarray]:
         jac = getattr(ep, "jacobian", None)
         if jac is None:
             continue
+        missing = [k for k in ("key", "level", "seed", "target") if k not in ep.meta]
+        if missing:  # a record without them cannot be matched to its target: never a made-up "" or 0
+            raise ValueError(f"visited_record: an episode's meta lacks {missing} (tracking episodes carry "
+                             f"key, level, seed and target; meta has {sorted(ep.meta)})")
         rows = np.arange(stride, jac.shape[0], stride)
         rows = rows[np.isfinite(jac[rows]).all(axis=(1, 2))]
         for r in rows:
-            cols["key"].append(str(ep.meta.get("key", "")))
-            cols["level"].append(str(ep.meta.get("level", "")))
-            cols["seed"].append(int(ep.meta.get("seed", 0)))
-            cols["target"].append(int(ep.meta.get("target", 0)))
+            cols["key"].append(str(ep.meta["key"]))
+            cols["level"].append(str(ep.meta["level"]))
+            cols["seed"].append(int(ep.meta["seed"]))
+            cols["target"].append(int(ep.meta["target"]))
             cols["step"].append(int(r))
             cols["q"].append(ep.q_cmd[r - 1])
             cols["j"].append(jac[r])
