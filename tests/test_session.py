@@ -207,7 +207,7 @@ def test_sigkill_mid_recording_loses_at_most_one_second(tmp_path):
     code = _CHILD.format(tests=str(Path(__file__).parent), folder=str(folder))
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     t_last = 0
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 300  # only bounds a hung child; a starved one (nice 19 beside a repro) needs > 60 s
     try:
         for line in proc.stdout:  # recorded time runs far faster than wall time here
             t_last = int(line)
