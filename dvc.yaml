@@ -156,13 +156,13 @@ stages:
     outs:
       - data/controllers
 
-  # Closed-loop evaluation on evaluate.bench (sim: the twin; emulator; serial: the robot):
-  # one item per controller label × task, both from params.
+  # Closed-loop evaluation on evaluate.bench (sim: the twin; emulator; serial: the robot): one item
+  # per controller label, running every task of evaluate.tasks in turn (one process start, one
+  # dvc.lock rewrite per controller, not per task: issue 30); each task keeps its own folder and MLflow run.
   evaluate:
     matrix:
       controller: ${evaluate.controllers}
-      task: ${evaluate.tasks}
-    cmd: python stages/evaluate.py --controller ${item.controller} --task ${item.task}
+    cmd: python stages/evaluate.py --controller ${item.controller}
     deps:
       - stages/evaluate.py
       - robot/control
@@ -197,7 +197,7 @@ stages:
       - bench
       - jacobian_audit.visited_stride   # tracking items keep the J used every this many steps
     outs:
-      - data/eval/${item.controller}/${item.task}
+      - data/eval/${item.controller}     # <task>/{episodes.parquet, metrics.json[, jacobians.npz]}
 
   # The loop ladder (issue 24; docs/control.md "Where the loop loses"): the headroom loop of twin_fidelity
   # and the evaluation's tracking loop on the same targets, one difference restored per rung. Twin only.

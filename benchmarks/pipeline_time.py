@@ -47,7 +47,13 @@ def summarise(parent: Any, children: list[Any]) -> dict[str, Any]:
         gap = None if prev_end is None else (info.start_time - prev_end) / 1e3
         prev_end = info.end_time if info.end_time is not None else prev_end
         st = stages.setdefault(stage, {"items": {}, "sum_s": 0.0, "gap_sum_s": 0.0, "status": "FINISHED"})
-        st["items"][item] = {"duration_s": dur, "gap_before_s": gap, "status": info.status}
+        # one DVC item may hold several runs (an evaluate item: one run per task): their times add up
+        it = st["items"].setdefault(item, {"duration_s": 0.0, "gap_before_s": 0.0, "runs": 0, "status": "FINISHED"})
+        it["duration_s"] = None if dur is None or it["duration_s"] is None else it["duration_s"] + dur
+        it["gap_before_s"] += gap or 0.0
+        it["runs"] += 1
+        if info.status != "FINISHED":
+            it["status"] = info.status
         st["sum_s"] += dur or 0.0
         st["gap_sum_s"] += gap or 0.0
         if info.status != "FINISHED":

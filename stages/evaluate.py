@@ -1,12 +1,14 @@
 """DVC stages `controllers`, `evaluate` (one matrix item = one controller × task) and `evaluate_summary`.
 
     python stages/evaluate.py --freeze                       # data/controllers/<label>/
-    python stages/evaluate.py --controller HYBRID --task tracking [--no-mlflow]
+    python stages/evaluate.py --controller HYBRID [--task tracking] [--no-mlflow]
     python stages/evaluate.py --summary [--no-mlflow]
 
-``--controller`` is a label of ``evaluate.controllers`` (robot/experiments/registry.py); an item
-runs on ``evaluate.bench`` (sim | emulator | serial) and writes ``data/eval/<label>/<task>/``
-(episodes.parquet, metrics.json) plus one MLflow run; the summary writes
+``--controller`` is a label of ``evaluate.controllers`` (robot/experiments/registry.py); the DVC item
+of a controller runs every task of ``evaluate.tasks`` in turn in this one process (one start-up,
+one dvc.lock rewrite for all of them); ``--task`` runs one. Each task runs on ``evaluate.bench``
+(sim | emulator | serial) and writes ``data/eval/<label>/<task>/`` (episodes.parquet, metrics.json)
+plus its own MLflow run; the summary writes
 reports/metrics/{tracking,obstacle,gating}.json. All of it is robot/experiments/evaluation.py,
 which ``robot bench-eval`` calls too (docs/experiments.md).
 """
@@ -43,16 +45,18 @@ def main(argv: list[str] | None = None) -> int:
         out = ev.summarise(root / "data/eval", params, not args.no_mlflow)
         ev.print_table(out["tracking"], evaluate_config(params).tracking.levels)
         return 0
-    if not args.controller or not args.task:
-        ap.error("--controller and --task (or --freeze / --summary) are required")
+    if not args.controller:
+        ap.error("--controller (or --freeze / --summary) is required")
     try:
         spec = spec_by_name(controller_specs(params), args.controller)
     except KeyError as e:
         ap.error(str(e))
-    res = ev.run_item(spec, args.task, params, root / "data/eval" / spec.label / args.task,
-                      mlflow_on=not args.no_mlflow, model_path=ev.frozen_model(spec.label, spec))
-    print(json.dumps({"controller": res["controller"], "task": args.task, "bench": res["bench"],
-                      "wall_s": round(res["wall_s"], 1)}))
+    tasks = [args.task] if args.task else evaluate_config(params).tasks
+    for task in tasks:
+        res = ev.run_item(spec, task, params, root / "data/eval" / spec.label / task,
+                          mlflow_on=not args.no_mlflow, model_path=ev.frozen_model(spec.label, spec))
+        print(json.dumps({"controller": res["controller"], "task": task, "bench": res["bench"],
+                          "wall_s": round(res["wall_s"], 1)}), flush=True)
     return 0
 
 

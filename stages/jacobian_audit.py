@@ -51,7 +51,7 @@ def visited_records(params: dict, root: Path) -> dict:
     for label in controller_specs(params):
         path = root / EVAL_DIR / label / "tracking" / VISITED_FILE
         if not path.exists():
-            raise FileNotFoundError(f"{path}: missing; the DVC stage evaluate@{label}-tracking writes it")
+            raise FileNotFoundError(f"{path}: missing; the DVC stage evaluate@{label} writes it (task tracking)")
         out[label] = read_visited(path)
     return out
 

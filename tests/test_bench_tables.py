@@ -35,6 +35,11 @@ def test_pipeline_time_sums_items_and_gaps() -> None:
     f2 = pipeline_time.summarise(parent, [*runs, _run("report", 95_000, None, "RUNNING")])
     assert not f2["complete"] and f2["stages"]["report"]["status"] == "RUNNING"
     assert "incomplete" in pipeline_time.markdown(f2) and "`evaluate` | 2 |" in pipeline_time.markdown(f)
+    # an evaluate item runs every task in one process: its runs (one per task) add up under the one item
+    per_task = [_run("evaluate@a", 25_000, 30_000), _run("evaluate@a", 31_000, 45_000), _run("evaluate@b", 50_000, 90_000)]
+    ev = pipeline_time.summarise(parent, per_task)["stages"]["evaluate"]
+    assert ev["items"]["evaluate@a"] == {"duration_s": 19.0, "gap_before_s": 25.0 + 1.0, "runs": 2, "status": "FINISHED"}
+    assert ev["items"]["evaluate@b"]["runs"] == 1 and ev["sum_s"] == 59.0
 
 
 def test_scaling_fit_recovers_a_power_law() -> None:

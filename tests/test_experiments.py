@@ -263,8 +263,54 @@ def test_stage_items_and_summary_on_the_twin(tmp_path: Path, monkeypatch: pytest
     for f in ("tracking", "obstacle", "gating"):
         assert (tmp_path / "reports/metrics" / f"{f}.json").exists()
     (tmp_path / "data/eval/PHY/gating/metrics.json").unlink()  # an item of the matrix that did not run
-    with pytest.raises(FileNotFoundError, match=r"PHY/gating/metrics.json: missing; the DVC stage evaluate@PHY-gating"):
+    with pytest.raises(FileNotFoundError, match=r"PHY/gating/metrics.json: missing; the DVC stage evaluate@PHY writes it \(task gating\)"):
         summarise(tmp_path / "data/eval", params, mlflow_on=False, out_dir=tmp_path / "reports/metrics")
+
+
+def _short_params() -> dict:
+    params = deep_merge(fixture_params(), {"evaluate": {
+        "observation": "truth", "workers": 1, "settle_steps": 2,
+        "tracking": {"levels": ["easy"], "seeds": [0], "targets_per_level": 1, "steps": 40, "steady_window": 10},
+        "gating": {"steps": 40, "snapshots": [0, 20, 40]},
+        "obstacle": {"steps": 40, "t_in": [5, 15], "t_out": [25, 35]}}})
+    params["evaluate"]["controllers"] = {"PHY": params["evaluate"]["controllers"]["PHY"]}
+    return params
+
+
+def test_an_item_runs_every_task_in_one_process_as_three_processes_would(tmp_path: Path) -> None:
+    """The DVC item of a controller runs evaluate.tasks in turn in one process (issue 30: one start-up and
+    one dvc.lock rewrite per controller); what each task writes is what its own process writes."""
+    import subprocess
+    import sys
+
+    import pandas as pd
+    import yaml
+
+    from tests.conftest import ROOT
+
+    params = _short_params()
+    env = {**__import__("os").environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    env.pop("DVC_ROOT", None)
+    env.pop("DVC_STAGE", None)
+
+    def stage(workdir: Path, *extra: str) -> list[dict]:
+        workdir.mkdir()
+        (workdir / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+        res = subprocess.run([sys.executable, str(ROOT / "stages/evaluate.py"), "--controller", "PHY", "--no-mlflow",
+                              *extra], cwd=workdir, env=env, capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stderr[-3000:]
+        return [json.loads(line) for line in res.stdout.splitlines()]
+
+    one = stage(tmp_path / "one")
+    assert [r["task"] for r in one] == params["evaluate"]["tasks"]  # every task, in params order
+    for task in params["evaluate"]["tasks"]:
+        assert [r["task"] for r in stage(tmp_path / task, "--task", task)] == [task]
+        a = json.loads((tmp_path / "one/data/eval/PHY" / task / "metrics.json").read_text())
+        b = json.loads((tmp_path / task / "data/eval/PHY" / task / "metrics.json").read_text())
+        assert a.get("rows") == b.get("rows") and a["summary"] == b["summary"], task
+        ea, eb = (pd.read_parquet(d / "data/eval/PHY" / task / "episodes.parquet") for d in (tmp_path / "one", tmp_path / task))
+        assert (ea["compute_ms"] > 0).any()  # the step's own time: the one column that may differ
+        pd.testing.assert_frame_equal(ea.drop(columns="compute_ms"), eb.drop(columns="compute_ms"))
 
 
 def test_stage_hybrid_item_loads_model_and_logs_beta(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

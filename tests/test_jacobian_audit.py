@@ -143,7 +143,7 @@ def test_stage_names_the_missing_visited_file(tmp_path) -> None:  # noqa: ANN001
 
     import stages.jacobian_audit as stage
 
-    with pytest.raises(FileNotFoundError, match="evaluate@PHY-tracking"):
+    with pytest.raises(FileNotFoundError, match=r"evaluate@PHY writes it \(task tracking\)"):
         stage.visited_records(PARAMS, tmp_path)
 
 

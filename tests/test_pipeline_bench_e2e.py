@@ -84,17 +84,20 @@ def test_exp_run_on_the_emulator_writes_the_same_metrics_files(emulator_exp):
         missing = [(s.addressing, str(o)) for s in r.index.stages for o in s.outs if not Path(o.fs_path).exists()]
     assert items and not missing, f"declared outputs missing: {missing}"
     ran, skipped = {}, {}
+    tasks = sorted(p.name for p in Path(items[0].outs[0].fs_path).iterdir())
+    assert tasks == ["gating", "obstacle", "tracking"], tasks  # an item (a controller) runs every task
     for s in items:
-        m = json.loads((Path(s.outs[0].fs_path) / "metrics.json").read_text())
-        assert m["bench"] == "emulator", s.name
-        if m.get("skipped"):
-            skipped[m["controller"]] = m["skipped"]
-        else:
-            assert m["link"]["requests"] > 0, s.name  # through pyserial to the emulator's firmware
-            ran[f"{m['controller']}/{m['task']}"] = m
-    assert set(skipped) == {"ORACLE"}, skipped
+        for task in tasks:
+            m = json.loads((Path(s.outs[0].fs_path) / task / "metrics.json").read_text())
+            assert m["bench"] == "emulator" and m["task"] == task, s.name
+            if m.get("skipped"):
+                skipped[f"{m['controller']}/{task}"] = m["skipped"]
+            else:
+                assert m["link"]["requests"] > 0, s.name  # through pyserial to the emulator's firmware
+                ran[f"{m['controller']}/{task}"] = m
+    assert {k.split("/")[0] for k in skipped} == {"ORACLE"}, skipped
     assert all(w.startswith("needs the twin's plant (evaluate.bench=emulator)") for w in skipped.values())
-    assert len(ran) == len(items) - len(skipped) * 3 and len(ran) >= 3
+    assert len(ran) == len(items) * len(tasks) - len(skipped) and len(ran) >= 3
     rows = [r for m in ran.values() for r in m.get("rows", [])]
     assert rows and all(math.isfinite(r["vision_e_mean_mm"]) for r in rows), rows  # the camera's measure
     print("emulator tracking e_mean / vision_e_mean (mm):", [(r.get("e_mean_mm"), r["vision_e_mean_mm"]) for r in rows])

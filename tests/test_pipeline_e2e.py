@@ -125,8 +125,8 @@ def test_readme_mlflow_filters_find_the_runs_they_describe(repro):
     from dvc.repo import Repo
 
     with Repo(str(repo)) as r:
-        items = {s.name for s in r.index.stages if s.name.startswith("evaluate@") and s.name.endswith("tracking")}
-    assert {t.data.tags["dvc_stage"] for t in tracking} == items  # one run per controller
+        items = {s.name for s in r.index.stages if s.name.startswith("evaluate@")}  # one item per controller
+    assert sorted(t.data.tags["dvc_stage"] for t in tracking) == sorted(items)  # one tracking run per item
     assert checked >= 6
 
 

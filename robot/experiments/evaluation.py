@@ -596,7 +596,7 @@ def _matrix_items(eval_dir: Path, labels: list[str], tasks: list[str]) -> tuple[
         for task in tasks:
             path = eval_dir / label / task / "metrics.json"
             if not path.exists():
-                raise FileNotFoundError(f"{path}: missing; the DVC stage evaluate@{label}-{task} writes it")
+                raise FileNotFoundError(f"{path}: missing; the DVC stage evaluate@{label} writes it (task {task})")
             items.append(json.loads(path.read_text()))
     ignored = sorted(f"{p.parent.parent.name}/{p.parent.name}" for p in eval_dir.glob("*/*/metrics.json")
                      if (p.parent.parent.name, p.parent.name) not in want)
@@ -628,7 +628,7 @@ def tracking_runs(eval_dir: Path, items: list[dict[str, Any]], params: dict[str,
         path = Path(eval_dir) / it["controller"] / "tracking" / "episodes.parquet"
         if not path.exists():
             raise FileNotFoundError(f"{path}: missing beside its metrics.json; the DVC stage "
-                                    f"evaluate@{it['controller']}-tracking writes it")
+                                    f"evaluate@{it['controller']} writes it (task tracking)")
         have = set(pq.read_schema(path).names)
         want = [*RUN_ID, "step", "e_mm", "safety_net", "n_at_limit",
                 *(f"q_{i + 1}{s}" for i in range(rc.n_segments) for s in "LR")]
