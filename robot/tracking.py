@@ -253,7 +253,7 @@ def stage_run(
     so the list DVC reruns the stage on and the list hashed into its run are one. ``inputs`` are the stage's
     input paths (hashed). Under DVC each stage run is nested in one parent run per ``dvc repro``
     (or queued experiment), found by the ``pipeline_run`` tag. Tags: ``stage`` (the dvc.yaml
-    stage, e.g. ``evaluate``), ``dvc_stage`` (with the matrix item, ``evaluate@HYBRID``),
+    stage, e.g. ``evaluate``), ``dvc_stage`` (with the matrix item, ``evaluate@hybrid-tracking``),
     MLflow's ``mlflow.source.git.commit``, ``git_dirty``, ``params_hash``, ``pipeline_run``,
     ``dvc_exp``, ``input.<path>``.
     """
