@@ -70,7 +70,16 @@ def run() -> dict[str, Any]:
     delta = {order[0]: parts[order[0]]["cpu_s"]} | {
         b: parts[b]["cpu_s"] - parts[a]["cpu_s"] for a, b in zip(order, order[1:], strict=False)}
     total = parts["mlflow_run"]["cpu_s"] + parts["dvc_lock"]["cpu_s"]
+    from robot.config import load_checked
+    from robot.experiments.config import evaluate_config
+
+    # an evaluate item is one controller running every task in one process; each task adds its own
+    # MLflow run (the store, the run and its params: the mlflow_run part less its imports, not measured apart)
+    tasks = len(evaluate_config(load_checked()).tasks)
     return {"parts": parts, "cpu_s_of_each_part": delta | {"dvc_lock": parts["dvc_lock"]["cpu_s"]},
             "fixed_cpu_s": total, "target_s": 3.0, "meets_target": bool(total <= 3.0),
+            "tasks_per_item": tasks, "fixed_cpu_s_shared_per_task": total / tasks,
+            "per_task_note": "the item's start-up, imports and dvc.lock rewrite shared by its tasks; each task's own "
+                             "MLflow run (store, run, params) comes on top of the share",
             "dvc_lock_bytes": (workdir_root() / "dvc.lock").stat().st_size,
             "note": "CPU seconds are the comparable figure on a shared machine; wall beside them"}

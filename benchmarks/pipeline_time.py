@@ -17,18 +17,47 @@ from typing import Any
 
 from robot.tracking import tracking_uri
 
+PROFILE = "default"  # the README's table is the default repro's; quick/plant experiments log parents too
+EARLIER = 20  # parents searched for the last run of a stage the latest repro skipped (unchanged)
 
-def _runs(client: Any) -> tuple[Any, list[Any]]:
-    """(the latest pipeline parent run, its stage runs in start order)."""
+
+def _parents(client: Any) -> list[Any]:
+    """The default profile's pipeline parent runs, newest first."""
     exps = [e.experiment_id for e in client.search_experiments()]
-    parents = client.search_runs(exps, "tags.pipeline_parent = 'true'", max_results=1,
-                                 order_by=["attributes.start_time DESC"])
+    parents = client.search_runs(exps, f"tags.pipeline_parent = 'true' and tags.profile = '{PROFILE}'",
+                                 max_results=EARLIER, order_by=["attributes.start_time DESC"])
     if not parents:
-        raise RuntimeError(f"no pipeline parent run in {tracking_uri()}: run `dvc repro` first")
-    parent = parents[0]
-    children = client.search_runs([parent.info.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
-                                  max_results=5000, order_by=["attributes.start_time ASC"])
-    return parent, list(children)
+        raise RuntimeError(f"no {PROFILE} pipeline parent run in {tracking_uri()}: run `dvc repro` first")
+    return list(parents)
+
+
+def _children(client: Any, parent: Any) -> list[Any]:
+    """A parent's stage runs in start order."""
+    return list(client.search_runs([parent.info.experiment_id], f"tags.mlflow.parentRunId = '{parent.info.run_id}'",
+                                   max_results=5000, order_by=["attributes.start_time ASC"]))
+
+
+def _stage_of(run: Any) -> str:
+    item = run.data.tags.get("dvc_stage") or run.info.run_name
+    return run.data.tags.get("stage") or item.split("@", 1)[0]
+
+
+def skipped_stages(stages: list[str], latest: dict[str, Any], earlier: list[tuple[Any, list[Any]]]
+                   ) -> dict[str, Any]:
+    """Stages of dvc.yaml the latest repro did not run (DVC skipped them: unchanged), each from the
+    newest earlier parent where all its runs FINISHED, tagged with that parent's ``pipeline_run``."""
+    out: dict[str, Any] = {}
+    for name in (s for s in stages if s not in latest):
+        for parent, children in earlier:
+            runs = [r for r in children if _stage_of(r) == name]
+            if runs and all(r.info.status == "FINISHED" for r in runs):
+                st = summarise(parent, runs)["stages"][name]
+                for it in st["items"].values():
+                    it["gap_before_s"] = None  # gaps belong to that repro's order, not this one's
+                st["gap_sum_s"] = None
+                out[name] = st | {"from_pipeline_run": parent.data.tags.get("pipeline_run")}
+                break
+    return out
 
 
 def _seconds(ms: int | None) -> float | None:
@@ -75,11 +104,19 @@ def summarise(parent: Any, children: list[Any]) -> dict[str, Any]:
 def run() -> dict[str, Any]:
     from mlflow.tracking import MlflowClient
 
+    from robot.pipeline import load_dvc_yaml
+
     uri = tracking_uri()
-    parent, children = _runs(MlflowClient(uri))
+    client = MlflowClient(uri)
+    parents = _parents(client)
+    out = summarise(parents[0], _children(client, parents[0]))
+    stages = list(load_dvc_yaml().get("stages") or {})
+    earlier = [(p, _children(client, p)) for p in parents[1:]] if set(stages) - set(out["stages"]) else []
+    out["skipped_stages"] = skipped_stages(stages, out["stages"], earlier)
+    out["stage_work_with_skipped_s"] = out["stage_runs_sum_s"] + sum(s["sum_s"] for s in out["skipped_stages"].values())
     return {"store": uri if os.environ.get("MLFLOW_TRACKING_URI") else "the checkout's mlflow.db",
-            "note": "stage durations of the latest `dvc repro` (its MLflow parent run); nothing timed here"} | summarise(
-        parent, children)
+            "note": "stage durations of the latest default `dvc repro` (its MLflow parent run); stages it skipped "
+                    "(unchanged) from the earlier repro that last ran them; nothing timed here"} | out
 
 
 def _fmt(s: float | None) -> str:
@@ -99,8 +136,15 @@ def markdown(fig: dict[str, Any]) -> str:
             med = f" (median item {_fmt(durs[len(durs) // 2])})"
         flag = "" if st["status"] == "FINISHED" else f" ({st['status']})"
         rows.append(f"| `{name}`{flag} | {n} | {_fmt(st['sum_s'])}{med} | {_fmt(st['gap_sum_s'])} |")
+    for name, st in (fig.get("skipped_stages") or {}).items():
+        rows.append(f"| `{name}` (skipped, unchanged: its run in pipeline run `{st['from_pipeline_run']}`) | "
+                    f"{len(st['items'])} | {_fmt(st['sum_s'])} | — |")
     done = "" if fig["complete"] else " — **incomplete**: the repro was still running or failed"
     rows.append(f"| **total** (profile `{fig.get('profile') or '?'}`, commit `{(fig.get('commit') or '?')[:7]}`){done} | "
                 f"{sum(len(s['items']) for s in fig['stages'].values())} | {_fmt(fig['stage_runs_sum_s'])} | "
                 f"{_fmt(fig['outside_runs_s'])} (span {_fmt(fig['span_s'])}) |")
+    if fig.get("skipped_stages"):
+        rows.append(f"| **with the skipped stages' last runs** | "
+                    f"{sum(len(s['items']) for s in [*fig['stages'].values(), *fig['skipped_stages'].values()])} | "
+                    f"{_fmt(fig['stage_work_with_skipped_s'])} | — |")
     return "\n".join(rows)

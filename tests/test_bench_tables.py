@@ -42,6 +42,28 @@ def test_pipeline_time_sums_items_and_gaps() -> None:
     assert ev["items"]["evaluate@b"]["runs"] == 1 and ev["sum_s"] == 59.0
 
 
+def test_pipeline_time_takes_a_skipped_stage_from_the_repro_that_last_ran_it() -> None:
+    """DVC skips unchanged stages: their time comes from the newest earlier repro where every run of the
+    stage finished (a killed run there does not count), named by its pipeline_run, without gaps."""
+    def parent(tag: str) -> SimpleNamespace:
+        return SimpleNamespace(info=SimpleNamespace(start_time=0, end_time=100_000, status="FINISHED", run_id=tag),
+                               data=SimpleNamespace(tags={"pipeline_run": tag, "profile": "default"}))
+
+    latest = pipeline_time.summarise(parent("new"), [_run("report", 1_000, 5_000)])["stages"]
+    older = [(parent("b"), [_run("collect", 0, 9_000, "KILLED"), _run("train@x", 0, 7_000)]),
+             (parent("a"), [_run("collect", 2_000, 32_000), _run("train@x", 0, 1_000)])]
+    got = pipeline_time.skipped_stages(["collect", "train", "report", "never"], latest, older)
+    assert list(got) == ["collect", "train"]  # report ran in the latest; "never" ran nowhere
+    assert got["collect"]["from_pipeline_run"] == "a" and got["collect"]["sum_s"] == 30.0  # b's was KILLED
+    assert got["train"]["from_pipeline_run"] == "b" and got["train"]["sum_s"] == 7.0
+    assert got["collect"]["gap_sum_s"] is None and got["collect"]["items"]["collect"]["gap_before_s"] is None
+    f = pipeline_time.summarise(parent("new"), [_run("report", 1_000, 5_000)])
+    f |= {"skipped_stages": got, "stage_work_with_skipped_s": 4.0 + 37.0}
+    md = pipeline_time.markdown(f)
+    assert "| `collect` (skipped, unchanged: its run in pipeline run `a`) | 1 | 30 s | — |" in md
+    assert "| **with the skipped stages' last runs** | 3 | 41 s | — |" in md
+
+
 def test_scaling_fit_recovers_a_power_law() -> None:
     x = [3, 5, 8, 12]
     f = scaling.fit(x, [0.2 * v**1.7 for v in x])
