@@ -683,7 +683,7 @@ plants:
   k: 5                           # plants drawn (a Latin hypercube over the ranges)
   seed: 27
   include_default: true          # also run the default plant at the same sizes: the sweep's reference
-  profile: quick                 # profiles/<name>.yaml: the sizes of each plant's run
+  profile: sweep                 # profiles/<name>.yaml: the sizes of each plant's run (sweep: 8 paired runs per level)
   name_prefix: plants            # experiments <prefix>-<sweep>-p<i> (p0 = the default plant when included)
   ranges:                        # sim.plant block.field: [low, high], uniform; inside system_id.bounds (checked)
     forced_bending.theta0_rad: [0.25, 0.35]    # default 0.30
