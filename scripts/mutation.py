@@ -157,8 +157,21 @@ def run_module(name: str, work_root: Path, children: int, timeout_multiplier: fl
                              cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT)
     if not (work / "mutants" / f"{path}.meta").exists():
         raise RuntimeError(f"{name}: mutmut produced no results (rc {res.returncode}); see {work / 'mutmut.log'}")
-    rec = classify(name, {"module": path, "tests": tests, "wall_s": round(time.monotonic() - t0, 1),
-                          **_outcome(work, path)})
+    return classified_or_kept(name, {"module": path, "tests": tests, "wall_s": round(time.monotonic() - t0, 1),
+                                     **_outcome(work, path)})
+
+
+def classified_or_kept(name: str, raw: dict) -> dict:
+    """The run's record classified; when the equivalents list no longer fits the run (a code change
+    renumbered mutants) the raw record, kept with the reason, so an hour's run is not lost: fix the
+    list, then ``--classify NAME`` reads it from reports/bench/mutation.json."""
+    try:
+        rec = classify(name, dict(raw))
+    except ValueError as e:
+        print(f"{name}: {e}; the run's results are kept unclassified: fix the list, then "
+              f"`python scripts/mutation.py --classify {name}`", flush=True)
+        return raw | {"classify_error": str(e)}
+    rec.pop("classify_error", None)
     print(f"{name}: {rec['counts']} in {rec['wall_s']:.0f} s; {rec['survived_not_equivalent']} survivors "
           f"not read as equivalent; {rec['non_equivalent_killed_pct']} % of the rest killed", flush=True)
     return rec
@@ -193,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.classify:
         for name in args.names or list(report["modules"]):
             rec = classify(name, report["modules"][name])
+            rec.pop("classify_error", None)
             print(f"{name}: {rec['equivalent']} equivalent, {rec['survived_not_equivalent']} open, "
                   f"{rec['counts'].get('no_tests', 0)} unreached; "
                   f"{rec['non_equivalent_killed_pct']} % of the non-equivalent killed")

@@ -48,6 +48,19 @@ def test_a_listed_mutant_that_no_longer_survives_is_an_error(tmp_path, monkeypat
         mod.classify("toy", _rec())
 
 
+def test_a_run_whose_list_went_stale_is_kept_unclassified_then_classified(tmp_path, monkeypatch):
+    """A code change renumbers mutants: the run's record is kept with the reason (not lost after the run),
+    and once the list is fixed the same record classifies and loses the reason."""
+    mod = _mutation(monkeypatch, tmp_path)
+    (tmp_path / "toy.json").write_text(json.dumps({"m.x_h__mutmut_9": "was equivalent once"}))
+    kept = mod.classified_or_kept("toy", _rec() | {"wall_s": 60.0})
+    assert "did not survive" in kept["classify_error"] and kept["counts"] == _rec()["counts"]
+    assert "non_equivalent_killed_pct" not in kept
+    (tmp_path / "toy.json").write_text(json.dumps({"m.x_f__mutmut_1": "same NaN"}))
+    rec = mod.classified_or_kept("toy", kept)
+    assert "classify_error" not in rec and rec["equivalent"] == 1 and rec["survived_not_equivalent"] == 2
+
+
 def test_the_committed_lists_match_the_committed_summary(monkeypatch):
     """Every key in scripts/mutation_equivalent/ is a survivor of reports/bench/mutation.json (a list
     written before its module's first complete run waits for that run: it cannot be checked yet)."""
