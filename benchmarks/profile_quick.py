@@ -134,6 +134,9 @@ def stage_table(figures: dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+markdown = stage_table  # the README block (benchmarks/readme.py)
+
+
 if __name__ == "__main__":  # the table of a record: python -m benchmarks.profile_quick reports/bench/profile_quick.json
     import json
 

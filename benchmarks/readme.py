@@ -19,7 +19,7 @@ from typing import Any
 
 from robot.config import workdir_root
 
-BLOCKS = ("pipeline_time", "scaling")
+BLOCKS = ("profile_quick", "pipeline_time", "scaling")
 
 
 def _record(root: Path, name: str) -> dict[str, Any]:

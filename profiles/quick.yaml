@@ -4,8 +4,8 @@
 #   python -m robot.profiles quick --run       # = dvc exp run --temp -n quick-<time> -S profile=quick -S ...
 # Same code, stages, controllers and metrics as the default; fewer and shorter sessions, epochs,
 # targets and episode steps, so its numbers are noisier and are not the committed results.
-# Aimed at ≤ 10 min on the 2-core machine (issue 31); measured 15.7 min (README "How long, how big":
-# per-stage imports and DVC's dvc.lock handling dominate, not these sizes). `python -m benchmarks profile_quick` times
+# Aimed at ≤ 10 min on the 2-core machine (issue 31); measured 7.2 min on the idle machine (README "How long,
+# how big": per-stage imports and DVC's dvc.lock handling dominate, not these sizes). `python -m benchmarks profile_quick` times
 # it stage by stage (reports/bench/profile_quick.json; README "How long, how big").
 collect:
   n_sessions: 6

@@ -64,6 +64,17 @@ def test_pipeline_time_takes_a_skipped_stage_from_the_repro_that_last_ran_it() -
     assert "| **with the skipped stages' last runs** | 3 | 41 s | — |" in md
 
 
+def test_profile_quick_table_sums_matrix_items_per_stage() -> None:
+    from benchmarks import profile_quick
+
+    st = {"collect": {"wall_s": 10.0, "cpu_s": 18.0, "idle_estimate_s": 9.0},
+          "evaluate@A": {"wall_s": 5.0, "cpu_s": 6.0, "idle_estimate_s": 6.0},
+          "evaluate@B": {"wall_s": 7.0, "cpu_s": 8.0, "idle_estimate_s": 8.0}}
+    md = profile_quick.markdown({"stages": st, "wall_s": 120.0, "cpu_s": 600.0, "idle_estimate_s": 23.0})
+    assert "| `evaluate` | 2 | 12 s | 14 s | 14 s |" in md and "| `collect` | 1 | 10 s | 18 s | 9 s |" in md
+    assert md.endswith("| all | 3 | 2.0 min | 10.0 min | **0.4 min** |")
+
+
 def test_scaling_fit_recovers_a_power_law() -> None:
     x = [3, 5, 8, 12]
     f = scaling.fit(x, [0.2 * v**1.7 for v in x])
