@@ -1,4 +1,4 @@
-"""DVC stages `controllers`, `evaluate` (one matrix item = one controller × task) and `evaluate_summary`.
+"""DVC stages `controllers`, `evaluate` (one matrix item = one controller, every task in turn) and `evaluate_summary`.
 
     python stages/evaluate.py --freeze                       # data/controllers/<label>/
     python stages/evaluate.py --controller HYBRID [--task tracking] [--no-mlflow]
