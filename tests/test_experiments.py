@@ -280,6 +280,7 @@ def _short_params() -> dict:
 def test_an_item_runs_every_task_in_one_process_as_three_processes_would(tmp_path: Path) -> None:
     """The DVC item of a controller runs evaluate.tasks in turn in one process (issue 30: one start-up and
     one dvc.lock rewrite per controller); what each task writes is what its own process writes."""
+    import os
     import subprocess
     import sys
 
@@ -289,7 +290,7 @@ def test_an_item_runs_every_task_in_one_process_as_three_processes_would(tmp_pat
     from tests.conftest import ROOT
 
     params = _short_params()
-    env = {**__import__("os").environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     env.pop("DVC_ROOT", None)
     env.pop("DVC_STAGE", None)
 
