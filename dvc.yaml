@@ -64,6 +64,7 @@ stages:
       - robot/types.py
       - robot/kinematics
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -97,6 +98,7 @@ stages:
       - robot/sim
       - robot/kinematics
       - robot/config.py
+      - robot/params.py
       - robot/data/sources.py
       - robot/data/schema.py
       - robot/io.py
@@ -147,6 +149,7 @@ stages:
       - robot/types.py
       - robot/clock.py
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -180,6 +183,7 @@ stages:
       - robot/types.py
       - robot/clock.py
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -221,6 +225,7 @@ stages:
       - robot/types.py
       - robot/clock.py
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -260,6 +265,7 @@ stages:
       - robot/types.py
       - robot/clock.py
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -298,6 +304,7 @@ stages:
       - robot/session
       - robot/types.py
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -372,6 +379,7 @@ stages:
       - robot/kinematics
       - robot/data/schema.py
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -400,6 +408,7 @@ stages:
       - robot/kinematics
       - robot/data/schema.py
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -428,6 +437,7 @@ stages:
       - robot/bench/base.py
       - robot/types.py
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -463,6 +473,7 @@ stages:
       - robot/session
       - robot/kinematics
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -496,6 +507,7 @@ stages:
       - robot/bench/base.py
       - robot/types.py
       - robot/config.py
+      - robot/params.py
       - robot/data/funnel.py
       - robot/data/sources.py
       - robot/vision
@@ -531,6 +543,7 @@ stages:
       - robot/data/sources.py
       - robot/kinematics
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -562,6 +575,7 @@ stages:
       - robot/session
       - robot/kinematics
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -594,6 +608,7 @@ stages:
       - robot/data/schema.py
       - robot/types.py
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py
@@ -625,6 +640,7 @@ stages:
       - robot/data/schema.py
       - robot/types.py
       - robot/config.py
+      - robot/params.py
       - robot/io.py
       - robot/tracking.py
       - robot/pipeline.py

@@ -70,8 +70,8 @@ def run() -> dict[str, Any]:
     delta = {order[0]: parts[order[0]]["cpu_s"]} | {
         b: parts[b]["cpu_s"] - parts[a]["cpu_s"] for a, b in zip(order, order[1:], strict=False)}
     total = parts["mlflow_run"]["cpu_s"] + parts["dvc_lock"]["cpu_s"]
-    from robot.config import load_checked
     from robot.experiments.config import evaluate_config
+    from robot.params import load_checked
 
     # an evaluate item is one controller running every task in one process; each task adds its own
     # MLflow run (the store, the run and its params: the mlflow_run part less its imports, not measured apart)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import importlib
 import os
 import subprocess
 import types
@@ -111,19 +110,6 @@ def load_params(path: str | Path | None = None) -> dict[str, Any]:
     return data
 
 
-def load_checked(path: str | Path | None = None) -> dict[str, Any]:
-    """Read params.yaml and validate the whole tree (``robot.params.load_root``) before a stage reads its
-    own sections: a bad knob anywhere fails every stage with its dotted name.
-
-    The root model imports every section's dataclass, so it sits near the top of the layers; it is
-    reached here by name. Validation only rejects, it never changes what a stage computes, so a
-    stage's DVC deps need not list every section module (docs/architecture.md, "Params").
-    """
-    params = load_params(path)
-    importlib.import_module("robot.params").load_root(params)
-    return params
-
-
 def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
     """Return base with override merged in recursively (profiles such as the tiny test profile)."""
     out = dict(base)
@@ -218,7 +204,7 @@ def from_dict(cls: type[T], data: Any, name: str) -> T:
 def load_section(cls: type[T], section: str, params: dict[str, Any] | None = None) -> T:
     """Load one dotted section (e.g. ``"robot"`` or ``"sim.plant"``) of params into ``cls``."""
     params = load_params() if params is None else params
-    node: Any = params
+    node: Any = getattr(params, "raw", params)  # TRANSITIONAL (issue 28): a Params reads as its tree
     for part in section.split("."):
         if not isinstance(node, dict) or part not in node:
             raise ParamsError(f"{section}: missing section (at {part!r})")

@@ -12,9 +12,11 @@ This module imports every section's dataclass, so it sits just below ``robot.cli
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import typing
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -58,8 +60,14 @@ from robot.vision.markers import VisionConfig, vision_config
 
 
 @dataclasses.dataclass(frozen=True)
-class Params:
-    """Every top-level section of params.yaml, in the file's order (shared concepts, benches, stages)."""
+class Params(Mapping[str, Any]):
+    """Every top-level section of params.yaml, in the file's order (shared concepts, benches, stages).
+
+    The library reads typed sections from it (``p.evaluate.tracking.steps``, ``p.bench``).
+    ``raw`` is the validated tree as read (the MLflow params of a stage run log it; a variant of the
+    params, e.g. a ladder rung, is :func:`with_overrides`, validated again).
+    TRANSITIONAL (issue 28): it still reads like the dict (``p["evaluate"]``) until every caller is typed.
+    """
 
     robot: RobotConfig
     camera: CameraConfig
@@ -86,6 +94,17 @@ class Params:
     monitor: MonitorConfig
     plants: PlantsConfig
     seeds: SeedsConfig
+    raw: Mapping[str, Any] = dataclasses.field(repr=False, compare=False, kw_only=True)
+
+    # TRANSITIONAL (issue 28): the dict's reading, removed when no caller indexes params any more
+    def __getitem__(self, key: str) -> Any:
+        return self.raw[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.raw)
+
+    def __len__(self) -> int:
+        return len(self.raw)
 
 
 # section -> its loader (the one each stage calls: cross-section rules included)
@@ -117,10 +136,12 @@ LOADERS: dict[str, typing.Callable[[dict[str, Any]], Any]] = {
 }
 
 
-def load_root(params: dict[str, Any] | str | Path) -> Params:
+def load_root(params: Mapping[str, Any] | str | Path) -> Params:
     """Validate the whole params tree (a dict or a params file) at once; errors name the dotted key."""
-    data = params if isinstance(params, dict) else load_params(params)
-    names = [f.name for f in dataclasses.fields(Params)]
+    if isinstance(params, Params):
+        return params
+    data = dict(params) if isinstance(params, Mapping) else load_params(params)
+    names = [f.name for f in dataclasses.fields(Params) if f.name != "raw"]
     unknown = sorted(set(data) - set(names))
     if unknown:
         raise ParamsError(f"{unknown[0]}: unknown section (known: {', '.join(names)})")
@@ -130,9 +151,33 @@ def load_root(params: dict[str, Any] | str | Path) -> Params:
     reject_nonfinite(data)
     if not isinstance(data["profile"], str):
         raise ParamsError(f"profile: expected a string, got {data['profile']!r}")
-    root = Params(profile=data["profile"], **{name: load(data) for name, load in LOADERS.items()})
+    root = Params(profile=data["profile"], **{name: load(data) for name, load in LOADERS.items()},
+                  raw=copy.deepcopy(data))
     _check_across_sections(root)
     return root
+
+
+def load_checked(path: str | Path | None = None) -> Params:
+    """Read params.yaml (default: the working root's) and validate the whole tree: what every stage,
+    the CLI and the recipes start from. A bad knob anywhere fails with its dotted name."""
+    return load_root(load_params(path))
+
+
+def with_overrides(p: Params, values: Mapping[str, Any]) -> Params:
+    """``p`` with dotted keys set (``{"evaluate.bench": "emulator"}``), validated again: how a variant of
+    the params (a ladder rung, a seed of the seed study, a bench command's evaluation) is made."""
+    raw = copy.deepcopy(dict(p.raw))
+    for dotted, value in values.items():
+        node = raw
+        *path, leaf = dotted.split(".")
+        for part in path:
+            if not isinstance(node.get(part), dict):
+                raise ParamsError(f"{dotted}: no section {part!r} to set it in")
+            node = node[part]
+        if leaf not in node:
+            raise ParamsError(f"{dotted}: unknown key")
+        node[leaf] = copy.deepcopy(value)
+    return load_root(raw)
 
 
 def reject_nonfinite(node: Any, key: str = "") -> None:

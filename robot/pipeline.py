@@ -7,7 +7,14 @@ dvc.yaml is the one list of every stage's params sections (:func:`stage_sections
 imports included), followed transitively through the project's own packages (``robot``,
 ``stages``, ``benchmarks``). A package's ``__init__.py`` counts only when it holds code beyond
 a docstring and constants (imports, functions, classes). Dynamic imports (``importlib``) are
-not seen: the project does not use them for its own code.
+not seen: the project does not use them for its own code. Two kinds of import are not followed:
+
+* ``if TYPE_CHECKING:`` blocks: they never run (the library names :class:`robot.params.Params` in
+  annotations that way);
+* the imports of the root params model (:data:`VALIDATION_ONLY`, ``robot/params.py``): every stage
+  validates the whole tree with it, which only rejects; the file itself is a dep of the stage, the
+  section modules it imports are not (a stage reads the sections of the modules it runs, which are
+  followed as usual). docs/architecture.md, "Params".
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import yaml
 from robot.config import ParamsError, workdir_root
 
 PROJECT_PACKAGES = ("robot", "stages", "benchmarks")
+VALIDATION_ONLY = ("robot.params",)  # a dep itself, its imports not followed (the module docstring)
 _SCRIPT = re.compile(r"python3?\s+(?:-m\s+)?(\S+\.py)")
 
 
@@ -59,8 +67,9 @@ def select_sections(params: dict[str, Any], sections: list[str], strict: bool = 
     """{dotted key: value} for each declared section; a key missing from params is an error
     (``strict``; DVC refuses to run such a stage anyway) or None (a partial params dict of a test)."""
     out: dict[str, Any] = {}
+    tree = getattr(params, "raw", params)  # a robot.params.Params: its validated tree
     for s in sections:
-        node: Any = params
+        node: Any = tree
         for part in s.split("."):
             if not isinstance(node, dict) or part not in node:
                 if strict:
@@ -117,7 +126,7 @@ def _imported_modules(path: Path, root: Path) -> set[str]:
     pkg = _package_of(path, root)
     is_init = path.name == "__init__.py"
     mods: set[str] = set()
-    for node in ast.walk(tree):
+    for node in _run_nodes(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
                 parts = a.name.split(".")
@@ -135,6 +144,25 @@ def _imported_modules(path: Path, root: Path) -> set[str]:
     return {m for m in mods if m.split(".")[0] in PROJECT_PACKAGES}
 
 
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
+def _run_nodes(tree: ast.AST) -> list[ast.AST]:
+    """Every node of ``tree`` outside ``if TYPE_CHECKING:`` bodies (their ``else`` runs)."""
+    out: list[ast.AST] = []
+    todo: list[ast.AST] = [tree]
+    while todo:
+        node = todo.pop()
+        out.append(node)
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            todo.extend(node.orelse)
+            continue
+        todo.extend(ast.iter_child_nodes(node))
+    return out
+
+
 def code_files(script: str | Path, root: Path | None = None) -> set[str]:
     """Every project source file (relative posix paths) that running ``script`` can import."""
     root = (root or workdir_root()).resolve()
@@ -147,6 +175,8 @@ def code_files(script: str | Path, root: Path | None = None) -> set[str]:
         if f in seen:
             continue
         seen.add(f)
+        if _package_of(f, root) in VALIDATION_ONLY:
+            continue
         for m in _imported_modules(f, root):
             p = _module_file(m, root)
             if p is None or p in seen:

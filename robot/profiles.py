@@ -92,8 +92,8 @@ def apply_profile(params_file: Path, name: str, root: Path | None = None) -> Non
 # sits in a higher layer than this module): ``python -m robot.profiles NAME [ARGS]`` runs ``python -m
 # <module> [ARGS]`` (without --run: the plan).
 RECIPES = {
-    "seeds": "robot.studies.seeds",  # the training-seed study (docs/experiments.md "Seeds")
-    "plants": "robot.experiments.plants",  # the plant sweep: --run | --queue | --summarise SWEEP (docs/plants.md)
+    "seeds": "robot.cli.seeds",  # the training-seed study (docs/experiments.md "Seeds")
+    "plants": "robot.cli.plants",  # the plant sweep: --run | --queue | --summarise SWEEP (docs/plants.md)
 }
 
 

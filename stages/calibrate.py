@@ -12,9 +12,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from robot.config import camera_config, load_checked, load_section, robot_config, workdir_root
+from robot.config import camera_config, load_section, robot_config, workdir_root
 from robot.data.sources import session_folders
 from robot.io import write_json_atomic
+from robot.params import load_checked
 from robot.session import read_session, recording_order
 from robot.session.jams import CalibrateConfig, fit_bounds, jam_points_from_sessions
 from robot.tracking import run_record, stage_run

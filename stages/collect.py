@@ -14,10 +14,11 @@ import shutil
 import sys
 import time
 
-from robot.config import load_checked, load_section, workdir_root
+from robot.config import load_section, workdir_root
 from robot.data.collect import CollectConfig, collect
 from robot.data.sources import SourceError, import_bench_sessions
 from robot.io import write_json_atomic
+from robot.params import load_checked
 from robot.tracking import run_record, stage_run
 
 

@@ -19,12 +19,13 @@ import sys
 import time
 from typing import Any
 
-from robot.config import load_checked, workdir_root
+from robot.config import workdir_root
 from robot.data.curation import REASONS, Calibration, curate_session, curation_config, n_workers
 from robot.data.curation_perception import perceive_many
 from robot.data.funnel import fig_funnel_sessions, funnel_entry, funnel_record
 from robot.data.sources import session_folders, skip_twin_only, source_of
 from robot.io import write_json_atomic
+from robot.params import load_checked
 from robot.tracking import run_record, stage_run
 
 RAW, CURATED, CALIB = "data/raw", "data/curated", "data/calibration"

@@ -20,10 +20,11 @@ import json
 import os
 import sys
 
-from robot.config import load_checked, workdir_root
+from robot.config import workdir_root
 from robot.experiments import evaluation as ev
 from robot.experiments.config import evaluate_config
 from robot.experiments.registry import controller_specs, spec_by_name
+from robot.params import load_checked
 
 
 def main(argv: list[str] | None = None) -> int:

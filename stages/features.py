@@ -12,11 +12,12 @@ import sys
 import time
 from pathlib import Path
 
-from robot.config import load_checked, robot_config, workdir_root
+from robot.config import robot_config, workdir_root
 from robot.data.features import SPLITS, build_feature_tables, features_config, read_curated
 from robot.data.sources import SourceError, require_splits
 from robot.io import write_json_atomic, write_parquet_atomic
 from robot.kinematics import Geometry
+from robot.params import load_checked
 from robot.tracking import run_record, stage_run
 
 CURATED, OUT = "data/curated", "data/features"

@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from robot.config import load_checked, robot_config, workdir_root
+from robot.config import robot_config, workdir_root
 from robot.data.sources import skip_twin_only
 from robot.experiments.audit import (
     VISITED_FILE,
@@ -31,6 +31,7 @@ from robot.experiments.audit import (
 from robot.experiments.registry import controller_specs
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS, difficulty_config
+from robot.params import load_checked
 from robot.sim.config import plant_config
 from robot.sim.fidelity import fidelity_config
 from robot.sim.plant import Plant

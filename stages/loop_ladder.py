@@ -14,12 +14,13 @@ import argparse
 import sys
 import time
 
-from robot.config import load_checked, workdir_root
+from robot.config import workdir_root
 from robot.control.config import control_config
 from robot.data.sources import skip_twin_only
 from robot.experiments.config import evaluate_config
 from robot.experiments.ladder import run_ladder, summarise, table
 from robot.io import write_json_atomic
+from robot.params import load_checked
 from robot.sim.fidelity import fidelity_config
 from robot.tracking import run_record, stage_run
 

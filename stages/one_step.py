@@ -17,11 +17,12 @@ import sys
 import pandas as pd
 import torch
 
-from robot.config import load_checked, workdir_root
+from robot.config import workdir_root
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS
 from robot.model.config import MODES, model_config, one_step_config, train_config
 from robot.model.one_step import TEST, evaluate_modes
+from robot.params import load_checked
 from robot.tracking import optional_stage_run
 
 

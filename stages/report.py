@@ -13,7 +13,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from robot.config import load_checked, workdir_root
+from robot.config import workdir_root
+from robot.params import load_checked
 from robot.reports.build import build_report
 from robot.reports.inputs import MissingInputError
 from robot.studies.sections import study_sections

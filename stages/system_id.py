@@ -11,8 +11,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from robot.config import load_checked, workdir_root
+from robot.config import workdir_root
 from robot.io import atomic_path, write_json_atomic
+from robot.params import load_checked
 from robot.sysid.figures import holdout_paths_figure
 from robot.sysid.pipeline import exp_args, plant_yaml_text, run_system_id
 from robot.tracking import run_record, stage_run

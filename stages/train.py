@@ -21,8 +21,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from robot.config import load_checked, workdir_root
+from robot.config import workdir_root
 from robot.model.run import train_mode
+from robot.params import load_checked
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,10 +13,11 @@ import argparse
 import sys
 import time
 
-from robot.config import load_checked, robot_config, workdir_root
+from robot.config import robot_config, workdir_root
 from robot.data.sources import skip_twin_only
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS, difficulty_config
+from robot.params import load_checked
 from robot.sim.config import plant_config
 from robot.sim.fidelity import evaluate, fidelity_config, figure
 from robot.sim.plant import Plant

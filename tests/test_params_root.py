@@ -11,8 +11,8 @@ from typing import Any
 import pytest
 import yaml
 
-from robot.config import ParamsError, deep_merge, load_checked, load_params
-from robot.params import Params, load_root
+from robot.config import ParamsError, deep_merge, load_params
+from robot.params import Params, load_checked, load_root, with_overrides
 from tests.fixtures.params import FIXTURE_PARAMS, fixture_params
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,7 +23,9 @@ PROFILES = sorted((ROOT / "profiles").glob("*.yaml"))
 def test_live_params_validate_as_a_whole():
     p = load_root(ROOT / "params.yaml")
     assert isinstance(p, Params) and p.profile == LIVE["profile"]
-    assert [f.name for f in dataclasses.fields(Params)] == list(LIVE), "Params follows params.yaml's order"
+    assert [f.name for f in dataclasses.fields(Params) if f.name != "raw"] == list(LIVE), \
+        "Params follows params.yaml's order"
+    assert p.raw == LIVE, "the validated tree is kept as read (MLflow params, with_overrides)"
 
 
 @pytest.mark.parametrize("profile", PROFILES, ids=lambda p: p.stem)
@@ -111,4 +113,15 @@ def test_a_stage_refuses_a_bad_knob_in_a_section_it_does_not_read(tmp_path: Path
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(bad, sort_keys=False))
     with pytest.raises(ParamsError, match=r"report[.]claims[.]alpha"):
         load_checked(tmp_path / "params.yaml")
-    assert load_checked(ROOT / "params.yaml") == LIVE
+    assert load_checked(ROOT / "params.yaml").raw == LIVE
+
+
+def test_with_overrides_sets_dotted_keys_and_validates_again():
+    p = load_root(ROOT / "params.yaml")
+    q = with_overrides(p, {"evaluate.workers": 1, "tracking.experiment": "other"})
+    assert q.evaluate.workers == 1 and q.tracking.experiment == "other"
+    assert p.raw == LIVE, "the original is left as it was"
+    with pytest.raises(ParamsError, match=r"^evaluate[.]workerz: unknown key"):
+        with_overrides(p, {"evaluate.workerz": 1})
+    with pytest.raises(ParamsError, match=r"^evaluate[.]workers"):
+        with_overrides(p, {"evaluate.workers": 0})

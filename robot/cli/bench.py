@@ -26,7 +26,8 @@ import numpy as np
 from robot.bench.signals import OperatorStop, stops_on_signals
 from robot.cli.exits import EXIT_FAIL, EXIT_FAULT, EXIT_OK, EXIT_USAGE, stop_code
 from robot.cli.hints import with_flags
-from robot.config import ParamsError, load_checked, repo_root, robot_config
+from robot.config import ParamsError, repo_root, robot_config
+from robot.params import load_checked
 
 
 class _Help(argparse.HelpFormatter):

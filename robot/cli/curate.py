@@ -46,9 +46,10 @@ def run(args: argparse.Namespace) -> int:
 def _curate(args: argparse.Namespace) -> dict[str, Any]:
     import dataclasses
 
-    from robot.config import ParamsError, camera_config, load_checked
+    from robot.config import ParamsError, camera_config
     from robot.data.curation import Calibration, curate_session, curation_config, require_curatable
     from robot.data.curation_perception import _camera_cfg, _vision_cfg
+    from robot.params import load_checked
     from robot.session import SessionError, read_session
 
     params = load_checked()

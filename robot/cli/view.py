@@ -226,7 +226,8 @@ def write_recording(session_dir: Path, out: Path, params: dict[str, Any], curate
 
 
 def run(args: argparse.Namespace) -> int:
-    from robot.config import ParamsError, load_checked, repo_root
+    from robot.config import ParamsError, repo_root
+    from robot.params import load_checked
     from robot.session import SessionError
 
     try:

@@ -13,18 +13,16 @@ sim.plant.<block>.<field>=<value>`` overrides, and summarises the experiments' o
 * reports/figures/plants.png — Extreme and Easy e_mean per plant and controller;
 * :func:`results_section` — the RESULTS.md section (markdown), for the report to include.
 
-    python -m robot.experiments.plants              # the plan: each plant's -S overrides
-    python -m robot.experiments.plants --run        # run every plant, then summarise
-    python -m robot.experiments.plants --queue      # queue them (dvc queue start -j N runs them)
-    python -m robot.experiments.plants --summarise SWEEP   # summarise a sweep's experiments
+    python -m robot.cli.plants                     # the plan: each plant's -S overrides
+    python -m robot.cli.plants --run               # run every plant, then summarise
+    python -m robot.cli.plants --queue             # queue them (dvc queue start -j N runs them)
+    python -m robot.cli.plants --summarise SWEEP   # summarise a sweep's experiments
 
 docs/plants.md has the ranges, the criteria and the cost.
 """
 
 from __future__ import annotations
 
-import argparse
-import datetime as dt
 import json
 import subprocess
 import sys
@@ -35,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from robot.config import ParamsError, load_checked, load_section, workdir_root
+from robot.config import ParamsError, load_section
 from robot.io import atomic_path, write_json_atomic
 
 SUMMARY = "reports/metrics/plants.json"
@@ -537,37 +535,3 @@ def _verdict_lines(summary: dict[str, Any]) -> list[str]:
 
 
 # --------------------------------------------------------------------------- CLI
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--run", action="store_true", help="dvc exp run --temp every plant, then summarise")
-    mode.add_argument("--queue", action="store_true", help="dvc exp run --queue every plant (run: dvc queue start)")
-    mode.add_argument("--summarise", metavar="SWEEP", help="summarise the experiments of an earlier sweep")
-    ap.add_argument("--sweep", help="sweep id for --run/--queue (default: the time)")
-    args = ap.parse_args(argv)
-    root = workdir_root()
-    params = load_checked()
-    cfg = plants_config(params)
-    sweep = args.summarise or args.sweep or dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    if not (args.run or args.queue or args.summarise):
-        for name, values in zip(sweep_names(cfg, sweep), draw_plants(cfg, params["sim"]["plant"])):
-            print(name, " ".join(f"-S {o}" for o in plant_overrides(values, cfg, root)))
-        return 0
-    records = None
-    if args.run or args.queue:
-        records = run_sweep(root, params, sweep, queue=args.queue)
-        if args.queue:
-            print(f"queued; run them with `dvc queue start -j N`, then "
-                  f"`python -m robot.experiments.plants --summarise {sweep}`")
-            return 0
-    summary = collect_sweep(root, cfg, sweep, records)
-    write_summary(summary, root)
-    print(f"plants: {SUMMARY}, {FIGURE}: headroom on {summary['counts']['with_headroom']} of "
-          f"{summary['counts']['evaluated']} plants, advantage on {summary['counts']['advantage_where_headroom']}")
-    return 0 if records is None or all(r["returncode"] == 0 for r in records) else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

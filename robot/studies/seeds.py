@@ -2,7 +2,7 @@
 
     python -m robot.profiles seeds              # the plan and its estimated cost
     python -m robot.profiles seeds --run        # train, evaluate, summarise (finished units are kept)
-    python -m robot.studies.seeds [--run]       # the same
+    python -m robot.cli.seeds [--run]            # the same
 
 It runs after the default pipeline (it reads data/features and data/calibration, and the default
 run's stage times for the estimate). Below ``seeds.out_dir`` (git- and DVC-ignored):
@@ -23,7 +23,6 @@ not rerun: a killed study resumes.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import dataclasses
 import json
@@ -33,7 +32,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from robot.config import load_checked, workdir_root
 from robot.experiments.evaluation import item_inputs, run_item, summarise
 from robot.experiments.registry import ControllerSpec, controller_specs
 from robot.io import write_json_atomic
@@ -291,22 +289,3 @@ def describe(root: Path, params: dict[str, Any]) -> str:
              f"estimate: {est['seconds'] / 3600:.1f} h of the default run's stage times"
              + (f" (no time recorded for {', '.join(est['missing'])})" if est["missing"] else "")]
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", action="store_true", help="train, evaluate and summarise (else: print the plan)")
-    ap.add_argument("--no-mlflow", action="store_true", help="no MLflow runs")
-    args = ap.parse_args(argv)
-    root, params = workdir_root(), load_checked()
-    print(describe(root, params))
-    if not args.run:
-        return 0
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    summary = run_study(root, params, mlflow_on=not args.no_mlflow)
-    print(f"seeds: wrote {seeds_config(params).summary} ({summary['meta']['wall_s']:.0f} s)")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
