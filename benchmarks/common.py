@@ -35,6 +35,7 @@ def time_call(fn: Callable[[], Any], repeat: int, warmup: int = 10) -> dict[str,
 
 
 def machine() -> dict[str, Any]:
+    # torch (robot.model.precision too): heavy, loaded only when a record is written
     import torch
 
     from robot.model.precision import bf16_native, cpu_kernel_flags, cpu_model, cpuinfo

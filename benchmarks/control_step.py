@@ -26,8 +26,11 @@ One thread for torch and for numpy's BLAS.
 
 from __future__ import annotations
 
+import copy
+import json
 import os
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -37,12 +40,20 @@ import torch.nn.functional as F
 from threadpoolctl import threadpool_limits
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from robot.config import load_params, robot_config, workdir_root
-from robot.control.config import ControlConfig, control_config
-from robot.control.controller import ShapeController, StepDiagnostics
-from robot.control.jnet import NetJacobian, chain_positions, compare_methods, segment_features
+from robot.config import workdir_root
+from robot.control.config import ControlConfig
+from robot.control.controller import ShapeController, StepDiagnostics, controller_for
+from robot.control.jnet import (
+    NetJacobian,
+    _SegmentPerturbations,
+    chain_positions,
+    compare_methods,
+    segment_features,
+)
 from robot.control.safety import fill_poses, jacobian_ok, net_output_ok
 from robot.control.solver import StepSolver
+from robot.experiments.config import EvaluateConfig
+from robot.experiments.registry import control_with_actuation, controller_specs
 from robot.kinematics import (
     Geometry,
     RackBounds,
@@ -53,6 +64,12 @@ from robot.kinematics import (
     relative_local_poses,
     sample_feasible,
 )
+from robot.model import numpy_fd
+from robot.model.config import ModelConfig
+from robot.model.io import load_model
+from robot.model.numpy_net import NumpySpatioCoupledNet
+from robot.model.spatiocoupled import SpatioCoupledNet
+from robot.params import Params, load_checked
 
 TARGET_MEDIAN_MS = 1.5  # issue 18
 TARGET_P99_MS = 4.0  # issue 18
@@ -68,30 +85,23 @@ BLOCK = 50  # consecutive steps of one controller before the next one's (one con
 # (ORACLE needs the plant, which a robot's control loop never has).
 
 
-def _model(mode: str, n: int, params: dict[str, Any]) -> tuple[Any, str]:
+def _model(mode: str, n: int, mc: ModelConfig) -> tuple[Any, str]:
+    """models/<mode>/model.pt when trained, else an untrained SpatioCoupledNet of ``mc``'s sizes."""
     path = workdir_root() / "models" / mode / "model.pt"
     if path.exists():
-        from robot.model.io import load_model
-
         return load_model(path), str(path.relative_to(workdir_root()))
-    from robot.model.config import model_config
-    from robot.model.spatiocoupled import SpatioCoupledNet
-
-    return SpatioCoupledNet(model_config(params), n, mode).eval(), "untrained"
+    return SpatioCoupledNet(mc, n, mode).eval(), "untrained"
 
 
-def _controllers(params: dict[str, Any]) -> dict[str, Any]:
+def _controllers(p: Params) -> dict[str, Any]:
     """label → ControllerSpec of the deployable controllers, in params order."""
-    from robot.experiments.registry import controller_specs
-
-    return {k: s for k, s in controller_specs(params).items() if not s.reference}
+    return {k: s for k, s in controller_specs(p).items() if not s.reference}
 
 
-def _controller(spec: Any, rc: Any, cc: ControlConfig, params: dict[str, Any], n: int) -> tuple[ShapeController, Any, dict]:
-    """(controller, model, info) of one spec, built as the evaluation builds it (``controller_for``)."""
-    from robot.control.controller import controller_for
-
-    model, src = _model(spec.model, n, params) if spec.model else (None, "none")
+def _controller(spec: Any, rc: Any, cc: ControlConfig, mc: ModelConfig, n: int) -> tuple[ShapeController, Any, dict]:
+    """(controller, model, info) of one spec, built as the evaluation builds it (``controller_for``);
+    its model of ``mc``'s sizes when untrained."""
+    model, src = _model(spec.model, n, mc) if spec.model else (None, "none")
     ctrl = controller_for(spec.jacobian, spec.label, rc, cc, 1e9 / STEP_NS, model=model, kind=spec.kind,
                           fusion=spec.fusion)
     return ctrl, model, {"model": src, "jacobian": spec.jacobian, "kind": spec.kind, "fusion": spec.fusion}
@@ -157,57 +167,69 @@ def _breakdown(ctrl: ShapeController, geom: Geometry, bounds: RackBounds, rate: 
     }
     out: dict[str, Any] = {}
     nj = _net_jacobian(ctrl)
-    kind = getattr(getattr(ctrl, "source", None), "jkind", None)
     if nj is not None:
-        cap: dict[str, Any] = {}
-        orig = nj.network
-
-        def record(s: np.ndarray, seg: tuple[int, ...] | None = None) -> tuple[np.ndarray, ...]:
-            cap["s"], cap["seg"] = s, seg
-            return orig(s, seg)
-
-        nj.network = record  # type: ignore[method-assign]
-        ev = nj.evaluate(q, dq_hist, x_loc, jloc, filled[0], kind=kind)
-        nj.network = orig  # type: ignore[method-assign]
-        s, seg = cap["s"], cap["seg"]
-        rows = s.shape[0]
-        both = rng.normal(0, 1, (2 * rows, n, 3)) + x_loc[None]
-        j_use = ev.j_out if ctrl.fusion == "output" else ev.j_net
-        parts |= {
-            "jnet_total_us": lambda: nj.evaluate(q, dq_hist, x_loc, jloc, filled[0], kind=kind),
-            "features_us": lambda: segment_features(q, dq_hist, x_loc, np.zeros(2 * n), jloc),
-            "network_us": lambda: nj.network(s, seg),
-            "fk_layer_us": lambda: chain_positions(both, filled[0]),
-            "net_output_ok_us": lambda: net_output_ok(ev.dx_net, j_use, ctrl.cfg.safety),
-        }
-        out["kind"], out["fusion"] = kind, ctrl.fusion
-        out["network_rows"] = int(rows)
-        out["backend"] = nj.backend
-        out["jit"] = bool(nj.backend == "torch" and nj.cfg.jit and nj.jit_error is None)
-        out["jit_error"] = nj.jit_error
-        out["network_variants_us"] = _network_variants(nj.model, s, seg)
-        out["arithmetic_floor"] = _network_floors(nj.model, s, seg)
+        parts |= _net_parts(ctrl, nj, q, dq_hist, x_loc, jloc, filled, rng, out)
     p = out["parts"] = _time_parts(parts)
-    # the issue's parts: what the step spends on each (µs, wall; each part timed alone)
+    out["summary_us"] = _summary_us(p, ctrl.cfg.solver.kind, nj is not None)
+    out["solver_kind"] = ctrl.cfg.solver.kind  # what summary_us["solver"] timed (control.solver.kind)
+    return out
+
+
+def _net_parts(ctrl: ShapeController, nj: NetJacobian, q: np.ndarray, dq_hist: np.ndarray, x_loc: np.ndarray,
+               jloc: np.ndarray, filled: np.ndarray, rng: np.random.Generator,
+               out: dict[str, Any]) -> dict[str, Callable[[], Any]]:
+    """The J_net parts of one step (the network on the FD batch the step really sends, recorded from a
+    real evaluation), with the network's facts, variants and arithmetic floor written into ``out``."""
+    n = len(q) // 2
+    kind = getattr(getattr(ctrl, "source", None), "jkind", None)
+    cap: dict[str, Any] = {}
+    orig = nj.network
+
+    def record(s: np.ndarray, seg: tuple[int, ...] | None = None) -> tuple[np.ndarray, ...]:
+        cap["s"], cap["seg"] = s, seg
+        return orig(s, seg)
+
+    nj.network = record  # type: ignore[method-assign]
+    ev = nj.evaluate(q, dq_hist, x_loc, jloc, filled[0], kind=kind)
+    nj.network = orig  # type: ignore[method-assign]
+    s, seg = cap["s"], cap["seg"]
+    rows = s.shape[0]
+    both = rng.normal(0, 1, (2 * rows, n, 3)) + x_loc[None]
+    j_use = ev.j_out if ctrl.fusion == "output" else ev.j_net
+    parts: dict[str, Callable[[], Any]] = {
+        "jnet_total_us": lambda: nj.evaluate(q, dq_hist, x_loc, jloc, filled[0], kind=kind),
+        "features_us": lambda: segment_features(q, dq_hist, x_loc, np.zeros(2 * n), jloc),
+        "network_us": lambda: nj.network(s, seg),
+        "fk_layer_us": lambda: chain_positions(both, filled[0]),
+        "net_output_ok_us": lambda: net_output_ok(ev.dx_net, j_use, ctrl.cfg.safety),
+    }
+    out["kind"], out["fusion"] = kind, ctrl.fusion
+    out["network_rows"] = int(rows)
+    out["backend"] = nj.backend
+    out["jit"] = bool(nj.backend == "torch" and nj.cfg.jit and nj.jit_error is None)
+    out["jit_error"] = nj.jit_error
+    out["network_variants_us"] = _network_variants(nj.model, s, seg)
+    out["arithmetic_floor"] = _network_floors(nj.model, s, seg)
+    return parts
+
+
+def _summary_us(p: dict[str, dict[str, float]], solver_kind: str, has_net: bool) -> dict[str, float]:
+    """The issue's parts: what the step spends on each (µs, wall; each part timed alone)."""
     summary = {"fk_jphy": p["jphy_us"]["wall"], "dls": p["node_weights_us"]["wall"] + p["dls_us"]["wall"],
                # the live control.solver.kind's step (weights, λ and the solve): replaces "dls" in the step
-               "solver": p["weights_damping_us"]["wall"] + p[f"solver_{ctrl.cfg.solver.kind}_us"]["wall"],
+               "solver": p["weights_damping_us"]["wall"] + p[f"solver_{solver_kind}_us"]["wall"],
                "projection": p["projection_us"]["wall"],
                "safety": p["vision_fill_us"]["wall"] + p["jacobian_ok_us"]["wall"]}
-    if nj is not None:
+    if has_net:
         summary |= {"network": p["network_us"]["wall"],
                     "jacobian_extraction": p["jnet_total_us"]["wall"] - p["network_us"]["wall"]}
         summary["safety"] += p["net_output_ok_us"]["wall"]
-    out["summary_us"] = summary
-    out["solver_kind"] = ctrl.cfg.solver.kind  # what summary_us["solver"] timed (control.solver.kind)
-    return out
+    return summary
 
 
 def _torch_network_call(model: Any, s: np.ndarray, seg: tuple[int, ...] | None) -> Callable[[], Any]:
     """The torch module's eager call on the FD batch s: the one-segment fast path where the rows
     allow it (what ``NetJacobian`` traces), else the plain forward."""
-    from robot.control.jnet import _SegmentPerturbations
-
     st = torch.from_numpy(s).to(next(model.parameters()).dtype)
     fn = _SegmentPerturbations(model, seg) if seg is not None and hasattr(model, "forward_one_segment_batch") else model
     return lambda: fn(st)
@@ -223,13 +245,6 @@ def _network_variants(model: Any, s: np.ndarray, seg: tuple[int, ...] | None) ->
     plain forward and one-segment fast path, eager and jit; the numpy backends (float32, float64).
     Deviations: numpy vs the torch plain forward at the model's precision, and numpy_float64 vs
     the torch module in float64 (the exactness of the structure)."""
-    import copy
-    import warnings
-
-    from robot.control.jnet import _SegmentPerturbations
-    from robot.model.numpy_net import NumpySpatioCoupledNet
-    from robot.model.spatiocoupled import SpatioCoupledNet
-
     if seg is None or not isinstance(model, SpatioCoupledNet):
         return {}
     st = torch.from_numpy(s).to(next(model.parameters()).dtype)
@@ -308,8 +323,6 @@ class _OpRecorder(TorchDispatchMode):
 def record_ops(fn: Callable[[], Any]) -> _OpRecorder:
     """Run ``fn`` once (inference mode) under an :class:`_OpRecorder` and return the recorder; the
     numpy FD program's matmuls (``robot.model.numpy_fd._matmul``, numpy's BLAS) are recorded too."""
-    from robot.model import numpy_fd
-
     rec = _OpRecorder()
     plain = numpy_fd._matmul
 
@@ -376,9 +389,6 @@ def _network_floors(model: Any, s: np.ndarray, seg: tuple[int, ...] | None, repe
     """:func:`arithmetic_floor` of the FD batch through the torch fast path and, for a
     SpatioCoupledNet, the numpy one (fewer FLOPs: the heads read each GRU direction only where it
     differs from the base row's); ``lowest`` names the lower."""
-    from robot.model.numpy_net import NumpySpatioCoupledNet
-    from robot.model.spatiocoupled import SpatioCoupledNet
-
     torch_call = _torch_network_call(model, s, seg)
     out = {"torch": arithmetic_floor(torch_call, repeat=repeat)}
     if seg is not None and isinstance(model, SpatioCoupledNet):
@@ -405,8 +415,6 @@ def floor_verdict(floors: dict[str, Any], phy_median_ms: float) -> dict[str, Any
 def _evaluation_wall() -> dict[str, Any]:
     """The default evaluation's recorded wall time: reports/metrics/tracking.json meta (written by
     the evaluate_summary stage from each item's wall_s), per controller and in total."""
-    import json
-
     path = workdir_root() / "reports" / "metrics" / "tracking.json"
     if not path.exists():
         return {"error": f"{path.name} not found: run the evaluation first"}
@@ -420,16 +428,11 @@ def _evaluation_wall() -> dict[str, Any]:
             "total_wall_s": meta.get("total_wall_s"), "per_controller_wall_s": per, "per_item_wall_s": walls}
 
 
-def _evaluation_steps(params: dict[str, Any]) -> int | None:
+def _evaluation_steps(ev: EvaluateConfig) -> int:
     """Control steps of one controller in the default evaluation (tracking + gating + obstacle
-    episodes, settling steps not counted); None when evaluate's params have another shape."""
-    ev = params.get("evaluate", {})
-    try:
-        tr = ev["tracking"]
-        return int(len(tr["levels"]) * tr["targets_per_level"] * tr["steps"] + ev["gating"]["steps"]
-                   + ev["obstacle"]["steps"])
-    except (KeyError, TypeError):
-        return None
+    episodes, settling steps not counted)."""
+    tr = ev.tracking
+    return int(len(tr.levels) * tr.targets_per_level * tr.steps + ev.gating.steps + ev.obstacle.steps)
 
 
 def network_verdict(breakdown: dict[str, Any], stats: dict[str, float]) -> dict[str, Any]:
@@ -452,8 +455,8 @@ def run() -> dict:
     torch.set_num_threads(1)
     threadpool_limits(limits=1, user_api="blas")  # numpy's matmuls on one thread too
     torch.set_flush_denormal(True)  # as in stages/evaluate.py
-    params = load_params()
-    rc, cc = robot_config(params), control_config(params)
+    p = load_checked()
+    rc, cc = p.robot, control_with_actuation(p)
     geom, bounds = Geometry.from_config(rc), RackBounds.from_config(rc)
     n = geom.n_segments
     rng = np.random.default_rng(0)
@@ -466,7 +469,32 @@ def run() -> dict:
         "target_ratio_to_phy": TARGET_RATIO_TO_PHY,
         "timing": f"controllers stepped in turn, {BLOCK} steps each; wall clock (perf_counter) and thread CPU time (thread_time)",
     }
-    ctrls = {label: _controller(spec, rc, cc, params, n) for label, spec in _controllers(params).items()}
+    ctrls = {label: _controller(spec, rc, cc, p.model, n) for label, spec in _controllers(p).items()}
+    t_ns, cpu_ns = _time_steps(ctrls, geom, states, targets, rng)
+    out["loadavg_after_steps"] = list(os.getloadavg())
+    _step_figures(out, ctrls, t_ns, cpu_ns)
+    q, tgt = states[3], targets[3]
+    out["breakdown"] = {label: _breakdown(ctrls[label][0], geom, bounds, float(rc.rate_limit_mm), q, tgt, rng)
+                        for label in ("PHY", "HYBRID", "HYBRID-SS")}
+    for b in out["breakdown"].values():
+        if "arithmetic_floor" in b:  # the network's floor on this machine against this run's PHY step
+            b["arithmetic_floor"]["verdict"] = floor_verdict(b["arithmetic_floor"], out["PHY"]["cpu_median_ms"])
+    for label in ("PURE_NN", "HYBRID"):
+        out[label]["jnet_fd_vs_autodiff"] = _fd_vs_autodiff(ctrls[label][1], cc, states[:8], geom, rng)
+    out["evaluation_wall"] = _evaluation_wall()
+    steps = _evaluation_steps(p.evaluate)  # the controllers' share of the default evaluation (not its wall time)
+    out["evaluation_control_share"] = {"steps_per_controller": steps} | {
+        f"{label}_s": steps * out[label]["median_ms"] / 1e3 for label in ctrls} | {
+        f"{label}_cpu_s": steps * out[label]["cpu_median_ms"] / 1e3 for label in ctrls}
+    out["loadavg_after"] = list(os.getloadavg())
+    out["verdict"] = {label: network_verdict(out["breakdown"][label], out[label]) for label in ("HYBRID", "HYBRID-SS")}
+    return out | _issue18_targets(out)
+
+
+def _time_steps(ctrls: dict[str, Any], geom: Geometry, states: np.ndarray, targets: np.ndarray,
+                rng: np.random.Generator) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """(wall ns, thread CPU ns) of STEPS steps per controller after WARMUP, in blocks of BLOCK steps per
+    controller in turn (warm caches, shared load), on noisy PCC poses of the commanded racks."""
     k = {label: 0 for label in ctrls}
 
     def step(label: str) -> None:
@@ -491,7 +519,12 @@ def run() -> dict:
                 t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
                 step(label)
                 t_ns[label][r], cpu_ns[label][r] = time.perf_counter_ns() - t0, time.thread_time_ns() - c0
-    out["loadavg_after_steps"] = list(os.getloadavg())
+    return t_ns, cpu_ns
+
+
+def _step_figures(out: dict[str, Any], ctrls: dict[str, Any], t_ns: dict[str, np.ndarray],
+                  cpu_ns: dict[str, np.ndarray]) -> None:
+    """Each controller's step figures into ``out[label]``: stats, its network's backend, ratios to PHY."""
     for label, (ctrl, _, info) in ctrls.items():
         out[label] = _stats(t_ns[label], cpu_ns[label]) | info
         nj = _net_jacobian(ctrl)
@@ -503,37 +536,31 @@ def run() -> dict:
         out[label]["ratio_to_phy"] = out[label]["median_ms"] / phy
         out[label]["cpu_ratio_to_phy"] = out[label]["cpu_median_ms"] / phy_cpu
 
-    q, tgt = states[3], targets[3]
-    out["breakdown"] = {label: _breakdown(ctrls[label][0], geom, bounds, float(rc.rate_limit_mm), q, tgt, rng)
-                        for label in ("PHY", "HYBRID", "HYBRID-SS")}
-    for b in out["breakdown"].values():
-        if "arithmetic_floor" in b:  # the network's floor on this machine against this run's PHY step
-            b["arithmetic_floor"]["verdict"] = floor_verdict(b["arithmetic_floor"], out["PHY"]["cpu_median_ms"])
-    for label in ("PURE_NN", "HYBRID"):
-        model = ctrls[label][1]
-        st = []
-        for qq in states[:8]:
-            nodes = pcc_forward(qq, geom)
-            st.append((qq, rng.normal(0, 0.5, 2 * n), relative_local_poses(nodes), local_jacobians(qq, geom),
-                       nodes[0]))
-        try:
-            out[label]["jnet_fd_vs_autodiff"] = compare_methods(model, cc.jnet, st, repeat=5)
-        except Exception as e:  # noqa: BLE001 (a model torch.func cannot trace: report it)
-            out[label]["jnet_fd_vs_autodiff"] = {"error": f"{type(e).__name__}: {e}"[:300]}
-    out["evaluation_wall"] = _evaluation_wall()
-    steps = _evaluation_steps(params)
-    if steps is not None:  # the controllers' share of the default evaluation (not its wall time)
-        out["evaluation_control_share"] = {"steps_per_controller": steps} | {
-            f"{label}_s": steps * out[label]["median_ms"] / 1e3 for label in ctrls} | {
-            f"{label}_cpu_s": steps * out[label]["cpu_median_ms"] / 1e3 for label in ctrls}
-    out["loadavg_after"] = list(os.getloadavg())
-    out["verdict"] = {label: network_verdict(out["breakdown"][label], out[label]) for label in ("HYBRID", "HYBRID-SS")}
+
+def _fd_vs_autodiff(model: Any, cc: ControlConfig, states: np.ndarray, geom: Geometry,
+                    rng: np.random.Generator) -> dict[str, Any]:
+    """The fd vs autodiff J_net of ``model`` on ``states`` (``compare_methods``), or the error that stopped it."""
+    n = geom.n_segments
+    st = []
+    for qq in states:
+        nodes = pcc_forward(qq, geom)
+        st.append((qq, rng.normal(0, 0.5, 2 * n), relative_local_poses(nodes), local_jacobians(qq, geom),
+                   nodes[0]))
+    try:
+        return compare_methods(model, cc.jnet, st, repeat=5)
+    except Exception as e:  # noqa: BLE001 (a model torch.func cannot trace: report it)
+        return {"error": f"{type(e).__name__}: {e}"[:300]}
+
+
+def _issue18_targets(out: dict[str, Any]) -> dict[str, bool]:
+    """Issue 18's targets (median, p99, ratio to PHY), wall clock and CPU time (blocked by the hardware)."""
     h = out["HYBRID-SS"]
-    out["hybrid_ss_meets_target"] = bool(h["median_ms"] <= TARGET_MEDIAN_MS and h["p99_ms"] <= TARGET_P99_MS
-                                         and h["ratio_to_phy"] <= TARGET_RATIO_TO_PHY)
-    out["hybrid_ss_meets_target_in_cpu_time"] = bool(
-        h["cpu_median_ms"] <= TARGET_MEDIAN_MS and h["cpu_p99_ms"] <= TARGET_P99_MS
-        and h["cpu_ratio_to_phy"] <= TARGET_RATIO_TO_PHY)
-    out["hybrid_meets_target"] = bool(out["HYBRID"]["median_ms"] <= TARGET_MEDIAN_MS
-                                      and out["HYBRID"]["p99_ms"] <= TARGET_P99_MS)
-    return out
+    return {
+        "hybrid_ss_meets_target": bool(h["median_ms"] <= TARGET_MEDIAN_MS and h["p99_ms"] <= TARGET_P99_MS
+                                       and h["ratio_to_phy"] <= TARGET_RATIO_TO_PHY),
+        "hybrid_ss_meets_target_in_cpu_time": bool(
+            h["cpu_median_ms"] <= TARGET_MEDIAN_MS and h["cpu_p99_ms"] <= TARGET_P99_MS
+            and h["cpu_ratio_to_phy"] <= TARGET_RATIO_TO_PHY),
+        "hybrid_meets_target": bool(out["HYBRID"]["median_ms"] <= TARGET_MEDIAN_MS
+                                    and out["HYBRID"]["p99_ms"] <= TARGET_P99_MS),
+    }

@@ -8,51 +8,50 @@ with ``curate.workers`` processes (default: all cores).
 from __future__ import annotations
 
 import os
+import resource
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from robot.config import camera_config, load_params, load_section, robot_config
-from robot.data.babbling import BabblingConfig, generate_schedule
+from robot.data.babbling import generate_schedule
 from robot.data.collect import make_sim_bench, record_session
-from robot.data.curation import Calibration, curate_session, curation_config, n_workers
+from robot.data.curation import Calibration, curate_session, n_workers
 from robot.kinematics import RackBounds
-from robot.session import SessionConfig, session_meta
+from robot.params import load_checked
+from robot.session import session_meta
+from robot.vision import calibrate_camera
 
 TARGET_FRAMES_PER_S = 150.0
 STEPS = 7500  # one default session: 150 s of robot time, ≈ 4500 frames
 
 
 def _cpu() -> float:
-    import resource
-
     own = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def run() -> dict:
-    from robot.vision import calibrate_camera
-
-    params = load_params()
-    robot, camera = robot_config(params), camera_config(params)
-    cfg = curation_config(params)
+    p = load_checked()
+    robot, camera = p.robot, p.camera
+    cfg = p.curate
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "sim-bench"
         bounds = RackBounds.from_config(robot)
-        sched = generate_schedule(load_section(BabblingConfig, "collect.babbling", params), bounds, robot.rate_limit_mm, STEPS,
+        sched = generate_schedule(p.collect.babbling, bounds, robot.rate_limit_mm, STEPS,
                                   np.full(2 * robot.n_segments, 70.0), np.random.default_rng(0))
-        bench = make_sim_bench(params, 0, 0, False, 50.0)
+        bench = make_sim_bench(p, 0, 0, False, 50.0)
         meta = session_meta(robot, camera, "sim", 50.0, {"name": "babbling"}, sim=bench.session_metadata()["sim"],
                             session_id=folder.name)
         t0 = time.perf_counter()
-        rec = record_session(bench, folder, sched.q, meta, load_section(SessionConfig, "session", params))
+        rec = record_session(bench, folder, sched.q, meta, p.session)
         record_s = time.perf_counter() - t0
-        cal = Calibration(camera=calibrate_camera([folder], camera).to_dict())
+        cal = Calibration(camera=calibrate_camera([folder], camera, p.vision).to_dict())
         t0, c0 = time.perf_counter(), _cpu()
-        s = curate_session(folder, Path(tmp) / "out", cfg, cal, params, progress=False)
+        s = curate_session(folder, Path(tmp) / "out", cfg, cal, camera=p.camera, vision=p.vision,
+                           difficulty=p.difficulty, progress=False)
         wall, cpu = time.perf_counter() - t0, _cpu() - c0
     frames = s["frames"]
     return {

@@ -17,8 +17,11 @@ import time
 import cv2
 import numpy as np
 
-from robot.config import camera_config, load_params, load_section, robot_config
+from robot.data.curation_perception import _RoiDetector
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
+from robot.params import Params, load_checked
+from robot.sim.camera import CameraRenderer
+from robot.vision.markers import _default_detector
 
 N_FRAMES = 60
 HARD_SIM_CAMERA = {"noise_sigma": 8.0, "blur_sigma_px": 1.4, "brightness_amplitude": 0.3,
@@ -29,15 +32,12 @@ GRADIENT = (0.45, 1.0)
 JPEG_QUALITY = 75
 
 
-def hard_frames(n_frames: int = N_FRAMES, seed: int = 11) -> tuple[list[np.ndarray], list[int]]:
-    """(frames, node tag ids): a smooth motion through random feasible shapes, the twin's hardest camera."""
-    from robot.sim.camera import CameraRenderer
-    from robot.sim.config import SimCameraConfig
-
-    p = load_params()
-    rc = robot_config(p)
-    cc = dataclasses.replace(camera_config(p), tag_size_mm=HARD_TAG_MM)
-    sc = dataclasses.replace(load_section(SimCameraConfig, "sim.camera", p), **HARD_SIM_CAMERA)
+def hard_frames(p: Params, n_frames: int = N_FRAMES, seed: int = 11) -> tuple[list[np.ndarray], list[int]]:
+    """(frames, node tag ids): a smooth motion through random feasible shapes, the twin's hardest camera
+    (``p``'s camera and twin camera with the hard settings)."""
+    rc = p.robot
+    cc = dataclasses.replace(p.camera, tag_size_mm=HARD_TAG_MM)
+    sc = dataclasses.replace(p.sim.camera, **HARD_SIM_CAMERA)
     r = CameraRenderer(cc, sc, rc.n_segments, seed)
     geom, bounds = Geometry.from_config(rc), RackBounds.from_config(rc)
     keys = sample_feasible(np.random.default_rng(seed), bounds, max(2, n_frames // 15 + 2))
@@ -55,15 +55,12 @@ def hard_frames(n_frames: int = N_FRAMES, seed: int = 11) -> tuple[list[np.ndarr
     return out, list(cc.node_tag_ids)
 
 
-def compare(frames: list[np.ndarray], ids: list[int]) -> dict:
-    """Per-node detection rates of curation's detector vs plain cv2.aruco, frames where ours sees fewer."""
-    from robot.data.curation_perception import _RoiDetector
-    from robot.vision import vision_config
-    from robot.vision.markers import _default_detector
-
-    cam = dataclasses.replace(camera_config(), node_tag_ids=list(ids))
-    vis = vision_config()
-    roi = _RoiDetector(cam, vis, int(load_params()["curate"]["roi_margin_px"]))  # curation's own path
+def compare(p: Params, frames: list[np.ndarray], ids: list[int]) -> dict:
+    """Per-node detection rates of curation's detector (``p``'s camera, vision and curate sections) vs
+    plain cv2.aruco, frames where ours sees fewer."""
+    cam = dataclasses.replace(p.camera, node_tag_ids=list(ids))
+    vis = p.vision
+    roi = _RoiDetector(cam, vis, int(p.curate.roi_margin_px))  # curation's own path
     plain = _default_detector(cam.tag_family)
     ours_hits = np.zeros((len(frames), len(ids)), bool)
     plain_hits = np.zeros_like(ours_hits)
@@ -93,8 +90,9 @@ def compare(frames: list[np.ndarray], ids: list[int]) -> dict:
 
 
 def run() -> dict:
-    frames, ids = hard_frames()
-    fig = compare(frames, ids)
+    p = load_checked()
+    frames, ids = hard_frames(p)
+    fig = compare(p, frames, ids)
     fig["settings"] = {"sim_camera": HARD_SIM_CAMERA, "tag_size_mm": HARD_TAG_MM, "gradient": list(GRADIENT),
                        "jpeg_quality": JPEG_QUALITY}
     fig["targets"] = {"frames_ours_sees_fewer": 0, "node_rate_ours": ">= node_rate_plain_cv2_aruco"}

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 import pandas as pd
 
-from robot.config import load_params, robot_config
-from robot.data.features import build_feature_tables, command_columns, features_config, node_pose_columns
+from robot.data.features import build_feature_tables, command_columns, node_pose_columns
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
+from robot.params import load_checked
 
 TARGET_TRANSITIONS_PER_S = 200_000.0
 
@@ -41,8 +42,8 @@ def _session(geom: Geometry, bounds: RackBounds, steps: int, seed: int) -> tuple
 
 
 def run() -> dict:
-    params = load_params()
-    cfg, fcfg = robot_config(params), features_config(params)
+    p = load_checked()
+    cfg, fcfg = p.robot, p.features
     geom, bounds = Geometry.from_config(cfg), RackBounds.from_config(cfg)
     sessions = {f"s{k:02d}": _session(geom, bounds, 25_000, k) for k in range(10)}
     build_feature_tables({k: sessions[k] for k in list(sessions)[:3]}, geom, fcfg)  # warm-up
@@ -56,7 +57,7 @@ def run() -> dict:
         "transitions_per_s": total / wall,
         "cpu_s": cpu,
         "transitions_per_cpu_s": total / cpu,  # load-independent: the machine is shared
-        "load_average_1min": __import__("os").getloadavg()[0],
+        "load_average_1min": os.getloadavg()[0],
         "target_transitions_per_s": TARGET_TRANSITIONS_PER_S,
         "meets_target": total / wall >= TARGET_TRANSITIONS_PER_S,
         "sessions": len(sessions),

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from robot.config import workdir_root
+from robot.params import load_checked
 
 REPEAT = 3
 
@@ -36,7 +37,7 @@ _PARTS = {
     "torch": "import sys; sys.path.insert(0, 'stages'); import evaluate; evaluate.load_checked(); import torch",
     "mlflow_run": ("import sys; sys.path.insert(0, 'stages'); import evaluate; p = evaluate.load_checked(); import torch\n"
                    "from robot.tracking import stage_run\n"
-                   "with stage_run('evaluate', params=p, run_name='overhead'): pass"),
+                   "with stage_run('evaluate', p=p, run_name='overhead'): pass"),
     "dvc_lock": ("from dvc.utils.serialize import parse_yaml_for_update, dump_yaml\n"
                  "import tempfile, os\n"
                  "d = parse_yaml_for_update(open('dvc.lock').read(), 'dvc.lock')\n"
@@ -70,12 +71,9 @@ def run() -> dict[str, Any]:
     delta = {order[0]: parts[order[0]]["cpu_s"]} | {
         b: parts[b]["cpu_s"] - parts[a]["cpu_s"] for a, b in zip(order, order[1:], strict=False)}
     total = parts["mlflow_run"]["cpu_s"] + parts["dvc_lock"]["cpu_s"]
-    from robot.experiments.config import evaluate_config
-    from robot.params import load_checked
-
     # an evaluate item is one controller running every task in one process; each task adds its own
     # MLflow run (the store, the run and its params: the mlflow_run part less its imports, not measured apart)
-    tasks = len(evaluate_config(load_checked()).tasks)
+    tasks = len(load_checked().evaluate.tasks)
     return {"parts": parts, "cpu_s_of_each_part": delta | {"dvc_lock": parts["dvc_lock"]["cpu_s"]},
             "fixed_cpu_s": total, "target_s": 3.0, "meets_target": bool(total <= 3.0),
             "tasks_per_item": tasks, "fixed_cpu_s_shared_per_task": total / tasks,

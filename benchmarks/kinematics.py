@@ -8,7 +8,6 @@ import numpy as np
 import torch
 
 from benchmarks.common import time_call
-from robot.config import robot_config
 from robot.kinematics import (
     Geometry,
     RackBounds,
@@ -17,13 +16,14 @@ from robot.kinematics import (
     sample_feasible,
     torch_pcc,
 )
+from robot.params import load_checked
 
 TARGET_FK_JAC_US = 100.0
 
 
 def run() -> dict:
     torch.set_num_threads(1)
-    cfg = robot_config()
+    cfg = load_checked().robot
     geom, bounds = Geometry.from_config(cfg), RackBounds.from_config(cfg)
     rng = np.random.default_rng(0)
     q = sample_feasible(rng, bounds, 1)[0]

@@ -15,6 +15,7 @@ Peaks are reported, never asserted (a speed/size figure belongs to a benchmark).
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -23,6 +24,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.common import machine, write_record
 from robot.config import workdir_root
 from robot.io import write_json_atomic
 
@@ -122,11 +124,7 @@ def _test_files() -> list[str]:
 
 
 def run() -> dict[str, Any]:
-    import json
-
     timeout_s = float(os.environ.get("MEMORY_TEST_TIMEOUT_S", "3600"))
-    from benchmarks.common import write_record
-
     files: dict[str, Any] = {}
     out: dict[str, Any] = {"test_files": files, "note": "peak RSS of each test file run alone (pytest + waited-for children)"}
     for f in _test_files():
@@ -141,8 +139,6 @@ def run() -> dict[str, Any]:
 
 def main(argv: list[str]) -> int:
     if len(argv) == 2 and argv[0] == "watch":
-        from benchmarks.common import machine
-
         path = workdir_root() / "reports" / "bench" / "memory_stages.json"
         cmd = _cmdline(int(argv[1]))
 

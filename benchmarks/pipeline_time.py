@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
+from robot.pipeline import load_dvc_yaml
 from robot.tracking import tracking_uri
 
 PROFILE = "default"  # the README's table is the default repro's; quick/plant experiments log parents too
@@ -102,9 +103,7 @@ def summarise(parent: Any, children: list[Any]) -> dict[str, Any]:
 
 
 def run() -> dict[str, Any]:
-    from mlflow.tracking import MlflowClient
-
-    from robot.pipeline import load_dvc_yaml
+    from mlflow.tracking import MlflowClient  # mlflow: heavy, only when this benchmark runs
 
     uri = tracking_uri()
     client = MlflowClient(uri)

@@ -20,12 +20,16 @@ import time
 from pathlib import Path
 from typing import Any
 
+from robot.params import load_checked
+from robot.profiles import apply_profile
+
 ROOT = Path(__file__).resolve().parents[1]
 PROFILE = "quick"
 LIMIT_S = 600.0  # the profile's promise (README): ≤ 10 min on the 2-core machine
 # stages that run several processes at once (docs: collect one session per process, curate's
-# decode/detect workers, evaluate's tracking targets): divide their CPU by the cores they use
-PARALLEL = {"collect": "all", "curate": "all", "evaluate": "evaluate.workers"}
+# decode/detect workers): divide their CPU by the cores they use. An evaluate item (one controller,
+# every task) counts as one process: only its tracking task spreads over evaluate.workers.
+PARALLEL = {"collect": "all", "curate": "all"}
 
 
 def _copy_tree(dest: Path) -> None:
@@ -47,9 +51,7 @@ def _env(repo: Path) -> dict[str, str]:
 
 def _prepare(repo: Path) -> list[str]:
     """The copy as a fresh git + DVC repo on the profile's params; DVC's stage order."""
-    from dvc.repo import Repo
-
-    from robot.profiles import apply_profile
+    from dvc.repo import Repo  # dvc: heavy, only to read the copy's stage graph
 
     _copy_tree(repo)
     apply_profile(repo / "params.yaml", PROFILE, ROOT)
@@ -60,20 +62,15 @@ def _prepare(repo: Path) -> list[str]:
                 [sys.executable, "-c", "from robot.tracking import ensure_store; ensure_store()"]):
         subprocess.run(cmd, cwd=repo, env=env, check=True, capture_output=True)
     with Repo(str(repo)) as r:
-        import networkx as nx
+        import networkx as nx  # DVC's graph library: loaded with it, here
 
         graph = r.index.graph  # edges stage -> its dependency
         return [s.name for s in reversed(list(nx.topological_sort(graph)))]  # "train@hybrid": one dvc.yaml
 
 
-def _parallel(stage: str, params: dict[str, Any]) -> int:
-    cores = os.cpu_count() or 1
-    how = PARALLEL.get(stage.split("@", 1)[0])
-    if how == "all":
-        return cores
-    if how == "evaluate.workers" and stage.endswith("-tracking"):
-        return max(1, min(cores, int(params["evaluate"]["workers"])))
-    return 1
+def _parallel(stage: str) -> int:
+    """Processes ``stage`` runs at once (PARALLEL)."""
+    return (os.cpu_count() or 1) if PARALLEL.get(stage.split("@", 1)[0]) == "all" else 1
 
 
 def _timed(repo: Path, stage: str) -> tuple[float, float]:
@@ -92,19 +89,17 @@ def _du_mb(path: Path) -> float:
 
 
 def run() -> dict[str, Any]:
-    import yaml
-
     stages: dict[str, dict[str, float]] = {}
     loads: list[float] = []
     with tempfile.TemporaryDirectory(prefix=f"profile-{PROFILE}-") as tmp:
         repo = Path(tmp) / "repo"
         order = _prepare(repo)
-        params = yaml.safe_load((repo / "params.yaml").read_text())
+        load_checked(repo / "params.yaml")  # the profile's params validate before anything runs
         t0 = time.perf_counter()
         for stage in order:
             loads.append(os.getloadavg()[0])
             wall, cpu = _timed(repo, stage)
-            par = _parallel(stage, params)
+            par = _parallel(stage)
             stages[stage] = {"wall_s": round(wall, 1), "cpu_s": round(cpu, 1), "processes": par,
                              "idle_estimate_s": round(cpu / par, 1)}
             print(f"  {stage}: wall {wall:.1f} s, cpu {cpu:.1f} s", flush=True)

@@ -16,7 +16,6 @@ points), so a lab with a longer robot or more data can read what it will cost:
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import os
 import tempfile
@@ -28,7 +27,20 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from robot.config import load_params, robot_config
+from benchmarks.control_step import STEP_NS, _controller, _controllers, _net_jacobian
+from benchmarks.training import _train_throughput
+from robot.data.babbling import generate_schedule
+from robot.data.collect import make_sim_bench, record_session
+from robot.data.curation import Calibration, curate_session
+from robot.experiments.registry import control_with_actuation
+from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
+from robot.model.data import normalisation_from_frame, tensors_from_frame
+from robot.model.precision import autocast_dtype
+from robot.model.synthetic import synthetic_features
+from robot.model.train import build_model
+from robot.params import Params, load_checked
+from robot.session import session_meta
+from robot.vision import calibrate_camera
 
 SEGMENTS = (3, 5, 8, 12)
 STEPS = 400  # timed control steps per controller and N (after WARMUP)
@@ -50,38 +62,34 @@ def fit(x: list[float], y: list[float]) -> dict[str, Any]:
             "x": [float(v) for v in x], "y": [float(v) for v in y]}
 
 
-def robot_params(params: dict[str, Any], n: int) -> dict[str, Any]:
-    """params with an N-segment robot: widths over the params' range, bounds of the default form
-    (|q_L − q_R| ≤ a·c_i + …, the constant term scaled with the width as in params.yaml)."""
-    p = copy.deepcopy(params)
-    r = p["robot"]
+def robot_params(p: Params, n: int) -> Params:
+    """``p`` with an N-segment robot (``Params.with_overrides``: validated again): widths over the params' range,
+    bounds of the default form (|q_L − q_R| ≤ a·c_i + …, the constant term scaled with the width as in
+    params.yaml)."""
+    r = p.raw["robot"]  # the -S style overrides are of the tree as read
     c0 = np.asarray(r["c_mm"], float)
     c = np.interp(np.linspace(0, 1, n), np.linspace(0, 1, len(c0)), c0)
     ratio_min = r["bounds"]["f_min"][0][0] / c0[0]  # constant term per mm of width
     ratio_max = r["bounds"]["f_max"][0][0] / c0[0]
-    r["n_segments"], r["c_mm"] = n, [float(v) for v in c]
-    r["bounds"]["f_min"] = [[float(ratio_min * ci), *r["bounds"]["f_min"][0][1:]] for ci in c]
-    r["bounds"]["f_max"] = [[float(ratio_max * ci), *r["bounds"]["f_max"][0][1:]] for ci in c]
-    return p
+    return p.with_overrides({
+        "robot.n_segments": n, "robot.c_mm": [float(v) for v in c],
+        "robot.bounds.f_min": [[float(ratio_min * ci), *r["bounds"]["f_min"][0][1:]] for ci in c],
+        "robot.bounds.f_max": [[float(ratio_max * ci), *r["bounds"]["f_max"][0][1:]] for ci in c]})
 
 
-def _control_vs_n(params: dict[str, Any]) -> dict[str, Any]:
-    from benchmarks.control_step import STEP_NS, _controller, _controllers, _net_jacobian
-    from robot.control.config import control_config
-    from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
-
-    specs = _controllers(params)
+def _control_vs_n(p: Params) -> dict[str, Any]:
+    specs = _controllers(p)
     out: dict[str, Any] = {}
     for n in SEGMENTS:
-        p = robot_params(params, n)
-        rc, cc = robot_config(p), control_config(p)
+        pn = robot_params(p, n)
+        rc, cc = pn.robot, control_with_actuation(pn)
         geom, bounds = Geometry.from_config(rc), RackBounds.from_config(rc)
         rng = np.random.default_rng(n)
         states = sample_feasible(rng, bounds, 32)
         targets = pcc_forward(sample_feasible(rng, bounds, 32), geom)[:, 1:, :2]
         row: dict[str, Any] = {}
         for label in CONTROLLERS:
-            ctrl = _controller(specs[label], rc, cc, p, n)[0]
+            ctrl = _controller(specs[label], rc, cc, pn.model, n)[0]
             t = np.empty(STEPS)
             for k in range(WARMUP + STEPS):
                 i = k % states.shape[0]
@@ -103,37 +111,30 @@ def _control_vs_n(params: dict[str, Any]) -> dict[str, Any]:
     return {"per_n": out, "fit": fits, "unit": "ms CPU per step (median)"}
 
 
-def _curation(params: dict[str, Any]) -> dict[str, Any]:
-    from robot.config import camera_config, load_section
-    from robot.data.babbling import BabblingConfig, generate_schedule
-    from robot.data.collect import make_sim_bench, record_session
-    from robot.data.curation import Calibration, curate_session, curation_config
-    from robot.kinematics import RackBounds
-    from robot.session import SessionConfig, session_meta
-    from robot.vision import calibrate_camera
-
-    robot, camera = robot_config(params), camera_config(params)
-    base_cfg = curation_config(params)
+def _curation(p: Params) -> dict[str, Any]:
+    robot, camera = p.robot, p.camera
+    base_cfg = p.curate
     res: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         folders = []
         for k in range(max(SESSIONS)):  # recorded once, not timed
             folder = Path(tmp) / f"sim-{k}"
-            sched = generate_schedule(load_section(BabblingConfig, "collect.babbling", params), RackBounds.from_config(robot),
+            sched = generate_schedule(p.collect.babbling, RackBounds.from_config(robot),
                                       robot.rate_limit_mm, CURATE_STEPS, np.full(2 * robot.n_segments, 70.0),
                                       np.random.default_rng(k))
-            bench = make_sim_bench(params, k, k, False, 50.0)
+            bench = make_sim_bench(p, k, k, False, 50.0)
             meta = session_meta(robot, camera, "sim", 50.0, {"name": "babbling"}, sim=bench.session_metadata()["sim"],
                                 session_id=folder.name)
-            record_session(bench, folder, sched.q, meta, load_section(SessionConfig, "session", params))
+            record_session(bench, folder, sched.q, meta, p.session)
             folders.append(folder)
-        cal = Calibration(camera=calibrate_camera(folders, camera).to_dict())
+        cal = Calibration(camera=calibrate_camera(folders, camera, p.vision).to_dict())
         for w in WORKERS:
             cfg = dataclasses.replace(base_cfg, workers=w)
             for s in SESSIONS:
                 t0, frames = time.perf_counter(), 0
                 for f in folders[:s]:
-                    frames += curate_session(f, Path(tmp) / f"out-{w}-{s}" / f.name, cfg, cal, params, progress=False)["frames"]
+                    frames += curate_session(f, Path(tmp) / f"out-{w}-{s}" / f.name, cfg, cal, camera=p.camera,
+                                             vision=p.vision, difficulty=p.difficulty, progress=False)["frames"]
                 wall = time.perf_counter() - t0
                 res[f"workers={w},sessions={s}"] = {"wall_s": wall, "frames": frames, "frames_per_s": frames / wall,
                                                     "loadavg": list(os.getloadavg())}
@@ -145,25 +146,22 @@ def _curation(params: dict[str, Any]) -> dict[str, Any]:
     return {"runs": res, "fit": fits, "unit": "s wall to curate the sessions", "steps_per_session": CURATE_STEPS}
 
 
-def _training() -> dict[str, Any]:
-    from benchmarks.training import _train_throughput
-    from robot.model.config import model_config, train_config
-    from robot.model.data import normalisation_from_frame, tensors_from_frame
-    from robot.model.synthetic import synthetic_features
-    from robot.model.train import amp_enabled, build_model
-
-    mcfg, tcfg = model_config(), train_config()
-    amp = amp_enabled(tcfg.fit, torch.device("cpu"))
-    n = robot_config().n_segments
+def _training(p: Params) -> dict[str, Any]:
+    """Training throughput against the dataset's size, with the configured precision and kernels
+    (``train.fit.precision`` / ``kernels``, as the train stage trains)."""
+    mcfg, tcfg = p.model, p.train
+    amp = autocast_dtype(tcfg.fit.precision, torch.device("cpu")) is not None
+    n = p.robot.n_segments
     res: dict[str, Any] = {}
     for rows in DATASET_ROWS:
         df = synthetic_features(rows, n, seed=0)
         data, norm = tensors_from_frame(df), normalisation_from_frame(df)
         tp = _train_throughput(build_model(mcfg, n, "hybrid", norm).train(), data, tcfg.fit.batch_size, TRAIN_STEPS,
-                               amp, tcfg.loss)
+                               amp, tcfg.loss, tcfg.fit.kernels)
         res[str(rows)] = tp | {"epoch_cpu_s": rows / tp["samples_per_cpu_s"]}
         print(f"training rows={rows}: {tp['samples_per_cpu_s']:.0f} samples/CPU-s", flush=True)
-    return {"runs": res, "amp_bf16": amp, "batch": tcfg.fit.batch_size,
+    return {"runs": res, "amp_bf16": amp, "precision": tcfg.fit.precision, "kernels": tcfg.fit.kernels,
+            "batch": tcfg.fit.batch_size,
             "fit": {"epoch_cpu_s": fit(list(DATASET_ROWS), [res[str(r)]["epoch_cpu_s"] for r in DATASET_ROWS])},
             "unit": "CPU s per epoch (from samples per CPU second)"}
 
@@ -172,11 +170,11 @@ def run() -> dict[str, Any]:
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
     threadpool_limits(limits=1, user_api="blas")
-    params = load_params()
+    p = load_checked()
     out: dict[str, Any] = {"loadavg_before": list(os.getloadavg()), "niceness": os.nice(0)}
-    out["control_step_vs_n"] = _control_vs_n(params)
-    out["curation"] = _curation(params)
-    out["training_vs_rows"] = _training()
+    out["control_step_vs_n"] = _control_vs_n(p)
+    out["curation"] = _curation(p)
+    out["training_vs_rows"] = _training(p)
     out["loadavg_after"] = list(os.getloadavg())
     return out
 

@@ -12,11 +12,10 @@ import time
 
 import numpy as np
 
-from robot.bench.serial import bench_config
-from robot.config import robot_config
 from robot.motors.emulator import FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import SerialLink
+from robot.params import load_checked
 
 TARGET_P99_MS = 2.0  # a 50 Hz loop budgets 20 ms per step; the link should take a small slice
 N_REQUESTS = 10_000
@@ -59,8 +58,9 @@ def _requests(cfg: object, n_racks: int, loaded: bool) -> tuple[np.ndarray, np.n
 
 
 def run() -> dict:
-    n_racks = 2 * robot_config().n_segments
-    cfg = bench_config()
+    p = load_checked()
+    n_racks = 2 * p.robot.n_segments
+    cfg = p.bench
     t, ping, stats = _requests(cfg, n_racks, loaded=False)
     tl, _, stats_l = _requests(cfg, n_racks, loaded=True)
     return {

@@ -12,13 +12,13 @@ import time
 import torch
 
 from benchmarks.common import time_call
-from robot.model.config import model_config, train_config
 from robot.model.data import normalisation_from_frame, tensors_from_frame
 from robot.model.loss import total_loss
 from robot.model.precision import bf16_native, training_kernels
 from robot.model.spatiocoupled import X_LOC
 from robot.model.synthetic import synthetic_features
 from robot.model.train import build_model
+from robot.params import load_checked
 
 TARGET_SAMPLES_PER_S = 5000.0
 TARGET_FORWARD_MS = 1.0
@@ -56,7 +56,8 @@ def _timed_steps(model, data, batch: int, steps: int, amp: bool, loss_cfg) -> di
 
 def run() -> dict:
     torch.set_num_threads(1)
-    mcfg, tcfg = model_config(), train_config()
+    p = load_checked()
+    mcfg, tcfg = p.model, p.train
     n = 5  # the paper's robot; the model takes N from the data
     df = synthetic_features(16384, n, seed=0)
     data = tensors_from_frame(df)

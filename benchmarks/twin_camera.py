@@ -8,10 +8,9 @@ import time
 import cv2
 import numpy as np
 
-from robot.config import camera_config, robot_config
 from robot.kinematics import Geometry, pcc_forward
+from robot.params import load_checked
 from robot.sim.camera import CameraRenderer
-from robot.sim.config import sim_config
 
 TARGET_FPS = 200.0
 FRAMES = 200
@@ -28,7 +27,8 @@ def _fps(r: CameraRenderer, poses: np.ndarray, obstacle, clock=time.perf_counter
 
 
 def run() -> dict:
-    robot, camera, sim = robot_config(), camera_config(), sim_config()
+    p = load_checked()
+    robot, camera, sim = p.robot, p.camera, p.sim
     n = robot.n_segments
     rng = np.random.default_rng(0)
     mean = rng.uniform(90, 150, (50, n))

@@ -8,8 +8,7 @@ import time
 import numpy as np
 
 from robot.bench.sim import SimBench
-from robot.config import camera_config, robot_config
-from robot.sim.config import plant_config, sim_config
+from robot.params import Params, load_checked
 from robot.sim.plant import Plant
 
 TARGET_STEPS_PER_S = 2000.0
@@ -27,9 +26,9 @@ def _rate(plant: Plant, cmds: np.ndarray, clock=time.perf_counter) -> float:
     return len(cmds) / (clock() - t0)
 
 
-def _sim_bench_cpu_rate(robot, cmds: np.ndarray) -> float:  # noqa: ANN001
-    """SimBench steps per CPU-second, frames not read (rendered lazily): the unpaced twin bench."""
-    bench = SimBench(robot, camera_config(), sim_config(), seed=0)
+def _sim_bench_cpu_rate(p: Params, cmds: np.ndarray) -> float:
+    """SimBench steps per CPU-second, frames not read (rendered lazily): the unpaced twin bench of ``p``."""
+    bench = SimBench(p.robot, p.camera, p.sim, seed=0)
     bench.reset(cmds[0])
     t0 = time.process_time()
     for q in cmds[:1000]:
@@ -40,12 +39,13 @@ def _sim_bench_cpu_rate(robot, cmds: np.ndarray) -> float:  # noqa: ANN001
 
 def run() -> dict:
     try:
-        import torch
+        import torch  # optional here: only its thread count is set
 
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
-    robot, cfg = robot_config(), plant_config()
+    p = load_checked()
+    robot, cfg = p.robot, p.sim.plant
     n = robot.n_segments
     t = np.arange(STEPS) * DT
     phase = np.linspace(0, np.pi, 2 * n)
@@ -68,5 +68,5 @@ def run() -> dict:
         "ideal_steps_per_s": _rate(ideal, cmds),
         "static_poses_batched_per_s": batch,
         "realtime_factor_at_50hz": float(np.median(rates)) / 50.0,
-        "sim_bench_steps_per_cpu_s": _sim_bench_cpu_rate(robot, cmds),
+        "sim_bench_steps_per_cpu_s": _sim_bench_cpu_rate(p, cmds),
     }

@@ -16,11 +16,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from robot.config import camera_config, load_params, load_section, robot_config
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
+from robot.params import Params, load_checked
 from robot.session import camera_matrix
 from robot.session.avi import MjpegAviWriter, scan_avi
-from robot.vision import calibrate_from_images, detect_tags, estimate_node_poses, vision_config
+from robot.sim.camera import CameraRenderer
+from robot.vision import calibrate_from_images, detect_tags, estimate_node_poses
 
 N_FRAMES = 120
 CODECS = [("MJPG_q95", "MJPG", 95), ("MJPG_q85", "MJPG", 85), ("MJPG_q80", "MJPG", 80), ("MJPG_q75", "MJPG", 75),
@@ -28,13 +29,10 @@ CODECS = [("MJPG_q95", "MJPG", 95), ("MJPG_q85", "MJPG", 85), ("MJPG_q80", "MJPG
           ("mp4v", "mp4v", None), ("raw", None, None)]
 
 
-def _frames() -> tuple[list[np.ndarray], np.ndarray, object]:
-    from robot.sim.camera import CameraRenderer
-    from robot.sim.config import SimCameraConfig
-
-    p = load_params()
-    rc, cc = robot_config(p), camera_config(p)
-    r = CameraRenderer(cc, load_section(SimCameraConfig, "sim.camera", p), rc.n_segments, 0)
+def _frames(p: Params) -> tuple[list[np.ndarray], np.ndarray, object]:
+    """Rendered frames of random feasible shapes (the twin's camera of ``p``), their poses, the renderer."""
+    rc, cc = p.robot, p.camera
+    r = CameraRenderer(cc, p.sim.camera, rc.n_segments, 0)
     geom, bounds = Geometry.from_config(rc), RackBounds.from_config(rc)
     poses = pcc_forward(sample_feasible(np.random.default_rng(11), bounds, N_FRAMES), geom)
     return [r.render(q, None, k * 33_333_333) for k, q in enumerate(poses)], poses, r
@@ -85,9 +83,9 @@ def _roundtrip(frames: list[np.ndarray], codec: str | None, quality: int | None,
 
 def run() -> dict:
     cv2.setNumThreads(1)
-    p = load_params()
-    rc, cc, vc = robot_config(p), camera_config(p), vision_config(p)
-    frames, poses, renderer = _frames()
+    p = load_checked()
+    rc, cc, vc = p.robot, p.camera, p.vision
+    frames, poses, renderer = _frames(p)
     K, dist = camera_matrix(cc), np.array(cc.dist)
     out: dict = {"frames": N_FRAMES, "width": cc.width, "height": cc.height, "marker": cc.marker,
                  "corner_refine": vc.corner_refine, "codecs": {}}

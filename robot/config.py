@@ -201,10 +201,9 @@ def from_dict(cls: type[T], data: Any, name: str) -> T:
     return obj
 
 
-def load_section(cls: type[T], section: str, params: dict[str, Any] | None = None) -> T:
+def load_section(cls: type[T], section: str, params: dict[str, Any]) -> T:
     """Load one dotted section (e.g. ``"robot"`` or ``"sim.plant"``) of params into ``cls``."""
-    params = load_params() if params is None else params
-    node: Any = getattr(params, "raw", params)  # TRANSITIONAL (issue 28): a Params reads as its tree
+    node: Any = params
     for part in section.split("."):
         if not isinstance(node, dict) or part not in node:
             raise ParamsError(f"{section}: missing section (at {part!r})")
@@ -252,7 +251,7 @@ class RobotConfig:
         require(self.rate_limit_mm > 0, f"{name}.rate_limit_mm", "must be positive", self.rate_limit_mm)
 
 
-def robot_config(params: dict[str, Any] | None = None) -> RobotConfig:
+def robot_config(params: dict[str, Any]) -> RobotConfig:
     return load_section(RobotConfig, "robot", params)
 
 
@@ -303,7 +302,7 @@ class CameraConfig:
                 "ids must be distinct", self.node_tag_ids)
 
 
-def camera_config(params: dict[str, Any] | None = None) -> CameraConfig:
+def camera_config(params: dict[str, Any]) -> CameraConfig:
     return load_section(CameraConfig, "camera", params)
 
 

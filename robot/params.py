@@ -16,7 +16,7 @@ import copy
 import dataclasses
 import math
 import typing
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -60,13 +60,12 @@ from robot.vision.markers import VisionConfig, vision_config
 
 
 @dataclasses.dataclass(frozen=True)
-class Params(Mapping[str, Any]):
+class Params:
     """Every top-level section of params.yaml, in the file's order (shared concepts, benches, stages).
 
     The library reads typed sections from it (``p.evaluate.tracking.steps``, ``p.bench``).
     ``raw`` is the validated tree as read (the MLflow params of a stage run log it; a variant of the
-    params, e.g. a ladder rung, is :func:`with_overrides`, validated again).
-    TRANSITIONAL (issue 28): it still reads like the dict (``p["evaluate"]``) until every caller is typed.
+    params, e.g. a ladder rung, is :meth:`with_overrides`, validated again).
     """
 
     robot: RobotConfig
@@ -96,15 +95,22 @@ class Params(Mapping[str, Any]):
     seeds: SeedsConfig
     raw: Mapping[str, Any] = dataclasses.field(repr=False, compare=False, kw_only=True)
 
-    # TRANSITIONAL (issue 28): the dict's reading, removed when no caller indexes params any more
-    def __getitem__(self, key: str) -> Any:
-        return self.raw[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self.raw)
-
-    def __len__(self) -> int:
-        return len(self.raw)
+    def with_overrides(self, values: Mapping[str, Any]) -> Params:
+        """These params with dotted keys set (``{"evaluate.bench": "emulator"}``), validated again: how a
+        variant is made (a ladder rung, a seed of the seed study, a bench command's evaluation). A method,
+        so the layers below this module make variants without importing it."""
+        raw = copy.deepcopy(dict(self.raw))
+        for dotted, value in values.items():
+            node = raw
+            *path, leaf = dotted.split(".")
+            for part in path:
+                if not isinstance(node.get(part), dict):
+                    raise ParamsError(f"{dotted}: no section {part!r} to set it in")
+                node = node[part]
+            if leaf not in node:
+                raise ParamsError(f"{dotted}: unknown key")
+            node[leaf] = copy.deepcopy(value)
+        return load_root(raw)
 
 
 # section -> its loader (the one each stage calls: cross-section rules included)
@@ -161,23 +167,6 @@ def load_checked(path: str | Path | None = None) -> Params:
     """Read params.yaml (default: the working root's) and validate the whole tree: what every stage,
     the CLI and the recipes start from. A bad knob anywhere fails with its dotted name."""
     return load_root(load_params(path))
-
-
-def with_overrides(p: Params, values: Mapping[str, Any]) -> Params:
-    """``p`` with dotted keys set (``{"evaluate.bench": "emulator"}``), validated again: how a variant of
-    the params (a ladder rung, a seed of the seed study, a bench command's evaluation) is made."""
-    raw = copy.deepcopy(dict(p.raw))
-    for dotted, value in values.items():
-        node = raw
-        *path, leaf = dotted.split(".")
-        for part in path:
-            if not isinstance(node.get(part), dict):
-                raise ParamsError(f"{dotted}: no section {part!r} to set it in")
-            node = node[part]
-        if leaf not in node:
-            raise ParamsError(f"{dotted}: unknown key")
-        node[leaf] = copy.deepcopy(value)
-    return load_root(raw)
 
 
 def reject_nonfinite(node: Any, key: str = "") -> None:

@@ -67,9 +67,8 @@ def select_sections(params: dict[str, Any], sections: list[str], strict: bool = 
     """{dotted key: value} for each declared section; a key missing from params is an error
     (``strict``; DVC refuses to run such a stage anyway) or None (a partial params dict of a test)."""
     out: dict[str, Any] = {}
-    tree = getattr(params, "raw", params)  # a robot.params.Params: its validated tree
     for s in sections:
-        node: Any = tree
+        node: Any = params
         for part in s.split("."):
             if not isinstance(node, dict) or part not in node:
                 if strict:

@@ -8,6 +8,9 @@ concurrent first use corrupts it (FACTS). Tags on every run: stage, git commit a
 flag, params hash, input data hashes, DVC experiment name, and a pipeline-run id that groups
 the stage runs of one ``dvc repro``. A run restored from DVC's run cache logs nothing, so
 each stage writes its run id into its outputs (:func:`run_record`).
+
+mlflow is imported inside the functions that use it: it is slow to import, and every stage
+imports this module, also those run with ``--no-mlflow`` (``report.log_mlflow: false``).
 """
 
 from __future__ import annotations
@@ -21,10 +24,14 @@ import os
 import subprocess
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from robot.config import ParamsError, git_commit, load_params, load_section, repo_root, workdir_root
+from robot.config import ParamsError, git_commit, load_section, repo_root, workdir_root
 from robot.io import write_json_atomic  # noqa: F401  (re-exported for stages)
+from robot.pipeline import load_dvc_yaml, select_sections, stage_sections
+
+if TYPE_CHECKING:
+    from robot.params import Params
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("DO_NOT_TRACK", "true")
@@ -41,8 +48,10 @@ class MlflowConfig:
             raise ParamsError(f"{name}.experiment: a non-empty experiment name")
 
 
-def mlflow_config(params: dict[str, Any] | None = None) -> MlflowConfig:
+def mlflow_config(params: dict[str, Any]) -> MlflowConfig:
+    """The ``tracking:`` section's loader (robot.params.LOADERS); the library reads ``p.tracking``."""
     return load_section(MlflowConfig, "tracking", params)
+
 
 _HASH_CHUNK = 1 << 20
 
@@ -57,7 +66,7 @@ def artifact_root() -> str:
 
 def ensure_store() -> str:
     """Point MLflow at the store and create it once, serially, if it is a fresh SQLite file."""
-    import mlflow
+    import mlflow  # mlflow: heavy, lazy (module docstring)
 
     uri = tracking_uri()
     mlflow.set_tracking_uri(uri)
@@ -67,7 +76,7 @@ def ensure_store() -> str:
         with open(db.with_suffix(".db.lock"), "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
             try:
-                from mlflow.tracking import MlflowClient
+                from mlflow.tracking import MlflowClient  # mlflow: heavy, lazy (module docstring)
 
                 MlflowClient(uri).search_experiments(max_results=1)  # runs migrations if new
             finally:
@@ -76,7 +85,7 @@ def ensure_store() -> str:
 
 
 def get_or_create_experiment(name: str) -> str:
-    import mlflow
+    import mlflow  # mlflow: heavy, lazy (module docstring)
 
     exp = mlflow.get_experiment_by_name(name)
     if exp is not None:
@@ -150,8 +159,6 @@ def pipeline_run_id() -> str:
 
 def _dvc_outputs(root: Path) -> list[str]:
     """Paths the pipeline writes (every stage's outs/metrics/plots, cut at a ``${`` template)."""
-    from robot.pipeline import load_dvc_yaml
-
     try:
         dvc = load_dvc_yaml(root)
     except OSError:
@@ -190,7 +197,7 @@ def in_pipeline() -> bool:
 
 def _parent_run(exp_id: str, prun: str, tags: dict[str, str]) -> str:
     """The run id of this ``dvc repro``'s parent run, created (under a lock) by its first stage."""
-    from mlflow.tracking import MlflowClient
+    from mlflow.tracking import MlflowClient  # mlflow: heavy, lazy (module docstring)
 
     client = MlflowClient(tracking_uri())
     flt = f"tags.pipeline_run = '{prun}' and tags.pipeline_parent = 'true'"
@@ -211,7 +218,7 @@ def _parent_run(exp_id: str, prun: str, tags: dict[str, str]) -> str:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def _run_tags(root: Path, dvc_stage: str, params: dict[str, Any], chosen: dict[str, Any], prun: str,
+def _run_tags(root: Path, dvc_stage: str, p: Params, chosen: dict[str, Any], prun: str,
               inputs: Iterable[str | Path], nested_tags: dict[str, str] | None) -> dict[str, str]:
     """The tags of a stage's run (see :func:`stage_run`): stage, commit, dirty flag, params and input hashes."""
     sha, _ = git_commit(root)
@@ -222,16 +229,55 @@ def _run_tags(root: Path, dvc_stage: str, params: dict[str, Any], chosen: dict[s
         "params_hash": params_hash(chosen),
         "pipeline_run": prun,
         "dvc_exp": os.environ.get("DVC_EXP_NAME", ""),
-        "profile": str(params.get("profile", "")),
+        "profile": str(p.profile),
         "mlflow.source.git.commit": sha,
         # where the data came from and where it is evaluated (SPEC §5), on every run
-        "data_source": str((params.get("collect") or {}).get("source", "")),
-        "evaluate_bench": str((params.get("evaluate") or {}).get("bench", "")),
+        "data_source": str(p.collect.source),
+        "evaluate_bench": str(p.evaluate.bench),
     }
-    for p in inputs:
-        tags[f"input.{Path(p).as_posix()}"] = hash_path(root / p)
+    for path in inputs:
+        tags[f"input.{Path(path).as_posix()}"] = hash_path(root / path)
     tags.update(nested_tags or {})
     return tags
+
+
+def _declared_sections(dvc_stage: str, root: Path, sections: Iterable[str] | None) -> list[str]:
+    """The params sections of a run: dvc.yaml's list for a dvc.yaml stage, else ``sections``.
+
+    dvc.yaml of the checkout; outside one (a stage script run by hand or by a test) the project's
+    own dvc.yaml, beside this package: the sections are a property of the code.
+    """
+    dvc_root = root if (root / "dvc.yaml").is_file() else Path(__file__).resolve().parents[1]
+    try:
+        declared: list[str] | None = stage_sections(dvc_stage, dvc_root)
+    except (ParamsError, OSError):
+        declared = None
+    return declared if declared is not None else list(sections or ())
+
+
+def _pipeline_parent(exp_id: str, prun: str, tags: dict[str, str]) -> str | None:
+    """Under DVC, the parent run of this ``dvc repro`` (:func:`_parent_run`); else None."""
+    if not in_pipeline():
+        return None
+    return _parent_run(exp_id, prun, {k: tags[k] for k in ("pipeline_run", "dvc_exp", "profile",
+                                                            "mlflow.source.git.commit", "git_dirty")})
+
+
+def _log_flat_params(chosen: dict[str, Any]) -> None:
+    """The chosen sections flattened as the run's MLflow params, 90 per call (MLflow's batch limit is 100)."""
+    import mlflow  # mlflow: heavy, lazy (module docstring)
+
+    items = list(flatten(chosen).items())
+    for k in range(0, len(items), 90):
+        mlflow.log_params(dict(items[k : k + 90]))
+
+
+def _set_parent_status(parent: str | None, status: str) -> None:
+    """The parent run's end time follows its latest stage; FINISHED until a stage fails."""
+    if parent:
+        from mlflow.tracking import MlflowClient  # mlflow: heavy, lazy (module docstring)
+
+        MlflowClient(tracking_uri()).set_terminated(parent, status=status)
 
 
 @contextlib.contextmanager
@@ -240,65 +286,48 @@ def stage_run(
     sections: Iterable[str] | None = None,
     inputs: Iterable[str | Path] = (),
     run_name: str | None = None,
-    params: dict[str, Any] | None = None,
+    *,
+    p: Params,
     log_params: bool = True,
     nested_tags: dict[str, str] | None = None,
 ) -> Iterator[Any]:
     """Open the MLflow run of one stage (or one matrix item) with the project's tags; open it
     when the work starts, so its duration is real and a crash leaves a FAILED run.
 
-    The params sections are dvc.yaml's list for the stage (:func:`robot.pipeline.stage_sections`):
-    they are hashed into a tag and logged flattened as MLflow params. ``sections`` is only for
-    runs that are not a dvc.yaml stage (``bench-eval``, tests): for a dvc.yaml stage it is ignored,
-    so the list DVC reruns the stage on and the list hashed into its run are one. ``inputs`` are the stage's
-    input paths (hashed). Under DVC each stage run is nested in one parent run per ``dvc repro``
-    (or queued experiment), found by the ``pipeline_run`` tag. Tags: ``stage`` (the dvc.yaml
-    stage, e.g. ``evaluate``), ``dvc_stage`` (with the matrix item, ``evaluate@hybrid-tracking``),
-    MLflow's ``mlflow.source.git.commit``, ``git_dirty``, ``params_hash``, ``pipeline_run``,
-    ``dvc_exp``, ``input.<path>``.
+    ``p`` is the validated params (required: a stage never reads the file behind the caller's back):
+    the run logs to the MLflow experiment ``p.tracking.experiment``. The params sections are dvc.yaml's
+    list for the stage (:func:`robot.pipeline.stage_sections`), read from ``p.raw``: they are hashed
+    into a tag and logged flattened as MLflow params. ``sections`` is only for runs that are not a
+    dvc.yaml stage (``bench-eval``, tests): for a dvc.yaml stage it is ignored, so the list DVC reruns
+    the stage on and the list hashed into its run are one. ``inputs`` are the stage's input paths
+    (hashed). Under DVC each stage run is nested in one parent run per ``dvc repro`` (or queued
+    experiment), found by the ``pipeline_run`` tag. Tags: ``stage`` (the dvc.yaml stage, e.g.
+    ``evaluate``), ``dvc_stage`` (with the matrix item, ``evaluate@HYBRID``), MLflow's
+    ``mlflow.source.git.commit``, ``git_dirty``, ``params_hash``, ``pipeline_run``, ``dvc_exp``,
+    ``profile``, ``data_source``, ``evaluate_bench``, ``input.<path>``.
     """
-    import mlflow
-
-    from robot.pipeline import select_sections, stage_sections
+    import mlflow  # mlflow: heavy, lazy (module docstring)
 
     ensure_store()
-    params = load_params() if params is None else params
     dvc_stage = os.environ.get("DVC_STAGE", stage)
     root = workdir_root()
-    # dvc.yaml of the checkout; outside one (a stage script run by hand or by a test) the
-    # project's own dvc.yaml, beside this package: the sections are a property of the code
-    dvc_root = root if (root / "dvc.yaml").is_file() else Path(__file__).resolve().parents[1]
-    try:
-        declared: list[str] | None = stage_sections(dvc_stage, dvc_root)
-    except (ParamsError, OSError):
-        declared = None
-    chosen = select_sections(params, declared if declared is not None else list(sections or ()), strict=False)
-    exp_id = get_or_create_experiment(mlflow_config(params).experiment)  # no section: an error naming it
+    chosen = select_sections(p.raw, _declared_sections(dvc_stage, root, sections), strict=False)
+    exp_id = get_or_create_experiment(p.tracking.experiment)
     prun = pipeline_run_id()
-    tags = _run_tags(root, dvc_stage, params, chosen, prun, inputs, nested_tags)
-    parent = None
-    if in_pipeline():
-        parent = _parent_run(exp_id, prun, {k: tags[k] for k in ("pipeline_run", "dvc_exp", "profile",
-                                                                   "mlflow.source.git.commit", "git_dirty")})
-    from mlflow.tracking import MlflowClient
-
+    tags = _run_tags(root, dvc_stage, p, chosen, prun, inputs, nested_tags)
+    parent = _pipeline_parent(exp_id, prun, tags)
     with mlflow.start_run(experiment_id=exp_id, run_name=run_name or dvc_stage, tags=tags,
                           parent_run_id=parent) as run:
         if log_params and chosen:
-            flat = flatten(chosen)
-            items = list(flat.items())
-            for k in range(0, len(items), 90):
-                mlflow.log_params(dict(items[k : k + 90]))
+            _log_flat_params(chosen)
         try:
             yield run
         except BaseException as e:
             mlflow.set_tag("failure_reason", f"{type(e).__name__}: {e}"[:4000])
             mlflow.end_run(status="FAILED")
-            if parent:
-                MlflowClient(tracking_uri()).set_terminated(parent, status="FAILED")
+            _set_parent_status(parent, "FAILED")
             raise
-    if parent:  # the parent's end time follows its latest stage; FINISHED until a stage fails
-        MlflowClient(tracking_uri()).set_terminated(parent, status="FINISHED")
+    _set_parent_status(parent, "FINISHED")
 
 
 def optional_stage_run(enabled: bool, stage: str, **kwargs: Any) -> contextlib.AbstractContextManager[Any]:
@@ -346,6 +375,7 @@ def foreign_results(paths: Iterable[str | Path], root: Path | None = None) -> di
     ``twin_fidelity``), so their run ids point into the store of whoever committed them. The
     report names those files with the commit that last changed them instead of a dead link.
     """
+    # mlflow: heavy, lazy (module docstring)
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
@@ -381,7 +411,7 @@ def foreign_results(paths: Iterable[str | Path], root: Path | None = None) -> di
 def log_feature_inputs(tables: dict[str, tuple[Any, str | Path]], context: str = "training") -> None:
     """``mlflow.log_input`` for each feature table: {name: (DataFrame, path)}; the run's Datasets
     tab then shows each table's schema, row count and digest, and its source path."""
-    import mlflow
+    import mlflow  # mlflow: heavy, lazy (module docstring)
 
     for name, (df, path) in tables.items():
         ds = mlflow.data.from_pandas(df, source=(workdir_root() / path).as_uri(), name=name)
@@ -402,7 +432,7 @@ def register_model(model_uri: str, mode: str, run: Any) -> Any:
     """Register a logged model as :func:`model_name` (a new version per training run), tagged with
     the commit, dirty flag and pipeline run of the run that trained it. Only trained models: the
     caller skips modes without weights (``phy``)."""
-    import mlflow
+    import mlflow  # mlflow: heavy, lazy (module docstring)
 
     tags = {k: run.data.tags.get(k, "") for k in ("mlflow.source.git.commit", "git_dirty", "pipeline_run",
                                                    "dvc_exp", "profile")}
@@ -410,13 +440,12 @@ def register_model(model_uri: str, mode: str, run: Any) -> Any:
     return mlflow.register_model(model_uri, model_name(mode, tags["profile"]), tags=tags)
 
 
-def _trained_versions(client: Any, params: dict[str, Any], root: Path) -> tuple[dict[str, Any], list[str]]:
-    """{registered name: version} of the models behind ``reports/metrics/train/<mode>.json`` (the
-    training runs those files name), and the reasons any is missing or not clean."""
-    train_dir = root / params["report"]["inputs"]["train_metrics"]
+def _trained_versions(client: Any, train_dir: Path, modes: list[str], root: Path) -> tuple[dict[str, Any], list[str]]:
+    """{registered name: version} of the models behind ``<train_dir>/<mode>.json`` for each of
+    ``modes`` (the training runs those files name), and the reasons any is missing or not clean."""
     found: dict[str, Any] = {}
     problems: list[str] = []
-    for mode in params["train"]["modes"]:
+    for mode in modes:
         path = train_dir / f"{mode}.json"
         if not path.is_file():
             problems.append(f"{path.relative_to(root)} missing")
@@ -437,30 +466,31 @@ def _trained_versions(client: Any, params: dict[str, Any], root: Path) -> tuple[
     return found, problems
 
 
-def crown_champion(params: dict[str, Any], report: dict[str, Any], root: Path | None = None) -> str:
+def crown_champion(p: Params, report: dict[str, Any], root: Path | None = None) -> str:
     """Alias ``champion`` on the trained models of a clean, complete default-profile ``dvc repro``.
 
     Called by the report stage with its record (``reports/metrics/report.json``). Clean: the report
     run and every training run on a tree with no code or params change (``git_dirty`` false), not a
     DVC experiment. Complete: no report input missing, every trained mode's version in this store.
     Otherwise the alias stays where it was and the message says why. Returns a one-line message.
+    The trained modes are ``p.train.modes``, their metrics under ``p.report.inputs["train_metrics"]``.
     """
     root = root or workdir_root()
     why: list[str] = []
-    if params.get("profile") != "default":
-        why.append(f"profile {params.get('profile')!r}, not default")
+    if p.profile != "default":
+        why.append(f"profile {p.profile!r}, not default")
     if os.environ.get("DVC_EXP_NAME"):
         why.append(f"a DVC experiment ({os.environ['DVC_EXP_NAME']})")
     if report.get("missing_inputs"):
         why.append(f"report inputs missing: {', '.join(report['missing_inputs'])}")
     if not report.get("mlflow_run_id"):
         return f"no {CHAMPION}: the report logged no MLflow run"
-    from mlflow.tracking import MlflowClient
+    from mlflow.tracking import MlflowClient  # mlflow: heavy, lazy (module docstring)
 
     client = MlflowClient(ensure_store())
     if client.get_run(report["mlflow_run_id"]).data.tags.get("git_dirty") != "false":
         why.append("code or params differ from the commit (git_dirty)")
-    versions, problems = _trained_versions(client, params, root)
+    versions, problems = _trained_versions(client, root / p.report.inputs["train_metrics"], p.train.modes, root)
     why += problems
     if why or not versions:
         return f"no {CHAMPION} alias set: " + ("; ".join(why) or "no trained model")

@@ -12,14 +12,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from robot.config import camera_config, load_section, robot_config, workdir_root
+from robot.config import workdir_root
 from robot.data.sources import session_folders
 from robot.io import write_json_atomic
 from robot.params import load_checked
 from robot.session import read_session, recording_order
-from robot.session.jams import CalibrateConfig, fit_bounds, jam_points_from_sessions
+from robot.session.jams import fit_bounds, jam_points_from_sessions
 from robot.tracking import run_record, stage_run
-from robot.vision import calibrate_camera, vision_config
+from robot.vision import calibrate_camera
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -27,18 +27,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--raw", help="override calibrate.raw_dir")
     ap.add_argument("--out", help="override calibrate.out_dir")
     args = ap.parse_args(argv)
-    params = load_checked()
-    cfg = load_section(CalibrateConfig, "calibrate", params)
+    p = load_checked()
+    cfg = p.calibrate
     root = workdir_root()
     raw = Path(args.raw) if args.raw else root / cfg.raw_dir
     out = Path(args.out) if args.out else root / cfg.out_dir
-    rc, cc, vc = robot_config(params), camera_config(params), vision_config(params)
+    rc, cc, vc = p.robot, p.camera, p.vision
     folders = session_folders(raw)
     if not folders:
         print(f"calibrate: no sessions (*/session.json) under {raw}", file=sys.stderr)
         return 2
-    with stage_run("calibrate", inputs=[cfg.raw_dir], params=params) as run:
-        import mlflow
+    with stage_run("calibrate", inputs=[cfg.raw_dir], p=p) as run:
+        import mlflow  # mlflow: loaded only inside the stage's run
 
         mapping = calibrate_camera(folders, cc, vc)
         sessions = sorted((read_session(f) for f in folders), key=lambda s: recording_order(s.meta, s.id))

@@ -14,8 +14,8 @@ import shutil
 import sys
 import time
 
-from robot.config import load_section, workdir_root
-from robot.data.collect import CollectConfig, collect
+from robot.config import workdir_root
+from robot.data.collect import collect
 from robot.data.sources import SourceError, import_bench_sessions
 from robot.io import write_json_atomic
 from robot.params import load_checked
@@ -27,16 +27,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="data/raw", help="output folder (default data/raw)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    params = load_checked()
-    cfg = load_section(CollectConfig, "collect", params)
+    p = load_checked()
+    cfg = p.collect
     root = workdir_root()
     out = root / args.out
     if out.exists():  # a DVC output is rebuilt from scratch: no stale sessions of an older profile
         shutil.rmtree(out)
     inputs = [cfg.bench_dir] if cfg.source == "bench" else []
     with stage_run("collect", inputs=inputs,
-                   params=params) as run:
-        import mlflow
+                   p=p) as run:
+        import mlflow  # mlflow: loaded only inside the stage's run
 
         t0 = time.perf_counter()
         if cfg.source == "bench":
@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
             except SourceError as e:  # the run ends FAILED with the reason; the exit status is 1
                 raise SystemExit(f"collect: {e}") from None
         else:
-            results = collect(params, out, progress=not args.no_progress)
+            results = collect(p, out, progress=not args.no_progress)
         wall = time.perf_counter() - t0
         frames = sum(r["counts"]["frames"] for r in results)
         steps = sum(r["counts"]["commands"] for r in results)

@@ -7,7 +7,7 @@
 ``--controller`` is a label of ``evaluate.controllers`` (robot/experiments/registry.py); the DVC item
 of a controller runs every task of ``evaluate.tasks`` in turn in this one process (one start-up,
 one dvc.lock rewrite for all of them); ``--task`` runs one. Each task runs on ``evaluate.bench``
-(sim | emulator | serial) and writes ``data/eval/<label>/<task>/`` (episodes.parquet, metrics.json)
+(twin | emulator | serial) and writes ``data/eval/<label>/<task>/`` (episodes.parquet, metrics.json)
 plus its own MLflow run; the summary writes
 reports/metrics/{tracking,obstacle,gating}.json. All of it is robot/experiments/evaluation.py,
 which ``robot bench-eval`` calls too (docs/experiments.md).
@@ -22,7 +22,6 @@ import sys
 
 from robot.config import workdir_root
 from robot.experiments import evaluation as ev
-from robot.experiments.config import evaluate_config
 from robot.experiments.registry import controller_specs, spec_by_name
 from robot.params import load_checked
 
@@ -36,25 +35,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-mlflow", action="store_true")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    params = load_checked()
+    p = load_checked()
     root = workdir_root()
     if args.freeze:
-        index = ev.freeze_controllers(params, root / ev.CONTROLLERS_DIR, mlflow_on=not args.no_mlflow)
+        index = ev.freeze_controllers(p, root / ev.CONTROLLERS_DIR, mlflow_on=not args.no_mlflow)
         print(json.dumps({k: v.get("model_md5") for k, v in index.items()}))
         return 0
     if args.summary:
-        out = ev.summarise(root / "data/eval", params, not args.no_mlflow)
-        ev.print_table(out["tracking"], evaluate_config(params).tracking.levels)
+        out = ev.summarise(root / "data/eval", p, not args.no_mlflow)
+        ev.print_table(out["tracking"], p.evaluate.tracking.levels)
         return 0
     if not args.controller:
         ap.error("--controller (or --freeze / --summary) is required")
     try:
-        spec = spec_by_name(controller_specs(params), args.controller)
+        spec = spec_by_name(controller_specs(p), args.controller)
     except KeyError as e:
         ap.error(str(e))
-    tasks = [args.task] if args.task else evaluate_config(params).tasks
+    tasks = [args.task] if args.task else p.evaluate.tasks
     for task in tasks:
-        res = ev.run_item(spec, task, params, root / "data/eval" / spec.label / task,
+        res = ev.run_item(spec, task, p, root / "data/eval" / spec.label / task,
                           mlflow_on=not args.no_mlflow, model_path=ev.frozen_model(spec.label, spec))
         print(json.dumps({"controller": res["controller"], "task": task, "bench": res["bench"],
                           "wall_s": round(res["wall_s"], 1)}), flush=True)

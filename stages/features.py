@@ -12,8 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from robot.config import robot_config, workdir_root
-from robot.data.features import SPLITS, build_feature_tables, features_config, read_curated
+from robot.config import workdir_root
+from robot.data.features import SPLITS, build_feature_tables, read_curated
 from robot.data.sources import SourceError, require_splits
 from robot.io import write_json_atomic, write_parquet_atomic
 from robot.kinematics import Geometry
@@ -24,16 +24,16 @@ CURATED, OUT = "data/curated", "data/features"
 
 
 def main(argv: list[str] | None = None) -> int:
-    params = load_checked()
-    cfg = features_config(params)
+    p = load_checked()
+    cfg = p.features
     root = workdir_root()
     folders = sorted(p.parent for p in (root / CURATED).glob("*/steps.parquet"))
     if not folders:
         print(f"features: no curated sessions under {root / CURATED}", file=sys.stderr)
         return 2
-    geom = Geometry.from_config(robot_config(params))
-    with stage_run("features", inputs=[CURATED], params=params) as run:
-        import mlflow
+    geom = Geometry.from_config(p.robot)
+    with stage_run("features", inputs=[CURATED], p=p) as run:
+        import mlflow  # mlflow: loaded only inside the stage's run
 
         t0 = time.perf_counter()
         curated = {f.name: read_curated(f) for f in folders}

@@ -17,12 +17,11 @@ import sys
 import time
 from pathlib import Path
 
-from robot.config import robot_config, workdir_root
+from robot.config import workdir_root
 from robot.data.sources import skip_twin_only
 from robot.experiments.audit import (
     VISITED_FILE,
     audit,
-    audit_config,
     audit_sources,
     audit_visited,
     figure,
@@ -30,10 +29,8 @@ from robot.experiments.audit import (
 )
 from robot.experiments.registry import controller_specs
 from robot.io import write_json_atomic
-from robot.kinematics.difficulty import LEVELS, difficulty_config
-from robot.params import load_checked
-from robot.sim.config import plant_config
-from robot.sim.fidelity import fidelity_config
+from robot.kinematics.difficulty import LEVELS
+from robot.params import Params, load_checked
 from robot.sim.plant import Plant
 from robot.tracking import flatten, optional_stage_run, run_record
 
@@ -43,13 +40,13 @@ SECTIONS = ["robot", "sim", "difficulty", "fidelity", "control", "evaluate", "ja
 EVAL_DIR = "data/eval"
 
 
-def visited_records(params: dict, root: Path) -> dict:
+def visited_records(p: Params, root: Path) -> dict:
     """label → the visited-Jacobian record of its tracking item (every controller of evaluate.controllers;
     none when tracking is not an evaluate task). A missing file is an error naming the stage that writes it."""
-    if "tracking" not in params["evaluate"]["tasks"]:  # validated by load_checked (the params root model)
+    if "tracking" not in p.evaluate.tasks:  # validated by load_checked (the params root model)
         return {}
     out = {}
-    for label in controller_specs(params):
+    for label in controller_specs(p):
         path = root / EVAL_DIR / label / "tracking" / VISITED_FILE
         if not path.exists():
             raise FileNotFoundError(f"{path}: missing; the DVC stage evaluate@{label} writes it (task tracking)")
@@ -62,32 +59,32 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models", default=None, help="models directory (default: <repo>/models)")
     ap.add_argument("--no-mlflow", action="store_true")
     args = ap.parse_args(argv)
-    params = load_checked()
+    p = load_checked()
     root = workdir_root()
     (root / FIGURE).parent.mkdir(parents=True, exist_ok=True)
-    if skip_twin_only(params, "jacobian_audit", "compares each Jacobian with the twin plant's own, and the real "
+    if skip_twin_only(p, "jacobian_audit", "compares each Jacobian with the twin plant's own, and the real "
                       "robot has no oracle Jacobian", root / METRICS, ("Jacobian audit", root / FIGURE)):
         return 0
-    robot, cfg = robot_config(params), audit_config(params)
+    robot, cfg = p.robot, p.jacobian_audit
     models = Path(args.models) if args.models else root / "models"
     t0 = time.perf_counter()
 
     with optional_stage_run(not args.no_mlflow, "jacobian_audit", sections=SECTIONS,
-                            inputs=[models, root / EVAL_DIR], params=params) as r:
-        plant = Plant(robot, plant_config(params), seed=cfg.seed, session_index=0)
-        sources = audit_sources(params, plant, models)
-        step = fidelity_config(params).fd_step_mm
-        report, extra = audit(plant, robot, difficulty_config(params), cfg, step, sources)
-        levels = [lv for lv in LEVELS if lv in params["evaluate"]["tracking"]["levels"]]
+                            inputs=[models, root / EVAL_DIR], p=p) as r:
+        plant = Plant(robot, p.sim.plant, seed=cfg.seed, session_index=0)
+        sources = audit_sources(p, plant, models)
+        step = p.fidelity.fd_step_mm
+        report, extra = audit(plant, robot, p.difficulty, cfg, step, sources)
+        levels = [lv for lv in LEVELS if lv in p.evaluate.tracking.levels]
         # the twin of each tracking job: SimBench(seed) builds Plant(robot, sim.plant, seed, session 0)
-        visited, vextra = audit_visited(lambda seed: Plant(robot, plant_config(params), seed=seed, session_index=0),
-                                        robot, step, visited_records(params, root), levels)
+        visited, vextra = audit_visited(lambda seed: Plant(robot, p.sim.plant, seed=seed, session_index=0),
+                                        robot, step, visited_records(p, root), levels)
         report["visited"] = visited
         figure(report, extra, str(root / FIGURE), visited_extra=vextra)
         report["meta"] = {"elapsed_s": time.perf_counter() - t0,
                           "reference": [k for k, s in sources.items() if s.reference]}
         if r is not None:
-            import mlflow
+            import mlflow  # mlflow: loaded where the stage logs to it
 
             report["meta"]["mlflow"] = run_record(r)
             flat = flatten({**{lv: report[lv] for lv in LEVELS}, "visited": visited})

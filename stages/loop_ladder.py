@@ -15,13 +15,10 @@ import sys
 import time
 
 from robot.config import workdir_root
-from robot.control.config import control_config
 from robot.data.sources import skip_twin_only
-from robot.experiments.config import evaluate_config
 from robot.experiments.ladder import run_ladder, summarise, table
 from robot.io import write_json_atomic
 from robot.params import load_checked
-from robot.sim.fidelity import fidelity_config
 from robot.tracking import run_record, stage_run
 
 METRICS = "reports/metrics/loop_ladder.json"
@@ -31,14 +28,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
-    params = load_checked()
-    lc = fidelity_config(params).ladder
+    p = load_checked()
+    lc = p.fidelity.ladder
     root = workdir_root()
-    if skip_twin_only(params, "loop_ladder", "runs the twin's loops, and the twin is not what the data came from",
+    if skip_twin_only(p, "loop_ladder", "runs the twin's loops, and the twin is not what the data came from",
                       root / METRICS):
         return 0
-    with stage_run("loop_ladder", params=params) as run:
-        import mlflow
+    with stage_run("loop_ladder", p=p) as run:
+        import mlflow  # mlflow: loaded where the stage logs to it
 
         t0 = time.perf_counter()
 
@@ -46,9 +43,8 @@ def main(argv: list[str] | None = None) -> int:
             if not args.no_progress:
                 print(f"\rloop_ladder: {done}/{total} jobs", end="" if done < total else "\n", file=sys.stderr)
 
-        rows = run_ladder(params, lc.levels, lc.controllers, lc.targets_per_level,
-                          evaluate_config(params).workers, progress)
-        report = summarise(rows, params, control_config(params).solver.at_limit_mm)
+        rows = run_ladder(p, lc.levels, lc.controllers, lc.targets_per_level, p.evaluate.workers, progress)
+        report = summarise(rows, p, p.control.solver.at_limit_mm)
         report["meta"] = {"levels": lc.levels, "controllers": lc.controllers,
                           "targets_per_level": lc.targets_per_level, "elapsed_s": time.perf_counter() - t0,
                           "mlflow": run_record(run)}

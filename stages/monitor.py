@@ -28,14 +28,14 @@ VERDICT_CODE = {"ok": 0, "drifting": 1, "retrain": 2, "unknown": -1}
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.parse_args(argv)
-    params = load_checked()
+    p = load_checked()
     root = workdir_root()
     with stage_run("monitor", sections=["monitor", "system_id", "sim", "robot", "features"],
-                   inputs=[CURATED, SUMMARY], params=params) as run:
-        import mlflow
+                   inputs=[CURATED, SUMMARY], p=p) as run:
+        import mlflow  # mlflow: loaded only inside the stage's run
 
-        series = read_sessions(root / CURATED, params)
-        drift = run_monitor(params, series, train_sessions(root / SUMMARY), progress=print)
+        series = read_sessions(root / CURATED, p)
+        drift = run_monitor(p, series, train_sessions(root / SUMMARY), progress=print)
         drift["mlflow"] = run_record(run)
         write_json_atomic(root / METRICS, drift)
         drift_figure(drift, root / FIGURE)

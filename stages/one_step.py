@@ -20,10 +20,10 @@ import torch
 from robot.config import workdir_root
 from robot.io import write_json_atomic
 from robot.kinematics.difficulty import LEVELS
-from robot.model.config import MODES, model_config, one_step_config, train_config
+from robot.model.config import MODES
 from robot.model.one_step import TEST, evaluate_modes
 from robot.params import load_checked
-from robot.tracking import optional_stage_run
+from robot.tracking import optional_stage_run, run_record
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,17 +32,15 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     root = workdir_root()
-    params = load_checked()
-    cfg, tcfg, mcfg = one_step_config(params), train_config(params), model_config(params)
+    p = load_checked()
+    cfg, tcfg, mcfg = p.one_step, p.train, p.model
     modes = [m for m in MODES if m in tcfg.modes]  # paper modes first, then ablations
     test = pd.read_parquet(root / TEST)
-    with optional_stage_run(not args.no_mlflow, "one_step", inputs=[TEST, "models"], params=params) as run:
+    with optional_stage_run(not args.no_mlflow, "one_step", inputs=[TEST, "models"], p=p) as run:
         summary, rows = evaluate_modes(test, modes, list(LEVELS), root, mcfg, cfg.batch_size)
         record: dict[str, str] = {}
         if run is not None:
-            import mlflow
-
-            from robot.tracking import run_record
+            import mlflow  # mlflow: loaded only when the stage logs to it
 
             record = run_record(run)
             mlflow.log_table(data=pd.DataFrame(rows), artifact_file="one_step.json")

@@ -28,8 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     root = args.root or workdir_root()
     try:
-        params = load_checked(root / "params.yaml")
-        rec = build_report(root, params, log_mlflow=False if args.no_mlflow else None,
+        p = load_checked(root / "params.yaml")
+        rec = build_report(root, p, log_mlflow=False if args.no_mlflow else None,
                            sections=lambda: study_sections(root))
     except (MissingInputError, ValueError, FileNotFoundError) as e:  # a missing required input, an unreadable or stale one
         print(f"error: {e}", file=sys.stderr)
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"report: {rec['claims_reproduced']} claims reproduced, {rec['claims_partly']} partly, "
           f"{rec['claims_not_reproduced']} not, {rec['claims_not_evaluated']} not evaluated; "
           f"MLflow run {rec.get('mlflow_run_id')}")
-    print(f"report: {crown_champion(params, rec, root)}")  # the registry alias of a clean default-profile run
+    print(f"report: {crown_champion(p, rec, root)}")  # the registry alias of a clean default-profile run
     return 0
 
 

@@ -27,13 +27,13 @@ FIGURE = "reports/figures/system_id_holdout.png"
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.parse_args(argv)
-    params = load_checked()
+    p = load_checked()
     root = workdir_root()
     with stage_run("system_id", sections=["system_id", "sim", "robot", "features"], inputs=[CURATED],
-                   params=params) as run:
-        import mlflow
+                   p=p) as run:
+        import mlflow  # mlflow: loaded only inside the stage's run
 
-        result, plant_yaml = run_system_id(params, root / CURATED, progress=print)
+        result, plant_yaml = run_system_id(p, root / CURATED, progress=print)
         report = {**result.summary(), "mlflow": run_record(run)}
         with atomic_path(root / OUT_DIR / "plant.yaml") as tmp:
             tmp.write_text(plant_yaml_text(plant_yaml, result))

@@ -13,13 +13,12 @@ import argparse
 import sys
 import time
 
-from robot.config import robot_config, workdir_root
+from robot.config import workdir_root
 from robot.data.sources import skip_twin_only
 from robot.io import write_json_atomic
-from robot.kinematics.difficulty import LEVELS, difficulty_config
+from robot.kinematics.difficulty import LEVELS
 from robot.params import load_checked
-from robot.sim.config import plant_config
-from robot.sim.fidelity import evaluate, fidelity_config, figure
+from robot.sim.fidelity import evaluate, figure
 from robot.sim.plant import Plant
 from robot.tracking import flatten, run_record, stage_run
 
@@ -30,19 +29,17 @@ FIGURE = "reports/figures/twin_fidelity.png"
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.parse_args(argv)
-    params = load_checked()
-    robot, pcfg = robot_config(params), plant_config(params)
-    dcfg, fcfg = difficulty_config(params), fidelity_config(params)
+    p = load_checked()
     root = workdir_root()
-    if skip_twin_only(params, "twin_fidelity", "measures the twin against PCC, and the twin is not what the data "
+    if skip_twin_only(p, "twin_fidelity", "measures the twin against PCC, and the twin is not what the data "
                       "came from", root / METRICS, ("Twin fidelity", root / FIGURE)):
         return 0
-    with stage_run("twin_fidelity", params=params) as run:
-        import mlflow
+    with stage_run("twin_fidelity", p=p) as run:
+        import mlflow  # mlflow: loaded only inside the stage's run (robot.tracking starts it)
 
         t0 = time.perf_counter()
-        plant = Plant(robot, pcfg, seed=fcfg.seed, session_index=0)
-        report, extra = evaluate(plant, robot, dcfg, fcfg)
+        plant = Plant(p.robot, p.sim.plant, seed=p.fidelity.seed, session_index=0)
+        report, extra = evaluate(plant, p.robot, p.difficulty, p.fidelity)
         report["elapsed_s"] = time.perf_counter() - t0
         report["mlflow"] = run_record(run)
         (root / FIGURE).parent.mkdir(parents=True, exist_ok=True)

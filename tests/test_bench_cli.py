@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -151,9 +152,9 @@ def test_bench_eval_fault_is_a_failed_run_with_reason(cal: Path, tmp_path: Path,
         bench.camera.drop_probability = 1.0
         real_home = bench.return_home
         bench.return_home = lambda: homes.append(real_home()) or homes[-1]
-        return tracking(item)
+        return tracking.run(item)
 
-    monkeypatch.setitem(ev.TASKS, "tracking", camera_dies)
+    monkeypatch.setitem(ev.TASKS, "tracking", dataclasses.replace(tracking, run=camera_dies))
     monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
     rc = main(["bench-eval", "--bench", "emulator", "--calibration", str(cal), "--tasks", "tracking", "--controllers",
                "PHY", "--levels", "easy", "--seeds", "0", "--targets", "1", "--steps", "50", "--no-progress",

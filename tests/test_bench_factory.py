@@ -12,7 +12,7 @@ import robot.bench.factory as factory
 import robot.bench.names as names
 from robot.bench.base import Bench
 from robot.config import ParamsError
-from tests.fixtures.params import fixture_params
+from tests.fixtures.params import fixture_params, fixture_root
 
 
 @pytest.fixture(autouse=True)
@@ -70,7 +70,7 @@ def test_cli_bench_twin_has_no_servo_link(capsys: pytest.CaptureFixture[str]) ->
 def test_open_bench_twin_is_the_in_process_twin() -> None:
     from robot.bench.sim import SimBench
 
-    bench = factory.open_bench("twin", fixture_params(), seed=3)
+    bench = factory.open_bench("twin", fixture_root(), seed=3)
     assert isinstance(bench, SimBench) and bench.seed == 3
     bench.send_command(bench.home)
     assert bench.wait_next_step() > 0
@@ -106,7 +106,7 @@ def test_a_new_bench_is_one_registration(monkeypatch: pytest.MonkeyPatch) -> Non
     monkeypatch.setattr(factory, "BENCHES", dict(factory.BENCHES))
     monkeypatch.setattr(names, "NAMES", dict(names.NAMES))
     factory.register_bench(factory.BenchKind("toy", "a toy bench", False, lambda params, **_: _ToyBench()))
-    bench = factory.open_bench("toy", fixture_params())
+    bench = factory.open_bench("toy", fixture_root())
     bench.send_command(np.zeros(2))
     assert isinstance(bench, _ToyBench) and bench.wait_next_step() == 20_000_000 and len(bench.sent) == 1
     with pytest.raises(ValueError, match="taken"):

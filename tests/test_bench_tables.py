@@ -82,16 +82,16 @@ def test_scaling_fit_recovers_a_power_law() -> None:
 
 
 def test_scaling_robot_of_the_params_size_is_the_params_robot() -> None:
-    from tests.fixtures.params import fixture_params
+    from tests.fixtures.params import fixture_root
 
-    params = fixture_params()
-    n = params["robot"]["n_segments"]
-    same = scaling.robot_params(params, n)["robot"]
-    np.testing.assert_allclose(same["c_mm"], params["robot"]["c_mm"])  # the params' widths at the params' N
-    assert same["bounds"]["f_min"][0] == params["robot"]["bounds"]["f_min"][0]
-    longer = scaling.robot_params(params, 12)["robot"]
-    assert len(longer["c_mm"]) == len(longer["bounds"]["f_min"]) == 12
-    assert np.all(np.diff(longer["c_mm"]) >= 0) == bool(np.all(np.diff(params["robot"]["c_mm"]) >= 0))
+    p = fixture_root()
+    n = p.robot.n_segments
+    same = scaling.robot_params(p, n).robot
+    np.testing.assert_allclose(same.c_mm, p.robot.c_mm)  # the params' widths at the params' N
+    assert same.bounds.f_min[0] == p.robot.bounds.f_min[0]
+    longer = scaling.robot_params(p, 12).robot  # validated again (with_overrides)
+    assert longer.n_segments == len(longer.c_mm) == len(longer.bounds.f_min) == 12
+    assert np.all(np.diff(longer.c_mm) >= 0) == bool(np.all(np.diff(p.robot.c_mm) >= 0))
 
 
 def test_memory_names_stages_by_command() -> None:

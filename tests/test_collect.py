@@ -9,14 +9,14 @@ import numpy as np
 from robot.config import deep_merge
 from robot.data.collect import collect
 from robot.session import read_session
-from tests.fixtures.params import fixture_params
+from tests.fixtures.params import fixture_params, fixture_root
 
 
 def test_collect_two_sessions(tmp_path: Path) -> None:
-    params = deep_merge(fixture_params(), {"collect": {
+    p = fixture_root(deep_merge(fixture_params(), {"collect": {
         "n_sessions": 2, "steps_per_session": 90, "degraded_sessions": [1], "workers": 1,
-        "babbling": {"episode_steps": [30, 60]}}})
-    res = collect(params, tmp_path, progress=False)
+        "babbling": {"episode_steps": [30, 60]}}}))
+    res = collect(p, tmp_path, progress=False)
     assert [r["session"] for r in res] == ["sim-000", "sim-001"]
     assert [r["degraded"] for r in res] == [False, True]
     for r in res:
@@ -28,7 +28,7 @@ def test_collect_two_sessions(tmp_path: Path) -> None:
         assert n_video == int((~s.frames["dropped"]).sum()) > 40  # ≈ 30 fps for 1.8 s
         assert np.all(np.diff(s.frames["t_ns"].to_numpy()) > 0)
         pol = s.meta["policy"]
-        assert pol["name"] == "babbling" and pol["seed"] == [params["collect"]["seed"], r["index"]]
+        assert pol["name"] == "babbling" and pol["seed"] == [p.collect.seed, r["index"]]
         assert "beyond_bounds_steps" in pol["schedule"]
         assert s.meta["sim"]["session_index"] == r["index"]
         # host-receipt stamps: frames arrive after capture (latency) — never before their slot
@@ -36,7 +36,7 @@ def test_collect_two_sessions(tmp_path: Path) -> None:
         slot = s.frames["frame_index"].to_numpy() * 1e9 / fps
         assert np.all(s.frames["t_ns"].to_numpy() >= slot)
     # the same seeds give the same commands
-    again = collect(params | {"collect": params["collect"] | {"n_sessions": 1, "degraded_sessions": []}},
+    again = collect(p.with_overrides({"collect.n_sessions": 1, "collect.degraded_sessions": []}),
                     tmp_path / "again", progress=False)
     a = read_session(tmp_path / "sim-000").commands
     b = read_session(tmp_path / "again" / again[0]["session"]).commands

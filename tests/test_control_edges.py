@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from robot.config import robot_config
-from robot.control.config import ControlConfig, control_config
+from robot.control.config import ControlConfig
 from robot.control.controller import ShapeController, StepDiagnostics, controller_for
 from robot.control.safety import fill_poses
 from robot.control.solver import _INF, StepSolver, dls_step
 from robot.control.sources import JacobianResult, JacobianSource, JacobianState, PhySource
+from robot.experiments.registry import control_with_actuation
 from robot.kinematics import (
     Geometry,
     RackBounds,
@@ -26,7 +27,7 @@ from robot.kinematics import (
     segment_bend_length,
 )
 from robot.types import Event
-from tests.fixtures.params import fixture_params, section
+from tests.fixtures.params import fixture_params, fixture_root, section
 
 # ---------------------------------------------------------------- the step solver
 
@@ -846,11 +847,12 @@ class FakeModel:
 
 class FakeBench:
     plant = type("Plant", (), {"static_poses": staticmethod(lambda *a: None)})()
+    oracle_jacobian = staticmethod(lambda q, step_mm: None)  # the twin bench supplies the oracle Jacobian
 
 
 def test_controller_for_passes_every_spec_field() -> None:
     """controller_for: the source of the spec (phy, a network with kind/fusion overrides, the oracle with
-    the bench's plant), the name and the control rate."""
+    the bench's oracle Jacobian), the name and the control rate."""
     c = controller_for("phy", "P", RC, CC, 25.0)
     assert isinstance(c.source, PhySource) and c.name == "P" and c.control_hz == 25.0
     model = FakeModel("additive")
@@ -858,10 +860,10 @@ def test_controller_for_passes_every_spec_field() -> None:
     assert (c.source.jkind, c.fusion, c.model, c.name, c.control_hz) == ("steady", "paper", model, "N", 50.0)
     c = controller_for("net", "N2", RC, CC, model=model)
     assert (c.source.jkind, c.fusion) == ("one_step", "output")
-    c = controller_for("model_less", "M", RC, control_config(fixture_params()))
+    c = controller_for("model_less", "M", RC, control_with_actuation(fixture_root()))
     assert c.source.geom.n_segments == N and c.source.m == 2 * N  # the robot's geometry reaches the source
     c = controller_for("oracle", "O", RC, CC, bench=FakeBench())
-    assert c.source.plant is FakeBench.plant and c.source.step_mm == CC.oracle_step_mm
+    assert c.source.oracle is FakeBench.oracle_jacobian and c.source.step_mm == CC.oracle_step_mm
     with pytest.raises(ValueError, match="needs the twin bench"):
         controller_for("oracle", "O", RC, CC)
 

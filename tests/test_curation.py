@@ -7,6 +7,7 @@ import hashlib
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -27,16 +28,22 @@ from robot.data.curation_signals import (
 from robot.data.features import node_pose_columns
 from robot.kinematics import Geometry, RackBounds, local_poses, pcc_forward
 from robot.session import SessionConfig, SessionError, session_meta
-from tests.fixtures.params import fixture_params, section
+from tests.fixtures.params import fixture_params, fixture_root, section
+
+
+def _sections() -> dict[str, Any]:
+    """The params sections curation reads besides ``curate`` (the test tree)."""
+    p = fixture_root()
+    return {"camera": p.camera, "vision": p.vision, "difficulty": p.difficulty}
 
 
 def _record(folder: Path, steps: int, seed: int, stop_after: int | None = None) -> Path:
-    params = fixture_params()
-    robot, camera = robot_config(params), camera_config(params)
+    p = fixture_root()
+    robot, camera = p.robot, p.camera
     bounds = RackBounds.from_config(robot)
     sched = generate_schedule(dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=0.0)), bounds, robot.rate_limit_mm, steps,
                               np.full(10, 70.0), np.random.default_rng(seed))
-    bench = make_sim_bench(params, 0, seed, False, 50.0)
+    bench = make_sim_bench(p, 0, seed, False, 50.0)
     meta = session_meta(robot, camera, "sim", 50.0, {"name": "babbling"},
                         sim=bench.session_metadata()["sim"], session_id=folder.name)
     record_session(bench, folder, sched.q, meta, section(SessionConfig, "session"), stop_after=stop_after)
@@ -52,7 +59,8 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def calibration(session: Path) -> Calibration:
     from robot.vision import calibrate_camera
 
-    return Calibration(camera=calibrate_camera([session], camera_config(fixture_params())).to_dict())
+    p = fixture_root()
+    return Calibration(camera=calibrate_camera([session], p.camera, p.vision).to_dict())
 
 
 def _hashes(folder: Path) -> dict[str, str]:
@@ -62,7 +70,7 @@ def _hashes(folder: Path) -> dict[str, str]:
 def test_curate_session_outputs(session: Path, calibration: Calibration, tmp_path: Path) -> None:
     before = _hashes(session)
     out = tmp_path / "cur"
-    s = curate_session(session, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, fixture_params(), progress=False)
+    s = curate_session(session, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, **_sections(), progress=False)
     assert _hashes(session) == before, "raw files must never be modified"
     po = pd.read_parquet(out / "poses.parquet")
     frames = pd.read_parquet(session / "frames.parquet")
@@ -94,7 +102,7 @@ def test_killed_session_curated_up_to_last_good_row(tmp_path: Path, calibration:
     raw = _record(tmp_path / "sim-kill", 200, 6, stop_after=120)
     assert not json.loads((raw / "session.json").read_text())["complete"]
     before = _hashes(raw)
-    s = curate_session(raw, tmp_path / "cur", dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, fixture_params(), progress=False)
+    s = curate_session(raw, tmp_path / "cur", dataclasses.replace(section(CurateConfig, "curate"), workers=1), calibration, **_sections(), progress=False)
     assert _hashes(raw) == before
     assert not s["complete"]
     assert any("unclosed" in w for w in s["warnings"])
@@ -107,12 +115,12 @@ def test_reader_errors_name_the_file(session: Path, tmp_path: Path) -> None:
     shutil.copytree(session, bad)
     (bad / "commands.parquet").write_bytes(b"not parquet")
     with pytest.raises(SessionError, match="commands.parquet"):
-        curate_session(bad, tmp_path / "out", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), fixture_params(), progress=False)
+        curate_session(bad, tmp_path / "out", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), **_sections(), progress=False)
     missing = tmp_path / "sim-missing"
     shutil.copytree(session, missing)
     (missing / "video.avi").unlink()
     with pytest.raises(SessionError, match="video"):
-        curate_session(missing, tmp_path / "out2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), fixture_params(),
+        curate_session(missing, tmp_path / "out2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), Calibration(), **_sections(),
                        progress=False)
     assert not (tmp_path / "out" / "poses.parquet").exists()
 

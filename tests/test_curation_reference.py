@@ -29,7 +29,8 @@ import pytest
 import yaml
 
 from robot.config import ParamsError, load_params, repo_root
-from robot.data.curation import Calibration, curate_session, curation_config
+from robot.data.curation import Calibration, curate_session
+from robot.params import load_root
 from tests.fixtures import curation_reference as reference
 from tests.fixtures.curation_reference import RUN_KEYS
 
@@ -97,12 +98,13 @@ def _reference() -> tuple[Path, str, dict[str, Any]]:
 def test_curation_reproduces_the_committed_output(tmp_path: Path) -> None:
     root, sid, params = _reference()
     try:
-        cfg = dataclasses.replace(curation_config(params), workers=1)
+        p = load_root(params)
     except ParamsError as e:
         pytest.skip(f"{root / 'params.yaml'} does not load with this code ({e}): rerun the pipeline first")
+    cfg = dataclasses.replace(p.curate, workers=1)
     ref = root / "data/curated" / sid
-    curate_session(root / "data/raw" / sid, tmp_path, cfg, Calibration.load(root / "data/calibration"), params,
-                   progress=False)
+    curate_session(root / "data/raw" / sid, tmp_path, cfg, Calibration.load(root / "data/calibration"),
+                   camera=p.camera, vision=p.vision, difficulty=p.difficulty, progress=False)
     for table in ("poses", "samples", "steps"):
         pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / f"{table}.parquet"),
                                       pd.read_parquet(ref / f"{table}.parquet"), check_exact=True, obj=table)

@@ -11,6 +11,8 @@ import pytest
 
 from robot.config import ParamsError, deep_merge, load_params
 from robot.experiments.registry import ControllerSpec, build_controller, controller_specs, parse_specs
+from robot.params import Params, load_root
+from tests.fixtures.params import fixture_params, fixture_root
 
 STAGES = Path(__file__).resolve().parents[1] / "stages"
 SPEC = {"model": None, "jacobian": "phy", "kind": "one_step", "fusion": "paper", "paper": True, "reference": False}
@@ -24,7 +26,9 @@ def _stage() -> Any:
 
 
 def test_registry_reads_the_params_mapping_in_order() -> None:
-    specs = controller_specs({"evaluate": {"controllers": {"B": SPEC, "A": {**SPEC, "model": "m", "jacobian": "net"}}}})
+    d = fixture_params()
+    d["evaluate"]["controllers"] = {"B": SPEC, "A": {**SPEC, "model": "m", "jacobian": "net"}}
+    specs = controller_specs(fixture_root(d))
     assert list(specs) == ["B", "A"]
     assert specs["A"] == ControllerSpec("A", "m", "net", "one_step", "paper", True, False)
     assert specs["B"].model_path() is None and specs["A"].model_path(Path("/x")) == Path("/x/m/model.pt")
@@ -44,7 +48,7 @@ def test_registry_errors_name_the_key(fields: Any, key: str) -> None:
 
 
 def test_build_controller_dispatches_on_the_jacobian_and_names_unknown_ones() -> None:
-    params = load_params()
+    params = load_root(load_params())
     phy = controller_specs(params)["PHY"]
     ctrl = build_controller(phy, params, None)
     assert ctrl.name == "PHY" and ctrl.model is None
@@ -68,10 +72,9 @@ def test_stage_and_bench_eval_call_the_same_function(monkeypatch: pytest.MonkeyP
 
     calls: list[tuple[str, str, str, str]] = []
 
-    def fake_run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: Path,
-                      **kw: Any) -> dict[str, Any]:
-        calls.append((spec.label, task, params["evaluate"]["bench"], kw.get("stage", "evaluate")))
-        return {"controller": spec.label, "bench": params["evaluate"]["bench"], "wall_s": 0.0, "summary": {}}
+    def fake_run_item(spec: ControllerSpec, task: str, p: Params, out_dir: Path, **kw: Any) -> dict[str, Any]:
+        calls.append((spec.label, task, p.evaluate.bench, kw.get("stage", "evaluate")))
+        return {"controller": spec.label, "bench": p.evaluate.bench, "wall_s": 0.0, "summary": {}}
 
     class FakeHardware:
         bench = type("Bench", (), {"home_reached": True})()
@@ -107,11 +110,11 @@ def test_stage_item_on_the_emulator_through_the_pty(tmp_path: Path, monkeypatch:
 
     cal = tmp_path / "servos_sim.json"
     assert main(["calibrate-servos", "--bench", "emulator", "--calibration", str(cal)]) == 0
-    params = deep_merge(load_params(), {
+    params = load_root(deep_merge(load_params(), {
         "bench": {"return_speed_mm_s": 75.0, "emulator": {"calibration_file": str(cal)}},
         "evaluate": {"bench": "emulator", "settle_steps": 2,
                      "tracking": {"levels": ["easy"], "seeds": [0], "targets_per_level": 1, "steps": 15,
-                                  "steady_window": 5}}})
+                                  "steady_window": 5}}}))
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     for mod in (ev, reg):
@@ -122,7 +125,7 @@ def test_stage_item_on_the_emulator_through_the_pty(tmp_path: Path, monkeypatch:
     closed: list[bool] = []
     real_open = ev.open_hardware
 
-    def spy_open(p: dict[str, Any], report: Any = None) -> Any:
+    def spy_open(p: Params, report: Any = None) -> Any:
         hw = real_open(p, report)
         real_close = hw.close
         hw.close = lambda: closed.append(True) or real_close()
@@ -180,12 +183,13 @@ def test_twin_only_controller_is_skipped_on_a_hardware_bench_and_listed(tmp_path
         raise AssertionError("a skipped item must not open the bench")
 
     monkeypatch.setattr(ev, "open_hardware", no_bench)
-    params = deep_merge(load_params(), {"evaluate": {"bench": "emulator", "tracking": {"levels": ["easy"]}}})
-    specs = controller_specs(params)
+    d = deep_merge(load_params(), {"evaluate": {"bench": "emulator", "tracking": {"levels": ["easy"]}}})
+    specs = controller_specs(load_root(d))
     oracle = next(s for s in specs.values() if twin_only(s))
     assert [s.label for s in specs.values() if twin_only(s)] == [oracle.label]  # ORACLE only
-    params["evaluate"]["controllers"] = {oracle.label: params["evaluate"]["controllers"][oracle.label]}
-    params["evaluate"]["tasks"] = ["tracking"]  # the summary reads this matrix: ORACLE × tracking
+    d["evaluate"]["controllers"] = {oracle.label: d["evaluate"]["controllers"][oracle.label]}
+    d["evaluate"]["tasks"] = ["tracking"]  # the summary reads this matrix: ORACLE × tracking
+    params = load_root(d)
     res = ev.run_item(oracle, "tracking", params, tmp_path / "eval" / oracle.label / "tracking", mlflow_on=False)
     why = "needs the twin's plant (evaluate.bench=emulator)"
     assert res["skipped"].startswith(why) and res["bench"] == "emulator"
@@ -194,4 +198,4 @@ def test_twin_only_controller_is_skipped_on_a_hardware_bench_and_listed(tmp_path
     out = ev.summarise(tmp_path / "eval", params, mlflow_on=False, out_dir=tmp_path / "metrics")
     assert out["tracking"]["meta"]["skipped"] == {f"{oracle.label}/tracking": res["skipped"]}
     assert out["tracking"]["meta"]["bench"] == "emulator"
-    assert ev.skip_reason(oracle, ev.evaluate_config(deep_merge(params, {"evaluate": {"bench": "twin"}}))) is None
+    assert ev.skip_reason(oracle, params.with_overrides({"evaluate.bench": "twin"}).evaluate) is None

@@ -24,7 +24,7 @@ from robot.experiments.targets import TrackingTarget, gating_commands, pcc_shape
 from robot.experiments.tracking import run_tracking, summarise_tracking
 from robot.kinematics import Geometry, RackBounds, pcc_forward, sample_feasible
 from robot.types import Event, Frame
-from tests.fixtures.params import fixture_params, section
+from tests.fixtures.params import fixture_params, fixture_root, section
 
 torch.set_num_threads(1)
 RC = robot_config(fixture_params())
@@ -230,17 +230,18 @@ def test_stage_items_and_summary_on_the_twin(tmp_path: Path, monkeypatch: pytest
         "gating": {"steps": 40, "snapshots": [0, 20, 40]},
         "obstacle": {"steps": 40, "t_in": [5, 15], "t_out": [25, 35]}}})
     params["evaluate"]["controllers"] = {"PHY": params["evaluate"]["controllers"]["PHY"]}  # the matrix: PHY × 3
+    p = fixture_root(params)
     _root(monkeypatch, tmp_path)
-    spec = controller_specs(params)["PHY"]
+    spec = controller_specs(p)["PHY"]
     for task in ("tracking", "gating", "obstacle"):
-        r = run_item(spec, task, params, tmp_path / "data/eval/PHY" / task, mlflow_on=False)
+        r = run_item(spec, task, p, tmp_path / "data/eval/PHY" / task, mlflow_on=False)
         assert (tmp_path / "data/eval/PHY" / task / "episodes.parquet").exists()
         assert r["controller"] == "PHY" and r["bench"] == "twin" and r["spec"]["model"] is None
     # the tracking item keeps the J each step used, every jacobian_audit.visited_stride steps (the audit reads it)
     from robot.experiments.audit import read_visited
 
     vis = read_visited(tmp_path / "data/eval/PHY/tracking/jacobians.npz")
-    stride = params["jacobian_audit"]["visited_stride"]
+    stride = p.jacobian_audit.visited_stride
     assert vis["step"].tolist() == list(range(stride, 41, stride)) and vis["j"].shape == (len(vis["step"]), 10, 10)
     assert not (tmp_path / "data/eval/PHY/gating/jacobians.npz").exists()
     # an earlier run's item outside today's matrix (another controller, another bench) is not mixed in
@@ -248,7 +249,7 @@ def test_stage_items_and_summary_on_the_twin(tmp_path: Path, monkeypatch: pytest
     stale.mkdir(parents=True)
     (stale / "metrics.json").write_text(json.dumps({"controller": "OLD", "task": "tracking", "bench": "serial",
                                                     "rows": [{"level": "easy", "e_mean_mm": 99.0}]}))
-    out = summarise(tmp_path / "data/eval", params, mlflow_on=False, out_dir=tmp_path / "reports/metrics")
+    out = summarise(tmp_path / "data/eval", p, mlflow_on=False, out_dir=tmp_path / "reports/metrics")
     assert out["tracking"]["meta"]["ignored"] == ["OLD/tracking"] and "OLD" not in out["tracking"]["easy"]
     assert out["tracking"]["easy"]["PHY"]["e_mean_mm"]["n"] == 1
     runs = json.loads((tmp_path / "reports/metrics/tracking_runs.json").read_text())  # one record per run
@@ -257,14 +258,14 @@ def test_stage_items_and_summary_on_the_twin(tmp_path: Path, monkeypatch: pytest
     run, cell = runs["runs"][0], out["tracking"]["easy"]["PHY"]
     assert run["e_mean_mm"] == cell["e_mean_mm"]["mean"] and run["e_final_mm"] == cell["e_final_mm"]["mean"]
     assert run["outcome"] in OUTCOMES and sum(cell["outcomes"][k] for k in OUTCOMES) == 1
-    assert runs["thresholds"]["rising_window"] == params["evaluate"]["tracking"]["outcome"]["rising_window"]
+    assert runs["thresholds"]["rising_window"] == p.evaluate.tracking.outcome.rising_window
     assert out["tracking"]["meta"]["bench"] == "twin"
     assert "tip_error_peak_mm" in out["obstacle"]["controllers"]["PHY"]
     for f in ("tracking", "obstacle", "gating"):
         assert (tmp_path / "reports/metrics" / f"{f}.json").exists()
     (tmp_path / "data/eval/PHY/gating/metrics.json").unlink()  # an item of the matrix that did not run
     with pytest.raises(FileNotFoundError, match=r"PHY/gating/metrics.json: missing; the DVC stage evaluate@PHY writes it \(task gating\)"):
-        summarise(tmp_path / "data/eval", params, mlflow_on=False, out_dir=tmp_path / "reports/metrics")
+        summarise(tmp_path / "data/eval", p, mlflow_on=False, out_dir=tmp_path / "reports/metrics")
 
 
 def _short_params() -> dict:
@@ -331,11 +332,12 @@ def test_stage_hybrid_item_loads_model_and_logs_beta(tmp_path: Path, monkeypatch
     params["evaluate"]["controllers"] = {k: v for k, v in params["evaluate"]["controllers"].items()
                                          if k in ("PHY", "HYBRID")}
     _root(monkeypatch, tmp_path)
-    index = freeze_controllers(params, tmp_path / CONTROLLERS_DIR)
+    p = fixture_root(params)
+    index = freeze_controllers(p, tmp_path / CONTROLLERS_DIR)
     assert "model_md5" in index["HYBRID"] and "model_md5" not in index["PHY"]
     assert not (tmp_path / CONTROLLERS_DIR / "PHY" / "model.pt").exists()
-    spec = controller_specs(params)["HYBRID"]
-    r = run_item(spec, "gating", params, tmp_path / "data/eval/HYBRID/gating", mlflow_on=False,
+    spec = controller_specs(p)["HYBRID"]
+    r = run_item(spec, "gating", p, tmp_path / "data/eval/HYBRID/gating", mlflow_on=False,
                  model_path=frozen_model("HYBRID", spec))
     assert r["controller"] == "HYBRID"
     assert r["inputs"]["data/controllers/HYBRID/model.pt"] == index["HYBRID"]["model_md5"]
@@ -346,8 +348,9 @@ def test_stage_hybrid_item_loads_model_and_logs_beta(tmp_path: Path, monkeypatch
     assert np.isfinite(df[f"beta_x_{N}"].iloc[5:]).all()  # after the first frames arrive (latency)
     params["evaluate"]["controllers"]["PURE_NN"] = {"model": "pure_nn", "jacobian": "net", "kind": "one_step",
                                                    "fusion": "paper", "paper": True, "reference": False}
+    p = fixture_root(params)
     with pytest.raises(FileNotFoundError, match="pure_nn"):
-        build_controller(controller_specs(params)["PURE_NN"], params, None)
+        build_controller(controller_specs(p)["PURE_NN"], p, None)
 
 
 def test_summarise_tracking_pairs_every_controller_and_holm() -> None:

@@ -16,7 +16,7 @@ from robot.motors import protocol as P
 from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, IdealServos
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import NackError, SerialLink
-from tests.fixtures.params import fixture_params, section
+from tests.fixtures.params import fixture_root, section
 
 LINK = section(BenchConfig, "bench").serial()  # the link settings of the test params
 
@@ -91,11 +91,10 @@ def test_limits_clamp_and_flag(emu: FirmwareEmulator) -> None:
 
 def test_plant_backend_moves_the_twin() -> None:
     from robot.bench.emulated import EmulatedRig
-    from robot.bench.serial import bench_config
 
-    params = fixture_params()
-    cfg = bench_config(params)
-    rig = EmulatedRig(params, cfg.emulator, cfg.watchdog_ms, with_camera=False)
+    p = fixture_root()
+    cfg = p.bench
+    rig = EmulatedRig(p, cfg.emulator, cfg.watchdog_ms, with_camera=False)
     try:
         emu = rig.emulator
         n = emu.n_racks

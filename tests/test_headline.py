@@ -43,14 +43,14 @@ def test_headline_leaves_out_a_level_that_did_not_run():
 
 def test_paper_controllers_from_the_registry_specs_and_flat_labels():
     specs = {"PHY": {"paper": True}, "ORACLE": {"paper": False, "reference": True}, "HYBRID": {"paper": True}}
-    assert paper_controllers({"evaluate": {"controllers": specs}}) == ["PHY", "HYBRID"]
-    assert paper_controllers({"evaluate": {"controllers": {"PHY": "phy", "X": "x"}}}) == ["PHY"]
+    assert paper_controllers(specs) == ["PHY", "HYBRID"]
+    assert paper_controllers({"PHY": "phy", "X": "x"}) == ["PHY"]
 
 
 def test_paper_controllers_read_the_spec_flag_not_the_name_and_fall_back_to_the_paper_three():
     """A spec's ``paper`` flag decides, whatever its label (mutant: the label decides for specs too), and
     params without any paper controller give the paper's three (mutant: the fallback lost; issue 32)."""
     specs = {"PURE_NN": {"paper": False}, "MINE": {"paper": True}, "HYBRID": {"paper": True}}
-    assert paper_controllers({"evaluate": {"controllers": specs}}) == ["MINE", "HYBRID"]
-    assert paper_controllers({}) == ["PHY", "PURE_NN", "HYBRID"]
-    assert paper_controllers({"evaluate": {"controllers": {"X": {"paper": False}}}}) == ["PHY", "PURE_NN", "HYBRID"]
+    assert paper_controllers(specs) == ["MINE", "HYBRID"]
+    assert paper_controllers({}) == paper_controllers(None) == ["PHY", "PURE_NN", "HYBRID"]
+    assert paper_controllers({"X": {"paper": False}}) == ["PHY", "PURE_NN", "HYBRID"]

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+from functools import partial
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from robot.config import robot_config
-from robot.control.config import control_config
 from robot.control.sources import (
     JacobianResult,
     JacobianSource,
@@ -27,17 +27,18 @@ from robot.experiments.audit import (
     visited_record,
     write_visited,
 )
+from robot.experiments.registry import control_with_actuation
 from robot.kinematics import Geometry, RackBounds, global_jacobian, position_rows
 from robot.kinematics.difficulty import LEVELS, difficulty_config, sample_targets
 from robot.sim.config import plant_config
 from robot.sim.fidelity import oracle_jacobian
 from robot.sim.plant import Plant
-from tests.fixtures.params import fixture_params
+from tests.fixtures.params import fixture_params, fixture_root
 
 PARAMS = fixture_params()
 RC = robot_config(PARAMS)
 CFG = AuditConfig(seed=0, n_states=6, hist_mm=0.0, visited_stride=10)
-CC = control_config(PARAMS)  # with control.model_less.actuation derived from sim.plant
+CC = control_with_actuation(fixture_root(PARAMS))  # with control.model_less.actuation derived from sim.plant
 
 
 class Halved(JacobianSource):
@@ -53,7 +54,7 @@ class Halved(JacobianSource):
 def test_audit_on_a_pcc_plant_gives_cosine_one_for_phy() -> None:
     plant = Plant(RC, plant_config(PARAMS).ideal(), seed=0)
     geom = Geometry.from_config(RC)
-    sources = {"PHY": PhySource(), "ORACLE": OracleSource(plant, 1e-3), "HALF": Halved(),
+    sources = {"PHY": PhySource(), "ORACLE": OracleSource(partial(oracle_jacobian, plant), 1e-3), "HALF": Halved(),
                "MODEL_LESS": ModelLessSource(CC.model_less, geom), "PHY-KF": PhyKalmanSource(CC.model_less, geom)}
     report, extra = audit(plant, RC, difficulty_config(PARAMS), CFG, 1e-3, sources)
     for lv in LEVELS:
@@ -74,7 +75,7 @@ def test_audit_on_the_twin_finds_phy_wrong_on_extreme() -> None:
     """The default twin: J_phy's cosine falls from Easy to Extreme; the oracle stays at 1."""
     plant = Plant(RC, plant_config(PARAMS), seed=0)
     report, _ = audit(plant, RC, difficulty_config(PARAMS), CFG, 0.01,
-                      {"PHY": PhySource(), "ORACLE": OracleSource(plant, 0.01)})
+                      {"PHY": PhySource(), "ORACLE": OracleSource(partial(oracle_jacobian, plant), 0.01)})
     assert report["extreme"]["PHY"]["cosine_mean"] < report["easy"]["PHY"]["cosine_mean"]
     assert abs(report["extreme"]["ORACLE"]["cosine_mean"] - 1.0) < 1e-9
 
@@ -90,12 +91,15 @@ def test_controller_entries_are_the_registry_specs_in_params_order() -> None:
                        "paper": False, "reference": True},
             "HYBRID": {"model": "hybrid", "jacobian": "net", "kind": "steady", "fusion": "output",
                        "paper": True, "reference": False}}
-    e = controller_entries({"evaluate": {"controllers": node}})
+    d = fixture_params()
+    d["evaluate"]["controllers"] = node
+    e = controller_entries(fixture_root(d))
     assert list(e) == ["ORACLE", "HYBRID"]
     for label, spec in node.items():
         assert e[label] == {k: spec[k] for k in ("model", "jacobian", "kind", "fusion", "reference")}, label
-    with pytest.raises(ParamsError, match="evaluate.controllers.PHY"):
-        controller_entries({"evaluate": {"controllers": {"PHY": "phy"}}})
+    d["evaluate"]["controllers"] = {"PHY": "phy"}
+    with pytest.raises(ParamsError, match="evaluate.controllers.PHY"):  # refused where params are read
+        controller_entries(fixture_root(d))
 
 
 def test_stage_skips_on_bench_data(tmp_path, monkeypatch) -> None:  # noqa: ANN001
@@ -107,7 +111,8 @@ def test_stage_skips_on_bench_data(tmp_path, monkeypatch) -> None:  # noqa: ANN0
 
     params = copy.deepcopy(PARAMS)
     params["collect"]["source"] = "bench"
-    monkeypatch.setattr(stage, "load_checked", lambda: params)
+    p = fixture_root(params)
+    monkeypatch.setattr(stage, "load_checked", lambda: p)
     monkeypatch.setattr(stage, "workdir_root", lambda: tmp_path)
     assert stage.main([]) == 0
     rec = json.loads((tmp_path / stage.METRICS).read_text())
@@ -144,7 +149,7 @@ def test_stage_names_the_missing_visited_file(tmp_path) -> None:  # noqa: ANN001
     import stages.jacobian_audit as stage
 
     with pytest.raises(FileNotFoundError, match=r"evaluate@PHY writes it \(task tracking\)"):
-        stage.visited_records(PARAMS, tmp_path)
+        stage.visited_records(fixture_root(PARAMS), tmp_path)
 
 
 def test_visited_audit_reads_the_j_each_step_used(tmp_path) -> None:  # noqa: ANN001

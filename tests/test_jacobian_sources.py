@@ -15,7 +15,6 @@ from robot.control.config import (
     KalmanConfig,
     LatencyConfig,
     ModelLessConfig,
-    control_config,
 )
 from robot.control.controller import ShapeController, StepDiagnostics, controller_for
 from robot.control.jnet import NetJacobian
@@ -27,6 +26,7 @@ from robot.control.sources import (
     PhyKalmanSource,
     PhySource,
 )
+from robot.experiments.registry import control_with_actuation
 from robot.kinematics import (
     Geometry,
     RackBounds,
@@ -39,7 +39,8 @@ from robot.kinematics import (
 )
 from robot.model.config import ModelConfig
 from robot.model.spatiocoupled import SpatioCoupledNet
-from tests.fixtures.params import fixture_params, section
+from robot.sim.fidelity import oracle_jacobian
+from tests.fixtures.params import fixture_params, fixture_root, section
 
 torch.set_num_threads(1)
 RC = robot_config(fixture_params())
@@ -129,14 +130,14 @@ def test_sources_in_the_controller() -> None:
         def static_poses(self, qs: np.ndarray) -> np.ndarray:
             return pcc_forward(qs, GEOM)
 
-    j_or = OracleSource(PccPlant(), 1e-4).jacobian(st).j
+    j_or = OracleSource(lambda q, step_mm: oracle_jacobian(PccPlant(), q, step_mm), 1e-4).jacobian(st).j
     np.testing.assert_allclose(j_or, global_jacobian(q, GEOM)[ROWS], atol=1e-5)
 
 
 def _online_cfg(**kw: object) -> ModelLessConfig:
     """control.model_less resolved from the fixture params, for a plant without play or quantisation
     (these linear plants have none: the actuation model must say so), with overrides."""
-    ml = control_config(fixture_params()).model_less
+    ml = control_with_actuation(fixture_root()).model_less
     assert ml.actuation is not None
     ideal = dataclasses.replace(ml.actuation, backlash_mm=0.0, quantum_mm=0.0)
     return dataclasses.replace(ml, actuation=ideal, **kw)
@@ -186,7 +187,7 @@ def test_online_controller_converges_where_phy_is_biased(jacobian: str) -> None:
     rng = np.random.default_rng(16)
     m = 2 * N
     bmat = rng.normal(0, 0.15, (m, m))
-    cfg = dataclasses.replace(control_config(fixture_params()), latency=dataclasses.replace(section(LatencyConfig, "control.latency"), enabled=False, extra_ms=0.0))
+    cfg = dataclasses.replace(control_with_actuation(fixture_root()), latency=dataclasses.replace(section(LatencyConfig, "control.latency"), enabled=False, extra_ms=0.0))
 
     def plant(q: np.ndarray) -> np.ndarray:
         p = pcc_forward(q, GEOM).copy()
@@ -207,13 +208,16 @@ def test_online_controller_converges_where_phy_is_biased(jacobian: str) -> None:
 
 def test_controller_for_each_source_and_errors() -> None:
     """Every spec's source builds; the oracle needs the twin's plant; unknown names are errors."""
-    cfg = control_config(fixture_params())
+    cfg = control_with_actuation(fixture_root())
 
     class Bench:
         class plant:  # noqa: N801 (a stand-in twin: PCC)
             @staticmethod
             def static_poses(qs: np.ndarray) -> np.ndarray:
                 return pcc_forward(qs, GEOM)
+
+        def oracle_jacobian(self, q: np.ndarray, step_mm: float) -> np.ndarray:
+            return oracle_jacobian(self.plant, q, step_mm)
 
     net = small_net("hybrid")
     kinds = {"phy": PhySource, "model_less": ModelLessSource, "phy_kf": PhyKalmanSource, "oracle": OracleSource,

@@ -22,7 +22,7 @@ from robot.data.curation_signals import (
     servo_filter,
 )
 from robot.kinematics import Geometry, RackBounds, pcc_forward
-from tests.fixtures.params import fixture_params, section
+from tests.fixtures.params import fixture_params, fixture_root, section
 
 FPS, DT = 30.0, 0.02
 FRAME_MS = 1e3 / FPS
@@ -116,15 +116,16 @@ def test_servo_lag_from_feedback() -> None:
 
 def test_collect_draws_servo_lag_per_session() -> None:
     from robot.config import ParamsError, load_section
-    from robot.data.collect import CollectConfig, session_params
-    from robot.sim.config import sim_config
+    from robot.data.collect import CollectConfig, session_sim
 
     params = fixture_params()
-    cfg = dataclasses.replace(load_section(CollectConfig, "collect", params), servo_tau_s=[0.0, 0.1])
-    taus = [sim_config(session_params(params, cfg, k)).plant.actuators.tau_s for k in range(6)]
+    p = fixture_root(params)
+    cfg = dataclasses.replace(p.collect, servo_tau_s=[0.0, 0.1])
+    taus = [session_sim(p.sim, cfg, k).plant.actuators.tau_s for k in range(6)]
     assert all(0.0 <= t <= 0.1 for t in taus) and len(set(taus)) == 6
-    assert params["sim"]["plant"]["actuators"]["tau_s"] not in taus  # the params dict is not mutated
+    assert p.sim.plant.actuators.tau_s not in taus  # the params are not mutated
+    assert [session_sim(p.sim, cfg, k) for k in range(6)] == [session_sim(p.sim, cfg, k) for k in range(6)]
     off = dataclasses.replace(cfg, servo_tau_s=[])
-    assert session_params(params, off, 3) is params
+    assert session_sim(p.sim, off, 3) is p.sim
     with pytest.raises(ParamsError, match="servo_tau_s"):
         load_section(CollectConfig, "collect", {"collect": {**params["collect"], "servo_tau_s": [0.1, 0.0]}})

@@ -17,17 +17,22 @@ from robot.experiments.ladder import (
     summarise,
 )
 from robot.kinematics import Geometry, local_poses, project_to_bounds, segment_bend_length
+from robot.params import Params
 from robot.sim.config import plant_config
 from robot.sim.plant import Plant
-from tests.fixtures.params import fixture_params
+from tests.fixtures.params import fixture_params, fixture_root
 
 
-def small_params(steps: int = 40) -> dict:
+def small_tree(steps: int = 40) -> dict:
     p = fixture_params()
     tc = p["evaluate"]["tracking"]
     tc.update(steps=steps, steady_window=10, seeds=[0], targets_per_level=1)
     p["evaluate"]["settle_steps"] = 2
     return p
+
+
+def small_params(steps: int = 40) -> Params:
+    return fixture_root(small_tree(steps))
 
 
 def test_rungs_are_cumulative_and_the_last_is_the_live_loop() -> None:
@@ -61,9 +66,9 @@ def test_evaluation_loop_with_headroom_settings_reproduces_the_headroom_loop() -
 
 
 def test_identical_rungs_are_aliased_not_rerun() -> None:
-    p = small_params()
-    p["control"]["dls"]["gain"] = p["control"]["dls"]["gain_near"] = 1.0  # the headroom's: no difference
-    jobs, aliases = ladder_jobs(p, ["extreme"], ["PHY"], 1)
+    d = small_tree()
+    d["control"]["dls"]["gain"] = d["control"]["dls"]["gain_near"] = 1.0  # the headroom's: no difference
+    jobs, aliases = ladder_jobs(fixture_root(d), ["extreme"], ["PHY"], 1)
     assert aliases["gain"] == "weights_damping" and not any(j[0] == "gain" for j in jobs)
 
 

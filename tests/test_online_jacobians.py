@@ -15,15 +15,16 @@ import numpy as np
 import pytest
 
 from robot.config import robot_config
-from robot.control.config import ModelLessConfig, control_config
+from robot.control.config import ModelLessConfig
 from robot.control.online import Actuation, ConfigKalman, DirectionalRls, MotionPairs, pair_noise_sd
 from robot.control.sources import JacobianSource, JacobianState, ModelLessSource, PhyKalmanSource
+from robot.experiments.registry import control_with_actuation
 from robot.kinematics import Geometry, RackBounds, global_jacobian, position_rows, project_to_bounds
 from robot.kinematics.difficulty import difficulty_config, sample_targets
 from robot.sim.config import plant_config
 from robot.sim.fidelity import column_cosines, oracle_jacobian
 from robot.sim.plant import Plant
-from tests.fixtures.params import fixture_params
+from tests.fixtures.params import fixture_params, fixture_root
 
 PARAMS = fixture_params()
 RC = robot_config(PARAMS)
@@ -33,7 +34,7 @@ ROWS = position_rows(GEOM.n_segments)
 M = 2 * GEOM.n_segments
 HZ, FPS = 50.0, float(PARAMS["camera"]["fps"])
 LAG_S = PARAMS["control"]["latency"]["extra_ms"] * 1e-3  # the servo lag the controller's latency model assumes
-ML_CFG: ModelLessConfig = control_config(PARAMS).model_less
+ML_CFG: ModelLessConfig = control_with_actuation(fixture_root(PARAMS)).model_less
 ACT: Actuation = ML_CFG.actuation  # type: ignore[assignment]
 SOURCES = {"MODEL_LESS": ModelLessSource, "PHY-KF": PhyKalmanSource}
 
@@ -88,7 +89,7 @@ def test_actuation_is_derived_from_sim_plant() -> None:
     off = fixture_params()
     off["sim"]["plant"]["actuators"]["enabled"] = False
     off["sim"]["plant"]["neutral_slip"]["enabled"] = False
-    act = control_config(off).model_less.actuation
+    act = control_with_actuation(fixture_root(off)).model_less.actuation
     assert act is not None and act.backlash_mm == 0.0 and act.slip_mm == 0.0 and act.slip_curvature_rad == 0.0
 
 

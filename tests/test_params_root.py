@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from robot.config import ParamsError, deep_merge, load_params
-from robot.params import Params, load_checked, load_root, with_overrides
+from robot.params import Params, load_checked, load_root
 from tests.fixtures.params import FIXTURE_PARAMS, fixture_params
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -118,10 +118,10 @@ def test_a_stage_refuses_a_bad_knob_in_a_section_it_does_not_read(tmp_path: Path
 
 def test_with_overrides_sets_dotted_keys_and_validates_again():
     p = load_root(ROOT / "params.yaml")
-    q = with_overrides(p, {"evaluate.workers": 1, "tracking.experiment": "other"})
+    q = p.with_overrides({"evaluate.workers": 1, "tracking.experiment": "other"})
     assert q.evaluate.workers == 1 and q.tracking.experiment == "other"
     assert p.raw == LIVE, "the original is left as it was"
     with pytest.raises(ParamsError, match=r"^evaluate[.]workerz: unknown key"):
-        with_overrides(p, {"evaluate.workerz": 1})
+        p.with_overrides({"evaluate.workerz": 1})
     with pytest.raises(ParamsError, match=r"^evaluate[.]workers"):
-        with_overrides(p, {"evaluate.workers": 0})
+        p.with_overrides({"evaluate.workers": 0})

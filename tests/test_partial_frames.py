@@ -10,14 +10,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robot.config import camera_config, robot_config
+from robot.config import robot_config
 from robot.data.curation import Calibration, CurateConfig, curate_session
-from robot.data.curation_perception import perceive_session
+from robot.data.curation_perception import PerceptionConfig, perceive_session
 from robot.data.curation_signals import InferConfig, infer_missing_nodes
 from robot.data.features import node_pose_columns
 from robot.kinematics import Geometry, pcc_forward, segment_bend_length
-from tests.fixtures.params import fixture_params, section
-from tests.test_curation import _record
+from tests.fixtures.params import fixture_params, fixture_root, section
+from tests.test_curation import _record, _sections
 
 
 def test_infer_missing_nodes_synthetic() -> None:
@@ -51,8 +51,10 @@ def perceived(tmp_path_factory: pytest.TempPathFactory):
     raw = _record(tmp_path_factory.mktemp("raw") / "sim-p", 150, 7)
     from robot.vision import calibrate_camera
 
-    cal = Calibration(camera=calibrate_camera([raw], camera_config(fixture_params())).to_dict())
-    perc = perceive_session(raw, cal.camera, fixture_params(), 1, 500, progress=False)
+    p = fixture_root()
+    cal = Calibration(camera=calibrate_camera([raw], p.camera, p.vision).to_dict())
+    perc = perceive_session(raw, cal.camera, PerceptionConfig(p.camera, p.vision, p.curate.roi_margin_px), 1, 500,
+                            progress=False)
     return raw, cal, perc
 
 
@@ -67,7 +69,7 @@ def test_partial_frames_kept_or_inferred(perceived, tmp_path: Path) -> None:
     perc.found[tip, n] = False  # the tip: only one neighbour
     perc.poses[tip, n] = np.nan
     out = tmp_path / "cur"
-    s = curate_session(raw, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, fixture_params(), perception=perc, progress=False)
+    s = curate_session(raw, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, **_sections(), perception=perc, progress=False)
     po = pd.read_parquet(out / "poses.parquet")
     sm = pd.read_parquet(out / "samples.parquet")
     rows = np.flatnonzero(~pd.read_parquet(raw / "frames.parquet")["dropped"].to_numpy())

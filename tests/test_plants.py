@@ -222,3 +222,24 @@ def test_collect_sweep_reads_each_experiment_commit(tmp_path):
     assert p1["diagnostics"]["one_step_node_error_mm"] is None  # that experiment wrote no one_step.json
     assert p2["status"] == "missing" and p2["missing"] == ["experiment"] and p2["returncode"] == 1
     assert s["cost"]["wall_s_per_plant"] == [5.0]
+
+
+def test_a_sweep_run_again_keeps_the_plants_that_ran(monkeypatch):
+    """An interrupted sweep resumes under its id: a plant whose experiment exists is kept (not rerun, its
+    record says so); the others run as `dvc exp run --temp -n <name>`."""
+    import subprocess
+
+    from robot.experiments import plants
+
+    ran: list[list[str]] = []
+    monkeypatch.setattr(plants, "experiment_commit",
+                        lambda root, name: "0123456789abcdef" if name.endswith("-p0") else None)
+    monkeypatch.setattr(plants.subprocess, "run",
+                        lambda cmd, cwd: ran.append(cmd) or subprocess.CompletedProcess(cmd, 0))
+    d = fixture_params()
+    d["plants"].update(k=2, include_default=False)
+    records = plants.run_sweep(ROOT, load_root(d), "s", progress=lambda msg: None)  # (dvc itself is faked)
+    assert [r["name"] for r in records] == ["plants-s-p0", "plants-s-p1"]
+    assert records[0]["resumed"] is True and records[0]["wall_s"] is None and records[0]["returncode"] == 0
+    assert "resumed" not in records[1] and records[1]["returncode"] == 0
+    assert len(ran) == 1 and ran[0][ran[0].index("-n") + 1] == "plants-s-p1" and "--temp" in ran[0]

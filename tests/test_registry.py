@@ -18,7 +18,7 @@ import yaml
 from robot.config import deep_merge
 from robot.data.features import normalisation_stats
 from robot.model.synthetic import synthetic_features
-from tests.fixtures.params import fixture_params
+from tests.fixtures.params import fixture_params, fixture_root
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "stages"))
@@ -65,7 +65,7 @@ def _train_and_report(workdir: Path, params: dict) -> dict:
     torch.set_num_threads(1)
     for mode in params["train"]["modes"]:
         assert train.main(["--mode", mode, "--no-progress"]) == 0
-    with stage_run("report", sections=[], params=params) as run:
+    with stage_run("report", sections=[], p=fixture_root(params)) as run:
         pass
     import mlflow
 
@@ -92,10 +92,10 @@ def test_clean_default_run_crowns_its_models_and_the_readme_example_loads_them(t
     names = {m.name for m in client.search_registered_models()}
     assert names == {"spatiocoupled-hybrid", "spatiocoupled-pure_nn"}, "phy has no weights: not registered"
     client.set_tag(record["mlflow_run_id"], "git_dirty", "true")  # a dirty report run: no alias
-    assert "git_dirty" in crown_champion(PARAMS, record, workdir)
+    assert "git_dirty" in crown_champion(fixture_root(PARAMS), record, workdir)
     assert not [m for m in client.search_registered_models() if m.aliases]
     client.set_tag(record["mlflow_run_id"], "git_dirty", "false")
-    msg = crown_champion(PARAMS, record, workdir)
+    msg = crown_champion(fixture_root(PARAMS), record, workdir)
     assert msg.startswith("champion: ") and "spatiocoupled-hybrid v1" in msg, msg
     for mode in ("hybrid", "pure_nn"):
         v = client.get_model_version_by_alias(f"spatiocoupled-{mode}", "champion")
@@ -115,16 +115,16 @@ def test_other_profile_dvc_experiment_or_missing_inputs_set_no_champion(tmp_path
     from robot.tracking import crown_champion
 
     quick = deep_merge(PARAMS, {"profile": "quick"})
+    quick_p, default_p = fixture_root(quick), fixture_root(deep_merge(quick, {"profile": "default"}))
     workdir = _workdir(tmp_path, monkeypatch, quick)
     record = _train_and_report(workdir, quick)
     client = MlflowClient()
     assert {m.name for m in client.search_registered_models()} == {"spatiocoupled-hybrid-quick",
                                                                    "spatiocoupled-pure_nn-quick"}
-    assert "profile 'quick'" in crown_champion(quick, record, workdir)
-    default = deep_merge(quick, {"profile": "default"})  # the same runs read as default: not under its names
-    msg = crown_champion(default, record, workdir)
+    assert "profile 'quick'" in crown_champion(quick_p, record, workdir)
+    msg = crown_champion(default_p, record, workdir)  # the same runs read as default: not under its names
     assert msg.startswith("no champion") and "has no version of spatiocoupled-hybrid" in msg, msg
-    assert "missing" in crown_champion(default, {**record, "missing_inputs": ["tracking"]}, workdir)
+    assert "missing" in crown_champion(default_p, {**record, "missing_inputs": ["tracking"]}, workdir)
     monkeypatch.setenv("DVC_EXP_NAME", "naked-shay")
-    assert "DVC experiment" in crown_champion(default, record, workdir)
+    assert "DVC experiment" in crown_champion(default_p, record, workdir)
     assert not [m for m in client.search_registered_models() if m.aliases]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -25,7 +26,7 @@ from robot.reports.results import (
     evaluate_claims,
     summary,
 )
-from tests.fixtures.params import fixture_params
+from tests.fixtures.params import fixture_params, fixture_root
 from tests.fixtures.report_inputs import tracking_metrics, tracking_runs, write_synthetic
 
 # The test's own report params (the values of the checked-in params.yaml; the tests do not read it).
@@ -55,6 +56,19 @@ PARAMS = {"report": REPORT, "evaluate": EVALUATE}
 def params(**override: dict) -> dict:
     """PARAMS with sections merged over it (e.g. report={"animation": {"max_frames": 4}})."""
     return deep_merge(PARAMS, override)
+
+
+def typed(tree: dict) -> Any:
+    """``tree``'s sections over the test params (tests/fixtures/params.yaml), as the typed root the report
+    takes; ``evaluate.controllers``: the paper's three (the report's default) unless ``tree`` names its own
+    (each over the test params' spec of that label)."""
+    base = fixture_params()
+    specs = base["evaluate"]["controllers"]
+    own = (tree.get("evaluate") or {}).get("controllers")
+    merged = deep_merge(base, tree)
+    merged["evaluate"]["controllers"] = ({k: {**specs[k], **v} for k, v in own.items()} if own
+                                         else {k: specs[k] for k in ("PHY", "PURE_NN", "HYBRID")})
+    return fixture_root(merged)
 
 
 CFG = report_config(PARAMS)
@@ -315,7 +329,7 @@ def test_stage_end_to_end_without_mlflow(good: Path, tmp_path: Path) -> None:
 
     root = tmp_path / "r"
     shutil.copytree(good, root)
-    rec = build_report(root, params(report={"animation": {"max_frames": 6}}), log_mlflow=False)
+    rec = build_report(root, typed(params(report={"animation": {"max_frames": 6}})), log_mlflow=False)
     rep = root / "reports"
     for p in ("tables/table1.csv", "tables/table1.md", "tables/table1.tex", "tables/table1_paired.csv",
               "tables/ablation.csv", "figures/fig4_tracking.png", "figures/fig6_gating.png",
@@ -339,7 +353,7 @@ def test_stage_tolerates_missing_optional_inputs(tmp_path: Path) -> None:
     foreign = root / "reports/figures/twin_fidelity.png"  # another stage's output in the shared folder
     foreign.parent.mkdir(parents=True, exist_ok=True)
     foreign.write_bytes(b"not ours")
-    rec = build_report(root, PARAMS, log_mlflow=False)
+    rec = build_report(root, typed(PARAMS), log_mlflow=False)
     assert foreign.read_bytes() == b"not ours"
     for name in own_figures(CFG):  # declared DVC outs exist even when their data does not (placeholders)
         assert (root / "reports/figures" / name).stat().st_size > 0, name
@@ -360,7 +374,7 @@ def test_stage_logs_one_mlflow_run(good: Path, tmp_path: Path, monkeypatch: pyte
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     monkeypatch.setenv("ROBOT_PIPELINE_RUN", "test")
     monkeypatch.chdir(root)
-    rec = build_report(root, params(tracking={"experiment": "report-test"}, report={"animation": {"max_frames": 4}}))
+    rec = build_report(root, typed(params(tracking={"experiment": "report-test"}, report={"animation": {"max_frames": 4}})))
     run = mlflow.get_run(rec["mlflow_run_id"])
     assert run.info.status == "FINISHED" and run.data.tags["stage"] == "report"
     assert run.data.metrics["claims_reproduced"] == 14
@@ -434,7 +448,7 @@ def test_no_tracking_results_yet_is_not_evaluated(tmp_path: Path) -> None:
     (m / "tracking.json").write_text(json.dumps({"easy": {}, "medium": {}, "extreme": {}, "paired": {},
                                                  "meta": {"observation": "vision"}}))
     (m / "obstacle.json").write_text(json.dumps({"controllers": {"PHY": {"tip_error_mean_mm": 30.0}}}))
-    rec = build_report(tmp_path, PARAMS, log_mlflow=False)
+    rec = build_report(tmp_path, typed(PARAMS), log_mlflow=False)
     assert rec["claims_not_evaluated"] == 14
     md = (tmp_path / "reports/RESULTS.md").read_text()
     assert "no HYBRID run" in md and "No tracking results" in md
@@ -493,7 +507,7 @@ def test_report_on_bench_data_says_so(tmp_path: Path) -> None:
     from robot.reports.build import build_report
 
     root = _bench_root(tmp_path)
-    rec = build_report(root, BENCH_PARAMS, log_mlflow=False)
+    rec = build_report(root, typed(BENCH_PARAMS), log_mlflow=False)
     md = (root / "reports/RESULTS.md").read_text()
     assert md.startswith("# Results: data from the bench, evaluated on `twin`")
     assert "not of the paper's robot" not in md and "| This run | Verdict |" in md
@@ -512,7 +526,7 @@ def test_report_refuses_a_stale_collect_index(tmp_path: Path) -> None:
 
     root = _bench_root(tmp_path, source_in_index="twin")
     with pytest.raises(ValueError, match="collect.json: source 'twin' but collect.source is 'bench'"):
-        build_report(root, BENCH_PARAMS, log_mlflow=False)
+        build_report(root, typed(BENCH_PARAMS), log_mlflow=False)
 
 
 def test_folded_report_keys_are_an_error() -> None:
@@ -561,7 +575,7 @@ def test_tracking_runs_table_means_equal_tracking_json(good: Path, tmp_path: Pat
 
     root = tmp_path / "r"
     shutil.copytree(good, root)
-    build_report(root, params(report={"animation": {"max_frames": 2}}), log_mlflow=False)
+    build_report(root, typed(params(report={"animation": {"max_frames": 2}})), log_mlflow=False)
     runs = pd.read_csv(root / "reports/tables/tracking_runs.csv")
     tr = json.loads((root / "reports/metrics/tracking.json").read_text())
     assert len(runs) == 3 * 3 * 12
@@ -582,7 +596,7 @@ def test_tracking_runs_table_means_equal_tracking_json(good: Path, tmp_path: Pat
     bad["runs"][0]["e_mean_mm"] += 1.0
     path.write_text(json.dumps(bad))
     with pytest.raises(ValueError, match=r"tracking_runs.json: easy/PHY e_mean_mm"):
-        build_report(root, params(report={"animation": {"max_frames": 2}}), log_mlflow=False)
+        build_report(root, typed(params(report={"animation": {"max_frames": 2}})), log_mlflow=False)
 
 
 def test_drivers_say_which_runs_make_the_mean() -> None:
@@ -611,7 +625,7 @@ def test_best_trained_vs_best_model_less_quotes_that_pair() -> None:
              "HYBRID": {"model": "hybrid", "jacobian": "net", "reference": False},
              "MODEL_LESS": {"model": None, "jacobian": "model_less", "reference": False},
              "ORACLE": {"model": None, "jacobian": "oracle", "reference": True}}
-    roles = controller_roles({"evaluate": {"controllers": specs}})
+    roles = controller_roles(specs)
     assert roles == {"PHY": "analytical", "PURE_NN-SS": "trained", "HYBRID": "trained",
                      "MODEL_LESS": "model-less", "ORACLE": "reference"}
 

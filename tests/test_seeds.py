@@ -16,7 +16,7 @@ from robot.seed_report import TITLE, render_seeds_section, seeds_section
 from robot.studies import summary as S
 from robot.studies.seeds import StudyPlan, plan_study
 from tests.conftest import make_tiny_repo, pipeline_env
-from tests.fixtures.params import fixture_params
+from tests.fixtures.params import fixture_params, fixture_root
 
 
 def test_two_way_bootstrap_counts_the_seed_variance():
@@ -86,9 +86,12 @@ def _summary() -> dict:
     per_seed = {s: _seed_summary("partly", 5.0, 6.0, 0.01 if s < 2 else 0.3) for s in rows}
     plan = StudyPlan([0, 1, 2], ["hybrid"], ["HYBRID"], ["PHY"], ["tracking"], 0)
     cfg = type("C", (), {"bootstrap": 300, "seed": 0, "level": 0.95})()
-    params = {"evaluate": {"tracking": {"levels": ["extreme"]}, "controllers": {"PHY": {"reference": False},
-                                                                               "HYBRID": {"reference": False}}},
-              "report": {"claims": {"alpha": 0.05}}, "profile": "test"}
+    tree = fixture_params()
+    tree["evaluate"]["tracking"]["levels"] = ["extreme"]
+    tree["evaluate"]["controllers"] = {k: tree["evaluate"]["controllers"][k] for k in ("PHY", "HYBRID")}
+    tree["report"]["claims"]["alpha"] = 0.05
+    tree["profile"] = "test"
+    params = fixture_root(tree)
     trainings = {s: {"hybrid": {"epochs": 3, "best_epoch": 2, "stop_reason": "max_epochs", "train_time_s": 1.0,
                                 "val": {"node_err_mm": 0.5}, "compute": {"precision": "float32"}}} for s in rows}
     out = S.study_summary(plan, cfg, params, rows, per_seed, trainings)
@@ -115,7 +118,7 @@ def test_results_section_renders_every_part(tmp_path: Path):
 
 
 def test_plan_trains_each_used_mode_and_evaluates_untrained_controllers_once():
-    plan = plan_study(fixture_params())
+    plan = plan_study(fixture_root())
     assert plan.modes == ["pure_nn", "hybrid"] and len(plan.seeds) >= 3
     assert plan.learned == ["PURE_NN", "HYBRID", "PURE_NN-SS", "HYBRID-SS"]
     assert plan.fixed == ["PHY", "MODEL_LESS", "PHY-KF", "ORACLE"]
@@ -137,7 +140,7 @@ def test_seeds_params_are_checked():
     p = fixture_params()
     p["seeds"]["tasks"] = ["tracking", "juggling"]
     with pytest.raises(ParamsError, match=r"^seeds\.tasks: 'juggling' is not in evaluate\.tasks"):
-        plan_study(p)
+        plan_study(fixture_root(p))
 
 
 # --------------------------------------------------------------------------- the recipe, tiny

@@ -24,9 +24,10 @@ from robot.motors.transport import SerialLink
 from robot.session import SessionConfig
 from tests.fixtures.emulator_rig import EmulatorRig
 from tests.fixtures.manual_camera import ManualCamera
-from tests.fixtures.params import fixture_params, section
+from tests.fixtures.params import fixture_params, fixture_root, section
 
 PARAMS = fixture_params()
+P = fixture_root(PARAMS)  # typed (robot.params.Params): what open_bench and the rig take
 ROBOT = robot_config(PARAMS)
 CFG = bench_config(PARAMS)
 NR = 2 * ROBOT.n_segments
@@ -53,11 +54,11 @@ def _bench(tmp_path: Path, cam: Camera | None = None, time_scale: float = 4.0, *
 
 def test_refuses_to_move_without_calibration(tmp_path: Path) -> None:
     with pytest.raises(CalibrationError, match="calibrate-servos"):
-        open_bench("emulator", PARAMS, calibration=tmp_path / "missing.json", with_camera=False)
+        open_bench("emulator", P, calibration=tmp_path / "missing.json", with_camera=False)
     (tmp_path / "bad.json").write_text(json.dumps({"schema": "robot-servo-calibration/1", "counts_per_mm": [1.0],
                                                    "offset_counts": [0.0], "reference_mm": 10.0}))
     with pytest.raises(CalibrationError, match="racks"):
-        open_bench("emulator", PARAMS, calibration=tmp_path / "bad.json", with_camera=False)
+        open_bench("emulator", P, calibration=tmp_path / "bad.json", with_camera=False)
 
 
 def test_every_command_goes_through_the_shared_clamp(tmp_path: Path) -> None:
@@ -150,7 +151,7 @@ def test_plant_backed_rig_truth_and_commands(tmp_path: Path) -> None:
     """The twin's plant behind the emulator: commands move it; truth is its node poses."""
     from robot.bench.emulated import EmulatedRig
 
-    rig = EmulatedRig(PARAMS, CFG.emulator, CFG.watchdog_ms, with_camera=False, time_scale=2.0)
+    rig = EmulatedRig(P, CFG.emulator, CFG.watchdog_ms, with_camera=False, time_scale=2.0)
     try:
         link = SerialLink(CFG.serial(rig.port), clock=rig.clock)
         link.open()

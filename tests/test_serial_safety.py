@@ -33,7 +33,7 @@ from robot.motors.transport import LinkError, SerialLink
 from robot.session import SessionConfig
 from tests.fixtures.emulator_rig import EmulatorRig
 from tests.fixtures.manual_camera import ManualCamera
-from tests.fixtures.params import fixture_params, section
+from tests.fixtures.params import fixture_params, fixture_root, section
 
 LINK = section(BenchConfig, "bench").serial()  # the link settings of the test params
 
@@ -499,7 +499,7 @@ def test_rejected_calibration_moves_nothing(tmp_path: Path) -> None:
     emu = bench.emu  # type: ignore[attr-defined]
     try:
         assert bench.calibration_rejected and "-0.2" in bench.calibration_rejected
-        (bad,) = failed(preflight(bench, PARAMS))  # robot check: the same rule, the same words
+        (bad,) = failed(preflight(bench, fixture_root(PARAMS)))  # robot check: the same rule, the same words
         assert bad.message == bench.calibration_rejected and "outside the rack range" in bad.message
         with pytest.raises(CalibrationRejected, match="refusing to move"):
             bench.send_command(bench.home)

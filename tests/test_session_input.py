@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robot.config import camera_config, robot_config
+from robot.config import camera_config
 from robot.data.babbling import BabblingConfig, ProbeConfig, generate_schedule
 from robot.data.collect import make_sim_bench, record_session
 from robot.data.curation import Calibration, CurateConfig, curate_session
@@ -25,7 +25,7 @@ from robot.data.features import features_config, session_transitions
 from robot.kinematics import Geometry, RackBounds
 from robot.session import SessionConfig, SessionError, read_session, session_meta
 from robot.session.meta import canonical_family
-from tests.fixtures.params import fixture_params, section
+from tests.fixtures.params import fixture_params, fixture_root, section
 
 
 def _params_same_family() -> dict:
@@ -41,12 +41,19 @@ def _params_same_family() -> dict:
     return p
 
 
+def _sections() -> dict:
+    """The params sections curation reads besides ``curate`` (the test tree)."""
+    p = fixture_root()
+    return {"camera": p.camera, "vision": p.vision, "difficulty": p.difficulty}
+
+
 def _record(folder: Path, params: dict, steps: int, seed: int, stop_after: int | None = None) -> Path:
-    robot, camera = robot_config(params), camera_config(params)
+    p = fixture_root(params)
+    robot, camera = p.robot, p.camera
     bounds = RackBounds.from_config(robot)
     sched = generate_schedule(dataclasses.replace(section(BabblingConfig, "collect.babbling"), probe=dataclasses.replace(section(ProbeConfig, "collect.babbling.probe"), fraction=0.0)), bounds, robot.rate_limit_mm, steps,
                               np.full(2 * robot.n_segments, 70.0), np.random.default_rng(seed))
-    bench = make_sim_bench(params, 0, seed, False, 50.0)
+    bench = make_sim_bench(p, 0, seed, False, 50.0)
     meta = session_meta(robot, camera, "sim", 50.0, {"name": "babbling"},
                         sim=bench.session_metadata()["sim"], session_id=folder.name)
     record_session(bench, folder, sched.q, meta, section(SessionConfig, "session"), stop_after=stop_after)
@@ -246,9 +253,9 @@ def test_nonfinite_commands_are_excluded_never_data(foreign: Path, tmp_path: Pat
 
     sess = read_session(d)
     assert np.flatnonzero(sess.nonfinite["commands"]).tolist() == bad_rows
-    cal = Calibration(camera=calibrate_camera([d], camera_config(_params_same_family())).to_dict())
+    cal = Calibration(camera=calibrate_camera([d], camera_config(_params_same_family()), fixture_root().vision).to_dict())
     out = tmp_path / "cur"
-    s = curate_session(d, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, fixture_params(), progress=False)
+    s = curate_session(d, out, dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, **_sections(), progress=False)
     steps = pd.read_parquet(out / "steps.parquet")
     assert steps.loc[bad_rows, "exclude_reason"].eq("nonfinite").all()
     assert s["steps_excluded"]["nonfinite"] == len(bad_rows)
@@ -263,7 +270,7 @@ def test_nonfinite_commands_are_excluded_never_data(foreign: Path, tmp_path: Pat
     c["q_cmd_4L"] = np.nan
     c.to_parquet(d / "commands.parquet")
     with pytest.raises(SessionError, match="every commands row"):
-        curate_session(d, tmp_path / "cur2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, fixture_params(), progress=False)
+        curate_session(d, tmp_path / "cur2", dataclasses.replace(section(CurateConfig, "curate"), workers=1), cal, **_sections(), progress=False)
 
 
 def test_nonfinite_session_json_value_is_an_error(foreign: Path, tmp_path: Path) -> None:

@@ -13,9 +13,11 @@ import pytest
 from robot.bench.base import Bench
 from robot.bench.sim import SimBench
 from robot.config import camera_config, robot_config
-from robot.kinematics import RackBounds
+from robot.control.sources import OracleSource, build_source
+from robot.kinematics import Geometry, RackBounds, position_rows
 from robot.sim.config import sim_config
-from tests.fixtures.params import fixture_params
+from robot.sim.fidelity import oracle_jacobian
+from tests.fixtures.params import fixture_params, fixture_root
 
 
 @pytest.fixture(scope="module")
@@ -172,3 +174,18 @@ def test_realtime_paces_each_step_to_the_wall_clock(cfgs, monkeypatch):
     for _ in range(10):
         rt.wait_next_step()
     assert slow.slept == []
+
+
+def test_the_twin_supplies_the_oracle_jacobian(cfgs):
+    """The ORACLE source asks the twin bench for its plant's Jacobian (robot.control imports nothing of
+    robot.sim): the same numbers as robot.sim.fidelity.oracle_jacobian on the bench's plant, to the bit."""
+    robot = cfgs[0]
+    b = make(cfgs, seed=3)
+    q = np.linspace(robot.rack_min_mm, robot.rack_max_mm, 2 * robot.n_segments)
+    assert np.array_equal(b.oracle_jacobian(q, 0.01), oracle_jacobian(b.plant, q, 0.01))
+    cc = fixture_root().control
+    src = build_source("oracle", cc, Geometry.from_config(robot), bench=b)
+    assert isinstance(src, OracleSource) and src.step_mm == cc.oracle_step_mm
+    st = SimpleNamespace(q=q, poses=np.zeros((robot.n_segments + 1, 3)))
+    want = oracle_jacobian(b.plant, q, cc.oracle_step_mm)[position_rows(robot.n_segments)]
+    assert np.array_equal(src.jacobian(st).j, want)

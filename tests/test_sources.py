@@ -3,6 +3,7 @@ stages skip; too few sessions is an error naming the numbers."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -21,20 +22,27 @@ from robot.data.sources import (
     skipped_record,
     twin_only_skip,
 )
-from tests.fixtures.params import fixture_params
+from tests.fixtures.params import fixture_params, fixture_root
 
 
 def test_check_source_names_the_key() -> None:
     assert check_source("bench") == "bench"
     with pytest.raises(ParamsError, match=r"collect\.source: one of twin \| bench, got 'lab'"):
         check_source("lab")
+    no_source = fixture_params()
+    del no_source["collect"]["source"]
     with pytest.raises(ParamsError, match="collect.source: missing key"):
-        twin_only_skip({"collect": {}}, "x", "y")
+        fixture_root(no_source)
+    lab = fixture_params()
+    lab["collect"]["source"] = "lab"
+    with pytest.raises(ParamsError, match=r"collect\.source: one of twin \| bench, got 'lab'"):
+        fixture_root(lab)
 
 
 def test_twin_only_skip() -> None:
-    assert twin_only_skip({"collect": {"source": "twin"}}, "twin_fidelity", "needs the twin") is None
-    msg = twin_only_skip({"collect": {"source": "bench"}}, "twin_fidelity", "needs the twin")
+    cfg = fixture_root().collect
+    assert twin_only_skip(dataclasses.replace(cfg, source="twin"), "twin_fidelity", "needs the twin") is None
+    msg = twin_only_skip(dataclasses.replace(cfg, source="bench"), "twin_fidelity", "needs the twin")
     assert msg is not None and msg.startswith(SKIPPED_PREFIX) and "twin_fidelity needs the twin" in msg
     assert skipped_reason(skipped_record(msg)) == msg
     assert skipped_reason({"node_error_mean_mm": 1.0}) is None

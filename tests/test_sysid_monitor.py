@@ -13,7 +13,7 @@ from robot.sim.config import plant_config
 from robot.sysid.data import babbling_commands, simulate_session
 from robot.sysid.drift import MonitorConfig, judge, metric_names, session_metrics
 from robot.sysid.fit import SysIdConfig
-from tests.fixtures.params import fixture_params
+from tests.fixtures.params import fixture_params, fixture_root
 
 PARAMS = fixture_params()
 ROBOT = robot_config(PARAMS)
@@ -132,13 +132,13 @@ def test_pipeline_functions_run_on_curated_folders(tmp_path):
     from robot.sysid.pipeline import exp_args, plant_yaml_text, read_sessions, run_monitor, run_system_id
 
     tiny = yaml.safe_load((__import__("pathlib").Path(__file__).parents[1] / "profiles" / "tiny.yaml").read_text())
-    params = deep_merge(PARAMS, {k: tiny[k] for k in ("system_id", "monitor")})
+    p = fixture_root(deep_merge(PARAMS, {k: tiny[k] for k in ("system_id", "monitor")}))
     truth = PRIOR.only("stiffening", "forced_bending", "friction", "actuators", "limits")
     for k in range(3):
         q = babbling_commands(ROBOT, BABBLING, 300, PARAMS["collect"]["q0_mm"], 70 + k)
         s = simulate_session(ROBOT, truth, q, DT, seed=80 + k, noise_mm=0.2, session=f"s{k}")
         _write_curated(tmp_path / f"s{k}", s, latency_ms=80.0 + k)
-    result, plant_yaml = run_system_id(params, tmp_path)
+    result, plant_yaml = run_system_id(p, tmp_path)
     assert result.details["fit_sessions"] == ["s0", "s1"] and result.holdout["sessions"] == ["s2"]
     assert result.details["warnings"]  # holdout_sessions [] → the last one, said so
     text = plant_yaml_text(plant_yaml, result)
@@ -146,7 +146,7 @@ def test_pipeline_functions_run_on_curated_folders(tmp_path):
     assert from_dict(type(PRIOR), back, "sim.plant").stiffening.gain == pytest.approx(
         result.fitted["stiffening.gain"]["value"])
     assert exp_args(result).startswith("-S sim.plant.stiffening.gain=")
-    drift = run_monitor(params, read_sessions(tmp_path, params), ["s0", "s1"])
+    drift = run_monitor(p, read_sessions(tmp_path, p), ["s0", "s1"])
     assert set(drift["sessions"]) == {"s0", "s1", "s2"}
     assert drift["sessions"]["s2"]["metrics"]["latency_ms"] == pytest.approx(82.0)
     assert drift["sessions"]["s2"]["metrics"]["servo_lag_ms"] == pytest.approx(30.0)

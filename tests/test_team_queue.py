@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import pipeline_env
-from tests.test_team_support import DVC, PY, ensure_store, make_toy_repo, run, sqlite_uri, wait_until
+from tests.test_team_support import DVC, PY, TOY_P, ensure_store, make_toy_repo, run, sqlite_uri, wait_until
 
 QUEUE_TIMEOUT = 540  # 4 toy experiments take ≈ 75 s with 2 workers on a loaded 2-core machine
 
@@ -31,11 +31,12 @@ import os, sys, time
 from pathlib import Path
 import mlflow  # the slow import before the barrier, so the store's first use overlaps
 from robot.tracking import run_record, stage_run
+""" + TOY_P + """
 go = Path(sys.argv[1])
 Path(f"{go}.ready{sys.argv[2]}").touch()
 while not go.exists():
     time.sleep(0.01)
-with stage_run("concurrent", sections=["toy"]) as run:
+with stage_run("concurrent", sections=["toy"], p=p) as run:
     mlflow.log_metric("worker", int(sys.argv[2]))
 print(run_record(run)["mlflow_run_id"])
 """
@@ -93,7 +94,8 @@ def test_queued_copy_logs_to_parent_store_and_artifacts(tmp_path):
     code = (
         "import mlflow\n"
         "from robot.tracking import stage_run\n"
-        "with stage_run('s', sections=['toy']) as r:\n"
+        + TOY_P +
+        "with stage_run('s', sections=['toy'], p=p) as r:\n"
         "    mlflow.log_artifact('out.txt')\n"
         "print(r.info.artifact_uri)\n"
     )

@@ -24,6 +24,19 @@ DVC = str(VENV_BIN / "dvc")
 PY = str(VENV_BIN / "python")
 GIT = ["git", "-c", "user.email=t@example.com", "-c", "user.name=test"]
 
+# What a toy script passes to ``stage_run`` as its params (``p``): the toy tree is not the project's
+# params (robot.params.Params would reject it), so a stand-in with the fields stage_run reads.
+TOY_P = """\
+from types import SimpleNamespace
+
+from robot.config import load_params
+from robot.tracking import MlflowConfig
+
+raw = load_params()
+p = SimpleNamespace(raw=raw, tracking=MlflowConfig(raw["tracking"]["experiment"]), profile="",
+                    collect=SimpleNamespace(source=""), evaluate=SimpleNamespace(bench=""))
+"""
+
 TOY_STAGE = '''\
 """Toy stage for the team tests: deterministic from params, tracked like a real stage."""
 import json
@@ -33,14 +46,12 @@ from pathlib import Path
 
 import mlflow
 
-from robot.config import load_params
 from robot.tracking import run_record, stage_run, write_json_atomic
-
-p = load_params()
-toy = p["toy"]
+''' + TOY_P + '''
+toy = raw["toy"]
 which = sys.argv[1]
 if which == "gen":
-    with stage_run("gen", inputs=["toy/stage.py"]) as run:
+    with stage_run("gen", inputs=["toy/stage.py"], p=p) as run:
         rng = random.Random(toy["seed"])
         xs = [rng.gauss(0.0, 1.0) for _ in range(toy["n"])]
         Path("data").mkdir(exist_ok=True)
@@ -48,7 +59,7 @@ if which == "gen":
         mlflow.log_metric("n", len(xs))
 else:
     mode = toy["mode"]
-    with stage_run("train", inputs=["data/gen.json"], run_name=f"train_{mode}") as run:
+    with stage_run("train", inputs=["data/gen.json"], run_name=f"train_{mode}", p=p) as run:
         xs = json.loads(Path("data/gen.json").read_text())["xs"]
         w = {"learned": 0.5, "beta0": 0.0, "phy": 1.0}[mode]
         loss = sum((x - w) ** 2 for x in xs) / len(xs)

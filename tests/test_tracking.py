@@ -7,11 +7,14 @@ from pathlib import Path
 import pytest
 
 from robot import tracking
+from tests.fixtures.params import fixture_params, fixture_root
+
+P = fixture_root({**fixture_params(), "tracking": {"experiment": "unit"}})  # the typed params stage_run takes
+ROBOT = {"robot": P.raw["robot"]}  # what a run of sections=["robot"] hashes and logs
 
 
 @pytest.fixture
 def repo(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    (tmp_path / "params.yaml").write_text("robot: {n_segments: 2}\ntracking: {experiment: unit}\n")
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "in.txt").write_text("hello")
     monkeypatch.chdir(tmp_path)
@@ -34,7 +37,7 @@ def test_uri_is_absolute_sqlite_under_dvc_root(repo: Path, monkeypatch: pytest.M
 def test_stage_run_tags_and_record(repo: Path):
     from mlflow.tracking import MlflowClient
 
-    with tracking.stage_run("unit", sections=["robot"], inputs=["data/in.txt"]) as run:
+    with tracking.stage_run("unit", sections=["robot"], inputs=["data/in.txt"], p=P) as run:
         import mlflow
 
         mlflow.log_metric("x", 1.5)
@@ -50,8 +53,10 @@ def test_stage_run_tags_and_record(repo: Path):
     assert parent.info.status == "FINISHED"
     assert tags["pipeline_run"] == "prun-1"
     assert tags["input.data/in.txt"] == tracking.hash_path(repo / "data" / "in.txt")
-    assert tags["params_hash"] == tracking.params_hash({"robot": {"n_segments": 2}})
-    assert got.data.params["robot.n_segments"] == "2"
+    assert tags["params_hash"] == tracking.params_hash(ROBOT)
+    assert got.data.params["robot.n_segments"] == str(P.robot.n_segments)
+    assert got.data.params == tracking.flatten(ROBOT)
+    assert (tags["profile"], tags["data_source"], tags["evaluate_bench"]) == (P.profile, P.collect.source, P.evaluate.bench)
     assert got.data.metrics["x"] == 1.5
     assert (repo / "mlflow.db").exists()
 
@@ -60,7 +65,7 @@ def test_failed_stage_marks_run_failed_with_reason(repo: Path):
     from mlflow.tracking import MlflowClient
 
     with pytest.raises(RuntimeError):
-        with tracking.stage_run("unit") as run:
+        with tracking.stage_run("unit", p=P) as run:
             run_id = run.info.run_id
             raise RuntimeError("camera lost")
     client = MlflowClient(tracking.tracking_uri())
@@ -77,7 +82,7 @@ def test_stages_of_one_pipeline_run_share_one_parent_opened_at_start(repo: Path)
 
     ids, work = [], []
     for name in ("a", "b@item"):
-        with tracking.stage_run(name, sections=["robot"]) as run:
+        with tracking.stage_run(name, sections=["robot"], p=P) as run:
             begin = int(time.time() * 1000)  # MLflow's clock: epoch ms
             ids.append(run.info.run_id)
             work.append((begin, int(time.time() * 1000)))
@@ -98,14 +103,15 @@ def test_sections_for_a_dvc_stage_come_from_dvc_yaml(repo: Path, monkeypatch: py
 
     (repo / "dvc.yaml").write_text("stages:\n  unit:\n    cmd: python x.py\n    params: [robot.n_segments]\n")
     monkeypatch.setenv("DVC_STAGE", "unit@one")
-    with tracking.stage_run("unit") as run:
+    with tracking.stage_run("unit", p=P) as run:
         pass
     got = MlflowClient(tracking.tracking_uri()).get_run(run.info.run_id)
-    assert got.data.params == {"robot.n_segments": "2"}
+    assert got.data.params == {"robot.n_segments": str(P.robot.n_segments)}
     assert got.data.tags["stage"] == "unit" and got.data.tags["dvc_stage"] == "unit@one"
-    with tracking.stage_run("unit", sections=["tracking"]) as run:  # a dvc.yaml stage: dvc.yaml's list wins
+    with tracking.stage_run("unit", sections=["tracking"], p=P) as run:  # a dvc.yaml stage: dvc.yaml's list wins
         pass
-    assert MlflowClient(tracking.tracking_uri()).get_run(run.info.run_id).data.params == {"robot.n_segments": "2"}
+    assert MlflowClient(tracking.tracking_uri()).get_run(run.info.run_id).data.params == {
+        "robot.n_segments": str(P.robot.n_segments)}
 
 
 def test_git_dirty_ignores_pipeline_outputs(tmp_path: Path):
@@ -140,7 +146,7 @@ def test_foreign_results_name_outputs_whose_run_is_not_in_this_store(repo: Path)
     import json
     import subprocess
 
-    with tracking.stage_run("unit", sections=["robot"]) as run:
+    with tracking.stage_run("unit", sections=["robot"], p=P) as run:
         mine = tracking.run_record(run)
     (repo / "reports").mkdir()
     (repo / "reports" / "mine.json").write_text(json.dumps({"x": 1, **mine}))
@@ -156,12 +162,19 @@ def test_foreign_results_name_outputs_whose_run_is_not_in_this_store(repo: Path)
 
 
 def test_stage_run_without_a_tracking_section_is_an_error(repo: Path):
-    """No silent fallback experiment name (issue 28): the missing section is named, and no run is opened."""
+    """No silent fallback experiment name (issue 28): params without ``tracking`` do not validate (the
+    missing section named), ``stage_run`` takes no params but validated ones (it never reads the
+    file itself), and no run is opened."""
     from mlflow.tracking import MlflowClient
 
     from robot.config import ParamsError
 
+    tree = fixture_params()
+    del tree["tracking"]
     with pytest.raises(ParamsError, match=r"^tracking: missing section"):
-        with tracking.stage_run("unit", sections=["robot"], params={"robot": {"n_segments": 2}}):
+        fixture_root(tree)
+    with pytest.raises(TypeError, match="'p'"):
+        with tracking.stage_run("unit", sections=["robot"]):  # type: ignore[call-arg]
             pass
-    assert MlflowClient(tracking.tracking_uri()).get_experiment_by_name("spatiocoupled") is None
+    client = MlflowClient(tracking.ensure_store())
+    assert [e.name for e in client.search_experiments()] == ["Default"]  # none opened, no fallback name

@@ -96,9 +96,9 @@ def test_detect_tags_centres_on_synthetic_frame():
 
 
 def test_detect_tags_empty_and_wrong_family():
-    assert detect_tags(np.full((100, 100), 128, np.uint8), "APRILTAG_36h11") == {}
+    assert detect_tags(np.full((100, 100), 128, np.uint8), "APRILTAG_36h11", VC) == {}
     with pytest.raises(ValueError, match="unknown tag family"):
-        detect_tags(np.zeros((10, 10), np.uint8), "NOPE_1x1")
+        detect_tags(np.zeros((10, 10), np.uint8), "NOPE_1x1", VC)
 
 
 def test_mapping_round_trip_and_persistence(tmp_path):

@@ -9,12 +9,18 @@ bytes. Its config (``bench.emulator`` in params.yaml) sits beside it.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from robot.cameras.base import Camera
+from robot.cameras.sim import SimCamera
 from robot.clock import ScaledClock
-from robot.config import ParamsError, camera_config, require, robot_config
-from robot.motors.emulator import FirmwareConfig
+from robot.config import ParamsError, require
+from robot.motors.emulator import FirmwareConfig, FirmwareEmulator, PlantServos
+from robot.sim.camera import CameraRenderer
+from robot.sim.plant import Plant
+
+if TYPE_CHECKING:
+    from robot.params import Params
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,18 +41,17 @@ class BenchEmulatorConfig:
 
 
 class EmulatedRig:
-    """Plant + firmware emulator on a pty + simulated camera: what ``--bench emulator`` plugs into."""
+    """Plant + firmware emulator on a pty + simulated camera: what ``--bench emulator`` plugs into.
 
-    def __init__(self, params: dict[str, Any], cfg: BenchEmulatorConfig, watchdog_ms: int,
+    ``p``: the typed params (its ``robot``, ``sim`` and ``camera``); ``cfg`` is ``bench.emulator`` and
+    ``watchdog_ms`` ``bench.watchdog_ms`` (given apart: the bench opens the rig with its own)."""
+
+    def __init__(self, p: Params, cfg: BenchEmulatorConfig, watchdog_ms: int,
                  with_camera: bool = True, time_scale: float | None = None) -> None:
-        from robot.motors.emulator import FirmwareEmulator, PlantServos
-        from robot.sim.config import sim_config
-        from robot.sim.plant import Plant
-
         if time_scale is not None:
             require(time_scale > 0, "--time-scale", "simulated s per wall s, must be > 0", time_scale)
-        self.robot = robot_config(params)
-        self.sim = sim_config(params)
+        self.robot = p.robot
+        self.sim = p.sim
         self.clock = ScaledClock(cfg.time_scale if time_scale is None else time_scale)
         self.plant = Plant(self.robot, self.sim.plant, cfg.seed, cfg.session_index)
         n_racks = 2 * self.robot.n_segments
@@ -54,10 +59,7 @@ class EmulatedRig:
         self.emulator = FirmwareEmulator(n_racks, PlantServos(self.plant, n_racks), fw, self.clock, seed=cfg.seed)
         self.camera: Camera | None = None
         if with_camera:
-            from robot.cameras.sim import SimCamera
-            from robot.sim.camera import CameraRenderer
-
-            cam = camera_config(params)
+            cam = p.camera
             renderer = CameraRenderer(cam, self.sim.camera, self.robot.n_segments, cfg.seed)
             self.camera = SimCamera(self.emulator, renderer, cam.fps, cam.latency_ms, self.clock,
                                     self.sim.capture.drop_probability, self.sim.capture.latency_jitter_ms, cfg.seed)

@@ -7,11 +7,20 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from robot.config import camera_config, load_section
+from robot.bench.serial import calibration_problem
+from robot.config import CameraConfig
+from robot.motors.protocol import PROTOCOL_VERSION, Status
+from robot.motors.transport import LinkError
+from robot.session.meta import camera_matrix
+from robot.vision.calibration import calibrate_from_images
+from robot.vision.markers import VisionConfig, detect_blobs, detect_tags
+
+if TYPE_CHECKING:
+    from robot.params import Params
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,19 +34,8 @@ class PreflightError(RuntimeError):
     """A required check failed: nothing was moved."""
 
 
-def vision_cfg(params: dict[str, Any]) -> Any:
-    """``vision:`` of params (every knob lives in params.yaml: no code defaults)."""
-    from robot.vision.markers import VisionConfig
-
-    return load_section(VisionConfig, "vision", params)
-
-
-def check_frame(image: np.ndarray, params: dict[str, Any]) -> list[Check]:
-    """Does the camera see every node marker and the board?"""
-    from robot.vision.markers import detect_blobs, detect_tags
-
-    cam = camera_config(params)
-    vcfg = vision_cfg(params)
+def check_frame(image: np.ndarray, cam: CameraConfig, vcfg: VisionConfig) -> list[Check]:
+    """Does the camera see every node marker and the board (``camera`` and ``vision`` of params)?"""
     out: list[Check] = []
     if image.shape[1] != cam.width or image.shape[0] != cam.height:
         out.append(Check(False, f"frame is {image.shape[1]}x{image.shape[0]}, params say {cam.width}x{cam.height}"))
@@ -57,13 +55,10 @@ def check_frame(image: np.ndarray, params: dict[str, Any]) -> list[Check]:
     return out
 
 
-def preflight(bench: Any, params: dict[str, Any], camera_wait_s: float = 5.0) -> list[Check]:
+def preflight(bench: Any, p: Params, camera_wait_s: float = 5.0) -> list[Check]:
     """The ``robot check`` list on an open bench: controller, protocol, calibration, status, camera,
-    markers. Only holds (no motion). A link failure is a failed check, not an exception."""
-    from robot.bench.serial import calibration_problem
-    from robot.motors.protocol import PROTOCOL_VERSION, Status
-    from robot.motors.transport import LinkError
-
+    markers (``p.camera``, ``p.vision``). Only holds (no motion). A link failure is a failed check, not an
+    exception."""
     r = bench.robot
     out: list[Check] = []
     try:
@@ -94,7 +89,7 @@ def preflight(bench: Any, params: dict[str, Any], camera_wait_s: float = 5.0) ->
                 out.append(Check(False, f"camera: no frame within {camera_wait_s} s"))
             else:
                 out.append(Check(True, f"camera: frame {frame.image.shape[1]}x{frame.image.shape[0]}"))
-                out.extend(check_frame(frame.image, params))
+                out.extend(check_frame(frame.image, p.camera, p.vision))
     except LinkError as e:
         out.append(Check(False, f"servo link: {e}"))
     return out
@@ -104,12 +99,10 @@ def failed(checks: list[Check]) -> list[Check]:
     return [c for c in checks if c.required and not c.ok]
 
 
-def live_mapping(bench: Any, params: dict[str, Any], n_frames: int = 8, timeout_s: float = 5.0) -> Any:
-    """Camera-to-table mapping from the board tags in a few live frames (the robot holds meanwhile)."""
-    from robot.session.meta import camera_matrix
-    from robot.vision.calibration import calibrate_from_images
-
-    cam = camera_config(params)
+def live_mapping(bench: Any, p: Params, n_frames: int = 8, timeout_s: float = 5.0) -> Any:
+    """Camera-to-table mapping from the board tags in a few live frames (the robot holds meanwhile);
+    ``p.camera`` and ``p.vision`` of the typed params."""
+    cam = p.camera
     images, last = [], -1
     t_end = time.monotonic() + timeout_s
     while len(images) < n_frames and time.monotonic() < t_end:
@@ -121,5 +114,5 @@ def live_mapping(bench: Any, params: dict[str, Any], n_frames: int = 8, timeout_
             last = f.frame_index
     if not images:
         raise RuntimeError(f"camera: no frame within {timeout_s} s")
-    return calibrate_from_images(images, cam, vision_cfg(params), camera_matrix(cam),
+    return calibrate_from_images(images, cam, p.vision, camera_matrix(cam),
                                  np.asarray(cam.dist, dtype=np.float64))

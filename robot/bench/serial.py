@@ -145,7 +145,7 @@ class BenchConfig:
         return p if p.is_absolute() else repo_root() / p
 
 
-def bench_config(params: dict[str, Any] | None = None) -> BenchConfig:
+def bench_config(params: dict[str, Any]) -> BenchConfig:
     """``bench:`` of params, checked against ``robot:`` (per-rack lists, poses in the rack range)."""
     cfg = load_section(BenchConfig, "bench", params)
     cfg.check_robot(robot_config(params))

@@ -22,6 +22,7 @@ from robot.bench.base import Bench
 from robot.config import CameraConfig, RobotConfig
 from robot.sim.camera import CameraRenderer
 from robot.sim.config import SimConfig
+from robot.sim.fidelity import oracle_jacobian
 from robot.sim.plant import Plant
 from robot.types import Event, Frame
 
@@ -169,6 +170,12 @@ class SimBench(Bench):
     def truth(self) -> np.ndarray:
         """Current true node poses (N+1, 3): validation and truth.parquet only."""
         return self.plant.node_poses()
+
+    def oracle_jacobian(self, q: np.ndarray, step_mm: float) -> np.ndarray:
+        """The plant's own central-difference Jacobian of its memoryless map at ``q`` (3N, 2N): what the
+        ORACLE Jacobian source (:class:`robot.control.sources.OracleSource`) asks the twin for; a reference
+        no real bench has (:func:`robot.sim.fidelity.oracle_jacobian`)."""
+        return oracle_jacobian(self.plant, q, step_mm)
 
     def set_obstacle(self, x_mm: float, y_mm: float, r_mm: float) -> None:
         self._obstacle = (float(x_mm), float(y_mm), float(r_mm))

@@ -19,6 +19,7 @@ import numpy as np
 
 from robot.cameras.base import Camera
 from robot.clock import Clock, LoopThread
+from robot.config import require
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,8 +35,6 @@ class CameraSourceConfig:
     loop_file: bool  # a video file restarts at its end instead of ending
 
     def validate(self, name: str = "bench.camera") -> None:
-        from robot.config import require
-
         require(self.lost_after_s > 0, f"{name}.lost_after_s", "seconds, > 0", self.lost_after_s)
         require(self.abort_after_s >= self.lost_after_s, f"{name}.abort_after_s",
                 f"seconds, >= lost_after_s ({self.lost_after_s})", self.abort_after_s)

@@ -13,6 +13,10 @@ import argparse
 import difflib
 import importlib
 import sys
+import tomllib
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as dist_version
+from pathlib import Path
 from typing import Any
 
 from robot.config import did_you_mean  # re-exported: the one suggestion of every unknown name
@@ -54,15 +58,9 @@ def unknown_options(parser: RobotParser, extra: list[str]) -> str:
 
 
 def version() -> str:
-    from importlib.metadata import PackageNotFoundError
-    from importlib.metadata import version as dist_version
-
     try:
         return dist_version("robot")
     except PackageNotFoundError:  # a source checkout that was never installed
-        import tomllib
-        from pathlib import Path
-
         return tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())["project"]["version"]
 
 

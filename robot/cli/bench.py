@@ -16,6 +16,7 @@ command line, a bench fault, or the robot not home; 128 + signum for a stop sign
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -23,11 +24,31 @@ from typing import Any
 
 import numpy as np
 
+from robot.bench import factory  # the module (factory.open_bench ...): tests stand in for its functions
+from robot.bench.base import BenchFault
+from robot.bench.emulated import EmulatedRig
+from robot.bench.preflight import PreflightError, preflight
+from robot.bench.serial import BenchConfig
 from robot.bench.signals import OperatorStop, stops_on_signals
 from robot.cli.exits import EXIT_FAIL, EXIT_FAULT, EXIT_OK, EXIT_USAGE, stop_code
 from robot.cli.hints import with_flags
-from robot.config import ParamsError, repo_root, robot_config
-from robot.params import load_checked
+from robot.cli.progress import StepBar
+from robot.config import ParamsError, did_you_mean, repo_root
+from robot.data.babbling import generate_schedule
+from robot.data.recording import record_on_bench
+from robot.experiments import bench_summary as eval_summary  # modules: tests stand in for run_item,
+from robot.experiments import evaluation  # open_hardware and summarise_bench_eval
+from robot.experiments.registry import controller_specs, spec_by_name
+from robot.experiments.targets import LEVELS
+from robot.io import to_jsonable, write_json_atomic
+from robot.kinematics import RackBounds
+from robot.motors.calibration import CalibrationError, ServoCalibration, calibrate_at_reference
+from robot.motors.ports import find_ports
+from robot.motors.servo_controller import ServoController
+from robot.motors.transport import LinkError, SerialLink
+from robot.params import Params, load_checked
+from robot.session import session_meta
+from robot.tracking import ensure_store
 
 
 class _Help(argparse.HelpFormatter):
@@ -44,10 +65,8 @@ class _Help(argparse.HelpFormatter):
 def _bench_arg(text: str) -> str:
     """argparse type of ``--bench``: a servo bench of :mod:`robot.bench.factory` (old names read with a
     deprecation line; ``twin`` has no servo link: a usage error saying so)."""
-    from robot.bench.factory import servo_bench_kind
-
     try:
-        return servo_bench_kind(text, "--bench")
+        return factory.servo_bench_kind(text, "--bench")
     except ParamsError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 
@@ -65,15 +84,15 @@ def _common(p: argparse.ArgumentParser) -> None:
                    "bench.emulator.time_scale)")
 
 
-def _params(args: argparse.Namespace) -> dict[str, Any]:
-    """The whole params tree, validated (a bad knob: :class:`ParamsError` naming its dotted key)."""
-    params = load_checked(args.params) if getattr(args, "params", None) else load_checked()
+def _params(args: argparse.Namespace) -> Params:
+    """The whole params tree, validated and typed (a bad knob: :class:`ParamsError` naming its dotted key)."""
+    p = load_checked(args.params) if getattr(args, "params", None) else load_checked()
     ts = getattr(args, "time_scale", None)
     if ts is not None and not (np.isfinite(ts) and ts > 0):
         raise ParamsError(f"--time-scale: simulated s per wall s, must be > 0, got {ts!r}")
     if ts is not None and args.bench != "emulator":
         raise ParamsError(f"--time-scale: only for --bench emulator (the {args.bench} bench runs in real time)")
-    return params
+    return p
 
 
 def _params_error(e: ParamsError) -> int:
@@ -81,13 +100,11 @@ def _params_error(e: ParamsError) -> int:
     return EXIT_USAGE
 
 
-def _rig(args: argparse.Namespace, params: dict[str, Any], cfg: Any) -> Any:
+def _rig(args: argparse.Namespace, p: Params, cfg: BenchConfig) -> EmulatedRig | None:
     """The emulated rig (no camera) for ``--bench emulator``, else None (the robot)."""
-    from robot.bench.emulated import EmulatedRig
-
     if args.bench != "emulator":
         return None
-    return EmulatedRig(params, cfg.emulator, cfg.watchdog_ms, with_camera=False, time_scale=args.time_scale)
+    return EmulatedRig(p, cfg.emulator, cfg.watchdog_ms, with_camera=False, time_scale=args.time_scale)
 
 
 def _say(ok: bool, what: str) -> None:
@@ -97,22 +114,18 @@ def _say(ok: bool, what: str) -> None:
 # --------------------------------------------------------------------------- find-port
 
 
-def _servo_params(args: argparse.Namespace) -> tuple[dict[str, Any], Any, int]:
+def _servo_params(args: argparse.Namespace) -> tuple[Params, BenchConfig, int]:
     """(params, the serial bench's config, rack count) for the commands that talk to the servo controller."""
-    from robot.bench.serial import bench_config
-
-    params = _params(args)
-    return params, bench_config(params), 2 * robot_config(params).n_segments
+    p = _params(args)
+    return p, p.bench, 2 * p.robot.n_segments
 
 
 def cmd_find_port(args: argparse.Namespace) -> int:
-    from robot.motors.ports import find_ports
-
     try:
-        params, cfg, n_racks = _servo_params(args)
+        p, cfg, n_racks = _servo_params(args)
     except ParamsError as e:
         return _params_error(e)
-    rig = _rig(args, params, cfg)
+    rig = _rig(args, p, cfg)
     try:
         cands = [rig.port] if rig else None
         print("probing serial ports for the servo controller:" if rig is None else f"emulator on {rig.port}:")
@@ -137,11 +150,11 @@ def cmd_find_port(args: argparse.Namespace) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     try:
-        params, cfg, n_racks = _servo_params(args)
+        p, cfg, n_racks = _servo_params(args)
     except ParamsError as e:
         return _params_error(e)
     path = Path(args.calibration) if args.calibration else cfg.calibration_path(args.bench == "emulator")
-    rig = _rig(args, params, cfg)
+    rig = _rig(args, p, cfg)
     try:
         cal = _read_calibration(args, cfg, rig, n_racks)
     finally:
@@ -155,13 +168,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _read_calibration(args: argparse.Namespace, cfg: Any, rig: Any, n_racks: int) -> Any:
+def _read_calibration(args: argparse.Namespace, cfg: BenchConfig, rig: EmulatedRig | None,
+                      n_racks: int) -> ServoCalibration | None:
     """Read the servos in the reference pose (nothing moves); None (said why) when no controller answers."""
-    from robot.motors.calibration import calibrate_at_reference
-    from robot.motors.ports import find_ports
-    from robot.motors.servo_controller import ServoController
-    from robot.motors.transport import LinkError, SerialLink
-
     port = rig.port if rig else (args.port or cfg.port)
     if port == "auto":
         found = find_ports(cfg.serial(), n_racks)
@@ -188,21 +197,15 @@ def _read_calibration(args: argparse.Namespace, cfg: Any, rig: Any, n_racks: int
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from robot.bench.factory import open_bench
-    from robot.bench.preflight import preflight, vision_cfg
-    from robot.motors.calibration import CalibrationError
-    from robot.motors.transport import LinkError
-
     try:
-        params = _params(args)
-        robot = robot_config(params)
-        vision_cfg(params)
+        p = _params(args)
+        robot = p.robot
     except ParamsError as e:
         return _params_error(e)
     print(f"checking the {'emulated ' if args.bench == 'emulator' else ''}bench ({robot.n_segments} segments, "
           f"{2 * robot.n_segments} racks):")
     try:
-        bench = open_bench(args.bench, params, args.port, args.calibration, with_camera=not args.no_camera,
+        bench = factory.open_bench(args.bench, p, args.port, args.calibration, with_camera=not args.no_camera,
                            camera_source=args.camera, time_scale=args.time_scale)
     except CalibrationError as e:
         _say(False, with_flags(f"servo calibration: {e}", args))
@@ -211,7 +214,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         _say(False, f"servo controller: {e}")
         return EXIT_FAIL
     try:
-        checks = preflight(bench, params, args.camera_wait_s)
+        checks = preflight(bench, p, args.camera_wait_s)
     finally:
         bench.close(return_home=False)
     for c in checks:
@@ -235,26 +238,13 @@ def _positive_float(text: str) -> float:
     return v
 
 
-def _bench_dir(params: dict[str, Any]) -> str:
-    """``collect.bench_dir``: the DVC-tracked folder of bench sessions (``collect.source: bench`` reads it)."""
-    node = params.get("collect")
-    if not isinstance(node, dict) or not isinstance(node.get("bench_dir"), str):
-        raise ParamsError("collect.bench_dir: missing key (the folder `robot record` writes sessions into)")
-    return node["bench_dir"]
-
-
-def _open_moving_bench(args: argparse.Namespace, params: dict[str, Any]) -> Any:
+def _open_moving_bench(args: argparse.Namespace, p: Params) -> Any:
     """Open the bench for a command that moves the robot after the ``robot check`` list passed, or say
     why not (None, nothing moved): no or a rejected servo calibration, a controller that does not
     answer (by port), a camera that shows no board or markers."""
-    from robot.bench.factory import open_checked
-    from robot.bench.preflight import PreflightError
-    from robot.motors.calibration import CalibrationError
-    from robot.motors.transport import LinkError
-
     print("checks before anything moves (robot check):", flush=True)
     try:
-        return open_checked(args.bench, params, report=lambda c: _say(c.ok, c.message), port=args.port,
+        return factory.open_checked(args.bench, p, report=lambda c: _say(c.ok, c.message), port=args.port,
                             calibration=args.calibration, camera_source=args.camera, time_scale=args.time_scale)
     except CalibrationError as e:
         print(with_flags(f"refusing to move: {e}", args), file=sys.stderr)
@@ -285,21 +275,12 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def _record_plan(args: argparse.Namespace) -> dict[str, Any]:
-    """Everything ``robot record`` needs before it opens the bench: params, the schedule, the folder."""
-    import dataclasses
-
-    from robot.bench.serial import bench_config
-    from robot.config import camera_config, load_section
-    from robot.data.babbling import BabblingConfig, generate_schedule
-    from robot.kinematics import RackBounds
-    from robot.session import SessionConfig
-
-    params = _params(args)
-    robot = robot_config(params)
-    cfg = bench_config(params)
-    bab = load_section(BabblingConfig, "collect.babbling", params)
-    plan = {"params": params, "robot": robot, "cfg": cfg, "scfg": load_section(SessionConfig, "session", params),
-            "cam": camera_config(params), "out_root": Path(args.out) if args.out else repo_root() / _bench_dir(params)}
+    """Everything ``robot record`` needs before it opens the bench: params, the schedule, the folder
+    (``collect.bench_dir``, the DVC-tracked folder ``collect.source: bench`` reads, unless ``--out``)."""
+    p = _params(args)
+    robot, cfg, bab = p.robot, p.bench, p.collect.babbling
+    plan = {"params": p, "robot": robot, "cfg": cfg, "scfg": p.session, "cam": p.camera,
+            "out_root": Path(args.out) if args.out else repo_root() / p.collect.bench_dir}
     fraction = {"walk": 0.0, "probe": 1.0}.get(args.policy)
     if fraction is not None:
         bab = dataclasses.replace(bab, probe=dataclasses.replace(bab.probe, fraction=fraction))
@@ -315,11 +296,6 @@ def _record_plan(args: argparse.Namespace) -> dict[str, Any]:
 
 def _record(args: argparse.Namespace, plan: dict[str, Any], bench: Any) -> int:
     """Play the schedule on the checked bench into a new session folder; print how it ended."""
-    from robot.cli.progress import StepBar
-    from robot.data.recording import record_on_bench
-    from robot.io import to_jsonable
-    from robot.session import session_meta
-
     sched, steps = plan["sched"], plan["steps"]
     meta_extra = bench.session_metadata()
     source = meta_extra["source"]
@@ -376,57 +352,48 @@ def _comma(text: str) -> list[str]:
     return [x.strip() for x in text.split(",") if x.strip()]
 
 
-def bench_eval_params(args: argparse.Namespace, params: dict[str, Any]) -> dict[str, Any]:
-    """params.yaml with the command line applied: what runs is what the MLflow runs log."""
-    from robot.config import deep_merge
-
-    ev = params.get("evaluate") or {}
-    tr, over = dict(ev.get("tracking") or {}), {}
+def bench_eval_params(args: argparse.Namespace, p: Params) -> Params:
+    """``p`` with the command line applied (:meth:`robot.params.Params.with_overrides`, validated again): what runs
+    is what the MLflow runs log."""
+    over: dict[str, Any] = {}
     if args.steps is not None:
-        tr["steps"] = args.steps
-        tr["steady_window"] = min(int(tr.get("steady_window", args.steps)), args.steps)
-        over.update(gating={"steps": args.steps}, obstacle={"steps": args.steps})
+        over.update({"evaluate.tracking.steps": args.steps,
+                     "evaluate.tracking.steady_window": min(int(p.evaluate.tracking.steady_window), args.steps),
+                     "evaluate.gating.steps": args.steps, "evaluate.obstacle.steps": args.steps})
     if args.targets is not None:
-        tr["targets_per_level"] = args.targets
+        over["evaluate.tracking.targets_per_level"] = args.targets
     if args.levels:
-        tr["levels"] = _comma(args.levels)
+        over["evaluate.tracking.levels"] = _comma(args.levels)
     if args.seeds:
-        tr["seeds"] = [int(x) for x in _comma(args.seeds)]
-    bench: dict[str, Any] = {}
-    sim = args.bench == "emulator"
+        over["evaluate.tracking.seeds"] = [int(x) for x in _comma(args.seeds)]
+    over["evaluate.bench"] = args.bench
     if args.port:
-        bench["port"] = args.port
+        over["bench.port"] = args.port
     if args.calibration:
-        bench.update({"emulator": {"calibration_file": args.calibration}} if sim else {"calibration_file": args.calibration})
+        over["bench.emulator.calibration_file" if args.bench == "emulator" else "bench.calibration_file"] = \
+            args.calibration
     if args.time_scale is not None:
-        bench.setdefault("emulator", {})["time_scale"] = args.time_scale
+        over["bench.emulator.time_scale"] = args.time_scale
     if args.camera:
-        bench["camera"] = {"source": args.camera}
-    return deep_merge(params, {"evaluate": {**over, "tracking": tr, "bench": args.bench},
-                               "bench": bench})
+        over["bench.camera.source"] = args.camera
+    return p.with_overrides(over)
 
 
-def _bench_eval_plan(args: argparse.Namespace, usage: Any) -> tuple[dict[str, Any], list, list[str], dict]:
+def _bench_eval_plan(args: argparse.Namespace, usage: Any) -> tuple[Params, list, list[str], dict]:
     """Parse and check everything that does not need the bench; a bad name is a usage error (exit 2)."""
-    from robot.cli import did_you_mean
-    from robot.experiments.config import evaluate_config
-    from robot.experiments.evaluation import TASKS
-    from robot.experiments.registry import controller_specs, spec_by_name
-    from robot.experiments.targets import LEVELS
-
     tasks = _comma(args.tasks)
-    bad = [t for t in tasks if t not in TASKS]
+    known = evaluation.TASKS
+    bad = [t for t in tasks if t not in known]
     if bad or not tasks:
-        usage(f"--tasks: unknown task {bad[0] if bad else '(none)'!r} (choose from {', '.join(TASKS)})"
-              + (did_you_mean(bad[0], TASKS) if bad else ""))
+        usage(f"--tasks: unknown task {bad[0] if bad else '(none)'!r} (choose from {', '.join(known)})"
+              + (did_you_mean(bad[0], known) if bad else ""))
     bad = [lv for lv in _comma(args.levels or "") if lv not in LEVELS]
     if bad:
         usage(f"--levels: unknown level {bad[0]!r} (choose from {', '.join(LEVELS)}){did_you_mean(bad[0], LEVELS)}")
     try:
-        params = bench_eval_params(args, _params(args))
-        specs = controller_specs(params)
+        p = bench_eval_params(args, _params(args))  # validated again: a bad value names its key
+        specs = controller_specs(p)
         chosen = [spec_by_name(specs, c) for c in _comma(args.controllers)]
-        evaluate_config(params)
     except KeyError as e:
         bad = [c for c in _comma(args.controllers) if c.lower() not in {k.lower() for k in specs}]
         usage(f"--controllers: {e.args[0]}" + (did_you_mean(bad[0], specs) if bad else ""))
@@ -436,19 +403,14 @@ def _bench_eval_plan(args: argparse.Namespace, usage: Any) -> tuple[dict[str, An
         usage("--controllers: name at least one controller")
     models = Path(args.models) if args.models else None
     paths = {s.label: s.model_path(models) for s in chosen}
-    return params, chosen, tasks, paths
+    return p, chosen, tasks, paths
 
 
-def _checked_hardware(params: dict[str, Any], args: argparse.Namespace) -> Any:
+def _checked_hardware(p: Params, args: argparse.Namespace) -> Any:
     """``evaluate.bench`` opened after the ``robot check`` list passed, or the exit code saying why not
     (nothing moved): 1 a check or the calibration failed, 2 bad params, 128 + signum a stop signal."""
-    from robot.bench.preflight import PreflightError
-    from robot.experiments.evaluation import open_hardware
-    from robot.motors.calibration import CalibrationError
-    from robot.motors.transport import LinkError
-
     try:
-        return open_hardware(params, report=lambda c: _say(c.ok, with_flags(c.message, args)))
+        return evaluation.open_hardware(p, report=lambda c: _say(c.ok, with_flags(c.message, args)))
     except CalibrationError as e:
         print(with_flags(f"refusing to move: {e}", args), file=sys.stderr)
     except (LinkError, OSError, PreflightError) as e:
@@ -476,23 +438,15 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     controller/task/bench, params as they ran) and writes ``<out>/<LABEL>/<task>/`` in the stage's
     layout. A fault fails the running item's run with the reason and stops the evaluation.
     """
-    from robot.bench.base import BenchFault
-    from robot.cli.progress import StepBar
-    from robot.experiments.bench_summary import summarise_bench_eval
-    from robot.experiments.config import evaluate_config
-    from robot.experiments.evaluation import episodes_of, run_item, task_steps
-    from robot.io import write_json_atomic
-    from robot.tracking import ensure_store
-
-    params, specs, tasks, paths = _bench_eval_plan(args, args.usage_error)
+    p, specs, tasks, paths = _bench_eval_plan(args, args.usage_error)
     for label, path in paths.items():
         if path is not None and not path.exists():
             print(f"{label}: no trained model at {path} (run `dvc repro` first, or pass --models)", file=sys.stderr)
             return EXIT_FAIL
-    cfg = evaluate_config(params)
+    cfg = p.evaluate
     print(f"bench-eval on the {cfg.bench} bench: {', '.join(s.label for s in specs)} × {', '.join(tasks)}; "
           "preflight:", flush=True)
-    hw = _checked_hardware(params, args)
+    hw = _checked_hardware(p, args)
     if isinstance(hw, int):
         return hw
     if not args.no_mlflow:
@@ -503,9 +457,9 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
     try:
         for spec in specs:
             for task in tasks:
-                with StepBar(episodes_of(cfg, task) * task_steps(cfg, task), f"{spec.label} {task}",
-                             enabled=not args.no_progress) as bar:
-                    res = run_item(spec, task, params, out_dir / spec.label / task, mlflow_on=not args.no_mlflow,
+                with StepBar(evaluation.episodes_of(cfg, task) * evaluation.task_steps(cfg, task),
+                             f"{spec.label} {task}", enabled=not args.no_progress) as bar:
+                    res = evaluation.run_item(spec, task, p, out_dir / spec.label / task, mlflow_on=not args.no_mlflow,
                                    stage="bench-eval", hardware=hw, model_path=paths[spec.label],
                                    progress=bar.episode_step)
                 index["items"].append({"controller": spec.label, "task": task, "summary": res.get("summary"),
@@ -525,7 +479,7 @@ def cmd_bench_eval(args: argparse.Namespace) -> int:
         print("NOT HOME: the robot could not return home and holds where it is", file=sys.stderr)
         rc = EXIT_FAULT
     if rc == EXIT_OK:
-        print(f"wrote {out_dir / 'bench_eval.json'}\n{summarise_bench_eval(out_dir, index['items'])}")
+        print(f"wrote {out_dir / 'bench_eval.json'}\n{eval_summary.summarise_bench_eval(out_dir, index['items'])}")
     return rc
 
 

@@ -9,11 +9,14 @@ session.json. Reader errors name the file at fault and exit with status 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
 from pathlib import Path
 from typing import Any
+
+from robot.config import ParamsError
 
 
 def register(subparsers: Any, name: str) -> None:
@@ -29,8 +32,7 @@ def register(subparsers: Any, name: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Exit codes: 0 curated; 2 a broken session, a bad params file or option (one line naming it)."""
-    from robot.config import ParamsError
-    from robot.session import SessionError
+    from robot.session import SessionError  # the session package (pandas): loaded only when the command runs
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     try:
@@ -44,16 +46,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _curate(args: argparse.Namespace) -> dict[str, Any]:
-    import dataclasses
-
-    from robot.config import ParamsError, camera_config
-    from robot.data.curation import Calibration, curate_session, curation_config, require_curatable
-    from robot.data.curation_perception import _camera_cfg, _vision_cfg
+    # the library (pandas, cv2) and the root params model (every section): loaded only when the command
+    # runs, so `robot --help` stays fast (robot/cli/__init__.py imports every command module)
+    from robot.data.curation import Calibration, curate_session, require_curatable
     from robot.params import load_checked
     from robot.session import SessionError, read_session
+    from robot.session.meta import session_camera_config
+    from robot.vision import calibrate_camera
 
-    params = load_checked()
-    cfg = curation_config(params)
+    p = load_checked()
+    cfg = p.curate
     if args.workers is not None:
         if args.workers < 0:
             raise ParamsError(f"--workers: processes, >= 0 (0: all cores), got {args.workers}")
@@ -63,16 +65,15 @@ def _curate(args: argparse.Namespace) -> dict[str, Any]:
     except (ValueError, OSError) as e:  # json.JSONDecodeError is a ValueError
         raise SessionError(f"--calibration {args.calibration}: {e}") from e
     if calibration.camera is None:
-        from robot.vision import calibrate_camera
-
         sess = read_session(args.session_dir)
         require_curatable(sess)
-        cam = _camera_cfg(sess.meta, params) if sess is not None else camera_config(params)
+        cam = session_camera_config(sess.meta, p.camera)
         try:
-            mapping = calibrate_camera([args.session_dir], cam, _vision_cfg(params))
+            mapping = calibrate_camera([args.session_dir], cam, p.vision)
         except ValueError as e:  # too few board tags seen: a property of the session, not a bug
             raise SessionError(f"{args.session_dir}: camera calibration from the session's own board tags "
                                f"failed ({e}); pass --calibration DIR with a camera.json") from e
         calibration.camera = mapping.to_dict()
         calibration.source["camera"] = f"fitted from {args.session_dir} (board tags)"
-    return curate_session(args.session_dir, args.out, cfg, calibration, params, progress=not args.no_progress)
+    return curate_session(args.session_dir, args.out, cfg, calibration, camera=p.camera, vision=p.vision,
+                          difficulty=p.difficulty, progress=not args.no_progress)

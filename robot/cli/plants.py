@@ -16,7 +16,6 @@ from robot.experiments.plants import (
     collect_sweep,
     draw_plants,
     plant_overrides,
-    plants_config,
     run_sweep,
     sweep_names,
     write_summary,
@@ -33,16 +32,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweep", help="sweep id for --run/--queue (default: the time)")
     args = ap.parse_args(argv)
     root = workdir_root()
-    params = load_checked()
-    cfg = plants_config(params)
+    p = load_checked()
+    cfg = p.plants
     sweep = args.summarise or args.sweep or dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     if not (args.run or args.queue or args.summarise):
-        for name, values in zip(sweep_names(cfg, sweep), draw_plants(cfg, params["sim"]["plant"])):
+        # the plants are drawn around sim.plant as read (the -S overrides are of the raw tree)
+        for name, values in zip(sweep_names(cfg, sweep), draw_plants(cfg, p.raw["sim"]["plant"])):
             print(name, " ".join(f"-S {o}" for o in plant_overrides(values, cfg, root)))
         return 0
     records = None
     if args.run or args.queue:
-        records = run_sweep(root, params, sweep, queue=args.queue)
+        records = run_sweep(root, p, sweep, queue=args.queue)
         if args.queue:
             print(f"queued; run them with `dvc queue start -j N`, then "
                   f"`python -m robot.cli.plants --summarise {sweep}`")

@@ -6,6 +6,9 @@ import logging
 import sys
 from typing import Any
 
+from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
+
 
 def console_loggers() -> list[logging.Logger]:
     """Every logger that writes to the terminal itself (root, and libraries with their own handler: mlflow)."""
@@ -20,15 +23,11 @@ class StepBar:
     :meth:`counting` wraps a bench so that each ``wait_next_step`` is one step (recording)."""
 
     def __init__(self, total: int, desc: str, enabled: bool = True) -> None:
-        from tqdm import tqdm
-
         self.bar = tqdm(total=total, desc=desc, unit="step", file=sys.stderr, disable=not enabled,
                         dynamic_ncols=True, mininterval=0.5)
         self._where: Any = None
 
     def __enter__(self) -> StepBar:
-        from tqdm.contrib.logging import logging_redirect_tqdm
-
         # log lines (MLflow's, alembic's, ours) go above the bar instead of into it
         self._logs = logging_redirect_tqdm(loggers=console_loggers())
         self._logs.__enter__()

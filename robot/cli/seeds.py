@@ -11,7 +11,6 @@ import sys
 
 from robot.config import workdir_root
 from robot.params import load_checked
-from robot.studies.config import seeds_config
 from robot.studies.seeds import describe, run_study
 
 
@@ -20,13 +19,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", action="store_true", help="train, evaluate and summarise (else: print the plan)")
     ap.add_argument("--no-mlflow", action="store_true", help="no MLflow runs")
     args = ap.parse_args(argv)
-    root, params = workdir_root(), load_checked()
-    print(describe(root, params))
+    root, p = workdir_root(), load_checked()
+    print(describe(root, p))
     if not args.run:
         return 0
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    summary = run_study(root, params, mlflow_on=not args.no_mlflow)
-    print(f"seeds: wrote {seeds_config(params).summary} ({summary['meta']['wall_s']:.0f} s)")
+    summary = run_study(root, p, mlflow_on=not args.no_mlflow)
+    print(f"seeds: wrote {p.seeds.summary} ({summary['meta']['wall_s']:.0f} s)")
     return 0
 
 

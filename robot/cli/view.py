@@ -26,10 +26,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pandas as pd
 
 from robot.cli.exits import EXIT_OK, EXIT_USAGE
+from robot.config import ParamsError, repo_root
+from robot.params import load_checked
+from robot.session import SessionError, read_session
+from robot.vision.markers import VisionConfig, detect_tags
 
 APP_ID = "robot-session"
 KEPT, DROPPED = (40, 200, 80), (220, 60, 60)
@@ -60,7 +65,7 @@ def _seconds(t_ns: Any, t0: int) -> np.ndarray:
 
 def _send_scalars(rec: Any, prefix: str, table: pd.DataFrame, t0: int, index: str | None) -> list[str]:
     """One scalar series per rack column (``q_cmd_1L`` → ``<prefix>/1L``), all rows in one call each."""
-    import rerun as rr
+    import rerun as rr  # rerun: loaded only when a recording is written (`robot --help` stays fast)
 
     cols = [c for c in table.columns if c.startswith(("q_cmd_", "q_meas_"))]
     times = [rr.TimeColumn("time", duration=_seconds(table["t_ns"], t0))]
@@ -75,7 +80,7 @@ def _send_scalars(rec: Any, prefix: str, table: pd.DataFrame, t0: int, index: st
 
 
 def _log_events(rec: Any, events: pd.DataFrame, t0: int) -> int:
-    import rerun as rr
+    import rerun as rr  # rerun: loaded only when a recording is written (`robot --help` stays fast)
 
     for t_ns, kind, details in zip(events["t_ns"], events["kind"], events["details"]):
         rec.set_time("time", duration=float(_seconds(t_ns, t0)))
@@ -89,7 +94,7 @@ def _backbone(row: Any, n: int) -> np.ndarray:
 
 
 def _log_truth(rec: Any, truth: pd.DataFrame, n: int, t0: int) -> None:
-    import rerun as rr
+    import rerun as rr  # rerun: loaded only when a recording is written (`robot --help` stays fast)
 
     for row in truth.itertuples(index=False):
         rec.set_time("time", duration=float(_seconds(row.t_ns, t0)))
@@ -98,7 +103,7 @@ def _log_truth(rec: Any, truth: pd.DataFrame, n: int, t0: int) -> None:
 
 
 def _log_curated_frames(rec: Any, poses: pd.DataFrame, n: int, t0: int) -> None:
-    import rerun as rr
+    import rerun as rr  # rerun: loaded only when a recording is written (`robot --help` stays fast)
 
     for row in poses.to_dict("records"):
         rec.set_time("time", duration=float(_seconds(row["t_ns"], t0)))
@@ -114,7 +119,7 @@ def _log_curated_frames(rec: Any, poses: pd.DataFrame, n: int, t0: int) -> None:
 
 
 def _log_curated_steps(rec: Any, steps: pd.DataFrame, t0: int) -> int:
-    import rerun as rr
+    import rerun as rr  # rerun: loaded only when a recording is written (`robot --help` stays fast)
 
     excluded = steps[steps["excluded"].astype(bool)]
     for row in excluded.itertuples(index=False):
@@ -138,7 +143,7 @@ def curation_summary_md(poses: pd.DataFrame, steps: pd.DataFrame | None) -> str:
 
 
 def _log_curated(rec: Any, folder: Path, n: int, t0: int) -> dict[str, int]:
-    import rerun as rr
+    import rerun as rr  # rerun: loaded only when a recording is written (`robot --help` stays fast)
 
     poses = pd.read_parquet(folder / "poses.parquet")
     steps = pd.read_parquet(folder / "steps.parquet") if (folder / "steps.parquet").is_file() else None
@@ -156,8 +161,7 @@ def _tag_strips(tags: dict[int, Any], name: Any) -> tuple[list[np.ndarray], list
 
 def _log_video(rec: Any, session: Any, t0: int, every: int, detect: Any | None) -> int:
     """Every ``every``-th received frame as JPEG, with the detected tags' outlines when ``detect``."""
-    import cv2
-    import rerun as rr
+    import rerun as rr  # rerun: loaded only when a recording is written (`robot --help` stays fast)
 
     stamps = dict(zip(session.frames["frame_index"], session.frames["t_ns"]))
     n = 0
@@ -173,13 +177,10 @@ def _log_video(rec: Any, session: Any, t0: int, every: int, detect: Any | None) 
     return n
 
 
-def tag_detector(meta: dict[str, Any], params: dict[str, Any]) -> Any:
-    """image → (outlines, labels) of the session's node and board tags (families and ids from session.json)."""
-    from robot.config import load_section
-    from robot.vision import VisionConfig
-    from robot.vision.markers import detect_tags
-
-    cam, vcfg = meta["camera"], load_section(VisionConfig, "vision", params)
+def tag_detector(meta: dict[str, Any], vcfg: VisionConfig) -> Any:
+    """image → (outlines, labels) of the session's node and board tags (families and ids from session.json;
+    detection knobs ``vision`` of params)."""
+    cam = meta["camera"]
     nodes = {int(i): k for k, i in enumerate(cam["node_tag_ids"])}
     board = {int(i) for i in cam["board"]}
 
@@ -194,12 +195,11 @@ def tag_detector(meta: dict[str, Any], params: dict[str, Any]) -> Any:
     return detect
 
 
-def write_recording(session_dir: Path, out: Path, params: dict[str, Any], curated: Path | None = None,
+def write_recording(session_dir: Path, out: Path, vision: VisionConfig, curated: Path | None = None,
                     every: int = 1, detect: bool = True) -> dict[str, Any]:
-    """Write ``out`` (.rrd) for the session in ``session_dir``; returns what went in (counts)."""
-    import rerun as rr
-
-    from robot.session import read_session
+    """Write ``out`` (.rrd) for the session in ``session_dir`` (tags detected with ``vision``, the params'
+    section); returns what went in (counts)."""
+    import rerun as rr  # rerun: loaded only when a recording is written (`robot --help` stays fast)
 
     s = read_session(session_dir)
     n = s.n_segments
@@ -217,7 +217,7 @@ def write_recording(session_dir: Path, out: Path, params: dict[str, Any], curate
     what["events"] = _log_events(rec, s.events, t0)
     if s.truth is not None and len(s.truth):
         _log_truth(rec, s.truth, n, t0)
-    what["frames"] = _log_video(rec, s, t0, every, tag_detector(s.meta, params) if detect else None)
+    what["frames"] = _log_video(rec, s, t0, every, tag_detector(s.meta, vision) if detect else None)
     if curated is not None:
         what.update(_log_curated(rec, curated, n, t0))
     rec.flush()
@@ -226,18 +226,14 @@ def write_recording(session_dir: Path, out: Path, params: dict[str, Any], curate
 
 
 def run(args: argparse.Namespace) -> int:
-    from robot.config import ParamsError, repo_root
-    from robot.params import load_checked
-    from robot.session import SessionError
-
     try:
-        params = load_checked()
+        p = load_checked()
         sid = json.loads((args.session_dir / "session.json").read_text())["id"]
         curated = args.curated or (repo_root() / "data" / "curated" / sid)
         if args.curated is not None and not (curated / "poses.parquet").is_file():
             raise SessionError(f"{curated}: no poses.parquet (robot curate SESSION --out DIR writes one)")
         out = args.out or repo_root() / "reports" / "view" / f"{sid}.rrd"
-        what = write_recording(args.session_dir, out, params, curated if (curated / "poses.parquet").is_file() else None,
+        what = write_recording(args.session_dir, out, p.vision, curated if (curated / "poses.parquet").is_file() else None,
                                args.every, not args.no_detect)
     except (SessionError, ParamsError, OSError, KeyError, ValueError) as e:
         print(f"robot view: {e}", file=sys.stderr)

@@ -14,7 +14,7 @@ _CONTROLLER_NAMES = ("ControlOutput", "ShapeController", "StepDiagnostics")
 
 def __getattr__(name: str) -> Any:
     if name in _CONTROLLER_NAMES:
-        from robot.control import controller
+        from robot.control import controller  # torch: loaded on first use of a controller name (PEP 562)
 
         return getattr(controller, name)
     raise AttributeError(f"module 'robot.control' has no attribute {name!r}")

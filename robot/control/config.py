@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Literal
 
-from robot.config import ParamsError, load_params, load_section
+from robot.config import ParamsError, load_section
 from robot.control.online import Actuation
 
 
@@ -64,10 +64,11 @@ class ModelLessConfig:
     Both learn from informative frame pairs only: partial, repeated and gapped frames break the
     chain; Δq passes the actuation's play; a pair counts where PCC's predicted motion exceeds
     ``deadband_z`` × the frame-pair noise that vision and near-neutral slip make. The actuation
-    numbers are not knobs here: :func:`control_config` reads them from ``sim.plant`` (the robot's
-    identified model) into ``actuation``. MODEL_LESS: the whole J by RLS with directional
-    forgetting ``forgetting``, started at J_phy(q0) worth ``prior_sd``, kept within
-    ``trust_radius`` (relative, per column) of J_phy(q) in proportion to its evidence.
+    numbers are not knobs here: the experiments layer derives them from ``sim.plant`` (the robot's
+    identified model) into ``actuation`` (:func:`robot.experiments.registry.control_with_actuation`). MODEL_LESS: the
+    whole J by RLS with directional forgetting ``forgetting``, started at J_phy(q0) worth
+    ``prior_sd``, kept within ``trust_radius`` (relative, per column) of J_phy(q) in proportion to
+    its evidence.
     PHY-KF: ``kalman``."""
 
     prior_sd: float  # MODEL_LESS: sd of each entry of the initial estimate J_phy(q0) (mm/mm)
@@ -78,7 +79,7 @@ class ModelLessConfig:
     max_gap_steps: int  # a pair of frames more control steps apart breaks the chain (stalled camera)
     max_dp_mm: float  # a node moving more than this within one frame pair is a vision glitch: skipped
     kalman: KalmanConfig
-    actuation: Actuation | None = None  # resolved from sim.plant by control_config (never in params.yaml)
+    actuation: Actuation | None = None  # from sim.plant by the registry's control_with_actuation (never in params.yaml)
 
     def validate(self, name: str = "control.model_less") -> None:
         if self.prior_sd <= 0 or not 0 < self.forgetting <= 1 or self.trust_radius < 0:
@@ -87,31 +88,6 @@ class ModelLessConfig:
             raise ParamsError(f"{name}: deadband_z >= 0, vision_sd_mm > 0, max_gap_steps >= 1, max_dp_mm > 0")
         if self.actuation is not None and not isinstance(self.actuation, Actuation):
             raise ParamsError(f"{name}.actuation: derived from sim.plant, not a params key")
-
-
-def actuation_model(params: dict[str, Any], ml: ModelLessConfig) -> Actuation:
-    """The actuation dead-band's numbers from ``sim.plant`` (E6 actuators, E5 neutral slip; an effect
-    that is off contributes nothing), ``sim.capture`` (frame timing jitter) and ``camera.fps``:
-    derived, not tuned (docs/control.md)."""
-    from robot.sim.config import plant_config
-
-    pc = plant_config(params)
-    a, s = pc.actuators, pc.neutral_slip
-    fps = (params.get("camera") or {}).get("fps")
-    if not isinstance(fps, (int, float)) or not fps > 0:
-        raise ParamsError("camera.fps: must be positive (the frame period sets the slip noise of a frame pair)")
-    return Actuation(
-        backlash_mm=a.backlash_mm if a.enabled else 0.0, quantum_mm=a.quantum_mm if a.enabled else 0.0,
-        slip_mm=s.translation_mm if s.enabled else 0.0, slip_curvature_rad=s.curvature_rad if s.enabled else 0.0,
-        slip_width_rad=s.width_rad, slip_correlation_s=s.correlation_s, frame_s=1.0 / float(fps),
-        timing_rel=sim_capture_jitter_ms(params) * 1e-3 * float(fps), vision_sd_mm=ml.vision_sd_mm)
-
-
-def sim_capture_jitter_ms(params: dict[str, Any]) -> float:
-    """``sim.capture.latency_jitter_ms`` (the frames' timing jitter)."""
-    from robot.sim.config import sim_config
-
-    return float(sim_config(params).capture.latency_jitter_ms)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -260,11 +236,11 @@ class ControlConfig:
     threads: int  # torch threads in the loop
 
 
-def control_config(params: dict[str, Any] | None = None) -> ControlConfig:
-    """The ``control:`` section of params.yaml, with ``model_less.actuation`` derived from ``sim.plant``."""
-    params = load_params() if params is None else params
+def control_config(params: dict[str, Any]) -> ControlConfig:
+    """The ``control:`` section of params.yaml as written: ``model_less.actuation`` is left None (it is derived
+    from ``sim.plant``, ``sim.capture`` and ``camera.fps``, sections robot.control does not read: the
+    evaluation fills it in, :func:`robot.experiments.registry.control_with_actuation`)."""
     cc = load_section(ControlConfig, "control", params)
     if cc.model_less.actuation is not None:
         raise ParamsError("control.model_less.actuation: derived from sim.plant, not a params key")
-    ml = dataclasses.replace(cc.model_less, actuation=actuation_model(params, cc.model_less))
-    return dataclasses.replace(cc, model_less=ml)
+    return cc

@@ -39,7 +39,7 @@ from robot.config import RobotConfig
 from robot.control.config import ControlConfig
 from robot.control.safety import fill_poses, jacobian_ok
 from robot.control.solver import StepSolver, dls_step
-from robot.control.sources import JacobianSource, JacobianState, PhySource, net_source
+from robot.control.sources import JacobianSource, JacobianState, PhySource, build_source, net_source
 from robot.control.trust import TrustRegion
 from robot.kinematics import (
     Geometry,
@@ -234,25 +234,41 @@ class ShapeController:
     def _step(
         self, poses: np.ndarray | None, t_capture_ns: int | None, t_ns: int, target: np.ndarray, d: StepDiagnostics
     ) -> np.ndarray:
-        cfg, s = self.cfg, self.cfg.safety
         if not self._accept_frame(poses, t_capture_ns, t_ns, d):
             return self._hold(d, t_ns, "no_fresh_frame")
+        filled = self._filled_poses(t_ns, d)
+        if filled is None:
+            return self._hold(d, t_ns, "vision_missing")
+        target = target.reshape(self.n, 2)
+        if not np.all(np.isfinite(target)):
+            return self._hold(d, t_ns, "bad_target")
+        j = self._checked_jacobian(filled, d, t_ns)
+        if j is None:
+            return self._hold(d, t_ns, "jacobian_nonfinite")
+        e_step, worst = self._step_error(filled, target, j, t_ns, d)
+        return self._solve_step(j, e_step, worst, target, t_ns, d)
+
+    def _filled_poses(self, t_ns: int, d: StepDiagnostics) -> np.ndarray | None:
+        """The accepted frame's poses with unseen nodes filled (``safety.fill``); None: too few seen (hold).
+        Reports a change of the degraded state (more than ``max_missing_nodes`` unseen) as an event."""
+        s = self.cfg.safety
         # arc lengths of the command the frame shows (bends are what PCC mispredicts, lengths are not)
         lengths = None
         if s.fill == "bridge":
             lengths = segment_bend_length(self.command_reflected(self._last_t_ns), self.geom)[1]
         filled, missing = fill_poses(self._last_poses, local_poses(self.q, self.geom), lengths)
         if self.n - missing < s.min_seen_nodes:
-            return self._hold(d, t_ns, "vision_missing")
+            return None
         degraded = missing > s.max_missing_nodes
         if degraded != self._degraded:
             kind = "vision_missing" if degraded else "vision_recovered"
             d.events.append(Event(int(t_ns), kind, {"missing": missing, "controller": self.name}))
             self._degraded = degraded
-        target = target.reshape(self.n, 2)
-        if not np.all(np.isfinite(target)):
-            return self._hold(d, t_ns, "bad_target")
+        return filled
 
+    def _checked_jacobian(self, filled: np.ndarray, d: StepDiagnostics, t_ns: int) -> np.ndarray | None:
+        """J_fused, falling back to J_phy where it is singular (sets d.cond, d.jacobian); None: non-finite (hold)."""
+        s = self.cfg.safety
         j = self.jacobians(filled, d, t_ns)
         ok, cond = jacobian_ok(j, s)
         if not ok:
@@ -262,11 +278,17 @@ class ShapeController:
                 j = self.jphy(self.q, filled)
                 ok, cond = jacobian_ok(j, s)
             if not np.all(np.isfinite(j)):
-                return self._hold(d, t_ns, "jacobian_nonfinite")
+                return None
         d.cond = cond
         d.jacobian = j
+        return j
 
-        # latency compensation: P = P_vision + J q̇ Δt
+    def _step_error(
+        self, filled: np.ndarray, target: np.ndarray, j: np.ndarray, t_ns: int, d: StepDiagnostics
+    ) -> tuple[np.ndarray, int]:
+        """The error the step closes (2N,), per node clipped to ``dls.e_clip_mm``, and the worst node (0-based):
+        target minus the latency-compensated vision estimate P = P_vision + J q̇ Δt (sets d.e_vision_mm, d.worst_node)."""
+        cfg = self.cfg
         p = filled[1:, :2].reshape(-1)
         if cfg.latency.enabled:
             p = p + j @ self.motion_since_frame(t_ns)
@@ -276,9 +298,13 @@ class ShapeController:
         k = int(np.argmax(en))
         d.worst_node = k + 1
         scale = np.minimum(1.0, cfg.dls.e_clip_mm / np.maximum(en, 1e-12))
-        e_step = (e * scale[:, None]).reshape(-1)
+        return (e * scale[:, None]).reshape(-1), k
 
-        c = cfg.dls
+    def _solve_step(
+        self, j: np.ndarray, e_step: np.ndarray, k: int, target: np.ndarray, t_ns: int, d: StepDiagnostics
+    ) -> np.ndarray:
+        """Gain and smoothing, the weights and damping, the trust region, the solve, then the safety net."""
+        cfg, c = self.cfg, self.cfg.dls
         gain = c.gain_near + (c.gain - c.gain_near) * min(1.0, d.e_vision_mm / c.e_gain_mm)
         a, b = (1.0 - c.smoothing) * gain, c.smoothing * (self.q - self.q_prev)
         w, lam = self.weights_and_damping(j, k, d)
@@ -356,8 +382,6 @@ def controller_for(
     """The controller of one ``evaluate.controllers`` spec: its Jacobian source (phy | net | oracle |
     model_less, :func:`robot.control.sources.build_source`) in the one controller. ``kind`` and
     ``fusion`` override ``control.jnet``'s for a network; ``bench`` is needed by the oracle (twin)."""
-    from robot.control.sources import build_source
-
     src = build_source(jacobian, cfg, Geometry.from_config(robot_cfg), model=model, kind=kind, fusion=fusion,
                        bench=bench)
     return ShapeController(robot_cfg, cfg, name=name, control_hz=control_hz, source=src)

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
+from torch.func import jacfwd
 
 from robot.control.config import JnetConfig
 from robot.data.schema import build_segment_inputs
@@ -258,8 +259,6 @@ class NetJacobian:
         return NetEval(j_net, j_out, beta, dx_net[0], dx_hyb[0])
 
     def _autodiff(self, s0: np.ndarray, x_loc: np.ndarray, base: np.ndarray, kind: str = "one_step") -> NetEval:
-        from torch.func import jacfwd
-
         n = s0.shape[0]
         st = torch.from_numpy(s0).to(self.dtype)
         xl = torch.from_numpy(x_loc).to(self.dtype)

@@ -21,7 +21,7 @@ the nodes anyway. :class:`MotionPairs` keeps only the informative ones:
 * **glitches**: a node moving more than ``max_dp_mm`` within one pair.
 
 The actuation numbers come from ``sim.plant`` (the robot's model, which ``system_id`` identifies
-from the robot's own data), resolved once by :func:`robot.control.config.control_config`.
+from the robot's own data), resolved where a controller is built (:func:`robot.experiments.registry.control_with_actuation`).
 
 Estimators (each a few 10×10 operations per informative pair):
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+import daqp
 import numpy as np
 
 from robot.kinematics import RackBounds
@@ -119,8 +120,6 @@ class StepSolver:
 
     def _qp(self, j: np.ndarray, e: np.ndarray, w: np.ndarray, lam: float, q: np.ndarray, a: float,
             b: np.ndarray, limit: float) -> StepSolution:
-        import daqp
-
         jtw = j.T * w
         h = jtw @ j
         h.flat[self._diag] += lam

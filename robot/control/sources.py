@@ -8,7 +8,8 @@ Jacobian J (2N, 2N) it uses in latency compensation and DLS. Each is a small sou
 * :class:`NetSource` — a trained model through :class:`robot.control.jnet.NetJacobian`, with
   the extraction ``kind`` (one_step | steady) and ``fusion`` (paper | output) of SPEC §7;
 * :class:`OracleSource` — the twin plant's own central-difference Jacobian of its memoryless
-  map (:func:`robot.sim.fidelity.oracle_jacobian`): a reference no real controller has, twin only;
+  map, supplied by the twin bench (:meth:`robot.bench.sim.SimBench.oracle_jacobian`): a reference
+  no real controller has, twin only (robot.control imports nothing from robot.sim);
 * :class:`ModelLessSource` — MODEL_LESS: the whole J estimated online from observed motion,
   started at J_phy and held in a trust region around it (no training);
 * :class:`PhyKalmanSource` — PHY-KF: J_phy plus a Kalman-filtered online correction (no training).
@@ -22,6 +23,7 @@ fall back to J_phy for that step. docs/control.md.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -120,23 +122,23 @@ class NetSource(JacobianSource):
 
 
 class OracleSource(JacobianSource):
-    """The twin plant's central-difference Jacobian of its memoryless map at the command (reference)."""
+    """The twin plant's central-difference Jacobian of its memoryless map at the command (reference).
+
+    ``oracle(q, step_mm)`` → (3N, 2N) is the twin's (:meth:`robot.bench.sim.SimBench.oracle_jacobian`,
+    or :func:`robot.sim.fidelity.oracle_jacobian` bound to a plant): the source only asks for it."""
 
     kind = "oracle"
     reference = True
     is_phy = False
 
-    def __init__(self, plant: Any, step_mm: float) -> None:
-        from robot.sim.fidelity import oracle_jacobian  # twin only: imported where used
-
-        if not hasattr(plant, "static_poses"):
-            raise ValueError("the oracle Jacobian needs the twin's plant (a bench with .plant.static_poses)")
-        self._oracle = oracle_jacobian
-        self.plant, self.step_mm = plant, float(step_mm)
+    def __init__(self, oracle: Callable[[np.ndarray, float], np.ndarray], step_mm: float) -> None:
+        if not callable(oracle):
+            raise ValueError("the oracle Jacobian is the twin's: pass its oracle_jacobian(q, step_mm)")
+        self.oracle, self.step_mm = oracle, float(step_mm)
 
     def jacobian(self, st: JacobianState) -> JacobianResult:
         n = st.poses.shape[0] - 1
-        return JacobianResult(self._oracle(self.plant, st.q, self.step_mm)[position_rows(n)])
+        return JacobianResult(self.oracle(st.q, self.step_mm)[position_rows(n)])
 
 
 class _OnlineSource(JacobianSource):
@@ -146,8 +148,8 @@ class _OnlineSource(JacobianSource):
 
     def __init__(self, cfg: ModelLessConfig, geom: Geometry) -> None:
         if cfg.actuation is None:
-            raise ValueError("control.model_less.actuation is derived from sim.plant: build the config with "
-                             "robot.control.config.control_config(params)")
+            raise ValueError("control.model_less.actuation is derived from sim.plant: build the control section "
+                             "with robot.experiments.registry.control_with_actuation(p)")
         self.cfg, self.geom = cfg, geom
         self.m = 2 * geom.n_segments
         self.pairs = MotionPairs(geom, cfg.actuation, cfg.deadband_z, cfg.max_gap_steps, cfg.max_dp_mm)
@@ -248,7 +250,7 @@ def build_source(
 ) -> JacobianSource:
     """The source named by a controller spec's ``jacobian`` (phy | net | oracle | model_less | phy_kf).
 
-    ``net`` needs ``model``; ``oracle`` needs the twin's ``bench`` (its ``plant``)."""
+    ``net`` needs ``model``; ``oracle`` needs the twin's ``bench`` (its ``oracle_jacobian``)."""
     if jacobian == "phy":
         return PhySource()
     if jacobian == "net":
@@ -256,10 +258,10 @@ def build_source(
             raise ValueError("jacobian 'net' needs a trained model")
         return net_source(model, cc, kind, fusion)
     if jacobian == "oracle":
-        plant = getattr(bench, "plant", None)
-        if plant is None:
+        oracle = getattr(bench, "oracle_jacobian", None)
+        if oracle is None:
             raise ValueError("jacobian 'oracle' is the twin plant's own: it needs the twin bench (evaluate.bench: twin)")
-        return OracleSource(plant, cc.oracle_step_mm)
+        return OracleSource(oracle, cc.oracle_step_mm)
     if jacobian == "model_less":
         return ModelLessSource(cc.model_less, geom)
     if jacobian == "phy_kf":

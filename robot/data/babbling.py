@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.polynomial import polynomial as P
 
-from robot.kinematics import RackBounds, project_command, sample_feasible
+from robot.config import ParamsError
+from robot.kinematics import RackBounds, project_command, project_to_bounds, sample_feasible
 
 WALK, DWELL, PROBE = 0, 1, 2  # per-step phase codes in the schedule
 PHASE_NAMES = {WALK: "walk", DWELL: "dwell", PROBE: "probe"}
@@ -75,8 +76,6 @@ class BabblingConfig:
     probe: ProbeConfig
 
     def validate(self, name: str = "collect.babbling") -> None:
-        from robot.config import ParamsError
-
         if not 0.0 <= self.probe.fraction <= 1.0:
             raise ParamsError(f"{name}.probe.fraction: must lie in [0, 1]")
         w = self.walk
@@ -207,14 +206,11 @@ def _walk_episode(b: _Builder, rng: np.random.Generator, cfg: BabblingConfig, le
     b.dither = None
 
 
-def _probe_episode(b: _Builder, rng: np.random.Generator, cfg: BabblingConfig, geom_rate: float) -> dict:
-    """Drive one segment's left rack past a coupling bound and back; other racks hold."""
-    p = cfg.probe
-    bounds = b.bounds
+def _probe_site(rng: np.random.Generator, bounds: RackBounds, p: ProbeConfig,
+                overshoot: float) -> tuple[int, str, float, np.ndarray, float] | None:
+    """Pick (segment index, side, sign, bound polynomial, q_R) where the coupling bound is active: bound ±
+    overshoot inside the rack range (64 draws, else None)."""
     n = bounds.n_segments
-    overshoot = _uniform(rng, p.overshoot_mm)
-    sign = 0.0
-    # pick (segment, side, q_R) where the coupling bound is active: bound ± overshoot inside the rack range
     for _ in range(64):
         i = int(rng.integers(n))
         side = "max" if rng.random() < 0.5 else "min"
@@ -227,10 +223,20 @@ def _probe_episode(b: _Builder, rng: np.random.Generator, cfg: BabblingConfig, g
             edges - sign * p.approach_inside_mm >= bounds.rack_min)
         if ok.any():
             lo_r, hi_r = grid[ok].min(), grid[ok].max()
-            qr = float(rng.uniform(lo_r, hi_r))
-            break
-    else:
+            return i, side, sign, f, float(rng.uniform(lo_r, hi_r))
+    return None
+
+
+def _probe_episode(b: _Builder, rng: np.random.Generator, cfg: BabblingConfig, geom_rate: float) -> dict:
+    """Drive one segment's left rack past a coupling bound and back; other racks hold."""
+    p = cfg.probe
+    bounds = b.bounds
+    n = bounds.n_segments
+    overshoot = _uniform(rng, p.overshoot_mm)
+    site = _probe_site(rng, bounds, p, overshoot)
+    if site is None:
         return {"segment": None, "skipped": "no q_R where a coupling bound is active"}
+    i, side, sign, f, qr = site
     edge = float(P.polyval(qr, f))
     deep = float(np.clip(edge + sign * overshoot, bounds.rack_min, bounds.rack_max))
     inside = edge - sign * p.approach_inside_mm
@@ -285,8 +291,6 @@ def generate_schedule(
     ``c_mm`` (segment widths) enables the Easy legs (``walk.easy_fraction``); without it they
     are not drawn.
     """
-    from robot.kinematics import project_to_bounds
-
     q0 = project_to_bounds(np.asarray(q0, dtype=np.float64), bounds)
     b = _Builder(q0, bounds, rate_limit_mm, n_steps)
     probes: list[dict] = []

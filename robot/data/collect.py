@@ -15,16 +15,28 @@ with it off (a healthy robot), so the data holds both.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing as mp
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from tqdm import tqdm
 
+from robot.config import ParamsError
 from robot.data.babbling import BabblingConfig, check_schedule, generate_schedule
+from robot.data.recording import play_schedule
+from robot.data.sources import check_source
 from robot.kinematics import Geometry, RackBounds
+from robot.session import SessionWriter, session_meta
+from robot.types import Event
+
+if TYPE_CHECKING:
+    from robot.params import Params
+    from robot.sim.config import SimConfig
 
 
 @dataclass(frozen=True)
@@ -49,9 +61,6 @@ class CollectConfig:
     babbling: BabblingConfig
 
     def validate(self, name: str = "collect") -> None:
-        from robot.config import ParamsError
-        from robot.data.sources import check_source
-
         check_source(self.source, f"{name}.source")
         if self.n_sessions < 1:
             raise ParamsError(f"{name}.n_sessions: needs >= 1, got {self.n_sessions}")
@@ -64,37 +73,34 @@ class CollectConfig:
             raise ParamsError(f"{name}.servo_tau_s: needs [] or [lo, hi] with 0 <= lo <= hi, got {self.servo_tau_s}")
 
 
-def session_params(params: dict[str, Any], cfg: CollectConfig, k: int) -> dict[str, Any]:
-    """Params of session k: the twin's servo lag drawn from ``collect.servo_tau_s`` when set.
+def session_sim(sim: SimConfig, cfg: CollectConfig, k: int) -> SimConfig:
+    """The twin (``sim``) of session k: its servo lag drawn from ``collect.servo_tau_s`` when set, else ``sim``.
 
     Its own random stream ([seed, k, 1]), so the schedule's draws stay what they were.
     """
     if not cfg.servo_tau_s:
-        return params
+        return sim
     tau = float(np.random.default_rng([cfg.seed, k, 1]).uniform(*cfg.servo_tau_s))
-    plant = params["sim"]["plant"]
-    return {**params, "sim": {**params["sim"], "plant": {**plant, "actuators": {**plant["actuators"], "tau_s": tau}}}}
+    return dataclasses.replace(sim, plant=sim.plant.with_(actuators={"tau_s": tau}))
 
 
 def session_id(cfg: CollectConfig, k: int) -> str:
     return f"{cfg.id_prefix}-{k:03d}"
 
 
-def make_sim_bench(params: dict[str, Any], session_index: int, seed: int, degraded: bool, control_hz: float) -> Any:
-    """The twin's SimBench for one session: E8 drift on for degraded sessions, off otherwise."""
-    import copy
+def make_sim_bench(p: Params, session_index: int, seed: int, degraded: bool, control_hz: float, *,
+                   sim: SimConfig | None = None) -> Any:
+    """The twin's SimBench for one session: E8 drift on for degraded sessions, off otherwise.
 
-    from robot.bench.sim import SimBench
-    from robot.config import camera_config, robot_config
-    from robot.sim.config import sim_config
+    ``sim``: the twin's section (``p.sim`` when None; :func:`collect` passes the session's own,
+    :func:`session_sim`).
+    """
+    from robot.bench.sim import SimBench  # the twin's renderer: loaded only where a session is recorded
 
-    p = copy.deepcopy(params)
+    sim = p.sim if sim is None else sim
     if not degraded:
-        deg = p.get("sim", {}).get("plant", {}).get("degradation")
-        if isinstance(deg, dict):
-            deg["enabled"] = False
-    return SimBench(robot_config(p), camera_config(p), sim_config(p), seed=seed, session_index=session_index,
-                    control_hz=control_hz)
+        sim = dataclasses.replace(sim, plant=sim.plant.with_(degradation={"enabled": False}))
+    return SimBench(p.robot, p.camera, sim, seed=seed, session_index=session_index, control_hz=control_hz)
 
 
 def record_session(
@@ -114,10 +120,6 @@ def record_session(
     time the recorder received it (strictly increasing), "bench" keeps ``Frame.t_capture_ns``.
     Returns the writer's counts and the wall time.
     """
-    from robot.data.recording import play_schedule
-    from robot.session import SessionWriter
-    from robot.types import Event
-
     t0 = time.perf_counter()
     writer = SessionWriter(folder, meta, session_cfg)
     try:
@@ -135,28 +137,21 @@ def record_session(
     return {"counts": dict(writer.counts), "wall_s": time.perf_counter() - t0, "aborted": False}
 
 
-    from robot.data.recording import play_schedule
-def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
+def _session_job(args: tuple[Params, int, str]) -> dict[str, Any]:
     """Worker: generate the schedule of session k, record it under out_dir/<id>."""
-    import cv2
-
-    from robot.config import camera_config, control_hz, load_section, robot_config
-    from robot.session import SessionConfig, session_meta
+    import cv2  # cv2: its threads pinned to one in the worker that records
 
     cv2.setNumThreads(1)
-    params, k, out_dir = args
-    cfg = load_section(CollectConfig, "collect", params)
-    robot = robot_config(params)
-    camera = camera_config(params)
+    p, k, out_dir = args
+    cfg, robot = p.collect, p.robot
     bounds = RackBounds.from_config(robot)
     rng = np.random.default_rng([cfg.seed, k])
     sched = generate_schedule(cfg.babbling, bounds, robot.rate_limit_mm, cfg.steps_per_session,
                               np.full(2 * robot.n_segments, cfg.q0_mm), rng, Geometry.from_config(robot).c_mm)
     check_schedule(sched, bounds, robot.rate_limit_mm)
     degraded = k in cfg.degraded_sessions
-    params = session_params(params, cfg, k)
-    hz = control_hz(params)
-    bench = make_sim_bench(params, k, cfg.seed + k, degraded, hz)
+    hz = p.bench.control_hz
+    bench = make_sim_bench(p, k, cfg.seed + k, degraded, hz, sim=session_sim(p.sim, cfg, k))
     sid = session_id(cfg, k)
     policy = {
         "name": "babbling",
@@ -170,30 +165,23 @@ def _session_job(args: tuple[dict[str, Any], int, str]) -> dict[str, Any]:
     }
     sim_meta = bench.session_metadata().get("sim") if hasattr(bench, "session_metadata") else None
     sim_meta = sim_meta or {"seed": cfg.seed + k, "session_index": k}
-    meta = session_meta(robot, camera, "sim", hz, policy, sim=sim_meta, session_id=sid)
+    meta = session_meta(robot, p.camera, "sim", hz, policy, sim=sim_meta, session_id=sid)
     meta["frame_stamp"] = cfg.frame_stamp
-    scfg = load_section(SessionConfig, "session", params)
     out = Path(out_dir) / sid
     if out.exists():
-        import shutil
-
         shutil.rmtree(out)
-    rec = record_session(bench, out, sched.q, meta, scfg, frame_stamp=cfg.frame_stamp)
+    rec = record_session(bench, out, sched.q, meta, p.session, frame_stamp=cfg.frame_stamp)
     bench.close()
     return {"session": sid, "index": k, "degraded": degraded, "steps": int(sched.q.shape[0]),
             "beyond_bounds_steps": int(sched.beyond_bounds.sum()), "probes": len(sched.probes), **rec}
 
 
-def collect(params: dict[str, Any], out_dir: str | Path, progress: bool = True) -> list[dict[str, Any]]:
-    """Record every session of the ``collect`` section into ``out_dir`` (in parallel)."""
-    from tqdm import tqdm
-
-    from robot.config import load_section
-
-    cfg = load_section(CollectConfig, "collect", params)
+def collect(p: Params, out_dir: str | Path, progress: bool = True) -> list[dict[str, Any]]:
+    """Record every session of ``p.collect`` into ``out_dir`` (in parallel; the twin of ``p.sim``)."""
+    cfg = p.collect
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [(params, k, str(out_dir)) for k in range(cfg.n_sessions)]
+    jobs = [(p, k, str(out_dir)) for k in range(cfg.n_sessions)]
     workers = min(len(jobs), cfg.workers if cfg.workers > 0 else (os.cpu_count() or 1))
     results: list[dict[str, Any]] = []
     bar = tqdm(total=len(jobs), unit="session", desc="collect", disable=not progress)
@@ -203,8 +191,6 @@ def collect(params: dict[str, Any], out_dir: str | Path, progress: bool = True) 
                 results.append(_session_job(j))
                 bar.update(1)
         else:
-            import multiprocessing as mp
-
             with mp.get_context("spawn").Pool(workers, maxtasksperchild=1) as pool:
                 for r in pool.imap_unordered(_session_job, jobs):
                     results.append(r)

@@ -24,6 +24,7 @@ motion), ``jam``, ``snap`` (the robot was jammed/slipping: pose fine, dynamics n
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from dataclasses import dataclass, field
@@ -33,7 +34,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from robot.data.curation_perception import PerceptionResult, perceive_session
+from robot.config import CameraConfig, load_section, require
+from robot.data.curation_perception import PerceptionConfig, PerceptionResult, perceive_session
 from robot.data.curation_signals import (
     InferConfig,
     JamConfig,
@@ -55,6 +57,10 @@ from robot.data.curation_signals import (
 from robot.data.features import interpolate_poses, node_pose_columns
 from robot.io import write_json_atomic, write_parquet_atomic
 from robot.kinematics import Geometry, RackBounds, pcc_forward, relative_local_poses, segment_bend_length
+from robot.kinematics.difficulty import DifficultyConfig, classify
+from robot.session import SessionError, read_session
+from robot.session.format import COMMANDS, FRAMES
+from robot.vision import VisionConfig
 
 log = logging.getLogger(__name__)
 
@@ -95,8 +101,6 @@ class CurateConfig:
     infer: InferConfig
 
     def validate(self, name: str = "curate") -> None:
-        from robot.config import require
-
         require(self.workers >= 0, f"{name}.workers", "processes, >= 0 (0: all cores)", self.workers)
         require(self.chunk_frames >= 1, f"{name}.chunk_frames", "frames per work unit, >= 1", self.chunk_frames)
         require(self.roi_margin_px >= 0, f"{name}.roi_margin_px", "must be >= 0 (0: full frame)", self.roi_margin_px)
@@ -116,8 +120,6 @@ class Calibration:
     @classmethod
     def load(cls, folder: str | Path | None) -> Calibration:
         """Read ``camera.json`` and ``bounds.json`` from a calibration folder (missing: None)."""
-        import json
-
         if folder is None:
             return cls()
         folder = Path(folder)
@@ -144,9 +146,6 @@ def _geometry(meta: dict[str, Any]) -> Geometry:
 
 def require_curatable(sess: Any) -> None:
     """Stop with a :class:`SessionError` naming the table when a readable session holds nothing to curate."""
-    from robot.session import SessionError
-    from robot.session.format import COMMANDS, FRAMES
-
     problems = []
     if len(sess.commands) == 0:
         problems.append(f"{sess.folder / COMMANDS}: no command rows (nothing to align the video with)")
@@ -164,28 +163,19 @@ def n_workers(cfg_workers: int) -> int:
 # --------------------------------------------------------------------------- difficulty
 
 
-def difficulty_labels(q: np.ndarray, geom: Geometry, bounds: RackBounds, params: dict[str, Any] | None) -> np.ndarray:
-    """Difficulty bin per configuration via robot.kinematics.difficulty.classify (batched).
+def difficulty_labels(q: np.ndarray, geom: Geometry, bounds: RackBounds, cfg: DifficultyConfig) -> np.ndarray:
+    """Difficulty bin per configuration via robot.kinematics.difficulty.classify (batched; ``cfg``: the
+    ``difficulty`` section).
 
-    Falls back to a margin/bend rule when the classifier is unavailable (documented in
-    docs/curation.md): extreme if the smallest rack margin < 3 mm or max |θ_i| > 1.2 rad,
-    medium if < 12 mm or > 0.6 rad, else easy.
+    Falls back to a margin/bend rule when the classifier fails (a warning in the log): extreme if the
+    smallest rack margin < 3 mm or max |θ_i| > 1.2 rad, medium if < 12 mm or > 0.6 rad, else easy.
     """
     try:
-        from robot.kinematics import difficulty as _diff  # the twin engineer's classifier
-    except ImportError:
-        _diff = None
-    if _diff is not None:
-        cfg = None
-        if hasattr(_diff, "difficulty_config"):
-            cfg = _diff.difficulty_config(params) if params is not None else None
-        try:
-            out = _diff.classify(q, geom, bounds, cfg)
-            out = np.asarray(out)
-            if out.shape == q.shape[:-1]:
-                return out.astype(object)
-        except Exception as e:  # noqa: BLE001 - report and fall back rather than lose the session
-            log.warning("difficulty.classify failed (%s); using the margin/bend fallback", e)
+        out = np.asarray(classify(q, geom, bounds, cfg))
+        if out.shape == q.shape[:-1]:
+            return out.astype(object)
+    except Exception as e:  # noqa: BLE001 - report and fall back rather than lose the session
+        log.warning("difficulty.classify failed (%s); using the margin/bend fallback", e)
     m = bounds.margins(q).min(-1)
     qs = q.reshape(*q.shape[:-1], geom.n_segments, 2)
     th = np.abs(qs[..., 0] - qs[..., 1]) / geom.c_mm
@@ -203,18 +193,20 @@ def curate_session(
     out_dir: str | Path,
     cfg: CurateConfig,
     calibration: Calibration | None = None,
-    params: dict[str, Any] | None = None,
+    *,
+    camera: CameraConfig,
+    vision: VisionConfig,
+    difficulty: DifficultyConfig,
     perception: PerceptionResult | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Curate one session folder into ``out_dir`` (see the module doc); returns the summary.
 
-    ``perception`` lets a caller that already decoded the video (the stage, which parallelises
-    across sessions) pass it in; otherwise the video is decoded here on ``cfg.workers`` cores.
-    Reader errors (:class:`robot.session.SessionError`) propagate, naming the file.
+    ``camera``, ``vision``, ``difficulty``: those sections of params (the session's own marker/tag
+    fields go on top of ``camera``). ``perception`` lets a caller that already decoded the video (the
+    stage, which parallelises across sessions) pass it in; otherwise the video is decoded here on
+    ``cfg.workers`` cores. Reader errors (:class:`robot.session.SessionError`) propagate, naming the file.
     """
-    from robot.session import read_session
-
     session_dir, out_dir = Path(session_dir), Path(out_dir)
     calibration = calibration or Calibration()
     sess = read_session(session_dir)
@@ -228,10 +220,11 @@ def curate_session(
     if calibration.bounds is None:
         warnings.append("no refitted bounds: margins use the bounds recorded in session.json")
     if perception is None:
-        perception = perceive_session(session_dir, calibration.camera, params, n_workers(cfg.workers),
-                                      cfg.chunk_frames, progress=progress)
+        pcfg = PerceptionConfig(camera, vision, cfg.roi_margin_px)
+        perception = perceive_session(session_dir, calibration.camera, pcfg, n_workers(cfg.workers), cfg.chunk_frames,
+                                      progress=progress)
     frames = sess.frames.reset_index(drop=True)
-    result = _curate_arrays(sess, frames, perception, geom, bounds, cfg, params, warnings)
+    result = _curate_arrays(sess, frames, perception, geom, bounds, cfg, difficulty, warnings)
     poses_df, samples_df, steps_df, summary = result
     summary.update({"session": sess.id, "folder": str(session_dir), "complete": bool(sess.complete),
                     "calibration": calibration.source})
@@ -363,8 +356,6 @@ def _read_commands(sess: Any) -> _Commands:
     bad = np.asarray(sess.nonfinite.get("commands", np.zeros(len(cmd), bool)), bool)
     if bad.any():
         if bad.all():
-            from robot.session import SessionError
-
             raise SessionError(f"{sess.folder}: every commands row holds a NaN/inf value: nothing to curate")
         good = np.flatnonzero(~bad)
         src = good[np.clip(np.searchsorted(good, np.arange(len(cmd)), side="right") - 1, 0, good.size - 1)]
@@ -489,7 +480,7 @@ def _mark_bench_events(ev: pd.DataFrame | None, t_cmd: np.ndarray, jam: np.ndarr
 
 
 def _step_labels(sess: Any, fa: _FrameArrays, cmds: _Commands, total_lag_ns: int, fps: float, geom: Geometry,
-                 bounds: RackBounds, cfg: CurateConfig, params: dict[str, Any] | None) -> _Steps:
+                 bounds: RackBounds, cfg: CurateConfig, diff_cfg: DifficultyConfig) -> _Steps:
     """Per control step: observed racks, jams/snaps, bounds margins, difficulty and the exclusion reason."""
     big_t = len(cmds.t)
     ok_idx = np.flatnonzero(fa.usable())
@@ -501,7 +492,7 @@ def _step_labels(sess: Any, fa: _FrameArrays, cmds: _Commands, total_lag_ns: int
     bench_events = _mark_bench_events(sess.events, cmds.t, jam, snap, cfg)
     margin_min = margins.min(-1) if big_t else np.zeros(0)
     beyond = margin_min < -cfg.beyond_tol_mm
-    difficulty = difficulty_labels(cmds.q, geom, bounds, params) if big_t else np.zeros(0, object)
+    difficulty = difficulty_labels(cmds.q, geom, bounds, diff_cfg) if big_t else np.zeros(0, object)
     step_reason = np.full(big_t, "", dtype=object)
     for mask, why in ((cmds.bad, "nonfinite"), (beyond, "beyond_bounds"), (snap, "snap"), (jam, "jam")):
         step_reason[mask & (step_reason == "")] = why
@@ -644,7 +635,7 @@ def _curate_arrays(
     geom: Geometry,
     bounds: RackBounds,
     cfg: CurateConfig,
-    params: dict[str, Any] | None,
+    diff_cfg: DifficultyConfig,
     warnings: list[str],
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, dict[str, Any]]:
     """Curation of one read session's arrays, in the module doc's order: poses, samples, steps, summary.
@@ -662,7 +653,7 @@ def _curate_arrays(
     infer_counts = _infer_partial(fa, q_at_frames, geom, cfg)
     _jump_gate(fa, q_at_frames, geom, g)
     n_unusable = int((fa.reason != "").sum())
-    st = _step_labels(sess, fa, cmds, total_lag_ns, ref.fps, geom, bounds, cfg, params)
+    st = _step_labels(sess, fa, cmds, total_lag_ns, ref.fps, geom, bounds, cfg, diff_cfg)
     steps_df = _steps_frame(sess.commands, cmds, st, cfg.boundary_margin_mm)
     fr_margin, fr_diff = _frame_step_labels(fa, cmds.t, st, total_lag_ns)
     lat, servo = _second_latency_pass(fa, lat, servo, n_unusable, cmds, ref, geom, cfg.latency)
@@ -676,9 +667,7 @@ def _curate_arrays(
     return poses_df, samples_df, steps_df, summary
 
 
-def curation_config(params: dict[str, Any] | None = None) -> CurateConfig:
-    from robot.config import load_section
-
+def curation_config(params: dict[str, Any]) -> CurateConfig:
     return load_section(CurateConfig, "curate", params)
 
 

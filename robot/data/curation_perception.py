@@ -9,12 +9,27 @@ session reader). Results come back in order as a :class:`PerceptionResult` per s
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing as mp
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
+
+from robot.config import CameraConfig
+from robot.session import read_session
+from robot.session.meta import session_camera_config
+from robot.vision import (
+    TableMapping,
+    TagDetection,
+    VisionConfig,
+    detect_tags,
+    estimate_node_poses,
+    nominal_mapping,
+)
+from robot.vision.markers import FALLBACK_PASSES
 
 
 @dataclass
@@ -35,26 +50,20 @@ class PerceptionResult:
         return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(cls)))
 
 
-def _camera_cfg(meta: dict[str, Any], params: dict[str, Any] | None) -> Any:
-    """CameraConfig: params' camera section with the session's own marker/tag fields on top."""
-    from robot.config import camera_config, load_params
-    from robot.session.meta import session_camera_config
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """What perception reads of params: the ``camera`` and ``vision`` sections and ``curate.roi_margin_px``.
 
-    params = load_params() if params is None else params
-    return session_camera_config(meta, camera_config(params))
+    The session's own marker/tag fields go on top of ``camera`` (:func:`robot.session.meta.session_camera_config`).
+    """
 
-
-def _vision_cfg(params: dict[str, Any] | None) -> Any:
-    from robot.config import load_section
-    from robot.vision import VisionConfig
-
-    return load_section(VisionConfig, "vision", params)
+    camera: CameraConfig
+    vision: VisionConfig
+    roi_margin_px: int  # node tags searched within this margin of the previous frame's (0: full frame)
 
 
 def mapping_for(meta: dict[str, Any], camera: dict[str, Any] | None, camera_cfg: Any) -> Any:
     """The calibrated TableMapping (camera.json) or, without one, the nominal camera of the session."""
-    from robot.vision import TableMapping, nominal_mapping
-
     if camera is not None:
         return TableMapping.from_dict(camera)
     return nominal_mapping(camera_cfg, np.asarray(meta["camera"]["K"], dtype=np.float64))
@@ -81,15 +90,10 @@ class _RoiDetector:
         self.full_passes = 0
 
     def _detect(self, img: np.ndarray, passes: tuple[str, ...] | None = None) -> dict:
-        from robot.vision import detect_tags
-        from robot.vision.markers import FALLBACK_PASSES
-
         return detect_tags(img, self.cam.tag_family, self.vis, expect=self._ids,
                            passes=FALLBACK_PASSES if passes is None else passes)
 
     def __call__(self, img: np.ndarray) -> dict:
-        from robot.vision import TagDetection
-
         ids = set(self.cam.node_tag_ids)
         tags: dict | None = None
         if self.box is not None and self.margin > 0:
@@ -121,21 +125,17 @@ class _RoiDetector:
         return tags
 
 
-def perceive_chunk(args: tuple[str, int, int, dict | None, dict | None]) -> tuple[str, int, PerceptionResult]:
+def perceive_chunk(args: tuple[str, int, int, dict | None, PerceptionConfig]) -> tuple[str, int, PerceptionResult]:
     """Worker: frames [start, stop) of the session's non-dropped rows → PerceptionResult."""
-    import cv2
-
-    from robot.session import read_session
-    from robot.vision import estimate_node_poses
+    import cv2  # cv2: its threads pinned to one in the worker
 
     cv2.setNumThreads(1)
-    folder, start, stop, camera, params = args
+    folder, start, stop, camera, pcfg = args
     sess = read_session(folder)
-    cam_cfg = _camera_cfg(sess.meta, params)
-    vis_cfg = _vision_cfg(params)
+    cam_cfg = session_camera_config(sess.meta, pcfg.camera)
+    vis_cfg = pcfg.vision
     mapping = mapping_for(sess.meta, camera, cam_cfg)
-    roi_margin = int((params or {}).get("curate", {}).get("roi_margin_px", 80))
-    roi = _RoiDetector(cam_cfg, vis_cfg, roi_margin) if cam_cfg.marker == "apriltag" else None
+    roi = _RoiDetector(cam_cfg, vis_cfg, pcfg.roi_margin_px) if cam_cfg.marker == "apriltag" else None
     n = sess.n_segments
     m = stop - start
     poses = np.full((m, n + 1, 3), np.nan)
@@ -159,8 +159,6 @@ def perceive_chunk(args: tuple[str, int, int, dict | None, dict | None]) -> tupl
 
 
 def _chunks(folder: Path, chunk: int) -> tuple[list[tuple[int, int]], int, int]:
-    from robot.session import read_session
-
     sess = read_session(folder)
     m = int((~sess.frames["dropped"].to_numpy(bool)).sum())
     return [(a, min(a + chunk, m)) for a in range(0, m, chunk)], m, sess.n_segments
@@ -169,20 +167,21 @@ def _chunks(folder: Path, chunk: int) -> tuple[list[tuple[int, int]], int, int]:
 def perceive_many(
     folders: Iterable[str | Path],
     camera: dict[str, Any] | None,
-    params: dict[str, Any] | None,
+    pcfg: PerceptionConfig,
     workers: int,
     chunk_frames: int,
     progress: bool = True,
 ) -> dict[str, PerceptionResult]:
-    """PerceptionResult per session folder (key: str(folder)), chunks spread over ``workers``."""
-    from tqdm import tqdm
+    """PerceptionResult per session folder (key: str(folder)), chunks spread over ``workers``.
 
-    jobs: list[tuple[str, int, int, dict | None, dict | None]] = []
+    ``camera``: the calibrated mapping (camera.json; None: the nominal camera of each session).
+    """
+    jobs: list[tuple[str, int, int, dict | None, PerceptionConfig]] = []
     sizes: dict[str, tuple[int, int]] = {}
     for f in folders:
         ch, m, n = _chunks(Path(f), chunk_frames)
         sizes[str(f)] = (m, n)
-        jobs += [(str(f), a, b, camera, params) for a, b in ch]
+        jobs += [(str(f), a, b, camera, pcfg) for a, b in ch]
     parts: dict[str, dict[int, PerceptionResult]] = {k: {} for k in sizes}
     total = sum(m for m, _ in sizes.values())
     bar = tqdm(total=total, unit="frame", desc="curate", disable=not progress, mininterval=1.0)
@@ -193,8 +192,6 @@ def perceive_many(
                 parts[key][start] = res
                 bar.update(len(res.poses))
         else:
-            import multiprocessing as mp
-
             ctx = mp.get_context("spawn")  # fork after OpenCV has run threads can deadlock
             with ctx.Pool(min(workers, len(jobs))) as pool:
                 for key, start, res in pool.imap_unordered(perceive_chunk, jobs):
@@ -208,10 +205,10 @@ def perceive_many(
 def perceive_session(
     folder: str | Path,
     camera: dict[str, Any] | None,
-    params: dict[str, Any] | None,
+    pcfg: PerceptionConfig,
     workers: int,
     chunk_frames: int,
     progress: bool = True,
 ) -> PerceptionResult:
     """PerceptionResult of one session (chunks on ``workers`` processes)."""
-    return perceive_many([folder], camera, params, workers, chunk_frames, progress)[str(folder)]
+    return perceive_many([folder], camera, pcfg, workers, chunk_frames, progress)[str(folder)]

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot.kinematics import Geometry, pcc_forward, relative_local_poses
+from robot.kinematics import Geometry, pcc_forward, relative_local_poses, rotation
+from robot.kinematics.pcc import arc_terms
 
 
 @dataclass(frozen=True)
@@ -560,16 +561,12 @@ class InferConfig:
 
 
 def _seg_xy(b: np.ndarray, length: np.ndarray) -> np.ndarray:
-    from robot.kinematics.pcc import arc_terms
-
     a, bb, _, _ = arc_terms(b)
     return np.stack([length * a, length * bb], -1)
 
 
 def _two_segment_xy(p: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """Position of node k+1 in node k−1's frame for parameters p = (b1, L1, L2), bends b1 + b2 = φ."""
-    from robot.kinematics import rotation
-
     b1, l1, l2 = p[:, 0], p[:, 1], p[:, 2]
     first = _seg_xy(b1, l1)
     second = _seg_xy(phi - b1, l2)
@@ -648,8 +645,6 @@ def infer_missing_nodes(poses: np.ndarray, found: np.ndarray, lengths_cmd: np.nd
     each frame's capture time (commanded, bias-corrected by :func:`length_prior`), ``length_sd``
     (N,) their s.d. (default ``cfg.length_sd_mm``); only ``candidates`` (F,) frames are touched.
     """
-    from robot.kinematics import rotation
-
     out = np.array(poses, dtype=np.float64, copy=True)
     f, k1 = found.shape
     n = k1 - 1

@@ -16,6 +16,7 @@ sim sessions only. What "true" means on the twin (robot/bench/sim.py):
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,8 @@ from numpy.polynomial import polynomial as P
 
 from robot.data.curation import PERCEPTION_REASONS, _session_bounds
 from robot.data.features import node_pose_columns
+from robot.kinematics import relative_local_poses
+from robot.session import read_session
 
 _SPLIT_KEYS = ("train", "val", "test")
 TAG_CLEARANCE = 1.25  # node tags closer than 1.25 tag sizes (centre to centre) touch or overlap
@@ -43,38 +46,17 @@ def true_frame_pose_times(meta: dict[str, Any], frame_index: np.ndarray) -> np.n
 
 def validate_session(raw_dir: str | Path, curated_dir: str | Path) -> dict[str, Any]:
     """Errors of one curated sim session against its truth table (arrays kept for pooling)."""
-    from robot.session import read_session
-
     sess = read_session(raw_dir)
     if sess.truth is None:
         return {"session": sess.id, "has_truth": False}
     poses = pd.read_parquet(Path(curated_dir) / "poses.parquet")
     summary = _read_json(Path(curated_dir) / "curation.json")
     n = sess.n_segments
-    cols = node_pose_columns(n)
-    truth = sess.truth.sort_values("t_ns")
-    t_truth = truth["t_ns"].to_numpy(np.int64)
-    tp = truth[cols].to_numpy(np.float64).reshape(-1, n + 1, 3)
-    fi = poses["frame_index"].to_numpy(np.int64)
-    t_pose = true_frame_pose_times(sess.meta, fi)
-    j = np.clip(np.searchsorted(t_truth, t_pose), 0, len(t_truth) - 1)
-    exact = t_truth[j] == t_pose
-    est = poses[cols].to_numpy(np.float64).reshape(-1, n + 1, 3)
-    kept = poses["kept"].to_numpy(bool) & exact
+    t_pose, tp, j, est, kept = _truth_at_frames(sess, poses, n)
     err_xy = np.linalg.norm(est[kept, :, :2] - tp[j[kept], :, :2], axis=-1)  # (F, N+1)
     err_th = np.abs(np.angle(np.exp(1j * (est[kept, :, 2] - tp[j[kept], :, 2]))))
-    not_dropped = ~poses["reason"].isin(["dropped", "gap"]).to_numpy()
-    from robot.kinematics import relative_local_poses
-
-    # frames where the twin's own state is physical (no runaway bend): a twin fault otherwise
-    physical = np.abs(relative_local_poses(tp[j])[..., 2]).max(-1) <= np.pi
-    # frames whose node tags cannot all be seen because two of them physically touch or overlap
-    # (true centres closer than TAG_CLEARANCE × tag size): no camera pipeline could keep those
-    xy = tp[j][..., :2]
-    dist = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
-    dist[:, np.arange(n + 1), np.arange(n + 1)] = np.inf
-    separated = dist.min((1, 2)) >= TAG_CLEARANCE * float(sess.meta["camera"]["tag_size_mm"])
-    perception_ok = ~poses["reason"].isin(list(PERCEPTION_REASONS)).to_numpy()
+    not_dropped, physical, separated, perception_ok = _frame_masks(poses, tp[j], n,
+                                                                   float(sess.meta["camera"]["tag_size_mm"]))
     true_lat_ms = float(np.median((poses["t_ns"].to_numpy(np.int64) - t_pose)[not_dropped]) / 1e6)
     est_lat = summary.get("latency_ms")
     fps = float(sess.meta["camera"]["fps"])
@@ -91,14 +73,7 @@ def validate_session(raw_dir: str | Path, curated_dir: str | Path) -> dict[str, 
         "degraded": bool(policy.get("degraded", False)),
         "err_xy": err_xy[:, 1:].reshape(-1),  # nodes 1..N (node 0 is the fixed base)
         "err_th": err_th[:, 1:].reshape(-1),
-        "frames_arrived": int(not_dropped.sum()),
-        "frames_perception_kept": int((perception_ok & not_dropped).sum()),
-        "frames_arrived_physical": int((not_dropped & physical).sum()),
-        "frames_perception_kept_physical": int((perception_ok & not_dropped & physical).sum()),
-        "frames_twin_unphysical": int((~physical).sum()),
-        "frames_arrived_separated": int((not_dropped & physical & separated).sum()),
-        "frames_perception_kept_separated": int((perception_ok & not_dropped & physical & separated).sum()),
-        "frames_tags_touching": int((not_dropped & ~separated).sum()),
+        **_frame_counts(not_dropped, physical, separated, perception_ok),
         "latency_true_ms": true_lat_ms,
         "latency_est_ms": est_lat,
         "servo_lag_ms": summary.get("servo_lag_ms"),
@@ -110,6 +85,55 @@ def validate_session(raw_dir: str | Path, curated_dir: str | Path) -> dict[str, 
         "jam_offset_mm": (sess.meta.get("sim", {}).get("session_draw", {}) or {}).get("jam_offset_mm"),
         "probes": (policy.get("schedule", {}) or {}).get("probes", []),
         "bounds_nominal": _session_bounds(sess.meta),
+    }
+
+
+def _truth_at_frames(sess: Any, poses: pd.DataFrame,
+                     n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The truth shown in each curated frame: (pose times, truth poses, truth row per frame, curated poses,
+    kept frames whose truth row is exact)."""
+    cols = node_pose_columns(n)
+    truth = sess.truth.sort_values("t_ns")
+    t_truth = truth["t_ns"].to_numpy(np.int64)
+    tp = truth[cols].to_numpy(np.float64).reshape(-1, n + 1, 3)
+    fi = poses["frame_index"].to_numpy(np.int64)
+    t_pose = true_frame_pose_times(sess.meta, fi)
+    j = np.clip(np.searchsorted(t_truth, t_pose), 0, len(t_truth) - 1)
+    exact = t_truth[j] == t_pose
+    est = poses[cols].to_numpy(np.float64).reshape(-1, n + 1, 3)
+    kept = poses["kept"].to_numpy(bool) & exact
+    return t_pose, tp, j, est, kept
+
+
+def _frame_masks(poses: pd.DataFrame, tp_frames: np.ndarray, n: int,
+                 tag_size_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame: arrived (not dropped), twin state physical, node tags separated, passed perception."""
+    not_dropped = ~poses["reason"].isin(["dropped", "gap"]).to_numpy()
+    # frames where the twin's own state is physical (no runaway bend): a twin fault otherwise
+    physical = np.abs(relative_local_poses(tp_frames)[..., 2]).max(-1) <= np.pi
+    # frames whose node tags cannot all be seen because two of them physically touch or overlap
+    # (true centres closer than TAG_CLEARANCE × tag size): no camera pipeline could keep those
+    xy = tp_frames[..., :2]
+    dist = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
+    dist[:, np.arange(n + 1), np.arange(n + 1)] = np.inf
+    separated = dist.min((1, 2)) >= TAG_CLEARANCE * tag_size_mm
+    perception_ok = ~poses["reason"].isin(list(PERCEPTION_REASONS)).to_numpy()
+    return not_dropped, physical, separated, perception_ok
+
+
+def _frame_counts(not_dropped: np.ndarray, physical: np.ndarray, separated: np.ndarray,
+                  perception_ok: np.ndarray) -> dict[str, int]:
+    """The frame funnel of one session: arrived, kept by perception, each also among the physical /
+    separated frames."""
+    return {
+        "frames_arrived": int(not_dropped.sum()),
+        "frames_perception_kept": int((perception_ok & not_dropped).sum()),
+        "frames_arrived_physical": int((not_dropped & physical).sum()),
+        "frames_perception_kept_physical": int((perception_ok & not_dropped & physical).sum()),
+        "frames_twin_unphysical": int((~physical).sum()),
+        "frames_arrived_separated": int((not_dropped & physical & separated).sum()),
+        "frames_perception_kept_separated": int((perception_ok & not_dropped & physical & separated).sum()),
+        "frames_tags_touching": int((not_dropped & ~separated).sum()),
     }
 
 
@@ -203,6 +227,4 @@ def aggregate(vals: list[dict[str, Any]], refit: Any, transitions: dict[str, int
 
 
 def _read_json(path: Path) -> dict[str, Any]:
-    import json
-
     return json.loads(path.read_text())

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from robot.config import ParamsError, from_dict
 from robot.data.schema import (
     INPUT_WIDTH,
     META_COLUMNS,
@@ -66,8 +67,6 @@ class FeaturesConfig:
     balance: BalanceConfig
 
     def validate(self, name: str = "features") -> None:
-        from robot.config import ParamsError
-
         if not (0 <= self.val_fraction < 1 and 0 <= self.test_fraction < 1):
             raise ParamsError(f"{name}.val_fraction/test_fraction: must lie in [0, 1)")
         if self.val_fraction + self.test_fraction >= 1:
@@ -294,8 +293,6 @@ def read_curated(folder: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:
 def features_config(params: dict[str, Any]) -> FeaturesConfig:
     """``features:`` with the boundary threshold taken from ``curate.boundary_margin_mm``: the states
     curation labels "boundary" are the ones balanced (one knob, not two that can disagree)."""
-    from robot.config import ParamsError, from_dict
-
     node = params.get("features")
     if not isinstance(node, dict):
         raise ParamsError("features: missing section")

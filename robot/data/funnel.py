@@ -9,6 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from robot.io import atomic_path
 
 
@@ -33,11 +35,10 @@ def funnel_record(funnel: dict[str, dict[str, Any]], reasons: list[str] | tuple[
 
 def fig_funnel_sessions(funnel: dict[str, Any], reasons: list[str] | tuple[str, ...], path: Path) -> Path:
     """The curate stage's own view (here, not in robot.reports, so a report change does not rerun curation): stacked bars per session, kept and each drop reason (in ``reasons`` order)."""
-    import matplotlib
+    import matplotlib  # matplotlib: loaded only when the stage draws its figure
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    import matplotlib.pyplot as plt  # after the Agg backend is chosen
 
     sess = list(funnel)
     fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(sess) + 3), 4))

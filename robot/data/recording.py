@@ -23,6 +23,9 @@ from typing import Any
 
 import numpy as np
 
+from robot.bench.base import BenchFault
+from robot.bench.signals import OperatorStop, operator_stop_signals, stop_name
+from robot.session import SessionWriter
 from robot.types import Event, Frame
 
 FRAME_STAMPS = ("host_receipt", "bench")
@@ -135,8 +138,6 @@ def close_bench(bench: Any) -> None:
     The second stop is a ``fault return_home`` event ("NOT home", the signal) and ``home_reached``
     False, so the session and the exit code say the robot is not home.
     """
-    from robot.bench.signals import stop_name
-
     try:
         bench.close()
     except KeyboardInterrupt as e:
@@ -167,10 +168,6 @@ def record_on_bench(
     is recorded with its reason. Only a schedule played to its end with the robot home closes the session
     as complete; exit: 0 clean, 128 + signum a signal, ``exit_fault`` a fault, an error, or not home.
     """
-    from robot.bench.base import BenchFault
-    from robot.bench.signals import OperatorStop, operator_stop_signals, stop_name
-    from robot.session import SessionWriter
-
     folder = Path(folder)
     n = int(len(q_schedule))
     try:

@@ -17,6 +17,8 @@ margin_min_mm (smallest rack margin at t), boundary (bool), weight (balancing we
 
 from __future__ import annotations
 
+import numpy as np
+
 INPUT_WIDTH = 15  # per-segment input size (SPEC §2)
 META_COLUMNS = ["session", "step", "t_ns", "split", "difficulty", "margin_min_mm", "boundary", "weight"]
 
@@ -72,9 +74,7 @@ def build_segment_inputs(q_t, dq_hist, x_loc, dq_cmd, jphy):  # noqa: ANN001, AN
         jphy.reshape(b, n, 6),
     ]
     if hasattr(x_loc, "detach"):  # torch
-        import torch
+        import torch  # torch: only for torch inputs (the features stage runs without it)
 
         return torch.cat(parts, -1)
-    import numpy as np
-
     return np.concatenate(parts, -1)

@@ -18,11 +18,18 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
+import textwrap
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from robot.config import ParamsError
-from robot.io import write_json_atomic
+from robot.io import atomic_path, write_json_atomic
+from robot.session import read_session
+
+if TYPE_CHECKING:
+    from robot.data.collect import CollectConfig
+    from robot.params import Params
 
 SOURCES = ("twin", "bench")
 SKIPPED_PREFIX = "skipped: bench data"
@@ -36,14 +43,6 @@ def check_source(source: str, name: str = "collect.source") -> str:
     if source not in SOURCES:
         raise ParamsError(f"{name}: one of {' | '.join(SOURCES)}, got {source!r}")
     return source
-
-
-def source_of(params: dict[str, Any]) -> str:
-    """``collect.source`` of params (an error naming the key when absent or unknown)."""
-    node = params.get("collect")
-    if not isinstance(node, dict) or "source" not in node:
-        raise ParamsError("collect.source: missing key (twin | bench)")
-    return check_source(str(node["source"]))
 
 
 def session_folders(raw_dir: str | Path) -> list[Path]:
@@ -65,8 +64,6 @@ def import_bench_sessions(bench_dir: str | Path, out_dir: str | Path) -> list[di
     A folder that does not read as a session is an error naming it (the reader's message); an
     unclosed one (a crash) is kept with its warnings, as curation keeps it.
     """
-    from robot.session import read_session
-
     bench_dir, out_dir = Path(bench_dir), Path(out_dir)
     folders = session_folders(bench_dir)
     if not folders:
@@ -90,9 +87,10 @@ def import_bench_sessions(bench_dir: str | Path, out_dir: str | Path) -> list[di
     return records
 
 
-def twin_only_skip(params: dict[str, Any], stage: str, why: str) -> str | None:
-    """The skip message of a twin-only stage on bench data (``why``: what it needs of the twin), else None."""
-    if source_of(params) == "twin":
+def twin_only_skip(cfg: CollectConfig, stage: str, why: str) -> str | None:
+    """The skip message of a twin-only stage on bench data (``cfg.source``; ``why``: what it needs of the
+    twin), else None."""
+    if cfg.source == "twin":
         return None
     return f"{SKIPPED_PREFIX} (collect.source: bench): {stage} {why}"
 
@@ -102,16 +100,15 @@ def skipped_record(message: str) -> dict[str, Any]:
     return {"skipped": message}
 
 
-def skip_twin_only(params: dict[str, Any], stage: str, why: str, metrics: str | Path,
+def skip_twin_only(p: Params, stage: str, why: str, metrics: str | Path,
                    figure: tuple[str, str | Path] | None = None) -> bool:
-    """On bench data, write a twin-only stage's outs as skipped and say why on stderr; True when skipped.
+    """On bench data (``p.collect.source``), write a twin-only stage's outs as skipped and say why on stderr;
+    True when skipped.
 
     ``why``: what the stage needs of the twin (:func:`twin_only_skip`); ``metrics`` gets
     :func:`skipped_record`, ``figure`` (title, path), if the stage draws one, :func:`skipped_figure`.
     """
-    import sys
-
-    skip = twin_only_skip(params, stage, why)
+    skip = twin_only_skip(p.collect, stage, why)
     if not skip:
         return False
     write_json_atomic(metrics, skipped_record(skip))
@@ -146,14 +143,10 @@ def require_splits(summary: dict[str, Any], splits: tuple[str, ...] | list[str])
 
 def skipped_figure(title: str, message: str, path: str | Path) -> Path:
     """A small PNG that says why a twin-only stage drew nothing (its declared DVC out must exist)."""
-    import textwrap
-
-    import matplotlib
+    import matplotlib  # matplotlib: loaded only when a skipped stage draws its figure
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from robot.io import atomic_path
+    import matplotlib.pyplot as plt  # after the Agg backend is chosen
 
     path = Path(path)
     fig = plt.figure(figsize=(5.0, 1.2))

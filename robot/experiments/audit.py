@@ -35,17 +35,21 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from robot.config import ParamsError, RobotConfig, load_section
+from robot.experiments.registry import JACOBIANS, control_with_actuation, controller_specs
+from robot.io import atomic_path
 from robot.kinematics import Geometry, RackBounds, global_jacobian, position_rows
 from robot.kinematics.difficulty import LEVELS, DifficultyConfig, sample_targets
 from robot.sim.fidelity import column_cosines, has_negative_eig, oracle_jacobian
 
 if TYPE_CHECKING:  # the sources import torch: loaded where used (robot/params.py imports AuditConfig)
     from robot.control.sources import JacobianSource
+    from robot.params import Params
 
 
 @dataclass(frozen=True)
@@ -62,7 +66,7 @@ class AuditConfig:
             raise ParamsError(f"{name}: n_states >= 1, hist_mm >= 0, visited_stride >= 1")
 
 
-def audit_config(params: dict[str, Any] | None = None) -> AuditConfig:
+def audit_config(params: dict[str, Any]) -> AuditConfig:
     return load_section(AuditConfig, "jacobian_audit", params)
 
 
@@ -92,7 +96,7 @@ def audit(
     sources: dict[str, JacobianSource],
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """({level: {label: block}}, per-state cosines for the figure) for the given sources."""
-    from robot.control.sources import JacobianState
+    from robot.control.sources import JacobianState  # robot.control.sources imports torch: loaded where used
 
     geom, bounds = Geometry.from_config(robot), RackBounds.from_config(robot)
     rows = position_rows(geom.n_segments)
@@ -126,35 +130,30 @@ def audit(
     return report, extra
 
 
-def controller_entries(params: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """``evaluate.controllers`` (the registry's specs) as label → {model, jacobian, kind, fusion,
+def controller_entries(p: Params) -> dict[str, dict[str, Any]]:
+    """``p.evaluate.controllers`` (the registry's specs) as label → {model, jacobian, kind, fusion,
     reference}, in params order."""
-    from robot.experiments.registry import controller_specs
-
     return {k: {"model": s.model, "jacobian": s.jacobian, "kind": s.kind, "fusion": s.fusion,
-                "reference": s.reference} for k, s in controller_specs(params).items()}
+                "reference": s.reference} for k, s in controller_specs(p).items()}
 
 
-def audit_sources(params: dict[str, Any], plant: Any, models_dir: Path) -> dict[str, JacobianSource]:
-    """Each controller's Jacobian source, built as the evaluation builds it (the plant for ORACLE)."""
-    from types import SimpleNamespace
+def audit_sources(p: Params, plant: Any, models_dir: Path) -> dict[str, JacobianSource]:
+    """Each controller's Jacobian source, built as the evaluation builds it (``p.control``, the registry's
+    kind and fusion; the plant for ORACLE)."""
+    import torch  # the sources and the models are torch's: loaded where the audit builds them
 
-    import torch
-
-    from robot.config import robot_config
-    from robot.control.config import control_config
-    from robot.control.sources import build_source
+    from robot.control.sources import build_source  # torch, as above
     from robot.model.io import load_model
 
-    cc = control_config(params)
+    cc = control_with_actuation(p)
     torch.set_num_threads(cc.threads)  # as in the control loop (a shared machine: no oversubscription)
-    geom = Geometry.from_config(robot_config(params))
-    bench = SimpleNamespace(plant=plant)
+    geom = Geometry.from_config(p.robot)
+    bench = SimpleNamespace(plant=plant, oracle_jacobian=lambda q, step_mm: oracle_jacobian(plant, q, step_mm))
     out: dict[str, JacobianSource] = {}
     models: dict[str, Any] = {}
-    for label, e in controller_entries(params).items():
+    for label, e in controller_entries(p).items():
         model = None
-        if e["model"] is not None and e["jacobian"] == "net":
+        if e["model"] is not None and JACOBIANS[e["jacobian"]].needs_model:
             path = models_dir / e["model"] / "model.pt"
             if not path.exists():
                 raise FileNotFoundError(f"{path}: no trained model for controller {label}")
@@ -170,10 +169,10 @@ def figure(report: dict[str, Any], extra: dict[str, Any], path: str,
            visited_extra: dict[str, Any] | None = None) -> None:
     """Per level: the distribution of each controller's state-mean column cosine (PNG); a second row
     for the states the tracking episodes visited where there are any."""
-    import matplotlib
+    import matplotlib  # matplotlib: loaded where the figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     rows = [("at rest", extra, report)]
     if visited_extra and any(visited_extra.values()):
@@ -247,8 +246,6 @@ def merge_visited(records: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]
 
 def write_visited(path: Path, record: dict[str, np.ndarray]) -> None:
     """``record`` as an uncompressed .npz (no pickled objects), atomically."""
-    from robot.io import atomic_path
-
     with atomic_path(Path(path)) as tmp, open(tmp, "wb") as f:
         np.savez(f, **record)
 

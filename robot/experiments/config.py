@@ -9,7 +9,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Literal
 
+from robot.bench.names import bench_kind
 from robot.config import ParamsError, load_section
+from robot.experiments.registry import parse_specs
+from robot.experiments.tasks import check_tasks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,19 +138,13 @@ class EvaluateConfig:
     stats: StatsConfig
 
     def validate(self, name: str = "evaluate") -> None:
-        from robot.bench.names import bench_kind
-        from robot.experiments.evaluation import TASKS
-        from robot.experiments.registry import parse_specs
-
         object.__setattr__(self, "bench", bench_kind(self.bench, f"{name}.bench"))  # frozen: today's name
         parse_specs(self.controllers, f"{name}.controllers")
-        for t in self.tasks:
-            if t not in TASKS:
-                raise ParamsError(f"{name}.tasks: unknown task {t!r} (known: {', '.join(TASKS)})")
+        check_tasks(self.tasks, f"{name}.tasks")  # the task table (robot/experiments/tasks.py)
         if self.workers < 1:
             raise ParamsError(f"{name}.workers: at least 1")
 
 
-def evaluate_config(params: dict[str, Any] | None = None) -> EvaluateConfig:
+def evaluate_config(params: dict[str, Any]) -> EvaluateConfig:
     """The ``evaluate:`` section of params.yaml."""
     return load_section(EvaluateConfig, "evaluate", params)

@@ -16,6 +16,10 @@ and :func:`summarise`; there is no second copy of the experiment loop. Benches (
 An item writes ``<out>/episodes.parquet`` (per-step rows, the report's canonical columns) and
 ``<out>/metrics.json`` (per-target rows, the item's summary, its bench, spec and input md5s,
 the MLflow run record), atomically; its MLflow run holds the per-step curves and the summary.
+
+Every function takes the typed params (``p``: :class:`robot.params.Params`). The tasks are the rows of
+:data:`robot.experiments.tasks.TASKS`; the built-in three (tracking, gating, obstacle) are registered
+here, beside their runners (a new one: docs/extending.md).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import dataclasses
 import json
 import multiprocessing as mp
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -33,31 +38,45 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from robot.bench.factory import BENCHES
-from robot.config import ParamsError, RobotConfig, camera_config, robot_config, workdir_root
-from robot.experiments.config import EvaluateConfig, evaluate_config
+from robot.bench.base import BenchFault
+from robot.bench.factory import BENCHES, open_bench, open_checked, servo_bench_kind
+from robot.bench.preflight import live_mapping
+from robot.config import ParamsError, RobotConfig, workdir_root
+from robot.data.recording import close_bench
+from robot.experiments.audit import VISITED_FILE, merge_visited, visited_record, write_visited
+from robot.experiments.config import EvaluateConfig
 from robot.experiments.registry import ControllerSpec, build_controller, controller_specs, twin_only
-from robot.io import write_json_atomic, write_parquet_atomic
+from robot.experiments.targets import gating_commands, pcc_shape, tracking_targets
+from robot.experiments.tasks import TASKS, Task, register_task
+from robot.io import atomic_path, to_jsonable, write_json_atomic, write_parquet_atomic
+from robot.kinematics import RackBounds
+from robot.tracking import hash_path, run_record, stage_run
+from robot.types import Event
 
 if TYPE_CHECKING:  # the episode loop imports robot.control (torch): loaded when an item runs
     from robot.experiments.runner import Progress
+    from robot.params import Params
 
 CALIBRATION = Path("data/calibration/camera.json")
 BOUNDS = Path("data/calibration/bounds.json")
 SECTIONS = ["robot", "camera", "sim", "difficulty", "vision", "control", "evaluate",
             "jacobian_audit.visited_stride"]  # what an item reads
-HARDWARE = tuple(k for k, b in BENCHES.items() if b.servo_link)  # emulator, serial (robot.bench.factory)
 SUMMARY_CONTROLLER = "HYBRID"  # the paper's figures show this controller: its keys sit at the top level
 
 
 # --------------------------------------------------------------------------- what an item runs on
 
 
-def controller_robot(params: dict[str, Any], cfg: EvaluateConfig) -> RobotConfig:
-    """``robot`` with the calibrate stage's refitted bounds when present (``evaluate.bounds: refitted``)."""
-    from robot.kinematics import RackBounds
+def hardware_bench(name: str) -> bool:
+    """Whether bench ``name`` has a servo link (emulator, serial; any registered later too): an item opens
+    it once, after the preflight, and runs its episodes on it in turn (robot.bench.factory.BENCHES)."""
+    kind = BENCHES.get(name)
+    return kind is not None and kind.servo_link
 
-    rc = robot_config(params)
+
+def controller_robot(rc: RobotConfig, cfg: EvaluateConfig) -> RobotConfig:
+    """``rc`` (params' ``robot``) with the calibrate stage's refitted bounds when present
+    (``cfg.bounds: refitted``, ``cfg`` = params' ``evaluate``)."""
     path = workdir_root() / BOUNDS
     if cfg.bounds != "refitted" or not path.exists():
         return rc
@@ -73,17 +92,16 @@ class Hardware:
     """An open emulator / serial bench shared by consecutive items: preflight passed, and the
     camera mapping from live frames, fitted once (the robot holds meanwhile)."""
 
-    def __init__(self, kind: str, bench: Any, params: dict[str, Any]) -> None:
-        self.kind, self.bench, self.params = kind, bench, params
+    def __init__(self, kind: str, bench: Any, p: Params) -> None:
+        self.kind, self.bench, self.p = kind, bench, p
         self._observer: Any = None
 
     def observer(self) -> Any:
-        from robot.bench.preflight import live_mapping
-        from robot.experiments.runner import VisionObserver
+        from robot.experiments.runner import VisionObserver  # robot.control (torch): loaded when an item runs
 
         if self._observer is None:
-            mapping = live_mapping(self.bench, self.params, timeout_s=self.bench.cfg.camera.abort_after_s)
-            self._observer = VisionObserver(mapping, camera_config(self.params), self.bench.n_segments)
+            mapping = live_mapping(self.bench, self.p, timeout_s=self.bench.cfg.camera.abort_after_s)
+            self._observer = VisionObserver(mapping, self.p.camera, self.bench.n_segments, self.p.vision)
         return self._observer
 
     def tags(self) -> dict[str, str]:
@@ -92,38 +110,35 @@ class Hardware:
 
     def close(self) -> None:
         """Slow return home; a second stop signal stops at once (the firmware watchdog holds the servos)."""
-        from robot.data.recording import close_bench
-
         close_bench(self.bench)
 
 
-def open_hardware(params: dict[str, Any], report: Callable[[Any], None] | None = None) -> Hardware:
-    """Open ``evaluate.bench`` (emulator | serial) from ``bench:`` params and run the preflight (the
+def open_hardware(p: Params, report: Callable[[Any], None] | None = None) -> Hardware:
+    """Open ``p.evaluate.bench`` (emulator | serial) from ``p.bench`` and run the preflight (the
     ``robot check`` list, :func:`robot.bench.factory.open_checked`);
     :class:`~robot.bench.preflight.PreflightError` (nothing moved, bench closed) if a check fails."""
-    from robot.bench.factory import open_checked, servo_bench_kind
-
-    kind = servo_bench_kind(evaluate_config(params).bench, "evaluate.bench")
-    return Hardware(kind, open_checked(kind, params, report=report), params)
+    kind = servo_bench_kind(p.evaluate.bench, "evaluate.bench")
+    return Hardware(kind, open_checked(kind, p, report=report), p)
 
 
-def sim_bench(params: dict[str, Any], seed: int, cfg: EvaluateConfig) -> Any:
-    """The in-process twin of an item (``evaluate.bench: twin``), seeded by the job."""
-    from robot.bench.factory import open_bench
+def sim_bench(p: Params, seed: int) -> Any:
+    """The in-process bench of an item (``evaluate.bench``: the twin, or another registered bench
+    without a servo link), seeded by the job."""
+    return open_bench(p.evaluate.bench, p, seed=seed)
 
-    return open_bench("twin", params, seed=seed)
 
-
-def sim_observer(params: dict[str, Any], bench: Any, cfg: EvaluateConfig, seed: int) -> Any:
-    """The in-process twin's observer: vision through data/calibration/camera.json, or truth."""
+def sim_observer(p: Params, bench: Any, seed: int) -> Any:
+    """The in-process twin's observer (``p.evaluate.observation``): vision through
+    data/calibration/camera.json, or truth."""
+    # robot.control (torch): loaded when an item runs
     from robot.experiments.runner import TruthObserver, VisionObserver
 
+    cfg = p.evaluate
     if cfg.observation == "truth":
         return TruthObserver(bench.n_segments, cfg.truth_noise_mm, seed)
-    from robot.vision.calibration import TableMapping
-    from robot.vision.markers import vision_config
+    from robot.vision.calibration import TableMapping  # cv2: only where the camera mapping is read
 
-    cam, vcfg = camera_config(params), vision_config(params)
+    cam, vcfg = p.camera, p.vision
     path = workdir_root() / CALIBRATION
     if path.exists():
         mapping = TableMapping.load(path)
@@ -136,7 +151,7 @@ def sim_observer(params: dict[str, Any], bench: Any, cfg: EvaluateConfig, seed: 
 def calibrate_on_bench(bench: Any, cam: Any, vcfg: Any, frames: int = 6) -> Any:
     """Camera-to-table mapping from the board tags of ``frames`` fresh frames of the twin (the
     calibrate stage's method, for runs without data/calibration/camera.json)."""
-    from robot.vision.calibration import calibrate_from_images
+    from robot.vision.calibration import calibrate_from_images  # cv2: only where the camera mapping is fitted
 
     images, last = [], -1
     q = np.asarray(bench.measured_positions(), dtype=np.float64)
@@ -155,30 +170,42 @@ def calibrate_on_bench(bench: Any, cam: Any, vcfg: Any, frames: int = 6) -> Any:
 
 @dataclasses.dataclass
 class Item:
-    """Everything one task runner needs."""
+    """Everything one task runner needs: the controller's spec, the typed params, the model to load,
+    the open hardware bench (None: the in-process twin, one per job) and a progress callback."""
 
     spec: ControllerSpec
-    params: dict[str, Any]
-    cfg: EvaluateConfig
+    p: Params
     model_path: Path | None
     hardware: Hardware | None = None
     progress: Progress | None = None
 
     @property
+    def cfg(self) -> EvaluateConfig:
+        """``evaluate`` of the item's params."""
+        return self.p.evaluate
+
+    @property
     def robot(self) -> RobotConfig:
-        return controller_robot(self.params, self.cfg)
+        return controller_robot(self.p.robot, self.cfg)
 
     def controller(self, bench: Any) -> Any:
-        return build_controller(self.spec, self.params, bench, robot=self.robot, model_path=self.model_path)
+        """The item's controller for ``bench`` (the registry's, with the bounds of :attr:`robot`)."""
+        return build_controller(self.spec, self.p, bench, robot=self.robot, model_path=self.model_path)
+
+    def bench(self, seed: int) -> Any:
+        """The bench an episode runs on: the open hardware, else a fresh in-process bench of ``seed``."""
+        return self.hardware.bench if self.hardware is not None else sim_bench(self.p, seed)
+
+    def observer(self, bench: Any, seed: int) -> Any:
+        """The observer of ``bench``: the hardware's (its live camera mapping), else the twin's."""
+        return self.hardware.observer() if self.hardware is not None else sim_observer(self.p, bench, seed)
 
     def shape_fn(self, bench: Any) -> Any:
         """Target shapes: the twin's own static map where there is a twin, PCC at the robot."""
-        from robot.experiments.targets import pcc_shape
-
         if hasattr(bench, "plant"):
             return bench.plant.static_poses
         rig = getattr(bench, "rig", None)
-        return rig.plant.static_poses if rig is not None else pcc_shape(robot_config(self.params))
+        return rig.plant.static_poses if rig is not None else pcc_shape(self.p.robot)
 
 
 @dataclasses.dataclass
@@ -193,23 +220,20 @@ class TaskOutput:
 # --------------------------------------------------------------------------- tasks
 
 
-def _tracking_job(job: tuple[ControllerSpec, str, int, list[int], dict[str, Any], Path | None]) -> tuple[list, list, dict]:
+def _tracking_job(job: tuple[ControllerSpec, str, int, list[int], Params, Path | None]) -> tuple[list, list, dict]:
     """One worker job on the in-process twin: (spec, level, seed, target indices, params, model) →
     (metric rows, DataFrames, the visited Jacobians)."""
-    from robot.experiments.audit import audit_config, visited_record
-    from robot.experiments.targets import tracking_targets
-    from robot.experiments.tracking import run_tracking
-    from robot.kinematics.difficulty import difficulty_config
+    from robot.experiments.tracking import run_tracking  # the episode loop (torch): loaded when an item runs
 
-    spec, level, seed, indices, params, model_path = job
-    cfg = evaluate_config(params)
-    bench = sim_bench(params, seed, cfg)
-    targets = tracking_targets(level, seed, cfg.tracking.per_seed()[seed], robot_config(params),
-                               shape_fn=bench.plant.static_poses, difficulty_cfg=difficulty_config(params))
+    spec, level, seed, indices, p, model_path = job
+    cfg = p.evaluate
+    bench = sim_bench(p, seed)
+    targets = tracking_targets(level, seed, cfg.tracking.per_seed()[seed], p.robot,
+                               shape_fn=bench.plant.static_poses, difficulty_cfg=p.difficulty)
     targets = [targets[i] for i in indices]
-    item = Item(spec, params, cfg, model_path)
-    res = run_tracking(bench, item.controller(bench), targets, cfg, sim_observer(params, bench, cfg, seed))
-    visited = visited_record(res.episodes, audit_config(params).visited_stride)
+    item = Item(spec, p, model_path)
+    res = run_tracking(bench, item.controller(bench), targets, cfg, sim_observer(p, bench, seed))
+    visited = visited_record(res.episodes, p.jacobian_audit.visited_stride)
     return res.metrics, [ep.to_frame() for ep in res.episodes], visited
 
 
@@ -218,15 +242,15 @@ def tracking_jobs(item: Item) -> list[tuple]:
     the previous one left the robot, and the bench's noise streams run on): the split never
     depends on ``evaluate.workers``, so neither do the results."""
     tc = item.cfg.tracking
-    return [(item.spec, level, int(seed), list(range(count)), item.params, item.model_path)
+    return [(item.spec, level, int(seed), list(range(count)), item.p, item.model_path)
             for level in tc.levels for seed, count in tc.per_seed().items()]
 
 
 def run_tracking_task(item: Item) -> TaskOutput:
-    import pandas as pd
+    """Tracking: every level's targets (evaluate.tracking), in jobs on the twin or in turn on the hardware."""
+    import pandas as pd  # heavy: loaded when an item runs
 
-    from robot.experiments.audit import audit_config, merge_visited, visited_record
-    from robot.experiments.tracking import summarise_tracking
+    from robot.experiments.tracking import run_tracking, summarise_tracking  # the episode loop (torch)
 
     tc = item.cfg.tracking
     if item.hardware is None:
@@ -241,72 +265,70 @@ def run_tracking_task(item: Item) -> TaskOutput:
         visited = merge_visited([res[2] for res in results])
         events: list[Any] = []
     else:  # one bench, every target in turn
-        from robot.experiments.targets import tracking_targets
-        from robot.experiments.tracking import run_tracking
-        from robot.kinematics.difficulty import difficulty_config
-
         bench = item.hardware.bench
-        shape_fn, dcfg = item.shape_fn(bench), difficulty_config(item.params)
+        shape_fn, dcfg = item.shape_fn(bench), item.p.difficulty
         targets = [t for lv in tc.levels for s, k in tc.per_seed().items() if k > 0
-                   for t in tracking_targets(lv, s, k, robot_config(item.params), shape_fn=shape_fn,
+                   for t in tracking_targets(lv, s, k, item.p.robot, shape_fn=shape_fn,
                                              difficulty_cfg=dcfg)]
         res = run_tracking(bench, item.controller(bench), targets, item.cfg, item.hardware.observer(),
                            progress=item.progress)
         rows = res.metrics
         frames = pd.concat([ep.to_frame() for ep in res.episodes], ignore_index=True)
-        visited = visited_record(res.episodes, audit_config(item.params).visited_stride)
+        visited = visited_record(res.episodes, item.p.jacobian_audit.visited_stride)
         events = [e for ep in res.episodes for e in ep.events]
     summ = summarise_tracking(rows, tc.levels, n_boot=item.cfg.stats.bootstrap, seed=item.cfg.stats.seed)
     return TaskOutput(frames, {lv: summ[lv].get(item.spec.label) for lv in tc.levels}, rows, events, visited)
 
 
-def _bench(item: Item, seed: int) -> Any:
-    return item.hardware.bench if item.hardware is not None else sim_bench(item.params, seed, item.cfg)
-
-
-def _observer(item: Item, bench: Any, seed: int) -> Any:
-    return item.hardware.observer() if item.hardware is not None else sim_observer(item.params, bench, item.cfg, seed)
-
-
 def run_gating_task(item: Item) -> TaskOutput:
-    from robot.experiments.gating import gating_targets, run_gating
-    from robot.experiments.targets import gating_commands
+    """Gating: one episode along the waypoints of evaluate.gating; β per segment per step."""
+    from robot.experiments.gating import gating_targets, run_gating  # the episode loop (torch)
 
     gc = item.cfg.gating
-    bench = _bench(item, gc.seed)
-    q_traj = gating_commands(gc.waypoints, gc.steps, robot_config(item.params))
+    bench = item.bench(gc.seed)
+    q_traj = gating_commands(gc.waypoints, gc.steps, item.p.robot)
     targets = gating_targets(q_traj, item.shape_fn(bench))
-    res = run_gating(bench, item.controller(bench), q_traj, targets, item.cfg, _observer(item, bench, gc.seed),
+    res = run_gating(bench, item.controller(bench), q_traj, targets, item.cfg, item.observer(bench, gc.seed),
                      progress=item.progress)
     return TaskOutput(res.episode.to_frame(), res.summary, events=list(res.episode.events))
 
 
 def run_obstacle_task(item: Item) -> TaskOutput:
-    from robot.control.config import control_config
-    from robot.experiments.obstacle import run_obstacle
+    """Obstacle: one episode holding the tip while a circle moves in and out (evaluate.obstacle)."""
+    from robot.experiments.obstacle import run_obstacle  # the episode loop (torch)
 
     oc = item.cfg.obstacle
-    bench = _bench(item, oc.seed)
-    res = run_obstacle(bench, item.controller(bench), control_config(item.params).planner, item.cfg,
-                       _observer(item, bench, oc.seed), progress=item.progress)
+    bench = item.bench(oc.seed)
+    res = run_obstacle(bench, item.controller(bench), item.p.control.planner, item.cfg,
+                       item.observer(bench, oc.seed), progress=item.progress)
     return TaskOutput(res.episode.to_frame(), res.metrics, events=list(res.episode.events))
 
 
-# task name → runner: the one task registry (evaluate.tasks, the DVC matrix and bench-eval use it)
-TASKS: dict[str, Callable[[Item], TaskOutput]] = {
-    "tracking": run_tracking_task,
-    "gating": run_gating_task,
-    "obstacle": run_obstacle_task,
-}
+def tracking_episodes(cfg: EvaluateConfig) -> int:
+    """Episodes of one tracking item: every target of every level."""
+    return len(cfg.tracking.levels) * cfg.tracking.targets_per_level
+
+
+# the built-in tasks (robot/experiments/tasks.py: the one task table; evaluate.tasks, the DVC matrix, bench-eval)
+for _task in (
+    Task("tracking", "reaching static target shapes, Easy / Medium / Extreme: e_mean, T95, chattering, cost",
+         run_tracking_task, "tracking", episodes=tracking_episodes),
+    Task("gating", "following a moving shape through a retroflexion: node error and the gate β per segment",
+         run_gating_task, "gating"),
+    Task("obstacle", "holding the tip while an obstacle moves into the body: tip error, clearance, collisions",
+         run_obstacle_task, "obstacle"),
+):
+    register_task(_task)
 
 
 def task_steps(cfg: EvaluateConfig, task: str) -> int:
-    """Control steps of one episode of ``task`` (a progress bar's unit)."""
-    return {"tracking": cfg.tracking.steps, "gating": cfg.gating.steps, "obstacle": cfg.obstacle.steps}[task]
+    """Control steps of one episode of ``task`` (a progress bar's unit): ``evaluate.<its config>.steps``."""
+    return getattr(cfg, TASKS[task].config).steps
 
 
 def episodes_of(cfg: EvaluateConfig, task: str) -> int:
-    return len(cfg.tracking.levels) * cfg.tracking.targets_per_level if task == "tracking" else 1
+    """Episodes of one item of ``task`` (a progress bar's total is this × :func:`task_steps`)."""
+    return TASKS[task].episodes(cfg)
 
 
 # --------------------------------------------------------------------------- one item
@@ -344,8 +366,6 @@ def flat_numbers(d: Any, prefix: str = "") -> dict[str, float]:
 
 def _event_dict(e: Any) -> dict[str, Any]:
     """An Event as plain JSON."""
-    from robot.io import to_jsonable
-
     return json.loads(json.dumps({"t_ns": int(e.t_ns), "kind": e.kind, "details": e.details}, default=to_jsonable))
 
 
@@ -360,8 +380,6 @@ def item_inputs(spec: ControllerSpec, model_path: Path | None) -> list[Path]:
 
 
 def _md5(path: Path) -> str:
-    from robot.tracking import hash_path
-
     return hash_path(path if path.is_absolute() else workdir_root() / path)
 
 
@@ -385,18 +403,16 @@ def item_tags(spec: ControllerSpec, task: str, cfg: EvaluateConfig, stage: str, 
 
 @contextlib.contextmanager
 def _item_run(on: bool, stage: str, sections: list[str], inputs: list[Path], run_name: str,
-              params: dict[str, Any], tags: dict[str, str]) -> Iterator[Any]:
+              p: Params, tags: dict[str, str]) -> Iterator[Any]:
     if not on:
         yield None
         return
-    from robot.tracking import stage_run
-
-    with stage_run(stage, sections, inputs, run_name=run_name, params=params, nested_tags=tags) as run:
+    with stage_run(stage, sections, inputs, run_name=run_name, p=p, nested_tags=tags) as run:
         yield run
 
 
 def _log_item(run: Any, task: str, frames: Any, summary: Any, wall_s: float) -> None:
-    from mlflow.entities import Metric
+    from mlflow.entities import Metric  # mlflow: loaded where an item logs to it
     from mlflow.tracking import MlflowClient
 
     now = int(time.time() * 1000)
@@ -413,24 +429,22 @@ def _log_item(run: Any, task: str, frames: Any, summary: Any, wall_s: float) -> 
 def skip_reason(spec: ControllerSpec, cfg: EvaluateConfig) -> str | None:
     """Why ``spec`` cannot run on ``evaluate.bench`` (a twin-only controller on a hardware bench), or None."""
     why = twin_only(spec)
-    if why is None or cfg.bench not in HARDWARE:
+    if why is None or not hardware_bench(cfg.bench):
         return None
     return f"needs the twin's plant (evaluate.bench={cfg.bench}): {why}"
 
 
-def skip_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: Path, why: str, *,
+def skip_item(spec: ControllerSpec, task: str, p: Params, out_dir: Path, why: str, *,
               mlflow_on: bool, stage: str) -> dict[str, Any]:
     """An item that cannot run here: ``out_dir/metrics.json`` says ``skipped`` and why (the DVC out
     exists, the summary and RESULTS.md list it), no episodes; its MLflow run is tagged ``skipped``."""
-    cfg = evaluate_config(params)
+    cfg = p.evaluate
     result: dict[str, Any] = {"controller": spec.label, "spec": dataclasses.asdict(spec), "mode": spec.model,
                               "task": task, "bench": cfg.bench, "observation": cfg.observation,
                               "skipped": why, "wall_s": 0.0}
     tags = {**item_tags(spec, task, cfg, stage, None, None), "skipped": why}
-    with _item_run(mlflow_on, stage, SECTIONS, [], f"{stage}-{spec.label}-{task}", params, tags) as run:
+    with _item_run(mlflow_on, stage, SECTIONS, [], f"{stage}-{spec.label}-{task}", p, tags) as run:
         if run is not None:
-            from robot.tracking import run_record
-
             result["mlflow"] = run_record(run)
     print(f"evaluate: {spec.label} × {task} skipped: {why}", file=sys.stderr)
     out_dir = Path(out_dir)
@@ -441,89 +455,107 @@ def skip_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: 
     return result
 
 
-def run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: Path, *, mlflow_on: bool = True,
+def run_item(spec: ControllerSpec, task: str, p: Params, out_dir: Path, *, mlflow_on: bool = True,
              stage: str = "evaluate", hardware: Hardware | None = None, model_path: Path | None = None,
              progress: Progress | None = None) -> dict[str, Any]:
-    """Run ``spec`` × ``task`` on ``evaluate.bench``; write ``out_dir/{episodes.parquet, metrics.json}``.
+    """Run ``spec`` × ``task`` on ``p.evaluate.bench``; write ``out_dir/{episodes.parquet, metrics.json}``.
 
     The MLflow run (``mlflow_on``) is opened first, so a failure anywhere (preflight included) leaves
     it FAILED with the reason. On a hardware bench without ``hardware`` the item opens (preflight)
     and closes (slow return home) its own. ``model_path`` overrides ``models/<model>/model.pt``.
     """
-    cfg = evaluate_config(params)
+    cfg = p.evaluate
     if task not in TASKS:
         raise KeyError(f"unknown task {task!r} (known: {', '.join(TASKS)})")
-    if cfg.bench in HARDWARE and cfg.observation != "vision":
+    if hardware_bench(cfg.bench) and cfg.observation != "vision":
         raise ParamsError(f"evaluate.observation: {cfg.observation!r} needs the in-process twin "
                           f"(evaluate.bench: twin); a hardware bench is observed by its camera")
     why = skip_reason(spec, cfg)
     if why is not None:
-        return skip_item(spec, task, params, out_dir, why, mlflow_on=mlflow_on, stage=stage)
+        return skip_item(spec, task, p, out_dir, why, mlflow_on=mlflow_on, stage=stage)
     model_path = spec.model_path() if model_path is None else model_path
     inputs = item_inputs(spec, model_path)
-    sections = SECTIONS + (["bench"] if cfg.bench in HARDWARE else [])
+    sections = SECTIONS + (["bench"] if hardware_bench(cfg.bench) else [])
     own = None
-    with _item_run(mlflow_on, stage, sections, inputs, f"{stage}-{spec.label}-{task}", params,
+    with _item_run(mlflow_on, stage, sections, inputs, f"{stage}-{spec.label}-{task}", p,
                    item_tags(spec, task, cfg, stage, model_path, hardware)) as run:
         t0 = time.perf_counter()
         try:
-            if cfg.bench in HARDWARE and hardware is None:
-                hardware = own = open_hardware(params, report=lambda c: print(
-                    f"  [{'ok' if c.ok else 'FAIL'}] {c.message}", file=sys.stderr, flush=True))
-                if run is not None:
-                    import mlflow
-
-                    mlflow.set_tags(hardware.tags())
-            item = Item(spec, params, cfg, model_path, hardware, progress)
-            try:
-                out = TASKS[task](item)
-            except BaseException as e:
-                if hardware is not None and run is not None:
-                    import mlflow
-
-                    from robot.types import Event
-
-                    ev = hardware.bench.pop_events() + [Event(hardware.bench.now_ns(), "fault",
-                                                              {"reason": f"{type(e).__name__}: {e}"})]
-                    mlflow.log_dict([_event_dict(x) for x in ev], "bench_events.json")
-                raise
-            result: dict[str, Any] = {
-                "controller": spec.label, "spec": dataclasses.asdict(spec), "mode": spec.model, "task": task,
-                "bench": cfg.bench, "observation": cfg.observation,
-                "inputs": {Path(p).as_posix(): _md5(Path(p)) for p in inputs},
-            }
-            if out.rows is not None:
-                result["rows"] = out.rows
-            result["summary"] = out.summary
-            if hardware is not None:
-                events = out.events + hardware.bench.pop_events()
-                result["link"] = hardware.bench.ctrl.link.stats.as_dict()
-                if run is not None:
-                    import mlflow
-
-                    mlflow.log_dict([_event_dict(x) for x in events], "bench_events.json")
-            result["wall_s"] = time.perf_counter() - t0
-            if run is not None:
-                from robot.tracking import run_record
-
-                _log_item(run, task, out.frames, out.summary, result["wall_s"])
-                result["mlflow"] = run_record(run)
-            out_dir = Path(out_dir)
-            out_dir.mkdir(parents=True, exist_ok=True)
-            write_parquet_atomic(out_dir / "episodes.parquet", out.frames)
-            if out.jacobians:
-                from robot.experiments.audit import VISITED_FILE, write_visited
-
-                write_visited(out_dir / VISITED_FILE, out.jacobians)
-            write_json_atomic(out_dir / "metrics.json", result)
+            if hardware_bench(cfg.bench) and hardware is None:
+                hardware = own = open_hardware(p, report=_print_check)
+                _tag_hardware(run, hardware)
+            out = _run_task(task, Item(spec, p, model_path, hardware, progress), run)
+            result = _item_result(spec, task, cfg, inputs, out, hardware, run, t0)
+            _write_item(Path(out_dir), out, result)
         finally:
             if own is not None:
                 own.close()
         if own is not None and own.bench.home_reached is False:
-            from robot.bench.base import BenchFault
-
             raise BenchFault("NOT HOME: the robot could not return home and holds where it is (see bench_events)")
     return result
+
+
+def _print_check(c: Any) -> None:
+    """One preflight check on stderr (an item that opens its own hardware bench)."""
+    print(f"  [{'ok' if c.ok else 'FAIL'}] {c.message}", file=sys.stderr, flush=True)
+
+
+def _tag_hardware(run: Any, hardware: Hardware) -> None:
+    """The item's MLflow run gets the bench's port and firmware once it is open."""
+    if run is not None:
+        import mlflow  # mlflow: loaded where an item logs to it
+
+        mlflow.set_tags(hardware.tags())
+
+
+def _run_task(task: str, item: Item, run: Any) -> TaskOutput:
+    """The task's runner on ``item``; a failure on the hardware logs the bench's events and the fault to
+    the item's MLflow run (``bench_events.json``) before it propagates."""
+    try:
+        return TASKS[task].run(item)
+    except BaseException as e:
+        if item.hardware is not None and run is not None:
+            import mlflow  # mlflow: loaded where an item logs to it
+
+            bench = item.hardware.bench
+            ev = bench.pop_events() + [Event(bench.now_ns(), "fault", {"reason": f"{type(e).__name__}: {e}"})]
+            mlflow.log_dict([_event_dict(x) for x in ev], "bench_events.json")
+        raise
+
+
+def _item_result(spec: ControllerSpec, task: str, cfg: EvaluateConfig, inputs: list[Path], out: TaskOutput,
+                 hardware: Hardware | None, run: Any, t0: float) -> dict[str, Any]:
+    """metrics.json of an item that ran (its keys in this order); on the hardware the link's statistics and
+    the bench's events (to MLflow); with MLflow the per-step curves, the summary and the run record."""
+    result: dict[str, Any] = {
+        "controller": spec.label, "spec": dataclasses.asdict(spec), "mode": spec.model, "task": task,
+        "bench": cfg.bench, "observation": cfg.observation,
+        "inputs": {Path(p).as_posix(): _md5(Path(p)) for p in inputs},
+    }
+    if out.rows is not None:
+        result["rows"] = out.rows
+    result["summary"] = out.summary
+    if hardware is not None:
+        events = out.events + hardware.bench.pop_events()
+        result["link"] = hardware.bench.ctrl.link.stats.as_dict()
+        if run is not None:
+            import mlflow  # mlflow: loaded where an item logs to it
+
+            mlflow.log_dict([_event_dict(x) for x in events], "bench_events.json")
+    result["wall_s"] = time.perf_counter() - t0
+    if run is not None:
+        _log_item(run, task, out.frames, out.summary, result["wall_s"])
+        result["mlflow"] = run_record(run)
+    return result
+
+
+def _write_item(out_dir: Path, out: TaskOutput, result: dict[str, Any]) -> None:
+    """The item's files, each atomically: episodes.parquet, the visited Jacobians (tracking), metrics.json."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_parquet_atomic(out_dir / "episodes.parquet", out.frames)
+    if out.jacobians:
+        write_visited(out_dir / VISITED_FILE, out.jacobians)
+    write_json_atomic(out_dir / "metrics.json", result)
 
 
 # --------------------------------------------------------------------------- the controllers' inputs
@@ -531,21 +563,16 @@ def run_item(spec: ControllerSpec, task: str, params: dict[str, Any], out_dir: P
 CONTROLLERS_DIR = Path("data/controllers")
 
 
-def freeze_controllers(params: dict[str, Any], out_dir: Path, models_dir: Path | None = None,
+def freeze_controllers(p: Params, out_dir: Path, models_dir: Path | None = None,
                        mlflow_on: bool = False) -> dict[str, Any]:
-    """``out_dir/<label>/spec.json`` for every controller, plus a copy of its trained model
-    (``model.pt``) where it has one. An evaluate item depends on its own folder only, so DVC
+    """``out_dir/<label>/spec.json`` for every controller of ``p.evaluate.controllers``, plus a copy of its
+    trained model (``model.pt``) where it has one. An evaluate item depends on its own folder only, so DVC
     re-runs exactly the items whose model changed (a controller without a model never)."""
-    import shutil
-
-    from robot.io import atomic_path
-    from robot.tracking import hash_path
-
     out_dir = Path(out_dir)
     if out_dir.exists():
         shutil.rmtree(out_dir)
     index: dict[str, Any] = {}
-    for label, spec in controller_specs(params).items():
+    for label, spec in controller_specs(p).items():
         d = out_dir / label
         d.mkdir(parents=True, exist_ok=True)
         rec: dict[str, Any] = {"spec": dataclasses.asdict(spec)}
@@ -566,9 +593,7 @@ def freeze_controllers(params: dict[str, Any], out_dir: Path, models_dir: Path |
         write_json_atomic(d / "spec.json", rec)
         index[label] = rec
     if mlflow_on:
-        from robot.tracking import stage_run
-
-        with stage_run("controllers", [], [], params=params, log_params=False,
+        with stage_run("controllers", [], [], p=p, log_params=False,
                        nested_tags={f"model_md5.{k}": v["model_md5"] for k, v in index.items() if "model_md5" in v}):
             pass
     return index
@@ -608,18 +633,18 @@ def _matrix_items(eval_dir: Path, labels: list[str], tasks: list[str]) -> tuple[
 RUNS_FILE = "tracking_runs.json"  # beside tracking.json: one record per tracking run (SPEC §6, outcome per run)
 
 
-def tracking_runs(eval_dir: Path, items: list[dict[str, Any]], params: dict[str, Any],
+def tracking_runs(eval_dir: Path, items: list[dict[str, Any]], robot: RobotConfig,
                   cfg: EvaluateConfig) -> dict[str, Any]:
     """Every tracking item's rows with what its episodes.parquet says per run (robot.experiments.tracking
     .run_outcomes): the rows ``summarise_tracking`` aggregates, so the per-run table and tracking.json
     hold the same numbers. Racks at a limit: the episode's ``n_at_limit`` where the loop logged it, else
-    the commands against the bounds the controllers enforced (:func:`controller_robot`)."""
-    import pyarrow.parquet as pq
+    the commands against the bounds the controllers enforced (:func:`controller_robot` of params' ``robot``
+    and ``evaluate``)."""
+    import pyarrow.parquet as pq  # heavy: loaded where the summary reads the episodes
 
-    from robot.experiments.tracking import RUN_ID, run_outcomes
-    from robot.kinematics import RackBounds
+    from robot.experiments.tracking import RUN_ID, run_outcomes  # imports the episode loop (torch)
 
-    rc = controller_robot(params, cfg)
+    rc = controller_robot(robot, cfg)
     bounds = RackBounds.from_config(rc)
     rows, sources = [], {}
     for it in items:
@@ -644,23 +669,23 @@ def tracking_runs(eval_dir: Path, items: list[dict[str, Any]], params: dict[str,
     return {"thresholds": thresholds, "bounds": bounds_src, "sources": sources, "runs": rows}
 
 
-def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool, out_dir: Path | None = None,
+def summarise(eval_dir: Path, p: Params, mlflow_on: bool, out_dir: Path | None = None,
               stage: str = "evaluate_summary") -> dict[str, Any]:
     """tracking / obstacle / gating JSON (``out_dir``, default reports/metrics) from the items of the
-    current matrix (``evaluate.controllers`` × ``evaluate.tasks``) under ``eval_dir``
+    current matrix (``p.evaluate.controllers`` × ``p.evaluate.tasks``) under ``eval_dir``
     (``<label>/<task>/metrics.json``), controllers in params order.
 
     Only the matrix is read: folders an earlier run left there (another controller set or task list, another
     bench) are listed in ``meta.ignored``, never mixed in; a missing item is an error naming its file."""
-    from robot.experiments.tracking import summarise_tracking
+    from robot.experiments.tracking import summarise_tracking  # imports the episode loop (torch)
 
-    cfg = evaluate_config(params)
-    every, ignored = _matrix_items(Path(eval_dir), list(controller_specs(params)), cfg.tasks)
+    cfg = p.evaluate
+    every, ignored = _matrix_items(Path(eval_dir), list(controller_specs(p)), cfg.tasks)
     items = [it for it in every if not it.get("skipped")]
     skipped = {f"{it['controller']}/{it['task']}": it["skipped"] for it in every if it.get("skipped")}
-    runs = tracking_runs(Path(eval_dir), items, params, cfg)
+    runs = tracking_runs(Path(eval_dir), items, p.robot, cfg)
     rows = runs["runs"]
-    specs = controller_specs(params)
+    specs = controller_specs(p)
     order = list(specs)
     tracking = summarise_tracking(rows, cfg.tracking.levels, n_boot=cfg.stats.bootstrap, seed=cfg.stats.seed,
                                   order=order)
@@ -686,11 +711,9 @@ def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool, out_dir: 
     gating = {**({"beta": gating[top].get("beta")} if top in gating else {}), "controllers": gating}
     out_dir = workdir_root() / "reports/metrics" if out_dir is None else Path(out_dir)
     if mlflow_on:
-        import mlflow
+        import mlflow  # mlflow: loaded where the summary logs to it
 
-        from robot.tracking import run_record, stage_run
-
-        with stage_run(stage, ["evaluate"], [eval_dir], params=params,
+        with stage_run(stage, ["evaluate"], [eval_dir], p=p,
                        nested_tags={"stage": stage, "bench": ",".join(benches)}) as run:
             flat = flat_numbers({lv: tracking.get(lv) for lv in cfg.tracking.levels})
             mlflow.log_metrics({k.replace("/", "_")[:250]: v for k, v in flat.items()
@@ -706,7 +729,7 @@ def summarise(eval_dir: Path, params: dict[str, Any], mlflow_on: bool, out_dir: 
 
 def run_table(rows: list[dict[str, Any]], order: list[str], levels: list[str]) -> list[dict[str, Any]]:
     """The per-run records in RUN_COLUMNS, controllers in params order, then level, seed, target."""
-    from robot.experiments.tracking import RUN_COLUMNS
+    from robot.experiments.tracking import RUN_COLUMNS  # imports the episode loop (torch)
 
     rank = {c: i for i, c in enumerate(order)}
     lv_rank = {lv: i for i, lv in enumerate(levels)}
@@ -717,7 +740,7 @@ def run_table(rows: list[dict[str, Any]], order: list[str], levels: list[str]) -
 
 def print_table(tracking: dict[str, Any], levels: list[str]) -> None:
     """One line per level × controller: the paper's metrics (mean ± std), median e, failures."""
-    from robot.experiments.tracking import PAPER_KEYS
+    from robot.experiments.tracking import PAPER_KEYS  # imports the episode loop (torch)
 
     for lv in levels:
         for c, agg in (tracking.get(lv) or {}).items():

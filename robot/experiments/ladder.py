@@ -15,6 +15,8 @@ e_mean) cannot be compared to find where the loop loses. The ladder runs the *sa
 * every further rung restores one group of params keys to the live params' values (cumulative),
   so the last rung *is* the evaluation loop with the live params.
 
+Each rung's params are a validated variant of the live typed params (:meth:`robot.params.Params.with_overrides`).
+
 Output (``reports/metrics/loop_ladder.json``): per level, per rung, per controller — e_mean mean,
 median, never converged, the worst run, and the runs ending with a rack at a bound, plus how many of
 them end with the error rising. docs/control.md ("Where the loop loses") shows the table.
@@ -22,15 +24,24 @@ them end with the error rising. docs/control.md ("Where the loop loses") shows t
 
 from __future__ import annotations
 
-import copy
 import dataclasses
+import functools
 import multiprocessing as mp
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from robot.config import robot_config
+from robot.experiments.evaluation import _tracking_job, sim_bench
+from robot.experiments.registry import controller_specs, spec_by_name
+from robot.experiments.targets import tracking_targets
+from robot.kinematics import Geometry, RackBounds
+from robot.sim.fidelity import dls_run
+
+if TYPE_CHECKING:
+    from robot.params import Params
+
+# how a rung's params are made: robot.params.with_overrides (the caller's; the root model is above this layer)
 
 # One difference per rung: (name, what it restores to the live params, the dotted keys).
 # ``eval_as_headroom`` sets every key below to the headroom's value (:func:`headroom_params`).
@@ -55,32 +66,18 @@ GROUPS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
 NO_CLIP_MM = 1.0e9  # "no error clipping": far beyond any node error
 
 
-def get_key(params: dict[str, Any], dotted: str) -> Any:
-    node: Any = params
-    for part in dotted.split("."):
-        node = node[part]
-    return node
+def get_key(p: Params, dotted: str) -> Any:
+    """The typed value of a dotted params key (``"control.dls.gain"`` → ``p.control.dls.gain``)."""
+    return functools.reduce(getattr, dotted.split("."), p)
 
 
-def set_key(params: dict[str, Any], dotted: str, value: Any) -> None:
-    *head, last = dotted.split(".")
-    node = params
-    for part in head:
-        node = node[part]
-    node[last] = value
-
-
-def headroom_params(params: dict[str, Any]) -> dict[str, Any]:
-    """``params`` with every ladder key at the headroom loop's setting (a deep copy)."""
-    from robot.config import control_hz
-    from robot.sim.fidelity import fidelity_config
-
-    h = fidelity_config(params)
-    out = copy.deepcopy(params)
-    values = {
+def headroom_values(p: Params) -> dict[str, Any]:
+    """Every ladder key at the headroom loop's setting (dotted key → value), from ``p.fidelity``."""
+    h = p.fidelity
+    return {
         "sim.plant.actuators.enabled": False, "sim.plant.friction.enabled": False,
         "sim.plant.neutral_slip.enabled": False, "sim.plant.limits.enabled": False,
-        "camera.fps": float(control_hz(params)), "camera.latency_ms": 0.0,
+        "camera.fps": float(p.bench.control_hz), "camera.latency_ms": 0.0,
         "sim.capture.drop_probability": 0.0, "sim.capture.latency_jitter_ms": 0.0,
         "control.latency.enabled": False, "control.dls.e_clip_mm": NO_CLIP_MM, "control.dls.smoothing": 0.0,
         "control.dls.weight_floor": 1.0, "control.dls.lambda_min": float(h.headroom.damping),
@@ -90,35 +87,34 @@ def headroom_params(params: dict[str, Any]) -> dict[str, Any]:
         "control.safety.fill": "pcc",
         "control.oracle_step_mm": float(h.fd_step_mm), "evaluate.truth_noise_mm": 0.0,
     }
-    for k, v in values.items():
-        set_key(out, k, v)
-    return out
 
 
-def rung_params(params: dict[str, Any]) -> list[tuple[str, str, dict[str, Any]]]:
-    """(name, change, params) of every rung after ``headroom``: cumulative, the last = ``params``."""
-    cur = headroom_params(params)
-    out = [("eval_as_headroom", "evaluation loop with the headroom's settings", copy.deepcopy(cur))]
+def headroom_params(p: Params) -> Params:
+    """``p`` with every ladder key at the headroom loop's setting (:func:`headroom_values`)."""
+    return p.with_overrides(headroom_values(p))
+
+
+def rung_params(p: Params) -> list[tuple[str, str, Params]]:
+    """(name, change, params) of every rung after ``headroom``: cumulative, the last = ``p`` in every
+    group's keys."""
+    values = headroom_values(p)
+    out = [("eval_as_headroom", "evaluation loop with the headroom's settings", p.with_overrides(values))]
     for name, change, keys in GROUPS:
-        for k in keys:
-            set_key(cur, k, copy.deepcopy(get_key(params, k)))
-        out.append((name, change, copy.deepcopy(cur)))
+        values.update({k: get_key(p, k) for k in keys})
+        out.append((name, change, p.with_overrides(values)))
     return out
 
 
 # --------------------------------------------------------------------------- running
 
 
-def _job(job: tuple[str, str, str, int, list[int], dict[str, Any]]) -> list[dict[str, Any]]:
+def _job(job: tuple[str, str, str, int, list[int], Params]) -> list[dict[str, Any]]:
     """One (rung, controller, level, seed) → per-target rows with the e(t) curve and final command."""
-    rung, label, level, seed, indices, params = job
+    rung, label, level, seed, indices, p = job
     if rung == "headroom":
-        return _headroom_job(label, level, seed, indices, params)
-    from robot.experiments.evaluation import _tracking_job
-    from robot.experiments.registry import controller_specs, spec_by_name
-
-    spec = spec_by_name(controller_specs(params), label)
-    rows, frames, _jacobians = _tracking_job((spec, level, seed, indices, params, None))
+        return _headroom_job(label, level, seed, indices, p)
+    spec = spec_by_name(controller_specs(p), label)
+    rows, frames, _jacobians = _tracking_job((spec, level, seed, indices, p, None))
     out = []
     for r, f in zip(rows, frames):
         qcols = [c for c in f.columns if c.startswith("q_") and c[-1] in "LR"]
@@ -127,23 +123,15 @@ def _job(job: tuple[str, str, str, int, list[int], dict[str, Any]]) -> list[dict
     return out
 
 
-def _headroom_job(label: str, level: str, seed: int, indices: list[int], params: dict[str, Any]) -> list[dict]:
+def _headroom_job(label: str, level: str, seed: int, indices: list[int], p: Params) -> list[dict]:
     """The twin_fidelity headroom loop (robot.sim.fidelity.dls_run) on the evaluation's targets."""
-    from robot.experiments.config import evaluate_config
-    from robot.experiments.evaluation import sim_bench
-    from robot.experiments.targets import tracking_targets
-    from robot.kinematics import Geometry, RackBounds
-    from robot.kinematics.difficulty import difficulty_config
-    from robot.sim.fidelity import dls_run, fidelity_config
-
-    cfg = evaluate_config(params)
-    tc = cfg.tracking
-    fc = fidelity_config(params)
+    tc = p.evaluate.tracking
+    fc = p.fidelity
     fc = dataclasses.replace(fc, headroom=dataclasses.replace(fc.headroom, steps=tc.steps, start_q_mm=tc.start_q_mm))
-    rc = robot_config(params)
-    bench = sim_bench(params, seed, cfg)
+    rc = p.robot
+    bench = sim_bench(p, seed)
     targets = tracking_targets(level, seed, tc.per_seed()[seed], rc, shape_fn=bench.plant.static_poses,
-                               difficulty_cfg=difficulty_config(params))
+                               difficulty_cfg=p.difficulty)
     jac = {"PHY": "phy", "ORACLE": "oracle"}[label.upper()]
     geom, bounds = Geometry.from_config(rc), RackBounds.from_config(rc)
     out = []
@@ -154,25 +142,23 @@ def _headroom_job(label: str, level: str, seed: int, indices: list[int], params:
     return out
 
 
-def ladder_jobs(params: dict[str, Any], levels: list[str], controllers: list[str],
-                targets_per_level: int) -> tuple[list[tuple], dict[str, str]]:
+def ladder_jobs(p: Params, levels: list[str], controllers: list[str], targets_per_level: int
+                ) -> tuple[list[tuple], dict[str, str]]:
     """Every (rung, controller, level, seed) job, and the rungs whose params equal the previous
     rung's (e.g. a gain schedule the live params leave off): those are not rerun, they alias it.
     The targets are the evaluation's first ``targets_per_level`` of each level, spread over the
     seeds as the evaluation spreads them."""
-    from robot.experiments.config import evaluate_config
-
-    tc = evaluate_config(params).tracking
+    tc = p.evaluate.tracking
     take = _spread(targets_per_level, tc.per_seed())
-    rungs = rung_params(params)
+    rungs = rung_params(p)
     aliases: dict[str, str] = {}
-    runs = [("headroom", params)]
-    for i, (name, _c, p) in enumerate(rungs):
-        if i > 0 and p == rungs[i - 1][2]:
+    runs = [("headroom", p)]
+    for i, (name, _c, rp) in enumerate(rungs):
+        if i > 0 and rp == rungs[i - 1][2]:  # the typed params compare section by section
             aliases[name] = aliases.get(rungs[i - 1][0], rungs[i - 1][0])
         else:
-            runs.append((name, p))
-    jobs = [(name, label, lv, seed, list(range(k)), p) for name, p in runs for label in controllers
+            runs.append((name, rp))
+    jobs = [(name, label, lv, seed, list(range(k)), rp) for name, rp in runs for label in controllers
             for lv in levels for seed, k in take.items() if k > 0]
     return jobs, aliases
 
@@ -190,10 +176,10 @@ def _spread(n: int, per_seed: dict[int, int]) -> dict[int, int]:
     return take
 
 
-def run_ladder(params: dict[str, Any], levels: list[str], controllers: list[str], targets_per_level: int,
+def run_ladder(p: Params, levels: list[str], controllers: list[str], targets_per_level: int,
                workers: int, progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
     """Per-target rows of every rung × controller × level (``e``: e(t) (T+1,), ``q_final``)."""
-    jobs, aliases = ladder_jobs(params, levels, controllers, targets_per_level)
+    jobs, aliases = ladder_jobs(p, levels, controllers, targets_per_level)
     rows: list[dict[str, Any]] = []
     if workers > 1:
         with mp.get_context("fork").Pool(workers) as pool:
@@ -214,13 +200,11 @@ def run_ladder(params: dict[str, Any], levels: list[str], controllers: list[str]
 # --------------------------------------------------------------------------- summary
 
 
-def summarise(rows: list[dict[str, Any]], params: dict[str, Any], limit_tol_mm: float) -> dict[str, Any]:
-    """level → rung → controller → e_mean mean / median, never converged, worst, ended at a bound."""
-    from robot.experiments.config import evaluate_config
-    from robot.kinematics import RackBounds
-
-    tc = evaluate_config(params).tracking
-    bounds = RackBounds.from_config(robot_config(params))
+def summarise(rows: list[dict[str, Any]], p: Params, limit_tol_mm: float) -> dict[str, Any]:
+    """level → rung → controller → e_mean mean / median, never converged, worst, ended at a bound
+    (``p.evaluate.tracking``'s windows, ``p.robot``'s bounds)."""
+    tc = p.evaluate.tracking
+    bounds = RackBounds.from_config(p.robot)
     changes = {"headroom": "the twin_fidelity headroom loop (robot/sim/fidelity.py)",
                "eval_as_headroom": "evaluation loop with the headroom's settings",
                **{n: c for n, c, _k in GROUPS}}

@@ -29,12 +29,17 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import yaml
 
 from robot.config import ParamsError, load_section
 from robot.io import atomic_path, write_json_atomic
+from robot.profiles import overrides
+
+if TYPE_CHECKING:
+    from robot.params import Params
 
 SUMMARY = "reports/metrics/plants.json"
 FIGURE = "reports/figures/plants.png"
@@ -102,8 +107,8 @@ def plants_config(params: dict[str, Any]) -> PlantsConfig:
 
 def draw_plants(cfg: PlantsConfig, default: dict[str, Any]) -> list[dict[str, float]]:
     """K plants as {"block.field": value}: a seeded Latin hypercube over ``cfg.ranges`` (sorted keys),
-    the default plant first when ``include_default``. ``default`` is params' ``sim.plant``."""
-    from scipy.stats import qmc
+    the default plant first when ``include_default``. ``default`` is params' ``sim.plant`` as read (the raw tree)."""
+    from scipy.stats import qmc  # scipy: loaded where the plants are drawn
 
     keys = sorted(cfg.ranges)
     lo = np.array([cfg.ranges[k][0] for k in keys])
@@ -122,8 +127,6 @@ def _round(v: float, digits: int) -> float:
 
 def plant_overrides(values: dict[str, float], cfg: PlantsConfig, root: Path) -> list[str]:
     """The ``-S`` overrides of one plant's run: the sizes profile, its plant, and the session servo lag."""
-    from robot.profiles import overrides
-
     sizes = [o for o in overrides(cfg.profile, root) if not o.startswith("profile=")]
     out = [f"profile=plants-{cfg.profile}", *sizes, *(f"sim.plant.{k}={v!r}" for k, v in values.items())]
     if cfg.fixed_servo_lag:
@@ -145,13 +148,22 @@ def _dvc(*args: str) -> list[str]:
     return [str(here) if here.exists() else "dvc", *args]
 
 
-def run_sweep(root: Path, params: dict[str, Any], sweep: str, queue: bool = False,
+def run_sweep(root: Path, p: Params, sweep: str, queue: bool = False,
               progress: Any = None) -> list[dict[str, Any]]:
-    """Run (or queue) every plant of the plan as a DVC experiment; returns one record per plant."""
-    cfg = plants_config(params)
+    """Run (or queue) every plant of the plan (``p.plants``) as a DVC experiment; returns one record per
+    plant. Each plant is ``-S`` overrides of the raw tree (``p.raw``: what DVC sets). A plant whose
+    experiment exists already (a sweep run again under its id after an interruption) is kept, not
+    rerun, and its record says ``resumed``."""
+    cfg = p.plants
     progress = progress or (lambda msg: print(msg, flush=True))
     records = []
-    for name, values in zip(sweep_names(cfg, sweep), draw_plants(cfg, params["sim"]["plant"])):
+    for name, values in zip(sweep_names(cfg, sweep), draw_plants(cfg, p.raw["sim"]["plant"])):
+        done = experiment_commit(root, name)
+        if done is not None:
+            progress(f"plants: {name} ran already (experiment {done[:10]}): kept, not rerun")
+            records.append({"name": name, "values": values, "returncode": 0, "wall_s": None, "queued": False,
+                            "resumed": True})
+            continue
         ov = plant_overrides(values, cfg, root)
         cmd = _dvc("exp", "run", "--queue" if queue else "--temp", "-n", name, *[a for o in ov for a in ("-S", o)])
         progress(f"plants: {name}: {', '.join(f'{k}={v:g}' for k, v in values.items())}")
@@ -184,8 +196,6 @@ def read_experiment(root: Path, commit: str) -> dict[str, Any]:
 
 def _show(root: Path, commit: str, path: str) -> Any:
     """One file of a commit, parsed (YAML or JSON), or None where the commit has no such file."""
-    import yaml
-
     res = subprocess.run(["git", "show", f"{commit}:{path}"], cwd=root, capture_output=True, text=True)
     if res.returncode != 0:
         return None
@@ -403,10 +413,10 @@ def write_summary(summary: dict[str, Any], root: Path) -> None:
 
 def plants_figure(summary: dict[str, Any], path: Path) -> None:
     """Extreme and Easy e_mean per plant: PHY, ORACLE, the best model-less and every learned controller."""
-    import matplotlib
+    import matplotlib  # matplotlib: loaded where the figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     ok = [p for p in summary["plants"] if p["status"] == "ok"]
     labels = sorted({c for p in ok for c in p["controllers"]
@@ -533,5 +543,3 @@ def _verdict_lines(summary: dict[str, Any]) -> list[str]:
             out.append(f"- {p['name']}: {p['advantage'].get('controller')} — " + "; ".join(p["advantage"]["failed"]))
     return out
 
-
-# --------------------------------------------------------------------------- CLI

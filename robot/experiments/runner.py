@@ -22,6 +22,7 @@ import numpy as np
 
 from robot.bench.base import Bench
 from robot.control.controller import ShapeController
+from robot.experiments.metrics import node_error
 from robot.kinematics import project_command
 from robot.types import Event, Frame
 
@@ -55,9 +56,7 @@ class Episode:
         e_mm / tip_error_mm (truth), e_vision_mm / tip_error_vision_mm, x_k y_k th_k (truth),
         vis_x_k ... (vision), tx_k ty_k, beta_x_i beta_y_i beta_th_i, q_iL q_iR, mode, compute_ms,
         safety_net (bool: the safety net changed the step's command), n_at_limit (int: racks at a bound)."""
-        import pandas as pd
-
-        from robot.experiments.metrics import node_error
+        import pandas as pd  # heavy: loaded where an episode becomes a frame
 
         t1, n1 = self.truth.shape[0], self.truth.shape[1]
         n = n1 - 1
@@ -115,7 +114,7 @@ class VisionObserver:
         self._tags: dict[str, Any] | None = None
 
     def poses(self, frame: Frame, bench: Bench) -> np.ndarray:
-        from robot.vision.poses import detect_frame, estimate_node_poses
+        from robot.vision.poses import detect_frame, estimate_node_poses  # cv2: loaded where frames are read
 
         self._tags = detect_frame(frame.image, self.camera_cfg, self.vision_cfg, obstacle=self.want_obstacle)
         node_tags = self._tags.get(self.camera_cfg.tag_family) if self.camera_cfg.marker == "apriltag" else None
@@ -124,7 +123,7 @@ class VisionObserver:
         return np.asarray(poses, dtype=np.float64).reshape(self.n + 1, 3)
 
     def obstacle(self, frame: Frame, bench: Bench) -> tuple[float, float] | None:
-        from robot.vision.poses import estimate_obstacle
+        from robot.vision.poses import estimate_obstacle  # cv2: loaded where frames are read
 
         tags = (self._tags or {}).get(self.camera_cfg.obstacle_family)
         est = estimate_obstacle(frame.image, self.mapping, self.camera_cfg, self.vision_cfg, tags=tags)
@@ -220,6 +219,111 @@ def bring_to(bench: Bench, q_from: np.ndarray, q0: np.ndarray, controller: Shape
         bench.wait_next_step()
 
 
+def _start(bench: Bench, controller: ShapeController, q0: np.ndarray, settle_steps: int,
+           q_from: np.ndarray | None) -> None:
+    """The episode's start: at rest at ``q0`` (the twin's ``reset``) or ramped there from the measured
+    positions (a real bench), held ``settle_steps``; the bench's events so far dropped, the controller reset."""
+    if hasattr(bench, "reset"):  # the twin puts the robot at rest at q0 (an experiment start)
+        bench.reset(q0)
+        bring_to(bench, q0, q0, controller, settle_steps)
+    else:  # a real bench ramps there through the shared projection
+        if q_from is None:
+            meas = bench.measured_positions()
+            q_from = q0 if meas is None else np.asarray(meas, dtype=np.float64)
+        bring_to(bench, q_from, q0, controller, settle_steps)
+    bench.pop_events()
+    controller.reset(q0)
+
+
+class _Recorder:
+    """The per-step arrays of one episode while it runs (T+1 rows; row k+1 = what step k sent and saw)."""
+
+    def __init__(self, steps: int, n: int, truth_obs: TruthObserver | None) -> None:
+        rows = steps + 1
+        self.n, self.rows, self.truth_obs = n, rows, truth_obs
+        self.t_ns = np.zeros(rows, dtype=np.int64)
+        self.q_cmd = np.empty((rows, 2 * n))
+        self.truth = np.full((rows, n + 1, 3), np.nan)
+        self.vision = np.full((rows, n + 1, 3), np.nan)
+        self.target = np.full((rows, n, 2), np.nan)
+        self.beta = np.full((rows, n, 3), np.nan)
+        self.compute = np.zeros(rows)
+        self.age = np.full(rows, np.nan)
+        self.trust = np.full(rows, np.nan)  # the trust region's step bound (mm) and the ρ the step's frame gave
+        self.rho = np.full(rows, np.nan)
+        self.net = np.zeros(rows, dtype=bool)
+        self.at_limit = np.zeros(rows, dtype=np.int64)
+        self.mode = ["start"] * rows
+        self.jac = np.full((rows, 2 * n, 2 * n), np.nan)  # row k+1: J of the step computed at q_cmd[k]
+        self.events: list[Event] = []
+        self.extra: dict[str, list[float]] = {}
+
+    def first(self, bench: Bench, controller: ShapeController, q0: np.ndarray) -> None:
+        """Row 0: the start command, its racks at a bound, the bench's time and truth."""
+        self.q_cmd[0] = q0
+        self.at_limit[0] = int(np.count_nonzero(controller.bounds.at_limit(q0, controller.cfg.solver.at_limit_mm)))
+        self.t_ns[0] = bench.now_ns()
+        self.truth[0] = bench_truth(bench, self.n)
+        if self.truth_obs is not None:
+            self.truth_obs.record(self.t_ns[0], self.truth[0])
+
+    def add_extra(self, k: int, values: dict[str, float]) -> None:
+        """Row k of the task's own series (``on_step``'s values)."""
+        for key, v in values.items():
+            self.extra.setdefault(key, [np.nan] * self.rows)[k] = v
+
+    def step(self, r: int, t_ns: int, out: Any, bench: Bench) -> None:
+        """Row ``r``: the step's command and diagnostics, the bench's time and truth after it, its events."""
+        self.t_ns[r] = t_ns
+        self.q_cmd[r] = out.q_cmd
+        self.truth[r] = bench_truth(bench, self.n)
+        if self.truth_obs is not None:
+            self.truth_obs.record(self.t_ns[r], self.truth[r])
+        d = out.diag
+        if d.beta is not None:
+            self.beta[r] = d.beta
+        if d.jacobian is not None:
+            self.jac[r] = d.jacobian
+        self.mode[r] = d.mode
+        self.compute[r] = d.compute_ms
+        self.age[r] = d.frame_age_ms
+        self.trust[r], self.rho[r] = d.trust_mm, d.rho
+        self.net[r], self.at_limit[r] = d.safety_net, d.n_at_limit
+        self.events.extend(d.events)
+        self.events.extend(bench.pop_events())
+
+    def episode(self, meta: dict[str, Any]) -> Episode:
+        series = {k: np.asarray(v, dtype=np.float64) for k, v in self.extra.items()}
+        series["frame_age_ms"] = self.age
+        series["trust_mm"], series["rho"] = self.trust, self.rho
+        return Episode(
+            meta, self.t_ns, self.q_cmd, self.truth, self.vision, self.target, self.beta, self.mode, self.compute,
+            self.events, series, safety_net=self.net, n_at_limit=self.at_limit, jacobian=self.jac,
+        )
+
+
+class _Seen:
+    """The newest observation: each new frame once through the observer (poses; the obstacle where the
+    task moves one), held until the next."""
+
+    def __init__(self, n: int, observer: Any, with_obstacle: bool) -> None:
+        self.observer, self.with_obstacle = observer, with_obstacle
+        self.last_idx = -1
+        self.vision = np.full((n + 1, 3), np.nan)
+        self.obstacle: tuple[float, float] | None = None
+
+    def observe(self, frame: Frame | None, bench: Bench) -> tuple[np.ndarray | None, int | None]:
+        """(poses, capture time) of ``frame`` if it is new, else (None, None)."""
+        if frame is None or frame.frame_index <= self.last_idx:
+            return None, None
+        self.last_idx = frame.frame_index
+        poses, t_cap = self.observer.poses(frame, bench), frame.t_capture_ns
+        self.vision = poses
+        ob = self.observer.obstacle(frame, bench) if self.with_obstacle else None
+        self.obstacle = ob if ob is not None else self.obstacle
+        return poses, t_cap
+
+
 def run_episode(
     bench: Bench,
     controller: ShapeController,
@@ -236,92 +340,25 @@ def run_episode(
     """Drive one episode; ``on_step(k, bench)`` runs before step k's command (moves obstacles, ...)
     and returns extra per-step values recorded in ``Episode.extra``; ``progress(meta, k, steps)``
     after each control step (a CLI's progress bar)."""
-    n = controller.n
     q0 = np.asarray(q0, dtype=np.float64)
-    if hasattr(bench, "reset"):  # the twin puts the robot at rest at q0 (an experiment start)
-        bench.reset(q0)
-        bring_to(bench, q0, q0, controller, settle_steps)
-    else:  # a real bench ramps there through the shared projection
-        if q_from is None:
-            meas = bench.measured_positions()
-            q_from = q0 if meas is None else np.asarray(meas, dtype=np.float64)
-        bring_to(bench, q_from, q0, controller, settle_steps)
-    bench.pop_events()
-    controller.reset(q0)
-    truth_obs = observer if isinstance(observer, TruthObserver) else None
-
-    rows = steps + 1
-    t_ns = np.zeros(rows, dtype=np.int64)
-    q_cmd = np.empty((rows, 2 * n))
-    truth = np.full((rows, n + 1, 3), np.nan)
-    vision = np.full((rows, n + 1, 3), np.nan)
-    target = np.full((rows, n, 2), np.nan)
-    beta = np.full((rows, n, 3), np.nan)
-    compute = np.zeros(rows)
-    age = np.full(rows, np.nan)
-    trust = np.full(rows, np.nan)  # the trust region's step bound (mm) and the ρ the step's frame gave
-    rho = np.full(rows, np.nan)
-    net = np.zeros(rows, dtype=bool)
-    at_limit = np.zeros(rows, dtype=np.int64)
-    mode = ["start"] * rows
-    jac = np.full((rows, 2 * n, 2 * n), np.nan)  # row k+1: J of the step computed at q_cmd[k]
-    events: list[Event] = []
-    extra: dict[str, list[float]] = {}
-
-    q_cmd[0] = q0
-    at_limit[0] = int(np.count_nonzero(controller.bounds.at_limit(q0, controller.cfg.solver.at_limit_mm)))
-    t_ns[0] = bench.now_ns()
-    truth[0] = bench_truth(bench, n)
-    if truth_obs is not None:
-        truth_obs.record(t_ns[0], truth[0])
-    last_idx = -1
-    last_vision = np.full((n + 1, 3), np.nan)
-    last_obstacle: tuple[float, float] | None = None
+    _start(bench, controller, q0, settle_steps, q_from)
+    rec = _Recorder(steps, controller.n, observer if isinstance(observer, TruthObserver) else None)
+    rec.first(bench, controller, q0)
+    seen = _Seen(controller.n, observer, on_step is not None)
     for k in range(steps):
         if on_step is not None:
-            for key, v in on_step(k, bench).items():
-                extra.setdefault(key, [np.nan] * rows)[k] = v
+            rec.add_extra(k, on_step(k, bench))
         frame = bench.latest_frame()
-        poses, t_cap = None, None
-        if frame is not None and frame.frame_index > last_idx:
-            last_idx = frame.frame_index
-            poses, t_cap = observer.poses(frame, bench), frame.t_capture_ns
-            last_vision = poses
-            ob = observer.obstacle(frame, bench) if on_step is not None else None
-            last_obstacle = ob if ob is not None else last_obstacle
-        vision[k] = last_vision
-        st = EpisodeState(k, controller.q.copy(), last_vision, last_obstacle, frame)
-        target[k] = target_fn(k, st)
-        out = controller.step(poses, t_cap, bench.now_ns(), target[k])
+        poses, t_cap = seen.observe(frame, bench)
+        rec.vision[k] = seen.vision
+        rec.target[k] = target_fn(k, EpisodeState(k, controller.q.copy(), seen.vision, seen.obstacle, frame))
+        out = controller.step(poses, t_cap, bench.now_ns(), rec.target[k])
         bench.send_command(out.q_cmd)
-        t_ns[k + 1] = bench.wait_next_step()
-        q_cmd[k + 1] = out.q_cmd
-        truth[k + 1] = bench_truth(bench, n)
-        if truth_obs is not None:
-            truth_obs.record(t_ns[k + 1], truth[k + 1])
-        if out.diag.beta is not None:
-            beta[k + 1] = out.diag.beta
-        if out.diag.jacobian is not None:
-            jac[k + 1] = out.diag.jacobian
-        mode[k + 1] = out.diag.mode
-        compute[k + 1] = out.diag.compute_ms
-        age[k + 1] = out.diag.frame_age_ms
-        trust[k + 1], rho[k + 1] = out.diag.trust_mm, out.diag.rho
-        net[k + 1], at_limit[k + 1] = out.diag.safety_net, out.diag.n_at_limit
-        events.extend(out.diag.events)
-        events.extend(bench.pop_events())
+        rec.step(k + 1, bench.wait_next_step(), out, bench)
         if progress is not None:
             progress(meta or {}, k + 1, steps)
-    vision[steps] = last_vision
-    st = EpisodeState(steps, controller.q.copy(), last_vision, last_obstacle, None)
-    target[steps] = target_fn(steps, st)
+    rec.vision[steps] = seen.vision
+    rec.target[steps] = target_fn(steps, EpisodeState(steps, controller.q.copy(), seen.vision, seen.obstacle, None))
     if on_step is not None:
-        for key, v in on_step(steps, bench).items():
-            extra.setdefault(key, [np.nan] * rows)[steps] = v
-    series = {k: np.asarray(v, dtype=np.float64) for k, v in extra.items()}
-    series["frame_age_ms"] = age
-    series["trust_mm"], series["rho"] = trust, rho
-    return Episode(
-        dict(meta or {}, controller=controller.name), t_ns, q_cmd, truth, vision, target, beta, mode, compute,
-        events, series, safety_net=net, n_at_limit=at_limit, jacobian=jac,
-    )
+        rec.add_extra(steps, on_step(steps, bench))
+    return rec.episode(dict(meta or {}, controller=controller.name))

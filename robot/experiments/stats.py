@@ -31,7 +31,7 @@ def paired_test(a: np.ndarray, b: np.ndarray, n_boot: int = 2000, seed: int = 0,
     alpha = (1.0 - level) / 2
     out["ci_low"], out["ci_high"] = (float(v) for v in np.quantile(boots, [alpha, 1 - alpha]))
     if np.count_nonzero(d) >= 2:
-        from scipy.stats import wilcoxon
+        from scipy.stats import wilcoxon  # scipy: loaded where a test is computed
 
         try:
             out["p_value"] = float(wilcoxon(d[d != 0]).pvalue)
@@ -57,7 +57,7 @@ def unpaired_test(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
     out["median_diff"] = float(np.median(a) - np.median(b))
     out["a_greater_frac"] = float(np.mean(a[:, None] > b[None, :]))
     if a.size >= 2 and b.size >= 2:
-        from scipy.stats import mannwhitneyu
+        from scipy.stats import mannwhitneyu  # scipy: loaded where a test is computed
 
         out["p_value"] = float(mannwhitneyu(a, b, alternative="two-sided").pvalue)
     return out

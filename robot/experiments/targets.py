@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
-from typing import Any
 
 import numpy as np
 
 from robot.config import RobotConfig
 from robot.experiments.config import Waypoint
 from robot.kinematics import Geometry, RackBounds, pcc_forward, project_to_bounds
+from robot.kinematics.difficulty import DifficultyConfig, sample_targets
 
 ShapeFn = Callable[[np.ndarray], np.ndarray]  # q (2N,) → node poses (N+1, 3)
 
@@ -44,18 +44,15 @@ def pcc_shape(robot_cfg: RobotConfig) -> ShapeFn:
 
 
 def tracking_targets(
-    level: str, seed: int, n: int, robot_cfg: RobotConfig, shape_fn: ShapeFn | None = None,
-    difficulty_cfg: Any | None = None,
+    level: str, seed: int, n: int, robot_cfg: RobotConfig, shape_fn: ShapeFn | None = None, *,
+    difficulty_cfg: DifficultyConfig,
 ) -> list[TrackingTarget]:
-    """``n`` targets of one level for one seed (deterministic in (level, seed))."""
-    from robot.kinematics import difficulty
-
+    """``n`` targets of one level for one seed (deterministic in (level, seed)), drawn by params'
+    ``difficulty`` (``difficulty_cfg``)."""
     geom, bounds = Geometry.from_config(robot_cfg), RackBounds.from_config(robot_cfg)
     shape_fn = shape_fn or pcc_shape(robot_cfg)
     rng = np.random.default_rng([int(seed), LEVELS.index(level) if level in LEVELS else 99, 6])
-    if difficulty_cfg is None and hasattr(difficulty, "difficulty_config"):
-        difficulty_cfg = difficulty.difficulty_config()
-    qs = np.asarray(difficulty.sample_targets(rng, level, n, geom, bounds, difficulty_cfg), dtype=np.float64)
+    qs = np.asarray(sample_targets(rng, level, n, geom, bounds, difficulty_cfg), dtype=np.float64)
     out = []
     for i, q in enumerate(qs.reshape(n, -1)):
         out.append(TrackingTarget(level, int(seed), i, q, np.asarray(shape_fn(q))[1:, :2].copy()))

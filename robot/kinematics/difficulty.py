@@ -45,7 +45,7 @@ class DifficultyConfig:
             raise ParamsError(f"{name}.extreme_max_margin_mm: must be below easy_min_margin_mm")
 
 
-def difficulty_config(params: dict[str, Any] | None = None) -> DifficultyConfig:
+def difficulty_config(params: dict[str, Any]) -> DifficultyConfig:
     return load_section(DifficultyConfig, "difficulty", params)
 
 

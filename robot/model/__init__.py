@@ -19,11 +19,11 @@ _NET_NAMES = ("ModelOutput", "SpatioCoupledNet", "nominal_increment")
 
 def __getattr__(name: str) -> Any:
     if name in _IO_NAMES:
-        from robot.model import io
+        from robot.model import io  # torch: loaded on first use of the name (the module doc)
 
         return getattr(io, name)
     if name in _NET_NAMES:
-        from robot.model import spatiocoupled
+        from robot.model import spatiocoupled  # torch: loaded on first use of the name (the module doc)
 
         return getattr(spatiocoupled, name)
     raise AttributeError(f"module 'robot.model' has no attribute {name!r}")

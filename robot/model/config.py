@@ -147,13 +147,13 @@ class OneStepConfig:
     batch_size: int  # levels: every one of robot.kinematics.difficulty.LEVELS (no params key)
 
 
-def model_config(params: dict[str, Any] | None = None) -> ModelConfig:
+def model_config(params: dict[str, Any]) -> ModelConfig:
     return load_section(ModelConfig, "model", params)
 
 
-def train_config(params: dict[str, Any] | None = None) -> TrainConfig:
+def train_config(params: dict[str, Any]) -> TrainConfig:
     return load_section(TrainConfig, "train", params)
 
 
-def one_step_config(params: dict[str, Any] | None = None) -> OneStepConfig:
+def one_step_config(params: dict[str, Any]) -> OneStepConfig:
     return load_section(OneStepConfig, "one_step", params)

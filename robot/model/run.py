@@ -17,7 +17,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -25,12 +25,15 @@ import torch
 
 from robot.data import schema
 from robot.io import atomic_path, write_json_atomic
-from robot.model.config import ModelConfig, TrainConfig, model_config, train_config
+from robot.model.config import ModelConfig, TrainConfig
 from robot.model.data import normalisation_from_stats, tensors_from_frame
 from robot.model.io import save_model, save_torch
 from robot.model.spatiocoupled import SpatioCoupledNet
 from robot.model.train import FitResult, build_model, fit, history_table
-from robot.tracking import hash_path, log_feature_inputs, params_hash, register_model
+from robot.tracking import hash_path, log_feature_inputs, params_hash, register_model, run_record, stage_run
+
+if TYPE_CHECKING:
+    from robot.params import Params
 
 FEATURES = Path("data/features")
 
@@ -69,7 +72,7 @@ class ExportWrapper(torch.nn.Module):
 
 
 def log_model_to_mlflow(model: SpatioCoupledNet, example: np.ndarray) -> Any:
-    import mlflow
+    import mlflow  # mlflow: loaded only when a run logs to it
     from mlflow.models import infer_signature
 
     wrapper = ExportWrapper(model).eval()
@@ -126,20 +129,18 @@ def _item_meta(mode: str, n: int, mcfg: ModelConfig, tcfg: TrainConfig, fp: str,
     }
 
 
-def _run_context(log_mlflow: bool, params: dict[str, Any], mode: str, features: Path,
+def _run_context(log_mlflow: bool, p: Params, mode: str, features: Path,
                  tags: dict[str, str] | None) -> Any:
     """The item's MLflow run (``robot.tracking.stage_run``), or a null context."""
     if not log_mlflow:
         return contextlib.nullcontext(None)
-    from robot.tracking import stage_run
-
-    return stage_run("train", inputs=[features], run_name=f"train@{mode}", params=params,
+    return stage_run("train", inputs=[features], run_name=f"train@{mode}", p=p,
                      nested_tags={"mode": mode, **(tags or {})})
 
 
 def _log_compute(compute: dict[str, Any]) -> None:
     """The arithmetic of the run as MLflow params (``compute.*``) and ``compute.json``."""
-    import mlflow
+    import mlflow  # mlflow: loaded only when a run logs to it
 
     mlflow.log_params({f"compute.{k}": " ".join(v) if isinstance(v, list) else v for k, v in compute.items()})
     mlflow.log_dict(compute, "compute.json")
@@ -147,7 +148,7 @@ def _log_compute(compute: dict[str, Any]) -> None:
 
 def _log_result(run: Any, res: FitResult, metrics: dict[str, Any], meta: dict[str, Any], example: np.ndarray,
                 mode: str) -> None:
-    import mlflow
+    import mlflow  # mlflow: loaded only when a run logs to it
 
     mlflow.log_metrics({"best_val_total": metrics["val"]["total"],
                         "best_val_node_err_mm": metrics["val"]["node_err_mm"],
@@ -164,7 +165,7 @@ def _log_result(run: Any, res: FitResult, metrics: dict[str, Any], meta: dict[st
 def _epoch_logger(run: Any) -> Any:
     if run is None:
         return None
-    import mlflow
+    import mlflow  # mlflow: loaded only when a run logs to it
 
     def on_epoch(row: dict[str, Any]) -> None:
         mlflow.log_metrics({k: float(v) for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
@@ -172,18 +173,19 @@ def _epoch_logger(run: Any) -> Any:
     return on_epoch
 
 
-def train_mode(root: Path, params: dict[str, Any], mode: str, *, log_mlflow: bool = True, resume: bool = True,
+def train_mode(root: Path, p: Params, mode: str, *, log_mlflow: bool = True, resume: bool = True,
                progress: bool = True, out_root: Path | None = None, tags: dict[str, str] | None = None) -> dict[str, Any]:
     """Train (or, for phy, write) one mode on ``root``/data/features; returns its metrics JSON.
 
     Outputs go below ``out_root`` (default ``root``: models/<mode>/, reports/metrics/train/,
     reports/plots/train/); the seeds recipe (robot.studies.seeds) trains into its own folder.
-    ``tags`` are added to the MLflow run.
+    ``tags`` are added to the MLflow run. ``p``: the params (``p.model``, ``p.train``; the run logs the
+    stage's sections).
     """
     t_stage = time.perf_counter()
     torch.use_deterministic_algorithms(True, warn_only=True)  # bit-reproducible CPU runs
     out_root = root if out_root is None else out_root
-    mcfg, tcfg = model_config(params), train_config(params)
+    mcfg, tcfg = p.model, p.train
     train_df, val_df, stats = read_features(root)
     n = schema.n_segments_of(list(train_df.columns))
     norm = normalisation_from_stats(stats, n, fallback=train_df)
@@ -196,16 +198,16 @@ def train_mode(root: Path, params: dict[str, Any], mode: str, *, log_mlflow: boo
     if not resume and resume_path.exists():
         resume_path.unlink()
     meta = _item_meta(mode, n, mcfg, tcfg, fp, data_hash, stats, {"train": len(train_t), "val": len(val_t)})
-    with _run_context(log_mlflow, params, mode, FEATURES, tags) as run:
+    with _run_context(log_mlflow, p, mode, FEATURES, tags) as run:
         if run is not None:
-            import mlflow
+            import mlflow  # mlflow: loaded only when a run logs to it
 
             log_feature_inputs({"train": (train_df, FEATURES / "train.parquet"),
                                 "val": (val_df, FEATURES / "val.parquet")})
             mlflow.log_params({"mode": mode, "n_segments": n, "n_parameters": model.n_parameters(),
                                "rows_train": len(train_t), "rows_val": len(val_t)})
         res = fit(model, train_t, val_t, tcfg, resume_path, fp, on_epoch=_epoch_logger(run), progress=progress)
-        metrics = write_outputs(out_root, mode, res, model_dir, meta, {} if run is None else _record(run))
+        metrics = write_outputs(out_root, mode, res, model_dir, meta, {} if run is None else run_record(run))
         if run is not None:
             _log_result(run, res, metrics, meta, val_t.s[:2].numpy().astype(np.float32), mode)
     _drop_resume(resume_path)
@@ -223,8 +225,3 @@ def _drop_resume(resume_path: Path) -> None:
         with contextlib.suppress(OSError):
             resume_path.parent.parent.rmdir()  # models/.resume, when no other mode is mid-training
 
-
-def _record(run: Any) -> dict[str, str]:
-    from robot.tracking import run_record
-
-    return run_record(run)

@@ -19,7 +19,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
 import torch
+from tqdm.auto import tqdm
 
 from robot.model.config import FitConfig, LossConfig, ModelConfig, TrainConfig, mode_spec
 from robot.model.data import FeatureTensors
@@ -333,13 +335,9 @@ def _save_checkpoint(path: Path, model: SpatioCoupledNet, opt: torch.optim.Optim
 def _progress(it: range, enabled: bool, desc: str) -> Any:
     if not enabled:
         return it
-    from tqdm.auto import tqdm
-
     return tqdm(it, desc=desc, unit="epoch", dynamic_ncols=True, mininterval=2.0)
 
 
 def history_table(history: list[dict[str, Any]]) -> Any:
     """History rows → a pandas DataFrame (the DVC plot CSV)."""
-    import pandas as pd
-
     return pd.DataFrame(history)

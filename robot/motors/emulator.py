@@ -29,6 +29,7 @@ import dataclasses
 import heapq
 import os
 import select
+import shutil
 import struct
 import tempfile
 import threading
@@ -41,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from robot.clock import Clock, LoopThread, MonotonicClock
+from robot.config import require
 from robot.motors import protocol as P
 
 # --------------------------------------------------------------------------- servo backends
@@ -136,8 +138,6 @@ class FaultConfig:
     garbage_max: int
 
     def validate(self, name: str = "bench.emulator.firmware.faults") -> None:
-        from robot.config import require
-
         for k in ("drop_rx", "corrupt_rx", "drop_tx", "corrupt_tx", "late_prob", "garbage_prob"):
             v = getattr(self, k)
             require(0.0 <= v <= 1.0, f"{name}.{k}", "a probability in [0, 1]", v)
@@ -160,8 +160,6 @@ class FirmwareConfig:
     faults: FaultConfig
 
     def validate(self, name: str = "bench.emulator.firmware") -> None:
-        from robot.config import require
-
         require(self.counts_per_mm > 0, f"{name}.counts_per_mm", "must be > 0", self.counts_per_mm)
         require(self.physics_hz > 0, f"{name}.physics_hz", "must be > 0", self.physics_hz)
         require(self.offset_spread_counts >= 0, f"{name}.offset_spread_counts", "must be >= 0",
@@ -197,8 +195,6 @@ LINK_DIR_PREFIX = "robot-emu-"  # + pid + "-": the folder of the pty's stable sy
 def remove_stale_link_dirs() -> list[Path]:
     """Remove the symlink folders of emulators whose process is gone (a recorder killed with SIGKILL
     cannot clean up after itself): ``<tmp>/robot-emu-<pid>-*`` of this user whose pid is not running."""
-    import shutil
-
     removed = []
     for d in Path(tempfile.gettempdir()).glob(f"{LINK_DIR_PREFIX}*-*"):
         pid = d.name[len(LINK_DIR_PREFIX):].split("-", 1)[0]

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+from serial.tools import list_ports
+
 from robot.motors.servo_controller import ServoController
 from robot.motors.transport import LinkError, SerialConfig, SerialLink
 
@@ -16,8 +18,6 @@ def find_ports(link: SerialConfig, n_racks: int, candidates: list[str] | None = 
     ``candidates`` default to every port pyserial lists; each probe is short (one retry, no
     reconnect), and ``report`` gets one line per port saying what answered there.
     """
-    from serial.tools import list_ports
-
     if candidates is None:
         candidates = [p.device for p in list_ports.comports()]
     found = []

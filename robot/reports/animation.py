@@ -3,16 +3,16 @@
 Frames come from :class:`robot.sim.camera.CameraRenderer` (the same renderer the twin's
 sessions use) fed with the run's node poses; the target shape is projected with the
 renderer's own camera model (:meth:`CameraRenderer.project`) and drawn on top, with the
-step and e(t). When the renderer cannot be built (no ``sim``/``camera`` params, or a
-segment count that does not match ``camera.node_tag_ids``), a plain top view drawn with
-matplotlib is used instead and the caller is told which.
+step and e(t). When the renderer cannot be built (no params, or a segment count that does
+not match ``camera.node_tag_ids``), a plain top view drawn with matplotlib is used instead and
+the caller is told which.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -21,6 +21,9 @@ from PIL import Image, ImageDraw, ImageFont
 from robot.io import atomic_path
 from robot.reports.config import AnimationConfig
 from robot.reports.inputs import ReportInputs, n_nodes, node_xy, runs, target_xy
+
+if TYPE_CHECKING:
+    from robot.params import Params
 
 _TARGET_RGB = (230, 40, 40)
 _TEXT_RGB = (255, 255, 0)
@@ -47,18 +50,18 @@ def pick_run(inp: ReportInputs, cfg: AnimationConfig) -> tuple[tuple[Any, ...], 
     return cands[0] if cands else found[0]
 
 
-def _renderer(params: dict[str, Any] | None, n_segments: int, clean: bool) -> Any:
-    """The twin's renderer from params; ``clean`` turns sensor noise and flicker off (GIFs compress)."""
-    from robot.config import camera_config
+def _renderer(p: Params | None, n_segments: int, clean: bool) -> Any:
+    """The twin's renderer from ``p.camera`` and ``p.sim.camera``; ``clean`` turns sensor noise and
+    flicker off (GIFs compress)."""
+    # cv2 (the renderer): loaded only to animate; an ImportError falls back to the top view (animate)
     from robot.sim.camera import CameraRenderer
-    from robot.sim.config import sim_config
 
-    if params is None:
+    if p is None:
         raise ValueError("no params")
-    sim_cam = sim_config(params).camera
+    sim_cam = p.sim.camera
     if clean:
         sim_cam = dataclasses.replace(sim_cam, noise=False, brightness=False)
-    return CameraRenderer(camera_config(params), sim_cam, n_segments, seed=0)
+    return CameraRenderer(p.camera, sim_cam, n_segments, seed=0)
 
 
 def _frame_indices(T: int, cfg: AnimationConfig) -> np.ndarray:
@@ -127,10 +130,10 @@ def camera_frames(df: pd.DataFrame, renderer: Any, idx: np.ndarray, width_px: in
 
 def topview_frames(df: pd.DataFrame, idx: np.ndarray, dpi: int = 100) -> list[Image.Image]:
     """Fallback: matplotlib top view of the robot and target per frame."""
-    import matplotlib
+    import matplotlib  # matplotlib: heavy, only for this fallback
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # pyplot: once the Agg backend is chosen
 
     nodes = node_xy(df)
     tgt = target_xy(df)
@@ -169,7 +172,7 @@ def write_animation(frames: list[Image.Image], path: Path, fps: float) -> Path:
             pal[0].save(tmp, format="GIF", save_all=True, append_images=pal[1:], duration=int(1000 / fps), loop=0,
                         optimize=True)
         else:
-            import cv2
+            import cv2  # cv2: heavy, only for an mp4
 
             w, h = frames[0].size
             vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
@@ -179,8 +182,9 @@ def write_animation(frames: list[Image.Image], path: Path, fps: float) -> Path:
     return path
 
 
-def animate(inp: ReportInputs, cfg: AnimationConfig, out_dir: Path, params: dict[str, Any] | None) -> AnimationResult:
-    """Animate the configured run into ``out_dir``/animation.<format> (a fixed name: a declared DVC out)."""
+def animate(inp: ReportInputs, cfg: AnimationConfig, out_dir: Path, p: Params | None) -> AnimationResult:
+    """Animate the configured run into ``out_dir``/animation.<format> (a fixed name: a declared DVC out),
+    from the twin's camera built from ``p`` (None: the matplotlib top view)."""
     key, df = pick_run(inp, cfg)
     df = df.reset_index(drop=True)
     idx = _frame_indices(len(df), cfg)
@@ -188,7 +192,7 @@ def animate(inp: ReportInputs, cfg: AnimationConfig, out_dir: Path, params: dict
     label = f"{key[1]} / {key[2] or key[0]} / target {key[3]} / seed {key[4]}"
     note = ""
     try:
-        renderer = _renderer(params, n_seg, cfg.clean)
+        renderer = _renderer(p, n_seg, cfg.clean)
         frames = camera_frames(df, renderer, idx, cfg.width_px)
         source = "twin camera"
     except (ImportError, ValueError, KeyError, AttributeError, TypeError) as e:

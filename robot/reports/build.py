@@ -15,28 +15,28 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 from PIL import Image
 
-from robot.bench.names import bench_kind
 from robot.config import git_commit
 from robot.io import atomic_path, write_json_atomic
 from robot.reports import figures as F
 from robot.reports import runs as R
 from robot.reports import tables as T
-from robot.reports.animation import animate
-from robot.reports.config import PAPER_CONTROLLERS, ReportConfig, report_config
+from robot.reports.animation import animate, write_animation
+from robot.reports.config import PAPER_CONTROLLERS, ReportConfig
 from robot.reports.headline import headline, paper_controllers
 from robot.reports.inputs import ReportInputs, load_inputs
 from robot.reports.results import Artifact, claims_frame, evaluate_claims, render_results_md, summary
-from robot.tracking import code_or_params_dirty, foreign_results, optional_stage_run
+from robot.tracking import code_or_params_dirty, foreign_results, optional_stage_run, run_record
 
-# params sections this stage reads (hashed into the run's tags): dvc.yaml's list for the stage
+if TYPE_CHECKING:
+    from robot.params import Params
 
 
 def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[str, pd.DataFrame],
@@ -45,24 +45,37 @@ def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[s
     frames: dict[str, pd.DataFrame] = {}
     mds: dict[str, tuple[str, str]] = {}
     paths: list[Path] = []
-    levels = cfg.levels
     tr = inp.get("tracking")
     if tr:
-        pt = _table1_tables(tr, cfg, out, frames, mds, paths)
-        md = T.paired_markdown(pt)
-        paths += T.write_table(pt, md, T.paired_latex(pt), out / "table1_paired")
-        frames["table1_paired"], mds["table1_paired"] = pt, ("Table I — paired tests (HYBRID vs each baseline)", md)
-        ex = T.extra_tracking_metrics(tr, cfg.controllers, levels, cfg.references)
-        if not ex.empty:
-            md = T.extra_markdown(ex)
-            paths += T.write_table(ex, md, T.generic_latex(ex, "Tracking metrics beyond the paper (twin).",
-                                                           "tab:twin_tracking_extra"), out / "tracking_extra")
-            frames["tracking_extra"], mds["tracking_extra"] = ex, ("Tracking — beyond the paper (median, time to "
-                                                                  "1 mm, failures)", md)
-    if tr:
-        _runs_tables(inp, cfg, out, frames, mds, paths)
-    if tr and any(c not in PAPER_CONTROLLERS for c in cfg.controllers):
-        vt = T.variants_table(tr, inp.get("jacobian_audit"), cfg.controllers, levels, PAPER_CONTROLLERS,
+        _tracking_tables(inp, tr, cfg, out, frames, mds, paths)
+    ab = T.ablation_table(inp.get("one_step"), tr, cfg.levels)
+    if not ab.empty:
+        md = T.ablation_markdown(ab, cfg.levels)
+        paths += T.write_table(ab, md, T.generic_latex(ab, "Ablation: one-step and closed-loop error (twin).",
+                                                       "tab:twin_ablation"), out / "ablation")
+        frames["ablation"], mds["ablation"] = ab, ("Ablation — one-step (test split) and closed-loop e_mean", md)
+    _stage_tables(inp, cfg.levels, out, frames, mds, paths)
+    return frames, mds, paths
+
+
+def _tracking_tables(inp: ReportInputs, tr: dict[str, Any], cfg: ReportConfig, out: Path,
+                     frames: dict[str, pd.DataFrame], mds: dict[str, tuple[str, str]], paths: list[Path]) -> None:
+    """The tables of the tracking results: Table I and its paired tests, the metrics beyond the paper, the
+    runs (:func:`_runs_tables`), and our controllers vs the paper's when any of ours is evaluated."""
+    pt = _table1_tables(tr, cfg, out, frames, mds, paths)
+    md = T.paired_markdown(pt)
+    paths += T.write_table(pt, md, T.paired_latex(pt), out / "table1_paired")
+    frames["table1_paired"], mds["table1_paired"] = pt, ("Table I — paired tests (HYBRID vs each baseline)", md)
+    ex = T.extra_tracking_metrics(tr, cfg.controllers, cfg.levels, cfg.references)
+    if not ex.empty:
+        md = T.extra_markdown(ex)
+        paths += T.write_table(ex, md, T.generic_latex(ex, "Tracking metrics beyond the paper (twin).",
+                                                       "tab:twin_tracking_extra"), out / "tracking_extra")
+        frames["tracking_extra"], mds["tracking_extra"] = ex, ("Tracking — beyond the paper (median, time to "
+                                                              "1 mm, failures)", md)
+    _runs_tables(inp, cfg, out, frames, mds, paths)
+    if any(c not in PAPER_CONTROLLERS for c in cfg.controllers):
+        vt = T.variants_table(tr, inp.get("jacobian_audit"), cfg.controllers, cfg.levels, PAPER_CONTROLLERS,
                               cfg.references)
         if not vt.empty:
             md = T.generic_markdown(vt)
@@ -71,12 +84,11 @@ def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[s
                 "Beyond the paper — our controllers vs the paper's PHY (same trained models; -SS: steady-state "
                 "Jacobian with output fusion; MODEL_LESS: online Jacobian, no training; ORACLE: the twin plant's "
                 "own Jacobian, a reference)", md)
-    ab = T.ablation_table(inp.get("one_step"), tr, levels)
-    if not ab.empty:
-        md = T.ablation_markdown(ab, levels)
-        paths += T.write_table(ab, md, T.generic_latex(ab, "Ablation: one-step and closed-loop error (twin).",
-                                                       "tab:twin_ablation"), out / "ablation")
-        frames["ablation"], mds["ablation"] = ab, ("Ablation — one-step (test split) and closed-loop e_mean", md)
+
+
+def _stage_tables(inp: ReportInputs, levels: list[str], out: Path, frames: dict[str, pd.DataFrame],
+                  mds: dict[str, tuple[str, str]], paths: list[Path]) -> None:
+    """The tables of the other stages' metrics: twin fidelity, curation and its funnel, training."""
     if inp.get("twin_fidelity"):
         tf = T.twin_fidelity_table(inp.get("twin_fidelity"), levels)
         md = T.generic_markdown(tf)
@@ -101,7 +113,6 @@ def make_tables(inp: ReportInputs, cfg: ReportConfig, out: Path) -> tuple[dict[s
         md = T.generic_markdown(tm)
         paths += T.write_table(tm, md, None, out / "training")
         frames["training"], mds["training"] = tm, ("Training — final metrics per mode", md)
-    return frames, mds, paths
 
 
 def _table1_tables(tr: dict[str, Any], cfg: ReportConfig, out: Path, frames: dict[str, pd.DataFrame],
@@ -174,8 +185,9 @@ FIGURES: list[tuple[str, str, str]] = [
 
 
 def make_figures(inp: ReportInputs, cfg: ReportConfig, out: Path, ablation: pd.DataFrame | None,
-                 params: dict[str, Any]) -> list[Artifact]:
-    """Write every figure; a figure whose data is missing becomes an Artifact with the reason."""
+                 p: Params) -> list[Artifact]:
+    """Write every figure (the animation from the twin's camera of ``p``); a figure whose data is missing
+    becomes an Artifact with the reason."""
     arts: list[Artifact] = []
     fns = {
         "fig4_tracking": F.fig4_tracking, "fig6_gating": F.fig6_gating, "fig7_obstacle": F.fig7_obstacle,
@@ -195,14 +207,12 @@ def make_figures(inp: ReportInputs, cfg: ReportConfig, out: Path, ablation: pd.D
             arts.append(Artifact(key, title, f"figures/{path.name}", caption=caption))
         title = "Animation — one Extreme tracking run"
         try:
-            res = animate(inp, cfg.animation, out, params)
+            res = animate(inp, cfg.animation, out, p)
             cap = f"{res.frames} frames of {res.run}, from the {res.source}; target shape in red."
             if res.note:
                 cap += f" ({res.note})"
             arts.append(Artifact("animation", title, f"figures/{res.path.name}", caption=cap))
         except LookupError as e:
-            from robot.reports.animation import write_animation
-
             frame = F.placeholder(cfg, title, str(e))
             frame.canvas.draw()
             img = Image.fromarray(np.asarray(frame.canvas.buffer_rgba())[..., :3].copy())
@@ -234,7 +244,7 @@ EXTERNAL_FIGURES: list[tuple[str, str, str]] = [
 
 
 def plt_close(fig: Any) -> None:
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # pyplot: heavy; here robot.reports.figures has chosen its Agg backend
 
     plt.close(fig)
 
@@ -250,10 +260,11 @@ def _clean(d: Path) -> None:
     d.mkdir(parents=True, exist_ok=True)
 
 
-def folder_labels(params: dict[str, Any]) -> dict[str, str]:
-    """Eval item folder name → controller label: ``data/eval/<label>/`` (the registry's layout) and the
-    older ``data/eval/<mode>/`` (label → mode mapping)."""
-    node = (params.get("evaluate") or {}).get("controllers") or {}
+def folder_labels(node: Mapping[str, Any] | None) -> dict[str, str]:
+    """Eval item folder name → controller label, from ``evaluate.controllers`` (``node``;
+    ``p.evaluate.controllers``): ``data/eval/<label>/`` (the registry's layout) and the older
+    ``data/eval/<mode>/`` (label → mode mapping)."""
+    node = node or {}
     out = {str(label).lower(): str(label) for label in node}
     for label, spec in node.items():
         mode = spec.get("model") if isinstance(spec, dict) else (spec or "phy")
@@ -285,10 +296,11 @@ class Setting:
     page: dict[str, str]
 
 
-def provenance(inp: ReportInputs, params: dict[str, Any]) -> Setting:
-    """Which data source and sessions trained the models, and which bench evaluated them."""
-    source = str((params.get("collect") or {}).get("source", "twin"))
-    bench = bench_kind(str((params.get("evaluate") or {}).get("bench", "twin")), "evaluate.bench")  # old "sim": twin
+def provenance(inp: ReportInputs, p: Params) -> Setting:
+    """Which data source and sessions trained the models (``p.collect``), and which bench evaluated them
+    (``p.evaluate.bench``: today's name, an old ``sim`` read as ``twin`` when the params were loaded)."""
+    source = str(p.collect.source)
+    bench = str(p.evaluate.bench)
     col = inp.get("collect") or {}
     sessions = [r.get("session", "?") for r in col.get("sessions") or [] if isinstance(r, dict)]
     written = col.get("source", "twin") if col else source  # an index without the key predates bench sources
@@ -298,7 +310,7 @@ def provenance(inp: ReportInputs, params: dict[str, Any]) -> Setting:
     if sessions:
         on = sorted({str(r.get("recorded_on")) for r in col["sessions"] if r.get("recorded_on")})
         what = (f"{len(sessions)} babbling sessions on the twin" if source == "twin" else
-                f"{len(sessions)} bench sessions (`{(params.get('collect') or {}).get('bench_dir')}`, recorded "
+                f"{len(sessions)} bench sessions (`{p.collect.bench_dir}`, recorded "
                 f"on {', '.join(on) or '?'})")
         data = f"`collect.source: {source}`: {what}: {', '.join(sessions)}"
     else:
@@ -336,11 +348,11 @@ class _Written:
     claims: list[Any]
 
 
-def _write_outputs(inp: ReportInputs, cfg: ReportConfig, params: dict[str, Any], tab_dir: Path, fig_dir: Path,
+def _write_outputs(inp: ReportInputs, cfg: ReportConfig, p: Params, tab_dir: Path, fig_dir: Path,
                    plot_dir: Path) -> _Written:
     """Every table and figure, the tracking curves for ``dvc plots``, and the claims table."""
     frames, mds, tab_paths = make_tables(inp, cfg, tab_dir)
-    arts = make_figures(inp, cfg, fig_dir, frames.get("ablation"), params)
+    arts = make_figures(inp, cfg, fig_dir, frames.get("ablation"), p)
     curves = F.tracking_curves(inp, cfg)
     for lv, df in curves.items():
         with atomic_path(plot_dir / f"tracking_e_t_{lv}.csv") as tmp:
@@ -353,7 +365,7 @@ def _write_outputs(inp: ReportInputs, cfg: ReportConfig, params: dict[str, Any],
     return _Written(frames, mds, tab_paths, arts, claims)
 
 
-def _provenance_rows(root: Path, params: dict[str, Any], run: Any, setting: Setting,
+def _provenance_rows(root: Path, p: Params, run: Any, setting: Setting,
                      inp: ReportInputs) -> dict[str, str]:
     """RESULTS.md's provenance table: when, which commit, which MLflow run, profile, data source and bench."""
     sha, dirty = git_commit(root)[0], code_or_params_dirty(root)
@@ -362,9 +374,8 @@ def _provenance_rows(root: Path, params: dict[str, Any], run: Any, setting: Sett
         "generated (UTC)": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M:%S"),
         "git commit": f"{sha}{' (dirty)' if dirty else ''}",
         "MLflow report run": run_id,
-        "MLflow experiment": (params.get("tracking") or {}).get("experiment", "spatiocoupled"),
-        "profile": (f"`{params['profile']}` (params.yaml `profile`; docs/team.md)" if "profile" in params
-                    else "not set (params.yaml has no `profile` key)"),
+        "MLflow experiment": p.tracking.experiment,
+        "profile": f"`{p.profile}` (params.yaml `profile`; docs/team.md)",
         "paper numbers": T.PAPER_TABLE_I_SOURCE,
         **setting.rows,
     }
@@ -375,7 +386,7 @@ def _provenance_rows(root: Path, params: dict[str, Any], run: Any, setting: Sett
 
 def _log_report_run(w: _Written, record: dict[str, Any], rep: Path, plot_dir: Path, setting: Setting) -> None:
     """Every table (also as an MLflow table), figure, curve and RESULTS.md into the open MLflow run."""
-    import mlflow
+    import mlflow  # mlflow: heavy, only when the report logs a run
 
     for name, df in w.frames.items():
         mlflow.log_table(data=df.astype(object).where(df.notna(), None), artifact_file=f"tables/{name}.json")
@@ -391,15 +402,16 @@ def _log_report_run(w: _Written, record: dict[str, Any], rep: Path, plot_dir: Pa
     mlflow.set_tags({f"claim.{c.id}": c.verdict for c in w.claims} | setting.tags)
 
 
-def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = None,
+def build_report(root: Path, p: Params, log_mlflow: bool | None = None,
                  sections: Callable[[], list[str]] | None = None) -> dict[str, Any]:
-    """Run the whole report below ``root``; returns what went into reports/metrics/report.json.
+    """Run the whole report of params ``p`` (``p.report``, its controllers ``p.evaluate.controllers``)
+    below ``root``; returns what went into reports/metrics/report.json.
     ``sections``: makes markdown lines for RESULTS.md from above this layer (the studies' sections),
     called once the required inputs are known to be there."""
     root = Path(root)
-    cfg = report_config(params)
+    cfg = p.report
     log_mlflow = cfg.log_mlflow if log_mlflow is None else log_mlflow
-    inp = load_inputs(root, cfg, folder_labels(params))
+    inp = load_inputs(root, cfg, folder_labels(p.evaluate.controllers))
     cfg = with_present_controllers(cfg, inp)
     rep = root / "reports"
     tab_dir, fig_dir, plot_dir = rep / "tables", rep / "figures", rep / "plots" / "report"
@@ -408,11 +420,11 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
     fig_dir.mkdir(parents=True, exist_ok=True)  # shared with other stages: remove only our own files
     for name in own_figures(cfg):
         (fig_dir / name).unlink(missing_ok=True)
-    setting = provenance(inp, params)
-    inputs = [p.relative_to(root) for p in inp.paths.values() if p.exists() and p.is_relative_to(root)]
-    with optional_stage_run(log_mlflow, "report", inputs=inputs, params=params) as run:
-        w = _write_outputs(inp, cfg, params, tab_dir, fig_dir, plot_dir)
-        prov = _provenance_rows(root, params, run, setting, inp)
+    setting = provenance(inp, p)
+    inputs = [path.relative_to(root) for path in inp.paths.values() if path.exists() and path.is_relative_to(root)]
+    with optional_stage_run(log_mlflow, "report", inputs=inputs, p=p) as run:
+        w = _write_outputs(inp, cfg, p, tab_dir, fig_dir, plot_dir)
+        prov = _provenance_rows(root, p, run, setting, inp)
         notes = [a.caption for a in w.arts if a.key == "animation" and "unavailable" in a.caption]
         md = render_results_md(w.claims, w.arts, w.mds, {k: str(Path(v).relative_to(root))
                                                          if str(v).startswith(str(root)) else v
@@ -434,13 +446,11 @@ def build_report(root: Path, params: dict[str, Any], log_mlflow: bool | None = N
             "evaluate_bench": setting.tags["evaluate_bench"],
         }
         if run is not None:
-            from robot.tracking import run_record
-
             record.update(run_record(run))
             _log_report_run(w, record, rep, plot_dir, setting)
         else:
             record["mlflow_run_id"] = None
         write_json_atomic(rep / "metrics" / "report.json", record)
         write_json_atomic(rep / "metrics" / "headline.json",
-                          headline(inp.get("tracking"), paper_controllers(params), cfg.levels, counts))
+                          headline(inp.get("tracking"), paper_controllers(p.evaluate.controllers), cfg.levels, counts))
         return record

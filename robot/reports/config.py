@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 from robot.config import ParamsError, load_section
@@ -96,10 +97,10 @@ class ReportConfig:
         return dict(self.inputs)
 
 
-def controller_order(params: dict[str, Any]) -> tuple[list[str], list[str]]:
-    """(labels, references) of ``evaluate.controllers``: the paper's (spec ``paper: true``) first, each
-    group in params order. Accepts the registry's mapping label → spec and the flat label → mode."""
-    node = (params.get("evaluate") or {}).get("controllers")
+def controller_order(node: Mapping[str, Any] | None) -> tuple[list[str], list[str]]:
+    """(labels, references) of ``evaluate.controllers`` (``node``; ``p.evaluate.controllers``): the
+    paper's (spec ``paper: true``) first, each group in params order; the paper's three when None.
+    Accepts the registry's mapping label → spec and the flat label → mode."""
     if node is None:
         return list(PAPER_CONTROLLERS), []
     if not isinstance(node, dict):
@@ -113,13 +114,13 @@ def controller_order(params: dict[str, Any]) -> tuple[list[str], list[str]]:
     return paper + rest, refs
 
 
-def controller_roles(params: dict[str, Any]) -> dict[str, str]:
-    """label -> role, from each spec of ``evaluate.controllers``: ``reference`` (never a competitor), else
-    ``trained`` (a model), else ``model-less`` (no model, a Jacobian other than J_phy: e.g. online
-    estimation), else ``analytical`` (PHY). A flat label -> mode entry: ``phy`` analytical, else trained."""
-    node = (params.get("evaluate") or {}).get("controllers") or {}
+def controller_roles(node: Mapping[str, Any] | None) -> dict[str, str]:
+    """label -> role, from each spec of ``evaluate.controllers`` (``node``; ``p.evaluate.controllers``):
+    ``reference`` (never a competitor), else ``trained`` (a model), else ``model-less`` (no model, a
+    Jacobian other than J_phy: e.g. online estimation), else ``analytical`` (PHY). A flat label -> mode
+    entry: ``phy`` analytical, else trained."""
     out = {}
-    for label, spec in node.items():
+    for label, spec in (node or {}).items():
         if not isinstance(spec, dict):
             out[str(label)] = ANALYTICAL if str(spec or "phy").lower() == "phy" else TRAINED
         elif spec.get("reference"):
@@ -131,18 +132,17 @@ def controller_roles(params: dict[str, Any]) -> dict[str, str]:
     return out
 
 
-def report_config(params: dict[str, Any] | None = None) -> ReportConfig:
-    """Load ``report:`` (every key required) and fill the folded fields from ``evaluate``."""
-    from robot.config import load_params
-
-    params = load_params() if params is None else params
+def report_config(params: dict[str, Any]) -> ReportConfig:
+    """Load ``report:`` (every key required) and fill the folded fields from ``evaluate``: the section's
+    loader (robot.params.LOADERS); the library reads ``p.report``."""
     for key, where in FOLDED.items():
         if key in (params.get("report") or {}):
             raise ParamsError(f"report.{key}: not a report key any more, the report reads {where}")
     cfg = load_section(ReportConfig, "report", params)
     ev = params.get("evaluate") or {}
-    controllers, refs = controller_order(params)
+    node = ev.get("controllers")
+    controllers, refs = controller_order(node)
     levels = (ev.get("tracking") or {}).get("levels", cfg.levels)
     snaps = (ev.get("gating") or {}).get("snapshots", cfg.gating_snapshots)
     return dataclasses.replace(cfg, controllers=controllers, references=refs, levels=[str(x) for x in levels],
-                               gating_snapshots=[int(x) for x in snaps], roles=controller_roles(params))
+                               gating_snapshots=[int(x) for x in snaps], roles=controller_roles(node))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import math
 import re
+import textwrap
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -25,6 +26,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.ticker import NullFormatter  # noqa: E402
 
 from robot.io import atomic_path  # noqa: E402
 from robot.reports.config import PAPER_GATED, ReportConfig  # noqa: E402
@@ -91,8 +93,6 @@ def save(fig: Figure, path: Path, dpi: int) -> Path:
 
 def placeholder(cfg: ReportConfig, title: str, reason: str) -> Figure:
     """A small figure that says why the real one could not be made (declared outputs always exist)."""
-    import textwrap
-
     fig = plt.figure(figsize=(cfg.column_width_in, 0.9))
     fig.text(0.5, 0.62, f"{title}: not generated", ha="center", va="center", fontweight="bold")
     fig.text(0.5, 0.3, "\n".join(textwrap.wrap(reason, 70)), ha="center", va="center", fontsize=cfg.font_size_pt - 1)
@@ -115,8 +115,6 @@ def _log(ax: Any, values: Any = None) -> None:
     """Log y axis when the data (``values``, else the axes' data limits) span a decade or more (minor
     tick labels off: they crowd a column-width panel); a narrower span stays linear, where a log
     axis would show no labelled tick at all."""
-    from matplotlib.ticker import NullFormatter
-
     if values is not None:
         v = np.asarray(values, dtype=float)
         v = v[np.isfinite(v)]
@@ -161,63 +159,81 @@ def fig4_tracking(inp: ReportInputs, cfg: ReportConfig) -> Figure:
     for r, lv in enumerate(levels):
         ax_shape, ax_e, ax_c = axes[r]
         sel = tr[tr.level == lv]
-        targets = sorted(sel.target.unique())
-        tid = targets[min(cfg.tracking_example_target, len(targets) - 1)]
-        drawn_target = False
-        for c in ctrls:
-            rr = runs(sel, controller=c, target=tid)
-            if not rr:
-                continue
-            df = rr[0][1]
-            nodes = node_xy(df)
-            tgt = target_xy(df)
-            if not drawn_target:
-                _draw_shape(ax_shape, nodes[0], "0.6", lw=1.0, ls=":", marker=".", label="start")
-                if tgt is not None:
-                    txy = np.vstack([nodes[0, :1], tgt[-1]])
-                    _draw_shape(ax_shape, txy, "k", lw=2.2, alpha=0.35, marker="s", ms=3.5, label="target")
-                drawn_target = True
-            st = style(c, cfg.references)
-            _draw_shape(ax_shape, nodes[-1], st["color"], lw=0.9, ls=st["ls"], marker="o", ms=1.8,
-                        label=f"{c} final")
-        ax_shape.set_title(f"{lv.capitalize()}: target {tid}")
-        _equal(ax_shape)
-        e_vals: list[np.ndarray] = []
-        for c in ctrls:
-            rr = runs(sel, controller=c)
-            if not rr:
-                continue
-            n_steps = max(len(d) for _, d in rr)
-            E = np.full((len(rr), n_steps), np.nan)
-            CH = np.full((len(rr), n_steps), np.nan)
-            for j, (_, d) in enumerate(rr):
-                E[j, : len(d)] = d["e_mm"].to_numpy(float)
-                q = q_matrix(d)
-                if q is not None:
-                    CH[j, : len(d)] = chatter_per_step(q)
-            steps = np.arange(n_steps)
-            st = style(c, cfg.references)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns (first steps of chatter)
-                med, lo, hi = (np.nanpercentile(E, p, axis=0) for p in (50, 25, 75))
-                cmean = np.nanmean(CH, axis=0)
-            e_vals.append(med)
-            ax_e.plot(steps, med, color=st["color"], ls=st["ls"], label=f"{st['label']} (n={len(rr)})")
-            ax_e.fill_between(steps, lo, hi, color=st["color"], alpha=0.18, lw=0)
-            if np.isfinite(cmean).any():
-                ax_c.plot(steps, cmean, color=st["color"], ls=st["ls"], lw=0.7, label=st["label"])
-        _log(ax_e, np.concatenate(e_vals) if e_vals else [])
-        ax_e.set_xlabel("control step")
-        ax_e.set_ylabel("e(t) (mm)")
-        ax_e.set_title("mean node error (median, IQR)")
-        ax_c.set_xlabel("control step")
-        ax_c.set_ylabel(r"$\|\Delta^3 q\|$ (mm)")
-        ax_c.set_title("chattering per step (mean)")
+        _fig4_shapes(ax_shape, sel, lv, ctrls, cfg)
+        _fig4_errors(ax_e, ax_c, sel, ctrls, cfg)
         for ax in axes[r]:
             _panel_label(ax, next(letters))
     axes[0, 0].legend(loc="best", fontsize=cfg.font_size_pt - 2, handlelength=1.5)
     axes[0, 1].legend(loc="upper right", fontsize=cfg.font_size_pt - 1.5)
     return fig
+
+
+def _fig4_shapes(ax: Any, sel: pd.DataFrame, lv: str, ctrls: list[str], cfg: ReportConfig) -> None:
+    """Fig. 4's left panel of one level: start, target and each controller's final shape for the
+    example target (``report.tracking_example_target``)."""
+    targets = sorted(sel.target.unique())
+    tid = targets[min(cfg.tracking_example_target, len(targets) - 1)]
+    drawn_target = False
+    for c in ctrls:
+        rr = runs(sel, controller=c, target=tid)
+        if not rr:
+            continue
+        df = rr[0][1]
+        nodes = node_xy(df)
+        tgt = target_xy(df)
+        if not drawn_target:
+            _draw_shape(ax, nodes[0], "0.6", lw=1.0, ls=":", marker=".", label="start")
+            if tgt is not None:
+                txy = np.vstack([nodes[0, :1], tgt[-1]])
+                _draw_shape(ax, txy, "k", lw=2.2, alpha=0.35, marker="s", ms=3.5, label="target")
+            drawn_target = True
+        st = style(c, cfg.references)
+        _draw_shape(ax, nodes[-1], st["color"], lw=0.9, ls=st["ls"], marker="o", ms=1.8,
+                    label=f"{c} final")
+    ax.set_title(f"{lv.capitalize()}: target {tid}")
+    _equal(ax)
+
+
+def _fig4_errors(ax_e: Any, ax_c: Any, sel: pd.DataFrame, ctrls: list[str], cfg: ReportConfig) -> None:
+    """Fig. 4's middle and right panels of one level: e(t) (median and IQR over the runs) and the
+    chattering ‖Δ³q‖ per step (mean over the runs), one curve per controller."""
+    e_vals: list[np.ndarray] = []
+    for c in ctrls:
+        rr = runs(sel, controller=c)
+        if not rr:
+            continue
+        E, CH = _error_and_chatter(rr)
+        steps = np.arange(E.shape[1])
+        st = style(c, cfg.references)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns (first steps of chatter)
+            med, lo, hi = (np.nanpercentile(E, p, axis=0) for p in (50, 25, 75))
+            cmean = np.nanmean(CH, axis=0)
+        e_vals.append(med)
+        ax_e.plot(steps, med, color=st["color"], ls=st["ls"], label=f"{st['label']} (n={len(rr)})")
+        ax_e.fill_between(steps, lo, hi, color=st["color"], alpha=0.18, lw=0)
+        if np.isfinite(cmean).any():
+            ax_c.plot(steps, cmean, color=st["color"], ls=st["ls"], lw=0.7, label=st["label"])
+    _log(ax_e, np.concatenate(e_vals) if e_vals else [])
+    ax_e.set_xlabel("control step")
+    ax_e.set_ylabel("e(t) (mm)")
+    ax_e.set_title("mean node error (median, IQR)")
+    ax_c.set_xlabel("control step")
+    ax_c.set_ylabel(r"$\|\Delta^3 q\|$ (mm)")
+    ax_c.set_title("chattering per step (mean)")
+
+
+def _error_and_chatter(rr: list[tuple[Any, pd.DataFrame]]) -> tuple[np.ndarray, np.ndarray]:
+    """(e(t), ‖Δ³q‖) of each run, runs × steps, NaN past a run's end (and where q is not recorded)."""
+    n_steps = max(len(d) for _, d in rr)
+    E = np.full((len(rr), n_steps), np.nan)
+    CH = np.full((len(rr), n_steps), np.nan)
+    for j, (_, d) in enumerate(rr):
+        E[j, : len(d)] = d["e_mm"].to_numpy(float)
+        q = q_matrix(d)
+        if q is not None:
+            CH[j, : len(d)] = chatter_per_step(q)
+    return E, CH
 
 
 # --------------------------------------------------------------------------- Fig. 6
@@ -290,7 +306,6 @@ def fig7_obstacle(inp: ReportInputs, cfg: ReportConfig) -> Figure:
     nodes = node_xy(df)
     steps = df.step.to_numpy()
     T = len(df)
-    n_nodes = nodes.shape[1]
     w = cfg.column_width_in
     fig = plt.figure(figsize=(w, w * 1.25), layout="constrained")
     gs = fig.add_gridspec(2, 2, height_ratios=[1.5, 0.8])
@@ -312,39 +327,50 @@ def fig7_obstacle(inp: ReportInputs, cfg: ReportConfig) -> Figure:
     ax_a.set_title("snapshots")
     _equal(ax_a)
     _panel_label(ax_a, "a")
+    _fig7_paths(ax_b, df, nodes, steps, has_obs, cfg)
+    _fig7_tip_error(ax_c, df, steps, cfg)
+    return fig
+
+
+def _fig7_paths(ax: Any, df: pd.DataFrame, nodes: np.ndarray, steps: np.ndarray, has_obs: bool,
+                cfg: ReportConfig) -> None:
+    """Fig. 7(b): every node's path, light to dark with time, and the obstacle centre's."""
     t_norm = plt.Normalize(steps[0], steps[-1])
     lc = None
-    for k in range(1, n_nodes):
+    for k in range(1, nodes.shape[1]):
         pts = nodes[:, k, :].reshape(-1, 1, 2)
         segs = np.concatenate([pts[:-1], pts[1:]], axis=1)
         lc = LineCollection(segs, cmap="Greys", norm=plt.Normalize(steps[0] - 0.35 * (steps[-1] - steps[0]),
                                                                    steps[-1]), lw=1.2)
         lc.set_array(steps[:-1])
-        ax_b.add_collection(lc)
-        ax_b.annotate(str(k), nodes[-1, k], xytext=(3, 0), textcoords="offset points", fontsize=cfg.font_size_pt - 2)
+        ax.add_collection(lc)
+        ax.annotate(str(k), nodes[-1, k], xytext=(3, 0), textcoords="offset points", fontsize=cfg.font_size_pt - 2)
     if has_obs:
-        ax_b.scatter(df.obs_x, df.obs_y, c=steps, cmap="Reds", norm=t_norm, s=1.5)
+        ax.scatter(df.obs_x, df.obs_y, c=steps, cmap="Reds", norm=t_norm, s=1.5)
     handles = [plt.Line2D([], [], color="0.2", lw=1.2, label="nodes (light→dark: time)")]
     if has_obs:
         handles.append(plt.Line2D([], [], color="#c0392b", marker="o", ls="", ms=3, label="obstacle centre"))
-    ax_b.legend(handles=handles, loc="lower left", fontsize=cfg.font_size_pt - 2)
-    ax_b.autoscale()
-    _equal(ax_b)
-    ax_b.set_title("node paths")
-    _panel_label(ax_b, "b")
+    ax.legend(handles=handles, loc="lower left", fontsize=cfg.font_size_pt - 2)
+    ax.autoscale()
+    _equal(ax)
+    ax.set_title("node paths")
+    _panel_label(ax, "b")
+
+
+def _fig7_tip_error(ax: Any, df: pd.DataFrame, steps: np.ndarray, cfg: ReportConfig) -> None:
+    """Fig. 7(c): the tip error over steps, its mean and its peak."""
     e = df["tip_error_mm"].to_numpy(float)
     ctrl = str(df["controller"].iloc[0]) if "controller" in df.columns else ""
-    ax_c.plot(steps, e, color=style(ctrl or PAPER_GATED)["color"], lw=0.9, label="tip error")
-    ax_c.axhline(np.nanmean(e), color="0.4", ls="--", lw=0.7, label=f"mean {np.nanmean(e):.2f} mm")
+    ax.plot(steps, e, color=style(ctrl or PAPER_GATED)["color"], lw=0.9, label="tip error")
+    ax.axhline(np.nanmean(e), color="0.4", ls="--", lw=0.7, label=f"mean {np.nanmean(e):.2f} mm")
     ip = int(np.nanargmax(e))
-    ax_c.plot(steps[ip], e[ip], "v", color="k", ms=3.5, label=f"peak {e[ip]:.2f} mm")
-    ax_c.set_title(f"tip error, {ctrl}".rstrip(", "))
-    ax_c.set_xlabel("control step")
-    ax_c.set_ylabel("tip error (mm)")
-    ax_c.legend(loc="upper right", fontsize=cfg.font_size_pt - 1.5, ncols=3)
-    ax_c.set_ylim(bottom=0, top=np.nanmax(e) * 1.35)
-    _panel_label(ax_c, "c")
-    return fig
+    ax.plot(steps[ip], e[ip], "v", color="k", ms=3.5, label=f"peak {e[ip]:.2f} mm")
+    ax.set_title(f"tip error, {ctrl}".rstrip(", "))
+    ax.set_xlabel("control step")
+    ax.set_ylabel("tip error (mm)")
+    ax.legend(loc="upper right", fontsize=cfg.font_size_pt - 1.5, ncols=3)
+    ax.set_ylim(bottom=0, top=np.nanmax(e) * 1.35)
+    _panel_label(ax, "c")
 
 
 # --------------------------------------------------------------------------- our own

@@ -10,6 +10,7 @@ three) per difficulty level, and the claim verdict counts. Layout ``<level>.<con
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 from robot.reports.config import PAPER_CONTROLLERS
@@ -34,9 +35,9 @@ def headline(tracking: dict[str, Any] | None, controllers: list[str], levels: li
     return out
 
 
-def paper_controllers(params: dict[str, Any]) -> list[str]:
-    """The labels of ``evaluate.controllers`` with spec ``paper: true`` (flat label → mode: the paper's
-    three by name), in params order: the headline's columns stay few whatever else is evaluated."""
-    node = (params.get("evaluate") or {}).get("controllers") or {}
-    return [str(k) for k, v in node.items()
+def paper_controllers(node: Mapping[str, Any] | None) -> list[str]:
+    """The labels of ``evaluate.controllers`` (``node``; ``p.evaluate.controllers``) with spec ``paper: true``
+    (flat label → mode: the paper's three by name), in params order: the headline's columns stay few
+    whatever else is evaluated."""
+    return [str(k) for k, v in (node or {}).items()
             if (v.get("paper") if isinstance(v, dict) else str(k) in PAPER_CONTROLLERS)] or list(PAPER_CONTROLLERS)

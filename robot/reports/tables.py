@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 
 from robot.io import atomic_path
+from robot.reports.config import MODEL_LESS, TRAINED
 
 # The paper's own Table I: results on the authors' REAL 5-segment robot, not on our twin.
 # Source: Song et al., "Shape Control of a Planar Hyper-Redundant Robot via Hybrid
@@ -223,8 +224,6 @@ def trained_vs_model_less(tracking: dict[str, Any], pt: pd.DataFrame, roles: dic
     best model-less one (no model, a Jacobian other than J_phy)? Paired on the same targets, with the
     pair's Holm-adjusted p (its family holds every pair of that level, so picking the best of each group
     after the fact stays covered). References are never competitors (robot.reports.config.controller_roles)."""
-    from robot.reports.config import MODEL_LESS, TRAINED
-
     rows = []
     for lv in tracking_levels(tracking, levels):
         ran = [c for c in roles if c in tracking[lv]]

@@ -16,6 +16,7 @@ import struct
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import BinaryIO
 
 import cv2
 import numpy as np
@@ -149,46 +150,12 @@ def scan_avi(path: str | Path) -> AviScan:
         while pos + 8 <= size:
             f.seek(pos)
             cid, csize = struct.unpack("<4sI", f.read(8))
-            if cid == b"LIST":
-                kind = f.read(4)
-                if kind == b"hdrl":
-                    body = f.read(csize - 4)
-                    i = body.find(b"strh")
-                    if i >= 0:
-                        handler = body[i + 12 : i + 16].decode("latin-1")
-                    j = body.find(b"strf")
-                    if j >= 0:
-                        width, height = struct.unpack("<ii", body[j + 12 : j + 20])
-                    pos += 8 + csize + (csize & 1)
-                    continue
-                if kind == b"movi":
-                    finalised = riff_size > 0  # RIFF and movi sizes are patched at close (0 while recording)
-                    end = pos + 8 + csize if finalised else size
-                    p = pos + 12
-                    while p + 8 <= min(end, size):
-                        f.seek(p)
-                        hdr = f.read(8)
-                        fid, fsize = struct.unpack("<4sI", hdr)
-                        if fid == b"idx1" and not finalised:
-                            break
-                        if not (fid[2:] in (b"dc", b"db") or fid == b"JUNK" or fid[:2] == b"ix"):
-                            truncated = True
-                            break
-                        if p + 8 + fsize > size:
-                            truncated = True
-                            break
-                        if fid[2:] in (b"dc", b"db"):
-                            offsets.append(p + 8)
-                            sizes.append(fsize)
-                        p += 8 + fsize + (fsize & 1)
-                    else:
-                        if p < min(end, size) or (finalised and end > size):
-                            truncated = True
-                    if finalised and end > size:
-                        truncated = True
-                    break
-                pos += 8 + csize + (csize & 1)
-                continue
+            kind = f.read(4) if cid == b"LIST" else b""
+            if kind == b"hdrl":
+                handler, width, height = _stream_header(f.read(csize - 4), handler, width, height)
+            elif kind == b"movi":
+                finalised, truncated = _scan_movi(f, pos, csize, size, riff_size, offsets, sizes)
+                break
             pos += 8 + csize + (csize & 1)
         else:
             if not offsets and pos < size:
@@ -197,6 +164,49 @@ def scan_avi(path: str | Path) -> AviScan:
         raise AviError(f"{path}: no video stream header (hdrl/strh) found")
     return AviScan(handler, width, height, np.asarray(offsets, np.int64), np.asarray(sizes, np.int64),
                    finalised, truncated)
+
+
+def _stream_header(body: bytes, handler: str, width: int, height: int) -> tuple[str, int, int]:
+    """The stream fourcc (strh) and frame size (strf) of an ``hdrl`` list's body; the given ones where absent."""
+    i = body.find(b"strh")
+    if i >= 0:
+        handler = body[i + 12 : i + 16].decode("latin-1")
+    j = body.find(b"strf")
+    if j >= 0:
+        width, height = struct.unpack("<ii", body[j + 12 : j + 20])
+    return handler, width, height
+
+
+def _scan_movi(f: BinaryIO, pos: int, csize: int, size: int, riff_size: int, offsets: list[int],
+               sizes: list[int]) -> tuple[bool, bool]:
+    """Walk the ``movi`` list at ``pos`` (file ``size`` bytes), appending each frame's data offset and size;
+    returns (finalised, truncated)."""
+    finalised = riff_size > 0  # RIFF and movi sizes are patched at close (0 while recording)
+    truncated = False
+    end = pos + 8 + csize if finalised else size
+    p = pos + 12
+    while p + 8 <= min(end, size):
+        f.seek(p)
+        hdr = f.read(8)
+        fid, fsize = struct.unpack("<4sI", hdr)
+        if fid == b"idx1" and not finalised:
+            break
+        if not (fid[2:] in (b"dc", b"db") or fid == b"JUNK" or fid[:2] == b"ix"):
+            truncated = True
+            break
+        if p + 8 + fsize > size:
+            truncated = True
+            break
+        if fid[2:] in (b"dc", b"db"):
+            offsets.append(p + 8)
+            sizes.append(fsize)
+        p += 8 + fsize + (fsize & 1)
+    else:
+        if p < min(end, size) or (finalised and end > size):
+            truncated = True
+    if finalised and end > size:
+        truncated = True
+    return finalised, truncated
 
 
 def read_jpeg_frame(f, offset: int, size: int, color: bool = False) -> np.ndarray | None:

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import datetime as _dt
 import math
+import re
 import uuid
+from importlib.metadata import version
 from typing import Any
 
 import numpy as np
 
-from robot.config import CameraConfig, RobotConfig, git_commit
+from robot.config import CameraConfig, RobotConfig, from_dict, git_commit
 from robot.session.format import SCHEMA
 
 
@@ -26,8 +29,6 @@ def camera_matrix(camera: CameraConfig) -> np.ndarray:
 
 def software_version() -> str:
     try:
-        from importlib.metadata import version
-
         return version("robot")
     except Exception:  # not installed
         return "unknown"
@@ -61,32 +62,8 @@ def session_meta(
         "id": session_id or f"{created.strftime('%Y%m%dT%H%M%SZ')}-{uuid.uuid4().hex[:8]}",
         "created": created.isoformat().replace("+00:00", "Z"),
         "source": source,
-        "robot": {
-            "n_segments": robot_cfg.n_segments,
-            "c_mm": list(robot_cfg.c_mm),
-            "length_offset_mm": robot_cfg.length_offset_mm,
-            "rack_min_mm": robot_cfg.rack_min_mm,
-            "rack_max_mm": robot_cfg.rack_max_mm,
-            "rate_limit_mm": robot_cfg.rate_limit_mm,
-            "bounds": dataclasses.asdict(robot_cfg.bounds),
-        },
-        "camera": {
-            "fps": camera_cfg.fps,
-            "width": camera_cfg.width,
-            "height": camera_cfg.height,
-            "K": K.tolist(),
-            "dist": list(camera_cfg.dist if dist is None else dist),
-            "marker": camera_cfg.marker,
-            "tag_family": camera_cfg.tag_family,
-            "tag_size_mm": camera_cfg.tag_size_mm,
-            "node_tag_ids": list(camera_cfg.node_tag_ids),
-            "board_family": camera_cfg.board_family,
-            "board_tag_size_mm": camera_cfg.board_tag_size_mm,
-            "board": {str(k): list(v) for k, v in camera_cfg.board.items()},
-            "obstacle_family": camera_cfg.obstacle_family,
-            "obstacle_tag_id": camera_cfg.obstacle_tag_id,
-            "latency_ms": camera_cfg.latency_ms,
-        },
+        "robot": _robot_block(robot_cfg),
+        "camera": _camera_block(camera_cfg, K, dist),
         "control_hz": float(control_hz),
         "policy": policy,
         "software": {"version": software_version(), "commit": sha, "dirty": dirty},
@@ -95,6 +72,40 @@ def session_meta(
     if sim is not None:
         meta["sim"] = sim
     return meta
+
+
+def _robot_block(robot_cfg: RobotConfig) -> dict[str, Any]:
+    """session.json's ``robot``: the geometry and the bounds in force."""
+    return {
+        "n_segments": robot_cfg.n_segments,
+        "c_mm": list(robot_cfg.c_mm),
+        "length_offset_mm": robot_cfg.length_offset_mm,
+        "rack_min_mm": robot_cfg.rack_min_mm,
+        "rack_max_mm": robot_cfg.rack_max_mm,
+        "rate_limit_mm": robot_cfg.rate_limit_mm,
+        "bounds": dataclasses.asdict(robot_cfg.bounds),
+    }
+
+
+def _camera_block(camera_cfg: CameraConfig, K: np.ndarray, dist: list[float] | None) -> dict[str, Any]:
+    """session.json's ``camera``: the camera model (``K``, ``dist``: ``camera.dist`` when None) and the markers."""
+    return {
+        "fps": camera_cfg.fps,
+        "width": camera_cfg.width,
+        "height": camera_cfg.height,
+        "K": K.tolist(),
+        "dist": list(camera_cfg.dist if dist is None else dist),
+        "marker": camera_cfg.marker,
+        "tag_family": camera_cfg.tag_family,
+        "tag_size_mm": camera_cfg.tag_size_mm,
+        "node_tag_ids": list(camera_cfg.node_tag_ids),
+        "board_family": camera_cfg.board_family,
+        "board_tag_size_mm": camera_cfg.board_tag_size_mm,
+        "board": {str(k): list(v) for k, v in camera_cfg.board.items()},
+        "obstacle_family": camera_cfg.obstacle_family,
+        "obstacle_tag_id": camera_cfg.obstacle_tag_id,
+        "latency_ms": camera_cfg.latency_ms,
+    }
 
 
 def recording_order(meta: dict[str, Any], session_id: str) -> tuple[int, Any, str]:
@@ -139,8 +150,6 @@ def canonical_family(name: Any, key: str = "tag_family") -> str:
         if up.startswith(p):
             core = s[len(p):]
             break
-    import re
-
     m = re.fullmatch(r"(\d+)[hH](\d+)", core)
     if m:
         return f"APRILTAG_{m.group(1)}h{m.group(2)}"
@@ -314,8 +323,6 @@ def validate_meta(meta: dict[str, Any], path: Any, error: type[Exception] = Valu
     missing, non-numeric, non-finite or inconsistent field raises ``error`` naming the file and
     the dotted key. Never reads this project's params.yaml: sessions come from other recorders.
     """
-    import copy
-
     ck = _Checker(path, error)
     m = copy.deepcopy(meta)
     _check_top(m, ck)
@@ -337,8 +344,6 @@ def session_camera_config(meta: dict[str, Any], base: CameraConfig) -> CameraCon
     rendering geometry: hfov, height, tilt, nominal latency) come from ``base``. ``meta`` is a
     reader-validated session.json (optional keys already filled from the session).
     """
-    from robot.config import from_dict
-
     d = dataclasses.asdict(base)
     cam = camera_config_from_meta(meta)
     for k in SESSION_CAMERA_KEYS:

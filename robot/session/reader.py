@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -192,8 +193,6 @@ def _read_stream(path: Path, columns: list[str], warnings: list[str]) -> pd.Data
 
 def _check_columns(cols: list[str], expected: list[str], path: Path) -> None:
     """Motor/pose columns beyond robot.n_segments mean the session.json and the table disagree."""
-    import re
-
     exp = set(expected)
     pat = re.compile(r"^(q_cmd_|q_meas_)\d+[LR]$|^(x|y|th)_\d+$")
     extra = [c for c in cols if c not in exp and pat.match(str(c))]

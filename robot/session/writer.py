@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from robot.config import ParamsError, load_section
 from robot.io import to_jsonable, write_json_atomic, write_parquet_atomic
 from robot.session.avi import MjpegAviWriter
 from robot.session.format import EVENTS, PARQUET, SCHEMA, SESSION_JSON, STREAMS, columns_for
@@ -30,18 +31,14 @@ class SessionConfig:
     fsync: bool
 
     def validate(self, name: str = "session") -> None:
-        from robot.config import ParamsError
-
         if not 1 <= self.jpeg_quality <= 100:
             raise ParamsError(f"{name}.jpeg_quality: must be in 1..100, got {self.jpeg_quality}")
         if not 0 < self.flush_interval_s <= 1.0:
             raise ParamsError(f"{name}.flush_interval_s: must be in (0, 1] (SPEC: lose at most 1 s)")
 
 
-def session_config(params: dict[str, Any] | None = None) -> SessionConfig:
+def session_config(params: dict[str, Any]) -> SessionConfig:
     """The ``session:`` section of params.yaml."""
-    from robot.config import load_section
-
     return load_section(SessionConfig, "session", params)
 
 

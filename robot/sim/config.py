@@ -206,14 +206,32 @@ class SimConfig:
             raise ParamsError(f"{name}.plant.actuators: tau_s >= 0 and rate_mm_s > 0 required")
 
 
-def sim_config(params: dict[str, Any] | None = None) -> SimConfig:
+def sim_config(params: dict[str, Any]) -> SimConfig:
     """``sim`` from params.yaml."""
     return load_section(SimConfig, "sim", params)
 
 
-def plant_config(params: dict[str, Any] | None = None) -> PlantConfig:
+def plant_config(params: dict[str, Any]) -> PlantConfig:
     """``sim.plant`` from params.yaml."""
     return load_section(PlantConfig, "sim.plant", params)
+
+
+def actuation_numbers(sim: SimConfig, fps: float) -> dict[str, float]:
+    """The numbers of the controller's actuation dead-band (``control.model_less.actuation``, the fields of
+    :class:`robot.control.online.Actuation` but ``vision_sd_mm``) that the twin's model gives: E6 actuators and
+    E5 neutral slip of ``sim.plant`` (an effect that is off contributes nothing), the frames' timing jitter
+    (``sim.capture``) and the frame period ``1 / camera.fps``. Derived, not tuned (docs/control.md); the
+    experiments layer (robot.experiments.registry.control_with_actuation) puts them into the control section,
+    so robot.control reads nothing of sim."""
+    a, s = sim.plant.actuators, sim.plant.neutral_slip
+    if not isinstance(fps, (int, float)) or not fps > 0:
+        raise ParamsError("camera.fps: must be positive (the frame period sets the slip noise of a frame pair)")
+    return {
+        "backlash_mm": a.backlash_mm if a.enabled else 0.0, "quantum_mm": a.quantum_mm if a.enabled else 0.0,
+        "slip_mm": s.translation_mm if s.enabled else 0.0, "slip_curvature_rad": s.curvature_rad if s.enabled else 0.0,
+        "slip_width_rad": s.width_rad, "slip_correlation_s": s.correlation_s, "frame_s": 1.0 / float(fps),
+        "timing_rel": float(sim.capture.latency_jitter_ms) * 1e-3 * float(fps),
+    }
 
 
 __all__ = [
@@ -228,6 +246,7 @@ __all__ = [
     "SimCameraConfig",
     "SimConfig",
     "StiffeningConfig",
+    "actuation_numbers",
     "load_params",
     "plant_config",
     "sim_config",

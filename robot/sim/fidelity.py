@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from robot.config import RobotConfig, load_section
+from robot.config import ParamsError, RobotConfig, load_section
 from robot.kinematics.bounds import RackBounds, project_command
 from robot.kinematics.difficulty import LEVELS, DifficultyConfig, sample_targets
 from robot.kinematics.pcc import Geometry, global_jacobian, pcc_forward, position_rows
@@ -34,8 +34,6 @@ class HeadroomConfig:
     fail_threshold_mm: float  # a target whose e(t) never gets below this counts as failed
 
     def validate(self, name: str = "fidelity.headroom") -> None:
-        from robot.config import ParamsError
-
         if self.n_targets < 1 or self.steps < 1:
             raise ParamsError(f"{name}: n_targets and steps must be >= 1, got {self.n_targets}, {self.steps}")
         if not 1 <= self.steady_window <= self.steps:
@@ -54,8 +52,6 @@ class LadderConfig:
     targets_per_level: int  # the evaluation's first n targets of each level
 
     def validate(self, name: str = "fidelity.ladder") -> None:
-        from robot.config import ParamsError
-
         bad = [lv for lv in self.levels if lv not in LEVELS]
         if bad or not self.levels:
             raise ParamsError(f"{name}.levels: non-empty, each one of {', '.join(LEVELS)} (got {self.levels})")
@@ -77,15 +73,13 @@ class FidelityConfig:
     ladder: LadderConfig
 
     def validate(self, name: str = "fidelity") -> None:
-        from robot.config import ParamsError
-
         if self.n_configs < 1:
             raise ParamsError(f"{name}.n_configs: must be >= 1, got {self.n_configs}")
         if not self.fd_step_mm > 0:
             raise ParamsError(f"{name}.fd_step_mm: must be > 0 (a central-difference step), got {self.fd_step_mm}")
 
 
-def fidelity_config(params: dict[str, Any] | None = None) -> FidelityConfig:
+def fidelity_config(params: dict[str, Any]) -> FidelityConfig:
     return load_section(FidelityConfig, "fidelity", params)
 
 
@@ -215,10 +209,10 @@ def evaluate(
 
 def figure(report: dict[str, Any], extra: dict[str, Any], path: str) -> None:
     """Node-error distributions per level and the two DLS loops' median e(t) (PNG)."""
-    import matplotlib
+    import matplotlib  # matplotlib: loaded only when the figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after use("Agg")
 
     fig, axes = plt.subplots(1, 1 + len(LEVELS), figsize=(4.2 * (1 + len(LEVELS)), 3.6))
     ax = axes[0]

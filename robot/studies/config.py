@@ -40,5 +40,5 @@ class SeedsConfig:
             raise ParamsError(f"{name}.out_dir / {name}.summary: non-empty paths")
 
 
-def seeds_config(params: dict[str, Any] | None = None) -> SeedsConfig:
+def seeds_config(params: dict[str, Any]) -> SeedsConfig:
     return load_section(SeedsConfig, "seeds", params)

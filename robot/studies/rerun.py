@@ -19,6 +19,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from robot.config import load_params
+from robot.studies.config import seeds_config
+
 METRIC, STAT = "e_mean_mm", "mean"
 NOT_LEVELS = ("paired", "trend", "meta")  # tracking.json's keys that are not levels
 
@@ -64,8 +67,6 @@ def render(res: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from robot.studies.config import seeds_config
-
     ap = argparse.ArgumentParser(prog="python -m robot.studies.rerun", description=__doc__.splitlines()[0])
     ap.add_argument("first", type=Path, help="a tracking.json (e.g. the committed reports/metrics/tracking.json)")
     ap.add_argument("second", type=Path, help="the rerun's tracking.json")
@@ -75,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     for p in (args.first, args.second):
         if not p.is_file():
             ap.error(f"{p}: no such file")
-    cfg = seeds_config() if args.rel is None or args.abs_mm is None else None
+    cfg = seeds_config(load_params()) if args.rel is None or args.abs_mm is None else None
     rel = args.rel if args.rel is not None else cfg.rerun_rel
     abs_mm = args.abs_mm if args.abs_mm is not None else cfg.rerun_abs_mm
     res = compare_tracking(json.loads(args.first.read_text()), json.loads(args.second.read_text()), rel, abs_mm)

@@ -16,11 +16,14 @@ component; docs/experiments.md ("Seeds") says so.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from robot.experiments.stats import holm
+
+if TYPE_CHECKING:
+    from robot.params import Params
 
 METRIC = "e_mean_mm"
 BEST_LEVEL = "extreme"  # "best learned vs PHY on Extreme"
@@ -158,12 +161,13 @@ def claims_by_seed(per_seed: dict[int, dict[str, Any]], reference_seed: int) -> 
     return out
 
 
-def study_summary(plan: Any, cfg: Any, params: dict[str, Any], rows: dict[int, list[dict[str, Any]]],
+def study_summary(plan: Any, cfg: Any, p: Params, rows: dict[int, list[dict[str, Any]]],
                   per_seed: dict[int, dict[str, Any]], trainings: dict[int, dict[str, Any]]) -> dict[str, Any]:
-    """reports/metrics/seeds.json from the per-target rows and per-seed summaries of the study."""
-    levels = list(params["evaluate"]["tracking"]["levels"])
-    refs = [label for label, s in params["evaluate"]["controllers"].items() if s.get("reference")]
-    alpha = float(params["report"]["claims"]["alpha"])
+    """reports/metrics/seeds.json from the per-target rows and per-seed summaries of the study (levels,
+    references and α from ``p.evaluate`` and ``p.report.claims``)."""
+    levels = list(p.evaluate.tracking.levels)
+    refs = [label for label, s in p.evaluate.controllers.items() if s.get("reference")]
+    alpha = float(p.report.claims.alpha)
     pairs = comparisons(plan.learned, plan.fixed, refs)
     train = {str(s): {m: {k: t.get(k) for k in ("epochs", "best_epoch", "stop_reason", "train_time_s")}
                       | {"val_node_err_mm": t["val"]["node_err_mm"]} for m, t in per.items()}
@@ -173,7 +177,7 @@ def study_summary(plan: Any, cfg: Any, params: dict[str, Any], rows: dict[int, l
         "meta": {"seeds": plan.seeds, "default_seed": plan.default_seed, "modes": plan.modes,
                  "learned": plan.learned, "fixed": plan.fixed, "references": refs, "tasks": plan.tasks,
                  "metric": METRIC, "bootstrap": cfg.bootstrap, "level": cfg.level, "alpha": alpha,
-                 "profile": params.get("profile"), "training": train, "compute": compute},
+                 "profile": p.profile, "training": train, "compute": compute},
         "cells": cells(rows, levels, plan.learned, plan.fixed),
         "tests": tests(rows, levels, pairs, cfg.bootstrap, cfg.seed, cfg.level),
         "claims": claims_by_seed(per_seed, plan.default_seed),

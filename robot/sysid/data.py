@@ -17,7 +17,10 @@ from typing import Any
 import numpy as np
 
 from robot.config import RobotConfig
+from robot.data.babbling import generate_schedule
 from robot.data.features import command_columns, interpolate_poses, node_pose_columns, read_curated
+from robot.kinematics import RackBounds
+from robot.sim.plant import Plant
 
 
 @dataclasses.dataclass
@@ -130,8 +133,6 @@ def simulate_session(
     then runs ``substeps`` sub-steps per control period under each command and the pose at the
     shifted time is interpolated linearly between sub-steps.
     """
-    from robot.sim.plant import Plant
-
     if substeps < 1:
         raise ValueError(f"simulate_session: substeps must be >= 1, got {substeps}")
     q_cmd = np.asarray(q_cmd, dtype=np.float64)
@@ -168,9 +169,6 @@ def simulate_session(
 
 def babbling_commands(robot: RobotConfig, babbling: Any, n_steps: int, q0_mm: float, seed: int) -> np.ndarray:
     """A motor-babbling command schedule (robot/data/babbling.py) for simulated sessions."""
-    from robot.data.babbling import generate_schedule
-    from robot.kinematics import RackBounds
-
     bounds = RackBounds.from_config(robot)
     q0 = np.full(2 * robot.n_segments, q0_mm)
     return generate_schedule(babbling, bounds, robot.rate_limit_mm, n_steps, q0,

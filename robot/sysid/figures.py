@@ -13,10 +13,10 @@ from robot.sysid.fit import FitResult
 
 def holdout_paths_figure(result: FitResult, path: str | Path) -> None:
     """Observed vs replayed (prior twin, fitted twin) node paths on the longest held-out window."""
-    import matplotlib
+    import matplotlib  # matplotlib: loaded only when the stage draws its figure
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the Agg backend is chosen
 
     prob = result.problems.get("holdout")
     fig, (ax, ax_e) = plt.subplots(1, 2, figsize=(12, 6.5), gridspec_kw={"width_ratios": [1.1, 1]})
@@ -66,10 +66,10 @@ def holdout_paths_figure(result: FitResult, path: str | Path) -> None:
 
 def drift_figure(drift: dict[str, Any], path: str | Path) -> None:
     """One panel per metric: value per session (in order), reference band, verdict colours."""
-    import matplotlib
+    import matplotlib  # matplotlib: loaded only when the stage draws its figure
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the Agg backend is chosen
 
     sessions = list(drift["sessions"])
     names = list(drift["reference"])

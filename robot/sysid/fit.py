@@ -37,6 +37,7 @@ import numpy as np
 
 from robot.config import ParamsError, RobotConfig
 from robot.sim.config import PlantConfig
+from robot.sim.plant import Plant
 from robot.sysid.data import StepSeries
 
 
@@ -184,8 +185,6 @@ def number_offsets(windows: list[Window]) -> int:
 
 def replay(robot: RobotConfig, plant_cfg: PlantConfig, q_cmd: np.ndarray, dt_s: float, seed: int) -> np.ndarray:
     """Node poses (W, N+1, 3) after each command of ``q_cmd`` (W, 2N), the plant starting at rest."""
-    from robot.sim.plant import Plant
-
     plant = Plant(robot, plant_cfg, seed=seed)
     plant.reset(q_cmd[0])
     out = np.empty((q_cmd.shape[0], robot.n_segments + 1, 3))
@@ -334,7 +333,7 @@ class Problem:
               max_offset_mm: float) -> Any:
         """scipy least_squares over every unknown (offsets within ±max_offset_mm, shifts within
         ±max_shift_ms), sparse differences when there are rack-offset blocks."""
-        from scipy.optimize import least_squares
+        from scipy.optimize import least_squares  # scipy: loaded only when a fit runs
 
         n_off = self.n_racks * self.n_offsets
         nuis = np.concatenate([np.full(n_off, max_offset_mm), np.full(self.n_shifts, self.max_shift_ms)])

@@ -5,16 +5,18 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 
-from robot.config import ParamsError, load_section, robot_config
-from robot.sim.config import plant_config
+from robot.config import ParamsError, load_section
 from robot.sysid.data import StepSeries, load_curated
 from robot.sysid.drift import MonitorConfig, judge, metric_names, session_metrics
-from robot.sysid.fit import FitResult, SysIdConfig, fit_plant, get_param, split_sessions
+from robot.sysid.fit import FitResult, SysIdConfig, fit_plant, get_param, session_windows, split_sessions
+
+if TYPE_CHECKING:
+    from robot.params import Params
 
 
 def sysid_config(params: dict[str, Any]) -> SysIdConfig:
@@ -25,31 +27,26 @@ def monitor_config(params: dict[str, Any]) -> MonitorConfig:
     return load_section(MonitorConfig, "monitor", params)
 
 
-def interp_gap_s(params: dict[str, Any]) -> float:
-    """The features stage's interpolation gap: system_id sees the steps the models were trained on."""
-    try:
-        return float(params["features"]["max_interp_gap_s"])
-    except (KeyError, TypeError) as e:
-        raise ParamsError("features.max_interp_gap_s: missing key (system_id and monitor use it)") from e
+def read_sessions(curated: str | Path, p: Params) -> dict[str, StepSeries]:
+    """Every curated session folder (one with steps.parquet) under ``curated``, by id.
 
-
-def read_sessions(curated: str | Path, params: dict[str, Any]) -> dict[str, StepSeries]:
-    """Every curated session folder (one with steps.parquet) under ``curated``, by id."""
-    n = robot_config(params).n_segments
-    folders = sorted(p.parent for p in Path(curated).glob("*/steps.parquet"))
+    The steps are interpolated with the features stage's gap (``p.features.max_interp_gap_s``): system_id
+    and monitor see the steps the models were trained on.
+    """
+    n = p.robot.n_segments
+    folders = sorted(f.parent for f in Path(curated).glob("*/steps.parquet"))
     if not folders:
         raise FileNotFoundError(f"{curated}: no curated sessions (*/steps.parquet)")
-    gap = interp_gap_s(params)
+    gap = p.features.max_interp_gap_s
     return {f.name: load_curated(f, n, gap) for f in folders}
 
 
-def run_system_id(params: dict[str, Any], curated: str | Path, progress: Any = None) -> tuple[FitResult, dict]:
-    """Fit the plant to the curated sessions; returns the result and the ``plant.yaml`` mapping."""
-    cfg = sysid_config(params)
-    robot, prior = robot_config(params), plant_config(params)
-    series = read_sessions(curated, params)
-    from robot.sysid.fit import session_windows
-
+def run_system_id(p: Params, curated: str | Path, progress: Any = None) -> tuple[FitResult, dict]:
+    """Fit the plant to the curated sessions (the prior: ``p.sim.plant``); returns the result and the
+    ``plant.yaml`` mapping."""
+    cfg = p.system_id
+    robot, prior = p.robot, p.sim.plant
+    series = read_sessions(curated, p)
     usable = [s for s, ser in series.items() if session_windows(ser, cfg)]
     skipped = sorted(set(series) - set(usable))
     if not usable:
@@ -123,18 +120,18 @@ def train_sessions(summary_path: str | Path) -> list[str]:
     return sorted(s for s, sp in data["split_of_session"].items() if sp == "train")
 
 
-def run_monitor(params: dict[str, Any], series: dict[str, StepSeries], train: list[str],
+def run_monitor(p: Params, series: dict[str, StepSeries], train: list[str],
                 progress: Any = None) -> dict[str, Any]:
     """Per-session drift metrics and verdicts against the reference: the training split ``train``,
-    or ``monitor.reference_sessions`` when it lists ids."""
-    cfg, scfg = monitor_config(params), sysid_config(params)
+    or ``monitor.reference_sessions`` when it lists ids (the plant: ``p.sim.plant``)."""
+    cfg, scfg = p.monitor, p.system_id
     reference = train
     if cfg.reference_sessions:
         missing = [s for s in cfg.reference_sessions if s not in series]
         if missing:
             raise ParamsError(f"monitor.reference_sessions: {missing} are not curated sessions")
         reference = list(cfg.reference_sessions)
-    robot, prior = robot_config(params), plant_config(params)
+    robot, prior = p.robot, p.sim.plant
     log = progress or (lambda *_: None)
     metrics = {}
     order = sorted(series)

@@ -29,7 +29,9 @@ import numpy as np
 
 from robot.config import CameraConfig
 from robot.io import write_json_atomic
-from robot.vision.markers import VisionConfig, detect_tags_multi, diagonal_centre, vision_config
+from robot.session import read_session
+from robot.session.meta import camera_matrix, session_camera_config
+from robot.vision.markers import VisionConfig, detect_tags_multi, diagonal_centre
 
 _UNDIST_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
 
@@ -150,8 +152,6 @@ def nominal_mapping(camera: CameraConfig, K: np.ndarray | None = None) -> TableM
 
     Used as an initial guess and in tests; the twin's renderer may place its camera differently.
     """
-    from robot.session.meta import camera_matrix
-
     K = camera_matrix(camera) if K is None else K
     # looking straight down with image x = +x and image y = −y, then tilted (same convention as the
     # twin's renderer: tilt_deg[0] > 0 tips the optical axis toward +y, tilt_deg[1] > 0 toward +x)
@@ -199,7 +199,7 @@ def fit_mapping(
 def _refine_intrinsics(m: TableMapping, board_px: dict[int, np.ndarray], board_mm: dict[int, list[float]],
                        node_corners: list[np.ndarray], tag_size: float, z_board: float, z_node: float) -> TableMapping:
     """Refine (f, k1) with the pose: board centres + node-tag squares of known size."""
-    from scipy.optimize import least_squares
+    from scipy.optimize import least_squares  # scipy: loaded only when intrinsics are refined
 
     ids = sorted(set(board_px) & set(board_mm))
     img = np.array([board_px[i] for i in ids])
@@ -283,23 +283,19 @@ def calibrate_from_images(
 
 
 def calibrate_camera(
-    session_folders: Iterable[str | Path], camera_cfg: CameraConfig, vision_cfg: VisionConfig | None = None
+    session_folders: Iterable[str | Path], camera_cfg: CameraConfig, vision_cfg: VisionConfig
 ) -> TableMapping:
     """Camera-to-table mapping from the board tags of a sample of frames of the given sessions.
 
     K/dist and the board (family, ids, positions, tag size): from the first session's metadata, never
     params (``camera_cfg`` supplies only what a session does not record). Frames: up to
-    ``calib_frames_per_session`` evenly spaced frames of up to ``calib_max_sessions`` sessions.
+    ``calib_frames_per_session`` evenly spaced frames of up to ``calib_max_sessions`` sessions
+    (``vision_cfg``: the ``vision`` section).
     """
-    from robot.session import read_session
-
-    vision_cfg = vision_cfg or vision_config()
     folders = sorted(Path(p) for p in session_folders)[: vision_cfg.calib_max_sessions]
     if not folders:
         raise ValueError("calibrate_camera: no session folders given")
     sessions = [read_session(f) for f in folders]
-    from robot.session.meta import session_camera_config
-
     camera_cfg = session_camera_config(sessions[0].meta, camera_cfg)  # the session's board, not params'
     K = np.array(sessions[0].meta["camera"]["K"], float)
     dist = np.array(sessions[0].meta["camera"]["dist"], float)

@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
+
+from robot.config import load_section
+from robot.session.meta import canonical_family
 
 
 @dataclass(frozen=True)
@@ -59,17 +62,13 @@ class VisionConfig:
     refine_intrinsics: bool  # calibrate_camera: also refine focal length and k1 (see docs/vision.md)
 
 
-def vision_config(params: dict | None = None) -> VisionConfig:
+def vision_config(params: dict[str, Any]) -> VisionConfig:
     """The ``vision:`` section of params.yaml."""
-    from robot.config import load_section
-
     return load_section(VisionConfig, "vision", params)
 
 
 def dictionary_id(family: str) -> int:
     """cv2.aruco predefined dictionary id from a family name (``36h11``, ``tag36h11``, ``APRILTAG_36h11``)."""
-    from robot.session.meta import canonical_family
-
     name = f"DICT_{canonical_family(family)}"
     if not hasattr(cv2.aruco, name):
         raise ValueError(f"unknown tag family {family!r} (cv2.aruco has no {name})")
@@ -170,7 +169,7 @@ def _clahe(gray: np.ndarray, cfg: VisionConfig) -> np.ndarray:
 FALLBACK_PASSES = ("plain", "clahe", "upscale")
 
 
-def detect_tags(image: np.ndarray, family: str, cfg: VisionConfig | None = None,
+def detect_tags(image: np.ndarray, family: str, cfg: VisionConfig,
                 expect: set[int] | frozenset[int] | None = None,
                 passes: tuple[str, ...] = FALLBACK_PASSES) -> dict[int, TagDetection]:
     """Tags of one family in a gray or BGR image: {id: TagDetection}.
@@ -179,8 +178,8 @@ def detect_tags(image: np.ndarray, family: str, cfg: VisionConfig | None = None,
     a missed id triggers cv2.aruco's default parameters on the image, then on a CLAHE-normalised
     copy (uneven light, low contrast), then (small tags in a small window) 2× upscaled; new ids are
     merged in, the fast pass's detections kept. ``passes`` picks which of :data:`FALLBACK_PASSES` run.
+    ``cfg``: the ``vision`` section.
     """
-    cfg = cfg or vision_config()
     det = _detector((family,), cfg)
     gray = _gray(image)
     refine_img = gray if cfg.corner_refine == "edges" else None
@@ -212,10 +211,9 @@ def detect_tags(image: np.ndarray, family: str, cfg: VisionConfig | None = None,
 
 
 def detect_tags_multi(
-    image: np.ndarray, families: list[str] | tuple[str, ...], cfg: VisionConfig | None = None
+    image: np.ndarray, families: list[str] | tuple[str, ...], cfg: VisionConfig
 ) -> dict[str, dict[int, TagDetection]]:
     """Several families in one pass (candidate search shared): {family: {id: TagDetection}}."""
-    cfg = cfg or vision_config()
     fams = tuple(dict.fromkeys(families))
     if len(fams) == 1:
         return {fams[0]: detect_tags(image, fams[0], cfg)}
@@ -239,9 +237,8 @@ class Blob:
     area_px: float
 
 
-def detect_blobs(image: np.ndarray, cfg: VisionConfig | None = None) -> list[Blob]:
+def detect_blobs(image: np.ndarray, cfg: VisionConfig) -> list[Blob]:
     """Bright (gray image) or yellow (BGR image) blobs, largest first."""
-    cfg = cfg or vision_config()
     if image.ndim == 3:
         hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
         mask = cv2.inRange(hsv, np.array(cfg.blob_hsv_lo, np.uint8), np.array(cfg.blob_hsv_hi, np.uint8))
@@ -328,7 +325,20 @@ def _refine_pass(g: np.ndarray, c: np.ndarray, K: np.ndarray | None, dist: np.nd
     normalised profile, t = R − ∫ n(x) dx, which is unbiased for area-sampled steps at any
     sub-pixel phase (the crossing of an interpolated profile is biased by up to ~0.1 px on
     near-axis-aligned edges)."""
-    T = c.shape[0]
+    pts, normal, offs, prof = _side_profiles(g, c, samples, reach_px, step_px)
+    t, ok = _edge_offsets(prof, offs, step_px, integral)
+    edge = pts.reshape(-1, 2) + t[:, None] * np.repeat(normal[:, :, None, :], samples, axis=2).reshape(-1, 2)
+    return _corners_from_edges(edge, ok, c, K, dist, samples)
+
+
+def _side_profiles(g: np.ndarray, c: np.ndarray, samples: int, reach_px: float,
+                   step_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Intensity profiles across the sides of quads ``c`` (T, 4, 2): ``samples`` per side (central 70 %),
+    ± ``reach_px`` along the outward normal every ``step_px``, bilinear.
+
+    Returns the profile centres (T, 4, S, 2), the outward normals (T, 4, 2), the offsets (L,) and the
+    profiles (T·4·S, L).
+    """
     a = c
     b = np.roll(c, -1, axis=1)  # side k runs from corner k to corner k+1
     s = np.linspace(0.15, 0.85, samples)
@@ -345,6 +355,13 @@ def _refine_pass(g: np.ndarray, c: np.ndarray, K: np.ndarray | None, dist: np.nd
     mx = prof_xy[..., 0].reshape(-1, L).astype(np.float32)
     my = prof_xy[..., 1].reshape(-1, L).astype(np.float32)
     prof = cv2.remap(g, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    return pts, normal, offs, prof
+
+
+def _edge_offsets(prof: np.ndarray, offs: np.ndarray, step_px: float,
+                  integral: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The edge's offset along each profile and whether it was found (see :func:`_refine_pass`)."""
+    L = offs.size
     half = L // 2
     inner = prof[:, : half + 1].min(1)
     outer = prof[:, half:].max(1)
@@ -367,7 +384,14 @@ def _refine_pass(g: np.ndarray, c: np.ndarray, K: np.ndarray | None, dist: np.nd
         t_int = offs[-1] - area
         ok = ok & (span > 20) & (np.abs(t_int - t) < 0.75)
         t = t_int
-    edge = pts.reshape(-1, 2) + t[:, None] * np.repeat(normal[:, :, None, :], samples, axis=2).reshape(-1, 2)
+    return t, ok
+
+
+def _corners_from_edges(edge: np.ndarray, ok: np.ndarray, c: np.ndarray, K: np.ndarray | None,
+                        dist: np.ndarray | None, samples: int) -> np.ndarray:
+    """Lines fitted to each side's edge points (undistorted with K and dist), adjacent lines intersected;
+    a tag whose fit fails keeps its corners ``c``."""
+    T = c.shape[0]
     undist = K is not None and dist is not None
     if undist:
         edge = cv2.undistortPoints(edge.reshape(-1, 1, 2), np.asarray(K, np.float64),

@@ -25,7 +25,6 @@ from robot.vision.markers import (
     detect_blobs,
     detect_tags_multi,
     diagonal_centre,
-    vision_config,
 )
 
 
@@ -158,7 +157,7 @@ def estimate_node_poses(
     mapping: TableMapping,
     camera_cfg: CameraConfig,
     n_segments: int,
-    vision_cfg: VisionConfig | None = None,
+    vision_cfg: VisionConfig,
     tags: dict[int, TagDetection] | None = None,
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Node poses (N+1, 3) mm/rad in the robot frame, NaN where unknown, and per-node quality.
@@ -166,9 +165,8 @@ def estimate_node_poses(
     Quality: {"found": bool (N+1,), "reproj_px": RMS px of the detected corners against the best
     fitting square of ``tag_size_mm`` (NaN for blobs), "blur": variance of the Laplacian around
     the marker, "side_px": marker size in the image}. Pass ``tags`` (node-family detections)
-    to reuse a detection pass (see :func:`detect_frame`).
+    to reuse a detection pass (see :func:`detect_frame`). ``vision_cfg``: the ``vision`` section.
     """
-    vision_cfg = vision_cfg or vision_config()
     if camera_cfg.marker == "apriltag":
         if tags is None:
             tags = detect_tags_multi(image, [camera_cfg.tag_family], vision_cfg)[camera_cfg.tag_family]
@@ -201,11 +199,10 @@ def estimate_obstacle(
     image: np.ndarray,
     mapping: TableMapping,
     camera_cfg: CameraConfig,
-    vision_cfg: VisionConfig | None = None,
+    vision_cfg: VisionConfig,
     tags: dict[int, TagDetection] | None = None,
 ) -> tuple[float, float] | None:
     """Centre (x_mm, y_mm) of the obstacle tag in the robot frame, or None when not seen."""
-    vision_cfg = vision_cfg or vision_config()
     if camera_cfg.obstacle_tag_id is None:  # the session has no obstacle
         return None
     if tags is None:
@@ -218,7 +215,7 @@ def estimate_obstacle(
     return float(c[0]), float(c[1])
 
 
-def detect_frame(image: np.ndarray, camera_cfg: CameraConfig, vision_cfg: VisionConfig | None = None,
+def detect_frame(image: np.ndarray, camera_cfg: CameraConfig, vision_cfg: VisionConfig,
                  obstacle: bool = True) -> dict[str, dict[int, TagDetection]]:
     """One detection pass for the node and obstacle families: {family: {id: TagDetection}}."""
     fams = [camera_cfg.tag_family] if camera_cfg.marker == "apriltag" else []
