@@ -293,6 +293,8 @@ stages:
       - robot/reports
       - robot/studies/__init__.py
       - robot/studies/sections.py    # RESULTS.md's sections of the studies run after dvc repro
+      - robot/studies/plant_reasons.py   # the plant sweep's measured reasons (its RESULTS.md lines)
+      - robot/experiments/stats.py   # ... their paired test
       - robot/seed_report.py
       - robot/experiments/__init__.py
       - robot/experiments/plants.py

@@ -682,7 +682,7 @@ monitor:
 plants:
   k: 5                           # plants drawn (a Latin hypercube over the ranges)
   seed: 27
-  include_default: true          # also run the default plant at the same sizes: the sweep's reference
+  include_default: false         # true: also the default plant at the sweep's sizes (Table I is its own, at 20 runs per level)
   profile: sweep                 # profiles/<name>.yaml: the sizes of each plant's run (sweep: 8 paired runs per level)
   name_prefix: plants            # experiments <prefix>-<sweep>-p<i> (p0 = the default plant when included)
   ranges:                        # sim.plant block.field: [low, high], uniform; inside system_id.bounds (checked)

@@ -21,6 +21,7 @@ from robot.experiments.plants import (
     write_summary,
 )
 from robot.params import load_checked
+from robot.studies.plant_reasons import add_reasons
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"queued; run them with `dvc queue start -j N`, then "
                   f"`python -m robot.cli.plants --summarise {sweep}`")
             return 0
-    summary = collect_sweep(root, cfg, sweep, records)
+    summary = add_reasons(root, collect_sweep(root, cfg, sweep, records))  # the measured why per plant
     write_summary(summary, root)
     print(f"plants: {SUMMARY}, {FIGURE}: headroom on {summary['counts']['with_headroom']} of "
           f"{summary['counts']['evaluated']} plants, advantage on {summary['counts']['advantage_where_headroom']}")

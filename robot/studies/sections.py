@@ -14,6 +14,7 @@ from typing import Any
 
 from robot.experiments.plants import results_section
 from robot.seed_report import feature_tables_md5, seeds_section
+from robot.studies.plant_reasons import reason_lines
 
 SEEDS_JSON = Path("reports/metrics/seeds.json")
 PLANTS_JSON = Path("reports/metrics/plants.json")
@@ -38,7 +39,8 @@ def plants_lines(path: Path) -> list[str]:
     if summary.get("status") == NOT_RUN:
         return ["## Plant sweep", "", f"Not run: `{summary['recipe']}` runs the pipeline on K plants drawn "
                 "around the default twin (docs/plants.md)."]
-    return results_section(summary).rstrip().splitlines()
+    why = reason_lines(summary)
+    return results_section(summary).rstrip().splitlines() + (["", *why] if why else [])
 
 
 def seeds_lines(path: Path, features_dir: Path) -> list[str]:
