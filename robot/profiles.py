@@ -80,7 +80,7 @@ def overrides(name: str, root: Path | None = None) -> list[str]:
 
 def apply_profile(params_file: Path, name: str, root: Path | None = None) -> None:
     """Rewrite ``params_file`` with the profile, exactly as ``dvc exp run -S`` would."""
-    from dvc.utils.hydra import apply_overrides
+    from dvc.utils.hydra import apply_overrides  # dvc (and hydra): heavy, only where a profile is applied
 
     try:
         apply_overrides(params_file, overrides(name, root))
