@@ -37,3 +37,14 @@ def test_committed_files_are_read(tmp_path: Path) -> None:
     seeds = "\n".join(seeds_lines(root / SEEDS_JSON, tmp_path / "no-features"))
     plants = "\n".join(plants_lines(root / PLANTS_JSON))
     assert seeds.startswith("## Training seeds") and plants.startswith("## Plant sweep")
+
+
+def test_a_partial_sweep_says_so_first() -> None:
+    from robot.studies.sections import partial_line
+
+    summary = {"sweep": "s16", "k": 5, "include_default": False, "counts": {"plants": 2}}
+    line = partial_line(summary)[0]
+    assert line.startswith("**Partial sweep: 2 of its 5 plants ran**") and "--sweep s16" in line
+    assert partial_line({**summary, "counts": {"plants": 5}}) == []
+    assert partial_line({**summary, "include_default": True, "counts": {"plants": 5}})[0].startswith(
+        "**Partial sweep: 5 of its 6 plants")

@@ -40,7 +40,18 @@ def plants_lines(path: Path) -> list[str]:
         return ["## Plant sweep", "", f"Not run: `{summary['recipe']}` runs the pipeline on K plants drawn "
                 "around the default twin (docs/plants.md)."]
     why = reason_lines(summary)
-    return results_section(summary).rstrip().splitlines() + (["", *why] if why else [])
+    lines = results_section(summary).rstrip().splitlines() + (["", *why] if why else [])
+    return lines[:2] + partial_line(summary) + lines[2:]
+
+
+def partial_line(summary: dict[str, Any]) -> list[str]:
+    """A sweep that has not run all of its ``k`` drawn plants yet says so first (it resumes under its id)."""
+    planned = summary["k"] + (1 if summary.get("include_default") else 0)
+    ran = summary["counts"]["plants"]
+    if ran >= planned:
+        return []
+    return [f"**Partial sweep: {ran} of its {planned} plants ran**; the verdicts below are theirs alone. "
+            f"`python -m robot.profiles plants --run --sweep {summary['sweep']}` runs the rest (docs/plants.md).", ""]
 
 
 def seeds_lines(path: Path, features_dir: Path) -> list[str]:
