@@ -2,12 +2,13 @@
 # `python -m robot.profiles plants --run`. The quick profile is sized to be quick (2 targets per
 # level, 120-step episodes: nothing a paired test can separate); the sweep's verdicts need a Holm-
 # adjusted p per plant below plants.alpha, so its evaluation keeps 16 paired runs per level on
-# 300-step episodes: an exact two-sided Wilcoxon test on n pairs cannot go below 2 / 2^n, and Holm
-# multiplies the smallest p by the 7 comparisons against PHY, so n = 8 (this profile until
-# 2026-12-22) could never pass (7 x 2 / 256 = 0.055 > 0.05: robot/studies/plant_reasons.py says so
-# per plant); n = 16 can (7 x 2 / 65536). Data and training are the quick profile's earlier sizes
-# (6 sessions x 2500 steps, <= 12 epochs). Cost: about 56 min per plant at n = 8 beside other work
-# on the 2-core machine (sweep s1222, p0); n = 16 doubles the evaluation part (docs/plants.md, Cost).
+# 300-step episodes: an exact two-sided Wilcoxon test on n pairs cannot go below 2 / 2^n, and
+# tracking.json's Holm adjustment multiplies the smallest p by its family, every pair of the 8
+# controllers (28), so n = 8 (this profile until 2026-12-22) could never pass (28 x 2 / 256 = 0.22:
+# robot/studies/plant_reasons.py says so per plant); n = 16 can (28 x 2 / 65536). Data and training are
+# the quick profile's earlier sizes
+# (6 sessions x 2500 steps, <= 12 epochs). Cost: 25 min per plant at n = 16 on the 2-core machine
+# beside one test run (sweep s16, p0; docs/plants.md, Cost).
 collect:
   n_sessions: 6
   steps_per_session: 2500

@@ -25,21 +25,21 @@ HYB = [(0.80, "converged"), (3.04, "stalled_elsewhere"), (1.22, "converged"), (2
        (2.02, "converged"), (1.39, "converged"), (0.76, "converged"), (0.46, "converged")]
 
 
-def test_eight_pairs_are_counted_and_said_too_few_for_holm_over_seven():
-    r = paired_reason(_runs(PHY, HYB), "HYB", "PHY", "extreme", n_tests=7, alpha=0.05)
+def test_eight_pairs_are_counted_and_said_too_few_for_holm_over_the_pairs():
+    r = paired_reason(_runs(PHY, HYB), "HYB", "PHY", "extreme", n_tests=28, alpha=0.05)  # 8 controllers
     assert r["pairs"] == 8 and r["wins"] == 7 and r["phy_not_converged"] == 1 and r["best_not_converged"] == 1
     assert r["both_converged"] == 6 and r["wins_where_both_converge"] == 5
     assert r["phy_not_converged_share"] == pytest.approx(47.17 / sum(e for e, _ in PHY))
     both = [i for i in range(8) if i not in (1, 5)]
     assert r["ratio_where_both_converge"] == pytest.approx(sum(HYB[i][0] for i in both) / sum(PHY[i][0] for i in both))
     assert r["p_raw"] == pytest.approx(0.0546875)  # exact signed-rank, 7 of 8 negative differences
-    assert r["min_p_holm"] == pytest.approx(7 * 2 / 2**8) and r["power_limited"] is True
+    assert r["min_p_holm"] == pytest.approx(28 * 2 / 2**8) and r["power_limited"] is True
     assert "cannot reach Holm p < 0.05" in r["text"] and "1 of PHY's 8 runs never converge" in r["text"]
 
 
 def test_sixteen_pairs_can_reach_the_threshold():
-    r = paired_reason(_runs(PHY * 2, HYB * 2), "HYB", "PHY", "extreme", n_tests=7, alpha=0.05)
-    assert r["pairs"] == 16 and r["min_p_holm"] == pytest.approx(7 * 2 / 2**16) and r["power_limited"] is False
+    r = paired_reason(_runs(PHY * 2, HYB * 2), "HYB", "PHY", "extreme", n_tests=28, alpha=0.05)
+    assert r["pairs"] == 16 and r["min_p_holm"] == pytest.approx(28 * 2 / 2**16) and r["power_limited"] is False
     assert "cannot reach" not in r["text"]
 
 
@@ -70,7 +70,7 @@ def test_add_reasons_reads_the_runs_of_each_experiment_commit(tmp_path):
     git("commit", "-qm", "exp")
     s = add_reasons(tmp_path, _summary(git("rev-parse", "HEAD"), headroom=True))
     why = s["plants"][0]["why"]
-    assert why["pairs"] == 8 and why["n_tests"] == 2 and why["min_p_holm"] == pytest.approx(2 * 2 / 256)
+    assert why["pairs"] == 8 and why["n_tests"] == 3 and why["min_p_holm"] == pytest.approx(3 * 2 / 256)  # 3 pairs
     lines = reason_lines(s)
     assert lines[0].startswith("Why, measured") and lines[-1].startswith("- plants-s-p0 (advantage fails): ")
     # no headroom: the verdict already says why; nothing is read

@@ -7,7 +7,8 @@ mean ratio, the Holm-adjusted p, the Easy level). This module says *why*, from t
 its outcome class): how many of PHY's runs never converge and how much of PHY's summed error they
 carry, how the best learned controller does on the runs both converge, how many pairs it wins, the
 raw Wilcoxon p, and the smallest Holm-adjusted p that the number of pairs can give at all (an exact
-two-sided signed-rank test on n pairs cannot go below 2 / 2^n).
+two-sided signed-rank test on n pairs cannot go below 2 / 2^n, and the Holm family of tracking.json is
+every pair of controllers on the level: K controllers, K (K - 1) / 2 tests).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def paired_reason(runs: list[dict[str, Any]], best: str, phy: str, level: str, n
                   alpha: float) -> dict[str, Any]:
     """The measured reason of one plant: ``best`` against ``phy`` on ``level``, paired by run key.
 
-    ``n_tests``: the comparisons against PHY in the level's Holm family (every other controller)."""
+    ``n_tests``: the size of the level's Holm family (tracking.json adjusts over every pair of controllers)."""
     by: dict[str, dict[str, dict[str, Any]]] = {}
     for r in runs:
         if r["level"] == level and r["controller"] in (best, phy):
@@ -71,7 +72,7 @@ def _text(r: dict[str, Any], best: str, alpha: float) -> str:
     parts.append(f"{best} wins {r['wins']} of {r['pairs']} pairs, median difference {r['median_diff_mm']:+.2f} mm, "
                  f"raw Wilcoxon p {r['p_raw']:.3g}")
     if r["power_limited"]:
-        parts.append(f"{r['pairs']} pairs cannot reach Holm p < {alpha} over {r['n_tests']} comparisons at all "
+        parts.append(f"{r['pairs']} pairs cannot reach Holm p < {alpha} over {r['n_tests']} pairwise comparisons at all "
                      f"(smallest {r['min_p_holm']:.3g})")
     return "; ".join(parts)
 
@@ -93,7 +94,8 @@ def add_reasons(root: Path, summary: dict[str, Any], level: str = "extreme") -> 
         if runs is None:
             p["why"] = {"text": f"{RUNS_FILE} not in the experiment's commit"}
             continue
-        n_tests = sum(1 for c in p["controllers"] if c != p["phy"])
+        k = len(p["controllers"])
+        n_tests = k * (k - 1) // 2  # tracking.json's Holm family: every pair of the level's controllers
         p["why"] = paired_reason(runs, p["best_learned"], p["phy"], level, n_tests, alpha)
     return summary
 
