@@ -13,13 +13,12 @@ every pair of controllers on the level: K controllers, K (K - 1) / 2 tests).
 
 from __future__ import annotations
 
-import json
-import subprocess
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from robot.experiments.plants import _show as read_commit_file
 from robot.experiments.stats import paired_test
 
 RUNS_FILE = "reports/metrics/tracking_runs.json"
@@ -78,8 +77,9 @@ def _text(r: dict[str, Any], best: str, alpha: float) -> str:
 
 
 def _runs_of(root: Path, commit: str) -> list[dict[str, Any]] | None:
-    res = subprocess.run(["git", "show", f"{commit}:{RUNS_FILE}"], cwd=root, capture_output=True, text=True)
-    return json.loads(res.stdout)["runs"] if res.returncode == 0 else None
+    """The runs of an experiment's commit (the sweep's own reader of its files), None without the file."""
+    doc = read_commit_file(root, commit, RUNS_FILE)
+    return None if doc is None else doc["runs"]
 
 
 def add_reasons(root: Path, summary: dict[str, Any], level: str = "extreme") -> dict[str, Any]:
